@@ -1,0 +1,225 @@
+//! Bond storage for the PD kernel.
+//!
+//! Layout: sliced ELLPACK (SELL-C, C = `LANES`). Nodes are grouped in slices of C consecutive
+//! nodes; inside a slice, bond slot k of lane l sits at `slice_start + k*C + l`. The kernel then
+//! processes C bonds of C different nodes at once with contiguous loads of every per-bond array
+//! (a vector lane per node), and each node still sums its own bonds in a fixed order, so the
+//! force is bit-identical whatever the thread count. Slices are padded to their widest node with
+//! zero-weight bonds to a far-away dummy node.
+//!
+//! Per directed bond we keep the partner index, 1/|xi|, the weight w = c * beta * V_j (zero once
+//! broken) and the squared breaking length ((1 + s0)|xi|)^2 (infinite when the bond may not
+//! break), so the kernel tests breaking on |xi+eta|^2 without a square root (as PDMATLAB2D's
+//! BondBreaking does).
+
+use crate::error::{PeriError, Result};
+use crate::geometry::{CrackSurface, NodeCloud};
+use crate::neighbours::Families;
+
+/// Vector width of the kernel (8 doubles = one AVX-512 register, two AVX2 registers).
+pub const LANES: usize = 8;
+
+/// Linear partial-volume factor (SPEC 1.3; Bobaru & Ha, EMUNE `fac`).
+#[inline]
+pub fn partial_volume(length: f64, horizon: f64, spacing: f64) -> f64 {
+    let half = 0.5 * spacing;
+    if length <= horizon - half {
+        1.0
+    } else if length <= horizon + half {
+        (horizon + half - length) / spacing
+    } else {
+        0.0
+    }
+}
+
+/// What the bond store needs to know besides the geometry.
+pub struct BondSpec<'a, const D: usize> {
+    pub micromodulus: f64,
+    pub critical_stretch: f64,
+    pub horizon: f64,
+    /// Grid spacing used by the partial-volume rule [m].
+    pub spacing: f64,
+    /// Bonds crossing any of these start broken.
+    pub cuts: &'a [Box<dyn CrackSurface<D>>],
+    /// Nodes whose bonds never break.
+    pub no_fail: &'a [bool],
+    /// false: no bond ever breaks (elastic runs, energy tests).
+    pub breaking: bool,
+}
+
+#[derive(Debug, Clone)]
+pub struct BondStore {
+    /// Real nodes (the padded arrays hold `padded_nodes()` entries).
+    pub nodes: usize,
+    pub slice_start: Vec<usize>,
+    pub slice_width: Vec<u32>,
+    pub partner: Vec<u32>,
+    pub inv_length: Vec<f64>,
+    pub weight: Vec<f64>,
+    pub break_length2: Vec<f64>,
+    /// Bonds of each node in its family at t = 0 (notch-cut ones included).
+    pub family_size: Vec<u32>,
+    /// Broken bonds of each node (notch-cut ones included).
+    pub broken: Vec<u32>,
+    /// Sum over each node's family of w/|xi| (stable time step, Silling & Askari 2005).
+    pub stiffness_sum: Vec<f64>,
+    /// Directed bonds (each pair counted from both ends), notch-cut ones included.
+    pub directed_bonds: usize,
+}
+
+impl BondStore {
+    pub fn slices(&self) -> usize {
+        self.slice_width.len()
+    }
+    /// Node count of the padded state arrays (a multiple of LANES, at least one dummy node).
+    pub fn padded_nodes(&self) -> usize {
+        self.slices() * LANES
+    }
+    /// Bytes of bond storage per real directed bond, padding included.
+    pub fn bytes_per_bond(&self) -> f64 {
+        let per_entry = 4 + 8 + 8 + 8;
+        (self.partner.len() * per_entry) as f64 / self.directed_bonds.max(1) as f64
+    }
+    /// Padding slots / real slots.
+    pub fn padding_overhead(&self) -> f64 {
+        self.partner.len() as f64 / self.directed_bonds.max(1) as f64 - 1.0
+    }
+    /// Damage phi_i = broken / initial bonds (EMUNE's definition, SPEC 1.1).
+    pub fn damage(&self) -> Vec<f64> {
+        (0..self.nodes)
+            .map(|i| {
+                let n = self.family_size[i];
+                if n == 0 { 0.0 } else { self.broken[i] as f64 / n as f64 }
+            })
+            .collect()
+    }
+    pub fn broken_bonds(&self) -> u64 {
+        self.broken[..self.nodes].iter().map(|&b| b as u64).sum()
+    }
+
+    /// Build the store and the padded positions the kernel reads (dummy node(s) far away).
+    pub fn build<const D: usize>(
+        cloud: &NodeCloud<D>,
+        families: &Families,
+        spec: &BondSpec<'_, D>,
+    ) -> Result<(BondStore, [Vec<f64>; D])> {
+        let n = cloud.len();
+        if families.len() != n {
+            return Err(PeriError::input("discretization", "neighbour lists do not match the node count"));
+        }
+        if spec.no_fail.len() != n {
+            return Err(PeriError::input("no_fail", "mask length differs from the node count"));
+        }
+        let slices = n / LANES + 1; // always leaves >= 1 dummy lane to pad towards
+        let padded = slices * LANES;
+        let dummy = n; // first dummy node: the partner of every padding slot
+        // Far-away dummy positions: padding bonds then have a finite, non-zero length.
+        let mut coords: [Vec<f64>; D] = std::array::from_fn(|d| {
+            let c = &cloud.coords[d];
+            let (lo, hi) = c.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+            let far = lo - 10.0 * (hi - lo + spec.horizon);
+            let mut v = c.clone();
+            v.resize(padded, far);
+            v
+        });
+        // Dummies after the first sit at increasing distance so no two coincide.
+        for k in (n + 1)..padded {
+            coords[0][k] -= (k - n) as f64 * spec.horizon;
+        }
+
+        let mut family_size = vec![0u32; padded];
+        let mut broken = vec![0u32; padded];
+        let mut stiffness_sum = vec![0.0; padded];
+        let mut slice_start = Vec::with_capacity(slices + 1);
+        let mut slice_width = Vec::with_capacity(slices);
+        slice_start.push(0usize);
+        for s in 0..slices {
+            let w = (0..LANES)
+                .map(|l| s * LANES + l)
+                .filter(|&i| i < n)
+                .map(|i| families.of(i).len())
+                .max()
+                .unwrap_or(0);
+            slice_width.push(w as u32);
+            slice_start.push(slice_start[s] + w * LANES);
+        }
+        let total = *slice_start.last().unwrap();
+        let mut partner = vec![dummy as u32; total];
+        let mut inv_length = vec![1.0; total];
+        let mut weight = vec![0.0; total];
+        let mut break_length2 = vec![f64::INFINITY; total];
+        // Lanes of dummy nodes pad towards node 0 (never the dummy itself: zero length).
+        for s in 0..slices {
+            for l in 0..LANES {
+                if s * LANES + l >= n {
+                    for k in 0..slice_width[s] as usize {
+                        partner[slice_start[s] + k * LANES + l] = 0;
+                    }
+                }
+            }
+        }
+        let mut directed = 0usize;
+        for i in 0..n {
+            let (s, l) = (i / LANES, i % LANES);
+            let xi = cloud.point(i);
+            for (k, &j) in families.of(i).iter().enumerate() {
+                let ju = j as usize;
+                let xj = cloud.point(ju);
+                let len = (0..D).map(|d| (xj[d] - xi[d]).powi(2)).sum::<f64>().sqrt();
+                if len == 0.0 {
+                    return Err(PeriError::input(
+                        "geometry",
+                        format!("nodes {i} and {ju} coincide at {xi:?}; remove duplicate nodes"),
+                    ));
+                }
+                let beta = partial_volume(len, spec.horizon, spec.spacing);
+                let w = spec.micromodulus * beta * cloud.volumes[ju];
+                let e = slice_start[s] + k * LANES + l;
+                partner[e] = j;
+                inv_length[e] = 1.0 / len;
+                stiffness_sum[i] += w / len;
+                family_size[i] += 1;
+                directed += 1;
+                if spec.cuts.iter().any(|c| c.cuts(xi, xj)) {
+                    broken[i] += 1; // weight stays 0, never breaks again
+                    continue;
+                }
+                weight[e] = w;
+                if spec.breaking && !spec.no_fail[i] && !spec.no_fail[ju] {
+                    break_length2[e] = ((1.0 + spec.critical_stretch) * len).powi(2);
+                }
+            }
+        }
+        Ok((
+            BondStore {
+                nodes: n,
+                slice_start,
+                slice_width,
+                partner,
+                inv_length,
+                weight,
+                break_length2,
+                family_size,
+                broken,
+                stiffness_sum,
+                directed_bonds: directed,
+            },
+            coords,
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn partial_volume_is_linear_across_the_horizon_edge() {
+        let (d, h) = (1.0e-3, 0.25e-3);
+        assert_eq!(partial_volume(0.5e-3, d, h), 1.0);
+        assert_eq!(partial_volume(d - h / 2.0, d, h), 1.0);
+        assert!((partial_volume(d, d, h) - 0.5).abs() < 1e-12);
+        assert!((partial_volume(d + h / 4.0, d, h) - 0.25).abs() < 1e-12);
+        assert_eq!(partial_volume(d + h / 2.0 + 1e-9, d, h), 0.0);
+    }
+}

@@ -1,0 +1,179 @@
+//! Node clouds and the geometric tests the bonds need (pre-notches as crack surfaces).
+
+use crate::error::{PeriError, Result};
+
+/// Node positions stored as one array per coordinate (structure of arrays), the layout the
+/// vectorised bond kernel reads.
+#[derive(Debug, Clone)]
+pub struct NodeCloud<const D: usize> {
+    pub coords: [Vec<f64>; D],
+    /// Node volume V = dx*dy*h in 2D [m^3].
+    pub volumes: Vec<f64>,
+}
+
+impl<const D: usize> NodeCloud<D> {
+    pub fn len(&self) -> usize {
+        self.volumes.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.volumes.is_empty()
+    }
+    #[inline(always)]
+    pub fn point(&self, i: usize) -> [f64; D] {
+        std::array::from_fn(|d| self.coords[d][i])
+    }
+
+    pub fn from_points(points: &[[f64; D]], volumes: Vec<f64>) -> Result<Self> {
+        if points.is_empty() {
+            return Err(PeriError::input("geometry", "the node cloud is empty"));
+        }
+        if points.len() != volumes.len() {
+            return Err(PeriError::input(
+                "geometry",
+                format!("{} positions but {} volumes", points.len(), volumes.len()),
+            ));
+        }
+        for (i, p) in points.iter().enumerate() {
+            if p.iter().any(|c| !c.is_finite()) {
+                return Err(PeriError::input("geometry", format!("node {i} has a non-finite position")));
+            }
+            if !(volumes[i].is_finite() && volumes[i] > 0.0) {
+                return Err(PeriError::input("geometry", format!("node {i} has volume {} (must be > 0)", volumes[i])));
+            }
+        }
+        let coords = std::array::from_fn(|d| points.iter().map(|p| p[d]).collect());
+        Ok(NodeCloud { coords, volumes })
+    }
+}
+
+/// Where nodes sit in a regular grid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Centring {
+    /// Nodes at cell centres: n cells of size L/n, first node at L/(2n) (Ha & Bobaru's grid).
+    Cell,
+    /// Nodes on cell vertices: n nodes from edge to edge, spacing L/(n-1).
+    Vertex,
+}
+
+/// A regular 2D grid over [lo, hi], `counts` nodes per axis, node volume dx*dy*thickness.
+/// Node order is row-major (x fastest), which keeps bond partners close in memory.
+pub fn regular_grid_2d(
+    lo: [f64; 2],
+    hi: [f64; 2],
+    counts: [usize; 2],
+    centring: Centring,
+    thickness: f64,
+) -> Result<(NodeCloud<2>, [f64; 2])> {
+    let mut spacing = [0.0; 2];
+    for d in 0..2 {
+        let axis = ["x", "y"][d];
+        if !(hi[d] > lo[d]) {
+            return Err(PeriError::input("geometry", format!("the {axis} extent is empty ({} to {})", lo[d], hi[d])));
+        }
+        let min = if centring == Centring::Vertex { 2 } else { 1 };
+        if counts[d] < min {
+            return Err(PeriError::input("discretization", format!("need at least {min} nodes along {axis}")));
+        }
+        spacing[d] = match centring {
+            Centring::Cell => (hi[d] - lo[d]) / counts[d] as f64,
+            Centring::Vertex => (hi[d] - lo[d]) / (counts[d] - 1) as f64,
+        };
+    }
+    if !(thickness.is_finite() && thickness > 0.0) {
+        return Err(PeriError::input("material.thickness", "must be a positive length in m"));
+    }
+    let offset = if centring == Centring::Cell { 0.5 } else { 0.0 };
+    let n = counts[0] * counts[1];
+    let mut xs = Vec::with_capacity(n);
+    let mut ys = Vec::with_capacity(n);
+    for j in 0..counts[1] {
+        for i in 0..counts[0] {
+            xs.push(lo[0] + (i as f64 + offset) * spacing[0]);
+            ys.push(lo[1] + (j as f64 + offset) * spacing[1]);
+        }
+    }
+    let vol = spacing[0] * spacing[1] * thickness;
+    Ok((NodeCloud { coords: [xs, ys], volumes: vec![vol; n] }, spacing))
+}
+
+/// A surface that bonds may not cross (a pre-notch or a declared crack).
+pub trait CrackSurface<const D: usize>: Send + Sync {
+    /// True when the straight bond from `a` to `b` crosses the surface.
+    fn cuts(&self, a: [f64; D], b: [f64; D]) -> bool;
+}
+
+/// A straight 2D segment from `p` to `q`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Segment {
+    pub p: [f64; 2],
+    pub q: [f64; 2],
+}
+
+#[inline]
+fn orient(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> f64 {
+    (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+}
+
+impl Segment {
+    /// Distance from a point to the segment.
+    pub fn distance(&self, x: [f64; 2]) -> f64 {
+        let d = [self.q[0] - self.p[0], self.q[1] - self.p[1]];
+        let len2 = d[0] * d[0] + d[1] * d[1];
+        let t = if len2 > 0.0 {
+            (((x[0] - self.p[0]) * d[0] + (x[1] - self.p[1]) * d[1]) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let c = [self.p[0] + t * d[0] - x[0], self.p[1] + t * d[1] - x[1]];
+        (c[0] * c[0] + c[1] * c[1]).sqrt()
+    }
+}
+
+impl CrackSurface<2> for Segment {
+    /// The bond's end points lie strictly on opposite sides of the segment's line and the
+    /// segment's end points on opposite sides of (or on) the bond's line: the closed segment
+    /// is crossed. Nodes exactly on the segment are rejected when the cloud is built.
+    fn cuts(&self, a: [f64; 2], b: [f64; 2]) -> bool {
+        let o1 = orient(self.p, self.q, a);
+        let o2 = orient(self.p, self.q, b);
+        if !(o1 * o2 < 0.0) {
+            return false;
+        }
+        let o3 = orient(a, b, self.p);
+        let o4 = orient(a, b, self.q);
+        o3 * o4 <= 0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cell_grid_of_the_benchmark() {
+        let (c, h) = regular_grid_2d([0.0, 0.0], [0.1, 0.04], [400, 160], Centring::Cell, 1.0).unwrap();
+        assert_eq!(c.len(), 64_000);
+        assert!((h[0] - 0.25e-3).abs() < 1e-15 && (h[1] - 0.25e-3).abs() < 1e-15);
+        assert!((c.coords[0][0] - 0.125e-3).abs() < 1e-15);
+        assert!((c.volumes[0] - 0.0625e-6).abs() < 1e-18);
+    }
+
+    #[test]
+    fn vertex_grid_spans_the_edges() {
+        let (c, h) = regular_grid_2d([0.0, 0.0], [0.1, 0.04], [101, 42], Centring::Vertex, 1.0).unwrap();
+        assert_eq!(c.len(), 4242);
+        assert!((h[1] - 0.04 / 41.0).abs() < 1e-15);
+        assert!((c.coords[0][100] - 0.1).abs() < 1e-15);
+        assert!((c.coords[1][4241] - 0.04).abs() < 1e-15);
+    }
+
+    #[test]
+    fn segment_crossing() {
+        let s = Segment { p: [0.0, 0.0], q: [1.0, 0.0] };
+        assert!(s.cuts([0.5, -0.1], [0.5, 0.1]));
+        assert!(s.cuts([0.9, -0.1], [1.1, 0.1])); // crosses at x = 1.0 (closed end)
+        assert!(!s.cuts([1.05, -0.1], [1.2, 0.1]));
+        assert!(!s.cuts([0.5, 0.1], [0.6, 0.2]));
+        assert!((s.distance([2.0, 0.0]) - 1.0).abs() < 1e-15);
+    }
+}

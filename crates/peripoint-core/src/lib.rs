@@ -1,0 +1,23 @@
+//! Peripoint engine: bond-based peridynamics for dynamic fracture (the FPM and the coupling
+//! follow). SI units throughout. Modules, one concept each:
+//! - `geometry`: node clouds, regular grids, crack surfaces (pre-notches);
+//! - `neighbours`: cell-list neighbour search (CSR families);
+//! - `material`: bond-based material constants and bond energy (PMB);
+//! - `bonds`: the SELL-C bond store (partial volumes, notches, no-fail, breaking state);
+//! - `pd`: the bond force kernel;
+//! - `loads`: body forces, amplitudes, prescribed motion;
+//! - `integrate`: velocity Verlet node loops;
+//! - `simulation`: a PD body and its time loop.
+
+pub mod bonds;
+pub mod error;
+pub mod geometry;
+pub mod integrate;
+pub mod loads;
+pub mod material;
+pub mod neighbours;
+pub mod pd;
+pub mod simulation;
+
+pub use error::{PeriError, Result};
+pub use simulation::{EnergySample, PdSetup, PdSimulation};

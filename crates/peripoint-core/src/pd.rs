@@ -1,0 +1,168 @@
+//! The bond-based PD force kernel (PMB), over the SELL-C bond store.
+//!
+//! Discrete equation of motion (Silling & Askari 2005; SPEC 1.1):
+//!   rho u_i'' = sum_j c s_ij mu_ij beta_ij V_j e_ij + b_i,  e_ij = (xi+eta)/|xi+eta|.
+//! With w = c beta V_j mu and s = r/|xi| - 1 the bond term is w (1/|xi| - 1/r) (xi+eta): one
+//! square root and one division per bond. Bond energy (same model, `Pmb::bond_energy`):
+//! the node's strain-energy density is W_i = 1/2 sum_j (c s^2 |xi| / 2) beta V_j
+//! = 1/4 sum_j w s^2 |xi|.
+
+use crate::bonds::{BondStore, LANES};
+use rayon::prelude::*;
+
+/// Raw views for the writes of one kernel call. Each slice of the store (and its C nodes) is
+/// owned by exactly one task, so the writes never alias.
+struct Writes<const D: usize> {
+    weight: *mut f64,
+    break_length2: *mut f64,
+    broken: *mut u32,
+    force: [*mut f64; D],
+    energy: *mut f64,
+}
+unsafe impl<const D: usize> Sync for Writes<D> {}
+unsafe impl<const D: usize> Send for Writes<D> {}
+
+/// What the kernel should do besides computing the force.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct KernelMode {
+    /// Break bonds whose stretch exceeds s0 (the time loop); false leaves the bonds untouched.
+    pub break_bonds: bool,
+    /// Write each node's strain-energy density W_i into `energy`.
+    pub energy: bool,
+}
+
+/// Force density f_i (N/m^3) of every node from the current displacement `u`, over padded
+/// arrays (`store.padded_nodes()` long). Runs on the current rayon pool.
+pub fn bond_forces<const D: usize>(
+    store: &mut BondStore,
+    x: &[Vec<f64>; D],
+    u: &[Vec<f64>; D],
+    force: &mut [Vec<f64>; D],
+    energy: &mut [f64],
+    mode: KernelMode,
+) {
+    match (mode.break_bonds, mode.energy) {
+        (true, false) => run::<D, true, false>(store, x, u, force, energy),
+        (true, true) => run::<D, true, true>(store, x, u, force, energy),
+        (false, false) => run::<D, false, false>(store, x, u, force, energy),
+        (false, true) => run::<D, false, true>(store, x, u, force, energy),
+    }
+}
+
+fn run<const D: usize, const BREAK: bool, const ENERGY: bool>(
+    store: &mut BondStore,
+    x: &[Vec<f64>; D],
+    u: &[Vec<f64>; D],
+    force: &mut [Vec<f64>; D],
+    energy: &mut [f64],
+) {
+    let padded = store.padded_nodes();
+    for d in 0..D {
+        assert!(x[d].len() == padded && u[d].len() == padded && force[d].len() == padded);
+    }
+    assert!(!ENERGY || energy.len() == padded);
+    let writes = Writes::<D> {
+        weight: store.weight.as_mut_ptr(),
+        break_length2: store.break_length2.as_mut_ptr(),
+        broken: store.broken.as_mut_ptr(),
+        force: std::array::from_fn(|d| force[d].as_mut_ptr()),
+        energy: energy.as_mut_ptr(),
+    };
+    let store = &*store;
+    (0..store.slices()).into_par_iter().with_min_len(16).for_each(|s| {
+        // SAFETY: slice s owns bond entries slice_start[s]..slice_start[s+1] and nodes
+        // s*LANES..(s+1)*LANES; no other task touches them. Partner indices were validated
+        // against the padded node count when the store was built.
+        unsafe { slice_kernel::<D, BREAK, ENERGY>(store, x, u, &writes, s) }
+    });
+}
+
+#[inline(always)]
+unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
+    store: &BondStore,
+    x: &[Vec<f64>; D],
+    u: &[Vec<f64>; D],
+    w_out: &Writes<D>,
+    s: usize,
+) {
+    let base = s * LANES;
+    let start = *store.slice_start.get_unchecked(s);
+    let width = *store.slice_width.get_unchecked(s) as usize;
+    let mut own_x = [[0.0f64; LANES]; D];
+    let mut own_u = [[0.0f64; LANES]; D];
+    for d in 0..D {
+        for l in 0..LANES {
+            own_x[d][l] = *x[d].get_unchecked(base + l);
+            own_u[d][l] = *u[d].get_unchecked(base + l);
+        }
+    }
+    let mut acc = [[0.0f64; LANES]; D];
+    let mut energy = [0.0f64; LANES];
+    let mut newly = [0u32; LANES];
+    let partner = store.partner.as_ptr().add(start);
+    let inv_len = store.inv_length.as_ptr().add(start);
+    let weight = w_out.weight.add(start);
+    let brk2 = w_out.break_length2.add(start);
+    for k in 0..width {
+        let o = k * LANES;
+        let mut y = [[0.0f64; LANES]; D];
+        let mut r2 = [0.0f64; LANES];
+        for l in 0..LANES {
+            let j = *partner.add(o + l) as usize;
+            for d in 0..D {
+                // xi + eta formed as (x_j - x_i) + (u_j - u_i): a rigid translation gives
+                // eta = 0 exactly, hence zero stretch and zero force to round-off.
+                let v = (x[d].get_unchecked(j) - own_x[d][l]) + (u[d].get_unchecked(j) - own_u[d][l]);
+                y[d][l] = v;
+                r2[l] += v * v;
+            }
+        }
+        let mut w = [0.0f64; LANES];
+        for l in 0..LANES {
+            w[l] = *weight.add(o + l);
+        }
+        if BREAK {
+            let mut any = false;
+            for l in 0..LANES {
+                any |= r2[l] > *brk2.add(o + l);
+            }
+            if any {
+                for l in 0..LANES {
+                    if r2[l] > *brk2.add(o + l) {
+                        *weight.add(o + l) = 0.0;
+                        *brk2.add(o + l) = f64::INFINITY;
+                        w[l] = 0.0;
+                        newly[l] += 1;
+                    }
+                }
+            }
+        }
+        for l in 0..LANES {
+            let il = *inv_len.add(o + l);
+            let r = r2[l].sqrt();
+            let fs = w[l] * (il - 1.0 / r);
+            for d in 0..D {
+                acc[d][l] += fs * y[d][l];
+            }
+            if ENERGY {
+                let st = r * il - 1.0;
+                energy[l] += 0.25 * w[l] * st * st / il;
+            }
+        }
+    }
+    for d in 0..D {
+        for l in 0..LANES {
+            *w_out.force[d].add(base + l) = acc[d][l];
+        }
+    }
+    if BREAK {
+        for l in 0..LANES {
+            *w_out.broken.add(base + l) += newly[l];
+        }
+    }
+    if ENERGY {
+        for l in 0..LANES {
+            *w_out.energy.add(base + l) = energy[l];
+        }
+    }
+}
