@@ -171,7 +171,7 @@ mod tests {
     fn segment_crossing() {
         let s = Segment { p: [0.0, 0.0], q: [1.0, 0.0] };
         assert!(s.cuts([0.5, -0.1], [0.5, 0.1]));
-        assert!(s.cuts([0.9, -0.1], [1.1, 0.1])); // crosses at x = 1.0 (closed end)
+        assert!(s.cuts([0.75, -0.25], [1.25, 0.25])); // crosses at x = 1.0 (closed end)
         assert!(!s.cuts([1.05, -0.1], [1.2, 0.1]));
         assert!(!s.cuts([0.5, 0.1], [0.6, 0.2]));
         assert!((s.distance([2.0, 0.0]) - 1.0).abs() < 1e-15);

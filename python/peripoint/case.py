@@ -1,0 +1,330 @@
+"""Case files: TOML in, a validated `Case` out, every default filled in.
+
+The schema below is the single source of truth for keys, types, units and defaults; the
+README's case-file reference is written from it. Unknown keys, wrong types, out-of-range values
+and empty regions raise `CaseError` naming the key.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import CaseError
+
+# --- schema -----------------------------------------------------------------------------------
+# key: (type, default, unit/meaning). REQUIRED marks keys without a default. Types: "float",
+# "int", "bool", "str", "vec2" (two floats), "range" (two increasing floats), or a tuple of
+# allowed strings.
+REQUIRED = object()
+
+SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
+    "case": {
+        "name": ("str", "case", "name used in outputs"),
+        "description": ("str", "", "free text"),
+    },
+    "geometry": {
+        "x": ("range", REQUIRED, "m, plate extent [x0, x1]"),
+        "y": ("range", REQUIRED, "m, plate extent [y0, y1]"),
+        "thickness": ("float", 1.0e-3, "m, plate thickness h (V = dx dy h)"),
+    },
+    "discretization": {
+        "spacing": ("float", None, "m, grid spacing dx = dy (give this or nodes)"),
+        "nodes": ("ivec2", None, "nodes along x and y (give this or spacing)"),
+        "centring": (("cell", "vertex"), "cell", "nodes at cell centres or on cell vertices"),
+        "horizon": ("float", None, "m, horizon delta (give this or horizon_factor)"),
+        "horizon_factor": ("float", None, "m = delta / dx (give this or horizon)"),
+    },
+    "material": {
+        "model": (("pmb",), "pmb", "bond-based prototype microelastic brittle"),
+        "E": ("float", REQUIRED, "Pa, Young's modulus"),
+        "nu": ("float", 1.0 / 3.0, "Poisson ratio; bond-based PD in plane stress fixes it to 1/3"),
+        "density": ("float", REQUIRED, "kg/m^3"),
+        "G0": ("float", None, "J/m^2, fracture energy (give this or s0)"),
+        "s0": ("float", None, "critical stretch (give this or G0)"),
+        "plane": (("stress",), "stress", "2D assumption"),
+    },
+    "time": {
+        "dt": ("float", None, "s, time step (default: safety_factor x stable step)"),
+        "safety_factor": ("float", 0.8, "fraction of the stable step used when dt is not given"),
+        "end": ("float", None, "s, end time (give this or steps)"),
+        "steps": ("int", None, "number of steps (give this or end)"),
+    },
+    "output": {
+        "frames": ("int", 50, "VTU frames written over the run (plus t = 0)"),
+        "every": ("int", None, "steps between VTU frames (overrides frames)"),
+        "vtu": ("bool", True, "write the ParaView series"),
+        "damage_png": ("bool", True, "write damage.png"),
+        "energy_every": ("int", 20, "steps between energy samples (energy.csv)"),
+        "tip_every": ("int", 10, "steps between crack-tip samples (crack_tip.csv)"),
+        "damage_threshold": ("float", 0.35, "damage above which a node counts as cracked"),
+        "min_branch_length": ("float", None, "m, shortest branch counted (default 2 x horizon)"),
+    },
+    "run": {
+        "threads": ("int", 0, "worker threads (0: all cores)"),
+        "breaking": ("bool", True, "false: bonds never break (elastic run)"),
+        "progress": ("bool", True, "show a progress bar on a terminal"),
+    },
+}
+
+REGION_KEYS = {
+    "x": ("range", None, "m, [x0, x1] of a rectangle (inclusive)"),
+    "y": ("range", None, "m, [y0, y1] of a rectangle (inclusive)"),
+    "edge": (("top", "bottom", "left", "right"), None, "nodes of the outermost rows at that edge"),
+    "rows": ("int", 1, "how many rows from the edge"),
+}
+
+ARRAYS: dict[str, dict[str, tuple[Any, Any, str]]] = {
+    "notch": {
+        "start": ("vec2", REQUIRED, "m, first end of the segment"),
+        "end": ("vec2", REQUIRED, "m, second end (the crack tip)"),
+    },
+    "no_fail": dict(REGION_KEYS),
+    "traction": {
+        "edge": (("top", "bottom", "left", "right"), REQUIRED, "loaded edge"),
+        "value": ("vec2", REQUIRED, "Pa, traction vector; applied as b = t/dy on the outer row"),
+        "amplitude": (("step", "ramp"), "step", "time history"),
+        "rise_time": ("float", None, "s, ramp duration (amplitude = 'ramp')"),
+    },
+    "body_force": {
+        **REGION_KEYS,
+        "value": ("vec2", REQUIRED, "N/m^3, body force density"),
+        "amplitude": (("step", "ramp"), "step", "time history"),
+        "rise_time": ("float", None, "s, ramp duration (amplitude = 'ramp')"),
+    },
+    "constraint": {
+        **REGION_KEYS,
+        "component": (("x", "y", "both"), "both", "which displacement components"),
+        "displacement": ("float", None, "m, held displacement (give this or velocity)"),
+        "velocity": ("float", None, "m/s, prescribed velocity (give this or displacement)"),
+    },
+    "initial_velocity": {
+        **REGION_KEYS,
+        "value": ("vec2", REQUIRED, "m/s"),
+    },
+}
+
+
+def _fmt_allowed(keys) -> str:
+    return ", ".join(sorted(keys))
+
+
+def _check_type(key: str, kind, value):
+    def num(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    if isinstance(kind, tuple):
+        if value not in kind:
+            raise CaseError(f"{key}: '{value}' is not one of {', '.join(repr(k) for k in kind)}")
+        return value
+    if kind == "float":
+        if not num(value) or not math.isfinite(value):
+            raise CaseError(f"{key}: expected a finite number, got {value!r}")
+        return float(value)
+    if kind == "int":
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise CaseError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise CaseError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise CaseError(f"{key}: expected a string, got {value!r}")
+        return value
+    if kind in ("vec2", "range", "ivec2"):
+        ok = isinstance(value, list) and len(value) == 2
+        ok = ok and all((isinstance(v, int) and not isinstance(v, bool)) if kind == "ivec2" else num(v) for v in value)
+        if not ok or not all(math.isfinite(v) for v in value):
+            what = "two integers" if kind == "ivec2" else "two numbers"
+            raise CaseError(f"{key}: expected {what} [a, b], got {value!r}")
+        if kind == "range" and not value[1] > value[0]:
+            raise CaseError(f"{key}: the range {value} is empty; give [low, high] with high > low")
+        return [float(v) for v in value] if kind != "ivec2" else list(value)
+    raise AssertionError(kind)
+
+
+def _fill(prefix: str, schema, given: dict) -> dict:
+    if not isinstance(given, dict):
+        raise CaseError(f"{prefix}: expected a table, got {given!r}")
+    unknown = set(given) - set(schema)
+    if unknown:
+        k = sorted(unknown)[0]
+        raise CaseError(f"{prefix}.{k}: unknown key; allowed keys are {_fmt_allowed(schema)}")
+    out = {}
+    for key, (kind, default, _) in schema.items():
+        if key in given:
+            out[key] = _check_type(f"{prefix}.{key}", kind, given[key])
+        elif default is REQUIRED:
+            raise CaseError(f"{prefix}.{key}: missing; {schema[key][2]}")
+        else:
+            out[key] = default
+    return out
+
+
+def _positive(key: str, value, unit: str):
+    if value is not None and not value > 0:
+        raise CaseError(f"{key}: must be positive ({unit}), got {value}")
+
+
+def _exactly_one(section: str, a: str, b: str, d: dict, required=True):
+    if d[a] is not None and d[b] is not None:
+        raise CaseError(f"{section}.{a}: give either {a} or {b}, not both")
+    if required and d[a] is None and d[b] is None:
+        raise CaseError(f"{section}.{a}: missing; give {a} or {b}")
+
+
+@dataclass
+class Case:
+    """A validated case: `data` holds every section with defaults filled in (SI units)."""
+
+    data: dict
+    source: Path | None = None
+    derived: dict = field(default_factory=dict)
+
+    def __getitem__(self, key: str):
+        return self.data[key]
+
+    @property
+    def name(self) -> str:
+        return self.data["case"]["name"]
+
+
+def validate(raw: dict, source: Path | None = None) -> Case:
+    if not isinstance(raw, dict):
+        raise CaseError("case: expected a TOML table at the top level")
+    allowed = set(SECTIONS) | set(ARRAYS)
+    unknown = set(raw) - allowed
+    if unknown:
+        k = sorted(unknown)[0]
+        raise CaseError(f"{k}: unknown section; allowed sections are {_fmt_allowed(allowed)}")
+    for required in ("geometry", "discretization", "material", "time"):
+        if required not in raw:
+            raise CaseError(f"{required}: missing section [{required}]")
+    data: dict[str, Any] = {}
+    for sec, schema in SECTIONS.items():
+        data[sec] = _fill(sec, schema, raw.get(sec, {}))
+    for sec, schema in ARRAYS.items():
+        items = raw.get(sec, [])
+        if isinstance(items, dict):
+            items = [items]
+        if not isinstance(items, list):
+            raise CaseError(f"{sec}: expected one or more [[{sec}]] tables")
+        data[sec] = [_fill(f"{sec}[{k}]", schema, it) for k, it in enumerate(items)]
+
+    g, dz, m, t, o = data["geometry"], data["discretization"], data["material"], data["time"], data["output"]
+    _positive("geometry.thickness", g["thickness"], "m")
+    _exactly_one("discretization", "spacing", "nodes", dz)
+    _exactly_one("discretization", "horizon", "horizon_factor", dz)
+    _positive("discretization.spacing", dz["spacing"], "m")
+    _positive("discretization.horizon", dz["horizon"], "m")
+    _positive("discretization.horizon_factor", dz["horizon_factor"], "horizon / spacing")
+    if dz["nodes"] is not None and min(dz["nodes"]) < 2:
+        raise CaseError(f"discretization.nodes: need at least 2 nodes per axis, got {dz['nodes']}")
+    _positive("material.E", m["E"], "Pa")
+    _positive("material.density", m["density"], "kg/m^3")
+    _exactly_one("material", "G0", "s0", m)
+    _positive("material.G0", m["G0"], "J/m^2")
+    _positive("material.s0", m["s0"], "dimensionless")
+    if abs(m["nu"] - 1.0 / 3.0) > 1e-6:
+        raise CaseError(
+            f"material.nu: bond-based PD in plane stress has nu = 1/3, got {m['nu']}; "
+            "remove the key or set nu = 0.3333333333333333"
+        )
+    _positive("time.dt", t["dt"], "s")
+    _exactly_one("time", "end", "steps", t)
+    _positive("time.end", t["end"], "s")
+    _positive("time.steps", t["steps"], "steps")
+    if not 0 < t["safety_factor"] <= 1:
+        raise CaseError(f"time.safety_factor: must lie in (0, 1], got {t['safety_factor']}")
+    for key in ("frames", "energy_every", "tip_every"):
+        _positive(f"output.{key}", o[key], "count")
+    _positive("output.every", o["every"], "steps")
+    _positive("output.min_branch_length", o["min_branch_length"], "m")
+    if not 0 < o["damage_threshold"] < 1:
+        raise CaseError(f"output.damage_threshold: must lie in (0, 1), got {o['damage_threshold']}")
+    if data["run"]["threads"] < 0:
+        raise CaseError("run.threads: must be >= 0 (0 uses every core)")
+
+    box = (g["x"], g["y"])
+    for k, n in enumerate(data["notch"]):
+        for end in ("start", "end"):
+            p = n[end]
+            if not (box[0][0] <= p[0] <= box[0][1] and box[1][0] <= p[1] <= box[1][1]):
+                raise CaseError(
+                    f"notch[{k}].{end}: point {p} lies outside the plate "
+                    f"x in {box[0]}, y in {box[1]}; move it inside"
+                )
+        if n["start"] == n["end"]:
+            raise CaseError(f"notch[{k}]: start and end coincide; a notch needs a length")
+    for sec in ("no_fail", "body_force", "constraint", "initial_velocity"):
+        for k, r in enumerate(data[sec]):
+            _check_region(f"{sec}[{k}]", r)
+    for sec in ("traction", "body_force"):
+        for k, ld in enumerate(data[sec]):
+            if ld["amplitude"] == "ramp":
+                if ld["rise_time"] is None:
+                    raise CaseError(f"{sec}[{k}].rise_time: needed with amplitude = 'ramp' (in s)")
+                _positive(f"{sec}[{k}].rise_time", ld["rise_time"], "s")
+    for k, c in enumerate(data["constraint"]):
+        _exactly_one(f"constraint[{k}]", "displacement", "velocity", c)
+    return Case(data=data, source=source)
+
+
+def _check_region(key: str, r: dict):
+    has_rect = r["x"] is not None or r["y"] is not None
+    if has_rect and r["edge"] is not None:
+        raise CaseError(f"{key}: give either a rectangle (x, y) or an edge, not both")
+    if not has_rect and r["edge"] is None:
+        raise CaseError(f"{key}: needs a region: x = [x0, x1] and/or y = [y0, y1], or edge = 'top' ...")
+    if r["rows"] < 1:
+        raise CaseError(f"{key}.rows: must be at least 1")
+
+
+def _set_dotted(raw: dict, key: str, value):
+    """Apply one override: 'section.key' or, for [[array]] sections, 'section.N.key'."""
+    parts = key.replace("__", ".").split(".")
+    d = raw
+    for i, p in enumerate(parts[:-1]):
+        if isinstance(d, list):
+            if not p.isdigit() or int(p) >= len(d):
+                raise CaseError(f"{key}: no entry {p} in [[{parts[i - 1]}]] (it has {len(d)})")
+            d = d[int(p)]
+        elif isinstance(d, dict):
+            d = d.setdefault(p, {})
+        else:
+            raise CaseError(f"{key}: '{parts[i - 1]}' is a value, not a table")
+    if isinstance(d, list):
+        raise CaseError(f"{key}: name the entry, e.g. {'.'.join(parts[:-1])}.0.{parts[-1]}")
+    d[parts[-1]] = value
+
+
+def parse_value(text: str):
+    """A --set value: TOML syntax (numbers, true/false, [a, b], "strings"); bare words are strings."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def load_case(path: str | Path, **overrides) -> Case:
+    """Read and validate a TOML case file. Overrides use dotted keys, e.g.
+    ``load_case("hb.toml", **{"time.dt": 2e-8})`` or ``load_case("hb.toml", time__dt=2e-8)``."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise CaseError(f"case file: cannot read {path}: {e.strerror}") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise CaseError(f"case file: {path} is not valid TOML: {e}") from None
+    raw = copy.deepcopy(raw)
+    for key, value in overrides.items():
+        _set_dotted(raw, key, value)
+    return validate(raw, source=path)

@@ -1,0 +1,40 @@
+"""Pictures of a run (matplotlib). Functions return figures so notebook users can restyle them."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")  # file output only; no display needed
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def damage_figure(positions, damage, spacing, title="", tips=(), branch_point=None):
+    """Damage map with axes in mm; 'gray_r' reads in grey scale as well as in colour."""
+    x, y = positions[:, 0] * 1e3, positions[:, 1] * 1e3
+    w = x.max() - x.min()
+    h = y.max() - y.min()
+    fig, ax = plt.subplots(figsize=(8, 8 * h / w + 1.0), dpi=150)
+    # Marker area matched to the node spacing so the map looks continuous.
+    pts_per_mm = fig.get_figwidth() * 72 * 0.8 / w
+    size = (spacing * 1e3 * pts_per_mm) ** 2
+    sc = ax.scatter(x, y, c=damage, s=size, marker="s", cmap="gray_r", vmin=0, vmax=1, linewidths=0)
+    for k, (tx, ty) in enumerate(tips):
+        ax.plot(tx * 1e3, ty * 1e3, "o", mfc="none", mec="tab:red", ms=8, label="crack tip" if k == 0 else None)
+    if branch_point is not None:
+        ax.plot(branch_point[0] * 1e3, branch_point[1] * 1e3, "x", color="tab:blue", ms=9, mew=2, label="branch point")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_title(title)
+    fig.colorbar(sc, ax=ax, label="damage φ", shrink=0.8)
+    if len(tips) or branch_point is not None:
+        ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def save_damage_png(path, *args, **kwargs):
+    fig = damage_figure(*args, **kwargs)
+    fig.savefig(path)
+    plt.close(fig)
