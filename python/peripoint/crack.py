@@ -1,0 +1,268 @@
+"""Crack-path analysis of a 2D damage field: crack tips, branching point and branching time.
+
+The solver only knows a damage value per node; the benchmark questions (where is the tip, did
+the crack branch, where and when) need the damage field read as a crack *path*. This module does
+that geometrically, on plain numpy arrays, fast enough to be called at every output step.
+
+All lengths are in metres. ``positions`` is an ``(N, 2)`` array (extra columns, e.g. ``z``,
+are ignored); node indices returned anywhere are indices into it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# Two nodes of the crack are connected when they are at most this many spacings apart: the
+# diagonal of a 1.5-spacing square, so a crack with one missing column or row stays in one piece.
+_LINK_RADIUS = 1.5 * np.sqrt(2.0)
+# Within a column, a gap in n larger than this (in spacings) separates two crack bands; two bands
+# of neighbouring columns are linked when the gap between their n intervals is at most this.
+_BAND_GAP = 1.5
+
+
+@dataclass
+class CrackState:
+    """The crack read from one damage field (see :func:`analyse`)."""
+
+    tips: list[tuple[float, float]]  # crack tips (x, y), sorted by y descending
+    branch_point: tuple[float, float] | None  # first fork with >= 2 long branches, or None
+    crack_nodes: np.ndarray  # int indices of the nodes of the crack (largest component), sorted
+    # int node indices of each long branch leaving ``branch_point`` (sorted by mean y
+    # descending); empty when there is no branch point.
+    branches: list[np.ndarray] = field(default_factory=list)
+    direction: tuple[float, float] = (1.0, 0.0)  # unit growth direction used for the analysis
+
+
+def _xy(positions) -> np.ndarray:
+    pos = np.asarray(positions, dtype=float)
+    return pos.reshape(len(pos), -1)[:, :2]
+
+
+def _segment_distance(points: np.ndarray, seg: Sequence[float]) -> np.ndarray:
+    """Distance of each point to the segment ``(x0, y0, x1, y1)``."""
+    a = np.array(seg[:2], dtype=float)
+    ab = np.array(seg[2:4], dtype=float) - a
+    ap = points - a
+    length2 = float(ab @ ab)
+    t = np.clip(ap @ ab / length2, 0.0, 1.0) if length2 > 0.0 else np.zeros(len(points))
+    return np.hypot(*(ap - t[:, None] * ab).T)
+
+
+def crack_nodes(positions, damage, threshold: float, spacing: float, notches) -> np.ndarray:
+    """Bool mask of the nodes that count as crack.
+
+    A node counts when ``damage > threshold`` and it lies farther than one ``spacing`` from every
+    notch segment ``(x0, y0, x1, y1)``: nodes along the notch faces are damaged from the start
+    (their bonds cross the notch) and are not crack growth, while the crack continuing beyond a
+    notch tip counts from about one spacing past the tip on.
+    """
+    pts = _xy(positions)
+    mask = np.asarray(damage, dtype=float).reshape(-1) > threshold
+    for seg in notches:
+        mask &= _segment_distance(pts, seg) > spacing
+    return mask
+
+
+def _largest_component(points: np.ndarray, radius: float) -> np.ndarray:
+    """Local indices of the largest set of points connected by links of length <= radius."""
+    n = len(points)
+    if n <= 1:
+        return np.arange(n)
+    # Grid hashing: with cells of size `radius`, every link joins two points of neighbouring cells.
+    cell = np.floor((points - points.min(axis=0)) / radius).astype(np.int64) + 1
+    ny = int(cell[:, 1].max()) + 2  # +1 margin on both sides: neighbour keys never wrap a row
+    key = cell[:, 0] * ny + cell[:, 1]
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    src_parts, dst_parts = [], []
+    for off in (-ny - 1, -ny, -ny + 1, -1, 0, 1, ny - 1, ny, ny + 1):
+        lo = np.searchsorted(skey, key + off, "left")
+        cnt = np.searchsorted(skey, key + off, "right") - lo
+        total = int(cnt.sum())
+        if total == 0:
+            continue
+        src = np.repeat(np.arange(n), cnt)
+        # Expand each [lo, lo + cnt) range of the sorted order into explicit candidate indices.
+        dst = order[np.arange(total) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)]
+        keep = src < dst
+        src_parts.append(src[keep])
+        dst_parts.append(dst[keep])
+    u, v = np.concatenate(src_parts), np.concatenate(dst_parts)
+    d = points[u] - points[v]
+    close = np.einsum("ij,ij->i", d, d) <= radius * radius * (1.0 + 1e-9)
+    u, v = u[close], v[close]
+    # Connected components by hooking roots onto smaller labels, then full pointer jumping:
+    # a few vectorised rounds instead of a Python union-find over ~1e5 links.
+    parent = np.arange(n)
+    while True:
+        pu, pv = parent[u], parent[v]
+        hook = pu != pv
+        if not hook.any():
+            break
+        np.minimum.at(parent, np.maximum(pu, pv)[hook], np.minimum(pu, pv)[hook])
+        while True:
+            jumped = parent[parent]
+            if np.array_equal(jumped, parent):
+                break
+            parent = jumped
+    return np.flatnonzero(parent == np.bincount(parent).argmax())
+
+
+def _growth_direction(notches) -> np.ndarray:
+    """Unit vector along the first notch (first point to second), else +x."""
+    if len(notches):
+        x0, y0, x1, y1 = notches[0]
+        d = np.array([x1 - x0, y1 - y0], dtype=float)
+        if np.hypot(*d) > 0.0:
+            return d / np.hypot(*d)
+    return np.array([1.0, 0.0])
+
+
+def analyse(positions, damage, threshold: float, spacing: float, notches,
+            min_branch_length: float) -> CrackState:
+    """Read crack tips and the branching point from a damage field.
+
+    1. Crack nodes are :func:`crack_nodes`; only the largest connected component is kept (nodes
+       linked within ``1.5*sqrt(2)*spacing``), which drops isolated damaged nodes.
+    2. Coordinates are rotated into (s along, n across) the growth direction: the first notch,
+       from its first point to its second, else +x. Nodes are binned into columns of width
+       ``spacing`` along s.
+    3. In each column the nodes, sorted by n, split into *bands* wherever consecutive n differ by
+       more than ``1.5*spacing``: a band is one crack crossing the column.
+    4. A band of column k is linked forward to each band of column k+1 whose [nmin, nmax] lies
+       within ``1.5*spacing`` of its own (if none does, column k+2 is tried, so that one missing
+       column does not cut a branch). Each band keeps as tree parent its closest linked band
+       behind it, which makes the links a forest growing in +s.
+    5. Leaves are bands with no forward link. A leaf's branch is walked back to the nearest fork
+       at which it is *not* the sub-tree reaching farthest in s (forks where it is are short spurs
+       off it), or to the start; its branch length is the s distance walked. The farthest node
+       of each leaf band whose branch length >= ``min_branch_length`` is a tip; when none
+       qualifies (one short crack) the farthest crack node is the only tip; no crack, no tip.
+    6. The branch point is the leftmost fork band with at least two child sub-trees reaching
+       >= ``min_branch_length`` beyond it in s, at (mean s, mean n) of that band's nodes.
+
+    Assumes the crack advances monotonically along s (branch angles well below 90 degrees).
+    """
+    pts = _xy(positions)
+    notches = list(notches)
+    direction = _growth_direction(notches)
+    idx = np.flatnonzero(crack_nodes(pts, damage, threshold, spacing, notches))
+    idx = idx[_largest_component(pts[idx], _LINK_RADIUS * spacing)]
+    state = CrackState([], None, np.sort(idx), [], (float(direction[0]), float(direction[1])))
+    if len(idx) == 0:
+        return state
+    normal = np.array([-direction[1], direction[0]])
+    s_all, n_all = pts[idx] @ direction, pts[idx] @ normal
+    # rint, not floor: on a grid aligned with s the nodes then sit at column centres, far from
+    # the bin edges where round-off would scatter one grid column over two.
+    col_all = np.rint((s_all - s_all.min()) / spacing).astype(np.int64)
+
+    # Bands: runs of nodes sorted by (column, n) without a gap.
+    order = np.lexsort((n_all, col_all))
+    col, n_sorted = col_all[order], n_all[order]
+    gap = _BAND_GAP * spacing
+    new = np.ones(len(order), dtype=bool)
+    new[1:] = (col[1:] != col[:-1]) | (np.diff(n_sorted) > gap)
+    starts = np.flatnonzero(new)
+    counts = np.diff(np.r_[starts, len(order)])
+    band_of = np.empty(len(idx), dtype=np.int64)
+    band_of[order] = np.cumsum(new) - 1
+    bcol = col[starts]
+    nmin, nmax = n_sorted[starts], n_sorted[starts + counts - 1]
+    nmean = np.add.reduceat(n_sorted, starts) / counts
+    smean = np.add.reduceat(s_all[order], starts) / counts
+    nb = len(starts)
+    first_band = {}  # column -> [first band, end): the bands of a column are contiguous
+    for b in range(nb):
+        first_band.setdefault(int(bcol[b]), [b, b])[1] = b + 1
+
+    # Forward links and the tree parent of each band (closest predecessor).
+    has_fwd = np.zeros(nb, dtype=bool)
+    parent = np.full(nb, -1)
+    score = [None] * nb
+    for a in range(nb):
+        for step in (1, 2):
+            lo, hi = first_band.get(int(bcol[a]) + step, (0, 0))
+            targets = [b for b in range(lo, hi) if nmin[b] - gap <= nmax[a] and nmin[a] - gap <= nmax[b]]
+            for b in targets:
+                sc = (step, abs(nmean[a] - nmean[b]))
+                if score[b] is None or sc < score[b]:
+                    score[b], parent[b] = sc, a
+            if targets:
+                has_fwd[a] = True
+                break
+
+    # Reach (farthest column of each sub-tree) and the child whose sub-tree reaches farthest.
+    # Children always come after their parent in band order, so one backward sweep suffices.
+    reach = bcol.copy()
+    best_child = np.full(nb, -1)
+    children: list[list[int]] = [[] for _ in range(nb)]
+    for b in range(nb - 1, -1, -1):
+        p = parent[b]
+        if p >= 0:
+            children[p].append(b)
+            if best_child[p] < 0 or reach[b] > reach[best_child[p]]:
+                best_child[p] = b
+            reach[p] = max(reach[p], reach[b])
+
+    tol = 1e-9 * spacing
+    tips = []
+    for leaf in np.flatnonzero(~has_fwd):
+        cur = leaf
+        while parent[cur] >= 0 and best_child[parent[cur]] == cur:
+            cur = parent[cur]
+        stop = parent[cur] if parent[cur] >= 0 else cur
+        if (bcol[leaf] - bcol[stop]) * spacing >= min_branch_length - tol:
+            members = order[starts[leaf]:starts[leaf] + counts[leaf]]
+            far = members[s_all[members] >= s_all[members].max() - tol]
+            tips.append(far[np.argmin(np.abs(n_all[far] - nmean[leaf]))])
+    if not tips:
+        tips = [int(np.argmax(s_all))]
+    state.tips = sorted(((float(pts[idx[t], 0]), float(pts[idx[t], 1])) for t in tips),
+                        key=lambda p: -p[1])
+
+    min_cols = (min_branch_length - tol) / spacing
+    for fork in sorted(range(nb), key=lambda b: (bcol[b], -nmean[b])):
+        long_children = [c for c in children[fork] if reach[c] - bcol[fork] >= min_cols]
+        if len(long_children) < 2:
+            continue
+        xy = smean[fork] * direction + nmean[fork] * normal
+        state.branch_point = (float(xy[0]), float(xy[1]))
+        for c in long_children:
+            subtree, stack = [], [c]
+            while stack:
+                b = stack.pop()
+                subtree.append(b)
+                stack.extend(children[b])
+            state.branches.append(np.sort(idx[np.isin(band_of, subtree)]))
+        state.branches.sort(key=lambda nodes: -pts[nodes, 1].mean())
+        break
+    return state
+
+
+def branching_time(positions, first_damage_time, state: CrackState, spacing: float,
+                   threshold_columns: int = 2) -> float | None:
+    """Time at which the second branch leaving the branch point was first seen.
+
+    ``first_damage_time[i]`` is the first sample time node ``i`` counted as a crack node
+    (``np.inf`` if never) and ``state`` is :func:`analyse` of the final field. For each branch in
+    ``state.branches``, its birth time is the earliest ``first_damage_time`` among its nodes in its
+    first ``threshold_columns`` columns past the fork; the result is the later of the two earliest
+    births. None when there is no branch point (or that time is not finite).
+    """
+    if state.branch_point is None or len(state.branches) < 2:
+        return None
+    pts = _xy(positions)
+    times = np.asarray(first_damage_time, dtype=float).reshape(-1)
+    direction = np.asarray(state.direction, dtype=float)
+    s_fork = float(np.asarray(state.branch_point) @ direction)
+    births = []
+    for nodes in state.branches:
+        cols = np.rint((pts[nodes] @ direction - s_fork) / spacing)
+        first = nodes[cols < cols.min() + threshold_columns]
+        births.append(float(times[first].min()))
+    second = sorted(births)[1]
+    return second if np.isfinite(second) else None

@@ -1,0 +1,202 @@
+"""Crack-path analysis on synthetic damage fields (no solver involved)."""
+
+import time
+
+import numpy as np
+import pytest
+from peripoint.crack import CrackState, analyse, branching_time, crack_nodes
+
+DX = 0.5e-3
+NOTCH = (0.0, 0.02, 0.05, 0.02)
+TIP = np.array([0.05, 0.02])
+FORK = np.array([0.068, 0.02])
+ANGLE = np.radians(27.0)
+END_X = 0.094
+THRESHOLD = 0.6
+MIN_BRANCH = 2e-3
+
+
+def grid(nx=200, ny=80, dx=DX):
+    """Cell-centred nodes of a nx*dx by ny*dx plate."""
+    x, y = np.meshgrid((np.arange(nx) + 0.5) * dx, (np.arange(ny) + 0.5) * dx, indexing="ij")
+    return np.column_stack([x.ravel(), y.ravel()])
+
+
+def seg_dist(pts, a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ab = b - a
+    t = np.clip((pts - a) @ ab / (ab @ ab), 0.0, 1.0)
+    return np.linalg.norm(pts - a - t[:, None] * ab, axis=1)
+
+
+def paint(pts, damage, a, b, half_width=0.6 * DX):
+    """Fully damage the nodes within half_width of segment ab (two rows for an axis-aligned one)."""
+    damage[seg_dist(pts, a, b) < half_width] = 1.0
+
+
+def notch_faces(pts):
+    """phi = 0.45 on the two rows next to the notch: damaged from the start, not crack."""
+    damage = np.zeros(len(pts))
+    damage[(pts[:, 0] < NOTCH[2]) & (np.abs(pts[:, 1] - NOTCH[1]) < DX)] = 0.45
+    return damage
+
+
+def branch_ends():
+    dy = (END_X - FORK[0]) * np.tan(ANGLE)
+    return np.array([END_X, FORK[1] + dy]), np.array([END_X, FORK[1] - dy])
+
+
+def branched_field(pts):
+    damage = notch_faces(pts)
+    paint(pts, damage, TIP, FORK)
+    for end in branch_ends():
+        paint(pts, damage, FORK, end)
+    return damage
+
+
+def run(pts, damage, notches=(NOTCH,), min_branch=MIN_BRANCH):
+    return analyse(pts, damage, THRESHOLD, DX, list(notches), min_branch)
+
+
+def test_notch_faces_are_not_crack():
+    pts = grid()
+    damage = notch_faces(pts)
+    assert not crack_nodes(pts, damage, 0.4, DX, [NOTCH]).any()
+    state = run(pts, damage)
+    assert isinstance(state, CrackState)
+    assert state.tips == [] and state.branch_point is None and len(state.crack_nodes) == 0
+
+
+def test_crack_nodes_excludes_notch_but_counts_beyond_tip():
+    pts = grid()
+    damage = np.ones(len(pts))
+    mask = crack_nodes(pts, damage, 0.5, DX, [NOTCH])
+    near = seg_dist(pts, NOTCH[:2], NOTCH[2:]) <= DX
+    assert not mask[near].any() and mask[~near].all()
+    # Along the crack line, the first counted node is about one spacing past the tip.
+    on_line = mask & (np.abs(pts[:, 1] - 0.02) < 0.6 * DX)
+    assert np.isclose(pts[on_line, 0].min(), 0.05 + 1.5 * DX)
+    assert crack_nodes(pts, damage, 0.5, DX, []).all()
+
+
+def test_straight_crack_has_one_tip():
+    pts = grid()
+    damage = notch_faces(pts)
+    paint(pts, damage, TIP, (0.07, 0.02))
+    state = run(pts, damage)
+    assert len(state.tips) == 1
+    x, y = state.tips[0]
+    assert abs(x - 0.07) <= DX and abs(y - 0.02) <= DX
+    assert state.branch_point is None and state.branches == []
+    assert branching_time(pts, np.zeros(len(pts)), state, DX) is None
+
+
+def test_short_crack_reports_farthest_node():
+    pts = grid()
+    damage = notch_faces(pts)
+    paint(pts, damage, TIP, (0.0515, 0.02))
+    state = run(pts, damage)
+    assert len(state.tips) == 1 and abs(state.tips[0][0] - 0.0515) <= DX
+
+
+def check_branched(state, fork=FORK, ends=None):
+    ends = branch_ends() if ends is None else ends
+    assert len(state.tips) == 2
+    for tip, end in zip(state.tips, ends):  # upper first
+        assert np.linalg.norm(np.subtract(tip, end)) <= 2 * DX
+    bx, by = state.branch_point
+    assert abs(bx - fork[0]) <= 2e-3 and abs(by - fork[1]) <= 1e-3
+    assert len(state.branches) == 2
+
+
+def test_symmetric_branching():
+    pts = grid()
+    state = run(pts, branched_field(pts))
+    check_branched(state)
+    upper, lower = state.branches
+    assert pts[upper, 1].min() > 0.02 and pts[lower, 1].max() < 0.02
+    assert not np.intersect1d(upper, lower).size
+
+
+def test_micro_branch_and_noise_are_ignored():
+    pts = grid()
+    damage = branched_field(pts)
+    # A 1.5 mm dead-end spur off the trunk, and one off the upper branch 2 mm before its tip.
+    paint(pts, damage, (0.060, 0.0203), (0.0612, 0.0212))
+    upper_end = branch_ends()[0]
+    on_upper = FORK + (upper_end - FORK) * (0.090 - FORK[0]) / (END_X - FORK[0])
+    paint(pts, damage, on_upper, on_upper + [1.1e-3, -0.9e-3])
+    # Isolated damaged nodes far from the crack.
+    rng = np.random.default_rng(1)
+    far = np.flatnonzero((pts[:, 0] < 0.03) & (pts[:, 1] < 0.01))
+    damage[rng.choice(far, 6, replace=False)] = 1.0
+    check_branched(run(pts, damage))
+    # The spurs do form real side branches: counted as tips once short branches are accepted.
+    assert len(run(pts, damage, min_branch=0.2e-3).tips) == 4
+
+
+def path_times(pts, damage, speed=1000.0, upper_delay=0.0, lower_delay=0.0):
+    """first_damage_time: arc length from the notch tip / speed, each branch with its own delay."""
+    t = np.full(len(pts), np.inf)
+    hit = damage >= THRESHOLD
+    trunk = FORK[0] - TIP[0]
+    upper_end, lower_end = branch_ends()
+    pieces = [(TIP, FORK, 0.0, 0.0), (FORK, upper_end, trunk, upper_delay),
+              (FORK, lower_end, trunk, lower_delay)]
+    best = np.full(len(pts), np.inf)
+    for a, b, start, delay in pieces:
+        d = seg_dist(pts, a, b)
+        along = np.clip((pts - a) @ (b - a) / np.linalg.norm(b - a), 0.0, None)
+        closer = hit & (d < best)
+        best[closer] = d[closer]
+        t[closer] = (start + along[closer]) / speed + delay
+    return t
+
+
+@pytest.mark.parametrize("upper_delay, lower_delay", [(0.0, 20e-6), (20e-6, 0.0), (0.0, 0.0)])
+def test_branching_time(upper_delay, lower_delay):
+    pts = grid()
+    damage = branched_field(pts)
+    state = run(pts, damage)
+    t = path_times(pts, damage, upper_delay=upper_delay, lower_delay=lower_delay)
+    result = branching_time(pts, t, state, DX)
+    # The fork is found within ~2 mm of 0.068, so the second branch shows up about
+    # 18 us (trunk at 1 mm/us) + up to 3 us + the delay.
+    expected = (FORK[0] - TIP[0]) / 1000.0 + max(upper_delay, lower_delay)
+    assert expected <= result <= expected + 3e-6
+    # One branch never seen: no finite branching time.
+    t[state.branches[1]] = np.inf
+    assert branching_time(pts, t, state, DX) is None
+
+
+def test_vertical_notch_grows_along_y():
+    # Mirror the benchmark across y = x: plate 0.04 wide, 0.1 high, notch (0.02, 0)-(0.02, 0.05).
+    pts = grid(nx=80, ny=200)
+    swapped = pts[:, ::-1]
+    damage = branched_field(swapped)
+    state = run(pts, damage, notches=[(0.02, 0.0, 0.02, 0.05)])
+    assert state.direction == pytest.approx((0.0, 1.0))
+    ends = branch_ends()
+    assert len(state.tips) == 2
+    tips = sorted(state.tips)  # by x: the left one is the mirror of the lower branch
+    for tip, end in zip(tips, ends[::-1]):
+        assert np.linalg.norm(np.subtract(tip, end[::-1])) <= 2 * DX
+    bx, by = state.branch_point
+    assert abs(by - FORK[0]) <= 2e-3 and abs(bx - FORK[1]) <= 1e-3
+    assert all(state.tips[i][1] >= state.tips[i + 1][1] for i in range(len(state.tips) - 1))
+
+
+def test_large_field_is_fast():
+    # 64,000 nodes, ~5,000 crack nodes (a wide damage zone): the budget is well under 0.1 s a call.
+    dx = DX / 2
+    pts = grid(nx=400, ny=160, dx=dx)
+    damage = np.zeros(len(pts))
+    for end in branch_ends():
+        paint(pts, damage, TIP, FORK, half_width=8 * dx)
+        paint(pts, damage, FORK, end, half_width=8 * dx)
+    analyse(pts, damage, THRESHOLD, dx, [NOTCH], MIN_BRANCH)  # warm-up
+    start = time.perf_counter()
+    state = analyse(pts, damage, THRESHOLD, dx, [NOTCH], MIN_BRANCH)
+    elapsed = time.perf_counter() - start
+    assert len(state.crack_nodes) > 4000 and len(state.tips) == 2
+    assert elapsed < 0.25  # loose bound so a busy CI machine does not flake
