@@ -125,7 +125,7 @@ def test_micro_branch_and_noise_are_ignored():
     paint(pts, damage, (0.060, 0.0203), (0.0612, 0.0212))
     upper_end = branch_ends()[0]
     on_upper = FORK + (upper_end - FORK) * (0.090 - FORK[0]) / (END_X - FORK[0])
-    paint(pts, damage, on_upper, on_upper + [1.1e-3, -0.9e-3])
+    paint(pts, damage, on_upper, on_upper + np.array([1.1e-3, -0.9e-3]))
     # Isolated damaged nodes far from the crack.
     rng = np.random.default_rng(1)
     far = np.flatnonzero((pts[:, 0] < 0.03) & (pts[:, 1] < 0.01))
@@ -141,8 +141,11 @@ def path_times(pts, damage, speed=1000.0, upper_delay=0.0, lower_delay=0.0):
     hit = damage >= THRESHOLD
     trunk = FORK[0] - TIP[0]
     upper_end, lower_end = branch_ends()
-    pieces = [(TIP, FORK, 0.0, 0.0), (FORK, upper_end, trunk, upper_delay),
-              (FORK, lower_end, trunk, lower_delay)]
+    pieces = [
+        (TIP, FORK, 0.0, 0.0),
+        (FORK, upper_end, trunk, upper_delay),
+        (FORK, lower_end, trunk, lower_delay),
+    ]
     best = np.full(len(pts), np.inf)
     for a, b, start, delay in pieces:
         d = seg_dist(pts, a, b)

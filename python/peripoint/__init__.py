@@ -11,4 +11,13 @@ from .errors import CaseError, DivergenceError, PeripointError
 from .model import Grid, build_engine
 from .runner import run
 
-__all__ = ["Case", "CaseError", "DivergenceError", "Grid", "PeripointError", "build_engine", "load_case", "run"]
+__all__ = [
+    "Case",
+    "CaseError",
+    "DivergenceError",
+    "Grid",
+    "PeripointError",
+    "build_engine",
+    "load_case",
+    "run",
+]

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import copy
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from .errors import CaseError
 
@@ -139,7 +140,9 @@ def _check_type(key: str, kind, value):
         return value
     if kind in ("vec2", "range", "ivec2"):
         ok = isinstance(value, list) and len(value) == 2
-        ok = ok and all((isinstance(v, int) and not isinstance(v, bool)) if kind == "ivec2" else num(v) for v in value)
+        ok = ok and all(
+            (isinstance(v, int) and not isinstance(v, bool)) if kind == "ivec2" else num(v) for v in value
+        )
         if not ok or not all(math.isfinite(v) for v in value):
             what = "two integers" if kind == "ivec2" else "two numbers"
             raise CaseError(f"{key}: expected {what} [a, b], got {value!r}")

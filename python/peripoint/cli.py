@@ -26,7 +26,9 @@ def main(argv=None) -> int:
     r = sub.add_parser("run", help="run a case file")
     r.add_argument("case", type=Path, help="TOML case file")
     r.add_argument("--out", type=Path, default=None, help="output folder (default: out/<case name>)")
-    r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a case key, e.g. time.dt=2e-8")
+    r.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="override a case key, e.g. time.dt=2e-8"
+    )
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--quiet", action="store_true", help="print nothing but errors")
     args = p.parse_args(argv)

@@ -51,7 +51,17 @@ def _segment_distance(points: np.ndarray, seg: Sequence[float]) -> np.ndarray:
     return np.hypot(*(ap - t[:, None] * ab).T)
 
 
-def crack_nodes(positions, damage, threshold: float, spacing: float, notches) -> np.ndarray:
+def clear_of_notches(positions, spacing: float, notches) -> np.ndarray:
+    """Bool mask of the nodes farther than one ``spacing`` from every notch segment (computed
+    once per run: the notch does not move)."""
+    pts = _xy(positions)
+    mask = np.ones(len(pts), dtype=bool)
+    for seg in notches:
+        mask &= _segment_distance(pts, seg) > spacing
+    return mask
+
+
+def crack_nodes(positions, damage, threshold: float, spacing: float, notches, clear=None) -> np.ndarray:
     """Bool mask of the nodes that count as crack.
 
     A node counts when ``damage > threshold`` and it lies farther than one ``spacing`` from every
@@ -59,11 +69,10 @@ def crack_nodes(positions, damage, threshold: float, spacing: float, notches) ->
     (their bonds cross the notch) and are not crack growth, while the crack continuing beyond a
     notch tip counts from about one spacing past the tip on.
     """
-    pts = _xy(positions)
     mask = np.asarray(damage, dtype=float).reshape(-1) > threshold
-    for seg in notches:
-        mask &= _segment_distance(pts, seg) > spacing
-    return mask
+    if clear is None:
+        clear = clear_of_notches(positions, spacing, notches)
+    return mask & clear
 
 
 def _largest_component(points: np.ndarray, radius: float) -> np.ndarray:
@@ -121,8 +130,9 @@ def _growth_direction(notches) -> np.ndarray:
     return np.array([1.0, 0.0])
 
 
-def analyse(positions, damage, threshold: float, spacing: float, notches,
-            min_branch_length: float) -> CrackState:
+def analyse(
+    positions, damage, threshold: float, spacing: float, notches, min_branch_length: float, clear=None
+) -> CrackState:
     """Read crack tips and the branching point from a damage field.
 
     1. Crack nodes are :func:`crack_nodes`; only the largest connected component is kept (nodes
@@ -145,11 +155,12 @@ def analyse(positions, damage, threshold: float, spacing: float, notches,
        >= ``min_branch_length`` beyond it in s, at (mean s, mean n) of that band's nodes.
 
     Assumes the crack advances monotonically along s (branch angles well below 90 degrees).
+    ``clear`` is an optional precomputed :func:`clear_of_notches` mask.
     """
     pts = _xy(positions)
     notches = list(notches)
     direction = _growth_direction(notches)
-    idx = np.flatnonzero(crack_nodes(pts, damage, threshold, spacing, notches))
+    idx = np.flatnonzero(crack_nodes(pts, damage, threshold, spacing, notches, clear))
     idx = idx[_largest_component(pts[idx], _LINK_RADIUS * spacing)]
     state = CrackState([], None, np.sort(idx), [], (float(direction[0]), float(direction[1])))
     if len(idx) == 0:
@@ -216,13 +227,12 @@ def analyse(positions, damage, threshold: float, spacing: float, notches,
             cur = parent[cur]
         stop = parent[cur] if parent[cur] >= 0 else cur
         if (bcol[leaf] - bcol[stop]) * spacing >= min_branch_length - tol:
-            members = order[starts[leaf]:starts[leaf] + counts[leaf]]
+            members = order[starts[leaf] : starts[leaf] + counts[leaf]]
             far = members[s_all[members] >= s_all[members].max() - tol]
             tips.append(far[np.argmin(np.abs(n_all[far] - nmean[leaf]))])
     if not tips:
         tips = [int(np.argmax(s_all))]
-    state.tips = sorted(((float(pts[idx[t], 0]), float(pts[idx[t], 1])) for t in tips),
-                        key=lambda p: -p[1])
+    state.tips = sorted(((float(pts[idx[t], 0]), float(pts[idx[t], 1])) for t in tips), key=lambda p: -p[1])
 
     min_cols = (min_branch_length - tol) / spacing
     for fork in sorted(range(nb), key=lambda b: (bcol[b], -nmean[b])):
@@ -243,8 +253,9 @@ def analyse(positions, damage, threshold: float, spacing: float, notches,
     return state
 
 
-def branching_time(positions, first_damage_time, state: CrackState, spacing: float,
-                   threshold_columns: int = 2) -> float | None:
+def branching_time(
+    positions, first_damage_time, state: CrackState, spacing: float, threshold_columns: int = 2
+) -> float | None:
     """Time at which the second branch leaving the branch point was first seen.
 
     ``first_damage_time[i]`` is the first sample time node ``i`` counted as a crack node

@@ -7,4 +7,4 @@ class CaseError(PeripointError):
     """A case file (or an override) is malformed or physically meaningless."""
 
 
-__all__ = ["PeripointError", "CaseError", "DivergenceError"]
+__all__ = ["CaseError", "DivergenceError", "PeripointError"]

@@ -26,7 +26,7 @@ class Grid:
         else:
             h = dz["spacing"]
             extra = 1 if dz["centring"] == "vertex" else 0
-            counts = [int(round((hi[d] - lo[d]) / h)) + extra for d in range(2)]
+            counts = [round((hi[d] - lo[d]) / h) + extra for d in range(2)]
             for d, axis in enumerate("xy"):
                 cells = counts[d] - extra
                 if cells < 1 or abs(cells * h - (hi[d] - lo[d])) > 1e-6 * h:
@@ -120,7 +120,7 @@ def build_engine(case: Case, grid: Grid | None = None):
         no_fail[grid.select(f"no_fail[{k}]", r)] = True
 
     loads = []
-    for k, t in enumerate(case["traction"]):
+    for t in case["traction"]:
         idx = grid.edge_rows(t["edge"], 1)
         axis = EDGE_AXIS[t["edge"]][0]
         # Traction as a body force on the outermost row: b = t / (row spacing) (SPEC 4.1).
@@ -134,7 +134,11 @@ def build_engine(case: Case, grid: Grid | None = None):
     for k, cs in enumerate(case["constraint"]):
         idx = grid.select(f"constraint[{k}]", cs).astype(np.uint32)
         comps = {"x": [0], "y": [1], "both": [0, 1]}[cs["component"]]
-        kind, value = ("displacement", cs["displacement"]) if cs["displacement"] is not None else ("velocity", cs["velocity"])
+        kind, value = (
+            ("displacement", cs["displacement"])
+            if cs["displacement"] is not None
+            else ("velocity", cs["velocity"])
+        )
         for comp in comps:
             constraints.append((idx, comp, kind, value))
 
@@ -169,7 +173,7 @@ def build_engine(case: Case, grid: Grid | None = None):
         raise
     except PeripointError as e:
         raise CaseError(str(e)) from None
-    steps = t["steps"] if t["steps"] is not None else int(math.ceil(t["end"] / engine.dt - 1e-9))
+    steps = t["steps"] if t["steps"] is not None else math.ceil(t["end"] / engine.dt - 1e-9)
     derived = {
         "micromodulus_N_per_m6": c,
         "critical_stretch": s0,

@@ -1,5 +1,5 @@
 """Run output: a ParaView series (one .vtu per frame and a .pvd index), CSV time series and
-summary.json. Frames are point clouds (VTK_VERTEX cells) with point data, written by meshio."""
+summary.json."""
 
 from __future__ import annotations
 
@@ -9,38 +9,92 @@ import math
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-import meshio
 import numpy as np
+
+_VTK_TYPES = {
+    np.dtype(np.float64): "Float64",
+    np.dtype(np.float32): "Float32",
+    np.dtype(np.int64): "Int64",
+    np.dtype(np.int32): "Int32",
+    np.dtype(np.uint8): "UInt8",
+}
+VTK_VERTEX = 1
+
+
+def _block(a: np.ndarray) -> bytes:
+    """One appended-data block: UInt64 byte count, then the raw little-endian values."""
+    raw = np.ascontiguousarray(a).astype(a.dtype.newbyteorder("<"), copy=False).tobytes()
+    return np.uint64(len(raw)).tobytes() + raw
 
 
 class VtuSeries:
-    """Writes frames `<name>_NNNN.vtu` and keeps `<name>.pvd` valid after every frame, so a run
-    stopped early still leaves an openable series."""
+    """A ParaView series: frames ``<name>_NNNN.vtu`` (VTK XML UnstructuredGrid, one VTK_VERTEX
+    cell per node, raw appended binary) and ``<name>.pvd``, rewritten after every frame so that
+    a run stopped early still leaves an openable series.
+
+    The writer is ours rather than meshio's because meshio base64-encodes every array as text,
+    which made output a fifth of the 64,000-node benchmark's run time; the geometry blocks are
+    encoded once per series here. The tests read the files back with meshio.
+    """
 
     def __init__(self, out_dir: Path, name: str, positions: np.ndarray, node_kind: np.ndarray):
-        self.dir = out_dir
+        self.dir = Path(out_dir)
         self.name = name
-        self.points = np.column_stack([positions, np.zeros(len(positions))])
-        self.cells = [("vertex", np.arange(len(positions), dtype=np.int64)[:, None])]
-        self.node_kind = node_kind.astype(np.int32)
+        n = len(positions)
+        self.n = n
+        points = np.column_stack([positions, np.zeros(n)]).astype(np.float64)
+        self.static = [
+            ("Points", None, points),
+            ("Cells", "connectivity", np.arange(n, dtype=np.int64)),
+            ("Cells", "offsets", np.arange(1, n + 1, dtype=np.int64)),
+            ("Cells", "types", np.full(n, VTK_VERTEX, dtype=np.uint8)),
+        ]
+        self.static_blocks = [_block(a) for *_, a in self.static]
+        self.node_kind = np.asarray(node_kind, dtype=np.int32)
         self.frames: list[tuple[float, str]] = []
 
     def write(self, time: float, displacement: np.ndarray, velocity: np.ndarray, damage: np.ndarray):
+        def pad(a):
+            return np.column_stack([a, np.zeros(len(a))])
+
+        fields = [
+            ("displacement", pad(displacement)),
+            ("velocity", pad(velocity)),
+            ("damage", np.asarray(damage, dtype=np.float64)),
+            ("node_kind", self.node_kind),
+        ]
         fname = f"{self.name}_{len(self.frames):04d}.vtu"
-        pad = lambda a: np.column_stack([a, np.zeros(len(a))])  # noqa: E731 - ParaView wants 3-vectors
-        mesh = meshio.Mesh(
-            self.points,
-            self.cells,
-            point_data={
-                "displacement": pad(displacement),
-                "velocity": pad(velocity),
-                "damage": damage,
-                "node_kind": self.node_kind,
-            },
-        )
-        meshio.write(self.dir / fname, mesh, file_format="vtu", binary=True, compression=None)
+        self._write_file(self.dir / fname, time, fields)
         self.frames.append((time, fname))
         self._write_pvd()
+
+    def _write_file(self, path: Path, time: float, fields):
+        blocks = list(self.static_blocks) + [_block(a) for _, a in fields]
+        offsets = np.concatenate([[0], np.cumsum([len(b) for b in blocks])[:-1]])
+
+        def array(a, name, offset):
+            comps = f' NumberOfComponents="{a.shape[1]}"' if a.ndim == 2 else ""
+            nm = f' Name="{name}"' if name else ""
+            return f'<DataArray type="{_VTK_TYPES[a.dtype]}"{nm}{comps} format="appended" offset="{offset}"/>'
+
+        st = [array(a, nm, o) for (_, nm, a), o in zip(self.static, offsets)]
+        pd = [array(a, nm, o) for (nm, a), o in zip(fields, offsets[len(self.static) :])]
+        header = (
+            '<?xml version="1.0"?>\n'
+            '<VTKFile type="UnstructuredGrid" version="1.0" byte_order="LittleEndian" header_type="UInt64">\n'
+            "<UnstructuredGrid>\n"
+            f'<FieldData><DataArray type="Float64" Name="TimeValue" NumberOfTuples="1" format="ascii">'
+            f"{time:.9e}</DataArray></FieldData>\n"
+            f'<Piece NumberOfPoints="{self.n}" NumberOfCells="{self.n}">\n'
+            f"<Points>{st[0]}</Points>\n<Cells>{''.join(st[1:])}</Cells>\n"
+            f"<PointData>{''.join(pd)}</PointData>\n"
+            "</Piece>\n</UnstructuredGrid>\n"
+            '<AppendedData encoding="raw">\n_'
+        )
+        with open(path, "wb") as f:
+            f.write(header.encode())
+            f.writelines(blocks)
+            f.write(b"\n</AppendedData>\n</VTKFile>\n")
 
     def _write_pvd(self):
         rows = "\n".join(
@@ -62,7 +116,9 @@ def write_energy_csv(path: Path, history: np.ndarray):
         w = csv.writer(f)
         w.writerow(["step", "time_s", "kinetic_J", "elastic_J", "external_work_J", "balance_error_J"])
         for step, t, ke, el, wext in history:
-            w.writerow([int(step), f"{t:.9e}", f"{ke:.9e}", f"{el:.9e}", f"{wext:.9e}", f"{ke + el - wext:.9e}"])
+            w.writerow(
+                [int(step), f"{t:.9e}", f"{ke:.9e}", f"{el:.9e}", f"{wext:.9e}", f"{ke + el - wext:.9e}"]
+            )
 
 
 def write_tip_csv(path: Path, samples: list[tuple[float, list[tuple[float, float]]]]):

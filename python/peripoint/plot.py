@@ -5,8 +5,7 @@ from __future__ import annotations
 import matplotlib
 
 matplotlib.use("Agg")  # file output only; no display needed
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
 
 
 def damage_figure(positions, damage, spacing, title="", tips=(), branch_point=None):
@@ -20,9 +19,19 @@ def damage_figure(positions, damage, spacing, title="", tips=(), branch_point=No
     size = (spacing * 1e3 * pts_per_mm) ** 2
     sc = ax.scatter(x, y, c=damage, s=size, marker="s", cmap="gray_r", vmin=0, vmax=1, linewidths=0)
     for k, (tx, ty) in enumerate(tips):
-        ax.plot(tx * 1e3, ty * 1e3, "o", mfc="none", mec="tab:red", ms=8, label="crack tip" if k == 0 else None)
+        ax.plot(
+            tx * 1e3, ty * 1e3, "o", mfc="none", mec="tab:red", ms=8, label="crack tip" if k == 0 else None
+        )
     if branch_point is not None:
-        ax.plot(branch_point[0] * 1e3, branch_point[1] * 1e3, "x", color="tab:blue", ms=9, mew=2, label="branch point")
+        ax.plot(
+            branch_point[0] * 1e3,
+            branch_point[1] * 1e3,
+            "x",
+            color="tab:blue",
+            ms=9,
+            mew=2,
+            label="branch point",
+        )
     ax.set_aspect("equal")
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")

@@ -42,7 +42,7 @@ def run(case: Case, out_dir: str | Path, progress: bool | None = None, quiet: bo
     notches = [(*n["start"], *n["end"]) for n in case["notch"]]
     threshold = o["damage_threshold"]
     min_branch = o["min_branch_length"] or 2.0 * derived["horizon_m"]
-    frame_every = o["every"] or max(1, int(round(steps / o["frames"])))
+    frame_every = o["every"] or max(1, round(steps / o["frames"]))
     frame_steps = _events(steps, frame_every)
     tip_steps = _events(steps, o["tip_every"])
 
@@ -52,18 +52,19 @@ def run(case: Case, out_dir: str | Path, progress: bool | None = None, quiet: bo
     if o["vtu"]:
         series = VtuSeries(out, case.name, grid.positions, np.full(grid.nodes, NODE_KIND_PD))
     first_damage_time = np.full(grid.nodes, np.inf)
+    clear = crack.clear_of_notches(grid.positions, spacing, notches)
     tip_samples: list[tuple[float, list[tuple[float, float]]]] = []
     initiation_time = None
 
     def sample_tips(t: float):
         nonlocal initiation_time
         dmg = engine.damage()
-        mask = crack.crack_nodes(grid.positions, dmg, threshold, spacing, notches)
+        mask = crack.crack_nodes(grid.positions, dmg, threshold, spacing, notches, clear)
         newly = mask & ~np.isfinite(first_damage_time)
         first_damage_time[newly] = t
         if initiation_time is None and mask.any():
             initiation_time = t
-        state = crack.analyse(grid.positions, dmg, threshold, spacing, notches, min_branch)
+        state = crack.analyse(grid.positions, dmg, threshold, spacing, notches, min_branch, clear)
         tip_samples.append((t, state.tips))
 
     def write_frame():
@@ -104,14 +105,16 @@ def run(case: Case, out_dir: str | Path, progress: bool | None = None, quiet: bo
 
     t0 = _time.perf_counter()
     damage = engine.damage()
-    final = crack.analyse(grid.positions, damage, threshold, spacing, notches, min_branch)
+    final = crack.analyse(grid.positions, damage, threshold, spacing, notches, min_branch, clear)
     t_branch = crack.branching_time(grid.positions, first_damage_time, final, spacing)
     history = engine.take_energy_history()
     write_energy_csv(out / "energy.csv", history)
     write_tip_csv(out / "crack_tip.csv", tip_samples)
     if o["damage_png"]:
         title = f"{case.name}: damage at t = {engine.time * 1e6:.1f} µs"
-        save_damage_png(out / "damage.png", grid.positions, damage, spacing, title, final.tips, final.branch_point)
+        save_damage_png(
+            out / "damage.png", grid.positions, damage, spacing, title, final.tips, final.branch_point
+        )
     output_time += _time.perf_counter() - t0
 
     bond_updates = engine.directed_bonds * steps
@@ -158,7 +161,7 @@ def _version() -> str:
         from importlib.metadata import version
 
         return version("peripoint")
-    except Exception:  # noqa: BLE001 - running from a source tree
+    except Exception:
         return "unknown"
 
 
@@ -170,7 +173,9 @@ def one_line(summary: dict, out_dir) -> str:
         f"loop {s['loop_time_s']:.2f} s, total {s['wall_time_s']:.2f} s on {s['threads']} threads",
     ]
     if s["branching_x_m"] is not None:
-        parts.append(f"branching at x = {s['branching_x_m'] * 1e3:.1f} mm, t = {s['branching_time_s'] * 1e6:.1f} us")
+        parts.append(
+            f"branching at x = {s['branching_x_m'] * 1e3:.1f} mm, t = {s['branching_time_s'] * 1e6:.1f} us"
+        )
     elif s["initiation_time_s"] is not None:
         parts.append(f"crack initiated at t = {s['initiation_time_s'] * 1e6:.1f} us, no branching")
     else:

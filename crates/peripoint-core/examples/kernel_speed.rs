@@ -15,7 +15,8 @@ fn main() {
     let delta = 4.0 * dx;
     let (nx, ny) = ((0.1 / dx).round() as usize, (0.04 / dx).round() as usize);
     let t0 = Instant::now();
-    let (cloud, h) = regular_grid_2d([0.0, 0.0], [0.1, 0.04], [nx, ny], Centring::Cell, 1.0).unwrap();
+    let (cloud, h) =
+        regular_grid_2d([0.0, 0.0], [0.1, 0.04], [nx, ny], Centring::Cell, 1.0).unwrap();
     let n = cloud.len();
     let top: Vec<u32> = (0..n as u32).filter(|&i| i as usize >= n - nx).collect();
     let bot: Vec<u32> = (0..nx as u32).collect();
@@ -24,7 +25,10 @@ fn main() {
         no_fail[i as usize] = true;
     }
     let b = 12e6 / h[1];
-    let cuts: Vec<Box<dyn CrackSurface<2>>> = vec![Box::new(Segment { p: [0.0, 0.02], q: [0.05, 0.02] })];
+    let cuts: Vec<Box<dyn CrackSurface<2>>> = vec![Box::new(Segment {
+        p: [0.0, 0.02],
+        q: [0.05, 0.02],
+    })];
     let setup = PdSetup {
         cloud,
         density: 2235.0,
@@ -35,8 +39,16 @@ fn main() {
         no_fail,
         breaking: true,
         loads: vec![
-            BodyLoad { nodes: top, value: [0.0, b], amplitude: Amplitude::Step },
-            BodyLoad { nodes: bot, value: [0.0, -b], amplitude: Amplitude::Step },
+            BodyLoad {
+                nodes: top,
+                value: [0.0, b],
+                amplitude: Amplitude::Step,
+            },
+            BodyLoad {
+                nodes: bot,
+                value: [0.0, -b],
+                amplitude: Amplitude::Step,
+            },
         ],
         prescribed: vec![],
         initial_displacement: None,

@@ -89,7 +89,11 @@ impl BondStore {
         (0..self.nodes)
             .map(|i| {
                 let n = self.family_size[i];
-                if n == 0 { 0.0 } else { self.broken[i] as f64 / n as f64 }
+                if n == 0 {
+                    0.0
+                } else {
+                    self.broken[i] as f64 / n as f64
+                }
             })
             .collect()
     }
@@ -105,18 +109,28 @@ impl BondStore {
     ) -> Result<(BondStore, [Vec<f64>; D])> {
         let n = cloud.len();
         if families.len() != n {
-            return Err(PeriError::input("discretization", "neighbour lists do not match the node count"));
+            return Err(PeriError::input(
+                "discretization",
+                "neighbour lists do not match the node count",
+            ));
         }
         if spec.no_fail.len() != n {
-            return Err(PeriError::input("no_fail", "mask length differs from the node count"));
+            return Err(PeriError::input(
+                "no_fail",
+                "mask length differs from the node count",
+            ));
         }
         let slices = n / LANES + 1; // always leaves >= 1 dummy lane to pad towards
         let padded = slices * LANES;
         let dummy = n; // first dummy node: the partner of every padding slot
-        // Far-away dummy positions: padding bonds then have a finite, non-zero length.
+                       // Far-away dummy positions: padding bonds then have a finite, non-zero length.
         let mut coords: [Vec<f64>; D] = std::array::from_fn(|d| {
             let c = &cloud.coords[d];
-            let (lo, hi) = c.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+            let (lo, hi) = c
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                    (a.min(v), b.max(v))
+                });
             let far = lo - 10.0 * (hi - lo + spec.horizon);
             let mut v = c.clone();
             v.resize(padded, far);

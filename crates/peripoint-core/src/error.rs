@@ -27,7 +27,10 @@ pub enum PeriError {
 
 impl PeriError {
     pub fn input(field: impl Into<String>, message: impl Into<String>) -> Self {
-        PeriError::Input { field: field.into(), message: message.into() }
+        PeriError::Input {
+            field: field.into(),
+            message: message.into(),
+        }
     }
 }
 

@@ -35,10 +35,16 @@ impl<const D: usize> NodeCloud<D> {
         }
         for (i, p) in points.iter().enumerate() {
             if p.iter().any(|c| !c.is_finite()) {
-                return Err(PeriError::input("geometry", format!("node {i} has a non-finite position")));
+                return Err(PeriError::input(
+                    "geometry",
+                    format!("node {i} has a non-finite position"),
+                ));
             }
             if !(volumes[i].is_finite() && volumes[i] > 0.0) {
-                return Err(PeriError::input("geometry", format!("node {i} has volume {} (must be > 0)", volumes[i])));
+                return Err(PeriError::input(
+                    "geometry",
+                    format!("node {i} has volume {} (must be > 0)", volumes[i]),
+                ));
             }
         }
         let coords = std::array::from_fn(|d| points.iter().map(|p| p[d]).collect());
@@ -68,11 +74,17 @@ pub fn regular_grid_2d(
     for d in 0..2 {
         let axis = ["x", "y"][d];
         if !(hi[d] > lo[d]) {
-            return Err(PeriError::input("geometry", format!("the {axis} extent is empty ({} to {})", lo[d], hi[d])));
+            return Err(PeriError::input(
+                "geometry",
+                format!("the {axis} extent is empty ({} to {})", lo[d], hi[d]),
+            ));
         }
         let min = if centring == Centring::Vertex { 2 } else { 1 };
         if counts[d] < min {
-            return Err(PeriError::input("discretization", format!("need at least {min} nodes along {axis}")));
+            return Err(PeriError::input(
+                "discretization",
+                format!("need at least {min} nodes along {axis}"),
+            ));
         }
         spacing[d] = match centring {
             Centring::Cell => (hi[d] - lo[d]) / counts[d] as f64,
@@ -80,7 +92,10 @@ pub fn regular_grid_2d(
         };
     }
     if !(thickness.is_finite() && thickness > 0.0) {
-        return Err(PeriError::input("material.thickness", "must be a positive length in m"));
+        return Err(PeriError::input(
+            "material.thickness",
+            "must be a positive length in m",
+        ));
     }
     let offset = if centring == Centring::Cell { 0.5 } else { 0.0 };
     let n = counts[0] * counts[1];
@@ -93,7 +108,13 @@ pub fn regular_grid_2d(
         }
     }
     let vol = spacing[0] * spacing[1] * thickness;
-    Ok((NodeCloud { coords: [xs, ys], volumes: vec![vol; n] }, spacing))
+    Ok((
+        NodeCloud {
+            coords: [xs, ys],
+            volumes: vec![vol; n],
+        },
+        spacing,
+    ))
 }
 
 /// A surface that bonds may not cross (a pre-notch or a declared crack).
@@ -151,7 +172,8 @@ mod tests {
 
     #[test]
     fn cell_grid_of_the_benchmark() {
-        let (c, h) = regular_grid_2d([0.0, 0.0], [0.1, 0.04], [400, 160], Centring::Cell, 1.0).unwrap();
+        let (c, h) =
+            regular_grid_2d([0.0, 0.0], [0.1, 0.04], [400, 160], Centring::Cell, 1.0).unwrap();
         assert_eq!(c.len(), 64_000);
         assert!((h[0] - 0.25e-3).abs() < 1e-15 && (h[1] - 0.25e-3).abs() < 1e-15);
         assert!((c.coords[0][0] - 0.125e-3).abs() < 1e-15);
@@ -160,7 +182,8 @@ mod tests {
 
     #[test]
     fn vertex_grid_spans_the_edges() {
-        let (c, h) = regular_grid_2d([0.0, 0.0], [0.1, 0.04], [101, 42], Centring::Vertex, 1.0).unwrap();
+        let (c, h) =
+            regular_grid_2d([0.0, 0.0], [0.1, 0.04], [101, 42], Centring::Vertex, 1.0).unwrap();
         assert_eq!(c.len(), 4242);
         assert!((h[1] - 0.04 / 41.0).abs() < 1e-15);
         assert!((c.coords[0][100] - 0.1).abs() < 1e-15);
@@ -169,7 +192,10 @@ mod tests {
 
     #[test]
     fn segment_crossing() {
-        let s = Segment { p: [0.0, 0.0], q: [1.0, 0.0] };
+        let s = Segment {
+            p: [0.0, 0.0],
+            q: [1.0, 0.0],
+        };
         assert!(s.cuts([0.5, -0.1], [0.5, 0.1]));
         assert!(s.cuts([0.75, -0.25], [1.25, 0.25])); // crosses at x = 1.0 (closed end)
         assert!(!s.cuts([1.05, -0.1], [1.2, 0.1]));

@@ -8,7 +8,13 @@ use rayon::prelude::*;
 const CHUNK: usize = 4096;
 
 /// First half kick and drift: v += dt/2 a, u += dt v, over the first `n` nodes.
-pub fn kick_drift<const D: usize>(u: &mut [Vec<f64>; D], v: &mut [Vec<f64>; D], a: &[Vec<f64>; D], dt: f64, n: usize) {
+pub fn kick_drift<const D: usize>(
+    u: &mut [Vec<f64>; D],
+    v: &mut [Vec<f64>; D],
+    a: &[Vec<f64>; D],
+    dt: f64,
+    n: usize,
+) {
     for d in 0..D {
         u[d][..n]
             .par_chunks_mut(CHUNK)
@@ -24,13 +30,21 @@ pub fn kick_drift<const D: usize>(u: &mut [Vec<f64>; D], v: &mut [Vec<f64>; D], 
 }
 
 /// a = f / rho (body forces are added by the caller on their few nodes).
-pub fn acceleration<const D: usize>(a: &mut [Vec<f64>; D], f: &[Vec<f64>; D], inv_rho: f64, n: usize) {
+pub fn acceleration<const D: usize>(
+    a: &mut [Vec<f64>; D],
+    f: &[Vec<f64>; D],
+    inv_rho: f64,
+    n: usize,
+) {
     for d in 0..D {
-        a[d][..n].par_chunks_mut(CHUNK).zip(f[d][..n].par_chunks(CHUNK)).for_each(|(a, f)| {
-            for (a, f) in a.iter_mut().zip(f) {
-                *a = f * inv_rho;
-            }
-        });
+        a[d][..n]
+            .par_chunks_mut(CHUNK)
+            .zip(f[d][..n].par_chunks(CHUNK))
+            .for_each(|(a, f)| {
+                for (a, f) in a.iter_mut().zip(f) {
+                    *a = f * inv_rho;
+                }
+            });
     }
 }
 
@@ -38,14 +52,17 @@ pub fn acceleration<const D: usize>(a: &mut [Vec<f64>; D], f: &[Vec<f64>; D], in
 pub fn kick<const D: usize>(v: &mut [Vec<f64>; D], a: &[Vec<f64>; D], dt: f64, n: usize) -> bool {
     let mut finite = true;
     for d in 0..D {
-        finite &= v[d][..n].par_chunks_mut(CHUNK).zip(a[d][..n].par_chunks(CHUNK)).all(|(v, a)| {
-            let mut ok = true;
-            for (v, a) in v.iter_mut().zip(a) {
-                *v += 0.5 * dt * a;
-                ok &= v.is_finite();
-            }
-            ok
-        });
+        finite &= v[d][..n]
+            .par_chunks_mut(CHUNK)
+            .zip(a[d][..n].par_chunks(CHUNK))
+            .all(|(v, a)| {
+                let mut ok = true;
+                for (v, a) in v.iter_mut().zip(a) {
+                    *v += 0.5 * dt * a;
+                    ok &= v.is_finite();
+                }
+                ok
+            });
     }
     finite
 }

@@ -9,6 +9,10 @@
 //! - `integrate`: velocity Verlet node loops;
 //! - `simulation`: a PD body and its time loop.
 
+// Index loops over lanes and dimensions are the form LLVM vectorises in the kernels; and
+// `!(a > b)` on floats is deliberate: it also rejects NaN.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod bonds;
 pub mod error;
 pub mod geometry;

@@ -47,38 +47,63 @@ pub struct Prescribed {
     pub motion: Motion,
 }
 
-pub(crate) fn validate<const D: usize>(loads: &[BodyLoad<D>], fixed: &[Prescribed], nodes: usize) -> Result<()> {
+pub(crate) fn validate<const D: usize>(
+    loads: &[BodyLoad<D>],
+    fixed: &[Prescribed],
+    nodes: usize,
+) -> Result<()> {
     for (k, l) in loads.iter().enumerate() {
         if l.nodes.is_empty() {
             return Err(PeriError::input(format!("loads[{k}]"), "selects no node"));
         }
         if l.value.iter().any(|v| !v.is_finite()) {
-            return Err(PeriError::input(format!("loads[{k}]"), "value is not finite"));
+            return Err(PeriError::input(
+                format!("loads[{k}]"),
+                "value is not finite",
+            ));
         }
         if let Amplitude::Ramp { rise_time } = l.amplitude {
             if !(rise_time.is_finite() && rise_time > 0.0) {
-                return Err(PeriError::input(format!("loads[{k}].rise_time"), "must be > 0 s"));
+                return Err(PeriError::input(
+                    format!("loads[{k}].rise_time"),
+                    "must be > 0 s",
+                ));
             }
         }
         if l.nodes.iter().any(|&i| i as usize >= nodes) {
-            return Err(PeriError::input(format!("loads[{k}]"), "node index out of range"));
+            return Err(PeriError::input(
+                format!("loads[{k}]"),
+                "node index out of range",
+            ));
         }
     }
     for (k, p) in fixed.iter().enumerate() {
         if p.nodes.is_empty() {
-            return Err(PeriError::input(format!("constraints[{k}]"), "selects no node"));
+            return Err(PeriError::input(
+                format!("constraints[{k}]"),
+                "selects no node",
+            ));
         }
         if p.component >= D {
-            return Err(PeriError::input(format!("constraints[{k}].component"), format!("must be < {D}")));
+            return Err(PeriError::input(
+                format!("constraints[{k}].component"),
+                format!("must be < {D}"),
+            ));
         }
         let v = match p.motion {
             Motion::Displacement(v) | Motion::Velocity(v) => v,
         };
         if !v.is_finite() {
-            return Err(PeriError::input(format!("constraints[{k}]"), "value is not finite"));
+            return Err(PeriError::input(
+                format!("constraints[{k}]"),
+                "value is not finite",
+            ));
         }
         if p.nodes.iter().any(|&i| i as usize >= nodes) {
-            return Err(PeriError::input(format!("constraints[{k}]"), "node index out of range"));
+            return Err(PeriError::input(
+                format!("constraints[{k}]"),
+                "node index out of range",
+            ));
         }
     }
     Ok(())

@@ -23,14 +23,22 @@ fn positive(field: &str, value: f64, unit: &str) -> Result<f64> {
     if value.is_finite() && value > 0.0 {
         Ok(value)
     } else {
-        Err(PeriError::input(field, format!("must be a positive number in {unit}, got {value}")))
+        Err(PeriError::input(
+            field,
+            format!("must be a positive number in {unit}, got {value}"),
+        ))
     }
 }
 
 impl Pmb {
     /// Plane-stress constants from E and the fracture energy G0 (SPEC 1.2):
     /// c = 9E/(pi h delta^3), s0 = sqrt(4 pi G0 / (9 E delta)).
-    pub fn plane_stress(youngs: f64, fracture_energy: f64, thickness: f64, horizon: f64) -> Result<Self> {
+    pub fn plane_stress(
+        youngs: f64,
+        fracture_energy: f64,
+        thickness: f64,
+        horizon: f64,
+    ) -> Result<Self> {
         let e = positive("material.E", youngs, "Pa")?;
         let g0 = positive("material.G0", fracture_energy, "J/m^2")?;
         let h = positive("material.thickness", thickness, "m")?;
@@ -42,12 +50,20 @@ impl Pmb {
     }
 
     /// Plane-stress micromodulus with a critical stretch given directly.
-    pub fn plane_stress_with_s0(youngs: f64, critical_stretch: f64, thickness: f64, horizon: f64) -> Result<Self> {
+    pub fn plane_stress_with_s0(
+        youngs: f64,
+        critical_stretch: f64,
+        thickness: f64,
+        horizon: f64,
+    ) -> Result<Self> {
         let e = positive("material.E", youngs, "Pa")?;
         let s0 = positive("material.s0", critical_stretch, "(dimensionless)")?;
         let h = positive("material.thickness", thickness, "m")?;
         let d = positive("discretization.horizon", horizon, "m")?;
-        Ok(Pmb { micromodulus: 9.0 * e / (PI * h * d.powi(3)), critical_stretch: s0 })
+        Ok(Pmb {
+            micromodulus: 9.0 * e / (PI * h * d.powi(3)),
+            critical_stretch: s0,
+        })
     }
 
     /// Fracture energy implied by (c, s0) in 2D: G0 = c h s0^2 delta^4 / 4 (SPEC 1.2).

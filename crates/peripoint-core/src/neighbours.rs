@@ -50,8 +50,9 @@ pub fn find_families<const D: usize>(cloud: &NodeCloud<D>, cutoff: f64) -> Famil
     };
     // Counting sort of nodes into cells (cell CSR).
     let mut cell_start = vec![0usize; ncells + 1];
-    let cell_of: Vec<usize> =
-        (0..n).map(|i| cell_coord(i).iter().zip(&strides).map(|(c, s)| c * s).sum()).collect();
+    let cell_of: Vec<usize> = (0..n)
+        .map(|i| cell_coord(i).iter().zip(&strides).map(|(c, s)| c * s).sum())
+        .collect();
     for &c in &cell_of {
         cell_start[c + 1] += 1;
     }
@@ -110,7 +111,10 @@ pub fn find_families<const D: usize>(cloud: &NodeCloud<D>, cutoff: f64) -> Famil
         offsets.push(offsets.last().unwrap() + l.len());
     }
     let neighbours = lists.concat();
-    Families { offsets, neighbours }
+    Families {
+        offsets,
+        neighbours,
+    }
 }
 
 #[cfg(test)]
@@ -120,7 +124,8 @@ mod tests {
 
     #[test]
     fn matches_brute_force() {
-        let (c, h) = regular_grid_2d([0.0, 0.0], [1.0, 0.5], [23, 11], Centring::Cell, 1.0).unwrap();
+        let (c, h) =
+            regular_grid_2d([0.0, 0.0], [1.0, 0.5], [23, 11], Centring::Cell, 1.0).unwrap();
         let cut = 3.3 * h[0];
         let f = find_families(&c, cut);
         for i in 0..c.len() {

@@ -69,12 +69,15 @@ fn run<const D: usize, const BREAK: bool, const ENERGY: bool>(
         energy: energy.as_mut_ptr(),
     };
     let store = &*store;
-    (0..store.slices()).into_par_iter().with_min_len(16).for_each(|s| {
-        // SAFETY: slice s owns bond entries slice_start[s]..slice_start[s+1] and nodes
-        // s*LANES..(s+1)*LANES; no other task touches them. Partner indices were validated
-        // against the padded node count when the store was built.
-        unsafe { slice_kernel::<D, BREAK, ENERGY>(store, x, u, &writes, s) }
-    });
+    (0..store.slices())
+        .into_par_iter()
+        .with_min_len(16)
+        .for_each(|s| {
+            // SAFETY: slice s owns bond entries slice_start[s]..slice_start[s+1] and nodes
+            // s*LANES..(s+1)*LANES; no other task touches them. Partner indices were validated
+            // against the padded node count when the store was built.
+            unsafe { slice_kernel::<D, BREAK, ENERGY>(store, x, u, &writes, s) }
+        });
 }
 
 #[inline(always)]
@@ -112,7 +115,8 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
             for d in 0..D {
                 // xi + eta formed as (x_j - x_i) + (u_j - u_i): a rigid translation gives
                 // eta = 0 exactly, hence zero stretch and zero force to round-off.
-                let v = (x[d].get_unchecked(j) - own_x[d][l]) + (u[d].get_unchecked(j) - own_u[d][l]);
+                let v =
+                    (x[d].get_unchecked(j) - own_x[d][l]) + (u[d].get_unchecked(j) - own_u[d][l]);
                 y[d][l] = v;
                 r2[l] += v * v;
             }

@@ -84,25 +84,41 @@ impl<const D: usize> PdSimulation<D> {
             return Err(PeriError::input("geometry", "the body has no nodes"));
         }
         if !(setup.density.is_finite() && setup.density > 0.0) {
-            return Err(PeriError::input("material.density", "must be a positive number in kg/m^3"));
+            return Err(PeriError::input(
+                "material.density",
+                "must be a positive number in kg/m^3",
+            ));
         }
         if !(setup.horizon.is_finite() && setup.horizon > 0.0) {
-            return Err(PeriError::input("discretization.horizon", "must be a positive length in m"));
+            return Err(PeriError::input(
+                "discretization.horizon",
+                "must be a positive length in m",
+            ));
         }
         if !(setup.spacing.is_finite() && setup.spacing > 0.0 && setup.spacing < setup.horizon) {
             return Err(PeriError::input(
                 "discretization.horizon",
-                format!("must exceed the grid spacing {:.4e} m (use 3 to 4 spacings)", setup.spacing),
+                format!(
+                    "must exceed the grid spacing {:.4e} m (use 3 to 4 spacings)",
+                    setup.spacing
+                ),
             ));
         }
         if !(setup.safety_factor > 0.0 && setup.safety_factor <= 1.0) {
             return Err(PeriError::input("time.safety_factor", "must lie in (0, 1]"));
         }
         if setup.energy_every == 0 {
-            return Err(PeriError::input("output.energy_every", "must be at least 1 step"));
+            return Err(PeriError::input(
+                "output.energy_every",
+                "must be at least 1 step",
+            ));
         }
         loads::validate(&setup.loads, &setup.prescribed, n)?;
-        let threads = if setup.threads == 0 { std::thread::available_parallelism().map_or(1, |t| t.get()) } else { setup.threads };
+        let threads = if setup.threads == 0 {
+            std::thread::available_parallelism().map_or(1, |t| t.get())
+        } else {
+            setup.threads
+        };
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
@@ -131,13 +147,21 @@ impl<const D: usize> PdSimulation<D> {
             .map(|&k| (2.0 * setup.density / k).sqrt())
             .fold(f64::INFINITY, f64::min);
         if !dt_stable.is_finite() {
-            return Err(PeriError::input("discretization.horizon", "no node has any bond; the horizon is too small"));
+            return Err(PeriError::input(
+                "discretization.horizon",
+                "no node has any bond; the horizon is too small",
+            ));
         }
         let dt = match setup.dt {
             Some(dt) if !(dt.is_finite() && dt > 0.0) => {
-                return Err(PeriError::input("time.dt", format!("must be a positive time in s, got {dt}")))
+                return Err(PeriError::input(
+                    "time.dt",
+                    format!("must be a positive time in s, got {dt}"),
+                ))
             }
-            Some(dt) if dt > dt_stable => return Err(PeriError::UnstableTimeStep { dt, dt_stable }),
+            Some(dt) if dt > dt_stable => {
+                return Err(PeriError::UnstableTimeStep { dt, dt_stable })
+            }
             Some(dt) => dt,
             None => setup.safety_factor * dt_stable,
         };
@@ -146,17 +170,27 @@ impl<const D: usize> PdSimulation<D> {
         volume.resize(padded, 0.0);
         let mut u = zeros::<D>(padded);
         let mut v = zeros::<D>(padded);
-        for (field, init, key) in [(&mut u, &setup.initial_displacement, "initial displacement"), (&mut v, &setup.initial_velocity, "initial velocity")] {
+        for (field, init, key) in [
+            (&mut u, &setup.initial_displacement, "initial displacement"),
+            (&mut v, &setup.initial_velocity, "initial velocity"),
+        ] {
             if let Some(init) = init {
                 for d in 0..D {
                     if init[d].len() != n || init[d].iter().any(|c| !c.is_finite()) {
-                        return Err(PeriError::input(key, format!("needs {n} finite values per component")));
+                        return Err(PeriError::input(
+                            key,
+                            format!("needs {n} finite values per component"),
+                        ));
                     }
                     field[d][..n].copy_from_slice(&init[d]);
                 }
             }
         }
-        let reaction = setup.prescribed.iter().map(|p| vec![0.0; p.nodes.len()]).collect();
+        let reaction = setup
+            .prescribed
+            .iter()
+            .map(|p| vec![0.0; p.nodes.len()])
+            .collect();
         let mut sim = PdSimulation {
             n,
             x,
@@ -210,12 +244,22 @@ impl<const D: usize> PdSimulation<D> {
     /// Bond forces (with breaking), then a = (f + b)/rho; prescribed dofs get a = 0 and record
     /// their reaction -(f + b).
     fn update_forces(&mut self, with_energy: bool) {
-        let mode = KernelMode { break_bonds: true, energy: with_energy };
-        let (bonds, x, u, f, e) = (&mut self.bonds, &self.x, &self.u, &mut self.f, &mut self.node_energy);
+        let mode = KernelMode {
+            break_bonds: true,
+            energy: with_energy,
+        };
+        let (bonds, x, u, f, e) = (
+            &mut self.bonds,
+            &self.x,
+            &self.u,
+            &mut self.f,
+            &mut self.node_energy,
+        );
         self.pool.install(|| bond_forces(bonds, x, u, f, e, mode));
         let inv_rho = 1.0 / self.density;
         let (a, f, n) = (&mut self.a, &self.f, self.n);
-        self.pool.install(|| integrate::acceleration(a, f, inv_rho, n));
+        self.pool
+            .install(|| integrate::acceleration(a, f, inv_rho, n));
         for l in &self.loads {
             let amp = l.amplitude.at(self.time) * inv_rho;
             for &i in &l.nodes {
@@ -243,13 +287,24 @@ impl<const D: usize> PdSimulation<D> {
             let amp = 0.5 * (l.amplitude.at(t0) + l.amplitude.at(t0 + dt));
             for &i in &l.nodes {
                 let i = i as usize;
-                let du: f64 = (0..D).map(|d| l.value[d] * dt * (self.v[d][i] + 0.5 * dt * self.a[d][i])).sum();
+                let du: f64 = (0..D)
+                    .map(|d| l.value[d] * dt * (self.v[d][i] + 0.5 * dt * self.a[d][i]))
+                    .sum();
                 work += amp * du * self.volume[i];
             }
         }
         let mut old_presc = Vec::new();
         if !self.prescribed.is_empty() {
-            old_presc = self.prescribed.iter().map(|p| p.nodes.iter().map(|&i| self.u[p.component][i as usize]).collect::<Vec<f64>>()).collect();
+            old_presc = self
+                .prescribed
+                .iter()
+                .map(|p| {
+                    p.nodes
+                        .iter()
+                        .map(|&i| self.u[p.component][i as usize])
+                        .collect::<Vec<f64>>()
+                })
+                .collect();
         }
         {
             let (u, v, a) = (&mut self.u, &mut self.v, &self.a);
@@ -258,14 +313,19 @@ impl<const D: usize> PdSimulation<D> {
         self.time = t0 + dt;
         self.step += 1;
         self.apply_prescribed();
-        let sample_now = self.step % self.energy_every == 0;
-        let old_reaction = if self.prescribed.is_empty() { Vec::new() } else { self.reaction.clone() };
+        let sample_now = self.step.is_multiple_of(self.energy_every);
+        let old_reaction = if self.prescribed.is_empty() {
+            Vec::new()
+        } else {
+            self.reaction.clone()
+        };
         self.update_forces(sample_now);
         // Work of the reactions at prescribed dofs (trapezoidal).
         for (k, p) in self.prescribed.iter().enumerate() {
             for (m, &i) in p.nodes.iter().enumerate() {
                 let du = self.u[p.component][i as usize] - old_presc[k][m];
-                work += 0.5 * (old_reaction[k][m] + self.reaction[k][m]) * du * self.volume[i as usize];
+                work +=
+                    0.5 * (old_reaction[k][m] + self.reaction[k][m]) * du * self.volume[i as usize];
             }
         }
         self.external_work += work;
@@ -275,13 +335,19 @@ impl<const D: usize> PdSimulation<D> {
         };
         self.apply_prescribed();
         if !finite {
-            return Err(PeriError::Diverged { step: self.step, time: self.time, what: "a velocity became NaN or infinite".into() });
+            return Err(PeriError::Diverged {
+                step: self.step,
+                time: self.time,
+                what: "a velocity became NaN or infinite".into(),
+            });
         }
         if sample_now {
             let s = self.sample();
             self.history.push(s);
             let budget = self.initial_energy + self.external_work.abs();
-            if s.kinetic + s.elastic > 10.0 * budget + 1e-300 || !(s.kinetic + s.elastic).is_finite() {
+            if s.kinetic + s.elastic > 10.0 * budget + 1e-300
+                || !(s.kinetic + s.elastic).is_finite()
+            {
                 return Err(PeriError::Diverged {
                     step: self.step,
                     time: self.time,
@@ -298,7 +364,8 @@ impl<const D: usize> PdSimulation<D> {
 
     /// Advance `steps` steps (no allocation in the loop beyond the energy history).
     pub fn run(&mut self, steps: u64) -> Result<()> {
-        self.history.reserve((steps / self.energy_every + 1) as usize);
+        self.history
+            .reserve((steps / self.energy_every + 1) as usize);
         for _ in 0..steps {
             self.step()?;
         }
@@ -314,7 +381,13 @@ impl<const D: usize> PdSimulation<D> {
             kinetic += 0.5 * self.density * self.volume[i] * v2;
             elastic += self.volume[i] * self.node_energy[i];
         }
-        EnergySample { step: self.step, time: self.time, kinetic, elastic, external_work: self.external_work }
+        EnergySample {
+            step: self.step,
+            time: self.time,
+            kinetic,
+            elastic,
+            external_work: self.external_work,
+        }
     }
 
     /// Energy samples recorded since the last call.
@@ -329,15 +402,22 @@ impl<const D: usize> PdSimulation<D> {
         let mut up = zeros::<D>(padded);
         for d in 0..D {
             if u[d].len() != self.n {
-                return Err(PeriError::input("u", format!("needs {} values per component", self.n)));
+                return Err(PeriError::input(
+                    "u",
+                    format!("needs {} values per component", self.n),
+                ));
             }
             up[d][..self.n].copy_from_slice(&u[d]);
         }
         let mut f = zeros::<D>(padded);
         let mut e = vec![0.0; padded];
-        let mode = KernelMode { break_bonds: false, energy: false };
+        let mode = KernelMode {
+            break_bonds: false,
+            energy: false,
+        };
         let (bonds, x) = (&mut self.bonds, &self.x);
-        self.pool.install(|| bond_forces(bonds, x, &up, &mut f, &mut e, mode));
+        self.pool
+            .install(|| bond_forces(bonds, x, &up, &mut f, &mut e, mode));
         for c in f.iter_mut() {
             c.truncate(self.n);
         }
@@ -350,29 +430,102 @@ impl<const D: usize> PdSimulation<D> {
         let mut up = zeros::<D>(padded);
         for d in 0..D {
             if u[d].len() != self.n {
-                return Err(PeriError::input("u", format!("needs {} values per component", self.n)));
+                return Err(PeriError::input(
+                    "u",
+                    format!("needs {} values per component", self.n),
+                ));
             }
             up[d][..self.n].copy_from_slice(&u[d]);
         }
         let mut f = zeros::<D>(padded);
         let mut e = vec![0.0; padded];
-        let mode = KernelMode { break_bonds: false, energy: true };
+        let mode = KernelMode {
+            break_bonds: false,
+            energy: true,
+        };
         let (bonds, x) = (&mut self.bonds, &self.x);
-        self.pool.install(|| bond_forces(bonds, x, &up, &mut f, &mut e, mode));
+        self.pool
+            .install(|| bond_forces(bonds, x, &up, &mut f, &mut e, mode));
         e.truncate(self.n);
         Ok(e)
     }
 
-    pub fn nodes(&self) -> usize { self.n }
-    pub fn dt(&self) -> f64 { self.dt }
-    pub fn dt_stable(&self) -> f64 { self.dt_stable }
-    pub fn time(&self) -> f64 { self.time }
-    pub fn steps_done(&self) -> u64 { self.step }
-    pub fn threads(&self) -> usize { self.pool.current_num_threads() }
-    pub fn material(&self) -> Pmb { self.material }
-    pub fn bonds(&self) -> &BondStore { &self.bonds }
-    pub fn damage(&self) -> Vec<f64> { self.bonds.damage() }
-    pub fn displacement(&self) -> [&[f64]; D] { std::array::from_fn(|d| &self.u[d][..self.n]) }
-    pub fn velocity(&self) -> [&[f64]; D] { std::array::from_fn(|d| &self.v[d][..self.n]) }
-    pub fn external_work(&self) -> f64 { self.external_work }
+    pub fn nodes(&self) -> usize {
+        self.n
+    }
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+    pub fn dt_stable(&self) -> f64 {
+        self.dt_stable
+    }
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+    pub fn steps_done(&self) -> u64 {
+        self.step
+    }
+    pub fn threads(&self) -> usize {
+        self.pool.current_num_threads()
+    }
+    pub fn material(&self) -> Pmb {
+        self.material
+    }
+    pub fn bonds(&self) -> &BondStore {
+        &self.bonds
+    }
+    pub fn damage(&self) -> Vec<f64> {
+        self.bonds.damage()
+    }
+    pub fn displacement(&self) -> [&[f64]; D] {
+        std::array::from_fn(|d| &self.u[d][..self.n])
+    }
+    pub fn velocity(&self) -> [&[f64]; D] {
+        std::array::from_fn(|d| &self.v[d][..self.n])
+    }
+    pub fn external_work(&self) -> f64 {
+        self.external_work
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{regular_grid_2d, Centring};
+
+    #[test]
+    fn an_unstable_step_is_stopped_with_the_step_named() {
+        let (cloud, h) =
+            regular_grid_2d([0.0, 0.0], [0.02, 0.01], [20, 10], Centring::Cell, 1e-3).unwrap();
+        let n = cloud.len();
+        let mut u0 = [vec![0.0; n], vec![0.0; n]];
+        u0[0][n / 2] = 1e-9; // a tiny kick that an unstable scheme amplifies
+        let mut sim = PdSimulation::new(PdSetup {
+            cloud,
+            density: 2235.0,
+            material: Pmb::plane_stress(65e9, 204.0, 1e-3, 3e-3).unwrap(),
+            horizon: 3e-3,
+            spacing: h[0],
+            cuts: vec![],
+            no_fail: vec![false; n],
+            breaking: false,
+            loads: vec![],
+            prescribed: vec![],
+            initial_displacement: Some(u0),
+            initial_velocity: None,
+            dt: None,
+            safety_factor: 0.8,
+            threads: 1,
+            energy_every: 5,
+        })
+        .unwrap();
+        // Bypass the refusal (the public API never allows this) to provoke the instability.
+        sim.dt = 5.0 * sim.dt_stable;
+        let err = sim.run(10_000).unwrap_err();
+        match err {
+            PeriError::Diverged { step, .. } => assert!(step > 0 && step < 10_000),
+            other => panic!("expected a divergence error, got {other}"),
+        }
+        assert!(err.to_string().contains("step"), "{err}");
+    }
 }

@@ -47,7 +47,11 @@ fn stable_time_step_matches_spec_table() {
         let sim = PdSimulation::new(setup(c, dx, delta)).unwrap();
         let rel = sim.dt_stable() / expected - 1.0;
         println!("dx {dx}: dt_stable {:.2} ns", sim.dt_stable() * 1e9);
-        assert!(rel.abs() < 2e-3, "dx {dx}: dt_stable {} vs {expected}", sim.dt_stable());
+        assert!(
+            rel.abs() < 2e-3,
+            "dx {dx}: dt_stable {} vs {expected}",
+            sim.dt_stable()
+        );
     }
 }
 
@@ -56,12 +60,17 @@ fn time_step_above_stable_is_refused() {
     let (c, _, _) = plate(0.02, 0.01, 1e-3, 3e-3);
     let mut s = setup(c, 1e-3, 3e-3);
     s.dt = Some(250e-9);
-    let err = PdSimulation::new(s).err().expect("dt above the stable step must be refused");
+    let err = PdSimulation::new(s)
+        .err()
+        .expect("dt above the stable step must be refused");
     assert!(err.to_string().starts_with("time.dt"), "{err}");
 }
 
 fn max_norm(f: &[Vec<f64>; 2]) -> f64 {
-    f[0].iter().zip(&f[1]).map(|(a, b)| a.hypot(*b)).fold(0.0, f64::max)
+    f[0].iter()
+        .zip(&f[1])
+        .map(|(a, b)| a.hypot(*b))
+        .fold(0.0, f64::max)
 }
 
 #[test]
@@ -72,7 +81,10 @@ fn rigid_motions_give_zero_force() {
     let mut sim = PdSimulation::new(setup(c, dx, delta)).unwrap();
     let n = sim.nodes();
     // Force scale: a uniform strain of 1e-3 at a free edge.
-    let strain = [x[0].iter().map(|v| 1e-3 * v).collect::<Vec<_>>(), vec![0.0; n]];
+    let strain = [
+        x[0].iter().map(|v| 1e-3 * v).collect::<Vec<_>>(),
+        vec![0.0; n],
+    ];
     let scale = max_norm(&sim.internal_force(&strain).unwrap());
     let translation = [vec![3.7e-4; n], vec![-1.1e-4; n]];
     let f = max_norm(&sim.internal_force(&translation).unwrap());
@@ -81,8 +93,12 @@ fn rigid_motions_give_zero_force() {
     let th: f64 = 1e-3;
     let (cs, sn) = (th.cos(), th.sin());
     let rot = [
-        (0..n).map(|i| (cs - 1.0) * x[0][i] - sn * x[1][i]).collect::<Vec<_>>(),
-        (0..n).map(|i| sn * x[0][i] + (cs - 1.0) * x[1][i]).collect::<Vec<_>>(),
+        (0..n)
+            .map(|i| (cs - 1.0) * x[0][i] - sn * x[1][i])
+            .collect::<Vec<_>>(),
+        (0..n)
+            .map(|i| sn * x[0][i] + (cs - 1.0) * x[1][i])
+            .collect::<Vec<_>>(),
     ];
     let f = max_norm(&sim.internal_force(&rot).unwrap());
     assert!(f / scale < 1e-9, "rotation: {}", f / scale);
@@ -97,7 +113,9 @@ fn uniform_strain_stores_plane_stress_energy() {
     let mut sim = PdSimulation::new(setup(c, dx, delta)).unwrap();
     let n = sim.nodes();
     let bulk: Vec<usize> = (0..n)
-        .filter(|&i| x[0][i].min(0.01 - x[0][i]) > 1.5 * delta && x[1][i].min(0.01 - x[1][i]) > 1.5 * delta)
+        .filter(|&i| {
+            x[0][i].min(0.01 - x[0][i]) > 1.5 * delta && x[1][i].min(0.01 - x[1][i]) > 1.5 * delta
+        })
         .collect();
     assert!(bulk.len() > 100);
     let nu = 1.0 / 3.0;
@@ -105,20 +123,37 @@ fn uniform_strain_stores_plane_stress_energy() {
     let g = E / (2.0 * (1.0 + nu));
     let eps = 1e-4;
     let cases: [(&str, [Vec<f64>; 2], f64); 3] = [
-        ("uniaxial strain", [x[0].iter().map(|v| eps * v).collect(), vec![0.0; n]], 0.5 * c11 * eps * eps),
-        ("simple shear", [x[1].iter().map(|v| eps * v).collect(), vec![0.0; n]], 0.5 * g * eps * eps),
+        (
+            "uniaxial strain",
+            [x[0].iter().map(|v| eps * v).collect(), vec![0.0; n]],
+            0.5 * c11 * eps * eps,
+        ),
+        (
+            "simple shear",
+            [x[1].iter().map(|v| eps * v).collect(), vec![0.0; n]],
+            0.5 * g * eps * eps,
+        ),
         (
             "biaxial",
-            [x[0].iter().map(|v| eps * v).collect(), x[1].iter().map(|v| eps * v).collect()],
+            [
+                x[0].iter().map(|v| eps * v).collect(),
+                x[1].iter().map(|v| eps * v).collect(),
+            ],
             E / (1.0 - nu) * eps * eps,
         ),
     ];
     for (name, u, theory) in cases {
         let w = sim.strain_energy_density(&u).unwrap();
-        println!("{name}: W_PD/W_theory at a bulk node = {:.4}", w[bulk[bulk.len() / 2]] / theory);
+        println!(
+            "{name}: W_PD/W_theory at a bulk node = {:.4}",
+            w[bulk[bulk.len() / 2]] / theory
+        );
         for &i in &bulk {
             let r = w[i] / theory;
-            assert!((r - 1.0).abs() < 0.03, "{name}: W_PD/W_theory = {r} at node {i}");
+            assert!(
+                (r - 1.0).abs() < 0.03,
+                "{name}: W_PD/W_theory = {r} at node {i}"
+            );
         }
     }
 }
@@ -133,8 +168,16 @@ fn energy_is_conserved_without_breaking() {
     let top: Vec<u32> = ((n - nx) as u32..n as u32).collect();
     let bot: Vec<u32> = (0..nx as u32).collect();
     s.loads = vec![
-        BodyLoad { nodes: top, value: [0.0, 12e6 / dx], amplitude: Amplitude::Step },
-        BodyLoad { nodes: bot, value: [0.0, -12e6 / dx], amplitude: Amplitude::Step },
+        BodyLoad {
+            nodes: top,
+            value: [0.0, 12e6 / dx],
+            amplitude: Amplitude::Step,
+        },
+        BodyLoad {
+            nodes: bot,
+            value: [0.0, -12e6 / dx],
+            amplitude: Amplitude::Step,
+        },
     ];
     s.dt = Some(50e-9);
     let mut sim = PdSimulation::new(s).unwrap();
@@ -142,8 +185,14 @@ fn energy_is_conserved_without_breaking() {
     let h = sim.take_energy_history();
     let wmax = h.iter().map(|e| e.external_work.abs()).fold(0.0, f64::max);
     assert!(wmax > 0.0);
-    let worst = h.iter().map(|e| (e.kinetic + e.elastic - e.external_work).abs() / wmax).fold(0.0, f64::max);
-    println!("energy balance: worst relative error {worst:.2e} over {} samples", h.len());
+    let worst = h
+        .iter()
+        .map(|e| (e.kinetic + e.elastic - e.external_work).abs() / wmax)
+        .fold(0.0, f64::max);
+    println!(
+        "energy balance: worst relative error {worst:.2e} over {} samples",
+        h.len()
+    );
     for e in &h {
         let err = (e.kinetic + e.elastic - e.external_work).abs() / wmax;
         assert!(err < 1e-3, "step {}: balance error {err}", e.step);
@@ -161,9 +210,17 @@ fn longitudinal_wave_travels_at_the_plane_stress_speed() {
     let n = c.len();
     let (x0, w) = (0.08, 0.01);
     let mut s = setup(c, dx, delta);
-    s.initial_displacement =
-        Some([x[0].iter().map(|v| 1e-6 * (-((v - x0) / w).powi(2)).exp()).collect(), vec![0.0; n]]);
-    s.prescribed = vec![Prescribed { nodes: (0..n as u32).collect(), component: 1, motion: Motion::Displacement(0.0) }];
+    s.initial_displacement = Some([
+        x[0].iter()
+            .map(|v| 1e-6 * (-((v - x0) / w).powi(2)).exp())
+            .collect(),
+        vec![0.0; n],
+    ]);
+    s.prescribed = vec![Prescribed {
+        nodes: (0..n as u32).collect(),
+        component: 1,
+        motion: Motion::Displacement(0.0),
+    }];
     s.dt = Some(100e-9);
     let mut sim = PdSimulation::new(s).unwrap();
     // Centroid of u_x^2 of the right-going pulse.
@@ -186,5 +243,8 @@ fn longitudinal_wave_travels_at_the_plane_stress_speed() {
     let speed = (p2 - p1) / (t2 - t1);
     let cd = (E / (RHO * (1.0 - 1.0 / 9.0))).sqrt();
     println!("wave speed {speed:.1} m/s, theory {cd:.1} m/s");
-    assert!((speed / cd - 1.0).abs() < 0.05, "wave speed {speed} m/s vs {cd} m/s");
+    assert!(
+        (speed / cd - 1.0).abs() < 0.05,
+        "wave speed {speed} m/s vs {cd} m/s"
+    );
 }

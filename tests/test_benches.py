@@ -1,0 +1,30 @@
+"""Benchmarks are run by hand; CI only checks that they still run (on the coarse case)."""
+
+import json
+import subprocess
+import sys
+
+from conftest import EXAMPLES, ROOT
+
+
+def test_bench_script_runs_and_prints_its_figures(tmp_path):
+    out = tmp_path / "bench.json"
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benches" / "bench_ha_bobaru.py"),
+            "--case",
+            str(EXAMPLES / "ha_bobaru_2010_coarse.toml"),
+            "--repeat",
+            "1",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr
+    for word in ("nodes", "loop", "whole process", "bond updates", "bytes per", "peak memory"):
+        assert word in r.stdout
+    fig = json.loads(out.read_text())
+    assert fig["nodes"] == 4000 and fig["bond_updates_per_s"] > 0

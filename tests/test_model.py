@@ -1,0 +1,67 @@
+"""The body built from a case: loads, notch, rigid motion and momentum, seen from Python."""
+
+import numpy as np
+import pytest
+from conftest import EXAMPLES
+from peripoint.case import load_case
+from peripoint.model import Grid, build_engine
+
+
+@pytest.fixture
+def coarse():
+    return load_case(EXAMPLES / "ha_bobaru_2010_coarse.toml")
+
+
+def test_grid_is_the_benchmark_grid(coarse):
+    g = Grid(coarse)
+    assert g.nodes == 4000 and g.counts == (100, 40)
+    assert np.allclose(g.volumes, 1e-3 * 1e-3 * 1e-3)
+    assert len(g.edge_rows("top", 1)) == 100
+
+
+def test_notch_bonds_start_broken_and_only_there(coarse):
+    engine, grid, _ = build_engine(coarse)
+    d = engine.damage()
+    x, y = grid.positions.T
+    near = (np.abs(y - 0.02) < 3e-3) & (x < 0.05 + 3e-3)
+    assert d[~near].max() == 0.0
+    assert d[near].max() > 0.3
+    # Count crossing pairs independently: j - i straddles y = 0.02 at x <= 0.05.
+    p = grid.positions
+    i, j = np.triu_indices(len(p), 1)
+    r = np.linalg.norm(p[j] - p[i], axis=1)
+    keep = r < 3e-3 + 0.5e-3
+    i, j = i[keep], j[keep]
+    straddle = (p[i, 1] - 0.02) * (p[j, 1] - 0.02) < 0
+    t = (0.02 - p[i, 1]) / np.where(straddle, p[j, 1] - p[i, 1], 1.0)
+    xc = p[i, 0] + t * (p[j, 0] - p[i, 0])
+    assert engine.broken_bonds == int((straddle & (xc <= 0.05)).sum())
+
+
+def test_rigid_translation_gives_zero_force(coarse):
+    engine, grid, _ = build_engine(coarse)
+    u = np.tile([1e-4, -3e-5], (grid.nodes, 1))
+    f = engine.internal_force(u)
+    scale = np.abs(engine.internal_force(grid.positions * 1e-3)).max()
+    assert np.abs(f).max() < 1e-12 * scale
+
+
+def test_traction_becomes_the_edge_force_and_momentum_is_conserved(coarse, write_case):
+    """Only the top traction: after one step from rest the momentum is sigma * L * h * dt
+    exactly, since bond forces are pairwise equal and opposite."""
+    text = (EXAMPLES / "ha_bobaru_2010_coarse.toml").read_text()
+    text = text.replace('[[traction]]\nedge = "bottom"\nvalue = [0.0, -12.0e6]', "")
+    engine, grid, _d = build_engine(load_case(write_case(text)))
+    rho = coarse["material"]["density"]
+    for steps in (1, 50):
+        engine.run(1 if steps == 1 else steps - 1)
+        p = rho * (engine.velocity() * grid.volumes[:, None]).sum(axis=0)
+        expected = 12e6 * 0.1 * 1e-3 * engine.time
+        assert abs(p[1] / expected - 1) < 1e-9
+        assert abs(p[0]) < 1e-9 * expected
+
+
+def test_stable_step_is_reported(coarse):
+    _engine, _, d = build_engine(coarse, None)
+    assert abs(d["dt_stable_s"] / 208.7e-9 - 1) < 2e-3
+    assert d["dt_s"] == 50e-9 and d["steps"] == 920

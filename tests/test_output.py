@@ -1,0 +1,55 @@
+"""The ParaView series: files that VTK (ParaView's reader) and meshio open, pvd index valid."""
+
+import xml.etree.ElementTree as ET
+
+import meshio
+import numpy as np
+import pytest
+
+from peripoint.output import VtuSeries
+
+
+@pytest.fixture
+def series(tmp_path):
+    rng = np.random.default_rng(0)
+    pos = rng.random((500, 2))
+    s = VtuSeries(tmp_path, "run", pos, np.zeros(500))
+    frames = []
+    for k in range(3):
+        u, v, d = rng.random((500, 2)), rng.random((500, 2)), rng.random(500)
+        s.write(k * 1e-6, u, v, d)
+        frames.append((u, v, d))
+    return tmp_path, pos, frames
+
+
+def test_meshio_reads_back_every_field(series):
+    out, pos, frames = series
+    m = meshio.read(out / "run_0002.vtu")
+    u, v, d = frames[2]
+    assert np.array_equal(m.points[:, :2], pos)
+    assert np.array_equal(m.point_data["displacement"][:, :2], u)
+    assert np.array_equal(m.point_data["velocity"][:, :2], v)
+    assert np.array_equal(m.point_data["damage"], d)
+    assert m.cells[0].type == "vertex" and len(m.cells[0].data) == 500
+
+
+def test_vtk_reads_the_files_as_paraview_does(series):
+    vtk = pytest.importorskip("vtk")
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    out, pos, frames = series
+    r = vtk.vtkXMLUnstructuredGridReader()
+    r.SetFileName(str(out / "run_0001.vtu"))
+    r.Update()
+    g = r.GetOutput()
+    assert g.GetNumberOfPoints() == 500 and g.GetNumberOfCells() == 500
+    assert np.array_equal(vtk_to_numpy(g.GetPointData().GetArray("damage")), frames[1][2])
+    assert np.array_equal(vtk_to_numpy(g.GetPoints().GetData())[:, :2], pos)
+
+
+def test_pvd_lists_every_frame_with_its_time(series):
+    out, _, _ = series
+    root = ET.parse(out / "run.pvd").getroot()
+    sets = list(root.iter("DataSet"))
+    assert [e.get("file") for e in sets] == ["run_0000.vtu", "run_0001.vtu", "run_0002.vtu"]
+    assert [float(e.get("timestep")) for e in sets] == [0.0, 1e-6, 2e-6]

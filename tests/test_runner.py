@@ -1,0 +1,116 @@
+"""End-to-end runs: the coarse Ha & Bobaru benchmark reproduces the reference crack pattern
+(SPEC 4.4, run d3m3) and writes every output."""
+
+import csv
+import json
+import xml.etree.ElementTree as ET
+
+import matplotlib.image
+import meshio
+import numpy as np
+import peripoint
+import pytest
+from conftest import EXAMPLES
+from peripoint.case import load_case
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def coarse_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("coarse")
+    summary = peripoint.run(load_case(EXAMPLES / "ha_bobaru_2010_coarse.toml"), out, progress=False)
+    return out, summary
+
+
+def test_coarse_benchmark_branches_like_the_reference(coarse_run):
+    _, s = coarse_run
+    # SPEC 4.4 (d3m3, notch tip at x = 50 mm): branching 20-21 mm right of the tip at 26-28 us;
+    # branch tips at 46 us at x = 43.5 +- 3 mm right of the centre, |y| = 14.5 +- 3 mm.
+    assert 7e-6 <= s["initiation_time_s"] <= 14e-6
+    assert abs(s["branching_x_m"] - 0.070) <= 0.004
+    assert abs(s["branching_y_m"] - 0.020) <= 0.001
+    assert abs(s["branching_time_s"] - 26e-6) <= 3e-6
+    tips = sorted(s["tips_final"], key=lambda t: -t[1])
+    assert len(tips) == 2
+    for x, y in tips:
+        assert abs(x - 0.0935) <= 0.003
+        assert abs(abs(y - 0.02) - 0.0145) <= 0.003
+    # symmetric about the notch line within one spacing
+    assert abs((tips[0][1] - 0.02) + (tips[1][1] - 0.02)) <= 1e-3 + 1e-12
+    assert abs(tips[0][0] - tips[1][0]) <= 1e-3 + 1e-12
+
+
+def test_tip_speed_stays_below_the_rayleigh_speed(coarse_run):
+    out, s = coarse_run
+    rows = _rows(out / "crack_tip.csv")
+    t = np.array([float(r["time_s"]) for r in rows if r["tip"] == "0"])
+    x = np.array([float(r["x_m"]) for r in rows if r["tip"] == "0"])
+    before = t < s["branching_time_s"]
+    # mean speed from initiation + 2 us to branching (SPEC: 1400 +- 200 m/s, < 0.6 c_R)
+    a = np.searchsorted(t, s["initiation_time_s"] + 2e-6)
+    b = np.nonzero(before)[0][-1]
+    speed = (x[b] - x[a]) / (t[b] - t[a])
+    assert 1000 < speed < 0.6 * 3036, speed
+
+
+def test_energy_is_never_created(coarse_run):
+    out, _s = coarse_run
+    rows = _rows(out / "energy.csv")
+    work = max(float(r["external_work_J"]) for r in rows)
+    # broken bonds dissipate, so kinetic + elastic - work <= 0 (up to the Verlet error)
+    assert max(float(r["balance_error_J"]) for r in rows) < 1e-3 * work
+    assert float(rows[-1]["balance_error_J"]) < 0
+
+
+def test_outputs_are_complete_and_readable(coarse_run):
+    out, s = coarse_run
+    for key in (
+        "nodes",
+        "bonds",
+        "steps",
+        "dt_s",
+        "dt_stable_s",
+        "setup_time_s",
+        "loop_time_s",
+        "output_time_s",
+        "threads",
+        "initiation_time_s",
+        "branching_time_s",
+        "branching_x_m",
+        "branching_y_m",
+        "tips_final",
+    ):
+        assert key in s, key
+    assert json.loads((out / "summary.json").read_text())["nodes"] == 4000
+    frames = ET.parse(out / "ha_bobaru_2010_coarse.pvd").getroot().findall(".//DataSet")
+    assert len(frames) == 47  # t = 0 and 46 frames
+    times = [float(f.get("timestep")) for f in frames]
+    assert times[0] == 0 and abs(times[-1] - 46e-6) < 1e-12 and times == sorted(times)
+    last = meshio.read(out / frames[-1].get("file"))
+    assert last.points.shape == (4000, 3)
+    for name in ("displacement", "velocity", "damage", "node_kind"):
+        assert name in last.point_data
+    assert last.point_data["damage"].max() > 0.5
+    img = matplotlib.image.imread(out / "damage.png")
+    assert img.ndim == 3 and img.std() > 0.05
+    with open(out / "energy.csv") as f:
+        assert next(csv.reader(f))[:5] == ["step", "time_s", "kinetic_J", "elastic_J", "external_work_J"]
+
+
+def test_same_damage_on_one_and_two_threads(tmp_path):
+    runs = {}
+    for threads in (1, 2):
+        case = load_case(
+            EXAMPLES / "ha_bobaru_2010_coarse.toml",
+            **{"run.threads": threads, "time.end": 30e-6, "output.vtu": False, "output.damage_png": False},
+        )
+        engine, _grid, d = peripoint.build_engine(case)
+        engine.run(d["steps"])
+        runs[threads] = (engine.damage(), engine.displacement())
+    assert np.array_equal(runs[1][0], runs[2][0])
+    assert np.array_equal(runs[1][1], runs[2][1])
+    assert runs[1][0].max() > 0.5
