@@ -28,6 +28,9 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
         "name": ("str", "case", "name used in outputs"),
         "description": ("str", "", "free text"),
     },
+    "model": {
+        "kind": (("pd", "fpm"), "pd", "node kind of the whole body: bond-based PD or the Finite Point Method"),
+    },
     "geometry": {
         "x": ("range", REQUIRED, "m, plate extent [x0, x1]"),
         "y": ("range", REQUIRED, "m, plate extent [y0, y1]"),
@@ -43,17 +46,24 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
     "material": {
         "model": (("pmb",), "pmb", "bond-based prototype microelastic brittle"),
         "E": ("float", REQUIRED, "Pa, Young's modulus"),
-        "nu": ("float", 1.0 / 3.0, "Poisson ratio; bond-based PD in plane stress fixes it to 1/3"),
+        "nu": ("float", 1.0 / 3.0, "Poisson ratio; bond-based PD in plane stress fixes it to 1/3, FPM takes any in (-1, 0.5)"),
         "density": ("float", REQUIRED, "kg/m^3"),
-        "G0": ("float", None, "J/m^2, fracture energy (give this or s0)"),
-        "s0": ("float", None, "critical stretch (give this or G0)"),
-        "plane": (("stress",), "stress", "2D assumption"),
+        "G0": ("float", None, "J/m^2, fracture energy (PD: give this or s0)"),
+        "s0": ("float", None, "critical stretch (PD: give this or G0)"),
+        "plane": (("stress", "strain"), "stress", "2D assumption (PD: stress only)"),
+    },
+    "fpm": {
+        "cloud_size": ("int", 13, "nodes per FPM cloud (nearest visible nodes, ties kept; 9 to 13 advised)"),
+        "q": ("float", 1.1, "weight support r = q x farthest cloud node (SPEC 2.2)"),
+        "beta": ("float", 0.25, "Gaussian width c = beta x r (SPEC 2.2)"),
+        "boundary": (("collocation", "fic"), "collocation", "traction boundary rows: massless collocation (stable) or the FIC equation of motion"),
     },
     "time": {
         "dt": ("float", None, "s, time step (default: safety_factor x stable step)"),
         "safety_factor": ("float", 0.8, "fraction of the stable step used when dt is not given"),
         "end": ("float", None, "s, end time (give this or steps)"),
         "steps": ("int", None, "number of steps (give this or end)"),
+        "damping": ("float", 0.0, "1/s, mass-proportional damping a -= damping v (0: none)"),
     },
     "output": {
         "frames": ("int", 50, "VTU frames written over the run (plus t = 0)"),
@@ -66,6 +76,7 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
         "min_branch_length": ("float", None, "m, shortest branch counted (default 2 x horizon)"),
     },
     "run": {
+        "kind": (("dynamic", "static"), "dynamic", "explicit dynamics, or an elastostatic solve (FPM)"),
         "threads": ("int", 0, "worker threads (0: all cores)"),
         "breaking": ("bool", True, "false: bonds never break (elastic run)"),
         "progress": ("bool", True, "show a progress bar on a terminal"),
@@ -86,7 +97,9 @@ ARRAYS: dict[str, dict[str, tuple[Any, Any, str]]] = {
     },
     "no_fail": dict(REGION_KEYS),
     "traction": {
-        "edge": (("top", "bottom", "left", "right"), REQUIRED, "loaded edge"),
+        "edge": (("top", "bottom", "left", "right"), None, "loaded edge (or give a rectangle of boundary nodes)"),
+        "x": ("range", None, "m, limits the loaded nodes to x0 <= x <= x1"),
+        "y": ("range", None, "m, limits the loaded nodes to y0 <= y <= y1"),
         "value": ("vec2", REQUIRED, "Pa, traction vector; applied as b = t/dy on the outer row"),
         "amplitude": (("step", "ramp"), "step", "time history"),
         "rise_time": ("float", None, "s, ramp duration (amplitude = 'ramp')"),
@@ -206,7 +219,8 @@ def validate(raw: dict, source: Path | None = None) -> Case:
     if unknown:
         k = sorted(unknown)[0]
         raise CaseError(f"{k}: unknown section; allowed sections are {_fmt_allowed(allowed)}")
-    for required in ("geometry", "discretization", "material", "time"):
+    static = isinstance(raw.get("run"), dict) and raw["run"].get("kind") == "static"
+    for required in ("geometry", "discretization", "material") + (() if static else ("time",)):
         if required not in raw:
             raise CaseError(f"{required}: missing section [{required}]")
     data: dict[str, Any] = {}
@@ -221,9 +235,11 @@ def validate(raw: dict, source: Path | None = None) -> Case:
         data[sec] = [_fill(f"{sec}[{k}]", schema, it) for k, it in enumerate(items)]
 
     g, dz, m, t, o = data["geometry"], data["discretization"], data["material"], data["time"], data["output"]
+    pd = data["model"]["kind"] == "pd"
+    static = data["run"]["kind"] == "static"
     _positive("geometry.thickness", g["thickness"], "m")
     _exactly_one("discretization", "spacing", "nodes", dz)
-    _exactly_one("discretization", "horizon", "horizon_factor", dz)
+    _exactly_one("discretization", "horizon", "horizon_factor", dz, required=pd)
     _positive("discretization.spacing", dz["spacing"], "m")
     _positive("discretization.horizon", dz["horizon"], "m")
     _positive("discretization.horizon_factor", dz["horizon_factor"], "horizon / spacing")
@@ -231,16 +247,29 @@ def validate(raw: dict, source: Path | None = None) -> Case:
         raise CaseError(f"discretization.nodes: need at least 2 nodes per axis, got {dz['nodes']}")
     _positive("material.E", m["E"], "Pa")
     _positive("material.density", m["density"], "kg/m^3")
-    _exactly_one("material", "G0", "s0", m)
+    _exactly_one("material", "G0", "s0", m, required=pd)
     _positive("material.G0", m["G0"], "J/m^2")
     _positive("material.s0", m["s0"], "dimensionless")
-    if abs(m["nu"] - 1.0 / 3.0) > 1e-6:
+    if pd and abs(m["nu"] - 1.0 / 3.0) > 1e-6:
         raise CaseError(
             f"material.nu: bond-based PD in plane stress has nu = 1/3, got {m['nu']}; "
             "remove the key or set nu = 0.3333333333333333"
         )
+    if pd and m["plane"] != "stress":
+        raise CaseError("material.plane: bond-based PD is implemented for plane stress only; set plane = 'stress'")
+    if not -1.0 < m["nu"] < 0.5:
+        raise CaseError(f"material.nu: must lie in (-1, 0.5) for a stable elastic solid, got {m['nu']}")
+    if pd and static:
+        raise CaseError("run.kind: static solves need model.kind = 'fpm' (PD runs are dynamic)")
+    f = data["fpm"]
+    if f["cloud_size"] < 6:
+        raise CaseError(f"fpm.cloud_size: a quadratic fit needs at least 6 nodes, got {f['cloud_size']}")
+    if f["q"] < 1.0:
+        raise CaseError(f"fpm.q: must be >= 1 (the support reaches the farthest cloud node), got {f['q']}")
+    _positive("fpm.beta", f["beta"], "fraction of the support")
+    _positive("time.damping", t["damping"] if t["damping"] != 0 else None, "1/s")
     _positive("time.dt", t["dt"], "s")
-    _exactly_one("time", "end", "steps", t)
+    _exactly_one("time", "end", "steps", t, required=not static)
     _positive("time.end", t["end"], "s")
     _positive("time.steps", t["steps"], "steps")
     if not 0 < t["safety_factor"] <= 1:
@@ -268,6 +297,12 @@ def validate(raw: dict, source: Path | None = None) -> Case:
     for sec in ("no_fail", "body_force", "constraint", "initial_velocity"):
         for k, r in enumerate(data[sec]):
             _check_region(f"{sec}[{k}]", r)
+    for k, tr in enumerate(data["traction"]):
+        if tr["edge"] is None and tr["x"] is None and tr["y"] is None:
+            raise CaseError(f"traction[{k}]: needs edge = 'top' ... or a rectangle x, y of boundary nodes")
+    for k, c in enumerate(data["constraint"]):
+        if static and c["velocity"] is not None:
+            raise CaseError(f"constraint[{k}].velocity: a static solve takes displacements only")
     for sec in ("traction", "body_force"):
         for k, ld in enumerate(data[sec]):
             if ld["amplitude"] == "ramp":

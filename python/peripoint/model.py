@@ -74,14 +74,15 @@ class Grid:
         return idx
 
 
+OUTWARD = {"left": (-1.0, 0.0), "right": (1.0, 0.0), "bottom": (0.0, -1.0), "top": (0.0, 1.0)}
+
+
 def material_constants(case: Case, horizon: float) -> tuple[float, float]:
     """PMB plane-stress micromodulus c [N/m^6] and critical stretch s0 (SPEC 1.2)."""
     m, h = case["material"], case["geometry"]["thickness"]
-    c = 9.0 * m["E"] / (math.pi * h * horizon**3)
     if m["s0"] is not None:
-        return c, m["s0"]
-    c2, s0 = _core.pmb_plane_stress(m["E"], m["G0"], h, horizon)
-    return c2, s0
+        return 9.0 * m["E"] / (math.pi * h * horizon**3), m["s0"]
+    return _core.pmb_plane_stress(m["E"], m["G0"], h, horizon)
 
 
 def horizon_of(case: Case, grid: Grid) -> float:
@@ -91,18 +92,65 @@ def horizon_of(case: Case, grid: Grid) -> float:
     return dz["horizon_factor"] * max(grid.spacing)
 
 
+def traction_nodes(grid: Grid, key: str, t: dict) -> tuple[np.ndarray, str]:
+    """The boundary nodes a traction acts on, and their edge. A rectangle that reaches off the
+    boundary is an error: a traction is a boundary condition."""
+    tol = 1e-9 * min(grid.spacing)
+    idx = grid.edge_rows(t["edge"], 1) if t["edge"] else np.arange(grid.nodes)
+    for axis, name in enumerate("xy"):
+        r = t.get(name)
+        if r is not None:
+            c = grid.positions[idx, axis]
+            idx = idx[(c >= r[0] - tol) & (c <= r[1] + tol)]
+    if idx.size == 0:
+        raise CaseError(f"{key}: the region selects no node; enlarge it or check its coordinates (m)")
+    if t["edge"]:
+        return idx, t["edge"]
+    for edge in EDGE_AXIS:
+        if np.isin(idx, grid.edge_rows(edge, 1)).all():
+            return idx, edge
+    off = idx[~np.isin(idx, np.concatenate([grid.edge_rows(e, 1) for e in EDGE_AXIS]))]
+    p = grid.positions[off[0]] if off.size else grid.positions[idx[0]]
+    raise CaseError(
+        f"{key}: the region holds {max(off.size, 1)} node(s) off a single boundary edge (e.g. at "
+        f"({p[0]:.4g}, {p[1]:.4g}) m); a traction acts on boundary nodes: give edge = 'top' ... "
+        "or a rectangle on one edge"
+    )
+
+
+def boundary_faces(grid: Grid, notches: list) -> tuple[np.ndarray, list[str]]:
+    """FPM traction faces as rows (node, n_x, n_y, h_f, t_x, t_y, rise time) with t = 0, and
+    the edge each belongs to: every node of the outermost rows of each edge (corners get two
+    faces), and the nodes next to each notch face, with the normal pointing out of the material
+    into the notch (SPEC 2.6; the notch faces are traction free)."""
+    rows, labels = [], []
+    for edge, normal in OUTWARD.items():
+        axis = EDGE_AXIS[edge][0]
+        for i in grid.edge_rows(edge, 1):
+            rows.append((i, *normal, grid.spacing[axis], 0.0, 0.0, 0.0))
+            labels.append(edge)
+    p = grid.positions
+    for seg in notches:
+        a, b = np.array(seg[:2]), np.array(seg[2:])
+        d = (b - a) / np.linalg.norm(b - a)
+        nrm = np.array([-d[1], d[0]])
+        h = abs(nrm[0]) * grid.spacing[0] + abs(nrm[1]) * grid.spacing[1]
+        t = (p - a) @ d / np.linalg.norm(b - a)
+        side = (p - a) @ nrm
+        near = (t >= 0) & (t <= 1) & (np.abs(side) < h)
+        for i in np.nonzero(near)[0]:
+            n = nrm if side[i] < 0 else -nrm
+            rows.append((i, n[0], n[1], h, 0.0, 0.0, 0.0))
+            labels.append("notch")
+    return np.array(rows, dtype=float).reshape(-1, 7), labels
+
+
 def build_engine(case: Case, grid: Grid | None = None):
     """Construct the engine body; returns (engine, grid, derived constants)."""
     grid = grid or Grid(case)
     n = grid.nodes
-    delta = horizon_of(case, grid)
+    is_pd = case["model"]["kind"] == "pd"
     spacing = math.sqrt(grid.spacing[0] * grid.spacing[1])
-    if not delta > spacing:
-        raise CaseError(
-            f"discretization.horizon: {delta} m is not larger than the grid spacing {spacing:.4g} m; "
-            "use 3 to 4 spacings"
-        )
-    c, s0 = material_constants(case, delta)
 
     notches = []
     for k, nt in enumerate(case["notch"]):
@@ -115,17 +163,21 @@ def build_engine(case: Case, grid: Grid | None = None):
             )
         notches.append(seg)
 
-    no_fail = np.zeros(n, dtype=bool)
-    for k, r in enumerate(case["no_fail"]):
-        no_fail[grid.select(f"no_fail[{k}]", r)] = True
-
     loads = []
-    for t in case["traction"]:
-        idx = grid.edge_rows(t["edge"], 1)
-        axis = EDGE_AXIS[t["edge"]][0]
-        # Traction as a body force on the outermost row: b = t / (row spacing) (SPEC 4.1).
-        b = [v / grid.spacing[axis] for v in t["value"]]
-        loads.append((idx.astype(np.uint32), b, t["amplitude"], t["rise_time"] or 0.0))
+    faces, labels = (None, None) if is_pd else boundary_faces(grid, notches)
+    for k, t in enumerate(case["traction"]):
+        idx, edge = traction_nodes(grid, f"traction[{k}]", t)
+        rise = t["rise_time"] or 0.0 if t["amplitude"] == "ramp" else 0.0
+        if is_pd:
+            # PD: the traction as a body force on the outermost row, b = t/h (SPEC 4.1).
+            h = grid.spacing[EDGE_AXIS[edge][0]]
+            b = [v / h for v in t["value"]]
+            loads.append((idx.astype(np.uint32), b, t["amplitude"], rise))
+        else:
+            # FPM: the traction of that edge's boundary faces (SPEC 2.6).
+            on = np.array([lb == edge for lb in labels]) & np.isin(faces[:, 0].astype(int), idx)
+            faces[on, 4:6] += t["value"]
+            faces[on, 6] = rise
     for k, bf in enumerate(case["body_force"]):
         idx = grid.select(f"body_force[{k}]", bf)
         loads.append((idx.astype(np.uint32), list(bf["value"]), bf["amplitude"], bf["rise_time"] or 0.0))
@@ -134,11 +186,10 @@ def build_engine(case: Case, grid: Grid | None = None):
     for k, cs in enumerate(case["constraint"]):
         idx = grid.select(f"constraint[{k}]", cs).astype(np.uint32)
         comps = {"x": [0], "y": [1], "both": [0, 1]}[cs["component"]]
-        kind, value = (
-            ("displacement", cs["displacement"])
-            if cs["displacement"] is not None
-            else ("velocity", cs["velocity"])
-        )
+        if cs["displacement"] is not None:
+            kind, value = "displacement", cs["displacement"]
+        else:
+            kind, value = "velocity", cs["velocity"]
         for comp in comps:
             constraints.append((idx, comp, kind, value))
 
@@ -148,24 +199,42 @@ def build_engine(case: Case, grid: Grid | None = None):
         for k, iv in enumerate(case["initial_velocity"]):
             v0[grid.select(f"initial_velocity[{k}]", iv)] = iv["value"]
 
+    m = case["material"]
+    derived: dict = {}
+    pd_args = fpm_args = None
+    if is_pd:
+        delta = horizon_of(case, grid)
+        if not delta > spacing:
+            raise CaseError(
+                f"discretization.horizon: {delta} m is not larger than the grid spacing {spacing:.4g} m; "
+                "use 3 to 4 spacings"
+            )
+        c, s0 = material_constants(case, delta)
+        no_fail = np.zeros(n, dtype=bool)
+        for k, r in enumerate(case["no_fail"]):
+            no_fail[grid.select(f"no_fail[{k}]", r)] = True
+        pd_args = (c, s0, delta, spacing, notches, no_fail, case["run"]["breaking"])
+        derived.update(micromodulus_N_per_m6=c, critical_stretch=s0, horizon_m=delta, no_fail_nodes=int(no_fail.sum()))
+    else:
+        f = case["fpm"]
+        fpm_args = (m["E"], m["nu"], m["plane"], f["cloud_size"], f["q"], f["beta"], spacing, notches, faces,
+                    f["boundary"])
+        derived.update(fpm_cloud_size=f["cloud_size"], fpm_q=f["q"], fpm_beta=f["beta"], boundary_faces=len(faces))
+
     t = case["time"]
     try:
-        engine = _core.PdSimulation2D(
+        engine = _core.Simulation2D(
             grid.positions,
             grid.volumes,
-            case["material"]["density"],
-            c,
-            s0,
-            delta,
-            spacing,
-            notches,
-            no_fail,
+            m["density"],
             loads,
             constraints,
+            pd=pd_args,
+            fpm=fpm_args,
             initial_velocity=v0,
             dt=t["dt"],
             safety_factor=t["safety_factor"],
-            breaking=case["run"]["breaking"],
+            damping=t["damping"],
             threads=case["run"]["threads"],
             energy_every=case["output"]["energy_every"],
         )
@@ -173,21 +242,27 @@ def build_engine(case: Case, grid: Grid | None = None):
         raise
     except PeripointError as e:
         raise CaseError(str(e)) from None
-    steps = t["steps"] if t["steps"] is not None else math.ceil(t["end"] / engine.dt - 1e-9)
-    derived = {
-        "micromodulus_N_per_m6": c,
-        "critical_stretch": s0,
-        "horizon_m": delta,
-        "spacing_m": list(grid.spacing),
-        "grid_nodes": list(grid.counts),
-        "dt_s": engine.dt,
-        "dt_stable_s": engine.dt_stable,
-        "steps": steps,
-        "end_time_s": steps * engine.dt,
-        "nodes": engine.nodes,
-        "bonds": engine.bonds,
-        "no_fail_nodes": int(no_fail.sum()),
-    }
+    if case["run"]["kind"] == "static":
+        steps = 0
+    elif t["steps"] is not None:
+        steps = t["steps"]
+    else:
+        steps = math.ceil(t["end"] / engine.dt - 1e-9)
+    derived.update(
+        spacing_m=list(grid.spacing),
+        grid_nodes=list(grid.counts),
+        dt_s=engine.dt,
+        dt_stable_s=engine.dt_stable,
+        dt_stable_pd_s=engine.dt_stable_pd,
+        dt_stable_fpm_s=engine.dt_stable_fpm,
+        steps=steps,
+        end_time_s=steps * engine.dt,
+        nodes=engine.nodes,
+        bonds=engine.bonds,
+    )
+    if engine.fpm_condition is not None:
+        cond, node = engine.fpm_condition
+        derived.update(fpm_worst_condition=cond, fpm_worst_condition_at_m=grid.positions[node].tolist())
     return engine, grid, derived
 
 

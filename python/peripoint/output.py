@@ -53,8 +53,17 @@ class VtuSeries:
         self.node_kind = np.asarray(node_kind, dtype=np.int32)
         self.frames: list[tuple[float, str]] = []
 
-    def write(self, time: float, displacement: np.ndarray, velocity: np.ndarray, damage: np.ndarray):
-        def pad(a):
+    def write(
+        self,
+        time: float,
+        displacement: np.ndarray,
+        velocity: np.ndarray,
+        damage: np.ndarray,
+        extra: dict[str, np.ndarray] | None = None,
+    ):
+        """One frame; `extra` adds point fields (e.g. stress as (N, 3): s_xx, s_yy, s_xy)."""
+
+        def pad(a):  # ParaView wants 3-vectors
             return np.column_stack([a, np.zeros(len(a))])
 
         fields = [
@@ -63,6 +72,8 @@ class VtuSeries:
             ("damage", np.asarray(damage, dtype=np.float64)),
             ("node_kind", self.node_kind),
         ]
+        for name, a in (extra or {}).items():
+            fields.append((name, np.ascontiguousarray(a, dtype=np.float64)))
         fname = f"{self.name}_{len(self.frames):04d}.vtu"
         self._write_file(self.dir / fname, time, fields)
         self.frames.append((time, fname))

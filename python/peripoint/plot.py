@@ -6,6 +6,7 @@ import matplotlib
 
 matplotlib.use("Agg")  # file output only; no display needed
 import matplotlib.pyplot as plt
+import numpy as np
 
 
 def damage_figure(positions, damage, spacing, title="", tips=(), branch_point=None):
@@ -45,5 +46,41 @@ def damage_figure(positions, damage, spacing, title="", tips=(), branch_point=No
 
 def save_damage_png(path, *args, **kwargs):
     fig = damage_figure(*args, **kwargs)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def field_figure(positions, values, spacing, title="", label="", cmap="viridis", displacement=None, scale=0.0):
+    """A nodal scalar field on the (optionally deformed, `scale` x displacement) body, axes in mm."""
+    p = positions if displacement is None else positions + scale * displacement
+    x, y = p[:, 0] * 1e3, p[:, 1] * 1e3
+    w = max(x.max() - x.min(), 1e-9)
+    h = max(y.max() - y.min(), 1e-9)
+    fig, ax = plt.subplots(figsize=(8, max(8 * h / w, 2.5) + 1.0), dpi=150)
+    pts_per_mm = fig.get_figwidth() * 72 * 0.8 / w
+    size = (spacing * 1e3 * pts_per_mm) ** 2
+    sc = ax.scatter(x, y, c=values, s=size, marker="s", cmap=cmap, linewidths=0)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_title(title)
+    fig.colorbar(sc, ax=ax, label=label, shrink=0.8)
+    fig.tight_layout()
+    return fig
+
+
+def von_mises(stress):
+    """Plane von Mises stress from (s_xx, s_yy, s_xy) [Pa]."""
+    sx, sy, txy = stress[:, 0], stress[:, 1], stress[:, 2]
+    return np.sqrt(sx**2 - sx * sy + sy**2 + 3 * txy**2)
+
+
+def save_stress_png(path, positions, stress, displacement, spacing, title=""):
+    """Von Mises stress [MPa] on the deformed body (displacements magnified to 2 % of the size)."""
+    umax = np.abs(displacement).max()
+    size = np.ptp(positions, axis=0).max()
+    scale = 0.02 * size / umax if umax > 0 else 0.0
+    fig = field_figure(positions, von_mises(stress) / 1e6, spacing, title + f" (displacement x {scale:.3g})",
+                       "von Mises stress [MPa]", "cividis", displacement, scale)
     fig.savefig(path)
     plt.close(fig)

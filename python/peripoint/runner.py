@@ -17,9 +17,9 @@ from . import crack
 from .case import Case
 from .model import build_engine
 from .output import VtuSeries, write_energy_csv, write_json, write_tip_csv
-from .plot import save_damage_png
+from .plot import save_damage_png, save_stress_png
+from .errors import CaseError
 
-NODE_KIND_PD = 0  # node_kind in the VTU files: 0 = PD (FPM = 1 once it exists)
 
 
 def _events(steps: int, every: int) -> set[int]:
@@ -31,17 +31,96 @@ def run(case: Case, out_dir: str | Path, progress: bool | None = None, quiet: bo
     wall0 = _time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    o = case["output"]
-
     t0 = _time.perf_counter()
     engine, grid, derived = build_engine(case)
     setup_time = _time.perf_counter() - t0
+    if case["run"]["kind"] == "static":
+        return _run_static(case, out, engine, grid, derived, setup_time, wall0)
+    return _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, quiet)
+
+
+def _common_summary(case: Case, engine, derived: dict) -> dict:
+    keys = ("micromodulus_N_per_m6", "critical_stretch", "horizon_m", "fpm_cloud_size", "fpm_q", "fpm_beta",
+            "fpm_worst_condition", "fpm_worst_condition_at_m", "boundary_faces", "spacing_m")
+    return {
+        "case": case.name,
+        "model": case["model"]["kind"],
+        "analysis": case["run"]["kind"],
+        "peripoint_version": _version(),
+        "nodes": engine.nodes,
+        "bonds": engine.bonds,
+        **{k: derived[k] for k in keys if k in derived},
+    }
+
+
+def solve_static(engine) -> tuple[np.ndarray, float]:
+    """Solve the FPM elastostatic system with a sparse direct solver (SuperLU via scipy);
+    returns the displacement (N, 2) and the relative residual."""
+    import scipy.sparse
+    import scipy.sparse.linalg
+
+    ptr, idx, val, rhs = engine.static_system()
+    n = len(rhs)
+    a = scipy.sparse.csr_matrix((val, idx.astype(np.int64), ptr.astype(np.int64)), shape=(n, n)).tocsc()
+    try:
+        u = scipy.sparse.linalg.splu(a).solve(rhs)
+    except RuntimeError:
+        u = np.full(n, np.nan)
+    scale = max(np.abs(rhs).max(), 1e-300)
+    residual = float(np.abs(a @ u - rhs).max() / scale) if np.isfinite(u).all() else float("inf")
+    if not residual < 1e-6:
+        raise CaseError(
+            "constraint: the static system is singular; the constraints must remove every rigid-body "
+            "motion (fix both components somewhere and one more component away from it)"
+        )
+    return u.reshape(-1, 2), residual
+
+
+def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
+    if not case["constraint"]:
+        raise CaseError("constraint: a static solve needs [[constraint]] regions that hold the body in place")
+    t0 = _time.perf_counter()
+    u, residual = solve_static(engine)
+    engine.set_displacement(u)
+    solve_time = _time.perf_counter() - t0
+    t0 = _time.perf_counter()
+    o = case["output"]
+    stress = engine.stresses()
+    if o["vtu"]:
+        series = VtuSeries(out, case.name, grid.positions, engine.node_kind())
+        series.write(0.0, u, np.zeros_like(u), engine.damage(), {"stress": stress})
+    if o["damage_png"]:
+        sp = math.sqrt(grid.spacing[0] * grid.spacing[1])
+        save_stress_png(out / "stress.png", grid.positions, stress, u, sp, f"{case.name}: static solution")
+    hist = engine.take_energy_history()
+    elastic = float(hist[-1, 3]) if len(hist) else None
+    output_time = _time.perf_counter() - t0
+    summary = {
+        **_common_summary(case, engine, derived),
+        "setup_time_s": setup_time,
+        "solve_time_s": solve_time,
+        "output_time_s": output_time,
+        "wall_time_s": _time.perf_counter() - wall0,
+        "threads": engine.threads,
+        "residual_relative": residual,
+        "max_displacement_m": float(np.abs(u).max()),
+        "elastic_energy_J": elastic,
+        "max_von_mises_Pa": float(np.sqrt(stress[:, 0] ** 2 - stress[:, 0] * stress[:, 1] + stress[:, 1] ** 2
+                                          + 3 * stress[:, 2] ** 2).max()),
+    }
+    write_json(out / "summary.json", summary)
+    return summary
+
+
+def _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, quiet) -> dict:
+    o = case["output"]
+    is_pd = case["model"]["kind"] == "pd"
     steps = derived["steps"]
     dt = engine.dt
     spacing = math.sqrt(grid.spacing[0] * grid.spacing[1])
     notches = [(*n["start"], *n["end"]) for n in case["notch"]]
     threshold = o["damage_threshold"]
-    min_branch = o["min_branch_length"] or 2.0 * derived["horizon_m"]
+    min_branch = o["min_branch_length"] or 2.0 * derived.get("horizon_m", 0.0)
     frame_every = o["every"] or max(1, round(steps / o["frames"]))
     frame_steps = _events(steps, frame_every)
     tip_steps = _events(steps, o["tip_every"])
@@ -50,7 +129,7 @@ def run(case: Case, out_dir: str | Path, progress: bool | None = None, quiet: bo
     loop_time = 0.0
     series = None
     if o["vtu"]:
-        series = VtuSeries(out, case.name, grid.positions, np.full(grid.nodes, NODE_KIND_PD))
+        series = VtuSeries(out, case.name, grid.positions, engine.node_kind())
     first_damage_time = np.full(grid.nodes, np.inf)
     clear = crack.clear_of_notches(grid.positions, spacing, notches)
     tip_samples: list[tuple[float, list[tuple[float, float]]]] = []
@@ -58,6 +137,8 @@ def run(case: Case, out_dir: str | Path, progress: bool | None = None, quiet: bo
 
     def sample_tips(t: float):
         nonlocal initiation_time
+        if not is_pd:
+            return
         dmg = engine.damage()
         mask = crack.crack_nodes(grid.positions, dmg, threshold, spacing, notches, clear)
         newly = mask & ~np.isfinite(first_damage_time)
@@ -69,7 +150,8 @@ def run(case: Case, out_dir: str | Path, progress: bool | None = None, quiet: bo
 
     def write_frame():
         if series is not None:
-            series.write(engine.time, engine.displacement(), engine.velocity(), engine.damage())
+            extra = None if is_pd else {"stress": engine.stresses()}
+            series.write(engine.time, engine.displacement(), engine.velocity(), engine.damage(), extra)
 
     t0 = _time.perf_counter()
     write_frame()
@@ -110,36 +192,34 @@ def run(case: Case, out_dir: str | Path, progress: bool | None = None, quiet: bo
     history = engine.take_energy_history()
     write_energy_csv(out / "energy.csv", history)
     write_tip_csv(out / "crack_tip.csv", tip_samples)
-    if o["damage_png"]:
+    if o["damage_png"] and is_pd:
         title = f"{case.name}: damage at t = {engine.time * 1e6:.1f} µs"
         save_damage_png(
             out / "damage.png", grid.positions, damage, spacing, title, final.tips, final.branch_point
         )
+    elif o["damage_png"]:
+        title = f"{case.name}: t = {engine.time * 1e6:.1f} µs"
+        save_stress_png(out / "stress.png", grid.positions, engine.stresses(), engine.displacement(), spacing, title)
     output_time += _time.perf_counter() - t0
 
     bond_updates = engine.directed_bonds * steps
     summary = {
-        "case": case.name,
-        "peripoint_version": _version(),
-        "nodes": engine.nodes,
-        "bonds": engine.bonds,
+        **_common_summary(case, engine, derived),
         "broken_bonds": engine.broken_bonds,
         "steps": steps,
         "dt_s": dt,
         "dt_stable_s": engine.dt_stable,
+        "dt_stable_pd_s": engine.dt_stable_pd,
+        "dt_stable_fpm_s": engine.dt_stable_fpm,
         "end_time_s": engine.time,
         "setup_time_s": setup_time,
         "loop_time_s": loop_time,
         "output_time_s": output_time,
         "wall_time_s": _time.perf_counter() - wall0,
         "threads": engine.threads,
-        "bond_updates_per_s": bond_updates / loop_time if loop_time > 0 else None,
+        "bond_updates_per_s": bond_updates / loop_time if loop_time > 0 and bond_updates else None,
         "bytes_per_bond": engine.bytes_per_bond,
         "peak_memory_MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-        "micromodulus_N_per_m6": derived["micromodulus_N_per_m6"],
-        "critical_stretch": derived["critical_stretch"],
-        "horizon_m": derived["horizon_m"],
-        "spacing_m": derived["spacing_m"],
         "damage_threshold": threshold,
         "initiation_time_s": initiation_time,
         "branching_time_s": t_branch,
@@ -168,11 +248,19 @@ def _version() -> str:
 def one_line(summary: dict, out_dir) -> str:
     """The report printed at the end of a CLI run."""
     s = summary
+    if s.get("analysis") == "static":
+        return (
+            f"{s['case']}: {s['nodes']} FPM nodes, static solve {s['solve_time_s']:.2f} s (residual "
+            f"{s['residual_relative']:.1e}), max |u| = {s['max_displacement_m'] * 1e6:.3g} um, max von Mises "
+            f"{s['max_von_mises_Pa'] / 1e6:.3g} MPa -> {out_dir}"
+        )
     parts = [
         f"{s['case']}: {s['nodes']} nodes, {s['bonds']} bonds, {s['steps']} steps",
         f"loop {s['loop_time_s']:.2f} s, total {s['wall_time_s']:.2f} s on {s['threads']} threads",
     ]
-    if s["branching_x_m"] is not None:
+    if s.get("model") == "fpm":
+        parts.append(f"dt = {s['dt_s'] * 1e9:.1f} ns (FPM stable {s['dt_stable_fpm_s'] * 1e9:.1f} ns)")
+    elif s["branching_x_m"] is not None:
         parts.append(
             f"branching at x = {s['branching_x_m'] * 1e3:.1f} mm, t = {s['branching_time_s'] * 1e6:.1f} us"
         )

@@ -3,7 +3,7 @@
 use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, Segment};
 use peripoint_core::loads::{Amplitude, BodyLoad};
 use peripoint_core::material::Pmb;
-use peripoint_core::{PdSetup, PdSimulation};
+use peripoint_core::{BodySetup, PdModel, Simulation};
 use std::time::Instant;
 
 fn main() {
@@ -29,15 +29,19 @@ fn main() {
         p: [0.0, 0.02],
         q: [0.05, 0.02],
     })];
-    let setup = PdSetup {
+    let setup = BodySetup {
         cloud,
         density: 2235.0,
-        material: Pmb::plane_stress(65e9, 204.0, 1.0, delta).unwrap(),
-        horizon: delta,
-        spacing: dx,
-        cuts,
-        no_fail,
-        breaking: true,
+        pd: Some(PdModel {
+            material: Pmb::plane_stress(65e9, 204.0, 1.0, delta).unwrap(),
+            horizon: delta,
+            spacing: dx,
+            cuts,
+            no_fail,
+            breaking: true,
+        }),
+        fpm: None,
+        damping: 0.0,
         loads: vec![
             BodyLoad {
                 nodes: top,
@@ -58,17 +62,17 @@ fn main() {
         threads,
         energy_every: 20,
     };
-    let mut sim = PdSimulation::new(setup).unwrap();
+    let mut sim = Simulation::new(setup).unwrap();
     let setup_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
     sim.run(steps).unwrap();
     let loop_s = t1.elapsed().as_secs_f64();
-    let bonds = sim.bonds().directed_bonds as f64;
+    let bonds = sim.bonds().unwrap().directed_bonds as f64;
     println!(
         "nodes {n} directed bonds {bonds} steps {steps} threads {} setup {setup_s:.2}s loop {loop_s:.2}s -> {:.0} M bond updates/s, {:.1} B/bond, broken {}",
         sim.threads(),
         bonds * steps as f64 / loop_s / 1e6,
-        sim.bonds().bytes_per_bond(),
-        sim.bonds().broken_bonds()
+        sim.bonds().unwrap().bytes_per_bond(),
+        sim.bonds().unwrap().broken_bonds()
     );
 }

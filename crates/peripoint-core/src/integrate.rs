@@ -29,20 +29,24 @@ pub fn kick_drift<const D: usize>(
     }
 }
 
-/// a = f / rho (body forces are added by the caller on their few nodes).
+/// a = f / rho - damping v (body forces are added by the caller on their few nodes). The
+/// damping uses the half-step velocity, which keeps the scheme explicit.
 pub fn acceleration<const D: usize>(
     a: &mut [Vec<f64>; D],
     f: &[Vec<f64>; D],
+    v: &[Vec<f64>; D],
     inv_rho: f64,
+    damping: f64,
     n: usize,
 ) {
     for d in 0..D {
         a[d][..n]
             .par_chunks_mut(CHUNK)
             .zip(f[d][..n].par_chunks(CHUNK))
-            .for_each(|(a, f)| {
-                for (a, f) in a.iter_mut().zip(f) {
-                    *a = f * inv_rho;
+            .zip(v[d][..n].par_chunks(CHUNK))
+            .for_each(|((a, f), v)| {
+                for ((a, f), v) in a.iter_mut().zip(f).zip(v) {
+                    *a = f * inv_rho - damping * v;
                 }
             });
     }

@@ -14,6 +14,7 @@
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod bonds;
+pub mod fpm;
 pub mod error;
 pub mod geometry;
 pub mod integrate;
@@ -24,4 +25,4 @@ pub mod pd;
 pub mod simulation;
 
 pub use error::{PeriError, Result};
-pub use simulation::{EnergySample, PdSetup, PdSimulation};
+pub use simulation::{BodySetup, EnergySample, FpmModel, PdModel, Simulation};

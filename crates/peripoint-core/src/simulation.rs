@@ -6,14 +6,14 @@ use crate::error::{PeriError, Result};
 use crate::geometry::{CrackSurface, NodeCloud};
 use crate::integrate;
 use crate::loads::{self, BodyLoad, Motion, Prescribed};
-use crate::material::Pmb;
+use crate::fpm::{BoundaryMode, Face, FpmOperator, WeightParams};
+use crate::geometry::Segment;
+use crate::material::{Elasticity, Pmb};
 use crate::neighbours::find_families;
 use crate::pd::{bond_forces, KernelMode};
 
-/// Everything needed to set up a PD body.
-pub struct PdSetup<const D: usize> {
-    pub cloud: NodeCloud<D>,
-    pub density: f64,
+/// The peridynamic part of a body (bond-based PMB).
+pub struct PdModel<const D: usize> {
     pub material: Pmb,
     pub horizon: f64,
     /// Grid spacing for the partial-volume rule [m].
@@ -21,6 +21,29 @@ pub struct PdSetup<const D: usize> {
     pub cuts: Vec<Box<dyn CrackSurface<D>>>,
     pub no_fail: Vec<bool>,
     pub breaking: bool,
+}
+
+/// The Finite Point Method part of a body (2D linear elasticity, SPEC 2).
+pub struct FpmModel {
+    pub elastic: Elasticity,
+    pub cloud_size: usize,
+    pub weight: WeightParams,
+    /// Scaling length of the local coordinates and the default boundary spacing [m].
+    pub spacing: f64,
+    /// Segments clouds may not reach across (pre-notches, declared cracks).
+    pub cuts: Vec<Segment>,
+    /// Traction boundary faces (free edges included, with t = 0).
+    pub faces: Vec<Face>,
+    pub boundary: BoundaryMode,
+}
+
+/// Everything needed to set up a body. Exactly one of `pd` and `fpm` is given for now; the
+/// coupling of the two on one cloud comes next.
+pub struct BodySetup<const D: usize> {
+    pub cloud: NodeCloud<D>,
+    pub density: f64,
+    pub pd: Option<PdModel<D>>,
+    pub fpm: Option<FpmModel>,
     pub loads: Vec<BodyLoad<D>>,
     pub prescribed: Vec<Prescribed>,
     pub initial_displacement: Option<[Vec<f64>; D]>,
@@ -28,9 +51,11 @@ pub struct PdSetup<const D: usize> {
     /// Requested time step; None uses `safety_factor` x the stable step.
     pub dt: Option<f64>,
     pub safety_factor: f64,
+    /// Mass-proportional damping [1/s]: a -= damping * v (0: none).
+    pub damping: f64,
     /// Worker threads; 0 uses every core.
     pub threads: usize,
-    /// Strain energy is evaluated (inside the force pass) every this many steps.
+    /// Strain energy is evaluated every this many steps.
     pub energy_every: u64,
 }
 
@@ -45,13 +70,20 @@ pub struct EnergySample {
     pub external_work: f64,
 }
 
-pub struct PdSimulation<const D: usize> {
+pub struct Simulation<const D: usize> {
     n: usize,
     x: [Vec<f64>; D],
+    /// Node volume; at FPM boundary nodes halved per face, the control volume the boundary
+    /// equation implies (SPEC 2.6), so that masses, energies and edge forces add up.
     volume: Vec<f64>,
     density: f64,
-    material: Pmb,
-    bonds: BondStore,
+    pd: Option<(BondStore, Pmb)>,
+    fpm: Option<FpmOperator>,
+    /// Nodes without mass (FPM boundary nodes under traction collocation).
+    massless: Vec<bool>,
+    damping: f64,
+    dt_stable_pd: f64,
+    dt_stable_fpm: f64,
     u: [Vec<f64>; D],
     v: [Vec<f64>; D],
     a: [Vec<f64>; D],
@@ -77,8 +109,8 @@ fn zeros<const D: usize>(n: usize) -> [Vec<f64>; D] {
     std::array::from_fn(|_| vec![0.0; n])
 }
 
-impl<const D: usize> PdSimulation<D> {
-    pub fn new(setup: PdSetup<D>) -> Result<Self> {
+impl<const D: usize> Simulation<D> {
+    pub fn new(setup: BodySetup<D>) -> Result<Self> {
         let n = setup.cloud.len();
         if n == 0 {
             return Err(PeriError::input("geometry", "the body has no nodes"));
@@ -87,21 +119,6 @@ impl<const D: usize> PdSimulation<D> {
             return Err(PeriError::input(
                 "material.density",
                 "must be a positive number in kg/m^3",
-            ));
-        }
-        if !(setup.horizon.is_finite() && setup.horizon > 0.0) {
-            return Err(PeriError::input(
-                "discretization.horizon",
-                "must be a positive length in m",
-            ));
-        }
-        if !(setup.spacing.is_finite() && setup.spacing > 0.0 && setup.spacing < setup.horizon) {
-            return Err(PeriError::input(
-                "discretization.horizon",
-                format!(
-                    "must exceed the grid spacing {:.4e} m (use 3 to 4 spacings)",
-                    setup.spacing
-                ),
             ));
         }
         if !(setup.safety_factor > 0.0 && setup.safety_factor <= 1.0) {
@@ -124,49 +141,93 @@ impl<const D: usize> PdSimulation<D> {
             .build()
             .map_err(|e| PeriError::input("run.threads", e.to_string()))?;
 
-        let spec = BondSpec {
-            micromodulus: setup.material.micromodulus,
-            critical_stretch: setup.material.critical_stretch,
-            horizon: setup.horizon,
-            spacing: setup.spacing,
-            cuts: &setup.cuts,
-            no_fail: &setup.no_fail,
-            breaking: setup.breaking,
+        if !(setup.damping.is_finite() && setup.damping >= 0.0) {
+            return Err(PeriError::input("time.damping", "must be >= 0 (1/s)"));
+        }
+        let mut fixed = vec![[false; 2]; n];
+        for p in &setup.prescribed {
+            for &i in &p.nodes {
+                if p.component < 2 {
+                    fixed[i as usize][p.component] = true;
+                }
+            }
+        }
+        let mut volume = setup.cloud.volumes.clone();
+        let mut loads = setup.loads;
+        let mut padded_x = None;
+        let (pd, fpm) = match (setup.pd, setup.fpm) {
+            (Some(pd), None) => {
+                let (bonds, material, x) = pool.install(|| build_pd(&setup.cloud, pd))?;
+                padded_x = Some(x);
+                (Some((bonds, material)), None)
+            }
+            (None, Some(fpm)) => {
+                if D != 2 {
+                    return Err(PeriError::input("model", "the FPM is implemented in 2D only"));
+                }
+                let cloud2 = NodeCloud::<2> {
+                    coords: [setup.cloud.coords[0].clone(), setup.cloud.coords[1].clone()],
+                    volumes: setup.cloud.volumes.clone(),
+                };
+                let stars: Vec<u32> = (0..n as u32).collect();
+                let op = pool.install(|| {
+                    FpmOperator::build(
+                        &cloud2,
+                        &stars,
+                        fpm.cloud_size,
+                        fpm.weight,
+                        fpm.spacing,
+                        &fpm.cuts,
+                        &fpm.faces,
+                        fpm.elastic,
+                        fpm.boundary,
+                        &fixed,
+                    )
+                })?;
+                for (k, &s) in op.stars().iter().enumerate() {
+                    volume[s as usize] *= 0.5f64.powi(op.face_count[k] as i32);
+                }
+                if fpm.boundary == BoundaryMode::Fic {
+                    // The known part (2/h_f) t of the stabilised boundary equation is a load.
+                    for f in &fpm.faces {
+                        if f.traction != [0.0, 0.0] {
+                            let k = 2.0 / f.spacing;
+                            loads.push(BodyLoad {
+                                nodes: vec![f.node],
+                                value: std::array::from_fn(|d| if d < 2 { k * f.traction[d] } else { 0.0 }),
+                                amplitude: f.amplitude,
+                            });
+                        }
+                    }
+                }
+                (None, Some(op))
+            }
+            _ => return Err(PeriError::input("model", "give exactly one of the PD and FPM models (coupling comes later)")),
         };
-        let cutoff = setup.horizon + 0.5 * setup.spacing;
-        let (bonds, x) = pool.install(|| {
-            let fam = find_families(&setup.cloud, cutoff);
-            BondStore::build(&setup.cloud, &fam, &spec)
-        })?;
-        let padded = bonds.padded_nodes();
-
+        let padded = pd.as_ref().map_or(n, |(b, _)| b.padded_nodes());
+        let x: [Vec<f64>; D] = padded_x.unwrap_or_else(|| setup.cloud.coords.clone());
         // Silling & Askari (2005): dt_crit = min_i sqrt(2 rho / sum_j c beta V_j / |xi|).
-        let dt_stable = bonds.stiffness_sum[..n]
-            .iter()
-            .filter(|&&k| k > 0.0)
-            .map(|&k| (2.0 * setup.density / k).sqrt())
-            .fold(f64::INFINITY, f64::min);
+        let dt_stable_pd = pd.as_ref().map_or(f64::INFINITY, |(b, _)| {
+            b.stiffness_sum[..n].iter().filter(|&&k| k > 0.0).map(|&k| (2.0 * setup.density / k).sqrt()).fold(f64::INFINITY, f64::min)
+        });
+        // FPM: Verlet is stable for dt <= 2/sqrt(rho(M^-1 K)); the spectral radius by power iteration.
+        let dt_stable_fpm = fpm.as_ref().map_or(f64::INFINITY, |op| {
+            let lambda = pool.install(|| op.spectral_radius(setup.density, n, &fixed));
+            if lambda > 0.0 { 2.0 / lambda.sqrt() } else { f64::INFINITY }
+        });
+        let dt_stable = dt_stable_pd.min(dt_stable_fpm);
         if !dt_stable.is_finite() {
-            return Err(PeriError::input(
-                "discretization.horizon",
-                "no node has any bond; the horizon is too small",
-            ));
+            return Err(PeriError::input("discretization.horizon", "no node has any bond; the horizon is too small"));
         }
         let dt = match setup.dt {
             Some(dt) if !(dt.is_finite() && dt > 0.0) => {
-                return Err(PeriError::input(
-                    "time.dt",
-                    format!("must be a positive time in s, got {dt}"),
-                ))
+                return Err(PeriError::input("time.dt", format!("must be a positive time in s, got {dt}")))
             }
-            Some(dt) if dt > dt_stable => {
-                return Err(PeriError::UnstableTimeStep { dt, dt_stable })
-            }
+            Some(dt) if dt > dt_stable => return Err(PeriError::UnstableTimeStep { dt, dt_stable }),
             Some(dt) => dt,
             None => setup.safety_factor * dt_stable,
         };
 
-        let mut volume = setup.cloud.volumes.clone();
         volume.resize(padded, 0.0);
         let mut u = zeros::<D>(padded);
         let mut v = zeros::<D>(padded);
@@ -191,19 +252,31 @@ impl<const D: usize> PdSimulation<D> {
             .iter()
             .map(|p| vec![0.0; p.nodes.len()])
             .collect();
-        let mut sim = PdSimulation {
+        let mut sim = Simulation {
             n,
             x,
             volume,
             density: setup.density,
-            material: setup.material,
-            bonds,
+            massless: {
+                let mut m = vec![false; n];
+                if let Some(op) = &fpm {
+                    for &i in &op.massless {
+                        m[i as usize] = true;
+                    }
+                }
+                m
+            },
+            pd,
+            fpm,
+            damping: setup.damping,
+            dt_stable_pd,
+            dt_stable_fpm,
             u,
             v,
             a: zeros::<D>(padded),
             f: zeros::<D>(padded),
             node_energy: vec![0.0; padded],
-            loads: setup.loads,
+            loads,
             prescribed: setup.prescribed,
             reaction,
             dt,
@@ -217,11 +290,44 @@ impl<const D: usize> PdSimulation<D> {
             pool,
         };
         sim.apply_prescribed();
+        if let Some(op) = &sim.fpm {
+            op.enforce_tractions(&mut sim.u, 0.0);
+        }
         sim.update_forces(true);
         let e0 = sim.sample();
         sim.initial_energy = e0.kinetic + e0.elastic;
         sim.history.push(e0);
         Ok(sim)
+    }
+
+    /// Massless FPM boundary nodes follow the traction conditions at the new time; returns the
+    /// work of the applied tractions over the step, t . du over each face's area 2 V / h_f.
+    fn enforce_tractions(&mut self, t0: f64, dt: f64, old: &[[f64; 2]]) -> f64 {
+        let Some(op) = &self.fpm else { return 0.0 };
+        if op.massless.is_empty() {
+            return 0.0;
+        }
+        op.enforce_tractions(&mut self.u, t0 + dt);
+        for (k, &i) in op.massless.iter().enumerate() {
+            for c in 0..2 {
+                self.v[c][i as usize] = (self.u[c][i as usize] - old[k][c]) / dt;
+            }
+        }
+        let mut work = 0.0;
+        let mut pos = std::collections::HashMap::new();
+        for (k, &i) in op.massless.iter().enumerate() {
+            pos.insert(i, k);
+        }
+        for f in &op.faces {
+            if let Some(&k) = pos.get(&f.node) {
+                let amp = 0.5 * (f.amplitude.at(t0) + f.amplitude.at(t0 + dt));
+                let area = 2.0 * self.volume[f.node as usize] / f.spacing;
+                for c in 0..2 {
+                    work += amp * f.traction[c] * (self.u[c][f.node as usize] - old[k][c]) * area;
+                }
+            }
+        }
+        work
     }
 
     /// Prescribed dofs at the current time: position and velocity set, acceleration zero.
@@ -241,25 +347,14 @@ impl<const D: usize> PdSimulation<D> {
         }
     }
 
-    /// Bond forces (with breaking), then a = (f + b)/rho; prescribed dofs get a = 0 and record
-    /// their reaction -(f + b).
+    /// Internal forces (PD bonds with breaking, FPM rows), then a = (f + b)/rho - damping v;
+    /// prescribed dofs get a = 0 and record their reaction -(f + b).
     fn update_forces(&mut self, with_energy: bool) {
-        let mode = KernelMode {
-            break_bonds: true,
-            energy: with_energy,
-        };
-        let (bonds, x, u, f, e) = (
-            &mut self.bonds,
-            &self.x,
-            &self.u,
-            &mut self.f,
-            &mut self.node_energy,
-        );
-        self.pool.install(|| bond_forces(bonds, x, u, f, e, mode));
+        let mode = KernelMode { break_bonds: true, energy: with_energy };
+        internal_forces(&self.pool, &mut self.pd, &self.fpm, &self.x, &self.u, &mut self.f, &mut self.node_energy, mode);
         let inv_rho = 1.0 / self.density;
-        let (a, f, n) = (&mut self.a, &self.f, self.n);
-        self.pool
-            .install(|| integrate::acceleration(a, f, inv_rho, n));
+        let (a, f, v, n, zeta) = (&mut self.a, &self.f, &self.v, self.n, self.damping);
+        self.pool.install(|| integrate::acceleration(a, f, v, inv_rho, zeta, n));
         for l in &self.loads {
             let amp = l.amplitude.at(self.time) * inv_rho;
             for &i in &l.nodes {
@@ -306,6 +401,10 @@ impl<const D: usize> PdSimulation<D> {
                 })
                 .collect();
         }
+        let old_massless: Vec<[f64; 2]> = match &self.fpm {
+            Some(op) => op.massless.iter().map(|&i| [self.u[0][i as usize], self.u[1][i as usize]]).collect(),
+            None => Vec::new(),
+        };
         {
             let (u, v, a) = (&mut self.u, &mut self.v, &self.a);
             self.pool.install(|| integrate::kick_drift(u, v, a, dt, n));
@@ -313,6 +412,7 @@ impl<const D: usize> PdSimulation<D> {
         self.time = t0 + dt;
         self.step += 1;
         self.apply_prescribed();
+        work += self.enforce_tractions(t0, dt, &old_massless);
         let sample_now = self.step.is_multiple_of(self.energy_every);
         let old_reaction = if self.prescribed.is_empty() {
             Vec::new()
@@ -378,7 +478,9 @@ impl<const D: usize> PdSimulation<D> {
         let mut elastic = 0.0;
         for i in 0..self.n {
             let v2: f64 = (0..D).map(|d| self.v[d][i] * self.v[d][i]).sum();
-            kinetic += 0.5 * self.density * self.volume[i] * v2;
+            if !self.massless[i] {
+                kinetic += 0.5 * self.density * self.volume[i] * v2;
+            }
             elastic += self.volume[i] * self.node_energy[i];
         }
         EnergySample {
@@ -395,59 +497,119 @@ impl<const D: usize> PdSimulation<D> {
         std::mem::take(&mut self.history)
     }
 
-    /// Internal force density for a given displacement field, without breaking bonds (patch and
-    /// ghost-force tests, user diagnostics). `u` holds `nodes()` values per component.
-    pub fn internal_force(&mut self, u: &[Vec<f64>; D]) -> Result<[Vec<f64>; D]> {
-        let padded = self.bonds.padded_nodes();
+    fn evaluate(&mut self, u: &[Vec<f64>; D], energy: bool) -> Result<([Vec<f64>; D], Vec<f64>)> {
+        let padded = self.padded();
         let mut up = zeros::<D>(padded);
         for d in 0..D {
-            if u[d].len() != self.n {
-                return Err(PeriError::input(
-                    "u",
-                    format!("needs {} values per component", self.n),
-                ));
+            if u[d].len() != self.n || u[d].iter().any(|v| !v.is_finite()) {
+                return Err(PeriError::input("u", format!("needs {} finite values per component", self.n)));
             }
             up[d][..self.n].copy_from_slice(&u[d]);
         }
         let mut f = zeros::<D>(padded);
         let mut e = vec![0.0; padded];
-        let mode = KernelMode {
-            break_bonds: false,
-            energy: false,
-        };
-        let (bonds, x) = (&mut self.bonds, &self.x);
-        self.pool
-            .install(|| bond_forces(bonds, x, &up, &mut f, &mut e, mode));
+        let mode = KernelMode { break_bonds: false, energy };
+        internal_forces(&self.pool, &mut self.pd, &self.fpm, &self.x, &up, &mut f, &mut e, mode);
         for c in f.iter_mut() {
             c.truncate(self.n);
         }
-        Ok(f)
+        e.truncate(self.n);
+        Ok((f, e))
+    }
+
+    /// Internal force density [N/m^3] for a displacement field, without breaking bonds (patch
+    /// and ghost-force tests, user diagnostics). FPM boundary rows include the -(2/h) (D S u) n
+    /// term of the traction equation; the applied traction is a load, not part of it.
+    pub fn internal_force(&mut self, u: &[Vec<f64>; D]) -> Result<[Vec<f64>; D]> {
+        Ok(self.evaluate(u, false)?.0)
     }
 
     /// Strain-energy density W_i [J/m^3] of every node for a displacement field.
     pub fn strain_energy_density(&mut self, u: &[Vec<f64>; D]) -> Result<Vec<f64>> {
-        let padded = self.bonds.padded_nodes();
-        let mut up = zeros::<D>(padded);
+        Ok(self.evaluate(u, true)?.1)
+    }
+
+    fn padded(&self) -> usize {
+        self.pd.as_ref().map_or(self.n, |(b, _)| b.padded_nodes())
+    }
+
+    /// Overwrite the displacement (static solutions, restarts); recomputes forces and energy.
+    pub fn set_displacement(&mut self, u: &[Vec<f64>; D]) -> Result<()> {
         for d in 0..D {
-            if u[d].len() != self.n {
-                return Err(PeriError::input(
-                    "u",
-                    format!("needs {} values per component", self.n),
-                ));
+            if u[d].len() != self.n || u[d].iter().any(|v| !v.is_finite()) {
+                return Err(PeriError::input("u", format!("needs {} finite values per component", self.n)));
             }
-            up[d][..self.n].copy_from_slice(&u[d]);
+            self.u[d][..self.n].copy_from_slice(&u[d]);
         }
-        let mut f = zeros::<D>(padded);
-        let mut e = vec![0.0; padded];
-        let mode = KernelMode {
-            break_bonds: false,
-            energy: true,
-        };
-        let (bonds, x) = (&mut self.bonds, &self.x);
-        self.pool
-            .install(|| bond_forces(bonds, x, &up, &mut f, &mut e, mode));
-        e.truncate(self.n);
-        Ok(e)
+        self.update_forces(true);
+        Ok(())
+    }
+
+    /// Stress (s_xx, s_yy, s_xy) [Pa] at every node (FPM nodes; zero at PD nodes).
+    pub fn stresses(&self) -> Vec<[f64; 3]> {
+        let mut out = vec![[0.0; 3]; self.n];
+        if let Some(op) = &self.fpm {
+            let s = self.pool.install(|| op.stresses(&self.u));
+            for (k, &i) in op.stars().iter().enumerate() {
+                out[i as usize] = s[k];
+            }
+        }
+        out
+    }
+
+    /// The elastostatic system A u = rhs of an FPM body (loads at full amplitude, prescribed
+    /// displacements as identity rows), in CSR form over the dofs 2 node + component.
+    #[allow(clippy::type_complexity)]
+    pub fn static_system(&self) -> Result<(Vec<usize>, Vec<u32>, Vec<f64>, Vec<f64>)> {
+        let op = self.fpm.as_ref().ok_or_else(|| PeriError::input("run.kind", "static solves need an FPM body"))?;
+        let b = self.load_density(f64::INFINITY);
+        let mut fixed = vec![None; 2 * self.n];
+        for p in &self.prescribed {
+            match p.motion {
+                Motion::Displacement(v) => {
+                    for &i in &p.nodes {
+                        fixed[2 * i as usize + p.component] = Some(v);
+                    }
+                }
+                Motion::Velocity(_) => {
+                    return Err(PeriError::input("constraint", "a static solve takes prescribed displacements only"))
+                }
+            }
+        }
+        let bs: Vec<Vec<f64>> = (0..2).map(|d| b[d].clone()).collect();
+        Ok(op.static_system(self.n, &bs, &fixed))
+    }
+
+    /// The body loads at time t as a force density per node and component [N/m^3].
+    pub fn load_density(&self, t: f64) -> [Vec<f64>; D] {
+        let mut b = zeros::<D>(self.n);
+        for l in &self.loads {
+            let amp = l.amplitude.at(t);
+            for &i in &l.nodes {
+                for d in 0..D {
+                    b[d][i as usize] += amp * l.value[d];
+                }
+            }
+        }
+        b
+    }
+
+    /// Worst FPM cloud condition number and the node where it occurs.
+    pub fn fpm_condition(&self) -> Option<(f64, u32)> {
+        self.fpm.as_ref().map(|op| (op.rows.worst_condition, op.rows.worst_node))
+    }
+    pub fn dt_stable_pd(&self) -> f64 {
+        self.dt_stable_pd
+    }
+    pub fn dt_stable_fpm(&self) -> f64 {
+        self.dt_stable_fpm
+    }
+    /// Node kind: 0 = PD, 1 = FPM.
+    pub fn node_kind(&self) -> Vec<u8> {
+        vec![if self.fpm.is_some() { 1 } else { 0 }; self.n]
+    }
+    pub fn volumes(&self) -> &[f64] {
+        &self.volume[..self.n]
     }
 
     pub fn nodes(&self) -> usize {
@@ -468,14 +630,14 @@ impl<const D: usize> PdSimulation<D> {
     pub fn threads(&self) -> usize {
         self.pool.current_num_threads()
     }
-    pub fn material(&self) -> Pmb {
-        self.material
+    pub fn material(&self) -> Option<Pmb> {
+        self.pd.as_ref().map(|(_, m)| *m)
     }
-    pub fn bonds(&self) -> &BondStore {
-        &self.bonds
+    pub fn bonds(&self) -> Option<&BondStore> {
+        self.pd.as_ref().map(|(b, _)| b)
     }
     pub fn damage(&self) -> Vec<f64> {
-        self.bonds.damage()
+        self.pd.as_ref().map_or_else(|| vec![0.0; self.n], |(b, _)| b.damage())
     }
     pub fn displacement(&self) -> [&[f64]; D] {
         std::array::from_fn(|d| &self.u[d][..self.n])
@@ -485,6 +647,56 @@ impl<const D: usize> PdSimulation<D> {
     }
     pub fn external_work(&self) -> f64 {
         self.external_work
+    }
+}
+
+/// The PD bond store and the positions padded to its slices.
+fn build_pd<const D: usize>(cloud: &NodeCloud<D>, pd: PdModel<D>) -> Result<(BondStore, Pmb, [Vec<f64>; D])> {
+    if !(pd.horizon.is_finite() && pd.horizon > 0.0) {
+        return Err(PeriError::input("discretization.horizon", "must be a positive length in m"));
+    }
+    if !(pd.spacing.is_finite() && pd.spacing > 0.0 && pd.spacing < pd.horizon) {
+        return Err(PeriError::input(
+            "discretization.horizon",
+            format!("must exceed the grid spacing {:.4e} m (use 3 to 4 spacings)", pd.spacing),
+        ));
+    }
+    let spec = BondSpec {
+        micromodulus: pd.material.micromodulus,
+        critical_stretch: pd.material.critical_stretch,
+        horizon: pd.horizon,
+        spacing: pd.spacing,
+        cuts: &pd.cuts,
+        no_fail: &pd.no_fail,
+        breaking: pd.breaking,
+    };
+    let fam = find_families(cloud, pd.horizon + 0.5 * pd.spacing);
+    let (bonds, x) = BondStore::build(cloud, &fam, &spec)?;
+    Ok((bonds, pd.material, x))
+}
+
+/// f = PD bond forces and/or FPM rows for displacement u (and the strain-energy density).
+#[allow(clippy::too_many_arguments)]
+fn internal_forces<const D: usize>(
+    pool: &rayon::ThreadPool,
+    pd: &mut Option<(BondStore, Pmb)>,
+    fpm: &Option<FpmOperator>,
+    x: &[Vec<f64>; D],
+    u: &[Vec<f64>; D],
+    f: &mut [Vec<f64>; D],
+    e: &mut [f64],
+    mode: KernelMode,
+) {
+    if let Some((bonds, _)) = pd {
+        pool.install(|| bond_forces(bonds, x, u, f, e, mode));
+    }
+    if let Some(op) = fpm {
+        pool.install(|| {
+            op.apply(u, f);
+            if mode.energy {
+                op.energy_density(u, e);
+            }
+        });
     }
 }
 
@@ -500,15 +712,19 @@ mod tests {
         let n = cloud.len();
         let mut u0 = [vec![0.0; n], vec![0.0; n]];
         u0[0][n / 2] = 1e-9; // a tiny kick that an unstable scheme amplifies
-        let mut sim = PdSimulation::new(PdSetup {
+        let mut sim = Simulation::new(BodySetup {
             cloud,
             density: 2235.0,
-            material: Pmb::plane_stress(65e9, 204.0, 1e-3, 3e-3).unwrap(),
-            horizon: 3e-3,
-            spacing: h[0],
-            cuts: vec![],
-            no_fail: vec![false; n],
-            breaking: false,
+            pd: Some(PdModel {
+                material: Pmb::plane_stress(65e9, 204.0, 1e-3, 3e-3).unwrap(),
+                horizon: 3e-3,
+                spacing: h[0],
+                cuts: vec![],
+                no_fail: vec![false; n],
+                breaking: false,
+            }),
+            fpm: None,
+            damping: 0.0,
             loads: vec![],
             prescribed: vec![],
             initial_displacement: Some(u0),

@@ -4,7 +4,7 @@
 use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, NodeCloud};
 use peripoint_core::loads::{Amplitude, BodyLoad, Motion, Prescribed};
 use peripoint_core::material::Pmb;
-use peripoint_core::{PdSetup, PdSimulation};
+use peripoint_core::{BodySetup, PdModel, Simulation};
 
 const E: f64 = 65e9;
 const RHO: f64 = 2235.0;
@@ -17,17 +17,21 @@ fn plate(lx: f64, ly: f64, dx: f64, delta: f64) -> (NodeCloud<2>, usize, usize) 
     (c, nx, ny)
 }
 
-fn setup(cloud: NodeCloud<2>, dx: f64, delta: f64) -> PdSetup<2> {
+fn setup(cloud: NodeCloud<2>, dx: f64, delta: f64) -> BodySetup<2> {
     let n = cloud.len();
-    PdSetup {
+    BodySetup {
         cloud,
         density: RHO,
-        material: Pmb::plane_stress(E, G0, 1e-3, delta).unwrap(),
-        horizon: delta,
-        spacing: dx,
-        cuts: Vec::<Box<dyn CrackSurface<2>>>::new(),
-        no_fail: vec![false; n],
-        breaking: false,
+        pd: Some(PdModel {
+            material: Pmb::plane_stress(E, G0, 1e-3, delta).unwrap(),
+            horizon: delta,
+            spacing: dx,
+            cuts: Vec::<Box<dyn CrackSurface<2>>>::new(),
+            no_fail: vec![false; n],
+            breaking: false,
+        }),
+        fpm: None,
+        damping: 0.0,
         loads: vec![],
         prescribed: vec![],
         initial_displacement: None,
@@ -44,7 +48,7 @@ fn stable_time_step_matches_spec_table() {
     // SPEC 1.5: delta = 1 mm, m = 4 -> 67.3 ns; delta = 3 mm, m = 3 -> 208.7 ns.
     for (dx, delta, expected) in [(0.25e-3, 1e-3, 67.3e-9), (1e-3, 3e-3, 208.7e-9)] {
         let (c, _, _) = plate(0.02, 0.02, dx, delta);
-        let sim = PdSimulation::new(setup(c, dx, delta)).unwrap();
+        let sim = Simulation::new(setup(c, dx, delta)).unwrap();
         let rel = sim.dt_stable() / expected - 1.0;
         println!("dx {dx}: dt_stable {:.2} ns", sim.dt_stable() * 1e9);
         assert!(
@@ -60,7 +64,7 @@ fn time_step_above_stable_is_refused() {
     let (c, _, _) = plate(0.02, 0.01, 1e-3, 3e-3);
     let mut s = setup(c, 1e-3, 3e-3);
     s.dt = Some(250e-9);
-    let err = PdSimulation::new(s)
+    let err = Simulation::new(s)
         .err()
         .expect("dt above the stable step must be refused");
     assert!(err.to_string().starts_with("time.dt"), "{err}");
@@ -78,7 +82,7 @@ fn rigid_motions_give_zero_force() {
     let (dx, delta) = (1e-3, 3e-3);
     let (c, _, _) = plate(0.04, 0.02, dx, delta);
     let x = c.coords.clone();
-    let mut sim = PdSimulation::new(setup(c, dx, delta)).unwrap();
+    let mut sim = Simulation::new(setup(c, dx, delta)).unwrap();
     let n = sim.nodes();
     // Force scale: a uniform strain of 1e-3 at a free edge.
     let strain = [
@@ -110,7 +114,7 @@ fn uniform_strain_stores_plane_stress_energy() {
     let (dx, delta) = (0.25e-3, 1e-3);
     let (c, _, _) = plate(0.01, 0.01, dx, delta);
     let x = c.coords.clone();
-    let mut sim = PdSimulation::new(setup(c, dx, delta)).unwrap();
+    let mut sim = Simulation::new(setup(c, dx, delta)).unwrap();
     let n = sim.nodes();
     let bulk: Vec<usize> = (0..n)
         .filter(|&i| {
@@ -180,7 +184,7 @@ fn energy_is_conserved_without_breaking() {
         },
     ];
     s.dt = Some(50e-9);
-    let mut sim = PdSimulation::new(s).unwrap();
+    let mut sim = Simulation::new(s).unwrap();
     sim.run(2000).unwrap();
     let h = sim.take_energy_history();
     let wmax = h.iter().map(|e| e.external_work.abs()).fold(0.0, f64::max);
@@ -222,9 +226,9 @@ fn longitudinal_wave_travels_at_the_plane_stress_speed() {
         motion: Motion::Displacement(0.0),
     }];
     s.dt = Some(100e-9);
-    let mut sim = PdSimulation::new(s).unwrap();
+    let mut sim = Simulation::new(s).unwrap();
     // Centroid of u_x^2 of the right-going pulse.
-    let centroid = |sim: &PdSimulation<2>, from: f64| {
+    let centroid = |sim: &Simulation<2>, from: f64| {
         let u = sim.displacement();
         let (mut m, mut mx) = (0.0, 0.0);
         for i in 0..n {

@@ -2,10 +2,11 @@
 //! ever crossing into Python (each call is wrapped in `catch_unwind`).
 
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
+use peripoint_core::fpm::{BoundaryMode, Face, WeightParams};
 use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, NodeCloud, Segment};
 use peripoint_core::loads::{Amplitude, BodyLoad, Motion, Prescribed};
-use peripoint_core::material::Pmb;
-use peripoint_core::{PdSetup, PdSimulation, PeriError};
+use peripoint_core::material::{Elasticity, Plane, Pmb};
+use peripoint_core::{BodySetup, FpmModel, PdModel, PeriError, Simulation};
 use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -120,36 +121,41 @@ fn grid_2d<'py>(
     Ok((pos, PyArray1::from_vec(py, cloud.volumes), (h[0], h[1])))
 }
 
-/// A 2D bond-based PD body with its explicit time loop.
+type PdArgs<'py> = (f64, f64, f64, f64, Vec<[f64; 4]>, PyReadonlyArray1<'py, bool>, bool);
+type FpmArgs<'py> = (f64, f64, String, usize, f64, f64, f64, Vec<[f64; 4]>, PyReadonlyArray2<'py, f64>, String);
+
+/// A 2D body (PD or FPM) with its explicit time loop.
+///
+/// pd  = (micromodulus c, critical stretch s0, horizon, spacing, notches [(x0,y0,x1,y1)],
+///        no_fail mask, breaking)
+/// fpm = (E, nu, plane 'stress'|'strain', cloud_size, q, beta, spacing, cuts [(x0,y0,x1,y1)],
+///        faces array (K, 7) of (node, n_x, n_y, h_f, t_x, t_y, ramp rise time or 0 for a step),
+///        boundary 'collocation'|'fic')
 #[pyclass(module = "peripoint._core")]
-struct PdSimulation2D {
-    sim: PdSimulation<2>,
+struct Simulation2D {
+    sim: Simulation<2>,
 }
 
 #[pymethods]
-impl PdSimulation2D {
+impl Simulation2D {
     #[new]
-    #[pyo3(signature = (positions, volumes, density, micromodulus, critical_stretch, horizon, spacing,
-        notches, no_fail, loads, constraints, initial_displacement=None, initial_velocity=None,
-        dt=None, safety_factor=0.8, breaking=true, threads=0, energy_every=20))]
+    #[pyo3(signature = (positions, volumes, density, loads, constraints, pd=None, fpm=None,
+        initial_displacement=None, initial_velocity=None, dt=None, safety_factor=0.8, damping=0.0,
+        threads=0, energy_every=20))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         positions: PyReadonlyArray2<'_, f64>,
         volumes: PyReadonlyArray1<'_, f64>,
         density: f64,
-        micromodulus: f64,
-        critical_stretch: f64,
-        horizon: f64,
-        spacing: f64,
-        notches: Vec<[f64; 4]>,
-        no_fail: PyReadonlyArray1<'_, bool>,
         loads: Vec<(PyReadonlyArray1<'_, u32>, [f64; 2], String, f64)>,
         constraints: Vec<(PyReadonlyArray1<'_, u32>, usize, String, f64)>,
+        pd: Option<PdArgs<'_>>,
+        fpm: Option<FpmArgs<'_>>,
         initial_displacement: Option<PyReadonlyArray2<'_, f64>>,
         initial_velocity: Option<PyReadonlyArray2<'_, f64>>,
         dt: Option<f64>,
         safety_factor: f64,
-        breaking: bool,
+        damping: f64,
         threads: usize,
         energy_every: u64,
     ) -> PyResult<Self> {
@@ -157,81 +163,100 @@ impl PdSimulation2D {
         let n = xs.len();
         let points: Vec<[f64; 2]> = xs.iter().zip(&ys).map(|(&x, &y)| [x, y]).collect();
         let volumes = volumes.as_array().to_vec();
-        let no_fail = no_fail.as_array().to_vec();
         let mut body_loads = Vec::new();
         for (nodes, value, amp, rise) in loads {
             let amplitude = match amp.as_str() {
                 "step" => Amplitude::Step,
                 "ramp" => Amplitude::Ramp { rise_time: rise },
-                other => {
-                    return Err(PeripointError::new_err(format!(
-                        "loads.amplitude: '{other}' is not one of 'step', 'ramp'"
-                    )))
-                }
+                other => return Err(PeripointError::new_err(format!("loads.amplitude: '{other}' is not one of 'step', 'ramp'"))),
             };
-            body_loads.push(BodyLoad {
-                nodes: nodes.as_array().to_vec(),
-                value,
-                amplitude,
-            });
+            body_loads.push(BodyLoad { nodes: nodes.as_array().to_vec(), value, amplitude });
         }
         let mut prescribed = Vec::new();
         for (nodes, component, kind, value) in constraints {
             let motion = match kind.as_str() {
                 "displacement" => Motion::Displacement(value),
                 "velocity" => Motion::Velocity(value),
-                other => {
-                    return Err(PeripointError::new_err(format!(
-                        "constraints.kind: '{other}' is not one of 'displacement', 'velocity'"
-                    )))
-                }
+                other => return Err(PeripointError::new_err(format!("constraints.kind: '{other}' is not one of 'displacement', 'velocity'"))),
             };
-            prescribed.push(Prescribed {
-                nodes: nodes.as_array().to_vec(),
-                component,
-                motion,
-            });
+            prescribed.push(Prescribed { nodes: nodes.as_array().to_vec(), component, motion });
         }
-        let u0 = initial_displacement
-            .map(|a| columns(&a, "initial_displacement", Some(n)))
-            .transpose()?;
-        let v0 = initial_velocity
-            .map(|a| columns(&a, "initial_velocity", Some(n)))
-            .transpose()?;
+        let u0 = initial_displacement.map(|a| columns(&a, "initial_displacement", Some(n))).transpose()?;
+        let v0 = initial_velocity.map(|a| columns(&a, "initial_velocity", Some(n))).transpose()?;
+        let pd = pd.map(|(c, s0, horizon, spacing, notches, no_fail, breaking)| (c, s0, horizon, spacing, notches, no_fail.as_array().to_vec(), breaking));
+        let fpm = match fpm {
+            None => None,
+            Some((e, nu, plane, cloud_size, q, beta, spacing, cuts, faces, boundary)) => {
+                let boundary = match boundary.as_str() {
+                    "collocation" => BoundaryMode::Collocation,
+                    "fic" => BoundaryMode::Fic,
+                    other => return Err(PeripointError::new_err(format!("fpm.boundary: '{other}' is not one of 'collocation', 'fic'"))),
+                };
+                let plane = match plane.as_str() {
+                    "stress" => Plane::Stress,
+                    "strain" => Plane::Strain,
+                    other => return Err(PeripointError::new_err(format!("material.plane: '{other}' is not one of 'stress', 'strain'"))),
+                };
+                let f = faces.as_array();
+                if f.ncols() != 7 && f.nrows() > 0 {
+                    return Err(PeripointError::new_err("faces: expected an array of shape (K, 7)"));
+                }
+                let faces: Vec<Face> = f
+                    .rows()
+                    .into_iter()
+                    .map(|r| Face {
+                        node: r[0] as u32,
+                        normal: [r[1], r[2]],
+                        spacing: r[3],
+                        traction: [r[4], r[5]],
+                        amplitude: if r[6] > 0.0 { Amplitude::Ramp { rise_time: r[6] } } else { Amplitude::Step },
+                    })
+                    .collect();
+                Some((e, nu, plane, cloud_size, q, beta, spacing, cuts, faces, boundary))
+            }
+        };
         let sim = guarded(move || {
             let cloud = NodeCloud::from_points(&points, volumes)?;
-            let cuts: Vec<Box<dyn CrackSurface<2>>> = notches
-                .iter()
-                .map(|s| {
-                    Box::new(Segment {
-                        p: [s[0], s[1]],
-                        q: [s[2], s[3]],
-                    }) as Box<dyn CrackSurface<2>>
-                })
-                .collect();
-            PdSimulation::new(PdSetup {
-                cloud,
-                density,
-                material: Pmb {
-                    micromodulus,
-                    critical_stretch,
-                },
+            let pd = pd.map(|(c, s0, horizon, spacing, notches, no_fail, breaking)| PdModel {
+                material: Pmb { micromodulus: c, critical_stretch: s0 },
                 horizon,
                 spacing,
-                cuts,
+                cuts: notches
+                    .iter()
+                    .map(|s| Box::new(Segment { p: [s[0], s[1]], q: [s[2], s[3]] }) as Box<dyn CrackSurface<2>>)
+                    .collect(),
                 no_fail,
                 breaking,
+            });
+            let fpm = match fpm {
+                None => None,
+                Some((e, nu, plane, cloud_size, q, beta, spacing, cuts, faces, boundary)) => Some(FpmModel {
+                    elastic: Elasticity::isotropic_2d(e, nu, plane)?,
+                    cloud_size,
+                    weight: WeightParams { q, beta },
+                    spacing,
+                    cuts: cuts.iter().map(|s| Segment { p: [s[0], s[1]], q: [s[2], s[3]] }).collect(),
+                    faces,
+                    boundary,
+                }),
+            };
+            Simulation::new(BodySetup {
+                cloud,
+                density,
+                pd,
+                fpm,
                 loads: body_loads,
                 prescribed,
                 initial_displacement: u0,
                 initial_velocity: v0,
                 dt,
                 safety_factor,
+                damping,
                 threads,
                 energy_every,
             })
         })?;
-        Ok(PdSimulation2D { sim })
+        Ok(Simulation2D { sim })
     }
 
     /// Advance `steps` time steps (the GIL is released meanwhile).
@@ -286,55 +311,77 @@ impl PdSimulation2D {
         Ok(PyArray1::from_vec(py, e))
     }
 
-    #[getter]
-    fn nodes(&self) -> usize {
-        self.sim.nodes()
+    /// Stress (N, 3) [Pa]: s_xx, s_yy, s_xy at FPM nodes (zero at PD nodes).
+    fn stresses<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let s = self.sim.stresses();
+        let n = s.len();
+        PyArray1::from_vec(py, s.into_iter().flatten().collect()).reshape([n, 3]).expect("reshape")
     }
+    /// The elastostatic system of an FPM body over the 2N dofs (dof = 2 node + component):
+    /// CSR arrays (indptr, indices, data) and the right-hand side.
+    #[allow(clippy::type_complexity)]
+    fn static_system<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<(Bound<'py, PyArray1<u64>>, Bound<'py, PyArray1<u32>>, Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>)> {
+        let (p, c, v, r) = guarded(|| self.sim.static_system())?;
+        Ok((
+            PyArray1::from_vec(py, p.into_iter().map(|x| x as u64).collect()),
+            PyArray1::from_vec(py, c),
+            PyArray1::from_vec(py, v),
+            PyArray1::from_vec(py, r),
+        ))
+    }
+    /// Body-load density (N, 2) [N/m^3] at time t.
+    fn load_density<'py>(&self, py: Python<'py>, t: f64) -> Bound<'py, PyArray2<f64>> {
+        let b = self.sim.load_density(t);
+        to_array2(py, [&b[0], &b[1]])
+    }
+    /// Overwrite the displacement (N, 2) [m], e.g. with a static solution.
+    fn set_displacement(&mut self, u: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
+        let cols = columns(&u, "u", Some(self.sim.nodes()))?;
+        let sim = &mut self.sim;
+        guarded(|| sim.set_displacement(&cols))
+    }
+    /// Node kind per node: 0 = PD, 1 = FPM.
+    fn node_kind<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u8>> {
+        PyArray1::from_vec(py, self.sim.node_kind())
+    }
+    /// Node volumes used for masses and energies [m^3] (halved per FPM boundary face).
+    fn volumes<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_vec(py, self.sim.volumes().to_vec())
+    }
+
+    #[getter]
+    fn nodes(&self) -> usize { self.sim.nodes() }
     /// Unique bonds (pairs), notch-cut ones included.
     #[getter]
-    fn bonds(&self) -> usize {
-        self.sim.bonds().directed_bonds / 2
-    }
+    fn bonds(&self) -> usize { self.sim.bonds().map_or(0, |b| b.directed_bonds / 2) }
     #[getter]
-    fn directed_bonds(&self) -> usize {
-        self.sim.bonds().directed_bonds
-    }
+    fn directed_bonds(&self) -> usize { self.sim.bonds().map_or(0, |b| b.directed_bonds) }
     #[getter]
-    fn broken_bonds(&self) -> u64 {
-        self.sim.bonds().broken_bonds() / 2
-    }
+    fn broken_bonds(&self) -> u64 { self.sim.bonds().map_or(0, |b| b.broken_bonds() / 2) }
     #[getter]
-    fn bytes_per_bond(&self) -> f64 {
-        self.sim.bonds().bytes_per_bond()
-    }
+    fn bytes_per_bond(&self) -> f64 { self.sim.bonds().map_or(0.0, |b| b.bytes_per_bond()) }
     #[getter]
-    fn bond_storage_bytes(&self) -> usize {
-        (self.sim.bonds().bytes_per_bond() * self.sim.bonds().directed_bonds as f64) as usize
-    }
+    fn dt(&self) -> f64 { self.sim.dt() }
     #[getter]
-    fn dt(&self) -> f64 {
-        self.sim.dt()
-    }
+    fn dt_stable(&self) -> f64 { self.sim.dt_stable() }
     #[getter]
-    fn dt_stable(&self) -> f64 {
-        self.sim.dt_stable()
-    }
+    fn dt_stable_pd(&self) -> Option<f64> { Some(self.sim.dt_stable_pd()).filter(|v| v.is_finite()) }
     #[getter]
-    fn time(&self) -> f64 {
-        self.sim.time()
-    }
+    fn dt_stable_fpm(&self) -> Option<f64> { Some(self.sim.dt_stable_fpm()).filter(|v| v.is_finite()) }
+    /// (worst cond(A) of the FPM clouds, node where it occurs), or None.
     #[getter]
-    fn step(&self) -> u64 {
-        self.sim.steps_done()
-    }
+    fn fpm_condition(&self) -> Option<(f64, u32)> { self.sim.fpm_condition() }
     #[getter]
-    fn threads(&self) -> usize {
-        self.sim.threads()
-    }
+    fn time(&self) -> f64 { self.sim.time() }
     #[getter]
-    fn external_work(&self) -> f64 {
-        self.sim.external_work()
-    }
+    fn step(&self) -> u64 { self.sim.steps_done() }
+    #[getter]
+    fn threads(&self) -> usize { self.sim.threads() }
+    #[getter]
+    fn external_work(&self) -> f64 { self.sim.external_work() }
 }
 
 #[pymodule]
@@ -343,6 +390,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DivergenceError", m.py().get_type::<DivergenceError>())?;
     m.add_function(wrap_pyfunction!(pmb_plane_stress, m)?)?;
     m.add_function(wrap_pyfunction!(grid_2d, m)?)?;
-    m.add_class::<PdSimulation2D>()?;
+    m.add_class::<Simulation2D>()?;
     Ok(())
 }

@@ -1,0 +1,13 @@
+//! The Finite Point Method (Oñate, Perazzo & Miquel 2001; SPEC 2): strong-form collocation of
+//! linear elasticity with fixed weighted least squares on clouds of nearby nodes.
+//! - `clouds`: which nodes each star node fits over (nearest visible nodes);
+//! - `wls`: the quadratic least-squares fit and its derivative rows at the star;
+//! - `operator`: the assembled sparse Navier operator with the stabilised boundary rows.
+
+pub mod clouds;
+pub mod operator;
+pub mod wls;
+
+pub use clouds::{build_clouds, Clouds};
+pub use operator::{BoundaryMode, Face, FpmOperator};
+pub use wls::{derivative_rows, DerivativeRows, WeightParams};

@@ -1,0 +1,435 @@
+//! The assembled FPM operator. Every FPM node away from a traction boundary collocates
+//!   rho u_tt = S^T D S u + b                                      (Navier, SPEC 2.4).
+//! Nodes on a traction boundary face (outward normal n, nodal spacing h_f) take one of two
+//! boundary treatments:
+//! - `Collocation` (default): the traction condition itself, sum_faces ((D S u) n - t) = 0,
+//!   with the boundary node massless, so its displacement follows from the interior at every
+//!   step (SPEC 2.6, "Alternative"). The explicit scheme is then stable: the eigenvalues of the
+//!   reduced operator are real (to 1e-9 relative on the 101 x 41 plate, 13-node clouds).
+//! - `Fic`: the finite-calculus stabilised boundary equation of motion (Oñate 2001; SPEC 2.6)
+//!   rho u_tt = S^T D S u + b + sum_faces (2/h_f)(t - (D S u) n). Consistent in statics, but
+//!   its non-symmetric rows give complex eigenvalue pairs, so undamped explicit runs grow
+//!   slowly (e-folding ~25 us on that plate); kept for comparison and for damped runs.
+//! Corner nodes take both faces. Rows are assembled once into sparse matrices over
+//! displacement dofs (dof = 2 node + component).
+
+use super::clouds::{build_clouds, Clouds};
+use super::wls::{derivative_rows, DerivativeRows, WeightParams};
+use crate::error::{PeriError, Result};
+use crate::geometry::{NodeCloud, Segment};
+use crate::loads::Amplitude;
+use crate::material::Elasticity;
+use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
+
+/// A traction boundary face at a node: outward unit normal, nodal spacing h_f along it, and
+/// the applied traction t(t) = amplitude(t) * traction [Pa] (zero on a free edge).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Face {
+    pub node: u32,
+    pub normal: [f64; 2],
+    pub spacing: f64,
+    pub traction: [f64; 2],
+    pub amplitude: Amplitude,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BoundaryMode {
+    Collocation,
+    Fic,
+}
+
+/// Sparse rows over dofs (CSR).
+#[derive(Debug, Clone, Default)]
+struct Rows {
+    ptr: Vec<usize>,
+    col: Vec<u32>,
+    val: Vec<f64>,
+}
+
+impl Rows {
+    fn push(&mut self, entries: impl IntoIterator<Item = (u32, f64)>) {
+        if self.ptr.is_empty() {
+            self.ptr.push(0);
+        }
+        for (c, v) in entries {
+            self.col.push(c);
+            self.val.push(v);
+        }
+        self.ptr.push(self.col.len());
+    }
+    #[inline]
+    fn dot(&self, r: usize, u: &[Vec<f64>]) -> f64 {
+        let mut s = 0.0;
+        for e in self.ptr[r]..self.ptr[r + 1] {
+            let dof = self.col[e] as usize;
+            s += self.val[e] * u[dof & 1][dof >> 1];
+        }
+        s
+    }
+    fn len(&self) -> usize {
+        self.ptr.len().saturating_sub(1)
+    }
+}
+
+/// The collocated traction conditions of the massless boundary dofs, solved each step.
+#[derive(Debug, Clone)]
+struct TractionSolve {
+    /// Boundary dofs (2 node + component), the unknowns.
+    dofs: Vec<u32>,
+    /// Per boundary dof: its traction row (all columns).
+    rows: Rows,
+    /// LU of the boundary-boundary block.
+    lu: nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>,
+    /// Position of each dof in `dofs`, or u32::MAX.
+    position: Vec<u32>,
+    /// Faces contributing to each boundary dof's target traction.
+    faces: Vec<Vec<usize>>,
+}
+
+#[derive(Debug, Clone)]
+pub struct FpmOperator {
+    pub clouds: Clouds,
+    pub rows: DerivativeRows,
+    pub elastic: Elasticity,
+    pub mode: BoundaryMode,
+    /// Boundary faces per star (0, 1 or 2 at a corner).
+    pub face_count: Vec<u8>,
+    pub faces: Vec<Face>,
+    /// Nodes whose displacement comes from the traction solve (massless), Collocation only.
+    pub massless: Vec<u32>,
+    /// Per star: its two dof rows in `dynamic` (Navier, or FIC rows at boundary nodes), or
+    /// usize::MAX for massless stars.
+    dyn_row: Vec<usize>,
+    dynamic: Rows,
+    traction: Option<TractionSolve>,
+}
+
+struct ForcePtr(*mut f64, *mut f64);
+unsafe impl Sync for ForcePtr {}
+unsafe impl Send for ForcePtr {}
+
+/// Coefficient blocks [[xx, xy], [yx, yy]] of one cloud member m for the Navier operator and for
+/// the traction (D S u) n, from its derivative weights g = (d/dx, d/dy, d2/dx2, d2/dxdy, d2/dy2).
+fn navier_block(e: &Elasticity, g: &[f64; 5]) -> [f64; 4] {
+    let [_, _, gxx, gxy, gyy] = *g;
+    let Elasticity { c11, c12, c66 } = *e;
+    [c11 * gxx + c66 * gyy, (c12 + c66) * gxy, (c12 + c66) * gxy, c66 * gxx + c11 * gyy]
+}
+
+fn traction_block(e: &Elasticity, g: &[f64; 5], n: [f64; 2]) -> [f64; 4] {
+    let [gx, gy, ..] = *g;
+    let Elasticity { c11, c12, c66 } = *e;
+    let [nx, ny] = n;
+    [c11 * gx * nx + c66 * gy * ny, c12 * gy * nx + c66 * gx * ny, c66 * gy * nx + c12 * gx * ny, c66 * gx * nx + c11 * gy * ny]
+}
+
+impl FpmOperator {
+    #[allow(clippy::too_many_arguments)]
+    pub fn build(
+        cloud: &NodeCloud<2>,
+        stars: &[u32],
+        cloud_size: usize,
+        params: WeightParams,
+        spacing: f64,
+        cuts: &[Segment],
+        faces: &[Face],
+        elastic: Elasticity,
+        mode: BoundaryMode,
+        fixed: &[[bool; 2]],
+    ) -> Result<Self> {
+        let n = cloud.len();
+        let mut row_of = vec![u32::MAX; n];
+        for (k, &s) in stars.iter().enumerate() {
+            if s as usize >= n || row_of[s as usize] != u32::MAX {
+                return Err(PeriError::input("fpm", format!("FPM node {s} is out of range or listed twice")));
+            }
+            row_of[s as usize] = k as u32;
+        }
+        let mut star_faces: Vec<Vec<usize>> = vec![Vec::new(); stars.len()];
+        for (fi, f) in faces.iter().enumerate() {
+            let k = *row_of.get(f.node as usize).unwrap_or(&u32::MAX);
+            if k == u32::MAX {
+                return Err(PeriError::input("fpm", format!("boundary face at node {} which is not an FPM node", f.node)));
+            }
+            let len = f.normal[0].hypot(f.normal[1]);
+            if !((len - 1.0).abs() < 1e-9 && f.spacing > 0.0) {
+                return Err(PeriError::input("fpm", format!("boundary face at node {}: normal must be a unit vector", f.node)));
+            }
+            if f.traction.iter().any(|t| !t.is_finite()) {
+                return Err(PeriError::input("traction", format!("non-finite traction at node {}", f.node)));
+            }
+            star_faces[k as usize].push(fi);
+        }
+        let clouds = build_clouds(cloud, stars, cloud_size, spacing, cuts)?;
+        let rows = derivative_rows(cloud, &clouds, params, spacing)?;
+        let weights = |k: usize| &rows.weights[clouds.offsets[k]..clouds.offsets[k + 1]];
+
+        let mut dynamic = Rows::default();
+        let mut dyn_row = vec![usize::MAX; stars.len()];
+        let mut bnd_rows = Rows::default();
+        let mut bnd_dofs = Vec::new();
+        let mut bnd_faces = Vec::new();
+        let mut massless = Vec::new();
+        for (k, &s) in stars.iter().enumerate() {
+            let members = clouds.of(k);
+            let g = weights(k);
+            let boundary = !star_faces[k].is_empty();
+            if boundary && mode == BoundaryMode::Collocation {
+                let free: Vec<usize> = (0..2).filter(|&c| !fixed[s as usize][c]).collect();
+                if free.len() == 2 {
+                    massless.push(s);
+                }
+                let blocks: Vec<[f64; 4]> = g
+                    .iter()
+                    .map(|w| {
+                        let mut b = [0.0; 4];
+                        for &fi in &star_faces[k] {
+                            let t = traction_block(&elastic, w, faces[fi].normal);
+                            for q in 0..4 {
+                                b[q] += t[q];
+                            }
+                        }
+                        b
+                    })
+                    .collect();
+                for c in free {
+                    bnd_dofs.push(2 * s + c as u32);
+                    bnd_faces.push(star_faces[k].clone());
+                    bnd_rows.push(members.iter().zip(&blocks).flat_map(|(&m, b)| [(2 * m, b[2 * c]), (2 * m + 1, b[2 * c + 1])]));
+                }
+                if massless.last() == Some(&s) {
+                    continue;
+                }
+                // A partly fixed boundary node keeps a Navier row for its fixed component's
+                // bookkeeping; the integrator never uses it (a = 0 there).
+            }
+            let blocks: Vec<[f64; 4]> = g
+                .iter()
+                .map(|w| {
+                    let mut b = navier_block(&elastic, w);
+                    if mode == BoundaryMode::Fic {
+                        for &fi in &star_faces[k] {
+                            let kappa = 2.0 / faces[fi].spacing;
+                            let t = traction_block(&elastic, w, faces[fi].normal);
+                            for q in 0..4 {
+                                b[q] -= kappa * t[q];
+                            }
+                        }
+                    }
+                    b
+                })
+                .collect();
+            dyn_row[k] = dynamic.len();
+            for c in 0..2 {
+                dynamic.push(members.iter().zip(&blocks).flat_map(|(&m, b)| [(2 * m, b[2 * c]), (2 * m + 1, b[2 * c + 1])]));
+            }
+        }
+        let traction = if bnd_dofs.is_empty() {
+            None
+        } else {
+            let nb = bnd_dofs.len();
+            let mut position = vec![u32::MAX; 2 * n];
+            for (p, &d) in bnd_dofs.iter().enumerate() {
+                position[d as usize] = p as u32;
+            }
+            let mut a = DMatrix::<f64>::zeros(nb, nb);
+            for r in 0..nb {
+                for e in bnd_rows.ptr[r]..bnd_rows.ptr[r + 1] {
+                    let p = position[bnd_rows.col[e] as usize];
+                    if p != u32::MAX {
+                        a[(r, p as usize)] += bnd_rows.val[e];
+                    }
+                }
+            }
+            let lu = a.lu();
+            if !lu.is_invertible() {
+                return Err(PeriError::input(
+                    "fpm",
+                    "the traction conditions of the boundary nodes are singular; check the boundary faces",
+                ));
+            }
+            Some(TractionSolve { dofs: bnd_dofs, rows: bnd_rows, lu, position, faces: bnd_faces })
+        };
+        let face_count = star_faces.iter().map(|f| f.len() as u8).collect();
+        Ok(FpmOperator { clouds, rows, elastic, mode, face_count, faces: faces.to_vec(), massless, dyn_row, dynamic, traction })
+    }
+
+    pub fn stars(&self) -> &[u32] {
+        &self.clouds.stars
+    }
+
+    /// f[c][star] = (K u)_star,c [N/m^3] for every FPM node with mass (massless boundary nodes
+    /// get 0); other nodes untouched.
+    pub fn apply(&self, u: &[Vec<f64>], f: &mut [Vec<f64>]) {
+        assert!(u.len() == 2 && f.len() == 2);
+        let out = ForcePtr(f[0].as_mut_ptr(), f[1].as_mut_ptr());
+        let out = &out;
+        self.clouds.stars.par_iter().enumerate().with_min_len(256).for_each(|(k, &s)| {
+            let r = self.dyn_row[k];
+            let acc = if r == usize::MAX { [0.0; 2] } else { [self.dynamic.dot(r, u), self.dynamic.dot(r + 1, u)] };
+            // SAFETY: every star appears once, so each task writes its own node's entries.
+            unsafe {
+                *out.0.add(s as usize) = acc[0];
+                *out.1.add(s as usize) = acc[1];
+            }
+        });
+    }
+
+    /// Set the massless boundary dofs so that the collocated traction conditions hold at time
+    /// t, given every other dof in `u` (Collocation mode; a no-op otherwise).
+    pub fn enforce_tractions(&self, u: &mut [Vec<f64>], t: f64) {
+        let Some(ts) = &self.traction else { return };
+        let nb = ts.dofs.len();
+        let mut rhs = DVector::<f64>::zeros(nb);
+        for r in 0..nb {
+            let dof = ts.dofs[r] as usize;
+            let c = dof & 1;
+            let mut s: f64 = ts.faces[r].iter().map(|&fi| self.faces[fi].amplitude.at(t) * self.faces[fi].traction[c]).sum();
+            for e in ts.rows.ptr[r]..ts.rows.ptr[r + 1] {
+                let col = ts.rows.col[e] as usize;
+                if ts.position[col] == u32::MAX {
+                    s -= ts.rows.val[e] * u[col & 1][col >> 1];
+                }
+            }
+            rhs[r] = s;
+        }
+        let x = ts.lu.solve(&rhs).expect("invertible (checked at build)");
+        for (r, &dof) in ts.dofs.iter().enumerate() {
+            u[(dof & 1) as usize][(dof >> 1) as usize] = x[r];
+        }
+    }
+
+    /// Displacement gradient (u_x,x, u_x,y, u_y,x, u_y,y) at star k.
+    pub fn gradient(&self, k: usize, u: &[Vec<f64>]) -> [f64; 4] {
+        let mut g = [0.0; 4];
+        for (m, w) in self.clouds.of(k).iter().zip(&self.rows.weights[self.clouds.offsets[k]..self.clouds.offsets[k + 1]]) {
+            let (vx, vy) = (u[0][*m as usize], u[1][*m as usize]);
+            g[0] += w[0] * vx;
+            g[1] += w[1] * vx;
+            g[2] += w[0] * vy;
+            g[3] += w[1] * vy;
+        }
+        g
+    }
+
+    /// Stress (s_xx, s_yy, s_xy) [Pa] at every star.
+    pub fn stresses(&self, u: &[Vec<f64>]) -> Vec<[f64; 3]> {
+        (0..self.clouds.stars.len()).into_par_iter().map(|k| self.elastic.stress(self.gradient(k, u))).collect()
+    }
+
+    /// Strain-energy density [J/m^3] written at each star node of `out`.
+    pub fn energy_density(&self, u: &[Vec<f64>], out: &mut [f64]) {
+        for k in 0..self.clouds.stars.len() {
+            out[self.clouds.stars[k] as usize] = self.elastic.energy_density(self.gradient(k, u));
+        }
+    }
+
+    /// The static system A u = rhs over all 2n dofs for body loads `b` [N/m^3] and tractions at
+    /// full amplitude: Navier rows (rhs -b), boundary rows (traction conditions, rhs t; or FIC
+    /// rows, rhs -b), prescribed dofs as identity rows with their value. Rows of non-FPM dofs
+    /// are left empty. Returns CSR (indptr, indices, data) and rhs.
+    #[allow(clippy::type_complexity)]
+    pub fn static_system(
+        &self,
+        nodes: usize,
+        b: &[Vec<f64>],
+        fixed: &[Option<f64>],
+    ) -> (Vec<usize>, Vec<u32>, Vec<f64>, Vec<f64>) {
+        let mut rows: Vec<Vec<(u32, f64)>> = vec![Vec::new(); 2 * nodes];
+        let mut rhs = vec![0.0; 2 * nodes];
+        for (k, &s) in self.clouds.stars.iter().enumerate() {
+            let r = self.dyn_row[k];
+            if r == usize::MAX {
+                continue;
+            }
+            for c in 0..2 {
+                let dof = 2 * s as usize + c;
+                let row = &self.dynamic;
+                rows[dof] = (row.ptr[r + c]..row.ptr[r + c + 1]).map(|e| (row.col[e], row.val[e])).collect();
+                rhs[dof] = -b[c][s as usize];
+            }
+        }
+        if let Some(ts) = &self.traction {
+            for (r, &dof) in ts.dofs.iter().enumerate() {
+                let c = (dof & 1) as usize;
+                rows[dof as usize] = (ts.rows.ptr[r]..ts.rows.ptr[r + 1]).map(|e| (ts.rows.col[e], ts.rows.val[e])).collect();
+                rhs[dof as usize] = ts.faces[r].iter().map(|&fi| self.faces[fi].traction[c]).sum();
+            }
+        }
+        for (dof, v) in fixed.iter().enumerate() {
+            if let Some(v) = v {
+                rows[dof] = vec![(dof as u32, 1.0)];
+                rhs[dof] = *v;
+            }
+        }
+        let mut ptr = vec![0usize];
+        let mut col = Vec::new();
+        let mut val = Vec::new();
+        for r in rows {
+            for (c, v) in r {
+                col.push(c);
+                val.push(v);
+            }
+            ptr.push(col.len());
+        }
+        (ptr, col, val, rhs)
+    }
+
+    /// Largest |eigenvalue| of the explicit operator M^-1 K over the free dofs with mass (massless
+    /// boundary dofs eliminated through the traction solve), by power iteration. Velocity Verlet
+    /// is stable for dt <= 2 / sqrt(|lambda|_max) when the eigenvalues are real.
+    pub fn spectral_radius(&self, density: f64, nodes: usize, fixed: &[[bool; 2]]) -> f64 {
+        let massless: std::collections::HashSet<u32> = self.massless.iter().copied().collect();
+        let active = |s: u32, c: usize| !fixed[s as usize][c] && !massless.contains(&s);
+        let mut x: Vec<Vec<f64>> = vec![vec![0.0; nodes]; 2];
+        let mut seed: u64 = 0x9E3779B97F4A7C15;
+        for &s in &self.clouds.stars {
+            for c in 0..2 {
+                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                if active(s, c) {
+                    x[c][s as usize] = (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+                }
+            }
+        }
+        let mut y: Vec<Vec<f64>> = vec![vec![0.0; nodes]; 2];
+        let mut lambda = 0.0;
+        let norm = |v: &[Vec<f64>]| v.iter().flatten().map(|a| a * a).sum::<f64>().sqrt();
+        for _ in 0..400 {
+            let nx = norm(&x);
+            if nx == 0.0 {
+                break;
+            }
+            for comp in x.iter_mut() {
+                for a in comp.iter_mut() {
+                    *a /= nx;
+                }
+            }
+            if let Some(ts) = &self.traction {
+                // Homogeneous traction solve: the boundary follows the interior.
+                for &dof in &ts.dofs {
+                    x[(dof & 1) as usize][(dof >> 1) as usize] = 0.0;
+                }
+                let mut rhs = DVector::<f64>::zeros(ts.dofs.len());
+                for r in 0..ts.dofs.len() {
+                    rhs[r] = -ts.rows.dot(r, &x);
+                }
+                let sol = ts.lu.solve(&rhs).expect("invertible");
+                for (r, &dof) in ts.dofs.iter().enumerate() {
+                    x[(dof & 1) as usize][(dof >> 1) as usize] = sol[r];
+                }
+            }
+            self.apply(&x, &mut y);
+            for &s in &self.clouds.stars {
+                for c in 0..2 {
+                    if !active(s, c) {
+                        y[c][s as usize] = 0.0;
+                    }
+                }
+            }
+            lambda = norm(&y) / density;
+            std::mem::swap(&mut x, &mut y);
+        }
+        lambda
+    }
+}

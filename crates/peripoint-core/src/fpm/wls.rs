@@ -1,0 +1,173 @@
+//! Fixed weighted least squares on a cloud (SPEC 2.1-2.2): a quadratic
+//! p = (1, x, y, x^2, xy, y^2) in coordinates scaled by the spacing, fitted with the normalised
+//! Gaussian weight. The weight is fixed per cloud (FLS, not MLS), so derivatives act on p only
+//! and the rows at the star are exact for every quadratic field.
+
+use super::clouds::Clouds;
+use crate::error::{PeriError, Result};
+use crate::geometry::NodeCloud;
+use nalgebra::DMatrix;
+use rayon::prelude::*;
+
+/// Weight parameters: support radius r = q * (largest star distance), c = beta * r.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WeightParams {
+    pub q: f64,
+    pub beta: f64,
+}
+
+impl Default for WeightParams {
+    /// q = 1.1, beta = 0.25: the "concentrated" weight, explicit-stable for 9- and 13-node
+    /// clouds (SPEC 2.2 Fourier analysis).
+    fn default() -> Self {
+        WeightParams { q: 1.1, beta: 0.25 }
+    }
+}
+
+/// Derivative rows at each star: for cloud member m, the weights of u_m in
+/// (d/dx, d/dy, d2/dx2, d2/dxdy, d2/dy2) at the star. Same CSR layout as the clouds.
+#[derive(Debug, Clone)]
+pub struct DerivativeRows {
+    pub weights: Vec<[f64; 5]>,
+    /// Largest cond(A) over the clouds (2-norm, A = C^T W C) and where it occurs.
+    pub worst_condition: f64,
+    pub worst_node: u32,
+}
+
+/// Largest cond(A) accepted; beyond it the fit loses more than ~6 of 16 digits.
+pub const MAX_CONDITION: f64 = 1e10;
+
+/// Normalised Gaussian weight (SPEC 2.2).
+#[inline]
+pub fn weight(d: f64, r: f64, c: f64) -> f64 {
+    if d > r {
+        return 0.0;
+    }
+    let er = (-(r / c).powi(2)).exp();
+    ((-(d / c).powi(2)).exp() - er) / (1.0 - er)
+}
+
+pub fn derivative_rows(cloud: &NodeCloud<2>, clouds: &Clouds, params: WeightParams, spacing: f64) -> Result<DerivativeRows> {
+    if !(params.q >= 1.0 && params.q.is_finite()) {
+        return Err(PeriError::input("fpm.q", format!("must be >= 1 (support just beyond the cloud), got {}", params.q)));
+    }
+    if !(params.beta > 0.0 && params.beta.is_finite()) {
+        return Err(PeriError::input("fpm.beta", format!("must be > 0, got {}", params.beta)));
+    }
+    let h = spacing;
+    let per_star: Vec<Result<(Vec<[f64; 5]>, f64)>> = (0..clouds.stars.len())
+        .into_par_iter()
+        .map(|k| {
+            let members = clouds.of(k);
+            let star = clouds.stars[k] as usize;
+            let xs = cloud.point(star);
+            let local: Vec<[f64; 2]> = members
+                .iter()
+                .map(|&m| {
+                    let p = cloud.point(m as usize);
+                    [(p[0] - xs[0]) / h, (p[1] - xs[1]) / h]
+                })
+                .collect();
+            let dmax = local.iter().map(|p| p[0].hypot(p[1])).fold(0.0, f64::max);
+            let r = params.q * dmax;
+            let c = params.beta * r;
+            let ws: Vec<f64> = local.iter().map(|p| weight(p[0].hypot(p[1]), r, c)).collect();
+            // Least squares through a QR factorisation of W^1/2 C rather than the normal
+            // equations A = C^T W C: the fit then loses digits to sqrt(cond(A)), not cond(A).
+            let nm = local.len();
+            let wc = DMatrix::<f64>::from_fn(nm, 6, |row, col| {
+                let [x, y] = local[row];
+                let p = [1.0, x, y, x * x, x * y, y * y][col];
+                ws[row].sqrt() * p
+            });
+            let sv = wc.clone().singular_values();
+            let (smin, smax) = sv.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+            let cond = if smin > 0.0 { (smax / smin).powi(2) } else { f64::INFINITY };
+            if !(cond <= MAX_CONDITION) {
+                return Err(PeriError::input(
+                    "fpm",
+                    format!(
+                        "the cloud of FPM node {star} at ({:.6e}, {:.6e}) m is ill-conditioned (cond(A) = {cond:.3e} > \
+                         {MAX_CONDITION:.0e}): its nodes are (nearly) collinear or too few; use more nodes \
+                         (fpm.cloud_size) or a wider weight (fpm.beta)",
+                        xs[0], xs[1]
+                    ),
+                ));
+            }
+            let qr = wc.qr();
+            let (q, rr) = (qr.q(), qr.r());
+            // alpha = R^-1 Q^T W^1/2 u: column m of R^-1 Q^T, scaled by sqrt(w_m), is member m's row.
+            let qt_w = DMatrix::<f64>::from_fn(6, nm, |row, col| q[(col, row)] * ws[col].sqrt());
+            let al = rr.solve_upper_triangular(&qt_w).ok_or_else(|| {
+                PeriError::input("fpm", format!("the cloud of FPM node {star} at ({:.6e}, {:.6e}) m is singular", xs[0], xs[1]))
+            })?;
+            let rows = (0..nm)
+                .map(|m| [al[(1, m)] / h, al[(2, m)] / h, 2.0 * al[(3, m)] / (h * h), al[(4, m)] / (h * h), 2.0 * al[(5, m)] / (h * h)])
+                .collect();
+            Ok((rows, cond))
+        })
+        .collect();
+    let mut weights = Vec::with_capacity(clouds.members.len());
+    let (mut worst, mut worst_node) = (0.0f64, 0u32);
+    for (k, r) in per_star.into_iter().enumerate() {
+        let (rows, cond) = r?;
+        if cond > worst {
+            worst = cond;
+            worst_node = clouds.stars[k];
+        }
+        weights.extend(rows);
+    }
+    Ok(DerivativeRows { weights, worst_condition: worst, worst_node })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fpm::clouds::build_clouds;
+    use crate::geometry::{regular_grid_2d, Centring};
+
+    #[test]
+    fn rows_are_exact_for_quadratics_on_a_perturbed_grid() {
+        let (mut c, h) = regular_grid_2d([0.0, 0.0], [0.01, 0.01], [11, 11], Centring::Vertex, 1.0).unwrap();
+        // Deterministic pseudo-random perturbation up to 0.3 spacings.
+        let mut s: u64 = 12345;
+        let mut rnd = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        for i in 0..c.len() {
+            c.coords[0][i] += 0.3 * h[0] * rnd();
+            c.coords[1][i] += 0.3 * h[0] * rnd();
+        }
+        let stars: Vec<u32> = (0..c.len() as u32).collect();
+        for size in [9, 13] {
+            let cl = build_clouds(&c, &stars, size, h[0], &[]).unwrap();
+            let rows = derivative_rows(&c, &cl, WeightParams::default(), h[0]).unwrap();
+            let f = |x: f64, y: f64| 3.0 + 2.0 * x - 5.0 * y + 7e3 * x * x - 4e3 * x * y + 9e3 * y * y;
+            for (k, &s) in stars.iter().enumerate() {
+                let (x0, y0) = (c.coords[0][s as usize], c.coords[1][s as usize]);
+                let mut d = [0.0; 5];
+                for (m, w) in cl.of(k).iter().zip(&rows.weights[cl.offsets[k]..cl.offsets[k + 1]]) {
+                    let v = f(c.coords[0][*m as usize], c.coords[1][*m as usize]);
+                    for q in 0..5 {
+                        d[q] += w[q] * v;
+                    }
+                }
+                let exact = [2.0 + 14e3 * x0 - 4e3 * y0, -5.0 - 4e3 * x0 + 18e3 * y0, 14e3, -4e3, 18e3];
+                for q in 0..5 {
+                    assert!((d[q] - exact[q]).abs() <= 1e-9 * exact[q].abs().max(20.0), "size {size} node {s} d{q}: {} vs {}", d[q], exact[q]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn collinear_cloud_is_an_error_naming_the_node() {
+        // One row of nodes: y-derivatives are undetermined.
+        let (c, h) = regular_grid_2d([0.0, 0.0], [0.02, 0.001], [20, 1], Centring::Cell, 1.0).unwrap();
+        let stars: Vec<u32> = (0..c.len() as u32).collect();
+        let cl = build_clouds(&c, &stars, 9, h[0], &[]).unwrap();
+        let e = derivative_rows(&c, &cl, WeightParams::default(), h[0]).unwrap_err().to_string();
+        assert!(e.contains("ill-conditioned") && e.contains("FPM node 0"), "{e}");
+    }
+}
