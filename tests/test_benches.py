@@ -28,3 +28,17 @@ def test_bench_script_runs_and_prints_its_figures(tmp_path):
         assert word in r.stdout
     fig = json.loads(out.read_text())
     assert fig["nodes"] == 4000 and fig["bond_updates_per_s"] > 0
+
+
+def test_fpm_convergence_bench_runs(tmp_path):
+    out = tmp_path / "fpm.json"
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "benches" / "bench_fpm_convergence.py"), "--quick", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "Timoshenko" in r.stdout and "Centre crack" in r.stdout
+    fig = json.loads(out.read_text())
+    assert len(fig["cantilever"]) == 3 and len(fig["centre_crack"]) == 2

@@ -3,8 +3,9 @@
 import subprocess
 import sys
 
-import peripoint
 import pytest
+
+import peripoint
 from conftest import EXAMPLES
 from peripoint.case import load_case
 

@@ -4,6 +4,7 @@ import time
 
 import numpy as np
 import pytest
+
 from peripoint.crack import CrackState, analyse, branching_time, crack_nodes
 
 DX = 0.5e-3

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from conftest import EXAMPLES
 from peripoint.case import load_case
 from peripoint.model import Grid, build_engine

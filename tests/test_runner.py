@@ -8,8 +8,9 @@ import xml.etree.ElementTree as ET
 import matplotlib.image
 import meshio
 import numpy as np
-import peripoint
 import pytest
+
+import peripoint
 from conftest import EXAMPLES
 from peripoint.case import load_case
 

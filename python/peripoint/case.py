@@ -29,7 +29,11 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
         "description": ("str", "", "free text"),
     },
     "model": {
-        "kind": (("pd", "fpm"), "pd", "node kind of the whole body: bond-based PD or the Finite Point Method"),
+        "kind": (
+            ("pd", "fpm"),
+            "pd",
+            "node kind of the whole body: bond-based PD or the Finite Point Method",
+        ),
     },
     "geometry": {
         "x": ("range", REQUIRED, "m, plate extent [x0, x1]"),
@@ -46,7 +50,11 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
     "material": {
         "model": (("pmb",), "pmb", "bond-based prototype microelastic brittle"),
         "E": ("float", REQUIRED, "Pa, Young's modulus"),
-        "nu": ("float", 1.0 / 3.0, "Poisson ratio; bond-based PD in plane stress fixes it to 1/3, FPM takes any in (-1, 0.5)"),
+        "nu": (
+            "float",
+            1.0 / 3.0,
+            "Poisson ratio; bond-based PD in plane stress fixes it to 1/3, FPM takes any in (-1, 0.5)",
+        ),
         "density": ("float", REQUIRED, "kg/m^3"),
         "G0": ("float", None, "J/m^2, fracture energy (PD: give this or s0)"),
         "s0": ("float", None, "critical stretch (PD: give this or G0)"),
@@ -56,7 +64,11 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
         "cloud_size": ("int", 13, "nodes per FPM cloud (nearest visible nodes, ties kept; 9 to 13 advised)"),
         "q": ("float", 1.1, "weight support r = q x farthest cloud node (SPEC 2.2)"),
         "beta": ("float", 0.25, "Gaussian width c = beta x r (SPEC 2.2)"),
-        "boundary": (("collocation", "fic"), "collocation", "traction boundary rows: massless collocation (stable) or the FIC equation of motion"),
+        "boundary": (
+            ("collocation", "fic"),
+            "collocation",
+            "traction boundary rows: massless collocation (stable) or the FIC equation of motion",
+        ),
     },
     "time": {
         "dt": ("float", None, "s, time step (default: safety_factor x stable step)"),
@@ -84,8 +96,8 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
 }
 
 REGION_KEYS = {
-    "x": ("range", None, "m, [x0, x1] of a rectangle (inclusive)"),
-    "y": ("range", None, "m, [y0, y1] of a rectangle (inclusive)"),
+    "x": ("interval", None, "m, [x0, x1] of a rectangle (inclusive; x0 = x1 selects a line)"),
+    "y": ("interval", None, "m, [y0, y1] of a rectangle (inclusive; y0 = y1 selects a line)"),
     "edge": (("top", "bottom", "left", "right"), None, "nodes of the outermost rows at that edge"),
     "rows": ("int", 1, "how many rows from the edge"),
 }
@@ -97,9 +109,13 @@ ARRAYS: dict[str, dict[str, tuple[Any, Any, str]]] = {
     },
     "no_fail": dict(REGION_KEYS),
     "traction": {
-        "edge": (("top", "bottom", "left", "right"), None, "loaded edge (or give a rectangle of boundary nodes)"),
-        "x": ("range", None, "m, limits the loaded nodes to x0 <= x <= x1"),
-        "y": ("range", None, "m, limits the loaded nodes to y0 <= y <= y1"),
+        "edge": (
+            ("top", "bottom", "left", "right"),
+            None,
+            "loaded edge (or give a rectangle of boundary nodes)",
+        ),
+        "x": ("interval", None, "m, limits the loaded nodes to x0 <= x <= x1"),
+        "y": ("interval", None, "m, limits the loaded nodes to y0 <= y <= y1"),
         "value": ("vec2", REQUIRED, "Pa, traction vector; applied as b = t/dy on the outer row"),
         "amplitude": (("step", "ramp"), "step", "time history"),
         "rise_time": ("float", None, "s, ramp duration (amplitude = 'ramp')"),
@@ -151,7 +167,7 @@ def _check_type(key: str, kind, value):
         if not isinstance(value, str):
             raise CaseError(f"{key}: expected a string, got {value!r}")
         return value
-    if kind in ("vec2", "range", "ivec2"):
+    if kind in ("vec2", "range", "interval", "ivec2"):
         ok = isinstance(value, list) and len(value) == 2
         ok = ok and all(
             (isinstance(v, int) and not isinstance(v, bool)) if kind == "ivec2" else num(v) for v in value
@@ -161,6 +177,8 @@ def _check_type(key: str, kind, value):
             raise CaseError(f"{key}: expected {what} [a, b], got {value!r}")
         if kind == "range" and not value[1] > value[0]:
             raise CaseError(f"{key}: the range {value} is empty; give [low, high] with high > low")
+        if kind == "interval" and not value[1] >= value[0]:
+            raise CaseError(f"{key}: the interval {value} is reversed; give [low, high] with high >= low")
         return [float(v) for v in value] if kind != "ivec2" else list(value)
     raise AssertionError(kind)
 
@@ -256,7 +274,9 @@ def validate(raw: dict, source: Path | None = None) -> Case:
             "remove the key or set nu = 0.3333333333333333"
         )
     if pd and m["plane"] != "stress":
-        raise CaseError("material.plane: bond-based PD is implemented for plane stress only; set plane = 'stress'")
+        raise CaseError(
+            "material.plane: bond-based PD is implemented for plane stress only; set plane = 'stress'"
+        )
     if not -1.0 < m["nu"] < 0.5:
         raise CaseError(f"material.nu: must lie in (-1, 0.5) for a stable elastic solid, got {m['nu']}")
     if pd and static:

@@ -214,12 +214,26 @@ def build_engine(case: Case, grid: Grid | None = None):
         for k, r in enumerate(case["no_fail"]):
             no_fail[grid.select(f"no_fail[{k}]", r)] = True
         pd_args = (c, s0, delta, spacing, notches, no_fail, case["run"]["breaking"])
-        derived.update(micromodulus_N_per_m6=c, critical_stretch=s0, horizon_m=delta, no_fail_nodes=int(no_fail.sum()))
+        derived.update(
+            micromodulus_N_per_m6=c, critical_stretch=s0, horizon_m=delta, no_fail_nodes=int(no_fail.sum())
+        )
     else:
         f = case["fpm"]
-        fpm_args = (m["E"], m["nu"], m["plane"], f["cloud_size"], f["q"], f["beta"], spacing, notches, faces,
-                    f["boundary"])
-        derived.update(fpm_cloud_size=f["cloud_size"], fpm_q=f["q"], fpm_beta=f["beta"], boundary_faces=len(faces))
+        fpm_args = (
+            m["E"],
+            m["nu"],
+            m["plane"],
+            f["cloud_size"],
+            f["q"],
+            f["beta"],
+            spacing,
+            notches,
+            faces,
+            f["boundary"],
+        )
+        derived.update(
+            fpm_cloud_size=f["cloud_size"], fpm_q=f["q"], fpm_beta=f["beta"], boundary_faces=len(faces)
+        )
 
     t = case["time"]
     try:

@@ -50,7 +50,9 @@ def save_damage_png(path, *args, **kwargs):
     plt.close(fig)
 
 
-def field_figure(positions, values, spacing, title="", label="", cmap="viridis", displacement=None, scale=0.0):
+def field_figure(
+    positions, values, spacing, title="", label="", cmap="viridis", displacement=None, scale=0.0, vmax=None
+):
     """A nodal scalar field on the (optionally deformed, `scale` x displacement) body, axes in mm."""
     p = positions if displacement is None else positions + scale * displacement
     x, y = p[:, 0] * 1e3, p[:, 1] * 1e3
@@ -59,12 +61,12 @@ def field_figure(positions, values, spacing, title="", label="", cmap="viridis",
     fig, ax = plt.subplots(figsize=(8, max(8 * h / w, 2.5) + 1.0), dpi=150)
     pts_per_mm = fig.get_figwidth() * 72 * 0.8 / w
     size = (spacing * 1e3 * pts_per_mm) ** 2
-    sc = ax.scatter(x, y, c=values, s=size, marker="s", cmap=cmap, linewidths=0)
+    sc = ax.scatter(x, y, c=values, s=size, marker="s", cmap=cmap, linewidths=0, vmax=vmax)
     ax.set_aspect("equal")
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
     ax.set_title(title)
-    fig.colorbar(sc, ax=ax, label=label, shrink=0.8)
+    fig.colorbar(sc, ax=ax, label=label, shrink=0.8, extend="max" if vmax is not None else "neither")
     fig.tight_layout()
     return fig
 
@@ -76,11 +78,23 @@ def von_mises(stress):
 
 
 def save_stress_png(path, positions, stress, displacement, spacing, title=""):
-    """Von Mises stress [MPa] on the deformed body (displacements magnified to 2 % of the size)."""
+    """Von Mises stress [MPa] on the deformed body (displacements magnified to 2 % of the size).
+    The colour scale stops at the 99.5th percentile so that single-node peaks (crack tips,
+    point supports) do not wash out the field."""
     umax = np.abs(displacement).max()
     size = np.ptp(positions, axis=0).max()
     scale = 0.02 * size / umax if umax > 0 else 0.0
-    fig = field_figure(positions, von_mises(stress) / 1e6, spacing, title + f" (displacement x {scale:.3g})",
-                       "von Mises stress [MPa]", "cividis", displacement, scale)
+    vm = von_mises(stress) / 1e6
+    fig = field_figure(
+        positions,
+        vm,
+        spacing,
+        title + f" (displacement x {scale:.3g})",
+        "von Mises stress [MPa]",
+        "cividis",
+        displacement,
+        scale,
+        vmax=float(np.percentile(vm, 99.5)),
+    )
     fig.savefig(path)
     plt.close(fig)

@@ -15,11 +15,10 @@ import numpy as np
 
 from . import crack
 from .case import Case
+from .errors import CaseError
 from .model import build_engine
 from .output import VtuSeries, write_energy_csv, write_json, write_tip_csv
 from .plot import save_damage_png, save_stress_png
-from .errors import CaseError
-
 
 
 def _events(steps: int, every: int) -> set[int]:
@@ -40,8 +39,18 @@ def run(case: Case, out_dir: str | Path, progress: bool | None = None, quiet: bo
 
 
 def _common_summary(case: Case, engine, derived: dict) -> dict:
-    keys = ("micromodulus_N_per_m6", "critical_stretch", "horizon_m", "fpm_cloud_size", "fpm_q", "fpm_beta",
-            "fpm_worst_condition", "fpm_worst_condition_at_m", "boundary_faces", "spacing_m")
+    keys = (
+        "micromodulus_N_per_m6",
+        "critical_stretch",
+        "horizon_m",
+        "fpm_cloud_size",
+        "fpm_q",
+        "fpm_beta",
+        "fpm_worst_condition",
+        "fpm_worst_condition_at_m",
+        "boundary_faces",
+        "spacing_m",
+    )
     return {
         "case": case.name,
         "model": case["model"]["kind"],
@@ -61,13 +70,18 @@ def solve_static(engine) -> tuple[np.ndarray, float]:
 
     ptr, idx, val, rhs = engine.static_system()
     n = len(rhs)
-    a = scipy.sparse.csr_matrix((val, idx.astype(np.int64), ptr.astype(np.int64)), shape=(n, n)).tocsc()
+    a = scipy.sparse.csr_matrix((val, idx.astype(np.int64), ptr.astype(np.int64)), shape=(n, n))
+    # Row equilibration: Navier rows scale as E/h^2, traction rows as E/h and prescribed rows as
+    # 1; unscaled, partial pivoting would see a condition number of ~1e15 from scaling alone.
+    row_max = np.maximum(abs(a).max(axis=1).toarray().ravel(), 1e-300)
+    scale = scipy.sparse.diags(1.0 / row_max)
+    a, rhs = (scale @ a).tocsc(), rhs / row_max
     try:
         u = scipy.sparse.linalg.splu(a).solve(rhs)
     except RuntimeError:
         u = np.full(n, np.nan)
-    scale = max(np.abs(rhs).max(), 1e-300)
-    residual = float(np.abs(a @ u - rhs).max() / scale) if np.isfinite(u).all() else float("inf")
+    ref = max(np.abs(rhs).max(), 1e-300)
+    residual = float(np.abs(a @ u - rhs).max() / ref) if np.isfinite(u).all() else float("inf")
     if not residual < 1e-6:
         raise CaseError(
             "constraint: the static system is singular; the constraints must remove every rigid-body "
@@ -105,8 +119,11 @@ def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
         "residual_relative": residual,
         "max_displacement_m": float(np.abs(u).max()),
         "elastic_energy_J": elastic,
-        "max_von_mises_Pa": float(np.sqrt(stress[:, 0] ** 2 - stress[:, 0] * stress[:, 1] + stress[:, 1] ** 2
-                                          + 3 * stress[:, 2] ** 2).max()),
+        "max_von_mises_Pa": float(
+            np.sqrt(
+                stress[:, 0] ** 2 - stress[:, 0] * stress[:, 1] + stress[:, 1] ** 2 + 3 * stress[:, 2] ** 2
+            ).max()
+        ),
     }
     write_json(out / "summary.json", summary)
     return summary
@@ -199,7 +216,9 @@ def _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, 
         )
     elif o["damage_png"]:
         title = f"{case.name}: t = {engine.time * 1e6:.1f} µs"
-        save_stress_png(out / "stress.png", grid.positions, engine.stresses(), engine.displacement(), spacing, title)
+        save_stress_png(
+            out / "stress.png", grid.positions, engine.stresses(), engine.displacement(), spacing, title
+        )
     output_time += _time.perf_counter() - t0
 
     bond_updates = engine.directed_bonds * steps

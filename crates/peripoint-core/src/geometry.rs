@@ -152,17 +152,23 @@ impl Segment {
 
 impl CrackSurface<2> for Segment {
     /// The bond's end points lie strictly on opposite sides of the segment's line and the
-    /// segment's end points on opposite sides of (or on) the bond's line: the closed segment
-    /// is crossed. Nodes exactly on the segment are rejected when the cloud is built.
+    /// crossing point lies on the closed segment, up to a relative tolerance of 1e-9 of its
+    /// length. The tolerance settles, the same way for every bond, the case of a line passing
+    /// exactly through an end of the segment (a notch tip between two diagonal nodes), which
+    /// round-off would otherwise decide bond by bond. Nodes exactly on the segment are rejected
+    /// when the cloud is built.
     fn cuts(&self, a: [f64; 2], b: [f64; 2]) -> bool {
         let o1 = orient(self.p, self.q, a);
         let o2 = orient(self.p, self.q, b);
         if !(o1 * o2 < 0.0) {
             return false;
         }
-        let o3 = orient(a, b, self.p);
-        let o4 = orient(a, b, self.q);
-        o3 * o4 <= 0.0
+        let t = o1 / (o1 - o2);
+        let x = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
+        let d = [self.q[0] - self.p[0], self.q[1] - self.p[1]];
+        let tau =
+            ((x[0] - self.p[0]) * d[0] + (x[1] - self.p[1]) * d[1]) / (d[0] * d[0] + d[1] * d[1]);
+        (-1e-9..=1.0 + 1e-9).contains(&tau)
     }
 }
 
@@ -200,6 +206,13 @@ mod tests {
         assert!(s.cuts([0.75, -0.25], [1.25, 0.25])); // crosses at x = 1.0 (closed end)
         assert!(!s.cuts([1.05, -0.1], [1.2, 0.1]));
         assert!(!s.cuts([0.5, 0.1], [0.6, 0.2]));
+        // A line through the end point counts as crossing, whichever way round.
+        let tip = Segment {
+            p: [0.0, 0.02],
+            q: [0.05, 0.02],
+        };
+        assert!(tip.cuts([0.049875, 0.019875], [0.050125, 0.020125]));
+        assert!(tip.cuts([0.050125, 0.020125], [0.049875, 0.019875]));
         assert!((s.distance([2.0, 0.0]) - 1.0).abs() < 1e-15);
     }
 }

@@ -14,8 +14,8 @@
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod bonds;
-pub mod fpm;
 pub mod error;
+pub mod fpm;
 pub mod geometry;
 pub mod integrate;
 pub mod loads;

@@ -124,7 +124,10 @@ impl Elasticity {
     pub fn isotropic_2d(youngs: f64, poisson: f64, plane: Plane) -> Result<Self> {
         let e = positive("material.E", youngs, "Pa")?;
         if !(poisson.is_finite() && poisson > -1.0 && poisson < 0.5) {
-            return Err(PeriError::input("material.nu", format!("must lie in (-1, 0.5), got {poisson}")));
+            return Err(PeriError::input(
+                "material.nu",
+                format!("must lie in (-1, 0.5), got {poisson}"),
+            ));
         }
         let nu = poisson;
         let c66 = e / (2.0 * (1.0 + nu));
@@ -142,7 +145,11 @@ impl Elasticity {
     #[inline]
     pub fn stress(&self, grad: [f64; 4]) -> [f64; 3] {
         let [uxx, uxy, uyx, uyy] = grad;
-        [self.c11 * uxx + self.c12 * uyy, self.c12 * uxx + self.c11 * uyy, self.c66 * (uxy + uyx)]
+        [
+            self.c11 * uxx + self.c12 * uyy,
+            self.c12 * uxx + self.c11 * uyy,
+            self.c66 * (uxy + uyx),
+        ]
     }
 
     /// Strain-energy density 1/2 eps : sigma [J/m^3].

@@ -3,11 +3,11 @@
 
 use crate::bonds::{BondSpec, BondStore};
 use crate::error::{PeriError, Result};
+use crate::fpm::{BoundaryMode, Face, FpmOperator, WeightParams};
+use crate::geometry::Segment;
 use crate::geometry::{CrackSurface, NodeCloud};
 use crate::integrate;
 use crate::loads::{self, BodyLoad, Motion, Prescribed};
-use crate::fpm::{BoundaryMode, Face, FpmOperator, WeightParams};
-use crate::geometry::Segment;
 use crate::material::{Elasticity, Pmb};
 use crate::neighbours::find_families;
 use crate::pd::{bond_forces, KernelMode};
@@ -163,7 +163,10 @@ impl<const D: usize> Simulation<D> {
             }
             (None, Some(fpm)) => {
                 if D != 2 {
-                    return Err(PeriError::input("model", "the FPM is implemented in 2D only"));
+                    return Err(PeriError::input(
+                        "model",
+                        "the FPM is implemented in 2D only",
+                    ));
                 }
                 let cloud2 = NodeCloud::<2> {
                     coords: [setup.cloud.coords[0].clone(), setup.cloud.coords[1].clone()],
@@ -194,7 +197,13 @@ impl<const D: usize> Simulation<D> {
                             let k = 2.0 / f.spacing;
                             loads.push(BodyLoad {
                                 nodes: vec![f.node],
-                                value: std::array::from_fn(|d| if d < 2 { k * f.traction[d] } else { 0.0 }),
+                                value: std::array::from_fn(|d| {
+                                    if d < 2 {
+                                        k * f.traction[d]
+                                    } else {
+                                        0.0
+                                    }
+                                }),
                                 amplitude: f.amplitude,
                             });
                         }
@@ -202,28 +211,49 @@ impl<const D: usize> Simulation<D> {
                 }
                 (None, Some(op))
             }
-            _ => return Err(PeriError::input("model", "give exactly one of the PD and FPM models (coupling comes later)")),
+            _ => {
+                return Err(PeriError::input(
+                    "model",
+                    "give exactly one of the PD and FPM models (coupling comes later)",
+                ))
+            }
         };
         let padded = pd.as_ref().map_or(n, |(b, _)| b.padded_nodes());
         let x: [Vec<f64>; D] = padded_x.unwrap_or_else(|| setup.cloud.coords.clone());
         // Silling & Askari (2005): dt_crit = min_i sqrt(2 rho / sum_j c beta V_j / |xi|).
         let dt_stable_pd = pd.as_ref().map_or(f64::INFINITY, |(b, _)| {
-            b.stiffness_sum[..n].iter().filter(|&&k| k > 0.0).map(|&k| (2.0 * setup.density / k).sqrt()).fold(f64::INFINITY, f64::min)
+            b.stiffness_sum[..n]
+                .iter()
+                .filter(|&&k| k > 0.0)
+                .map(|&k| (2.0 * setup.density / k).sqrt())
+                .fold(f64::INFINITY, f64::min)
         });
         // FPM: Verlet is stable for dt <= 2/sqrt(rho(M^-1 K)); the spectral radius by power iteration.
         let dt_stable_fpm = fpm.as_ref().map_or(f64::INFINITY, |op| {
             let lambda = pool.install(|| op.spectral_radius(setup.density, n, &fixed));
-            if lambda > 0.0 { 2.0 / lambda.sqrt() } else { f64::INFINITY }
+            if lambda > 0.0 {
+                2.0 / lambda.sqrt()
+            } else {
+                f64::INFINITY
+            }
         });
         let dt_stable = dt_stable_pd.min(dt_stable_fpm);
         if !dt_stable.is_finite() {
-            return Err(PeriError::input("discretization.horizon", "no node has any bond; the horizon is too small"));
+            return Err(PeriError::input(
+                "discretization.horizon",
+                "no node has any bond; the horizon is too small",
+            ));
         }
         let dt = match setup.dt {
             Some(dt) if !(dt.is_finite() && dt > 0.0) => {
-                return Err(PeriError::input("time.dt", format!("must be a positive time in s, got {dt}")))
+                return Err(PeriError::input(
+                    "time.dt",
+                    format!("must be a positive time in s, got {dt}"),
+                ))
             }
-            Some(dt) if dt > dt_stable => return Err(PeriError::UnstableTimeStep { dt, dt_stable }),
+            Some(dt) if dt > dt_stable => {
+                return Err(PeriError::UnstableTimeStep { dt, dt_stable })
+            }
             Some(dt) => dt,
             None => setup.safety_factor * dt_stable,
         };
@@ -350,11 +380,24 @@ impl<const D: usize> Simulation<D> {
     /// Internal forces (PD bonds with breaking, FPM rows), then a = (f + b)/rho - damping v;
     /// prescribed dofs get a = 0 and record their reaction -(f + b).
     fn update_forces(&mut self, with_energy: bool) {
-        let mode = KernelMode { break_bonds: true, energy: with_energy };
-        internal_forces(&self.pool, &mut self.pd, &self.fpm, &self.x, &self.u, &mut self.f, &mut self.node_energy, mode);
+        let mode = KernelMode {
+            break_bonds: true,
+            energy: with_energy,
+        };
+        internal_forces(
+            &self.pool,
+            &mut self.pd,
+            &self.fpm,
+            &self.x,
+            &self.u,
+            &mut self.f,
+            &mut self.node_energy,
+            mode,
+        );
         let inv_rho = 1.0 / self.density;
         let (a, f, v, n, zeta) = (&mut self.a, &self.f, &self.v, self.n, self.damping);
-        self.pool.install(|| integrate::acceleration(a, f, v, inv_rho, zeta, n));
+        self.pool
+            .install(|| integrate::acceleration(a, f, v, inv_rho, zeta, n));
         for l in &self.loads {
             let amp = l.amplitude.at(self.time) * inv_rho;
             for &i in &l.nodes {
@@ -402,7 +445,11 @@ impl<const D: usize> Simulation<D> {
                 .collect();
         }
         let old_massless: Vec<[f64; 2]> = match &self.fpm {
-            Some(op) => op.massless.iter().map(|&i| [self.u[0][i as usize], self.u[1][i as usize]]).collect(),
+            Some(op) => op
+                .massless
+                .iter()
+                .map(|&i| [self.u[0][i as usize], self.u[1][i as usize]])
+                .collect(),
             None => Vec::new(),
         };
         {
@@ -502,14 +549,29 @@ impl<const D: usize> Simulation<D> {
         let mut up = zeros::<D>(padded);
         for d in 0..D {
             if u[d].len() != self.n || u[d].iter().any(|v| !v.is_finite()) {
-                return Err(PeriError::input("u", format!("needs {} finite values per component", self.n)));
+                return Err(PeriError::input(
+                    "u",
+                    format!("needs {} finite values per component", self.n),
+                ));
             }
             up[d][..self.n].copy_from_slice(&u[d]);
         }
         let mut f = zeros::<D>(padded);
         let mut e = vec![0.0; padded];
-        let mode = KernelMode { break_bonds: false, energy };
-        internal_forces(&self.pool, &mut self.pd, &self.fpm, &self.x, &up, &mut f, &mut e, mode);
+        let mode = KernelMode {
+            break_bonds: false,
+            energy,
+        };
+        internal_forces(
+            &self.pool,
+            &mut self.pd,
+            &self.fpm,
+            &self.x,
+            &up,
+            &mut f,
+            &mut e,
+            mode,
+        );
         for c in f.iter_mut() {
             c.truncate(self.n);
         }
@@ -537,7 +599,10 @@ impl<const D: usize> Simulation<D> {
     pub fn set_displacement(&mut self, u: &[Vec<f64>; D]) -> Result<()> {
         for d in 0..D {
             if u[d].len() != self.n || u[d].iter().any(|v| !v.is_finite()) {
-                return Err(PeriError::input("u", format!("needs {} finite values per component", self.n)));
+                return Err(PeriError::input(
+                    "u",
+                    format!("needs {} finite values per component", self.n),
+                ));
             }
             self.u[d][..self.n].copy_from_slice(&u[d]);
         }
@@ -561,7 +626,10 @@ impl<const D: usize> Simulation<D> {
     /// displacements as identity rows), in CSR form over the dofs 2 node + component.
     #[allow(clippy::type_complexity)]
     pub fn static_system(&self) -> Result<(Vec<usize>, Vec<u32>, Vec<f64>, Vec<f64>)> {
-        let op = self.fpm.as_ref().ok_or_else(|| PeriError::input("run.kind", "static solves need an FPM body"))?;
+        let op = self
+            .fpm
+            .as_ref()
+            .ok_or_else(|| PeriError::input("run.kind", "static solves need an FPM body"))?;
         let b = self.load_density(f64::INFINITY);
         let mut fixed = vec![None; 2 * self.n];
         for p in &self.prescribed {
@@ -572,7 +640,10 @@ impl<const D: usize> Simulation<D> {
                     }
                 }
                 Motion::Velocity(_) => {
-                    return Err(PeriError::input("constraint", "a static solve takes prescribed displacements only"))
+                    return Err(PeriError::input(
+                        "constraint",
+                        "a static solve takes prescribed displacements only",
+                    ))
                 }
             }
         }
@@ -596,7 +667,9 @@ impl<const D: usize> Simulation<D> {
 
     /// Worst FPM cloud condition number and the node where it occurs.
     pub fn fpm_condition(&self) -> Option<(f64, u32)> {
-        self.fpm.as_ref().map(|op| (op.rows.worst_condition, op.rows.worst_node))
+        self.fpm
+            .as_ref()
+            .map(|op| (op.rows.worst_condition, op.rows.worst_node))
     }
     pub fn dt_stable_pd(&self) -> f64 {
         self.dt_stable_pd
@@ -637,7 +710,9 @@ impl<const D: usize> Simulation<D> {
         self.pd.as_ref().map(|(b, _)| b)
     }
     pub fn damage(&self) -> Vec<f64> {
-        self.pd.as_ref().map_or_else(|| vec![0.0; self.n], |(b, _)| b.damage())
+        self.pd
+            .as_ref()
+            .map_or_else(|| vec![0.0; self.n], |(b, _)| b.damage())
     }
     pub fn displacement(&self) -> [&[f64]; D] {
         std::array::from_fn(|d| &self.u[d][..self.n])
@@ -651,14 +726,23 @@ impl<const D: usize> Simulation<D> {
 }
 
 /// The PD bond store and the positions padded to its slices.
-fn build_pd<const D: usize>(cloud: &NodeCloud<D>, pd: PdModel<D>) -> Result<(BondStore, Pmb, [Vec<f64>; D])> {
+fn build_pd<const D: usize>(
+    cloud: &NodeCloud<D>,
+    pd: PdModel<D>,
+) -> Result<(BondStore, Pmb, [Vec<f64>; D])> {
     if !(pd.horizon.is_finite() && pd.horizon > 0.0) {
-        return Err(PeriError::input("discretization.horizon", "must be a positive length in m"));
+        return Err(PeriError::input(
+            "discretization.horizon",
+            "must be a positive length in m",
+        ));
     }
     if !(pd.spacing.is_finite() && pd.spacing > 0.0 && pd.spacing < pd.horizon) {
         return Err(PeriError::input(
             "discretization.horizon",
-            format!("must exceed the grid spacing {:.4e} m (use 3 to 4 spacings)", pd.spacing),
+            format!(
+                "must exceed the grid spacing {:.4e} m (use 3 to 4 spacings)",
+                pd.spacing
+            ),
         ));
     }
     let spec = BondSpec {

@@ -121,8 +121,27 @@ fn grid_2d<'py>(
     Ok((pos, PyArray1::from_vec(py, cloud.volumes), (h[0], h[1])))
 }
 
-type PdArgs<'py> = (f64, f64, f64, f64, Vec<[f64; 4]>, PyReadonlyArray1<'py, bool>, bool);
-type FpmArgs<'py> = (f64, f64, String, usize, f64, f64, f64, Vec<[f64; 4]>, PyReadonlyArray2<'py, f64>, String);
+type PdArgs<'py> = (
+    f64,
+    f64,
+    f64,
+    f64,
+    Vec<[f64; 4]>,
+    PyReadonlyArray1<'py, bool>,
+    bool,
+);
+type FpmArgs<'py> = (
+    f64,
+    f64,
+    String,
+    usize,
+    f64,
+    f64,
+    f64,
+    Vec<[f64; 4]>,
+    PyReadonlyArray2<'py, f64>,
+    String,
+);
 
 /// A 2D body (PD or FPM) with its explicit time loop.
 ///
@@ -168,38 +187,78 @@ impl Simulation2D {
             let amplitude = match amp.as_str() {
                 "step" => Amplitude::Step,
                 "ramp" => Amplitude::Ramp { rise_time: rise },
-                other => return Err(PeripointError::new_err(format!("loads.amplitude: '{other}' is not one of 'step', 'ramp'"))),
+                other => {
+                    return Err(PeripointError::new_err(format!(
+                        "loads.amplitude: '{other}' is not one of 'step', 'ramp'"
+                    )))
+                }
             };
-            body_loads.push(BodyLoad { nodes: nodes.as_array().to_vec(), value, amplitude });
+            body_loads.push(BodyLoad {
+                nodes: nodes.as_array().to_vec(),
+                value,
+                amplitude,
+            });
         }
         let mut prescribed = Vec::new();
         for (nodes, component, kind, value) in constraints {
             let motion = match kind.as_str() {
                 "displacement" => Motion::Displacement(value),
                 "velocity" => Motion::Velocity(value),
-                other => return Err(PeripointError::new_err(format!("constraints.kind: '{other}' is not one of 'displacement', 'velocity'"))),
+                other => {
+                    return Err(PeripointError::new_err(format!(
+                        "constraints.kind: '{other}' is not one of 'displacement', 'velocity'"
+                    )))
+                }
             };
-            prescribed.push(Prescribed { nodes: nodes.as_array().to_vec(), component, motion });
+            prescribed.push(Prescribed {
+                nodes: nodes.as_array().to_vec(),
+                component,
+                motion,
+            });
         }
-        let u0 = initial_displacement.map(|a| columns(&a, "initial_displacement", Some(n))).transpose()?;
-        let v0 = initial_velocity.map(|a| columns(&a, "initial_velocity", Some(n))).transpose()?;
-        let pd = pd.map(|(c, s0, horizon, spacing, notches, no_fail, breaking)| (c, s0, horizon, spacing, notches, no_fail.as_array().to_vec(), breaking));
+        let u0 = initial_displacement
+            .map(|a| columns(&a, "initial_displacement", Some(n)))
+            .transpose()?;
+        let v0 = initial_velocity
+            .map(|a| columns(&a, "initial_velocity", Some(n)))
+            .transpose()?;
+        let pd = pd.map(|(c, s0, horizon, spacing, notches, no_fail, breaking)| {
+            (
+                c,
+                s0,
+                horizon,
+                spacing,
+                notches,
+                no_fail.as_array().to_vec(),
+                breaking,
+            )
+        });
         let fpm = match fpm {
             None => None,
             Some((e, nu, plane, cloud_size, q, beta, spacing, cuts, faces, boundary)) => {
                 let boundary = match boundary.as_str() {
                     "collocation" => BoundaryMode::Collocation,
                     "fic" => BoundaryMode::Fic,
-                    other => return Err(PeripointError::new_err(format!("fpm.boundary: '{other}' is not one of 'collocation', 'fic'"))),
+                    other => {
+                        return Err(PeripointError::new_err(format!(
+                            "fpm.boundary: '{other}' is not one of 'collocation', 'fic'"
+                        )))
+                    }
                 };
                 let plane = match plane.as_str() {
                     "stress" => Plane::Stress,
                     "strain" => Plane::Strain,
-                    other => return Err(PeripointError::new_err(format!("material.plane: '{other}' is not one of 'stress', 'strain'"))),
+                    other => {
+                        return Err(PeripointError::new_err(format!(
+                            "material.plane: '{other}' is not one of 'stress', 'strain'"
+                        )))
+                    }
                 };
                 let f = faces.as_array();
                 if f.ncols() != 7 && f.nrows() > 0 {
-                    return Err(PeripointError::new_err("faces: expected an array of shape (K, 7)"));
+                    return Err(PeripointError::new_err(
+                        "faces: expected an array of shape (K, 7)",
+                    ));
                 }
                 let faces: Vec<Face> = f
                     .rows()
@@ -209,36 +268,60 @@ impl Simulation2D {
                         normal: [r[1], r[2]],
                         spacing: r[3],
                         traction: [r[4], r[5]],
-                        amplitude: if r[6] > 0.0 { Amplitude::Ramp { rise_time: r[6] } } else { Amplitude::Step },
+                        amplitude: if r[6] > 0.0 {
+                            Amplitude::Ramp { rise_time: r[6] }
+                        } else {
+                            Amplitude::Step
+                        },
                     })
                     .collect();
-                Some((e, nu, plane, cloud_size, q, beta, spacing, cuts, faces, boundary))
+                Some((
+                    e, nu, plane, cloud_size, q, beta, spacing, cuts, faces, boundary,
+                ))
             }
         };
         let sim = guarded(move || {
             let cloud = NodeCloud::from_points(&points, volumes)?;
-            let pd = pd.map(|(c, s0, horizon, spacing, notches, no_fail, breaking)| PdModel {
-                material: Pmb { micromodulus: c, critical_stretch: s0 },
-                horizon,
-                spacing,
-                cuts: notches
-                    .iter()
-                    .map(|s| Box::new(Segment { p: [s[0], s[1]], q: [s[2], s[3]] }) as Box<dyn CrackSurface<2>>)
-                    .collect(),
-                no_fail,
-                breaking,
-            });
+            let pd = pd.map(
+                |(c, s0, horizon, spacing, notches, no_fail, breaking)| PdModel {
+                    material: Pmb {
+                        micromodulus: c,
+                        critical_stretch: s0,
+                    },
+                    horizon,
+                    spacing,
+                    cuts: notches
+                        .iter()
+                        .map(|s| {
+                            Box::new(Segment {
+                                p: [s[0], s[1]],
+                                q: [s[2], s[3]],
+                            }) as Box<dyn CrackSurface<2>>
+                        })
+                        .collect(),
+                    no_fail,
+                    breaking,
+                },
+            );
             let fpm = match fpm {
                 None => None,
-                Some((e, nu, plane, cloud_size, q, beta, spacing, cuts, faces, boundary)) => Some(FpmModel {
-                    elastic: Elasticity::isotropic_2d(e, nu, plane)?,
-                    cloud_size,
-                    weight: WeightParams { q, beta },
-                    spacing,
-                    cuts: cuts.iter().map(|s| Segment { p: [s[0], s[1]], q: [s[2], s[3]] }).collect(),
-                    faces,
-                    boundary,
-                }),
+                Some((e, nu, plane, cloud_size, q, beta, spacing, cuts, faces, boundary)) => {
+                    Some(FpmModel {
+                        elastic: Elasticity::isotropic_2d(e, nu, plane)?,
+                        cloud_size,
+                        weight: WeightParams { q, beta },
+                        spacing,
+                        cuts: cuts
+                            .iter()
+                            .map(|s| Segment {
+                                p: [s[0], s[1]],
+                                q: [s[2], s[3]],
+                            })
+                            .collect(),
+                        faces,
+                        boundary,
+                    })
+                }
             };
             Simulation::new(BodySetup {
                 cloud,
@@ -315,7 +398,9 @@ impl Simulation2D {
     fn stresses<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         let s = self.sim.stresses();
         let n = s.len();
-        PyArray1::from_vec(py, s.into_iter().flatten().collect()).reshape([n, 3]).expect("reshape")
+        PyArray1::from_vec(py, s.into_iter().flatten().collect())
+            .reshape([n, 3])
+            .expect("reshape")
     }
     /// The elastostatic system of an FPM body over the 2N dofs (dof = 2 node + component):
     /// CSR arrays (indptr, indices, data) and the right-hand side.
@@ -323,7 +408,12 @@ impl Simulation2D {
     fn static_system<'py>(
         &self,
         py: Python<'py>,
-    ) -> PyResult<(Bound<'py, PyArray1<u64>>, Bound<'py, PyArray1<u32>>, Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>)> {
+    ) -> PyResult<(
+        Bound<'py, PyArray1<u64>>,
+        Bound<'py, PyArray1<u32>>,
+        Bound<'py, PyArray1<f64>>,
+        Bound<'py, PyArray1<f64>>,
+    )> {
         let (p, c, v, r) = guarded(|| self.sim.static_system())?;
         Ok((
             PyArray1::from_vec(py, p.into_iter().map(|x| x as u64).collect()),
@@ -353,35 +443,63 @@ impl Simulation2D {
     }
 
     #[getter]
-    fn nodes(&self) -> usize { self.sim.nodes() }
+    fn nodes(&self) -> usize {
+        self.sim.nodes()
+    }
     /// Unique bonds (pairs), notch-cut ones included.
     #[getter]
-    fn bonds(&self) -> usize { self.sim.bonds().map_or(0, |b| b.directed_bonds / 2) }
+    fn bonds(&self) -> usize {
+        self.sim.bonds().map_or(0, |b| b.directed_bonds / 2)
+    }
     #[getter]
-    fn directed_bonds(&self) -> usize { self.sim.bonds().map_or(0, |b| b.directed_bonds) }
+    fn directed_bonds(&self) -> usize {
+        self.sim.bonds().map_or(0, |b| b.directed_bonds)
+    }
     #[getter]
-    fn broken_bonds(&self) -> u64 { self.sim.bonds().map_or(0, |b| b.broken_bonds() / 2) }
+    fn broken_bonds(&self) -> u64 {
+        self.sim.bonds().map_or(0, |b| b.broken_bonds() / 2)
+    }
     #[getter]
-    fn bytes_per_bond(&self) -> f64 { self.sim.bonds().map_or(0.0, |b| b.bytes_per_bond()) }
+    fn bytes_per_bond(&self) -> f64 {
+        self.sim.bonds().map_or(0.0, |b| b.bytes_per_bond())
+    }
     #[getter]
-    fn dt(&self) -> f64 { self.sim.dt() }
+    fn dt(&self) -> f64 {
+        self.sim.dt()
+    }
     #[getter]
-    fn dt_stable(&self) -> f64 { self.sim.dt_stable() }
+    fn dt_stable(&self) -> f64 {
+        self.sim.dt_stable()
+    }
     #[getter]
-    fn dt_stable_pd(&self) -> Option<f64> { Some(self.sim.dt_stable_pd()).filter(|v| v.is_finite()) }
+    fn dt_stable_pd(&self) -> Option<f64> {
+        Some(self.sim.dt_stable_pd()).filter(|v| v.is_finite())
+    }
     #[getter]
-    fn dt_stable_fpm(&self) -> Option<f64> { Some(self.sim.dt_stable_fpm()).filter(|v| v.is_finite()) }
+    fn dt_stable_fpm(&self) -> Option<f64> {
+        Some(self.sim.dt_stable_fpm()).filter(|v| v.is_finite())
+    }
     /// (worst cond(A) of the FPM clouds, node where it occurs), or None.
     #[getter]
-    fn fpm_condition(&self) -> Option<(f64, u32)> { self.sim.fpm_condition() }
+    fn fpm_condition(&self) -> Option<(f64, u32)> {
+        self.sim.fpm_condition()
+    }
     #[getter]
-    fn time(&self) -> f64 { self.sim.time() }
+    fn time(&self) -> f64 {
+        self.sim.time()
+    }
     #[getter]
-    fn step(&self) -> u64 { self.sim.steps_done() }
+    fn step(&self) -> u64 {
+        self.sim.steps_done()
+    }
     #[getter]
-    fn threads(&self) -> usize { self.sim.threads() }
+    fn threads(&self) -> usize {
+        self.sim.threads()
+    }
     #[getter]
-    fn external_work(&self) -> f64 { self.sim.external_work() }
+    fn external_work(&self) -> f64 {
+        self.sim.external_work()
+    }
 }
 
 #[pymodule]

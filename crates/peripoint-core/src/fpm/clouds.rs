@@ -5,12 +5,14 @@ use crate::geometry::{CrackSurface, NodeCloud, Segment};
 use crate::neighbours::find_families;
 use rayon::prelude::*;
 
-/// Clouds in CSR form; the star node is the first member of its cloud.
+/// Clouds in CSR form; the star node is the first member of its cloud; `distance` holds each
+/// member's distance to the star (the argument of the weight function).
 #[derive(Debug, Clone, Default)]
 pub struct Clouds {
     pub stars: Vec<u32>,
     pub offsets: Vec<usize>,
     pub members: Vec<u32>,
+    pub distance: Vec<f64>,
 }
 
 impl Clouds {
@@ -20,10 +22,13 @@ impl Clouds {
     }
 }
 
-/// For each star, itself plus its `size - 1` nearest visible nodes, plus any node tied in
-/// distance with the last one (so that clouds on regular grids stay symmetric). A node is
-/// visible when the segment to it crosses no crack surface: clouds never reach across a notch.
-/// Near boundaries the clouds are one-sided by construction.
+/// For each star, itself plus its `size - 1` nearest nodes, plus any node tied in distance with
+/// the last one (so that clouds on regular grids stay symmetric). Near boundaries the clouds are
+/// one-sided by construction. A node is visible when the segment to it crosses no crack
+/// surface, so clouds never reach across a notch (the visibility rule); lines through a notch
+/// tip count as crossing (`Segment::cuts`). Diffraction around the tip (Organ et al. 1996) was
+/// tried and made the tip region too stiff or, with stronger path penalties, distorted the
+/// weights of whole clouds; the stress-intensity verification passes with plain visibility.
 pub fn build_clouds(
     cloud: &NodeCloud<2>,
     stars: &[u32],
@@ -32,57 +37,75 @@ pub fn build_clouds(
     cuts: &[Segment],
 ) -> Result<Clouds> {
     if size < 6 {
-        return Err(PeriError::input("fpm.cloud_size", format!("a quadratic fit needs at least 6 nodes, got {size}")));
+        return Err(PeriError::input(
+            "fpm.cloud_size",
+            format!("a quadratic fit needs at least 6 nodes, got {size}"),
+        ));
     }
     if size > cloud.len() {
         return Err(PeriError::input(
             "fpm.cloud_size",
-            format!("{size} is more than the {} nodes of the body", cloud.len()),
+            format!(
+                "{} is more than the {} nodes of the body",
+                size,
+                cloud.len()
+            ),
         ));
     }
-    // Search radius that holds `size` nodes on a grid even at a corner, with margin.
-    let radius = spacing * (2.0 * (size as f64 / std::f64::consts::PI).sqrt() + 2.0);
-    let fam = find_families(cloud, radius);
-    let pick = |i: usize, candidates: &mut Vec<(f64, u32)>| -> Vec<u32> {
+    let len = |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+    // Distance from i to j as the weight sees it; infinite when j is not visible.
+    let seen = |xi: [f64; 2], xj: [f64; 2]| -> f64 {
+        if cuts.iter().any(|c| c.cuts(xi, xj)) {
+            f64::INFINITY
+        } else {
+            len(xi, xj)
+        }
+    };
+    let pick = |i: usize, candidates: Vec<u32>| -> (Vec<u32>, Vec<f64>) {
         let xi = cloud.point(i);
-        candidates.retain(|&(_, j)| {
-            let xj = cloud.point(j as usize);
-            !cuts.iter().any(|c| c.cuts(xi, xj))
-        });
-        candidates.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut c: Vec<(f64, u32)> = candidates
+            .into_iter()
+            .map(|j| (seen(xi, cloud.point(j as usize)), j))
+            .filter(|(d, _)| d.is_finite())
+            .collect();
+        c.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         let need = size - 1;
-        let tie = candidates.get(need - 1).map_or(f64::INFINITY, |c| c.0 * (1.0 + 1e-9));
-        let mut out = vec![i as u32];
-        for (k, &(d, j)) in candidates.iter().enumerate() {
+        let tie = c
+            .get(need - 1)
+            .map_or(f64::INFINITY, |x| x.0 * (1.0 + 1e-9));
+        let mut members = vec![i as u32];
+        let mut dist = vec![0.0];
+        for (k, &(d, j)) in c.iter().enumerate() {
             if k >= need && d > tie {
                 break;
             }
-            out.push(j);
+            members.push(j);
+            dist.push(d);
         }
-        out
+        (members, dist)
     };
-    let lists: Vec<Vec<u32>> = stars
+    // Search radius that holds `size` nodes on a grid even at a corner, with margin.
+    let radius = spacing * (2.0 * (size as f64 / std::f64::consts::PI).sqrt() + 2.0);
+    let fam = find_families(cloud, radius);
+    let lists: Vec<(Vec<u32>, Vec<f64>)> = stars
         .par_iter()
         .map(|&s| {
             let i = s as usize;
-            let xi = cloud.point(i);
-            let dist = |j: u32| {
-                let xj = cloud.point(j as usize);
-                ((xj[0] - xi[0]).powi(2) + (xj[1] - xi[1]).powi(2)).sqrt()
-            };
-            let mut cand: Vec<(f64, u32)> = fam.of(i).iter().map(|&j| (dist(j), j)).collect();
-            let mut out = if cand.len() >= size - 1 { pick(i, &mut cand) } else { vec![] };
-            if out.len() < size {
+            let mut out = pick(i, fam.of(i).to_vec());
+            if out.0.len() < size {
                 // Rare (behind a notch tip, tiny bodies): widen to every node.
-                let mut all: Vec<(f64, u32)> =
-                    (0..cloud.len() as u32).filter(|&j| j as usize != i).map(|j| (dist(j), j)).collect();
-                out = pick(i, &mut all);
+                out = pick(
+                    i,
+                    (0..cloud.len() as u32)
+                        .filter(|&j| j as usize != i)
+                        .collect(),
+                );
             }
             out
         })
         .collect();
     let mut offsets = vec![0usize];
-    for (k, l) in lists.iter().enumerate() {
+    for (k, (l, _)) in lists.iter().enumerate() {
         if l.len() < 6 {
             let p = cloud.point(stars[k] as usize);
             return Err(PeriError::input(
@@ -99,7 +122,13 @@ pub fn build_clouds(
         }
         offsets.push(offsets.last().unwrap() + l.len());
     }
-    Ok(Clouds { stars: stars.to_vec(), offsets, members: lists.concat() })
+    let (members, distance): (Vec<Vec<u32>>, Vec<Vec<f64>>) = lists.into_iter().unzip();
+    Ok(Clouds {
+        stars: stars.to_vec(),
+        offsets,
+        members: members.concat(),
+        distance: distance.concat(),
+    })
 }
 
 #[cfg(test)]
@@ -109,7 +138,8 @@ mod tests {
 
     #[test]
     fn regular_grid_clouds_are_the_expected_stencils() {
-        let (c, h) = regular_grid_2d([0.0, 0.0], [0.01, 0.01], [11, 11], Centring::Vertex, 1.0).unwrap();
+        let (c, h) =
+            regular_grid_2d([0.0, 0.0], [0.01, 0.01], [11, 11], Centring::Vertex, 1.0).unwrap();
         let stars: Vec<u32> = (0..c.len() as u32).collect();
         let cl = build_clouds(&c, &stars, 9, h[0], &[]).unwrap();
         assert_eq!(cl.of(60).len(), 9); // interior: the 3x3 block
@@ -120,8 +150,12 @@ mod tests {
 
     #[test]
     fn clouds_do_not_reach_across_a_notch() {
-        let (c, h) = regular_grid_2d([0.0, 0.0], [0.01, 0.01], [10, 10], Centring::Cell, 1.0).unwrap();
-        let notch = Segment { p: [0.0, 0.005], q: [0.006, 0.005] };
+        let (c, h) =
+            regular_grid_2d([0.0, 0.0], [0.01, 0.01], [10, 10], Centring::Cell, 1.0).unwrap();
+        let notch = Segment {
+            p: [0.0, 0.005],
+            q: [0.006, 0.005],
+        };
         let stars: Vec<u32> = (0..c.len() as u32).collect();
         let cl = build_clouds(&c, &stars, 13, h[0], &[notch]).unwrap();
         for (k, &s) in stars.iter().enumerate() {
@@ -138,7 +172,8 @@ mod tests {
 
     #[test]
     fn too_small_a_cloud_is_refused() {
-        let (c, h) = regular_grid_2d([0.0, 0.0], [0.01, 0.01], [5, 5], Centring::Vertex, 1.0).unwrap();
+        let (c, h) =
+            regular_grid_2d([0.0, 0.0], [0.01, 0.01], [5, 5], Centring::Vertex, 1.0).unwrap();
         let e = build_clouds(&c, &[0], 5, h[0], &[]).unwrap_err();
         assert!(e.to_string().starts_with("fpm.cloud_size"));
     }

@@ -2,14 +2,15 @@
 //!   rho u_tt = S^T D S u + b                                      (Navier, SPEC 2.4).
 //! Nodes on a traction boundary face (outward normal n, nodal spacing h_f) take one of two
 //! boundary treatments:
-//! - `Collocation` (default): the traction condition itself, sum_faces ((D S u) n - t) = 0,
-//!   with the boundary node massless, so its displacement follows from the interior at every
+//! - `Collocation` (default): the traction condition itself, (D S u) n = t, with the boundary
+//!   node massless (at a corner each component from the face most normal to it), so its displacement follows from the interior at every
 //!   step (SPEC 2.6, "Alternative"). The explicit scheme is then stable: the eigenvalues of the
 //!   reduced operator are real (to 1e-9 relative on the 101 x 41 plate, 13-node clouds).
 //! - `Fic`: the finite-calculus stabilised boundary equation of motion (Oñate 2001; SPEC 2.6)
 //!   rho u_tt = S^T D S u + b + sum_faces (2/h_f)(t - (D S u) n). Consistent in statics, but
 //!   its non-symmetric rows give complex eigenvalue pairs, so undamped explicit runs grow
 //!   slowly (e-folding ~25 us on that plate); kept for comparison and for damped runs.
+//!
 //! Corner nodes take both faces. Rows are assembled once into sparse matrices over
 //! displacement dofs (dof = 2 node + component).
 
@@ -114,14 +115,24 @@ unsafe impl Send for ForcePtr {}
 fn navier_block(e: &Elasticity, g: &[f64; 5]) -> [f64; 4] {
     let [_, _, gxx, gxy, gyy] = *g;
     let Elasticity { c11, c12, c66 } = *e;
-    [c11 * gxx + c66 * gyy, (c12 + c66) * gxy, (c12 + c66) * gxy, c66 * gxx + c11 * gyy]
+    [
+        c11 * gxx + c66 * gyy,
+        (c12 + c66) * gxy,
+        (c12 + c66) * gxy,
+        c66 * gxx + c11 * gyy,
+    ]
 }
 
 fn traction_block(e: &Elasticity, g: &[f64; 5], n: [f64; 2]) -> [f64; 4] {
     let [gx, gy, ..] = *g;
     let Elasticity { c11, c12, c66 } = *e;
     let [nx, ny] = n;
-    [c11 * gx * nx + c66 * gy * ny, c12 * gy * nx + c66 * gx * ny, c66 * gy * nx + c12 * gx * ny, c66 * gx * nx + c11 * gy * ny]
+    [
+        c11 * gx * nx + c66 * gy * ny,
+        c12 * gy * nx + c66 * gx * ny,
+        c66 * gy * nx + c12 * gx * ny,
+        c66 * gx * nx + c11 * gy * ny,
+    ]
 }
 
 impl FpmOperator {
@@ -142,7 +153,10 @@ impl FpmOperator {
         let mut row_of = vec![u32::MAX; n];
         for (k, &s) in stars.iter().enumerate() {
             if s as usize >= n || row_of[s as usize] != u32::MAX {
-                return Err(PeriError::input("fpm", format!("FPM node {s} is out of range or listed twice")));
+                return Err(PeriError::input(
+                    "fpm",
+                    format!("FPM node {s} is out of range or listed twice"),
+                ));
             }
             row_of[s as usize] = k as u32;
         }
@@ -150,14 +164,26 @@ impl FpmOperator {
         for (fi, f) in faces.iter().enumerate() {
             let k = *row_of.get(f.node as usize).unwrap_or(&u32::MAX);
             if k == u32::MAX {
-                return Err(PeriError::input("fpm", format!("boundary face at node {} which is not an FPM node", f.node)));
+                return Err(PeriError::input(
+                    "fpm",
+                    format!("boundary face at node {} which is not an FPM node", f.node),
+                ));
             }
             let len = f.normal[0].hypot(f.normal[1]);
             if !((len - 1.0).abs() < 1e-9 && f.spacing > 0.0) {
-                return Err(PeriError::input("fpm", format!("boundary face at node {}: normal must be a unit vector", f.node)));
+                return Err(PeriError::input(
+                    "fpm",
+                    format!(
+                        "boundary face at node {}: normal must be a unit vector",
+                        f.node
+                    ),
+                ));
             }
             if f.traction.iter().any(|t| !t.is_finite()) {
-                return Err(PeriError::input("traction", format!("non-finite traction at node {}", f.node)));
+                return Err(PeriError::input(
+                    "traction",
+                    format!("non-finite traction at node {}", f.node),
+                ));
             }
             star_faces[k as usize].push(fi);
         }
@@ -180,23 +206,37 @@ impl FpmOperator {
                 if free.len() == 2 {
                     massless.push(s);
                 }
+                // Component c of the traction condition comes from the face whose normal is most
+                // aligned with axis c: at a corner this imposes both normal stresses (e.g.
+                // s_xx = t_x on a right face, s_yy = t_y on a top face). Summing the two faces'
+                // conditions instead leaves a spurious corner mode (s_xx = -s_xy = s_yy).
+                let face_for = |c: usize| {
+                    *star_faces[k]
+                        .iter()
+                        .max_by(|&&a, &&b| {
+                            faces[a].normal[c]
+                                .abs()
+                                .total_cmp(&faces[b].normal[c].abs())
+                        })
+                        .expect("boundary star has a face")
+                };
                 let blocks: Vec<[f64; 4]> = g
                     .iter()
                     .map(|w| {
-                        let mut b = [0.0; 4];
-                        for &fi in &star_faces[k] {
-                            let t = traction_block(&elastic, w, faces[fi].normal);
-                            for q in 0..4 {
-                                b[q] += t[q];
-                            }
-                        }
-                        b
+                        let tx = traction_block(&elastic, w, faces[face_for(0)].normal);
+                        let ty = traction_block(&elastic, w, faces[face_for(1)].normal);
+                        [tx[0], tx[1], ty[2], ty[3]]
                     })
                     .collect();
                 for c in free {
                     bnd_dofs.push(2 * s + c as u32);
-                    bnd_faces.push(star_faces[k].clone());
-                    bnd_rows.push(members.iter().zip(&blocks).flat_map(|(&m, b)| [(2 * m, b[2 * c]), (2 * m + 1, b[2 * c + 1])]));
+                    bnd_faces.push(vec![face_for(c)]);
+                    bnd_rows.push(
+                        members
+                            .iter()
+                            .zip(&blocks)
+                            .flat_map(|(&m, b)| [(2 * m, b[2 * c]), (2 * m + 1, b[2 * c + 1])]),
+                    );
                 }
                 if massless.last() == Some(&s) {
                     continue;
@@ -222,7 +262,12 @@ impl FpmOperator {
                 .collect();
             dyn_row[k] = dynamic.len();
             for c in 0..2 {
-                dynamic.push(members.iter().zip(&blocks).flat_map(|(&m, b)| [(2 * m, b[2 * c]), (2 * m + 1, b[2 * c + 1])]));
+                dynamic.push(
+                    members
+                        .iter()
+                        .zip(&blocks)
+                        .flat_map(|(&m, b)| [(2 * m, b[2 * c]), (2 * m + 1, b[2 * c + 1])]),
+                );
             }
         }
         let traction = if bnd_dofs.is_empty() {
@@ -249,10 +294,27 @@ impl FpmOperator {
                     "the traction conditions of the boundary nodes are singular; check the boundary faces",
                 ));
             }
-            Some(TractionSolve { dofs: bnd_dofs, rows: bnd_rows, lu, position, faces: bnd_faces })
+            Some(TractionSolve {
+                dofs: bnd_dofs,
+                rows: bnd_rows,
+                lu,
+                position,
+                faces: bnd_faces,
+            })
         };
         let face_count = star_faces.iter().map(|f| f.len() as u8).collect();
-        Ok(FpmOperator { clouds, rows, elastic, mode, face_count, faces: faces.to_vec(), massless, dyn_row, dynamic, traction })
+        Ok(FpmOperator {
+            clouds,
+            rows,
+            elastic,
+            mode,
+            face_count,
+            faces: faces.to_vec(),
+            massless,
+            dyn_row,
+            dynamic,
+            traction,
+        })
     }
 
     pub fn stars(&self) -> &[u32] {
@@ -265,15 +327,24 @@ impl FpmOperator {
         assert!(u.len() == 2 && f.len() == 2);
         let out = ForcePtr(f[0].as_mut_ptr(), f[1].as_mut_ptr());
         let out = &out;
-        self.clouds.stars.par_iter().enumerate().with_min_len(256).for_each(|(k, &s)| {
-            let r = self.dyn_row[k];
-            let acc = if r == usize::MAX { [0.0; 2] } else { [self.dynamic.dot(r, u), self.dynamic.dot(r + 1, u)] };
-            // SAFETY: every star appears once, so each task writes its own node's entries.
-            unsafe {
-                *out.0.add(s as usize) = acc[0];
-                *out.1.add(s as usize) = acc[1];
-            }
-        });
+        self.clouds
+            .stars
+            .par_iter()
+            .enumerate()
+            .with_min_len(256)
+            .for_each(|(k, &s)| {
+                let r = self.dyn_row[k];
+                let acc = if r == usize::MAX {
+                    [0.0; 2]
+                } else {
+                    [self.dynamic.dot(r, u), self.dynamic.dot(r + 1, u)]
+                };
+                // SAFETY: every star appears once, so each task writes its own node's entries.
+                unsafe {
+                    *out.0.add(s as usize) = acc[0];
+                    *out.1.add(s as usize) = acc[1];
+                }
+            });
     }
 
     /// Set the massless boundary dofs so that the collocated traction conditions hold at time
@@ -285,7 +356,10 @@ impl FpmOperator {
         for r in 0..nb {
             let dof = ts.dofs[r] as usize;
             let c = dof & 1;
-            let mut s: f64 = ts.faces[r].iter().map(|&fi| self.faces[fi].amplitude.at(t) * self.faces[fi].traction[c]).sum();
+            let mut s: f64 = ts.faces[r]
+                .iter()
+                .map(|&fi| self.faces[fi].amplitude.at(t) * self.faces[fi].traction[c])
+                .sum();
             for e in ts.rows.ptr[r]..ts.rows.ptr[r + 1] {
                 let col = ts.rows.col[e] as usize;
                 if ts.position[col] == u32::MAX {
@@ -303,7 +377,12 @@ impl FpmOperator {
     /// Displacement gradient (u_x,x, u_x,y, u_y,x, u_y,y) at star k.
     pub fn gradient(&self, k: usize, u: &[Vec<f64>]) -> [f64; 4] {
         let mut g = [0.0; 4];
-        for (m, w) in self.clouds.of(k).iter().zip(&self.rows.weights[self.clouds.offsets[k]..self.clouds.offsets[k + 1]]) {
+        for (m, w) in self
+            .clouds
+            .of(k)
+            .iter()
+            .zip(&self.rows.weights[self.clouds.offsets[k]..self.clouds.offsets[k + 1]])
+        {
             let (vx, vy) = (u[0][*m as usize], u[1][*m as usize]);
             g[0] += w[0] * vx;
             g[1] += w[1] * vx;
@@ -315,7 +394,10 @@ impl FpmOperator {
 
     /// Stress (s_xx, s_yy, s_xy) [Pa] at every star.
     pub fn stresses(&self, u: &[Vec<f64>]) -> Vec<[f64; 3]> {
-        (0..self.clouds.stars.len()).into_par_iter().map(|k| self.elastic.stress(self.gradient(k, u))).collect()
+        (0..self.clouds.stars.len())
+            .into_par_iter()
+            .map(|k| self.elastic.stress(self.gradient(k, u)))
+            .collect()
     }
 
     /// Strain-energy density [J/m^3] written at each star node of `out`.
@@ -346,15 +428,22 @@ impl FpmOperator {
             for c in 0..2 {
                 let dof = 2 * s as usize + c;
                 let row = &self.dynamic;
-                rows[dof] = (row.ptr[r + c]..row.ptr[r + c + 1]).map(|e| (row.col[e], row.val[e])).collect();
+                rows[dof] = (row.ptr[r + c]..row.ptr[r + c + 1])
+                    .map(|e| (row.col[e], row.val[e]))
+                    .collect();
                 rhs[dof] = -b[c][s as usize];
             }
         }
         if let Some(ts) = &self.traction {
             for (r, &dof) in ts.dofs.iter().enumerate() {
                 let c = (dof & 1) as usize;
-                rows[dof as usize] = (ts.rows.ptr[r]..ts.rows.ptr[r + 1]).map(|e| (ts.rows.col[e], ts.rows.val[e])).collect();
-                rhs[dof as usize] = ts.faces[r].iter().map(|&fi| self.faces[fi].traction[c]).sum();
+                rows[dof as usize] = (ts.rows.ptr[r]..ts.rows.ptr[r + 1])
+                    .map(|e| (ts.rows.col[e], ts.rows.val[e]))
+                    .collect();
+                rhs[dof as usize] = ts.faces[r]
+                    .iter()
+                    .map(|&fi| self.faces[fi].traction[c])
+                    .sum();
             }
         }
         for (dof, v) in fixed.iter().enumerate() {
@@ -386,7 +475,9 @@ impl FpmOperator {
         let mut seed: u64 = 0x9E3779B97F4A7C15;
         for &s in &self.clouds.stars {
             for c in 0..2 {
-                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 if active(s, c) {
                     x[c][s as usize] = (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
                 }

@@ -47,12 +47,26 @@ pub fn weight(d: f64, r: f64, c: f64) -> f64 {
     ((-(d / c).powi(2)).exp() - er) / (1.0 - er)
 }
 
-pub fn derivative_rows(cloud: &NodeCloud<2>, clouds: &Clouds, params: WeightParams, spacing: f64) -> Result<DerivativeRows> {
+pub fn derivative_rows(
+    cloud: &NodeCloud<2>,
+    clouds: &Clouds,
+    params: WeightParams,
+    spacing: f64,
+) -> Result<DerivativeRows> {
     if !(params.q >= 1.0 && params.q.is_finite()) {
-        return Err(PeriError::input("fpm.q", format!("must be >= 1 (support just beyond the cloud), got {}", params.q)));
+        return Err(PeriError::input(
+            "fpm.q",
+            format!(
+                "must be >= 1 (support just beyond the cloud), got {}",
+                params.q
+            ),
+        ));
     }
     if !(params.beta > 0.0 && params.beta.is_finite()) {
-        return Err(PeriError::input("fpm.beta", format!("must be > 0, got {}", params.beta)));
+        return Err(PeriError::input(
+            "fpm.beta",
+            format!("must be > 0, got {}", params.beta),
+        ));
     }
     let h = spacing;
     let per_star: Vec<Result<(Vec<[f64; 5]>, f64)>> = (0..clouds.stars.len())
@@ -68,10 +82,12 @@ pub fn derivative_rows(cloud: &NodeCloud<2>, clouds: &Clouds, params: WeightPara
                     [(p[0] - xs[0]) / h, (p[1] - xs[1]) / h]
                 })
                 .collect();
-            let dmax = local.iter().map(|p| p[0].hypot(p[1])).fold(0.0, f64::max);
+            // Weight distances (diffracted around crack tips), scaled like the coordinates.
+            let dist: Vec<f64> = clouds.distance[clouds.offsets[k]..clouds.offsets[k + 1]].iter().map(|d| d / h).collect();
+            let dmax = dist.iter().copied().fold(0.0, f64::max);
             let r = params.q * dmax;
             let c = params.beta * r;
-            let ws: Vec<f64> = local.iter().map(|p| weight(p[0].hypot(p[1]), r, c)).collect();
+            let ws: Vec<f64> = dist.iter().map(|&d| weight(d, r, c)).collect();
             // Least squares through a QR factorisation of W^1/2 C rather than the normal
             // equations A = C^T W C: the fit then loses digits to sqrt(cond(A)), not cond(A).
             let nm = local.len();
@@ -117,7 +133,11 @@ pub fn derivative_rows(cloud: &NodeCloud<2>, clouds: &Clouds, params: WeightPara
         }
         weights.extend(rows);
     }
-    Ok(DerivativeRows { weights, worst_condition: worst, worst_node })
+    Ok(DerivativeRows {
+        weights,
+        worst_condition: worst,
+        worst_node,
+    })
 }
 
 #[cfg(test)]
@@ -128,11 +148,14 @@ mod tests {
 
     #[test]
     fn rows_are_exact_for_quadratics_on_a_perturbed_grid() {
-        let (mut c, h) = regular_grid_2d([0.0, 0.0], [0.01, 0.01], [11, 11], Centring::Vertex, 1.0).unwrap();
+        let (mut c, h) =
+            regular_grid_2d([0.0, 0.0], [0.01, 0.01], [11, 11], Centring::Vertex, 1.0).unwrap();
         // Deterministic pseudo-random perturbation up to 0.3 spacings.
         let mut s: u64 = 12345;
         let mut rnd = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
         };
         for i in 0..c.len() {
@@ -143,19 +166,35 @@ mod tests {
         for size in [9, 13] {
             let cl = build_clouds(&c, &stars, size, h[0], &[]).unwrap();
             let rows = derivative_rows(&c, &cl, WeightParams::default(), h[0]).unwrap();
-            let f = |x: f64, y: f64| 3.0 + 2.0 * x - 5.0 * y + 7e3 * x * x - 4e3 * x * y + 9e3 * y * y;
+            let f =
+                |x: f64, y: f64| 3.0 + 2.0 * x - 5.0 * y + 7e3 * x * x - 4e3 * x * y + 9e3 * y * y;
             for (k, &s) in stars.iter().enumerate() {
                 let (x0, y0) = (c.coords[0][s as usize], c.coords[1][s as usize]);
                 let mut d = [0.0; 5];
-                for (m, w) in cl.of(k).iter().zip(&rows.weights[cl.offsets[k]..cl.offsets[k + 1]]) {
+                for (m, w) in cl
+                    .of(k)
+                    .iter()
+                    .zip(&rows.weights[cl.offsets[k]..cl.offsets[k + 1]])
+                {
                     let v = f(c.coords[0][*m as usize], c.coords[1][*m as usize]);
                     for q in 0..5 {
                         d[q] += w[q] * v;
                     }
                 }
-                let exact = [2.0 + 14e3 * x0 - 4e3 * y0, -5.0 - 4e3 * x0 + 18e3 * y0, 14e3, -4e3, 18e3];
+                let exact = [
+                    2.0 + 14e3 * x0 - 4e3 * y0,
+                    -5.0 - 4e3 * x0 + 18e3 * y0,
+                    14e3,
+                    -4e3,
+                    18e3,
+                ];
                 for q in 0..5 {
-                    assert!((d[q] - exact[q]).abs() <= 1e-9 * exact[q].abs().max(20.0), "size {size} node {s} d{q}: {} vs {}", d[q], exact[q]);
+                    assert!(
+                        (d[q] - exact[q]).abs() <= 1e-9 * exact[q].abs().max(20.0),
+                        "size {size} node {s} d{q}: {} vs {}",
+                        d[q],
+                        exact[q]
+                    );
                 }
             }
         }
@@ -164,10 +203,16 @@ mod tests {
     #[test]
     fn collinear_cloud_is_an_error_naming_the_node() {
         // One row of nodes: y-derivatives are undetermined.
-        let (c, h) = regular_grid_2d([0.0, 0.0], [0.02, 0.001], [20, 1], Centring::Cell, 1.0).unwrap();
+        let (c, h) =
+            regular_grid_2d([0.0, 0.0], [0.02, 0.001], [20, 1], Centring::Cell, 1.0).unwrap();
         let stars: Vec<u32> = (0..c.len() as u32).collect();
         let cl = build_clouds(&c, &stars, 9, h[0], &[]).unwrap();
-        let e = derivative_rows(&c, &cl, WeightParams::default(), h[0]).unwrap_err().to_string();
-        assert!(e.contains("ill-conditioned") && e.contains("FPM node 0"), "{e}");
+        let e = derivative_rows(&c, &cl, WeightParams::default(), h[0])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("ill-conditioned") && e.contains("FPM node 0"),
+            "{e}"
+        );
     }
 }

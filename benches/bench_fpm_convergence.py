@@ -1,0 +1,66 @@
+#!/usr/bin/env python3
+"""FPM verification tables (static solves, python/peripoint/verification.py):
+
+    python benches/bench_fpm_convergence.py            # full tables (about a minute)
+    python benches/bench_fpm_convergence.py --quick    # the sizes the tests use
+
+1. Timoshenko cantilever (48 x 12, plane stress): relative L2 displacement error and the
+   observed order between refinements.
+2. Centre crack in a plate under remote tension: K_I from the crack-opening profile and from
+   near-tip displacement extrapolation, against K = sigma sqrt(pi a) sqrt(sec(pi a / W)).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+import warnings
+
+from peripoint import verification
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--json", default=None)
+    a = p.parse_args()
+    warnings.simplefilter("ignore")
+    cant = (4, 8, 16) if a.quick else (4, 8, 16, 32, 64)
+    crack = (4, 12) if a.quick else (2, 4, 8, 16, 24)
+    out = {"cantilever": [], "centre_crack": []}
+    print("Timoshenko cantilever, 13-node clouds")
+    print(f"{'cells in depth':>15} {'nodes':>7} {'L2 error':>10} {'order':>6} {'seconds':>8}")
+    prev = None
+    for k in cant:
+        t = time.perf_counter()
+        r = verification.timoshenko_cantilever(k)
+        r["seconds"] = time.perf_counter() - t
+        order = math.log2(prev / r["error_l2"]) if prev else float("nan")
+        prev = r["error_l2"]
+        r["order"] = order
+        out["cantilever"].append(r)
+        print(f"{k:>15} {r['nodes']:>7} {r['error_l2']:>10.3e} {order:>6.2f} {r['seconds']:>8.2f}")
+    print("\nCentre crack, a/W = 0.1, H/W = 2, 13-node clouds")
+    print(
+        f"{'spacings per a':>15} {'nodes':>7} {'K (COD profile)':>16} {'K (near tip)':>13} "
+        f"{'face residual':>14} {'seconds':>8}"
+    )
+    for c in crack:
+        t = time.perf_counter()
+        r = verification.centre_crack_plate(c)
+        r["seconds"] = time.perf_counter() - t
+        out["centre_crack"].append(r)
+        print(
+            f"{c + 0.5:>15} {r['nodes']:>7} {r['K_error']:>+15.1%} {r['K_near_tip_error']:>+13.1%} "
+            f"{r['face_traction_residual']:>14.1e} {r['seconds']:>8.2f}"
+        )
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(out, f, indent=2, default=float)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

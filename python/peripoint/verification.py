@@ -1,0 +1,185 @@
+"""Verification problems with analytic solutions, shared by the tests (small sizes) and the
+benchmarks (convergence tables): the problem definitions live in one place.
+
+- `timoshenko_cantilever`: plane-stress cantilever under an end shear load (Timoshenko &
+  Goodier 1970, art. 21): FPM static solution against the exact displacement field.
+- `centre_crack_plate`: a plate with a centre crack under remote tension; the stress
+  intensity factor from the crack-opening displacement against the Feddersen (1966) formula
+  K_I = sigma sqrt(pi a) sqrt(sec(pi a / W)) (Tada, Paris & Irwin, Stress Analysis of Cracks
+  Handbook).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import _core
+from .runner import solve_static
+
+
+def _grid(nx: int, ny: int, x0: float, x1: float, y0: float, y1: float):
+    x = np.linspace(x0, x1, nx)
+    y = np.linspace(y0, y1, ny)
+    xx, yy = np.meshgrid(x, y)
+    return np.column_stack([xx.ravel(), yy.ravel()]), x[1] - x[0], y[1] - y[0]
+
+
+def _edge_faces(pos, h, tol, traction=None):
+    """Faces (node, nx, ny, h_f, tx, ty, 0) on the four edges of a rectangular vertex grid."""
+    lo, hi = pos.min(axis=0), pos.max(axis=0)
+    rows = []
+    for i, (x, y) in enumerate(pos):
+        for normal, on in (
+            ((-1, 0), x < lo[0] + tol),
+            ((1, 0), x > hi[0] - tol),
+            ((0, -1), y < lo[1] + tol),
+            ((0, 1), y > hi[1] - tol),
+        ):
+            if on:
+                t = traction(i, normal) if traction else (0.0, 0.0)
+                rows.append((i, *normal, h, *t, 0.0))
+    return rows
+
+
+def fpm_static(positions, spacing, faces, fixed, youngs, poisson, cloud_size=13, q=1.1, beta=0.25, cuts=()):
+    """Solve an FPM elastostatic problem given explicit faces and fixed dofs {(node, comp): value}."""
+    groups = [
+        (np.array([node], dtype=np.uint32), comp, "displacement", float(v))
+        for (node, comp), v in fixed.items()
+    ]
+    eng = _core.Simulation2D(
+        np.ascontiguousarray(positions, dtype=float),
+        np.full(len(positions), spacing * spacing),
+        1.0,
+        [],
+        groups,
+        fpm=(
+            youngs,
+            poisson,
+            "stress",
+            cloud_size,
+            q,
+            beta,
+            spacing,
+            list(cuts),
+            np.array(faces, dtype=float).reshape(-1, 7),
+            "collocation",
+        ),
+    )
+    u, residual = solve_static(eng)
+    eng.set_displacement(u)
+    return eng, u, residual
+
+
+def timoshenko_cantilever(
+    cells_y: int, length=0.048, depth=0.012, load=1000.0, youngs=3.0e7, poisson=0.3, cloud_size=13
+) -> dict:
+    """Relative L2 displacement error of the FPM solution (exact displacements on x = 0, exact
+    parabolic shear traction at x = L, free top and bottom). P is per unit thickness [N/m]."""
+    cells_x = 4 * cells_y
+    pos, h, _ = _grid(cells_x + 1, cells_y + 1, 0.0, length, -depth / 2, depth / 2)
+    inertia = depth**3 / 12.0
+    E, nu, P, L, D = youngs, poisson, load, length, depth
+
+    def exact(x, y):
+        ux = -P * y / (6 * E * inertia) * ((6 * L - 3 * x) * x + (2 + nu) * (y**2 - D**2 / 4))
+        uy = (
+            P
+            / (6 * E * inertia)
+            * (3 * nu * y**2 * (L - x) + (4 + 5 * nu) * D**2 * x / 4 + (3 * L - x) * x**2)
+        )
+        return np.column_stack([ux, uy])
+
+    def traction(i, normal):
+        if normal == (1, 0):  # t = sigma n at x = L: (s_xx, s_xy) = (0, P/(2I)(D^2/4 - y^2))
+            y = pos[i, 1]
+            return (0.0, P / (2 * inertia) * (D**2 / 4 - y**2))
+        return (0.0, 0.0)
+
+    ue = exact(pos[:, 0], pos[:, 1])
+    left = np.nonzero(pos[:, 0] < 1e-9 * h)[0]
+    fixed = {(int(i), c): ue[i, c] for i in left for c in (0, 1)}
+    faces = _edge_faces(pos, h, 1e-9 * h, traction)
+    _, u, residual = fpm_static(pos, h, faces, fixed, E, nu, cloud_size)
+    err = math.sqrt(((u - ue) ** 2).sum() / (ue**2).sum())
+    return {
+        "cells_y": cells_y,
+        "nodes": len(pos),
+        "spacing_m": h,
+        "error_l2": err,
+        "residual": residual,
+        "tip_deflection_m": float(u[np.argmin(np.hypot(pos[:, 0] - L, pos[:, 1])), 1]),
+        "tip_deflection_exact_m": float(ue[np.argmin(np.hypot(pos[:, 0] - L, pos[:, 1])), 1]),
+    }
+
+
+def centre_crack_plate(
+    cells_per_a: int,
+    a=0.004,
+    width=0.04,
+    height=0.08,
+    stress=1.0e6,
+    youngs=65e9,
+    poisson=1.0 / 3.0,
+    cloud_size=13,
+) -> dict:
+    """K_I of a centre crack (length 2a) in a W x H plate under remote tension sigma on the top
+    and bottom edges, from the crack-opening displacement (COD) of the nodes next to the faces.
+
+    `K_fpm` fits the Griffith opening profile COD(x) = 4 K sqrt(a^2 - x^2) / (E sqrt(pi a))
+    (plane stress) by least squares over |x| <= 0.6 a, where the discretisation error of the tip
+    region matters least; `K_near_tip` is the classic displacement extrapolation of
+    K(r) = (E/8) COD(r) sqrt(2 pi / r) to r = 0 over 1.2 h < r < 0.6 a, which converges more
+    slowly with FPM (the tip region is too compliant under the visibility rule).
+    The crack lies between two node rows and its tips between two node columns: a tip exactly
+    on a node column makes the visibility of the clouds there ambiguous."""
+    h = a / (cells_per_a + 0.5)
+    nx = round(width / h)
+    nx += nx % 2 + 1  # odd node count: a column on x = 0, the symmetry line
+    ny = round(height / h)
+    ny += 1 - ny % 2  # odd number of cells: node rows at y = +-h/2 around the crack
+    pos, _, _ = _grid(nx, ny + 1, -(nx - 1) * h / 2, (nx - 1) * h / 2, -ny * h / 2, ny * h / 2)
+    width = (nx - 1) * h
+    crack = (-a, 0.0, a, 0.0)
+    faces = _edge_faces(pos, h, 1e-9 * h, lambda i, n: (0.0, stress * n[1]) if n[1] != 0 else (0.0, 0.0))
+    near = (np.abs(pos[:, 1]) < h) & (np.abs(pos[:, 0]) < a)
+    for i in np.nonzero(near)[0]:
+        n = (0.0, 1.0) if pos[i, 1] < 0 else (0.0, -1.0)  # out of the material, into the crack
+        faces.append((int(i), *n, h, 0.0, 0.0, 0.0))
+    centre = np.nonzero(np.abs(pos[:, 0]) < 1e-9 * h)[0]
+    fixed = {(int(i), 0): 0.0 for i in centre}  # symmetry line x = 0: no rotation, no x drift
+    fixed[(int(centre[np.argmax(pos[centre, 1])]), 1)] = 0.0  # y drift
+    eng, u, residual = fpm_static(pos, h, faces, fixed, youngs, poisson, cloud_size, cuts=[crack])
+    # Crack-face traction residual at the nodes on the faces (applied: zero).
+    s = eng.stresses()
+    face_nodes = np.nonzero(near)[0]
+    face_residual = float(np.abs(s[face_nodes][:, [1, 2]]).max() / stress)
+    # COD along the right half of the crack.
+    upper = np.nonzero((np.abs(pos[:, 1] - h / 2) < 1e-9 * h) & (pos[:, 0] >= 0) & (pos[:, 0] < a))[0]
+    lower = np.nonzero((np.abs(pos[:, 1] + h / 2) < 1e-9 * h) & (pos[:, 0] >= 0) & (pos[:, 0] < a))[0]
+    upper, lower = upper[np.argsort(pos[upper, 0])], lower[np.argsort(pos[lower, 0])]
+    r = a - pos[upper, 0]
+    cod = u[upper, 1] - u[lower, 1]
+    k_r = youngs / 8.0 * cod * np.sqrt(2 * np.pi / r)
+    # Skip the node next to the tip (r = h/2), fit out to 0.6 a (at least two points).
+    sel = (r > 1.2 * h) & (r < max(0.6 * a, 2.6 * h))
+    _, k_tip = np.polyfit(r[sel], k_r[sel], 1)
+    x = pos[upper, 0]
+    mid = x <= 0.6 * a
+    shape = np.sqrt(a * a - x[mid] ** 2)
+    k0 = youngs / 4.0 * math.sqrt(math.pi * a) * float(cod[mid] @ shape / (shape @ shape))
+    k_ref = stress * math.sqrt(math.pi * a) * math.sqrt(1 / math.cos(math.pi * a / width))
+    return {
+        "cells_per_a": cells_per_a,
+        "nodes": len(pos),
+        "spacing_m": h,
+        "K_fpm": k0,
+        "K_reference": k_ref,
+        "K_error": k0 / k_ref - 1,
+        "K_near_tip": float(k_tip),
+        "K_near_tip_error": float(k_tip / k_ref - 1),
+        "face_traction_residual": face_residual,
+        "residual": residual,
+    }
