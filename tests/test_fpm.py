@@ -90,8 +90,8 @@ def test_quadratic_fields_give_exact_forces_everywhere(perturbation, cloud, boun
         else:
             check = interior  # collocation: boundary nodes are massless (no force row) ...
             stress = sim_stress(sim, u)  # ... and their gradient rows are exact as well
-            assert np.abs(stress[:, 0] - sxx).max() < 1e-9 * np.abs(sxx).max()
-            assert np.abs(stress[:, 2] - sxy).max() < 1e-9 * np.abs(sxy).max()
+            for got, exact in ((stress[:, 0], sxx), (stress[:, 1], syy), (stress[:, 2], sxy)):
+                assert np.abs(got - exact).max() < 1e-9 * np.abs(exact).max()
         err = np.abs(f[check] - expected[check]).max() / np.abs(expected).max()
         assert err < 1e-9, err
 
@@ -202,3 +202,6 @@ def test_fpm_examples_run_from_the_cli(example, files, tmp_path):
     assert s["model"] == "fpm" and s["nodes"] > 1000
     if "dynamic" in example:
         assert s["dt_stable_fpm_s"] > 1e-7
+    else:  # Clapeyron: strain energy = half the work of the full loads, to the discretisation error
+        assert abs(s["elastic_energy_J"] / s["load_work_half_J"] - 1) < 0.05
+        assert (tmp_path / "energy.csv").exists()

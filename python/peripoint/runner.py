@@ -107,7 +107,12 @@ def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
         sp = math.sqrt(grid.spacing[0] * grid.spacing[1])
         save_stress_png(out / "stress.png", grid.positions, stress, u, sp, f"{case.name}: static solution")
     hist = engine.take_energy_history()
-    elastic = float(hist[-1, 3]) if len(hist) else None
+    elastic = float(hist[-1, 3])
+    # Quasi-static loading from zero: the loads do half the work of the full loads on the final
+    # displacement, which equals the strain energy (Clapeyron) when the discretisation is
+    # energy-consistent; the balance column shows how far it is from that.
+    work = 0.5 * engine.load_work(math.inf)
+    write_energy_csv(out / "energy.csv", np.array([[0, 0.0, 0.0, elastic, work]]))
     output_time = _time.perf_counter() - t0
     summary = {
         **_common_summary(case, engine, derived),
@@ -119,6 +124,7 @@ def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
         "residual_relative": residual,
         "max_displacement_m": float(np.abs(u).max()),
         "elastic_energy_J": elastic,
+        "load_work_half_J": work,
         "max_von_mises_Pa": float(
             np.sqrt(
                 stress[:, 0] ** 2 - stress[:, 0] * stress[:, 1] + stress[:, 1] ** 2 + 3 * stress[:, 2] ** 2

@@ -595,7 +595,8 @@ impl<const D: usize> Simulation<D> {
         self.pd.as_ref().map_or(self.n, |(b, _)| b.padded_nodes())
     }
 
-    /// Overwrite the displacement (static solutions, restarts); recomputes forces and energy.
+    /// Overwrite the displacement (static solutions, restarts); recomputes forces and records
+    /// an energy sample.
     pub fn set_displacement(&mut self, u: &[Vec<f64>; D]) -> Result<()> {
         for d in 0..D {
             if u[d].len() != self.n || u[d].iter().any(|v| !v.is_finite()) {
@@ -607,6 +608,8 @@ impl<const D: usize> Simulation<D> {
             self.u[d][..self.n].copy_from_slice(&u[d]);
         }
         self.update_forces(true);
+        let s = self.sample();
+        self.history.push(s);
         Ok(())
     }
 
@@ -663,6 +666,25 @@ impl<const D: usize> Simulation<D> {
             }
         }
         b
+    }
+
+    /// Work of the loads at time t on the current displacement, sum F . u [J]: body loads over
+    /// the node volumes and, under traction collocation, face tractions over the face areas
+    /// 2 V / h_f. For a static solution of linear elasticity it equals twice the strain energy
+    /// (Clapeyron), a check of the discretisation.
+    pub fn load_work(&self, t: f64) -> f64 {
+        let b = self.load_density(t);
+        let mut w: f64 = (0..self.n).map(|i| (0..D).map(|d| b[d][i] * self.u[d][i]).sum::<f64>() * self.volume[i]).sum();
+        if let Some(op) = &self.fpm {
+            if op.mode == BoundaryMode::Collocation {
+                for f in &op.faces {
+                    let i = f.node as usize;
+                    let area = 2.0 * self.volume[i] / f.spacing;
+                    w += f.amplitude.at(t) * (f.traction[0] * self.u[0][i] + f.traction[1] * self.u[1][i]) * area;
+                }
+            }
+        }
+        w
     }
 
     /// Worst FPM cloud condition number and the node where it occurs.

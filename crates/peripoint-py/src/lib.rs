@@ -427,6 +427,10 @@ impl Simulation2D {
         let b = self.sim.load_density(t);
         to_array2(py, [&b[0], &b[1]])
     }
+    /// Work of the loads at time t on the current displacement, sum F . u [J].
+    fn load_work(&self, t: f64) -> f64 {
+        self.sim.load_work(t)
+    }
     /// Overwrite the displacement (N, 2) [m], e.g. with a static solution.
     fn set_displacement(&mut self, u: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
         let cols = columns(&u, "u", Some(self.sim.nodes()))?;
