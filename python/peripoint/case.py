@@ -30,9 +30,9 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
     },
     "model": {
         "kind": (
-            ("pd", "fpm"),
+            ("pd", "fpm", "coupled"),
             "pd",
-            "node kind of the whole body: bond-based PD or the Finite Point Method",
+            "PD everywhere, the Finite Point Method everywhere, or PD in the [[pd_zone]] regions and FPM elsewhere",
         ),
     },
     "geometry": {
@@ -88,7 +88,7 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
         "min_branch_length": ("float", None, "m, shortest branch counted (default 2 x horizon)"),
     },
     "run": {
-        "kind": (("dynamic", "static"), "dynamic", "explicit dynamics, or an elastostatic solve (FPM)"),
+        "kind": (("dynamic", "static"), "dynamic", "explicit dynamics, or an elastostatic solve (FPM or coupled; PD bonds linearised)"),
         "threads": ("int", 0, "worker threads (0: all cores)"),
         "breaking": ("bool", True, "false: bonds never break (elastic run)"),
         "progress": ("bool", True, "show a progress bar on a terminal"),
@@ -132,6 +132,13 @@ ARRAYS: dict[str, dict[str, tuple[Any, Any, str]]] = {
         "displacement": ("float", None, "m, held displacement (give this or velocity)"),
         "velocity": ("float", None, "m/s, prescribed velocity (give this or displacement)"),
     },
+    "pd_zone": {
+        "x": ("interval", None, "m, [x0, x1] of a rectangle (inclusive)"),
+        "y": ("interval", None, "m, [y0, y1] of a rectangle (inclusive)"),
+        "polygon": ("polygon", None, "m, [[x, y], ...] vertices of a polygon (nodes inside it)"),
+        "segment": ("vec4", None, "m, [x0, y0, x1, y1]: nodes within `distance` of this segment"),
+        "distance": ("float", None, "m, half-width of the band around `segment`"),
+    },
     "initial_velocity": {
         **REGION_KEYS,
         "value": ("vec2", REQUIRED, "m/s"),
@@ -167,6 +174,16 @@ def _check_type(key: str, kind, value):
         if not isinstance(value, str):
             raise CaseError(f"{key}: expected a string, got {value!r}")
         return value
+    if kind == "vec4":
+        if not (isinstance(value, list) and len(value) == 4 and all(num(v) and math.isfinite(v) for v in value)):
+            raise CaseError(f"{key}: expected four numbers [x0, y0, x1, y1], got {value!r}")
+        return [float(v) for v in value]
+    if kind == "polygon":
+        ok = isinstance(value, list) and len(value) >= 3
+        ok = ok and all(isinstance(p, list) and len(p) == 2 and all(num(v) and math.isfinite(v) for v in p) for p in value)
+        if not ok:
+            raise CaseError(f"{key}: expected at least three points [[x, y], ...], got {value!r}")
+        return [[float(v) for v in p] for p in value]
     if kind in ("vec2", "range", "interval", "ivec2"):
         ok = isinstance(value, list) and len(value) == 2
         ok = ok and all(
@@ -253,7 +270,7 @@ def validate(raw: dict, source: Path | None = None) -> Case:
         data[sec] = [_fill(f"{sec}[{k}]", schema, it) for k, it in enumerate(items)]
 
     g, dz, m, t, o = data["geometry"], data["discretization"], data["material"], data["time"], data["output"]
-    pd = data["model"]["kind"] == "pd"
+    pd = data["model"]["kind"] in ("pd", "coupled")
     static = data["run"]["kind"] == "static"
     _positive("geometry.thickness", g["thickness"], "m")
     _exactly_one("discretization", "spacing", "nodes", dz)
@@ -279,8 +296,18 @@ def validate(raw: dict, source: Path | None = None) -> Case:
         )
     if not -1.0 < m["nu"] < 0.5:
         raise CaseError(f"material.nu: must lie in (-1, 0.5) for a stable elastic solid, got {m['nu']}")
-    if pd and static:
-        raise CaseError("run.kind: static solves need model.kind = 'fpm' (PD runs are dynamic)")
+    if data["model"]["kind"] == "pd" and static:
+        raise CaseError("run.kind: static solves need model.kind = 'fpm' or 'coupled' (PD alone runs dynamic)")
+    if data["model"]["kind"] == "coupled" and not data["pd_zone"]:
+        raise CaseError("pd_zone: a coupled body needs at least one [[pd_zone]] region where nodes are PD")
+    if data["model"]["kind"] != "coupled" and data["pd_zone"]:
+        raise CaseError("pd_zone: only used with model.kind = 'coupled'; remove it or set kind = 'coupled'")
+    for k, z in enumerate(data["pd_zone"]):
+        given = [n for n in ("x", "polygon", "segment") if z[n] is not None] + (["y"] if z["y"] is not None and z["x"] is None else [])
+        if len(given) != 1:
+            raise CaseError(f"pd_zone[{k}]: give exactly one of a rectangle (x, y), a polygon, or a segment with a distance")
+        if z["segment"] is not None and not (z["distance"] or 0) > 0:
+            raise CaseError(f"pd_zone[{k}].distance: needed with segment, a positive length in m")
     f = data["fpm"]
     if f["cloud_size"] < 6:
         raise CaseError(f"fpm.cloud_size: a quadratic fit needs at least 6 nodes, got {f['cloud_size']}")

@@ -145,11 +145,44 @@ def boundary_faces(grid: Grid, notches: list) -> tuple[np.ndarray, list[str]]:
     return np.array(rows, dtype=float).reshape(-1, 7), labels
 
 
+def pd_mask(case: Case, grid: Grid) -> np.ndarray:
+    """Which nodes are PD: all (kind 'pd'), none ('fpm'), or those in any [[pd_zone]]."""
+    kind = case["model"]["kind"]
+    if kind != "coupled":
+        return np.full(grid.nodes, kind == "pd")
+    from matplotlib.path import Path as PolygonPath
+
+    tol = 1e-9 * min(grid.spacing)
+    p = grid.positions
+    mask = np.zeros(grid.nodes, dtype=bool)
+    for k, z in enumerate(case["pd_zone"]):
+        if z["polygon"] is not None:
+            inside = PolygonPath(z["polygon"]).contains_points(p, radius=tol) | PolygonPath(
+                z["polygon"]
+            ).contains_points(p, radius=-tol)
+        elif z["segment"] is not None:
+            inside = _distance_to_segment(p, z["segment"]) <= z["distance"] + tol
+        else:
+            inside = np.ones(grid.nodes, dtype=bool)
+            for axis, name in enumerate("xy"):
+                r = z[name]
+                if r is not None:
+                    inside &= (p[:, axis] >= r[0] - tol) & (p[:, axis] <= r[1] + tol)
+        if not inside.any():
+            raise CaseError(f"pd_zone[{k}]: the region selects no node; enlarge it or check its coordinates (m)")
+        mask |= inside
+    if mask.all():
+        raise CaseError("pd_zone: the PD zones cover every node; use model.kind = 'pd'")
+    return mask
+
+
 def build_engine(case: Case, grid: Grid | None = None):
     """Construct the engine body; returns (engine, grid, derived constants)."""
     grid = grid or Grid(case)
     n = grid.nodes
-    is_pd = case["model"]["kind"] == "pd"
+    kind = case["model"]["kind"]
+    pd_nodes = pd_mask(case, grid)
+    has_pd, has_fpm = kind in ("pd", "coupled"), kind in ("fpm", "coupled")
     spacing = math.sqrt(grid.spacing[0] * grid.spacing[1])
 
     notches = []
@@ -164,18 +197,24 @@ def build_engine(case: Case, grid: Grid | None = None):
         notches.append(seg)
 
     loads = []
-    faces, labels = (None, None) if is_pd else boundary_faces(grid, notches)
+    faces, labels = None, None
+    if has_fpm:
+        # Faces belong to FPM nodes only; the PD-FPM interface is no boundary.
+        faces, labels = boundary_faces(grid, notches)
+        keep = ~pd_nodes[faces[:, 0].astype(int)]
+        faces, labels = faces[keep], [lb for lb, k in zip(labels, keep) if k]
     for k, t in enumerate(case["traction"]):
         idx, edge = traction_nodes(grid, f"traction[{k}]", t)
         rise = t["rise_time"] or 0.0 if t["amplitude"] == "ramp" else 0.0
-        if is_pd:
-            # PD: the traction as a body force on the outermost row, b = t/h (SPEC 4.1).
+        # The traction acts on whichever node kind sits on the edge. PD: a body force on the
+        # outermost row, b = t/h (SPEC 4.1). FPM: the traction of that edge's faces (SPEC 2.6).
+        on_pd = idx[pd_nodes[idx]]
+        if on_pd.size:
             h = grid.spacing[EDGE_AXIS[edge][0]]
             b = [v / h for v in t["value"]]
-            loads.append((idx.astype(np.uint32), b, t["amplitude"], rise))
-        else:
-            # FPM: the traction of that edge's boundary faces (SPEC 2.6).
-            on = np.array([lb == edge for lb in labels]) & np.isin(faces[:, 0].astype(int), idx)
+            loads.append((on_pd.astype(np.uint32), b, t["amplitude"], rise))
+        if has_fpm:
+            on = np.array([lb == edge for lb in labels], dtype=bool) & np.isin(faces[:, 0].astype(int), idx)
             faces[on, 4:6] += t["value"]
             faces[on, 6] = rise
     for k, bf in enumerate(case["body_force"]):
@@ -202,7 +241,7 @@ def build_engine(case: Case, grid: Grid | None = None):
     m = case["material"]
     derived: dict = {}
     pd_args = fpm_args = None
-    if is_pd:
+    if has_pd:
         delta = horizon_of(case, grid)
         if not delta > spacing:
             raise CaseError(
@@ -217,7 +256,7 @@ def build_engine(case: Case, grid: Grid | None = None):
         derived.update(
             micromodulus_N_per_m6=c, critical_stretch=s0, horizon_m=delta, no_fail_nodes=int(no_fail.sum())
         )
-    else:
+    if has_fpm:
         f = case["fpm"]
         fpm_args = (
             m["E"],
@@ -245,6 +284,7 @@ def build_engine(case: Case, grid: Grid | None = None):
             constraints,
             pd=pd_args,
             fpm=fpm_args,
+            fpm_nodes=np.nonzero(~pd_nodes)[0].astype(np.uint32) if kind == "coupled" else None,
             initial_velocity=v0,
             dt=t["dt"],
             safety_factor=t["safety_factor"],
@@ -273,6 +313,8 @@ def build_engine(case: Case, grid: Grid | None = None):
         end_time_s=steps * engine.dt,
         nodes=engine.nodes,
         bonds=engine.bonds,
+        pd_nodes=int(pd_nodes.sum()),
+        pd_fraction=float(pd_nodes.mean()),
     )
     if engine.fpm_condition is not None:
         cond, node = engine.fpm_condition

@@ -137,7 +137,10 @@ def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
 
 def _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, quiet) -> dict:
     o = case["output"]
-    is_pd = case["model"]["kind"] == "pd"
+    kind = case["model"]["kind"]
+    has_pd, has_fpm = kind in ("pd", "coupled"), kind in ("fpm", "coupled")
+    node_kind = engine.node_kind()
+    pd_fraction = float((node_kind == 0).mean())
     steps = derived["steps"]
     dt = engine.dt
     spacing = math.sqrt(grid.spacing[0] * grid.spacing[1])
@@ -158,9 +161,12 @@ def _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, 
     tip_samples: list[tuple[float, list[tuple[float, float]]]] = []
     initiation_time = None
 
+    sample_times: list[float] = []
+
     def sample_tips(t: float):
         nonlocal initiation_time
-        if not is_pd:
+        sample_times.append(t)
+        if not has_pd:
             return
         dmg = engine.damage()
         mask = crack.crack_nodes(grid.positions, dmg, threshold, spacing, notches, clear)
@@ -173,7 +179,7 @@ def _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, 
 
     def write_frame():
         if series is not None:
-            extra = None if is_pd else {"stress": engine.stresses()}
+            extra = {"stress": engine.stresses()} if has_fpm else None
             series.write(engine.time, engine.displacement(), engine.velocity(), engine.damage(), extra)
 
     t0 = _time.perf_counter()
@@ -215,7 +221,12 @@ def _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, 
     history = engine.take_energy_history()
     write_energy_csv(out / "energy.csv", history)
     write_tip_csv(out / "crack_tip.csv", tip_samples)
-    if o["damage_png"] and is_pd:
+    # The PD zone is fixed for now; adaptive switching will make this series move.
+    with open(out / "pd_fraction.csv", "w") as f:
+        f.write("time_s,pd_fraction\n")
+        for t in sample_times:
+            f.write(f"{t:.9e},{pd_fraction:.6f}\n")
+    if o["damage_png"] and has_pd:
         title = f"{case.name}: damage at t = {engine.time * 1e6:.1f} µs"
         save_damage_png(
             out / "damage.png", grid.positions, damage, spacing, title, final.tips, final.branch_point
@@ -231,6 +242,8 @@ def _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, 
     summary = {
         **_common_summary(case, engine, derived),
         "broken_bonds": engine.broken_bonds,
+        "pd_fraction_initial": pd_fraction,
+        "pd_fraction_final": float((engine.node_kind() == 0).mean()),
         "steps": steps,
         "dt_s": dt,
         "dt_stable_s": engine.dt_stable,

@@ -41,6 +41,7 @@ fn main() {
             breaking: true,
         }),
         fpm: None,
+        fpm_nodes: vec![],
         damping: 0.0,
         loads: vec![
             BodyLoad {

@@ -45,6 +45,9 @@ pub struct BondSpec<'a, const D: usize> {
     pub no_fail: &'a [bool],
     /// false: no bond ever breaks (elastic runs, energy tests).
     pub breaking: bool,
+    /// Nodes that carry PD bonds; None: every node. The others (FPM nodes of a coupled body)
+    /// get no family of their own but stay partners of the PD nodes around them.
+    pub pd_nodes: Option<&'a [bool]>,
 }
 
 #[derive(Debug, Clone)]
@@ -65,6 +68,11 @@ pub struct BondStore {
     pub stiffness_sum: Vec<f64>,
     /// Directed bonds (each pair counted from both ends), notch-cut ones included.
     pub directed_bonds: usize,
+    /// Whether each (padded) node is an FPM node: a bond to one that breaks means the crack
+    /// reached the FPM zone.
+    pub fpm_node: Vec<bool>,
+    /// Bonds of each node to FPM nodes broken during the run (not the notch-cut ones).
+    pub broken_to_fpm: Vec<u32>,
 }
 
 impl BondStore {
@@ -97,6 +105,15 @@ impl BondStore {
             })
             .collect()
     }
+    /// The intact bonds of node i as (partner, 1/|xi|, weight c beta V_j).
+    pub fn intact_bonds(&self, i: usize) -> impl Iterator<Item = (usize, f64, f64)> + '_ {
+        let (s, l) = (i / LANES, i % LANES);
+        (0..self.slice_width[s] as usize)
+            .map(move |k| self.slice_start[s] + k * LANES + l)
+            .filter(move |&e| self.weight[e] != 0.0)
+            .map(move |e| (self.partner[e] as usize, self.inv_length[e], self.weight[e]))
+    }
+
     pub fn broken_bonds(&self) -> u64 {
         self.broken[..self.nodes].iter().map(|&b| b as u64).sum()
     }
@@ -141,6 +158,12 @@ impl BondStore {
             coords[0][k] -= (k - n) as f64 * spec.horizon;
         }
 
+        let is_pd = |i: usize| spec.pd_nodes.is_none_or(|m| m[i]);
+        let mut fpm_node = vec![false; padded];
+        for (i, f) in fpm_node.iter_mut().enumerate().take(n) {
+            *f = !is_pd(i);
+        }
+        let family = |i: usize| if is_pd(i) { families.of(i) } else { &[][..] };
         let mut family_size = vec![0u32; padded];
         let mut broken = vec![0u32; padded];
         let mut stiffness_sum = vec![0.0; padded];
@@ -151,7 +174,7 @@ impl BondStore {
             let w = (0..LANES)
                 .map(|l| s * LANES + l)
                 .filter(|&i| i < n)
-                .map(|i| families.of(i).len())
+                .map(|i| family(i).len())
                 .max()
                 .unwrap_or(0);
             slice_width.push(w as u32);
@@ -176,7 +199,7 @@ impl BondStore {
         for i in 0..n {
             let (s, l) = (i / LANES, i % LANES);
             let xi = cloud.point(i);
-            for (k, &j) in families.of(i).iter().enumerate() {
+            for (k, &j) in family(i).iter().enumerate() {
                 let ju = j as usize;
                 let xj = cloud.point(ju);
                 let len = (0..D).map(|d| (xj[d] - xi[d]).powi(2)).sum::<f64>().sqrt();
@@ -217,6 +240,8 @@ impl BondStore {
                 broken,
                 stiffness_sum,
                 directed_bonds: directed,
+                fpm_node,
+                broken_to_fpm: vec![0; padded],
             },
             coords,
         ))

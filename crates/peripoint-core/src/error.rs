@@ -17,6 +17,14 @@ pub enum PeriError {
     )]
     UnstableTimeStep { dt: f64, dt_stable: f64 },
 
+    /// A bond between a PD node and an FPM node broke: the crack reached the FPM zone, which
+    /// cannot represent it.
+    #[error(
+        "the crack reached the FPM zone at step {step} (t = {time:.4e} s) near {position:?} m: a bond from a \
+         PD node to an FPM node broke; enlarge the PD zones (pd_zone) so that they cover the crack path"
+    )]
+    CrackReachedFpm { step: u64, time: f64, position: Vec<f64> },
+
     /// NaN/inf or runaway energy in the time loop.
     #[error(
         "run diverged at step {step} (t = {time:.4e} s): {what}; \

@@ -16,6 +16,7 @@ struct Writes<const D: usize> {
     weight: *mut f64,
     break_length2: *mut f64,
     broken: *mut u32,
+    broken_to_fpm: *mut u32,
     force: [*mut f64; D],
     energy: *mut f64,
 }
@@ -65,6 +66,7 @@ fn run<const D: usize, const BREAK: bool, const ENERGY: bool>(
         weight: store.weight.as_mut_ptr(),
         break_length2: store.break_length2.as_mut_ptr(),
         broken: store.broken.as_mut_ptr(),
+        broken_to_fpm: store.broken_to_fpm.as_mut_ptr(),
         force: std::array::from_fn(|d| force[d].as_mut_ptr()),
         energy: energy.as_mut_ptr(),
     };
@@ -137,6 +139,9 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
                         *brk2.add(o + l) = f64::INFINITY;
                         w[l] = 0.0;
                         newly[l] += 1;
+                        if *store.fpm_node.get_unchecked(*partner.add(o + l) as usize) {
+                            *w_out.broken_to_fpm.add(base + l) += 1;
+                        }
                     }
                 }
             }

@@ -37,13 +37,17 @@ pub struct FpmModel {
     pub boundary: BoundaryMode,
 }
 
-/// Everything needed to set up a body. Exactly one of `pd` and `fpm` is given for now; the
-/// coupling of the two on one cloud comes next.
+/// Everything needed to set up a body: a PD model, an FPM model, or both on one cloud
+/// (Shojaei et al. 2016; SPEC 3.1): then `fpm_nodes` are FPM and every other node is PD. A PD
+/// node keeps bonds to every node in its horizon whatever its kind; an FPM node's cloud may hold
+/// PD nodes and uses their displacements. No overlap, no blending.
 pub struct BodySetup<const D: usize> {
     pub cloud: NodeCloud<D>,
     pub density: f64,
     pub pd: Option<PdModel<D>>,
     pub fpm: Option<FpmModel>,
+    /// The FPM nodes of a coupled body (ignored unless both models are given).
+    pub fpm_nodes: Vec<u32>,
     pub loads: Vec<BodyLoad<D>>,
     pub prescribed: Vec<Prescribed>,
     pub initial_displacement: Option<[Vec<f64>; D]>,
@@ -81,6 +85,8 @@ pub struct Simulation<const D: usize> {
     fpm: Option<FpmOperator>,
     /// Nodes without mass (FPM boundary nodes under traction collocation).
     massless: Vec<bool>,
+    /// Node kind: FPM (true) or PD.
+    is_fpm: Vec<bool>,
     damping: f64,
     dt_stable_pd: f64,
     dt_stable_fpm: f64,
@@ -155,24 +161,44 @@ impl<const D: usize> Simulation<D> {
         let mut volume = setup.cloud.volumes.clone();
         let mut loads = setup.loads;
         let mut padded_x = None;
-        let (pd, fpm) = match (setup.pd, setup.fpm) {
-            (Some(pd), None) => {
-                let (bonds, material, x) = pool.install(|| build_pd(&setup.cloud, pd))?;
-                padded_x = Some(x);
-                (Some((bonds, material)), None)
+        let mut is_fpm = match (&setup.pd, &setup.fpm) {
+            (Some(_), None) => vec![false; n],
+            (None, Some(_)) => vec![true; n],
+            (Some(_), Some(_)) => {
+                let mut m = vec![false; n];
+                for &i in &setup.fpm_nodes {
+                    *m.get_mut(i as usize).ok_or_else(|| PeriError::input("model", "FPM node index out of range"))? = true;
+                }
+                m
             }
-            (None, Some(fpm)) => {
+            (None, None) => return Err(PeriError::input("model", "give a PD model, an FPM model or both")),
+        };
+        if setup.pd.is_some() && setup.fpm.is_some() && (is_fpm.iter().all(|&f| f) || !is_fpm.iter().any(|&f| f)) {
+            return Err(PeriError::input(
+                "pd_zone",
+                "a coupled body needs both PD and FPM nodes; the PD zones select none or every node",
+            ));
+        }
+        let pd_mask: Vec<bool> = is_fpm.iter().map(|f| !f).collect();
+        let pd = match setup.pd {
+            Some(model) => {
+                let coupled = setup.fpm.is_some();
+                let (bonds, material, x) = pool.install(|| build_pd(&setup.cloud, model, coupled.then_some(&pd_mask[..])))?;
+                padded_x = Some(x);
+                Some((bonds, material))
+            }
+            None => None,
+        };
+        let fpm = match setup.fpm {
+            Some(fpm) => {
                 if D != 2 {
-                    return Err(PeriError::input(
-                        "model",
-                        "the FPM is implemented in 2D only",
-                    ));
+                    return Err(PeriError::input("model", "the FPM is implemented in 2D only"));
                 }
                 let cloud2 = NodeCloud::<2> {
                     coords: [setup.cloud.coords[0].clone(), setup.cloud.coords[1].clone()],
                     volumes: setup.cloud.volumes.clone(),
                 };
-                let stars: Vec<u32> = (0..n as u32).collect();
+                let stars: Vec<u32> = (0..n as u32).filter(|&i| is_fpm[i as usize]).collect();
                 let op = pool.install(|| {
                     FpmOperator::build(
                         &cloud2,
@@ -197,27 +223,17 @@ impl<const D: usize> Simulation<D> {
                             let k = 2.0 / f.spacing;
                             loads.push(BodyLoad {
                                 nodes: vec![f.node],
-                                value: std::array::from_fn(|d| {
-                                    if d < 2 {
-                                        k * f.traction[d]
-                                    } else {
-                                        0.0
-                                    }
-                                }),
+                                value: std::array::from_fn(|d| if d < 2 { k * f.traction[d] } else { 0.0 }),
                                 amplitude: f.amplitude,
                             });
                         }
                     }
                 }
-                (None, Some(op))
+                Some(op)
             }
-            _ => {
-                return Err(PeriError::input(
-                    "model",
-                    "give exactly one of the PD and FPM models (coupling comes later)",
-                ))
-            }
+            None => None,
         };
+        is_fpm.truncate(n);
         let padded = pd.as_ref().map_or(n, |(b, _)| b.padded_nodes());
         let x: [Vec<f64>; D] = padded_x.unwrap_or_else(|| setup.cloud.coords.clone());
         // Silling & Askari (2005): dt_crit = min_i sqrt(2 rho / sum_j c beta V_j / |xi|).
@@ -298,6 +314,7 @@ impl<const D: usize> Simulation<D> {
             },
             pd,
             fpm,
+            is_fpm,
             damping: setup.damping,
             dt_stable_pd,
             dt_stable_fpm,
@@ -489,6 +506,15 @@ impl<const D: usize> Simulation<D> {
             });
         }
         if sample_now {
+            if let Some((bonds, _)) = &self.pd {
+                if let Some(i) = bonds.broken_to_fpm[..n].iter().position(|&c| c > 0) {
+                    return Err(PeriError::CrackReachedFpm {
+                        step: self.step,
+                        time: self.time,
+                        position: (0..D).map(|d| self.x[d][i]).collect(),
+                    });
+                }
+            }
             let s = self.sample();
             self.history.push(s);
             let budget = self.initial_energy + self.external_work.abs();
@@ -625,33 +651,82 @@ impl<const D: usize> Simulation<D> {
         out
     }
 
-    /// The elastostatic system A u = rhs of an FPM body (loads at full amplitude, prescribed
-    /// displacements as identity rows), in CSR form over the dofs 2 node + component.
+    /// The elastostatic system A u = rhs (loads at full amplitude, prescribed displacements as
+    /// identity rows) in CSR form over the dofs D node + component. FPM rows as in
+    /// `FpmOperator::static_system`; PD rows from the bonds linearised about the reference
+    /// configuration: f_i = sum_j (w / |xi|) e e^T (u_j - u_i), e = xi/|xi|, the truss stiffness
+    /// k_ij of the seed talk (Galvanetto et al. 2016 for FEM-PD). Broken bonds drop out.
     #[allow(clippy::type_complexity)]
     pub fn static_system(&self) -> Result<(Vec<usize>, Vec<u32>, Vec<f64>, Vec<f64>)> {
-        let op = self
-            .fpm
-            .as_ref()
-            .ok_or_else(|| PeriError::input("run.kind", "static solves need an FPM body"))?;
+        let n = self.n;
         let b = self.load_density(f64::INFINITY);
-        let mut fixed = vec![None; 2 * self.n];
+        let mut fixed = vec![None; D * n];
         for p in &self.prescribed {
             match p.motion {
                 Motion::Displacement(v) => {
                     for &i in &p.nodes {
-                        fixed[2 * i as usize + p.component] = Some(v);
+                        fixed[D * i as usize + p.component] = Some(v);
                     }
                 }
                 Motion::Velocity(_) => {
-                    return Err(PeriError::input(
-                        "constraint",
-                        "a static solve takes prescribed displacements only",
-                    ))
+                    return Err(PeriError::input("constraint", "a static solve takes prescribed displacements only"))
                 }
             }
         }
-        let bs: Vec<Vec<f64>> = (0..2).map(|d| b[d].clone()).collect();
-        Ok(op.static_system(self.n, &bs, &fixed))
+        let mut rows: Vec<Vec<(u32, f64)>> = vec![Vec::new(); D * n];
+        let mut rhs = vec![0.0; D * n];
+        if let Some(op) = &self.fpm {
+            let bs: Vec<Vec<f64>> = (0..D).map(|d| b[d].clone()).collect();
+            let (ptr, col, val, r) = op.static_system(n, &bs, &vec![None; D * n]);
+            for dof in 0..D * n {
+                if ptr[dof + 1] > ptr[dof] {
+                    rows[dof] = (ptr[dof]..ptr[dof + 1]).map(|e| (col[e], val[e])).collect();
+                    rhs[dof] = r[dof];
+                }
+            }
+        }
+        if let Some((bonds, _)) = &self.pd {
+            for i in (0..n).filter(|&i| !self.is_fpm[i]) {
+                let mut diag = [[0.0; D]; D];
+                let mut entries = vec![Vec::new(); D];
+                for (j, inv_len, w) in bonds.intact_bonds(i) {
+                    let e: [f64; D] = std::array::from_fn(|d| (self.x[d][j] - self.x[d][i]) * inv_len);
+                    for c in 0..D {
+                        for d in 0..D {
+                            let k = w * inv_len * e[c] * e[d];
+                            entries[c].push(((D * j + d) as u32, k));
+                            diag[c][d] -= k;
+                        }
+                    }
+                }
+                for c in 0..D {
+                    for d in 0..D {
+                        entries[c].push(((D * i + d) as u32, diag[c][d]));
+                    }
+                    rows[D * i + c] = std::mem::take(&mut entries[c]);
+                    rhs[D * i + c] = -b[c][i];
+                }
+            }
+        }
+        if self.fpm.is_none() && self.pd.is_none() {
+            return Err(PeriError::input("run.kind", "nothing to solve"));
+        }
+        for (dof, v) in fixed.iter().enumerate() {
+            if let Some(v) = v {
+                rows[dof] = vec![(dof as u32, 1.0)];
+                rhs[dof] = *v;
+            }
+        }
+        let mut ptr = vec![0usize];
+        let (mut col, mut val) = (Vec::new(), Vec::new());
+        for r in rows {
+            for (c, v) in r {
+                col.push(c);
+                val.push(v);
+            }
+            ptr.push(col.len());
+        }
+        Ok((ptr, col, val, rhs))
     }
 
     /// The body loads at time t as a force density per node and component [N/m^3].
@@ -701,7 +776,7 @@ impl<const D: usize> Simulation<D> {
     }
     /// Node kind: 0 = PD, 1 = FPM.
     pub fn node_kind(&self) -> Vec<u8> {
-        vec![if self.fpm.is_some() { 1 } else { 0 }; self.n]
+        self.is_fpm.iter().map(|&f| f as u8).collect()
     }
     pub fn volumes(&self) -> &[f64] {
         &self.volume[..self.n]
@@ -751,6 +826,7 @@ impl<const D: usize> Simulation<D> {
 fn build_pd<const D: usize>(
     cloud: &NodeCloud<D>,
     pd: PdModel<D>,
+    pd_nodes: Option<&[bool]>,
 ) -> Result<(BondStore, Pmb, [Vec<f64>; D])> {
     if !(pd.horizon.is_finite() && pd.horizon > 0.0) {
         return Err(PeriError::input(
@@ -775,6 +851,7 @@ fn build_pd<const D: usize>(
         cuts: &pd.cuts,
         no_fail: &pd.no_fail,
         breaking: pd.breaking,
+        pd_nodes,
     };
     let fam = find_families(cloud, pd.horizon + 0.5 * pd.spacing);
     let (bonds, x) = BondStore::build(cloud, &fam, &spec)?;
@@ -830,6 +907,7 @@ mod tests {
                 breaking: false,
             }),
             fpm: None,
+            fpm_nodes: vec![],
             damping: 0.0,
             loads: vec![],
             prescribed: vec![],

@@ -31,6 +31,7 @@ fn setup(cloud: NodeCloud<2>, dx: f64, delta: f64) -> BodySetup<2> {
             breaking: false,
         }),
         fpm: None,
+        fpm_nodes: vec![],
         damping: 0.0,
         loads: vec![],
         prescribed: vec![],

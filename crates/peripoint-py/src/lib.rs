@@ -143,7 +143,8 @@ type FpmArgs<'py> = (
     String,
 );
 
-/// A 2D body (PD or FPM) with its explicit time loop.
+/// A 2D body (PD, FPM, or both coupled: then `fpm_nodes` lists the FPM nodes) with its
+/// explicit time loop.
 ///
 /// pd  = (micromodulus c, critical stretch s0, horizon, spacing, notches [(x0,y0,x1,y1)],
 ///        no_fail mask, breaking)
@@ -159,8 +160,8 @@ struct Simulation2D {
 impl Simulation2D {
     #[new]
     #[pyo3(signature = (positions, volumes, density, loads, constraints, pd=None, fpm=None,
-        initial_displacement=None, initial_velocity=None, dt=None, safety_factor=0.8, damping=0.0,
-        threads=0, energy_every=20))]
+        fpm_nodes=None, initial_displacement=None, initial_velocity=None, dt=None, safety_factor=0.8,
+        damping=0.0, threads=0, energy_every=20))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         positions: PyReadonlyArray2<'_, f64>,
@@ -170,6 +171,7 @@ impl Simulation2D {
         constraints: Vec<(PyReadonlyArray1<'_, u32>, usize, String, f64)>,
         pd: Option<PdArgs<'_>>,
         fpm: Option<FpmArgs<'_>>,
+        fpm_nodes: Option<PyReadonlyArray1<'_, u32>>,
         initial_displacement: Option<PyReadonlyArray2<'_, f64>>,
         initial_velocity: Option<PyReadonlyArray2<'_, f64>>,
         dt: Option<f64>,
@@ -219,6 +221,7 @@ impl Simulation2D {
         let u0 = initial_displacement
             .map(|a| columns(&a, "initial_displacement", Some(n)))
             .transpose()?;
+        let fpm_nodes: Vec<u32> = fpm_nodes.map(|a| a.as_array().to_vec()).unwrap_or_default();
         let v0 = initial_velocity
             .map(|a| columns(&a, "initial_velocity", Some(n)))
             .transpose()?;
@@ -328,6 +331,7 @@ impl Simulation2D {
                 density,
                 pd,
                 fpm,
+                fpm_nodes,
                 loads: body_loads,
                 prescribed,
                 initial_displacement: u0,
