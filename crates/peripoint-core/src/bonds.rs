@@ -1,7 +1,8 @@
 //! Bond storage for the PD kernel.
 //!
-//! Layout: sliced ELLPACK (SELL-C, C = `LANES`). Nodes are grouped in slices of C consecutive
-//! nodes; inside a slice, bond slot k of lane l sits at `slice_start + k*C + l`. The kernel then
+//! Layout: sliced ELLPACK (SELL-C, C = `LANES`). PD nodes are grouped in slices of C
+//! consecutive PD nodes (`lane_node` maps lanes to nodes, so FPM nodes of a coupled body take no
+//! lane); inside a slice, bond slot k of lane l sits at `slice_start + k*C + l`. The kernel then
 //! processes C bonds of C different nodes at once with contiguous loads of every per-bond array
 //! (a vector lane per node), and each node still sums its own bonds in a fixed order, so the
 //! force is bit-identical whatever the thread count. Slices are padded to their widest node with
@@ -73,15 +74,21 @@ pub struct BondStore {
     pub fpm_node: Vec<bool>,
     /// Bonds of each node to FPM nodes broken during the run (not the notch-cut ones).
     pub broken_to_fpm: Vec<u32>,
+    /// The node of each lane (slice s, lane l at s * LANES + l); dummies n.. pad the last slice.
+    pub lane_node: Vec<u32>,
+    /// The lane of each node (u32::MAX for nodes without a PD family).
+    pub lane_of: Vec<u32>,
+    /// Whether a slice's lanes are consecutive nodes (the common case).
+    pub slice_contiguous: Vec<bool>,
 }
 
 impl BondStore {
     pub fn slices(&self) -> usize {
         self.slice_width.len()
     }
-    /// Node count of the padded state arrays (a multiple of LANES, at least one dummy node).
+    /// Node count of the padded state arrays: the nodes and LANES dummy nodes.
     pub fn padded_nodes(&self) -> usize {
-        self.slices() * LANES
+        self.nodes + LANES
     }
     /// Bytes of bond storage per real directed bond, padding included.
     pub fn bytes_per_bond(&self) -> f64 {
@@ -107,8 +114,14 @@ impl BondStore {
     }
     /// The intact bonds of node i as (partner, 1/|xi|, weight c beta V_j).
     pub fn intact_bonds(&self, i: usize) -> impl Iterator<Item = (usize, f64, f64)> + '_ {
-        let (s, l) = (i / LANES, i % LANES);
-        (0..self.slice_width[s] as usize)
+        let lane = self.lane_of[i] as usize;
+        let (s, l) = (lane / LANES, lane % LANES);
+        let width = if lane == u32::MAX as usize {
+            0
+        } else {
+            self.slice_width[s] as usize
+        };
+        (0..width)
             .map(move |k| self.slice_start[s] + k * LANES + l)
             .filter(move |&e| self.weight[e] != 0.0)
             .map(move |e| (self.partner[e] as usize, self.inv_length[e], self.weight[e]))
@@ -137,10 +150,23 @@ impl BondStore {
                 "mask length differs from the node count",
             ));
         }
-        let slices = n / LANES + 1; // always leaves >= 1 dummy lane to pad towards
-        let padded = slices * LANES;
-        let dummy = n; // first dummy node: the partner of every padding slot
-                       // Far-away dummy positions: padding bonds then have a finite, non-zero length.
+        // Slices hold the PD nodes only, 8 consecutive ones (by index) per slice: FPM nodes of
+        // a coupled body cost nothing in the bond loop. `padded` adds LANES dummy nodes: the
+        // partners of padding slots and the owners of padding lanes.
+        let is_pd = |i: usize| spec.pd_nodes.is_none_or(|m| m[i]);
+        let pd: Vec<u32> = (0..n as u32).filter(|&i| is_pd(i as usize)).collect();
+        let slices = pd.len().div_ceil(LANES);
+        let padded = n + LANES;
+        let dummy = n;
+        let mut lane_node: Vec<u32> = pd.clone();
+        let mut lane_of = vec![u32::MAX; padded];
+        for (k, &i) in pd.iter().enumerate() {
+            lane_of[i as usize] = k as u32;
+        }
+        for l in 0..slices * LANES - pd.len() {
+            lane_node.push((n + l) as u32);
+        }
+        // Far-away dummy positions: padding bonds then have a finite, non-zero length.
         let mut coords: [Vec<f64>; D] = std::array::from_fn(|d| {
             let c = &cloud.coords[d];
             let (lo, hi) = c
@@ -157,8 +183,6 @@ impl BondStore {
         for k in (n + 1)..padded {
             coords[0][k] -= (k - n) as f64 * spec.horizon;
         }
-
-        let is_pd = |i: usize| spec.pd_nodes.is_none_or(|m| m[i]);
         let mut fpm_node = vec![false; padded];
         for (i, f) in fpm_node.iter_mut().enumerate().take(n) {
             *f = !is_pd(i);
@@ -171,10 +195,10 @@ impl BondStore {
         let mut slice_width = Vec::with_capacity(slices);
         slice_start.push(0usize);
         for s in 0..slices {
-            let w = (0..LANES)
-                .map(|l| s * LANES + l)
-                .filter(|&i| i < n)
-                .map(|i| family(i).len())
+            let w = lane_node[s * LANES..(s + 1) * LANES]
+                .iter()
+                .filter(|&&i| (i as usize) < n)
+                .map(|&i| family(i as usize).len())
                 .max()
                 .unwrap_or(0);
             slice_width.push(w as u32);
@@ -185,10 +209,10 @@ impl BondStore {
         let mut inv_length = vec![1.0; total];
         let mut weight = vec![0.0; total];
         let mut break_length2 = vec![f64::INFINITY; total];
-        // Lanes of dummy nodes pad towards node 0 (never the dummy itself: zero length).
+        // Lanes of dummy nodes pad towards node 0 (never a dummy itself: zero length).
         for s in 0..slices {
             for l in 0..LANES {
-                if s * LANES + l >= n {
+                if lane_node[s * LANES + l] as usize >= n {
                     for k in 0..slice_width[s] as usize {
                         partner[slice_start[s] + k * LANES + l] = 0;
                     }
@@ -196,8 +220,10 @@ impl BondStore {
             }
         }
         let mut directed = 0usize;
-        for i in 0..n {
-            let (s, l) = (i / LANES, i % LANES);
+        for &i in &pd {
+            let i = i as usize;
+            let lane = lane_of[i] as usize;
+            let (s, l) = (lane / LANES, lane % LANES);
             let xi = cloud.point(i);
             for (k, &j) in family(i).iter().enumerate() {
                 let ju = j as usize;
@@ -242,6 +268,14 @@ impl BondStore {
                 directed_bonds: directed,
                 fpm_node,
                 broken_to_fpm: vec![0; padded],
+                slice_contiguous: (0..slices)
+                    .map(|s| {
+                        (0..LANES)
+                            .all(|l| lane_node[s * LANES + l] == lane_node[s * LANES] + l as u32)
+                    })
+                    .collect(),
+                lane_node,
+                lane_of,
             },
             coords,
         ))

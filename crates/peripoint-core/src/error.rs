@@ -23,7 +23,11 @@ pub enum PeriError {
         "the crack reached the FPM zone at step {step} (t = {time:.4e} s) near {position:?} m: a bond from a \
          PD node to an FPM node broke; enlarge the PD zones (pd_zone) so that they cover the crack path"
     )]
-    CrackReachedFpm { step: u64, time: f64, position: Vec<f64> },
+    CrackReachedFpm {
+        step: u64,
+        time: f64,
+        position: Vec<f64>,
+    },
 
     /// NaN/inf or runaway energy in the time loop.
     #[error(

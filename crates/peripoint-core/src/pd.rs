@@ -73,15 +73,26 @@ fn run<const D: usize, const BREAK: bool, const ENERGY: bool>(
     let store = &*store;
     (0..store.slices())
         .into_par_iter()
-        .with_min_len(16)
+        .with_min_len(64)
         .for_each(|s| {
-            // SAFETY: slice s owns bond entries slice_start[s]..slice_start[s+1] and nodes
-            // s*LANES..(s+1)*LANES; no other task touches them. Partner indices were validated
+            // SAFETY: slice s owns bond entries slice_start[s]..slice_start[s+1] and the distinct
+            // nodes lane_node[s*LANES..(s+1)*LANES]; no other task touches them. Partner indices were validated
             // against the padded node count when the store was built.
-            unsafe { slice_kernel::<D, BREAK, ENERGY>(store, x, u, &writes, s) }
+            unsafe {
+                let first = *store.lane_node.get_unchecked(s * LANES) as usize;
+                if *store.slice_contiguous.get_unchecked(s) {
+                    slice_kernel::<D, BREAK, ENERGY>(store, x, u, &writes, s, |l| first + l)
+                } else {
+                    slice_kernel::<D, BREAK, ENERGY>(store, x, u, &writes, s, |l| {
+                        *store.lane_node.get_unchecked(s * LANES + l) as usize
+                    })
+                }
+            }
         });
 }
 
+/// One slice: `node(l)` is the node of lane l (first + l for the usual contiguous slice, which
+/// keeps the own-node loads and force stores contiguous).
 #[inline(always)]
 unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
     store: &BondStore,
@@ -89,16 +100,17 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
     u: &[Vec<f64>; D],
     w_out: &Writes<D>,
     s: usize,
+    node: impl Fn(usize) -> usize,
 ) {
-    let base = s * LANES;
+    let nodes: [usize; LANES] = std::array::from_fn(node);
     let start = *store.slice_start.get_unchecked(s);
     let width = *store.slice_width.get_unchecked(s) as usize;
     let mut own_x = [[0.0f64; LANES]; D];
     let mut own_u = [[0.0f64; LANES]; D];
     for d in 0..D {
         for l in 0..LANES {
-            own_x[d][l] = *x[d].get_unchecked(base + l);
-            own_u[d][l] = *u[d].get_unchecked(base + l);
+            own_x[d][l] = *x[d].get_unchecked(nodes[l]);
+            own_u[d][l] = *u[d].get_unchecked(nodes[l]);
         }
     }
     let mut acc = [[0.0f64; LANES]; D];
@@ -140,7 +152,7 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
                         w[l] = 0.0;
                         newly[l] += 1;
                         if *store.fpm_node.get_unchecked(*partner.add(o + l) as usize) {
-                            *w_out.broken_to_fpm.add(base + l) += 1;
+                            *w_out.broken_to_fpm.add(nodes[l]) += 1;
                         }
                     }
                 }
@@ -161,17 +173,17 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
     }
     for d in 0..D {
         for l in 0..LANES {
-            *w_out.force[d].add(base + l) = acc[d][l];
+            *w_out.force[d].add(nodes[l]) = acc[d][l];
         }
     }
     if BREAK {
         for l in 0..LANES {
-            *w_out.broken.add(base + l) += newly[l];
+            *w_out.broken.add(nodes[l]) += newly[l];
         }
     }
     if ENERGY {
         for l in 0..LANES {
-            *w_out.energy.add(base + l) = energy[l];
+            *w_out.energy.add(nodes[l]) = energy[l];
         }
     }
 }

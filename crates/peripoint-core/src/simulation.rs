@@ -87,6 +87,14 @@ pub struct Simulation<const D: usize> {
     massless: Vec<bool>,
     /// Node kind: FPM (true) or PD.
     is_fpm: Vec<bool>,
+    /// Scratch of the traction solve: massless displacements at the step start, right-hand side,
+    /// and each FPM face's position among the massless nodes (no allocation in the loop).
+    massless_old: Vec<[f64; 2]>,
+    traction_rhs: Vec<f64>,
+    traction_work: Vec<f64>,
+    /// FPM forces and energies of a coupled body, computed beside the bond loop.
+    force_scratch: ([Vec<f64>; D], Vec<f64>),
+    face_massless: Vec<u32>,
     damping: f64,
     dt_stable_pd: f64,
     dt_stable_fpm: f64,
@@ -108,7 +116,7 @@ pub struct Simulation<const D: usize> {
     /// Energy at t = 0 plus the work put in; the runaway check compares against it.
     initial_energy: f64,
     history: Vec<EnergySample>,
-    pool: rayon::ThreadPool,
+    pool: std::sync::Arc<rayon::ThreadPool>,
 }
 
 fn zeros<const D: usize>(n: usize) -> [Vec<f64>; D] {
@@ -142,10 +150,12 @@ impl<const D: usize> Simulation<D> {
         } else {
             setup.threads
         };
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .map_err(|e| PeriError::input("run.threads", e.to_string()))?;
+        let pool = std::sync::Arc::new(
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .map_err(|e| PeriError::input("run.threads", e.to_string()))?,
+        );
 
         if !(setup.damping.is_finite() && setup.damping >= 0.0) {
             return Err(PeriError::input("time.damping", "must be >= 0 (1/s)"));
@@ -167,13 +177,23 @@ impl<const D: usize> Simulation<D> {
             (Some(_), Some(_)) => {
                 let mut m = vec![false; n];
                 for &i in &setup.fpm_nodes {
-                    *m.get_mut(i as usize).ok_or_else(|| PeriError::input("model", "FPM node index out of range"))? = true;
+                    *m.get_mut(i as usize).ok_or_else(|| {
+                        PeriError::input("model", "FPM node index out of range")
+                    })? = true;
                 }
                 m
             }
-            (None, None) => return Err(PeriError::input("model", "give a PD model, an FPM model or both")),
+            (None, None) => {
+                return Err(PeriError::input(
+                    "model",
+                    "give a PD model, an FPM model or both",
+                ))
+            }
         };
-        if setup.pd.is_some() && setup.fpm.is_some() && (is_fpm.iter().all(|&f| f) || !is_fpm.iter().any(|&f| f)) {
+        if setup.pd.is_some()
+            && setup.fpm.is_some()
+            && (is_fpm.iter().all(|&f| f) || !is_fpm.iter().any(|&f| f))
+        {
             return Err(PeriError::input(
                 "pd_zone",
                 "a coupled body needs both PD and FPM nodes; the PD zones select none or every node",
@@ -183,7 +203,8 @@ impl<const D: usize> Simulation<D> {
         let pd = match setup.pd {
             Some(model) => {
                 let coupled = setup.fpm.is_some();
-                let (bonds, material, x) = pool.install(|| build_pd(&setup.cloud, model, coupled.then_some(&pd_mask[..])))?;
+                let (bonds, material, x) = pool
+                    .install(|| build_pd(&setup.cloud, model, coupled.then_some(&pd_mask[..])))?;
                 padded_x = Some(x);
                 Some((bonds, material))
             }
@@ -192,7 +213,10 @@ impl<const D: usize> Simulation<D> {
         let fpm = match setup.fpm {
             Some(fpm) => {
                 if D != 2 {
-                    return Err(PeriError::input("model", "the FPM is implemented in 2D only"));
+                    return Err(PeriError::input(
+                        "model",
+                        "the FPM is implemented in 2D only",
+                    ));
                 }
                 let cloud2 = NodeCloud::<2> {
                     coords: [setup.cloud.coords[0].clone(), setup.cloud.coords[1].clone()],
@@ -223,7 +247,13 @@ impl<const D: usize> Simulation<D> {
                             let k = 2.0 / f.spacing;
                             loads.push(BodyLoad {
                                 nodes: vec![f.node],
-                                value: std::array::from_fn(|d| if d < 2 { k * f.traction[d] } else { 0.0 }),
+                                value: std::array::from_fn(|d| {
+                                    if d < 2 {
+                                        k * f.traction[d]
+                                    } else {
+                                        0.0
+                                    }
+                                }),
                                 amplitude: f.amplitude,
                             });
                         }
@@ -312,6 +342,13 @@ impl<const D: usize> Simulation<D> {
                 }
                 m
             },
+            massless_old: vec![[0.0; 2]; fpm.as_ref().map_or(0, |op| op.massless.len())],
+            traction_rhs: Vec::new(),
+            traction_work: Vec::new(),
+            force_scratch: (std::array::from_fn(|_| Vec::new()), Vec::new()),
+            face_massless: fpm
+                .as_ref()
+                .map_or_else(Vec::new, |op| op.face_massless_index()),
             pd,
             fpm,
             is_fpm,
@@ -338,7 +375,12 @@ impl<const D: usize> Simulation<D> {
         };
         sim.apply_prescribed();
         if let Some(op) = &sim.fpm {
-            op.enforce_tractions(&mut sim.u, 0.0);
+            op.enforce_tractions(
+                &mut sim.u,
+                0.0,
+                &mut sim.traction_rhs,
+                &mut sim.traction_work,
+            );
         }
         sim.update_forces(true);
         let e0 = sim.sample();
@@ -349,28 +391,33 @@ impl<const D: usize> Simulation<D> {
 
     /// Massless FPM boundary nodes follow the traction conditions at the new time; returns the
     /// work of the applied tractions over the step, t . du over each face's area 2 V / h_f.
-    fn enforce_tractions(&mut self, t0: f64, dt: f64, old: &[[f64; 2]]) -> f64 {
+    fn enforce_tractions(&mut self, t0: f64, dt: f64) -> f64 {
         let Some(op) = &self.fpm else { return 0.0 };
         if op.massless.is_empty() {
             return 0.0;
         }
-        op.enforce_tractions(&mut self.u, t0 + dt);
+        op.enforce_tractions(
+            &mut self.u,
+            t0 + dt,
+            &mut self.traction_rhs,
+            &mut self.traction_work,
+        );
+        let old = &self.massless_old;
         for (k, &i) in op.massless.iter().enumerate() {
             for c in 0..2 {
                 self.v[c][i as usize] = (self.u[c][i as usize] - old[k][c]) / dt;
             }
         }
         let mut work = 0.0;
-        let mut pos = std::collections::HashMap::new();
-        for (k, &i) in op.massless.iter().enumerate() {
-            pos.insert(i, k);
-        }
-        for f in &op.faces {
-            if let Some(&k) = pos.get(&f.node) {
+        for (f, &k) in op.faces.iter().zip(&self.face_massless) {
+            if k != u32::MAX {
                 let amp = 0.5 * (f.amplitude.at(t0) + f.amplitude.at(t0 + dt));
                 let area = 2.0 * self.volume[f.node as usize] / f.spacing;
                 for c in 0..2 {
-                    work += amp * f.traction[c] * (self.u[c][f.node as usize] - old[k][c]) * area;
+                    work += amp
+                        * f.traction[c]
+                        * (self.u[c][f.node as usize] - old[k as usize][c])
+                        * area;
                 }
             }
         }
@@ -410,6 +457,7 @@ impl<const D: usize> Simulation<D> {
             &mut self.f,
             &mut self.node_energy,
             mode,
+            &mut self.force_scratch,
         );
         let inv_rho = 1.0 / self.density;
         let (a, f, v, n, zeta) = (&mut self.a, &self.f, &self.v, self.n, self.damping);
@@ -461,14 +509,11 @@ impl<const D: usize> Simulation<D> {
                 })
                 .collect();
         }
-        let old_massless: Vec<[f64; 2]> = match &self.fpm {
-            Some(op) => op
-                .massless
-                .iter()
-                .map(|&i| [self.u[0][i as usize], self.u[1][i as usize]])
-                .collect(),
-            None => Vec::new(),
-        };
+        if let Some(op) = &self.fpm {
+            for (k, &i) in op.massless.iter().enumerate() {
+                self.massless_old[k] = [self.u[0][i as usize], self.u[1][i as usize]];
+            }
+        }
         {
             let (u, v, a) = (&mut self.u, &mut self.v, &self.a);
             self.pool.install(|| integrate::kick_drift(u, v, a, dt, n));
@@ -476,7 +521,7 @@ impl<const D: usize> Simulation<D> {
         self.time = t0 + dt;
         self.step += 1;
         self.apply_prescribed();
-        work += self.enforce_tractions(t0, dt, &old_massless);
+        work += self.enforce_tractions(t0, dt);
         let sample_now = self.step.is_multiple_of(self.energy_every);
         let old_reaction = if self.prescribed.is_empty() {
             Vec::new()
@@ -535,14 +580,20 @@ impl<const D: usize> Simulation<D> {
         Ok(())
     }
 
-    /// Advance `steps` steps (no allocation in the loop beyond the energy history).
+    /// Advance `steps` steps (no allocation in the loop beyond the energy history). The whole
+    /// loop runs inside the thread pool: the parallel loops of a step then start on the pool's
+    /// own threads, without a hand-off from the caller's thread per loop (on a 4,000-node body
+    /// that hand-off cost more than the arithmetic).
     pub fn run(&mut self, steps: u64) -> Result<()> {
         self.history
             .reserve((steps / self.energy_every + 1) as usize);
-        for _ in 0..steps {
-            self.step()?;
-        }
-        Ok(())
+        let pool = self.pool.clone();
+        pool.install(|| {
+            for _ in 0..steps {
+                self.step()?;
+            }
+            Ok(())
+        })
     }
 
     /// Energies now; the strain energy is the one of the last force pass that computed it.
@@ -597,6 +648,7 @@ impl<const D: usize> Simulation<D> {
             &mut f,
             &mut e,
             mode,
+            &mut (std::array::from_fn(|_| Vec::new()), Vec::new()),
         );
         for c in f.iter_mut() {
             c.truncate(self.n);
@@ -669,7 +721,10 @@ impl<const D: usize> Simulation<D> {
                     }
                 }
                 Motion::Velocity(_) => {
-                    return Err(PeriError::input("constraint", "a static solve takes prescribed displacements only"))
+                    return Err(PeriError::input(
+                        "constraint",
+                        "a static solve takes prescribed displacements only",
+                    ))
                 }
             }
         }
@@ -690,7 +745,8 @@ impl<const D: usize> Simulation<D> {
                 let mut diag = [[0.0; D]; D];
                 let mut entries = vec![Vec::new(); D];
                 for (j, inv_len, w) in bonds.intact_bonds(i) {
-                    let e: [f64; D] = std::array::from_fn(|d| (self.x[d][j] - self.x[d][i]) * inv_len);
+                    let e: [f64; D] =
+                        std::array::from_fn(|d| (self.x[d][j] - self.x[d][i]) * inv_len);
                     for c in 0..D {
                         for d in 0..D {
                             let k = w * inv_len * e[c] * e[d];
@@ -749,13 +805,17 @@ impl<const D: usize> Simulation<D> {
     /// (Clapeyron), a check of the discretisation.
     pub fn load_work(&self, t: f64) -> f64 {
         let b = self.load_density(t);
-        let mut w: f64 = (0..self.n).map(|i| (0..D).map(|d| b[d][i] * self.u[d][i]).sum::<f64>() * self.volume[i]).sum();
+        let mut w: f64 = (0..self.n)
+            .map(|i| (0..D).map(|d| b[d][i] * self.u[d][i]).sum::<f64>() * self.volume[i])
+            .sum();
         if let Some(op) = &self.fpm {
             if op.mode == BoundaryMode::Collocation {
                 for f in &op.faces {
                     let i = f.node as usize;
                     let area = 2.0 * self.volume[i] / f.spacing;
-                    w += f.amplitude.at(t) * (f.traction[0] * self.u[0][i] + f.traction[1] * self.u[1][i]) * area;
+                    w += f.amplitude.at(t)
+                        * (f.traction[0] * self.u[0][i] + f.traction[1] * self.u[1][i])
+                        * area;
                 }
             }
         }
@@ -869,17 +929,42 @@ fn internal_forces<const D: usize>(
     f: &mut [Vec<f64>; D],
     e: &mut [f64],
     mode: KernelMode,
+    scratch: &mut ([Vec<f64>; D], Vec<f64>),
 ) {
-    if let Some((bonds, _)) = pd {
-        pool.install(|| bond_forces(bonds, x, u, f, e, mode));
-    }
-    if let Some(op) = fpm {
-        pool.install(|| {
-            op.apply(u, f);
-            if mode.energy {
-                op.energy_density(u, e);
+    let fpm_part = |op: &FpmOperator, f: &mut [Vec<f64>], e: &mut [f64]| {
+        op.apply(u, f);
+        if mode.energy {
+            op.energy_density(u, e);
+        }
+    };
+    match (pd, fpm) {
+        (Some((bonds, _)), Some(op)) => {
+            // Both parts in one parallel region: the FPM rows beside the bond loop keep both
+            // threads busy instead of leaving one asleep through the FPM part.
+            let (sf, se) = scratch;
+            if sf[0].len() != f[0].len() {
+                *sf = std::array::from_fn(|_| vec![0.0; f[0].len()]);
+                *se = vec![0.0; e.len()];
             }
-        });
+            pool.install(|| {
+                rayon::join(
+                    || bond_forces(bonds, x, u, f, e, mode),
+                    || fpm_part(op, &mut sf[..], se),
+                )
+            });
+            for &s in op.stars() {
+                let s = s as usize;
+                for d in 0..D {
+                    f[d][s] = sf[d][s];
+                }
+                if mode.energy {
+                    e[s] = se[s];
+                }
+            }
+        }
+        (Some((bonds, _)), None) => pool.install(|| bond_forces(bonds, x, u, f, e, mode)),
+        (None, Some(op)) => pool.install(|| fpm_part(op, &mut f[..], e)),
+        (None, None) => {}
     }
 }
 

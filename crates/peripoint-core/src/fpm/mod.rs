@@ -4,6 +4,7 @@
 //! - `wls`: the quadratic least-squares fit and its derivative rows at the star;
 //! - `operator`: the assembled sparse Navier operator with the stabilised boundary rows.
 
+pub mod banded;
 pub mod clouds;
 pub mod operator;
 pub mod wls;

@@ -14,13 +14,13 @@
 //! Corner nodes take both faces. Rows are assembled once into sparse matrices over
 //! displacement dofs (dof = 2 node + component).
 
+use super::banded::BandedLu;
 use super::clouds::{build_clouds, Clouds};
 use super::wls::{derivative_rows, DerivativeRows, WeightParams};
 use crate::error::{PeriError, Result};
 use crate::geometry::{NodeCloud, Segment};
 use crate::loads::Amplitude;
 use crate::material::Elasticity;
-use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
 /// A traction boundary face at a node: outward unit normal, nodal spacing h_f along it, and
@@ -80,12 +80,12 @@ struct TractionSolve {
     dofs: Vec<u32>,
     /// Per boundary dof: its traction row (all columns).
     rows: Rows,
-    /// LU of the boundary-boundary block.
-    lu: nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>,
-    /// Position of each dof in `dofs`, or u32::MAX.
-    position: Vec<u32>,
+    /// Banded LU of the boundary-boundary block.
+    lu: BandedLu,
     /// Faces contributing to each boundary dof's target traction.
     faces: Vec<Vec<usize>>,
+    /// The traction rows restricted to the known (non-boundary) dofs: the right-hand side.
+    known: Rows,
 }
 
 #[derive(Debug, Clone)]
@@ -103,6 +103,10 @@ pub struct FpmOperator {
     /// usize::MAX for massless stars.
     dyn_row: Vec<usize>,
     dynamic: Rows,
+    /// Star k's members are block_node/block_val[block_ptr[k]..] (as many as its cloud).
+    block_ptr: Vec<usize>,
+    block_node: Vec<u32>,
+    block_val: Vec<[f64; 4]>,
     traction: Option<TractionSolve>,
 }
 
@@ -193,6 +197,10 @@ impl FpmOperator {
 
         let mut dynamic = Rows::default();
         let mut dyn_row = vec![usize::MAX; stars.len()];
+        // The same rows as 2x2 blocks per cloud member, for the explicit product.
+        let mut block_ptr = vec![usize::MAX; stars.len()];
+        let mut block_node: Vec<u32> = Vec::new();
+        let mut block_val: Vec<[f64; 4]> = Vec::new();
         let mut bnd_rows = Rows::default();
         let mut bnd_dofs = Vec::new();
         let mut bnd_faces = Vec::new();
@@ -261,6 +269,11 @@ impl FpmOperator {
                 })
                 .collect();
             dyn_row[k] = dynamic.len();
+            block_ptr[k] = block_node.len();
+            for (&m, b) in members.iter().zip(&blocks) {
+                block_node.push(m);
+                block_val.push(*b);
+            }
             for c in 0..2 {
                 dynamic.push(
                     members
@@ -278,27 +291,34 @@ impl FpmOperator {
             for (p, &d) in bnd_dofs.iter().enumerate() {
                 position[d as usize] = p as u32;
             }
-            let mut a = DMatrix::<f64>::zeros(nb, nb);
+            let mut entries = Vec::new();
             for r in 0..nb {
                 for e in bnd_rows.ptr[r]..bnd_rows.ptr[r + 1] {
                     let p = position[bnd_rows.col[e] as usize];
                     if p != u32::MAX {
-                        a[(r, p as usize)] += bnd_rows.val[e];
+                        entries.push((r, p as usize, bnd_rows.val[e]));
                     }
                 }
             }
-            let lu = a.lu();
-            if !lu.is_invertible() {
-                return Err(PeriError::input(
+            let lu = BandedLu::factor(nb, &entries).ok_or_else(|| {
+                PeriError::input(
                     "fpm",
                     "the traction conditions of the boundary nodes are singular; check the boundary faces",
-                ));
+                )
+            })?;
+            let mut known = Rows::default();
+            for r in 0..nb {
+                known.push(
+                    (bnd_rows.ptr[r]..bnd_rows.ptr[r + 1])
+                        .filter(|&e| position[bnd_rows.col[e] as usize] == u32::MAX)
+                        .map(|e| (bnd_rows.col[e], bnd_rows.val[e])),
+                );
             }
             Some(TractionSolve {
+                known,
                 dofs: bnd_dofs,
                 rows: bnd_rows,
                 lu,
-                position,
                 faces: bnd_faces,
             })
         };
@@ -313,6 +333,9 @@ impl FpmOperator {
             massless,
             dyn_row,
             dynamic,
+            block_ptr,
+            block_node,
+            block_val,
             traction,
         })
     }
@@ -331,14 +354,21 @@ impl FpmOperator {
             .stars
             .par_iter()
             .enumerate()
-            .with_min_len(256)
+            .with_min_len(512)
             .for_each(|(k, &s)| {
-                let r = self.dyn_row[k];
-                let acc = if r == usize::MAX {
-                    [0.0; 2]
-                } else {
-                    [self.dynamic.dot(r, u), self.dynamic.dot(r + 1, u)]
-                };
+                let p = self.block_ptr[k];
+                let mut acc = [0.0; 2];
+                if p != usize::MAX {
+                    let len = self.clouds.offsets[k + 1] - self.clouds.offsets[k];
+                    for (&m, b) in self.block_node[p..p + len]
+                        .iter()
+                        .zip(&self.block_val[p..p + len])
+                    {
+                        let (vx, vy) = (u[0][m as usize], u[1][m as usize]);
+                        acc[0] += b[0] * vx + b[1] * vy;
+                        acc[1] += b[2] * vx + b[3] * vy;
+                    }
+                }
                 // SAFETY: every star appears once, so each task writes its own node's entries.
                 unsafe {
                     *out.0.add(s as usize) = acc[0];
@@ -349,29 +379,41 @@ impl FpmOperator {
 
     /// Set the massless boundary dofs so that the collocated traction conditions hold at time
     /// t, given every other dof in `u` (Collocation mode; a no-op otherwise).
-    pub fn enforce_tractions(&self, u: &mut [Vec<f64>], t: f64) {
+    pub fn enforce_tractions(
+        &self,
+        u: &mut [Vec<f64>],
+        t: f64,
+        rhs: &mut Vec<f64>,
+        work: &mut Vec<f64>,
+    ) {
         let Some(ts) = &self.traction else { return };
         let nb = ts.dofs.len();
-        let mut rhs = DVector::<f64>::zeros(nb);
+        rhs.clear();
         for r in 0..nb {
             let dof = ts.dofs[r] as usize;
             let c = dof & 1;
-            let mut s: f64 = ts.faces[r]
+            let s: f64 = ts.faces[r]
                 .iter()
                 .map(|&fi| self.faces[fi].amplitude.at(t) * self.faces[fi].traction[c])
                 .sum();
-            for e in ts.rows.ptr[r]..ts.rows.ptr[r + 1] {
-                let col = ts.rows.col[e] as usize;
-                if ts.position[col] == u32::MAX {
-                    s -= ts.rows.val[e] * u[col & 1][col >> 1];
-                }
-            }
-            rhs[r] = s;
+            rhs.push(s - ts.known.dot(r, u));
         }
-        let x = ts.lu.solve(&rhs).expect("invertible (checked at build)");
+        ts.lu.solve(rhs, work);
         for (r, &dof) in ts.dofs.iter().enumerate() {
-            u[(dof & 1) as usize][(dof >> 1) as usize] = x[r];
+            u[(dof & 1) as usize][(dof >> 1) as usize] = rhs[r];
         }
+    }
+
+    /// For each face, the position of its node in `massless`, or u32::MAX.
+    pub fn face_massless_index(&self) -> Vec<u32> {
+        let mut pos = std::collections::HashMap::new();
+        for (k, &i) in self.massless.iter().enumerate() {
+            pos.insert(i, k as u32);
+        }
+        self.faces
+            .iter()
+            .map(|f| *pos.get(&f.node).unwrap_or(&u32::MAX))
+            .collect()
     }
 
     /// Displacement gradient (u_x,x, u_x,y, u_y,x, u_y,y) at star k.
@@ -501,13 +543,10 @@ impl FpmOperator {
                 for &dof in &ts.dofs {
                     x[(dof & 1) as usize][(dof >> 1) as usize] = 0.0;
                 }
-                let mut rhs = DVector::<f64>::zeros(ts.dofs.len());
-                for r in 0..ts.dofs.len() {
-                    rhs[r] = -ts.rows.dot(r, &x);
-                }
-                let sol = ts.lu.solve(&rhs).expect("invertible");
+                let mut rhs: Vec<f64> = (0..ts.dofs.len()).map(|r| -ts.rows.dot(r, &x)).collect();
+                ts.lu.solve(&mut rhs, &mut Vec::new());
                 for (r, &dof) in ts.dofs.iter().enumerate() {
-                    x[(dof & 1) as usize][(dof >> 1) as usize] = sol[r];
+                    x[(dof & 1) as usize][(dof >> 1) as usize] = rhs[r];
                 }
             }
             self.apply(&x, &mut y);

@@ -1,0 +1,207 @@
+//! A banded LU with partial pivoting (the scheme of LAPACK's gbtrf/gbtrs) after a reverse
+//! Cuthill-McKee ordering, for the boundary traction system of the FPM: its unknowns are the
+//! boundary dofs, each coupled to the few boundary nodes in its cloud, so after RCM the band is
+//! a few dozen wide and a solve costs O(n * band) instead of the O(n^2) of a dense LU.
+
+use std::collections::VecDeque;
+
+#[derive(Debug, Clone)]
+pub struct BandedLu {
+    n: usize,
+    kl: usize,
+    /// Stored width right of the diagonal: ku + kl (room for the fill of row interchanges).
+    ur: usize,
+    /// New position of each original index, and the reverse.
+    new_of: Vec<usize>,
+    old_of: Vec<usize>,
+    /// Row r holds columns r - kl ..= r + ur at offsets 0 ..= kl + ur.
+    ab: Vec<f64>,
+    piv: Vec<usize>,
+}
+
+/// Reverse Cuthill-McKee order of the symmetric pattern of `entries` (n x n).
+fn rcm(n: usize, entries: &[(usize, usize, f64)]) -> Vec<usize> {
+    let mut adj = vec![Vec::new(); n];
+    for &(i, j, _) in entries {
+        if i != j {
+            adj[i].push(j);
+            adj[j].push(i);
+        }
+    }
+    for a in adj.iter_mut() {
+        a.sort_unstable();
+        a.dedup();
+    }
+    let mut order = Vec::with_capacity(n);
+    let mut seen = vec![false; n];
+    let mut by_degree: Vec<usize> = (0..n).collect();
+    by_degree.sort_by_key(|&i| (adj[i].len(), i));
+    for &start in &by_degree {
+        if seen[start] {
+            continue;
+        }
+        let mut queue = VecDeque::from([start]);
+        seen[start] = true;
+        while let Some(i) = queue.pop_front() {
+            order.push(i);
+            let mut next: Vec<usize> = adj[i].iter().copied().filter(|&j| !seen[j]).collect();
+            next.sort_by_key(|&j| (adj[j].len(), j));
+            for j in next {
+                seen[j] = true;
+                queue.push_back(j);
+            }
+        }
+    }
+    order.reverse();
+    order
+}
+
+impl BandedLu {
+    /// Factor the n x n matrix given by (row, col, value) entries (duplicates add up); None if
+    /// it is singular.
+    pub fn factor(n: usize, entries: &[(usize, usize, f64)]) -> Option<Self> {
+        let old_of = rcm(n, entries);
+        let mut new_of = vec![0; n];
+        for (p, &o) in old_of.iter().enumerate() {
+            new_of[o] = p;
+        }
+        let (mut kl, mut ku) = (0usize, 0usize);
+        for &(i, j, _) in entries {
+            let (r, c) = (new_of[i], new_of[j]);
+            if r > c {
+                kl = kl.max(r - c);
+            } else {
+                ku = ku.max(c - r);
+            }
+        }
+        let ur = ku + kl;
+        let w = kl + ur + 1;
+        let mut ab = vec![0.0; n * w];
+        for &(i, j, v) in entries {
+            let (r, c) = (new_of[i], new_of[j]);
+            ab[r * w + (c + kl - r)] += v;
+        }
+        let at = |r: usize, c: usize| r * w + (c + kl - r);
+        let mut piv = vec![0; n];
+        for k in 0..n {
+            let last = (k + kl).min(n - 1);
+            let p = (k..=last)
+                .max_by(|&a, &b| ab[at(a, k)].abs().total_cmp(&ab[at(b, k)].abs()))
+                .unwrap();
+            if ab[at(p, k)] == 0.0 || !ab[at(p, k)].is_finite() {
+                return None;
+            }
+            piv[k] = p;
+            let cmax = (k + ur).min(n - 1);
+            if p != k {
+                for c in k..=cmax {
+                    ab.swap(at(k, c), at(p, c));
+                }
+            }
+            let d = ab[at(k, k)];
+            for r in k + 1..=last {
+                let l = ab[at(r, k)] / d;
+                ab[at(r, k)] = l; // the multiplier takes the eliminated entry's place
+                if l != 0.0 {
+                    for c in k + 1..=cmax {
+                        ab[at(r, c)] -= l * ab[at(k, c)];
+                    }
+                }
+            }
+        }
+        Some(BandedLu {
+            n,
+            kl,
+            ur,
+            new_of,
+            old_of,
+            ab,
+            piv,
+        })
+    }
+
+    /// Solve A x = b in place (`b` in the original order); `work` is scratch of length n.
+    pub fn solve(&self, b: &mut [f64], work: &mut Vec<f64>) {
+        let (n, kl, ur) = (self.n, self.kl, self.ur);
+        let w = kl + ur + 1;
+        work.clear();
+        work.extend(self.old_of.iter().map(|&o| b[o]));
+        let x = work;
+        for k in 0..n {
+            x.swap(k, self.piv[k]);
+            let xk = x[k];
+            for r in k + 1..=(k + kl).min(n.saturating_sub(1)) {
+                x[r] -= self.ab[r * w + (k + kl - r)] * xk;
+            }
+        }
+        for i in (0..n).rev() {
+            let mut s = x[i];
+            for c in i + 1..=(i + ur).min(n - 1) {
+                s -= self.ab[i * w + (c + kl - i)] * x[c];
+            }
+            x[i] = s / self.ab[i * w + kl];
+        }
+        for (o, v) in b.iter_mut().enumerate() {
+            *v = x[self.new_of[o]];
+        }
+    }
+
+    pub fn bandwidth(&self) -> (usize, usize) {
+        (self.kl, self.ur - self.kl)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+
+    #[test]
+    fn matches_a_dense_solve_on_a_scrambled_banded_system() {
+        let n = 60;
+        let mut s: u64 = 99;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        // A ring-like coupling (as along a closed boundary), scrambled numbering, weak diagonal
+        // so that pivoting is needed.
+        let perm: Vec<usize> = (0..n).map(|i| (i * 37) % n).collect();
+        let mut entries = Vec::new();
+        for i in 0..n {
+            for d in [-2i64, -1, 0, 1, 2] {
+                let j = ((i as i64 + d).rem_euclid(n as i64)) as usize;
+                let v = if d == 0 { 0.1 * rnd() } else { rnd() };
+                entries.push((perm[i], perm[j], v));
+            }
+        }
+        let mut dense = DMatrix::<f64>::zeros(n, n);
+        for &(i, j, v) in &entries {
+            dense[(i, j)] += v;
+        }
+        let b: Vec<f64> = (0..n).map(|_| rnd()).collect();
+        let x_dense = dense
+            .clone()
+            .lu()
+            .solve(&DVector::from_vec(b.clone()))
+            .unwrap();
+        let lu = BandedLu::factor(n, &entries).unwrap();
+        let mut x = b.clone();
+        lu.solve(&mut x, &mut Vec::new());
+        for i in 0..n {
+            assert!(
+                (x[i] - x_dense[i]).abs() < 1e-9 * x_dense.amax(),
+                "{i}: {} vs {}",
+                x[i],
+                x_dense[i]
+            );
+        }
+        assert!(
+            lu.bandwidth().0 <= 8,
+            "RCM should find a narrow band: {:?}",
+            lu.bandwidth()
+        );
+    }
+}
