@@ -15,8 +15,9 @@ import argparse
 import copy
 import json
 import tempfile
-import tomllib
 from pathlib import Path
+
+import tomllib
 
 import peripoint
 from peripoint.case import validate
@@ -51,14 +52,21 @@ def main() -> int:
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--json", default=None)
     a = p.parse_args()
-    grids = [("4242-node grid", tomllib.loads((EX / "ha_bobaru_2010_pd4242.toml").read_text()),
-              tomllib.loads((EX / "ha_bobaru_2010_model1.toml").read_text()))]
+    grids = [
+        (
+            "4242-node grid",
+            tomllib.loads((EX / "ha_bobaru_2010_pd4242.toml").read_text()),
+            tomllib.loads((EX / "ha_bobaru_2010_model1.toml").read_text()),
+        )
+    ]
     if not a.small:
         fine = EX / "ha_bobaru_2010.toml"
         grids.append(("64,000-node grid", tomllib.loads(fine.read_text()), coupled_variant(fine)))
     rows = []
-    head = f"{'grid':<18} {'model':<8} {'PD % t=0':>9} {'PD % end':>9} {'steps':>6} {'loop s':>8} {'speed-up':>9} " \
-           f"{'branch x mm':>12} {'branch t us':>12}"
+    head = (
+        f"{'grid':<18} {'model':<8} {'PD % t=0':>9} {'PD % end':>9} {'steps':>6} {'loop s':>8} {'speed-up':>9} "
+        f"{'branch x mm':>12} {'branch t us':>12}"
+    )
     print(head)
     for name, pd_raw, m1_raw in grids:
         pd = run(pd_raw, a.threads)
@@ -67,11 +75,32 @@ def main() -> int:
             speed = pd["loop_time_s"] / s["loop_time_s"]
             bx = s["branching_x_m"] * 1e3 if s["branching_x_m"] is not None else float("nan")
             bt = s["branching_time_s"] * 1e6 if s["branching_time_s"] is not None else float("nan")
-            print(f"{name:<18} {label:<8} {100 * s['pd_fraction_initial']:>9.1f} {100 * s['pd_fraction_final']:>9.1f} "
-                  f"{s['steps']:>6} {s['loop_time_s']:>8.2f} {speed:>9.2f} {bx:>12.1f} {bt:>12.1f}")
-            rows.append({"grid": name, "model": label, "speedup": speed, **{k: s[k] for k in (
-                "pd_fraction_initial", "pd_fraction_final", "steps", "loop_time_s", "threads", "nodes", "bonds",
-                "branching_x_m", "branching_time_s", "tips_final")}})
+            print(
+                f"{name:<18} {label:<8} {100 * s['pd_fraction_initial']:>9.1f} {100 * s['pd_fraction_final']:>9.1f} "
+                f"{s['steps']:>6} {s['loop_time_s']:>8.2f} {speed:>9.2f} {bx:>12.1f} {bt:>12.1f}"
+            )
+            rows.append(
+                {
+                    "grid": name,
+                    "model": label,
+                    "speedup": speed,
+                    **{
+                        k: s[k]
+                        for k in (
+                            "pd_fraction_initial",
+                            "pd_fraction_final",
+                            "steps",
+                            "loop_time_s",
+                            "threads",
+                            "nodes",
+                            "bonds",
+                            "branching_x_m",
+                            "branching_time_s",
+                            "tips_final",
+                        )
+                    },
+                }
+            )
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=2) + "\n")
     return 0

@@ -88,7 +88,11 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
         "min_branch_length": ("float", None, "m, shortest branch counted (default 2 x horizon)"),
     },
     "run": {
-        "kind": (("dynamic", "static"), "dynamic", "explicit dynamics, or an elastostatic solve (FPM or coupled; PD bonds linearised)"),
+        "kind": (
+            ("dynamic", "static"),
+            "dynamic",
+            "explicit dynamics, or an elastostatic solve (FPM or coupled; PD bonds linearised)",
+        ),
         "threads": ("int", 0, "worker threads (0: all cores)"),
         "breaking": ("bool", True, "false: bonds never break (elastic run)"),
         "progress": ("bool", True, "show a progress bar on a terminal"),
@@ -175,12 +179,16 @@ def _check_type(key: str, kind, value):
             raise CaseError(f"{key}: expected a string, got {value!r}")
         return value
     if kind == "vec4":
-        if not (isinstance(value, list) and len(value) == 4 and all(num(v) and math.isfinite(v) for v in value)):
+        if not (
+            isinstance(value, list) and len(value) == 4 and all(num(v) and math.isfinite(v) for v in value)
+        ):
             raise CaseError(f"{key}: expected four numbers [x0, y0, x1, y1], got {value!r}")
         return [float(v) for v in value]
     if kind == "polygon":
         ok = isinstance(value, list) and len(value) >= 3
-        ok = ok and all(isinstance(p, list) and len(p) == 2 and all(num(v) and math.isfinite(v) for v in p) for p in value)
+        ok = ok and all(
+            isinstance(p, list) and len(p) == 2 and all(num(v) and math.isfinite(v) for v in p) for p in value
+        )
         if not ok:
             raise CaseError(f"{key}: expected at least three points [[x, y], ...], got {value!r}")
         return [[float(v) for v in p] for p in value]
@@ -297,15 +305,21 @@ def validate(raw: dict, source: Path | None = None) -> Case:
     if not -1.0 < m["nu"] < 0.5:
         raise CaseError(f"material.nu: must lie in (-1, 0.5) for a stable elastic solid, got {m['nu']}")
     if data["model"]["kind"] == "pd" and static:
-        raise CaseError("run.kind: static solves need model.kind = 'fpm' or 'coupled' (PD alone runs dynamic)")
+        raise CaseError(
+            "run.kind: static solves need model.kind = 'fpm' or 'coupled' (PD alone runs dynamic)"
+        )
     if data["model"]["kind"] == "coupled" and not data["pd_zone"]:
         raise CaseError("pd_zone: a coupled body needs at least one [[pd_zone]] region where nodes are PD")
     if data["model"]["kind"] != "coupled" and data["pd_zone"]:
         raise CaseError("pd_zone: only used with model.kind = 'coupled'; remove it or set kind = 'coupled'")
     for k, z in enumerate(data["pd_zone"]):
-        given = [n for n in ("x", "polygon", "segment") if z[n] is not None] + (["y"] if z["y"] is not None and z["x"] is None else [])
+        given = [n for n in ("x", "polygon", "segment") if z[n] is not None] + (
+            ["y"] if z["y"] is not None and z["x"] is None else []
+        )
         if len(given) != 1:
-            raise CaseError(f"pd_zone[{k}]: give exactly one of a rectangle (x, y), a polygon, or a segment with a distance")
+            raise CaseError(
+                f"pd_zone[{k}]: give exactly one of a rectangle (x, y), a polygon, or a segment with a distance"
+            )
         if z["segment"] is not None and not (z["distance"] or 0) > 0:
             raise CaseError(f"pd_zone[{k}].distance: needed with segment, a positive length in m")
     f = data["fpm"]

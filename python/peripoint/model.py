@@ -169,7 +169,9 @@ def pd_mask(case: Case, grid: Grid) -> np.ndarray:
                 if r is not None:
                     inside &= (p[:, axis] >= r[0] - tol) & (p[:, axis] <= r[1] + tol)
         if not inside.any():
-            raise CaseError(f"pd_zone[{k}]: the region selects no node; enlarge it or check its coordinates (m)")
+            raise CaseError(
+                f"pd_zone[{k}]: the region selects no node; enlarge it or check its coordinates (m)"
+            )
         mask |= inside
     if mask.all():
         raise CaseError("pd_zone: the PD zones cover every node; use model.kind = 'pd'")
@@ -226,11 +228,11 @@ def build_engine(case: Case, grid: Grid | None = None):
         idx = grid.select(f"constraint[{k}]", cs).astype(np.uint32)
         comps = {"x": [0], "y": [1], "both": [0, 1]}[cs["component"]]
         if cs["displacement"] is not None:
-            kind, value = "displacement", cs["displacement"]
+            motion, value = "displacement", cs["displacement"]
         else:
-            kind, value = "velocity", cs["velocity"]
+            motion, value = "velocity", cs["velocity"]
         for comp in comps:
-            constraints.append((idx, comp, kind, value))
+            constraints.append((idx, comp, motion, value))
 
     v0 = None
     if case["initial_velocity"]:

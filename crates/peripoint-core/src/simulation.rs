@@ -687,6 +687,10 @@ impl<const D: usize> Simulation<D> {
         }
         self.update_forces(true);
         let s = self.sample();
+        // The energy put in by hand counts towards the budget of the runaway check.
+        self.initial_energy = self
+            .initial_energy
+            .max(s.kinetic + s.elastic - self.external_work);
         self.history.push(s);
         Ok(())
     }

@@ -1,0 +1,188 @@
+"""Coupled PD-FPM bodies with a fixed partition (SPEC 3): ghost forces, the seed's static
+test, a wave through the interface, and Model I of the benchmark against all-PD."""
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+import tomllib
+
+import peripoint
+from conftest import EXAMPLES
+from peripoint.case import load_case, validate
+
+PLATE = """
+[model]
+kind = "coupled"
+[geometry]
+x = [0.0, 0.06]
+y = [0.0, 0.04]
+[discretization]
+nodes = [61, 41]
+centring = "vertex"
+horizon = 3.0e-3
+[material]
+E = 65.0e9
+density = 2235.0
+G0 = 204.0
+[time]
+steps = 1
+"""
+
+
+def coupled(zones: list[dict], extra: str = "") -> peripoint.Case:
+    raw = tomllib.loads(PLATE + extra)
+    raw["pd_zone"] = zones
+    return validate(raw)
+
+
+PARTITIONS = {
+    "PD island": [{"x": [0.02, 0.04], "y": [0.012, 0.028]}],
+    "PD strip touching the free edges": [{"x": [0.025, 0.035]}],
+    "PD band around a segment": [{"segment": [0.01, 0.02, 0.05, 0.02], "distance": 0.006}],
+}
+
+
+@pytest.mark.parametrize("name", PARTITIONS)
+def test_rigid_and_affine_fields_give_no_ghost_forces(name):
+    engine, grid, d = peripoint.build_engine(coupled(PARTITIONS[name]))
+    p = grid.positions
+    kind = engine.node_kind()
+    delta, h = d["horizon_m"], 1e-3
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    edge_dist = np.minimum(p - lo, hi - p).min(axis=1)
+    complete_pd = (kind == 0) & (edge_dist > delta + 0.5 * h)  # full horizon
+    fpm_rows = (kind == 1) & (edge_dist > 0.5 * h)  # FPM nodes with an equation of motion
+    assert complete_pd.sum() > 50 and fpm_rows.sum() > 200
+    # Interface nodes exist on both sides (the test would be empty otherwise).
+    near_fpm = np.array([(kind[np.linalg.norm(p - q, axis=1) < delta] == 1).any() for q in p])
+    assert (complete_pd & near_fpm).sum() > 10
+    eps = 1e-4
+    scale = 65e9 * eps / h  # force density of a strain changing by eps over one spacing
+    fields = {
+        "translation": np.tile([3e-5, -2e-5], (len(p), 1)),
+        "affine": p @ np.array([[eps, 0.4 * eps], [0.4 * eps, -0.3 * eps]]).T,
+    }
+    for fname, u in fields.items():
+        f = np.linalg.norm(engine.internal_force(u), axis=1) / scale
+        assert f[complete_pd].max() < 1e-10, (name, fname, "PD", f[complete_pd].max())
+        assert f[fpm_rows].max() < 1e-10, (name, fname, "FPM", f[fpm_rows].max())
+        # Reported separately: the PD surface effect at the outer free boundary.
+        surface = (kind == 0) & ~complete_pd
+        if surface.any():
+            print(f"{name}, {fname}: PD nodes at the free edge, max |f|/scale = {f[surface].max():.2e}")
+    # A quadratic field gives the FPM rows the exact Navier force.
+    a = 1e-3
+    u = np.column_stack([a * p[:, 0] ** 2, a * p[:, 0] * p[:, 1]])  # u_x = a x^2, u_y = a x y
+    nu, E = 1 / 3, 65e9
+    c11, c12, c66 = E / (1 - nu**2), nu * E / (1 - nu**2), E / (2 * (1 + nu))
+    exact = np.array([c11 * 2 * a + (c12 + c66) * a, 0.0])  # f_x = c11 u_x,xx + (c12+c66) u_y,xy
+    f = engine.internal_force(u)
+    assert np.abs(f[fpm_rows] - exact).max() < 1e-9 * np.abs(exact).max()
+
+
+def test_seed_static_ghost_force_test():
+    """u = (1, 1) on the whole boundary of a coupled plate; the static solution must be
+    u = (1, 1) in the PD layers a, b and FPM layers c, d next to the interface."""
+    extra = '[run]\nkind = "static"\n' + "".join(
+        f'[[constraint]]\nedge = "{e}"\ncomponent = "both"\ndisplacement = 1.0\n'
+        for e in ("top", "bottom", "left", "right")
+    )
+    case = coupled([{"x": [0.02, 0.04]}], extra)
+    engine, grid, _ = peripoint.build_engine(case)
+    from peripoint.runner import solve_static
+
+    u, _ = solve_static(engine)
+    x, kind, h = grid.positions[:, 0], engine.node_kind(), 1e-3
+    # Interfaces at x = 20 and 40 mm: PD rows at 20, 21 (a, b) and 40, 39; FPM rows 19, 18 (c, d) and 41, 42.
+    layers = {"a": [0.020, 0.040], "b": [0.021, 0.039], "c": [0.019, 0.041], "d": [0.018, 0.042]}
+    for name, xs in layers.items():
+        sel = np.isin(np.round(x / h), np.round(np.array(xs) / h))
+        assert (kind[sel] == (0 if name in "ab" else 1)).all(), name
+        err = np.linalg.norm(u[sel] - 1.0) / math.sqrt(sel.sum())
+        print(f"layer {name}: |u - (1, 1)| = {err:.1e}")
+        assert err < 1e-12, (name, err)
+
+
+def test_longitudinal_wave_passes_the_interface_without_reflection():
+    """A Gaussian pulse in u_x (u_y = 0 everywhere: uniaxial strain) runs from the PD half into
+    the FPM half of a strip; the wave reflected at the interface stays below 5 %."""
+    text = """
+[model]
+kind = "coupled"
+[[pd_zone]]
+x = [0.0, 0.15]
+[geometry]
+x = [0.0, 0.3]
+y = [0.0, 0.03]
+[discretization]
+nodes = [301, 31]
+centring = "vertex"
+horizon = 3.0e-3
+[material]
+E = 65.0e9
+density = 2235.0
+G0 = 204.0
+[time]
+dt = 80.0e-9
+steps = 1
+[run]
+breaking = false
+[[constraint]]
+x = [0.0, 0.3]
+component = "y"
+displacement = 0.0
+"""
+    engine, grid, _ = peripoint.build_engine(validate(tomllib.loads(text)))
+    p = grid.positions
+    amp, x0, w = 1e-6, 0.075, 0.01
+    u0 = np.column_stack([amp * np.exp(-(((p[:, 0] - x0) / w) ** 2)), np.zeros(len(p))])
+    engine.set_displacement(u0)
+    cd = math.sqrt(65e9 / (2235 * (1 - 1 / 9)))
+    t_end = (0.215 - x0) / cd  # the right-going pulse is well inside the FPM half
+    engine.run(round(t_end / engine.dt))
+    u = engine.displacement()[:, 0]
+    mid = np.abs(p[:, 1] - 0.015) < 0.006
+    incident = amp / 2
+    transmitted = np.abs(u[mid & (p[:, 0] > 0.17)]).max()
+    reflected = np.abs(u[mid & (p[:, 0] > 0.105) & (p[:, 0] < 0.148)]).max()
+    print(
+        f"transmitted {transmitted / incident:.3f}, reflected {reflected / incident:.4f} of the incident pulse"
+    )
+    assert transmitted > 0.8 * incident  # the pulse went through (its peak spreads a little)
+    assert reflected < 0.05 * incident
+
+
+@pytest.fixture(scope="module")
+def model1_and_pd(tmp_path_factory):
+    out = {}
+    for name in ("pd4242", "model1"):
+        d = tmp_path_factory.mktemp(name)
+        out[name] = (d, peripoint.run(load_case(EXAMPLES / f"ha_bobaru_2010_{name}.toml"), d, progress=False))
+    return out
+
+
+def test_model1_reproduces_the_all_pd_crack(model1_and_pd):
+    (_, pd), (out, m1) = model1_and_pd["pd4242"], model1_and_pd["model1"]
+    assert (
+        abs(m1["pd_fraction_initial"] - 0.59) < 0.01 and m1["pd_fraction_final"] == m1["pd_fraction_initial"]
+    )
+    assert abs(m1["branching_x_m"] - pd["branching_x_m"]) <= 0.003
+    assert abs(m1["branching_time_s"] - pd["branching_time_s"]) <= 3e-6
+    assert len(m1["tips_final"]) == len(pd["tips_final"]) == 2
+    for a, b in zip(sorted(m1["tips_final"]), sorted(pd["tips_final"])):
+        assert math.dist(a, b) <= 0.003
+    with open(out / "pd_fraction.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) > 10 and all(
+        abs(float(r["pd_fraction"]) - m1["pd_fraction_initial"]) < 1e-6 for r in rows
+    )
+    assert json.loads((out / "summary.json").read_text())["model"] == "coupled"
+
+
+def test_a_crack_reaching_the_fpm_zone_stops_the_run(tmp_path):
+    case = load_case(EXAMPLES / "ha_bobaru_2010_model1.toml", **{"pd_zone.0.x": [0.041, 0.06]})
+    with pytest.raises(peripoint.PeripointError, match="crack reached the FPM zone"):
+        peripoint.run(case, tmp_path, progress=False)
