@@ -42,3 +42,16 @@ def test_fpm_convergence_bench_runs(tmp_path):
     assert "Timoshenko" in r.stdout and "Centre crack" in r.stdout
     fig = json.loads(out.read_text())
     assert len(fig["cantilever"]) == 3 and len(fig["centre_crack"]) == 2
+
+
+def test_coupling_bench_runs(tmp_path):
+    out = tmp_path / "coupling.json"
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "benches" / "bench_coupling.py"), "--small", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(out.read_text())
+    assert [r["model"] for r in rows] == ["all-PD", "Model I"] and rows[1]["pd_fraction_initial"] < 0.6
