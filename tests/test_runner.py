@@ -115,3 +115,16 @@ def test_same_damage_on_one_and_two_threads(tmp_path):
     assert np.array_equal(runs[1][0], runs[2][0])
     assert np.array_equal(runs[1][1], runs[2][1])
     assert runs[1][0].max() > 0.5
+
+
+@pytest.mark.slow
+def test_full_benchmark_reproduces_the_reference_pattern(tmp_path):
+    """The 64,000-node Ha & Bobaru run (about 12 s): SPEC 4.4 d1m4 and the LAMMPS run."""
+    s = peripoint.run(load_case(EXAMPLES / "ha_bobaru_2010.toml"), tmp_path, progress=False)
+    assert 7e-6 <= s["initiation_time_s"] <= 11e-6
+    assert abs(s["branching_x_m"] - 0.068) <= 0.003
+    assert abs(s["branching_time_s"] - 23e-6) <= 3e-6
+    assert len(s["tips_final"]) == 2
+    for x, y in s["tips_final"]:
+        assert abs(x - 0.094) <= 0.003
+        assert abs(abs(y - 0.02) - 0.015) <= 0.003
