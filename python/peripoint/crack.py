@@ -41,7 +41,7 @@ def _xy(positions) -> np.ndarray:
     return pos.reshape(len(pos), -1)[:, :2]
 
 
-def _segment_distance(points: np.ndarray, seg: Sequence[float]) -> np.ndarray:
+def segment_distance(points: np.ndarray, seg: Sequence[float]) -> np.ndarray:
     """Distance of each point to the segment ``(x0, y0, x1, y1)``."""
     a = np.array(seg[:2], dtype=float)
     ab = np.array(seg[2:4], dtype=float) - a
@@ -57,7 +57,7 @@ def clear_of_notches(positions, spacing: float, notches) -> np.ndarray:
     pts = _xy(positions)
     mask = np.ones(len(pts), dtype=bool)
     for seg in notches:
-        mask &= _segment_distance(pts, seg) > spacing
+        mask &= segment_distance(pts, seg) > spacing
     return mask
 
 

@@ -9,6 +9,7 @@ import numpy as np
 
 from . import _core
 from .case import Case
+from .crack import segment_distance
 from .errors import CaseError, PeripointError
 
 EDGE_AXIS = {"left": (0, -1), "right": (0, 1), "bottom": (1, -1), "top": (1, 1)}
@@ -161,7 +162,7 @@ def pd_mask(case: Case, grid: Grid) -> np.ndarray:
                 z["polygon"]
             ).contains_points(p, radius=-tol)
         elif z["segment"] is not None:
-            inside = _distance_to_segment(p, z["segment"]) <= z["distance"] + tol
+            inside = segment_distance(p, z["segment"]) <= z["distance"] + tol
         else:
             inside = np.ones(grid.nodes, dtype=bool)
             for axis, name in enumerate("xy"):
@@ -190,7 +191,7 @@ def build_engine(case: Case, grid: Grid | None = None):
     notches = []
     for k, nt in enumerate(case["notch"]):
         seg = (*nt["start"], *nt["end"])
-        d = _distance_to_segment(grid.positions, seg)
+        d = segment_distance(grid.positions, seg)
         if d.min() < 1e-6 * spacing:
             raise CaseError(
                 f"notch[{k}]: passes through node(s) at {grid.positions[np.argmin(d)].tolist()}; "
@@ -322,11 +323,3 @@ def build_engine(case: Case, grid: Grid | None = None):
         cond, node = engine.fpm_condition
         derived.update(fpm_worst_condition=cond, fpm_worst_condition_at_m=grid.positions[node].tolist())
     return engine, grid, derived
-
-
-def _distance_to_segment(p: np.ndarray, seg) -> np.ndarray:
-    a = np.array(seg[:2])
-    b = np.array(seg[2:])
-    d = b - a
-    t = np.clip(((p - a) @ d) / (d @ d), 0.0, 1.0)
-    return np.linalg.norm(a + t[:, None] * d - p, axis=1)
