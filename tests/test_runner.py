@@ -3,6 +3,7 @@
 
 import csv
 import json
+import math
 import xml.etree.ElementTree as ET
 
 import matplotlib.image
@@ -58,13 +59,19 @@ def test_tip_speed_stays_below_the_rayleigh_speed(coarse_run):
     assert 1000 < speed < 0.6 * 3036, speed
 
 
-def test_energy_is_never_created(coarse_run):
-    out, _s = coarse_run
+def test_energy_balance_closes_with_the_fracture_energy(coarse_run):
+    """kinetic + elastic + dissipated = work of the loads (to the Verlet error), and the energy
+    dissipated by broken bonds is of the order of G0 times the crack area (the PD damage band
+    is a few bonds wide, so somewhat more)."""
+    out, s = coarse_run
     rows = _rows(out / "energy.csv")
     work = max(float(r["external_work_J"]) for r in rows)
-    # broken bonds dissipate, so kinetic + elastic - work <= 0 (up to the Verlet error)
-    assert max(float(r["balance_error_J"]) for r in rows) < 1e-3 * work
-    assert float(rows[-1]["balance_error_J"]) < 0
+    assert max(abs(float(r["balance_error_J"])) for r in rows) < 0.01 * work
+    (bx, by), tips = (s["branching_x_m"], s["branching_y_m"]), s["tips_final"]
+    length = (bx - 0.05) + sum(math.dist((bx, by), t) for t in tips)
+    fracture = 204.0 * 1e-3 * length  # G0 * thickness * crack length
+    ratio = float(rows[-1]["dissipated_J"]) / fracture
+    assert 0.8 < ratio < 2.5, ratio
 
 
 def test_outputs_are_complete_and_readable(coarse_run):
@@ -99,7 +106,15 @@ def test_outputs_are_complete_and_readable(coarse_run):
     img = matplotlib.image.imread(out / "damage.png")
     assert img.ndim == 3 and img.std() > 0.05
     with open(out / "energy.csv") as f:
-        assert next(csv.reader(f))[:5] == ["step", "time_s", "kinetic_J", "elastic_J", "external_work_J"]
+        assert next(csv.reader(f)) == [
+            "step",
+            "time_s",
+            "kinetic_J",
+            "elastic_J",
+            "external_work_J",
+            "dissipated_J",
+            "balance_error_J",
+        ]
 
 
 def test_same_damage_on_one_and_two_threads(tmp_path):

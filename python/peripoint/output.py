@@ -122,13 +122,25 @@ class VtuSeries:
 
 
 def write_energy_csv(path: Path, history: np.ndarray):
-    """Columns: step, time [s], kinetic, elastic, external work, balance error [J]."""
+    """Columns: step, time [s], kinetic, elastic, external work, dissipated by broken bonds and
+    the balance error kinetic + elastic + dissipated - work [J] (zero up to the time-stepping
+    and discretisation error)."""
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["step", "time_s", "kinetic_J", "elastic_J", "external_work_J", "balance_error_J"])
-        for step, t, ke, el, wext in history:
+        w.writerow(
+            ["step", "time_s", "kinetic_J", "elastic_J", "external_work_J", "dissipated_J", "balance_error_J"]
+        )
+        for step, t, ke, el, wext, diss in history:
             w.writerow(
-                [int(step), f"{t:.9e}", f"{ke:.9e}", f"{el:.9e}", f"{wext:.9e}", f"{ke + el - wext:.9e}"]
+                [
+                    int(step),
+                    f"{t:.9e}",
+                    f"{ke:.9e}",
+                    f"{el:.9e}",
+                    f"{wext:.9e}",
+                    f"{diss:.9e}",
+                    f"{ke + el + diss - wext:.9e}",
+                ]
             )
 
 

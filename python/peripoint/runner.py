@@ -112,7 +112,7 @@ def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
     # displacement, which equals the strain energy (Clapeyron) when the discretisation is
     # energy-consistent; the balance column shows how far it is from that.
     work = 0.5 * engine.load_work(math.inf)
-    write_energy_csv(out / "energy.csv", np.array([[0, 0.0, 0.0, elastic, work]]))
+    write_energy_csv(out / "energy.csv", np.array([[0, 0.0, 0.0, elastic, work, 0.0]]))
     output_time = _time.perf_counter() - t0
     summary = {
         **_common_summary(case, engine, derived),
@@ -264,7 +264,9 @@ def _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, 
         "branching_x_m": final.branch_point[0] if final.branch_point else None,
         "branching_y_m": final.branch_point[1] if final.branch_point else None,
         "tips_final": [list(t) for t in final.tips],
-        "energy_final_J": dict(zip(("kinetic", "elastic", "external_work"), history[-1, 2:].tolist()))
+        "energy_final_J": dict(
+            zip(("kinetic", "elastic", "external_work", "dissipated"), history[-1, 2:].tolist())
+        )
         if len(history)
         else None,
         "host": platform.node(),

@@ -74,6 +74,8 @@ pub struct BondStore {
     pub fpm_node: Vec<bool>,
     /// Bonds of each node to FPM nodes broken during the run (not the notch-cut ones).
     pub broken_to_fpm: Vec<u32>,
+    /// Strain-energy density [J/m^3] each node lost with the bonds that broke.
+    pub dissipated: Vec<f64>,
     /// The node of each lane (slice s, lane l at s * LANES + l); dummies n.. pad the last slice.
     pub lane_node: Vec<u32>,
     /// The lane of each node (u32::MAX for nodes without a PD family).
@@ -268,6 +270,7 @@ impl BondStore {
                 directed_bonds: directed,
                 fpm_node,
                 broken_to_fpm: vec![0; padded],
+                dissipated: vec![0.0; padded],
                 slice_contiguous: (0..slices)
                     .map(|s| {
                         (0..LANES)

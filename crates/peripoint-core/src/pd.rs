@@ -17,6 +17,7 @@ struct Writes<const D: usize> {
     break_length2: *mut f64,
     broken: *mut u32,
     broken_to_fpm: *mut u32,
+    dissipated: *mut f64,
     force: [*mut f64; D],
     energy: *mut f64,
 }
@@ -67,6 +68,7 @@ fn run<const D: usize, const BREAK: bool, const ENERGY: bool>(
         break_length2: store.break_length2.as_mut_ptr(),
         broken: store.broken.as_mut_ptr(),
         broken_to_fpm: store.broken_to_fpm.as_mut_ptr(),
+        dissipated: store.dissipated.as_mut_ptr(),
         force: std::array::from_fn(|d| force[d].as_mut_ptr()),
         energy: energy.as_mut_ptr(),
     };
@@ -147,6 +149,10 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
             if any {
                 for l in 0..LANES {
                     if r2[l] > *brk2.add(o + l) {
+                        // The bond's share of the node's strain-energy density is lost with it.
+                        let il = *inv_len.add(o + l);
+                        let st = r2[l].sqrt() * il - 1.0;
+                        *w_out.dissipated.add(nodes[l]) += 0.25 * w[l] * st * st / il;
                         *weight.add(o + l) = 0.0;
                         *brk2.add(o + l) = f64::INFINITY;
                         w[l] = 0.0;

@@ -72,6 +72,8 @@ pub struct EnergySample {
     pub elastic: f64,
     /// Work of body forces and prescribed motions since t = 0.
     pub external_work: f64,
+    /// Strain energy lost with broken bonds since t = 0 (the fracture energy spent).
+    pub dissipated: f64,
 }
 
 pub struct Simulation<const D: usize> {
@@ -613,6 +615,9 @@ impl<const D: usize> Simulation<D> {
             kinetic,
             elastic,
             external_work: self.external_work,
+            dissipated: self.pd.as_ref().map_or(0.0, |(b, _)| {
+                (0..self.n).map(|i| b.dissipated[i] * self.volume[i]).sum()
+            }),
         }
     }
 

@@ -364,15 +364,25 @@ impl Simulation2D {
     fn damage<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         PyArray1::from_vec(py, self.sim.damage())
     }
-    /// Energy samples since the last call: rows (step, time, kinetic, elastic, external work).
+    /// Energy samples since the last call: rows (step, time, kinetic, elastic, external work,
+    /// dissipated by broken bonds) [J].
     fn take_energy_history<'py>(&mut self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         let h = self.sim.take_energy_history();
         let flat: Vec<f64> = h
             .iter()
-            .flat_map(|s| [s.step as f64, s.time, s.kinetic, s.elastic, s.external_work])
+            .flat_map(|s| {
+                [
+                    s.step as f64,
+                    s.time,
+                    s.kinetic,
+                    s.elastic,
+                    s.external_work,
+                    s.dissipated,
+                ]
+            })
             .collect();
         PyArray1::from_vec(py, flat)
-            .reshape([h.len(), 5])
+            .reshape([h.len(), 6])
             .expect("reshape")
     }
     /// Internal force density (N, 2) [N/m^3] for a displacement field (no bond breaks).
