@@ -93,6 +93,7 @@ def test_quadratic_fields_give_exact_forces_everywhere(perturbation, cloud, boun
             for got, exact in ((stress[:, 0], sxx), (stress[:, 1], syy), (stress[:, 2], sxy)):
                 assert np.abs(got - exact).max() < 1e-9 * np.abs(exact).max()
         err = np.abs(f[check] - expected[check]).max() / np.abs(expected).max()
+        print(f"{boundary}, cloud {cloud}, perturbation {perturbation}: max relative force error {err:.1e}")
         assert err < 1e-9, err
 
 
@@ -130,6 +131,10 @@ def test_explicit_plate_is_stable_for_10000_steps(plate):
     h = engine.take_energy_history()
     balance = (h[:, 2] + h[:, 3] - h[:, 4]) / h[:, 4].max()
     fifth = len(h) // 5
+    print(
+        f"energy balance error: max {np.abs(balance).max():.2%} of the work, last fifth "
+        f"{np.abs(balance[-fifth:]).max():.2%}, second fifth {np.abs(balance[fifth : 2 * fifth]).max():.2%}"
+    )
     # The energy error of the (non-symmetric) collocation scheme does not grow.
     assert np.abs(balance[-fifth:]).max() <= np.abs(balance[fifth : 2 * fifth]).max() + 1e-3
     assert np.abs(balance).max() < 0.05
@@ -147,9 +152,21 @@ def test_wave_arrives_at_the_plane_stress_speed_and_damping_gives_the_static_str
     # The fronts from both edges meet at the centre: sigma_yy passes half of its 24 MPa peak.
     arrival = times[int(np.argmax(np.array(syy) > 12e6))]
     expected = 0.02 / math.sqrt(65e9 / (2235 * (1 - 1 / 9)))
+    print(f"arrival {arrival * 1e6:.3f} us, plane-stress prediction {expected * 1e6:.3f} us")
     assert abs(arrival / expected - 1) < 0.05, (arrival, expected)
     engine.run(d["steps"] - len(times))
+    print(f"damped sigma_yy at the centre: {engine.stresses()[centre, 1] / 1e6:.4f} MPa")
     assert abs(engine.stresses()[centre, 1] / 12e6 - 1) < 0.005
+
+
+def test_fic_boundary_rows_grow_without_damping(plate):
+    """Why collocation is the default: the FIC boundary equation of motion (SPEC 2.6) has
+    complex eigenvalue pairs, and an undamped run of the same plate runs away."""
+    case = load_case(EXAMPLES / "fpm_plate_dynamic.toml", **{"fpm.boundary": "fic"})
+    engine, _, _ = peripoint.build_engine(case)
+    with pytest.raises(peripoint.DivergenceError) as err:
+        engine.run(10_000)
+    print(err.value)
 
 
 BAD = [

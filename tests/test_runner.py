@@ -66,11 +66,14 @@ def test_energy_balance_closes_with_the_fracture_energy(coarse_run):
     out, s = coarse_run
     rows = _rows(out / "energy.csv")
     work = max(float(r["external_work_J"]) for r in rows)
-    assert max(abs(float(r["balance_error_J"])) for r in rows) < 0.01 * work
+    worst = max(abs(float(r["balance_error_J"])) for r in rows) / work
+    print(f"energy balance error: {worst:.2%} of the work")
+    assert worst < 0.01
     (bx, by), tips = (s["branching_x_m"], s["branching_y_m"]), s["tips_final"]
     length = (bx - 0.05) + sum(math.dist((bx, by), t) for t in tips)
     fracture = 204.0 * 1e-3 * length  # G0 * thickness * crack length
     ratio = float(rows[-1]["dissipated_J"]) / fracture
+    print(f"dissipated {float(rows[-1]['dissipated_J']):.4f} J = {ratio:.2f} x G0 x crack area")
     assert 0.8 < ratio < 2.5, ratio
 
 

@@ -97,10 +97,6 @@ impl BondStore {
         let per_entry = 4 + 8 + 8 + 8;
         (self.partner.len() * per_entry) as f64 / self.directed_bonds.max(1) as f64
     }
-    /// Padding slots / real slots.
-    pub fn padding_overhead(&self) -> f64 {
-        self.partner.len() as f64 / self.directed_bonds.max(1) as f64 - 1.0
-    }
     /// Damage phi_i = broken / initial bonds (EMUNE's definition, SPEC 1.1).
     pub fn damage(&self) -> Vec<f64> {
         (0..self.nodes)

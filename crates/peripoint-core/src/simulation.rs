@@ -107,8 +107,12 @@ pub struct Simulation<const D: usize> {
     node_energy: Vec<f64>,
     loads: Vec<BodyLoad<D>>,
     prescribed: Vec<Prescribed>,
-    /// Reaction (force density) at each prescribed dof at the last step, for its work.
+    /// Reaction (force density) at each prescribed dof at this and the previous step, and the
+    /// prescribed displacements at the step start, for the work of the reactions (buffers kept
+    /// so that the time loop allocates nothing).
     reaction: Vec<Vec<f64>>,
+    reaction_old: Vec<Vec<f64>>,
+    presc_old: Vec<Vec<f64>>,
     dt: f64,
     dt_stable: f64,
     step: u64,
@@ -325,7 +329,7 @@ impl<const D: usize> Simulation<D> {
                 }
             }
         }
-        let reaction = setup
+        let reaction: Vec<Vec<f64>> = setup
             .prescribed
             .iter()
             .map(|p| vec![0.0; p.nodes.len()])
@@ -364,6 +368,8 @@ impl<const D: usize> Simulation<D> {
             node_energy: vec![0.0; padded],
             loads,
             prescribed: setup.prescribed,
+            reaction_old: reaction.clone(),
+            presc_old: reaction.clone(),
             reaction,
             dt,
             dt_stable,
@@ -498,18 +504,10 @@ impl<const D: usize> Simulation<D> {
                 work += amp * du * self.volume[i];
             }
         }
-        let mut old_presc = Vec::new();
-        if !self.prescribed.is_empty() {
-            old_presc = self
-                .prescribed
-                .iter()
-                .map(|p| {
-                    p.nodes
-                        .iter()
-                        .map(|&i| self.u[p.component][i as usize])
-                        .collect::<Vec<f64>>()
-                })
-                .collect();
+        for (p, old) in self.prescribed.iter().zip(self.presc_old.iter_mut()) {
+            for (o, &i) in old.iter_mut().zip(&p.nodes) {
+                *o = self.u[p.component][i as usize];
+            }
         }
         if let Some(op) = &self.fpm {
             for (k, &i) in op.massless.iter().enumerate() {
@@ -525,18 +523,17 @@ impl<const D: usize> Simulation<D> {
         self.apply_prescribed();
         work += self.enforce_tractions(t0, dt);
         let sample_now = self.step.is_multiple_of(self.energy_every);
-        let old_reaction = if self.prescribed.is_empty() {
-            Vec::new()
-        } else {
-            self.reaction.clone()
-        };
+        // update_forces overwrites `reaction`; keep the last step's for the trapezoid.
+        std::mem::swap(&mut self.reaction, &mut self.reaction_old);
         self.update_forces(sample_now);
         // Work of the reactions at prescribed dofs (trapezoidal).
         for (k, p) in self.prescribed.iter().enumerate() {
             for (m, &i) in p.nodes.iter().enumerate() {
-                let du = self.u[p.component][i as usize] - old_presc[k][m];
-                work +=
-                    0.5 * (old_reaction[k][m] + self.reaction[k][m]) * du * self.volume[i as usize];
+                let du = self.u[p.component][i as usize] - self.presc_old[k][m];
+                work += 0.5
+                    * (self.reaction_old[k][m] + self.reaction[k][m])
+                    * du
+                    * self.volume[i as usize];
             }
         }
         self.external_work += work;
@@ -626,16 +623,24 @@ impl<const D: usize> Simulation<D> {
         std::mem::take(&mut self.history)
     }
 
+    /// A displacement field given from outside must have n finite values per component.
+    fn check_field(&self, u: &[Vec<f64>; D]) -> Result<()> {
+        if u.iter()
+            .any(|c| c.len() != self.n || c.iter().any(|v| !v.is_finite()))
+        {
+            return Err(PeriError::input(
+                "u",
+                format!("needs {} finite values per component", self.n),
+            ));
+        }
+        Ok(())
+    }
+
     fn evaluate(&mut self, u: &[Vec<f64>; D], energy: bool) -> Result<([Vec<f64>; D], Vec<f64>)> {
+        self.check_field(u)?;
         let padded = self.padded();
         let mut up = zeros::<D>(padded);
         for d in 0..D {
-            if u[d].len() != self.n || u[d].iter().any(|v| !v.is_finite()) {
-                return Err(PeriError::input(
-                    "u",
-                    format!("needs {} finite values per component", self.n),
-                ));
-            }
             up[d][..self.n].copy_from_slice(&u[d]);
         }
         let mut f = zeros::<D>(padded);
@@ -681,13 +686,8 @@ impl<const D: usize> Simulation<D> {
     /// Overwrite the displacement (static solutions, restarts); recomputes forces and records
     /// an energy sample.
     pub fn set_displacement(&mut self, u: &[Vec<f64>; D]) -> Result<()> {
+        self.check_field(u)?;
         for d in 0..D {
-            if u[d].len() != self.n || u[d].iter().any(|v| !v.is_finite()) {
-                return Err(PeriError::input(
-                    "u",
-                    format!("needs {} finite values per component", self.n),
-                ));
-            }
             self.u[d][..self.n].copy_from_slice(&u[d]);
         }
         self.update_forces(true);
