@@ -99,3 +99,57 @@ pub fn kick<const D: usize>(v: &mut [Vec<f64>; D], a: &[Vec<f64>; D], dt: f64, n
     });
     finite.into_inner()
 }
+
+/// Raw views of the state a team thread updates over its own node range.
+pub struct RangeViews<const D: usize> {
+    pub u: [*mut f64; D],
+    pub v: [*mut f64; D],
+    pub a: [*mut f64; D],
+    pub f: [*const f64; D],
+}
+unsafe impl<const D: usize> Sync for RangeViews<D> {}
+unsafe impl<const D: usize> Send for RangeViews<D> {}
+
+impl<const D: usize> RangeViews<D> {
+    /// First half kick and drift over nodes `r`.
+    ///
+    /// # Safety
+    /// The arrays must cover `r` and no other thread may touch these entries meanwhile.
+    pub unsafe fn kick_drift(&self, dt: f64, r: std::ops::Range<usize>) {
+        for d in 0..D {
+            let u = std::slice::from_raw_parts_mut(self.u[d].add(r.start), r.len());
+            let v = std::slice::from_raw_parts_mut(self.v[d].add(r.start), r.len());
+            let a = std::slice::from_raw_parts(self.a[d].add(r.start), r.len());
+            for ((u, v), a) in u.iter_mut().zip(v.iter_mut()).zip(a) {
+                *v += 0.5 * dt * a;
+                *u += dt * *v;
+            }
+        }
+    }
+
+    /// a = f / rho - damping v, then the second half kick, over nodes `r`; false if a velocity
+    /// is not finite. Body loads and prescribed dofs are corrected by the caller afterwards.
+    ///
+    /// # Safety
+    /// As for `kick_drift`.
+    pub unsafe fn accelerate_kick(
+        &self,
+        inv_rho: f64,
+        damping: f64,
+        dt: f64,
+        r: std::ops::Range<usize>,
+    ) -> bool {
+        let mut ok = true;
+        for d in 0..D {
+            let v = std::slice::from_raw_parts_mut(self.v[d].add(r.start), r.len());
+            let a = std::slice::from_raw_parts_mut(self.a[d].add(r.start), r.len());
+            let f = std::slice::from_raw_parts(self.f[d].add(r.start), r.len());
+            for ((v, a), f) in v.iter_mut().zip(a.iter_mut()).zip(f) {
+                *a = f * inv_rho - damping * *v;
+                *v += 0.5 * dt * *a;
+                ok &= v.is_finite();
+            }
+        }
+        ok
+    }
+}

@@ -7,7 +7,8 @@
 //! - `pd`: the bond force kernel;
 //! - `loads`: body forces, amplitudes, prescribed motion;
 //! - `integrate`: velocity Verlet node loops;
-//! - `simulation`: a PD body and its time loop.
+//! - `simulation`: a body (PD, FPM or both) and its time loop;
+//! - `team`: the barrier and work counter of the threads that run the time loop together.
 
 // Index loops over lanes and dimensions are the form LLVM vectorises in the kernels; and
 // `!(a > b)` on floats is deliberate: it also rejects NaN.
@@ -23,6 +24,7 @@ pub mod material;
 pub mod neighbours;
 pub mod pd;
 pub mod simulation;
+pub mod team;
 
 pub use error::{PeriError, Result};
 pub use simulation::{BodySetup, EnergySample, FpmModel, PdModel, Simulation};

@@ -58,39 +58,96 @@ fn run<const D: usize, const BREAK: bool, const ENERGY: bool>(
     force: &mut [Vec<f64>; D],
     energy: &mut [f64],
 ) {
-    let padded = store.padded_nodes();
-    for d in 0..D {
-        assert!(x[d].len() == padded && u[d].len() == padded && force[d].len() == padded);
+    let kernel = SliceKernel::new(store, force, energy);
+    let slices = kernel.slices();
+    (0..slices).into_par_iter().with_min_len(64).for_each(|s| {
+        // SAFETY: every slice is handed to exactly one task.
+        unsafe { kernel.slice::<BREAK, ENERGY>(x, u, s) }
+    });
+}
+
+/// The bond loop over chosen slices, for callers that split the slices among threads
+/// themselves (the time loop of `simulation`). Holds raw views of the store and of the force
+/// and energy arrays, valid while those are neither moved nor resized.
+pub struct SliceKernel<const D: usize> {
+    store: *const BondStore,
+    writes: Writes<D>,
+    padded: usize,
+}
+unsafe impl<const D: usize> Sync for SliceKernel<D> {}
+unsafe impl<const D: usize> Send for SliceKernel<D> {}
+
+impl<const D: usize> SliceKernel<D> {
+    pub fn new(store: &mut BondStore, force: &mut [Vec<f64>; D], energy: &mut [f64]) -> Self {
+        let padded = store.padded_nodes();
+        for d in 0..D {
+            assert!(force[d].len() == padded);
+        }
+        assert!(energy.len() == padded || energy.is_empty());
+        SliceKernel {
+            writes: Writes::<D> {
+                weight: store.weight.as_mut_ptr(),
+                break_length2: store.break_length2.as_mut_ptr(),
+                broken: store.broken.as_mut_ptr(),
+                broken_to_fpm: store.broken_to_fpm.as_mut_ptr(),
+                dissipated: store.dissipated.as_mut_ptr(),
+                force: std::array::from_fn(|d| force[d].as_mut_ptr()),
+                energy: energy.as_mut_ptr(),
+            },
+            store: store as *const BondStore,
+            padded,
+        }
     }
-    assert!(!ENERGY || energy.len() == padded);
-    let writes = Writes::<D> {
-        weight: store.weight.as_mut_ptr(),
-        break_length2: store.break_length2.as_mut_ptr(),
-        broken: store.broken.as_mut_ptr(),
-        broken_to_fpm: store.broken_to_fpm.as_mut_ptr(),
-        dissipated: store.dissipated.as_mut_ptr(),
-        force: std::array::from_fn(|d| force[d].as_mut_ptr()),
-        energy: energy.as_mut_ptr(),
-    };
-    let store = &*store;
-    (0..store.slices())
-        .into_par_iter()
-        .with_min_len(64)
-        .for_each(|s| {
-            // SAFETY: slice s owns bond entries slice_start[s]..slice_start[s+1] and the distinct
-            // nodes lane_node[s*LANES..(s+1)*LANES]; no other task touches them. Partner indices were validated
-            // against the padded node count when the store was built.
-            unsafe {
-                let first = *store.lane_node.get_unchecked(s * LANES) as usize;
-                if *store.slice_contiguous.get_unchecked(s) {
-                    slice_kernel::<D, BREAK, ENERGY>(store, x, u, &writes, s, |l| first + l)
-                } else {
-                    slice_kernel::<D, BREAK, ENERGY>(store, x, u, &writes, s, |l| {
-                        *store.lane_node.get_unchecked(s * LANES + l) as usize
-                    })
-                }
-            }
-        });
+
+    pub fn slices(&self) -> usize {
+        // SAFETY: the store outlives the kernel (see the type's doc).
+        unsafe { (*self.store).slices() }
+    }
+
+    /// Bond forces (and breaking, energy as asked) of the nodes of slice `s`.
+    ///
+    /// # Safety
+    /// No other thread may process slice `s` at the same time; `x` and `u` must be padded
+    /// arrays; with ENERGY the kernel must have been built with an energy array.
+    pub unsafe fn slice<const BREAK: bool, const ENERGY: bool>(
+        &self,
+        x: &[Vec<f64>; D],
+        u: &[Vec<f64>; D],
+        s: usize,
+    ) {
+        debug_assert!(x[0].len() == self.padded && u[0].len() == self.padded);
+        let store = &*self.store;
+        // Slice s owns bond entries slice_start[s]..slice_start[s+1] and the distinct nodes
+        // lane_node[s*LANES..(s+1)*LANES]. Partner indices were validated against the padded
+        // node count when the store was built.
+        let first = *store.lane_node.get_unchecked(s * LANES) as usize;
+        if *store.slice_contiguous.get_unchecked(s) {
+            slice_kernel::<D, BREAK, ENERGY>(store, x, u, &self.writes, s, |l| first + l)
+        } else {
+            slice_kernel::<D, BREAK, ENERGY>(store, x, u, &self.writes, s, |l| {
+                *store.lane_node.get_unchecked(s * LANES + l) as usize
+            })
+        }
+    }
+
+    /// `slice` with the mode chosen at run time.
+    ///
+    /// # Safety
+    /// As for `slice`.
+    pub unsafe fn slice_in_mode(
+        &self,
+        x: &[Vec<f64>; D],
+        u: &[Vec<f64>; D],
+        s: usize,
+        mode: KernelMode,
+    ) {
+        match (mode.break_bonds, mode.energy) {
+            (true, false) => self.slice::<true, false>(x, u, s),
+            (true, true) => self.slice::<true, true>(x, u, s),
+            (false, false) => self.slice::<false, false>(x, u, s),
+            (false, true) => self.slice::<false, true>(x, u, s),
+        }
+    }
 }
 
 /// One slice: `node(l)` is the node of lane l (first + l for the usual contiguous slice, which

@@ -1,6 +1,7 @@
 //! A PD body and its time loop: the one place that ties cloud, bonds, material, loads and the
 //! integrator together. The loop itself is `step`, readable on one screen.
 
+use crate::bonds::LANES;
 use crate::bonds::{BondSpec, BondStore};
 use crate::error::{PeriError, Result};
 use crate::fpm::{BoundaryMode, Face, FpmOperator, WeightParams};
@@ -11,6 +12,8 @@ use crate::loads::{self, BodyLoad, Motion, Prescribed};
 use crate::material::{Elasticity, Pmb};
 use crate::neighbours::find_families;
 use crate::pd::{bond_forces, KernelMode};
+
+mod team_loop;
 
 /// The peridynamic part of a body (bond-based PMB).
 pub struct PdModel<const D: usize> {
@@ -123,6 +126,11 @@ pub struct Simulation<const D: usize> {
     initial_energy: f64,
     history: Vec<EnergySample>,
     pool: std::sync::Arc<rayon::ThreadPool>,
+    /// The force chunks of the time loop (built at the first run, rebuilt when kinds change).
+    plan: Option<team_loop::ForcePlan>,
+    /// Work of the body loads over the current step, and whether it samples the energy.
+    step_work: f64,
+    energy_now: bool,
 }
 
 fn zeros<const D: usize>(n: usize) -> [Vec<f64>; D] {
@@ -380,6 +388,9 @@ impl<const D: usize> Simulation<D> {
             initial_energy: 0.0,
             history: Vec::new(),
             pool,
+            plan: None,
+            step_work: 0.0,
+            energy_now: false,
         };
         sim.apply_prescribed();
         if let Some(op) = &sim.fpm {
@@ -395,41 +406,6 @@ impl<const D: usize> Simulation<D> {
         sim.initial_energy = e0.kinetic + e0.elastic;
         sim.history.push(e0);
         Ok(sim)
-    }
-
-    /// Massless FPM boundary nodes follow the traction conditions at the new time; returns the
-    /// work of the applied tractions over the step, t . du over each face's area 2 V / h_f.
-    fn enforce_tractions(&mut self, t0: f64, dt: f64) -> f64 {
-        let Some(op) = &self.fpm else { return 0.0 };
-        if op.massless.is_empty() {
-            return 0.0;
-        }
-        op.enforce_tractions(
-            &mut self.u,
-            t0 + dt,
-            &mut self.traction_rhs,
-            &mut self.traction_work,
-        );
-        let old = &self.massless_old;
-        for (k, &i) in op.massless.iter().enumerate() {
-            for c in 0..2 {
-                self.v[c][i as usize] = (self.u[c][i as usize] - old[k][c]) / dt;
-            }
-        }
-        let mut work = 0.0;
-        for (f, &k) in op.faces.iter().zip(&self.face_massless) {
-            if k != u32::MAX {
-                let amp = 0.5 * (f.amplitude.at(t0) + f.amplitude.at(t0 + dt));
-                let area = 2.0 * self.volume[f.node as usize] / f.spacing;
-                for c in 0..2 {
-                    work += amp
-                        * f.traction[c]
-                        * (self.u[c][f.node as usize] - old[k as usize][c])
-                        * area;
-                }
-            }
-        }
-        work
     }
 
     /// Prescribed dofs at the current time: position and velocity set, acceleration zero.
@@ -490,109 +466,13 @@ impl<const D: usize> Simulation<D> {
 
     /// One velocity-Verlet step (SPEC 1.5).
     pub fn step(&mut self) -> Result<()> {
-        let (dt, n) = (self.dt, self.n);
-        let t0 = self.time;
-        // Work of body forces over the step, trapezoidal in the amplitude: exact for a step load.
-        let mut work = 0.0;
-        for l in &self.loads {
-            let amp = 0.5 * (l.amplitude.at(t0) + l.amplitude.at(t0 + dt));
-            for &i in &l.nodes {
-                let i = i as usize;
-                let du: f64 = (0..D)
-                    .map(|d| l.value[d] * dt * (self.v[d][i] + 0.5 * dt * self.a[d][i]))
-                    .sum();
-                work += amp * du * self.volume[i];
-            }
-        }
-        for (p, old) in self.prescribed.iter().zip(self.presc_old.iter_mut()) {
-            for (o, &i) in old.iter_mut().zip(&p.nodes) {
-                *o = self.u[p.component][i as usize];
-            }
-        }
-        if let Some(op) = &self.fpm {
-            for (k, &i) in op.massless.iter().enumerate() {
-                self.massless_old[k] = [self.u[0][i as usize], self.u[1][i as usize]];
-            }
-        }
-        {
-            let (u, v, a) = (&mut self.u, &mut self.v, &self.a);
-            self.pool.install(|| integrate::kick_drift(u, v, a, dt, n));
-        }
-        self.time = t0 + dt;
-        self.step += 1;
-        self.apply_prescribed();
-        work += self.enforce_tractions(t0, dt);
-        let sample_now = self.step.is_multiple_of(self.energy_every);
-        // update_forces overwrites `reaction`; keep the last step's for the trapezoid.
-        std::mem::swap(&mut self.reaction, &mut self.reaction_old);
-        self.update_forces(sample_now);
-        // Work of the reactions at prescribed dofs (trapezoidal).
-        for (k, p) in self.prescribed.iter().enumerate() {
-            for (m, &i) in p.nodes.iter().enumerate() {
-                let du = self.u[p.component][i as usize] - self.presc_old[k][m];
-                work += 0.5
-                    * (self.reaction_old[k][m] + self.reaction[k][m])
-                    * du
-                    * self.volume[i as usize];
-            }
-        }
-        self.external_work += work;
-        let finite = {
-            let (v, a) = (&mut self.v, &self.a);
-            self.pool.install(|| integrate::kick(v, a, dt, n))
-        };
-        self.apply_prescribed();
-        if !finite {
-            return Err(PeriError::Diverged {
-                step: self.step,
-                time: self.time,
-                what: "a velocity became NaN or infinite".into(),
-            });
-        }
-        if sample_now {
-            if let Some((bonds, _)) = &self.pd {
-                if let Some(i) = bonds.broken_to_fpm[..n].iter().position(|&c| c > 0) {
-                    return Err(PeriError::CrackReachedFpm {
-                        step: self.step,
-                        time: self.time,
-                        position: (0..D).map(|d| self.x[d][i]).collect(),
-                    });
-                }
-            }
-            let s = self.sample();
-            self.history.push(s);
-            let budget = self.initial_energy + self.external_work.abs();
-            if s.kinetic + s.elastic > 10.0 * budget + 1e-300
-                || !(s.kinetic + s.elastic).is_finite()
-            {
-                return Err(PeriError::Diverged {
-                    step: self.step,
-                    time: self.time,
-                    what: format!(
-                        "kinetic + elastic energy {:.3e} J exceeds ten times the energy put in ({:.3e} J)",
-                        s.kinetic + s.elastic,
-                        budget
-                    ),
-                });
-            }
-        }
-        Ok(())
+        self.run(1)
     }
 
-    /// Advance `steps` steps (no allocation in the loop beyond the energy history). The whole
-    /// loop runs inside the thread pool: the parallel loops of a step then start on the pool's
-    /// own threads, without a hand-off from the caller's thread per loop (on a 4,000-node body
-    /// that hand-off cost more than the arithmetic).
+    /// Advance `steps` steps: every thread of the pool runs the loop (see `team_loop`); the
+    /// loop allocates nothing beyond the energy history.
     pub fn run(&mut self, steps: u64) -> Result<()> {
-        self.history
-            .reserve((steps / self.energy_every + 1) as usize);
-        let pool = self.pool.clone();
-        pool.install(|| {
-            for _ in 0..steps {
-                self.step()?;
-            }
-            Ok(())
-        })
+        self.run_team(steps)
     }
 
     /// Energies now; the strain energy is the one of the last force pass that computed it.

@@ -350,31 +350,59 @@ impl FpmOperator {
         assert!(u.len() == 2 && f.len() == 2);
         let out = ForcePtr(f[0].as_mut_ptr(), f[1].as_mut_ptr());
         let out = &out;
-        self.clouds
-            .stars
-            .par_iter()
-            .enumerate()
-            .with_min_len(512)
-            .for_each(|(k, &s)| {
-                let p = self.block_ptr[k];
-                let mut acc = [0.0; 2];
-                if p != usize::MAX {
-                    let len = self.clouds.offsets[k + 1] - self.clouds.offsets[k];
-                    for (&m, b) in self.block_node[p..p + len]
-                        .iter()
-                        .zip(&self.block_val[p..p + len])
-                    {
-                        let (vx, vy) = (u[0][m as usize], u[1][m as usize]);
-                        acc[0] += b[0] * vx + b[1] * vy;
-                        acc[1] += b[2] * vx + b[3] * vy;
-                    }
+        let stars = self.clouds.stars.len();
+        (0..stars.div_ceil(512)).into_par_iter().for_each(|c| {
+            // SAFETY: every star appears once, so each task writes its own nodes' entries.
+            unsafe { self.apply_range(u, out.0, out.1, c * 512..((c + 1) * 512).min(stars)) }
+        });
+    }
+
+    /// `apply` for stars `range` only, written through raw views of the force components.
+    ///
+    /// # Safety
+    /// `fx` and `fy` must point to arrays covering every star node, and no other thread may
+    /// write the entries of these stars meanwhile.
+    pub unsafe fn apply_range(
+        &self,
+        u: &[Vec<f64>],
+        fx: *mut f64,
+        fy: *mut f64,
+        range: std::ops::Range<usize>,
+    ) {
+        for k in range {
+            let s = *self.clouds.stars.get_unchecked(k) as usize;
+            let p = *self.block_ptr.get_unchecked(k);
+            let mut acc = [0.0; 2];
+            if p != usize::MAX {
+                let len = self.clouds.offsets[k + 1] - self.clouds.offsets[k];
+                for (&m, b) in self.block_node[p..p + len]
+                    .iter()
+                    .zip(&self.block_val[p..p + len])
+                {
+                    let (vx, vy) = (u[0][m as usize], u[1][m as usize]);
+                    acc[0] += b[0] * vx + b[1] * vy;
+                    acc[1] += b[2] * vx + b[3] * vy;
                 }
-                // SAFETY: every star appears once, so each task writes its own node's entries.
-                unsafe {
-                    *out.0.add(s as usize) = acc[0];
-                    *out.1.add(s as usize) = acc[1];
-                }
-            });
+            }
+            *fx.add(s) = acc[0];
+            *fy.add(s) = acc[1];
+        }
+    }
+
+    /// `energy_density` for stars `range` only.
+    ///
+    /// # Safety
+    /// As for `apply_range`, for the energy array.
+    pub unsafe fn energy_range(
+        &self,
+        u: &[Vec<f64>],
+        out: *mut f64,
+        range: std::ops::Range<usize>,
+    ) {
+        for k in range {
+            *out.add(self.clouds.stars[k] as usize) =
+                self.elastic.energy_density(self.gradient(k, u));
+        }
     }
 
     /// Set the massless boundary dofs so that the collocated traction conditions hold at time
@@ -386,7 +414,26 @@ impl FpmOperator {
         rhs: &mut Vec<f64>,
         work: &mut Vec<f64>,
     ) {
-        let Some(ts) = &self.traction else { return };
+        if self.solve_tractions(u, t, rhs, work) {
+            for (dof, val) in self.massless_dofs().zip(rhs.iter()) {
+                u[dof & 1][dof >> 1] = *val;
+            }
+        }
+    }
+
+    /// The massless dof values (in the order of `massless_dofs`) that satisfy the traction
+    /// conditions at time t given every other dof of `u`, left in `rhs`; false when there are
+    /// none (FIC mode or no faces).
+    pub fn solve_tractions(
+        &self,
+        u: &[Vec<f64>],
+        t: f64,
+        rhs: &mut Vec<f64>,
+        work: &mut Vec<f64>,
+    ) -> bool {
+        let Some(ts) = &self.traction else {
+            return false;
+        };
         let nb = ts.dofs.len();
         rhs.clear();
         for r in 0..nb {
@@ -399,9 +446,14 @@ impl FpmOperator {
             rhs.push(s - ts.known.dot(r, u));
         }
         ts.lu.solve(rhs, work);
-        for (r, &dof) in ts.dofs.iter().enumerate() {
-            u[(dof & 1) as usize][(dof >> 1) as usize] = rhs[r];
-        }
+        true
+    }
+
+    /// The massless dofs (2 node + component), in the order `solve_tractions` returns them.
+    pub fn massless_dofs(&self) -> impl Iterator<Item = usize> + '_ {
+        self.traction
+            .iter()
+            .flat_map(|ts| ts.dofs.iter().map(|&d| d as usize))
     }
 
     /// For each face, the position of its node in `massless`, or u32::MAX.

@@ -1,0 +1,416 @@
+//! The time loop, run by every thread of the pool together (`crate::team`). One velocity-Verlet
+//! step (SPEC 1.5, 3.5) in four phases, separated by barriers:
+//!
+//! 1. every thread: v += dt/2 a, u += dt v over its own node range;
+//! 2. thread 0 first sets the prescribed dofs and solves the traction conditions of the
+//!    massless FPM boundary nodes, while the others already claim force chunks that need
+//!    neither (PD slices away from those nodes); then everybody claims the rest: PD bond slices
+//!    (breaking bonds) and FPM rows;
+//! 3. every thread: a = f / rho - damping v, v += dt/2 a over its own node range;
+//! 4. thread 0: body loads and prescribed dofs, work, energy sample and checks, and the
+//!    bookkeeping of the next step.
+//!
+//! Protocol: outside phase 4 the state is reached through raw views and shared references
+//! taken inside a phase and dropped before its barrier; thread 0 holds the simulation mutably
+//! only in phase 4, while every other thread waits at the barrier holding nothing. Nothing
+//! reallocates the state arrays during a run, so the raw views stay valid.
+
+use super::*;
+use crate::integrate::RangeViews;
+use crate::pd::SliceKernel;
+use crate::team::{share, wait_until, ChunkCounter, Shared, SpinBarrier};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Mutex;
+
+/// PD bond slices per force chunk (128 nodes: a few microseconds of work).
+const SLICES_PER_CHUNK: usize = 16;
+/// FPM rows per force chunk.
+const STARS_PER_CHUNK: usize = 256;
+
+#[derive(Debug, Clone)]
+enum Chunk {
+    /// A range of `ForcePlan::pd_slices`.
+    Pd(std::ops::Range<usize>),
+    /// A range of FPM stars.
+    Fpm(std::ops::Range<usize>),
+}
+
+/// How the force phase is cut into chunks: first the PD slices that read no massless or
+/// prescribed dof (they may run while thread 0 solves the tractions), then the rest.
+#[derive(Debug, Clone)]
+pub(super) struct ForcePlan {
+    pd_slices: Vec<u32>,
+    chunks: Vec<Chunk>,
+    first_dependent: usize,
+}
+
+impl ForcePlan {
+    fn build<const D: usize>(sim: &Simulation<D>) -> ForcePlan {
+        let mut touched = sim.massless.clone();
+        for p in &sim.prescribed {
+            for &i in &p.nodes {
+                touched[i as usize] = true;
+            }
+        }
+        touched.resize(sim.padded(), false);
+        let mut free = Vec::new();
+        let mut dependent = Vec::new();
+        if let Some((b, _)) = &sim.pd {
+            for s in 0..b.slices() {
+                let lanes = &b.lane_node[s * LANES..(s + 1) * LANES];
+                let bonds = &b.partner[b.slice_start[s]..b.slice_start[s + 1]];
+                let reads_touched = lanes.iter().chain(bonds).any(|&j| touched[j as usize]);
+                if reads_touched {
+                    dependent.push(s as u32);
+                } else {
+                    free.push(s as u32);
+                }
+            }
+        }
+        let mut chunks = Vec::new();
+        let add_pd = |from: usize, to: usize, chunks: &mut Vec<Chunk>| {
+            let mut k = from;
+            while k < to {
+                let e = (k + SLICES_PER_CHUNK).min(to);
+                chunks.push(Chunk::Pd(k..e));
+                k = e;
+            }
+        };
+        add_pd(0, free.len(), &mut chunks);
+        let first_dependent = chunks.len();
+        add_pd(free.len(), free.len() + dependent.len(), &mut chunks);
+        if let Some(op) = &sim.fpm {
+            let stars = op.stars().len();
+            let mut k = 0;
+            while k < stars {
+                let e = (k + STARS_PER_CHUNK).min(stars);
+                chunks.push(Chunk::Fpm(k..e));
+                k = e;
+            }
+        }
+        free.extend(dependent);
+        ForcePlan {
+            pd_slices: free,
+            chunks,
+            first_dependent,
+        }
+    }
+}
+
+/// What thread 0 computes in phase 2 and hands to phase 4.
+#[derive(Default)]
+struct Phase2 {
+    rhs: Vec<f64>,
+    scratch: Vec<f64>,
+    traction_work: f64,
+}
+
+impl<const D: usize> Simulation<D> {
+    /// Advance `steps` steps with the whole pool (see the module doc).
+    pub(super) fn run_team(&mut self, steps: u64) -> Result<()> {
+        if steps == 0 {
+            return Ok(());
+        }
+        if self.plan.is_none() {
+            self.plan = Some(ForcePlan::build(self));
+        }
+        self.history
+            .reserve((steps / self.energy_every + 1) as usize);
+        let pool = self.pool.clone();
+        let threads = pool.current_num_threads();
+        let barrier = SpinBarrier::new(threads);
+        let counter = ChunkCounter::default();
+        let ready = AtomicBool::new(false);
+        let finite = AtomicBool::new(true);
+        let stop = AtomicBool::new(false);
+        let error: Mutex<Option<PeriError>> = Mutex::new(None);
+        let phase2 = Mutex::new(Phase2 {
+            rhs: std::mem::take(&mut self.traction_rhs),
+            scratch: std::mem::take(&mut self.traction_work),
+            traction_work: 0.0,
+        });
+        let kernel = self
+            .pd
+            .as_mut()
+            .map(|(b, _)| SliceKernel::new(b, &mut self.f, &mut self.node_energy));
+        let views = RangeViews::<D> {
+            u: std::array::from_fn(|d| self.u[d].as_mut_ptr()),
+            v: std::array::from_fn(|d| self.v[d].as_mut_ptr()),
+            a: std::array::from_fn(|d| self.a[d].as_mut_ptr()),
+            f: std::array::from_fn(|d| self.f[d].as_ptr()),
+        };
+        let force_out: [Shared<f64>; D] = std::array::from_fn(|d| Shared(self.f[d].as_mut_ptr()));
+        let energy_out = Shared(self.node_energy.as_mut_ptr());
+        let (n, dt, inv_rho, damping) = (self.n, self.dt, 1.0 / self.density, self.damping);
+        self.begin_step();
+        let sim = Shared(self as *mut Self);
+        // Closures capture the wrappers, not their raw fields (which are not Sync).
+        let (sim, energy_out) = (&sim, &energy_out);
+
+        let body = |t: usize| {
+            for _ in 0..steps {
+                // Phase 1.
+                // SAFETY: each thread owns its node share; nobody else writes u, v meanwhile.
+                unsafe { views.kick_drift(dt, share(n, t, threads)) };
+                if !barrier.wait() {
+                    return;
+                }
+                // Phase 2.
+                {
+                    // SAFETY: shared access only; writes go through raw views to disjoint entries.
+                    let s = unsafe { &*sim.0 };
+                    if t == 0 {
+                        let mut p = phase2.lock().unwrap();
+                        let p = &mut *p;
+                        p.traction_work =
+                            unsafe { s.after_drift(&views, &mut p.rhs, &mut p.scratch) };
+                        ready.store(true, Ordering::Release);
+                    }
+                    let plan = s.plan.as_ref().expect("force plan built before the run");
+                    let mode = KernelMode {
+                        break_bonds: true,
+                        energy: s.energy_now,
+                    };
+                    loop {
+                        let c = counter.claim();
+                        let Some(chunk) = plan.chunks.get(c) else {
+                            break;
+                        };
+                        if c >= plan.first_dependent {
+                            wait_until(|| ready.load(Ordering::Acquire));
+                        }
+                        match chunk {
+                            Chunk::Pd(r) => {
+                                let k = kernel.as_ref().expect("PD chunks need a bond store");
+                                for &sl in &plan.pd_slices[r.clone()] {
+                                    // SAFETY: every slice is in one chunk, claimed once.
+                                    unsafe { k.slice_in_mode(&s.x, &s.u, sl as usize, mode) };
+                                }
+                            }
+                            Chunk::Fpm(r) => {
+                                let op = s.fpm.as_ref().expect("FPM chunks need an operator");
+                                // SAFETY: every star is in one chunk, claimed once.
+                                unsafe {
+                                    op.apply_range(
+                                        &s.u,
+                                        force_out[0].0,
+                                        force_out[1 % D].0,
+                                        r.clone(),
+                                    );
+                                    if mode.energy {
+                                        op.energy_range(&s.u, energy_out.0, r.clone());
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+                if !barrier.wait() {
+                    return;
+                }
+                // Phase 3.
+                // SAFETY: as in phase 1.
+                if !unsafe { views.accelerate_kick(inv_rho, damping, dt, share(n, t, threads)) } {
+                    finite.store(false, Ordering::Relaxed);
+                }
+                if !barrier.wait() {
+                    return;
+                }
+                // Phase 4.
+                if t == 0 {
+                    // SAFETY: every other thread waits at the barrier and holds no reference.
+                    let s = unsafe { &mut *sim.0 };
+                    let traction_work = phase2.lock().unwrap().traction_work;
+                    match s.end_step(finite.load(Ordering::Relaxed), traction_work) {
+                        Ok(()) => s.begin_step(),
+                        Err(e) => {
+                            *error.lock().unwrap() = Some(e);
+                            stop.store(true, Ordering::Relaxed);
+                        }
+                    }
+                    counter.reset();
+                    ready.store(false, Ordering::Relaxed);
+                }
+                if !barrier.wait() || stop.load(Ordering::Relaxed) {
+                    return;
+                }
+            }
+        };
+        let ok = pool.broadcast(|ctx| {
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| body(ctx.index())));
+            if r.is_err() {
+                barrier.poison();
+            }
+            r.is_ok()
+        });
+        let p = phase2.into_inner().unwrap_or_default();
+        self.traction_rhs = p.rhs;
+        self.traction_work = p.scratch;
+        if ok.iter().any(|&ok| !ok) {
+            return Err(PeriError::Diverged {
+                step: self.step,
+                time: self.time,
+                what: "an engine thread failed (internal error; please report it)".into(),
+            });
+        }
+        match error.into_inner().unwrap_or(None) {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    /// Bookkeeping before a step that needs the state at its start: the work of the body loads
+    /// over the step (trapezoidal in the amplitude, exact for a step load), the prescribed and
+    /// massless displacements, and whether the step samples the energy.
+    fn begin_step(&mut self) {
+        let (dt, t0) = (self.dt, self.time);
+        let mut work = 0.0;
+        for l in &self.loads {
+            let amp = 0.5 * (l.amplitude.at(t0) + l.amplitude.at(t0 + dt));
+            for &i in &l.nodes {
+                let i = i as usize;
+                let du: f64 = (0..D)
+                    .map(|d| l.value[d] * dt * (self.v[d][i] + 0.5 * dt * self.a[d][i]))
+                    .sum();
+                work += amp * du * self.volume[i];
+            }
+        }
+        self.step_work = work;
+        for (p, old) in self.prescribed.iter().zip(self.presc_old.iter_mut()) {
+            for (o, &i) in old.iter_mut().zip(&p.nodes) {
+                *o = self.u[p.component][i as usize];
+            }
+        }
+        if let Some(op) = &self.fpm {
+            for (k, &i) in op.massless.iter().enumerate() {
+                self.massless_old[k] = [self.u[0][i as usize], self.u[1 % D][i as usize]];
+            }
+        }
+        self.energy_now = (self.step + 1).is_multiple_of(self.energy_every);
+    }
+
+    /// Phase 2, thread 0: prescribed dofs at the new time, then the massless FPM boundary dofs
+    /// from the traction conditions; returns the work of the tractions over the step,
+    /// t . du over each face's area 2 V / h_f.
+    ///
+    /// # Safety
+    /// Writes u and v of prescribed and massless nodes through `views`; no force chunk that
+    /// reads them may run before this returns (the plan's dependent chunks wait for it).
+    unsafe fn after_drift(
+        &self,
+        views: &RangeViews<D>,
+        rhs: &mut Vec<f64>,
+        scratch: &mut Vec<f64>,
+    ) -> f64 {
+        for p in &self.prescribed {
+            for &i in &p.nodes {
+                let i = i as usize;
+                match p.motion {
+                    Motion::Displacement(val) => {
+                        *views.u[p.component].add(i) = val;
+                        *views.v[p.component].add(i) = 0.0;
+                    }
+                    Motion::Velocity(val) => *views.v[p.component].add(i) = val,
+                }
+            }
+        }
+        let Some(op) = &self.fpm else { return 0.0 };
+        let (t0, dt) = (self.time, self.dt);
+        if op.massless.is_empty() || !op.solve_tractions(&self.u, t0 + dt, rhs, scratch) {
+            return 0.0;
+        }
+        for (dof, val) in op.massless_dofs().zip(rhs.iter()) {
+            *views.u[dof & 1].add(dof >> 1) = *val;
+        }
+        let old = &self.massless_old;
+        for (k, &i) in op.massless.iter().enumerate() {
+            for c in 0..2 {
+                let i = i as usize;
+                *views.v[c].add(i) = (*views.u[c].add(i) - old[k][c]) / dt;
+            }
+        }
+        let mut work = 0.0;
+        for (f, &k) in op.faces.iter().zip(&self.face_massless) {
+            if k != u32::MAX {
+                let amp = 0.5 * (f.amplitude.at(t0) + f.amplitude.at(t0 + dt));
+                let area = 2.0 * self.volume[f.node as usize] / f.spacing;
+                for c in 0..2 {
+                    work += amp
+                        * f.traction[c]
+                        * (*views.u[c].add(f.node as usize) - old[k as usize][c])
+                        * area;
+                }
+            }
+        }
+        work
+    }
+
+    /// Phase 4: body loads and prescribed dofs on top of the element-wise kick, the work of the
+    /// step, and the checks of an energy-sampling step.
+    fn end_step(&mut self, finite: bool, traction_work: f64) -> Result<()> {
+        let dt = self.dt;
+        self.time += dt;
+        self.step += 1;
+        let inv_rho = 1.0 / self.density;
+        for l in &self.loads {
+            let amp = l.amplitude.at(self.time) * inv_rho;
+            for &i in &l.nodes {
+                for d in 0..D {
+                    let da = amp * l.value[d];
+                    self.a[d][i as usize] += da;
+                    self.v[d][i as usize] += 0.5 * dt * da;
+                }
+            }
+        }
+        // Prescribed dofs: reaction -(f + b), zero acceleration; the work of the reactions is
+        // trapezoidal over the step.
+        std::mem::swap(&mut self.reaction, &mut self.reaction_old);
+        let mut work = self.step_work + traction_work;
+        for (k, p) in self.prescribed.iter().enumerate() {
+            for (m, &i) in p.nodes.iter().enumerate() {
+                let i = i as usize;
+                self.reaction[k][m] = -self.a[p.component][i] * self.density;
+                self.a[p.component][i] = 0.0;
+                let du = self.u[p.component][i] - self.presc_old[k][m];
+                work += 0.5 * (self.reaction_old[k][m] + self.reaction[k][m]) * du * self.volume[i];
+            }
+        }
+        self.external_work += work;
+        self.apply_prescribed();
+        if !finite {
+            return Err(PeriError::Diverged {
+                step: self.step,
+                time: self.time,
+                what: "a velocity became NaN or infinite".into(),
+            });
+        }
+        if self.energy_now {
+            if let Some((bonds, _)) = &self.pd {
+                if let Some(i) = bonds.broken_to_fpm[..self.n].iter().position(|&c| c > 0) {
+                    return Err(PeriError::CrackReachedFpm {
+                        step: self.step,
+                        time: self.time,
+                        position: (0..D).map(|d| self.x[d][i]).collect(),
+                    });
+                }
+            }
+            let s = self.sample();
+            self.history.push(s);
+            let budget = self.initial_energy + self.external_work.abs();
+            if s.kinetic + s.elastic > 10.0 * budget + 1e-300
+                || !(s.kinetic + s.elastic).is_finite()
+            {
+                return Err(PeriError::Diverged {
+                    step: self.step,
+                    time: self.time,
+                    what: format!(
+                        "kinetic + elastic energy {:.3e} J exceeds ten times the energy put in ({:.3e} J)",
+                        s.kinetic + s.elastic,
+                        budget
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+}
