@@ -1,4 +1,5 @@
-"""Command line: `peripoint run CASE.toml [--out DIR] [--set key=value ...]`."""
+"""Command line: `peripoint run CASE.toml [--out DIR] [--set key=value ...]` and
+`peripoint report OUT_DIR [--compare OTHER_OUT ...]`."""
 
 from __future__ import annotations
 
@@ -31,7 +32,10 @@ def main(argv=None) -> int:
     )
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    _report_parser(sub)
     args = p.parse_args(argv)
+    if args.command == "report":
+        return _report(args)
 
     from .runner import one_line, run
 
@@ -44,6 +48,89 @@ def main(argv=None) -> int:
         return 2
     if not args.quiet:
         print(one_line(summary, out))
+    return 0
+
+
+def _time_us(text: str) -> float | None:
+    if text.strip().lower() in ("last", "end"):
+        return None
+    try:
+        return float(text) * 1e-6
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a time in µs or 'last'") from None
+
+
+def _report_parser(sub):
+    r = sub.add_parser(
+        "report",
+        help="pictures of a finished run: damage maps, tip position and speed, energy, animation",
+        description="Write OUT_DIR/report/: damage maps, crack-tip position and speed, energy, PD "
+        "share (coupled runs), an animation, report.md and report.html; with --compare, the curves "
+        "of several runs overlaid and a table (PD %, loop time, speed-up over OUT_DIR, branching).",
+    )
+    r.add_argument("out", type=Path, metavar="OUT_DIR", help="output folder of a run (peripoint run --out)")
+    r.add_argument(
+        "--compare",
+        nargs="+",
+        type=Path,
+        default=[],
+        metavar="OTHER_OUT",
+        help="runs to compare with OUT_DIR",
+    )
+    r.add_argument(
+        "--labels", nargs="+", default=None, metavar="LABEL", help="names of OUT_DIR and the --compare runs"
+    )
+    r.add_argument(
+        "--times",
+        nargs="+",
+        type=_time_us,
+        default=None,
+        metavar="T",
+        help="damage snapshot times in µs, 'last' for the last frame (default: 0 32.2 last)",
+    )
+    r.add_argument(
+        "--case",
+        type=Path,
+        default=None,
+        help="case file whose [material] gives the wave speeds of runs whose summary.json does not carry them",
+    )
+    r.add_argument(
+        "--animation",
+        choices=("auto", "gif", "mp4", "none"),
+        default="auto",
+        help="damage animation: MP4 when ffmpeg is present, else GIF (default auto)",
+    )
+    r.add_argument("--window", type=float, default=3.0, help="tip-speed smoothing window in µs (default 3)")
+    r.add_argument(
+        "--out-dir", type=Path, default=None, metavar="DIR", help="where to write (default OUT_DIR/report)"
+    )
+
+
+def _report(args) -> int:
+    from .report import DEFAULT_TIMES, write_report
+
+    if args.labels is not None and len(args.labels) != 1 + len(args.compare):
+        print(
+            f"peripoint: error: --labels: {len(args.labels)} labels for {1 + len(args.compare)} runs "
+            "(give one for OUT_DIR and one per --compare run)",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        rep = write_report(
+            args.out,
+            args.compare,
+            times=tuple(args.times) if args.times else DEFAULT_TIMES,
+            case=args.case,
+            labels=args.labels,
+            animation=args.animation,
+            window=args.window * 1e-6,
+            dest=args.out_dir,
+        )
+    except PeripointError as e:
+        print(f"peripoint: error: {e}", file=sys.stderr)
+        return 2
+    print(f"report: {len(rep.files)} files -> {rep.markdown}")
     return 0
 
 

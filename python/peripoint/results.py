@@ -1,0 +1,408 @@
+"""Reading a finished run back: summary.json, the CSV time series and the VTU series of an
+output folder, the material's wave speeds, and crack-tip tracks with their smoothed speed.
+
+Plain numpy, no plotting: :mod:`peripoint.plot` draws from a :class:`Run`, and
+:mod:`peripoint.report` writes the pictures of one or several runs into a report folder.
+Units are SI throughout (m, s, m/s, J); only the figures convert to mm and µs.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from .errors import PeripointError
+
+# Speed limit used to link crack tips from one sample to the next when the material (and so the
+# dilatational speed) is unknown: above c_d of any brittle solid we model (glass ~5.7 km/s).
+_FALLBACK_MAX_SPEED = 6000.0
+# A tip missing for up to this many samples (the analysis dropped a branch for a moment) may
+# still continue its track.
+_TRACK_GAP_SAMPLES = 2
+# Shortest span of samples, as a fraction of the window, over which a tip speed is fitted.
+_MIN_SPAN = 2.0 / 3.0
+
+
+# --- Wave speeds -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class WaveSpeeds:
+    """Elastic wave speeds [m/s] of an isotropic material in 2D."""
+
+    dilatational: float  # c_d (P wave)
+    shear: float  # c_s (S wave)
+    rayleigh: float  # c_R (surface wave, the limit of a mode-I crack's speed)
+
+
+def wave_speeds(E: float, nu: float, density: float, plane: str = "stress") -> WaveSpeeds:
+    """c_d, c_s and c_R for plane stress or plane strain.
+
+    Plane stress: c_d = sqrt(E / (rho (1 - nu^2))); plane strain:
+    c_d = sqrt(E (1 - nu) / (rho (1 + nu)(1 - 2 nu))); both c_s = sqrt(E / (2 rho (1 + nu))).
+    c_R is the root in (0, c_s) of the Rayleigh equation
+    (2 - xi^2)^2 = 4 sqrt(1 - xi^2) sqrt(1 - (c_s/c_d)^2 xi^2), xi = c / c_s
+    (Graff, Wave Motion in Elastic Solids, 1975, sec. 6.3). For Duran 50 in plane stress
+    (E = 65 GPa, nu = 1/3, rho = 2235 kg/m^3) this gives 5720, 3302 and 3036 m/s (SPEC 4.2).
+    """
+    if plane == "strain":
+        cd = math.sqrt(E * (1 - nu) / (density * (1 + nu) * (1 - 2 * nu)))
+    else:
+        cd = math.sqrt(E / (density * (1 - nu**2)))
+    cs = math.sqrt(E / (2 * density * (1 + nu)))
+    k2 = (cs / cd) ** 2
+
+    def f(xi):
+        x2 = xi * xi
+        return (2 - x2) ** 2 - 4 * math.sqrt(1 - x2) * math.sqrt(1 - k2 * x2)
+
+    # f < 0 just above the trivial root xi = 0 and f(1) = 1 > 0; the root lies in (0.69, 0.96)
+    # for every nu in (-1, 0.5), so bisection on (0.5, 1) finds it.
+    lo, hi = 0.5, 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if f(mid) < 0:
+            lo = mid
+        else:
+            hi = mid
+    return WaveSpeeds(cd, cs, 0.5 * (lo + hi) * cs)
+
+
+# --- Crack-tip tracks --------------------------------------------------------------------------
+
+
+@dataclass
+class Track:
+    """One crack tip followed through time: ``time`` [s], ``x``, ``y`` [m], its ``speed`` [m/s]
+    along the path (NaN where the window holds too few samples) and a ``label``."""
+
+    time: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    label: str = ""
+    speed: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def link_tips(samples, spacing: float, max_speed: float = _FALLBACK_MAX_SPEED) -> list[Track]:
+    """Follow the tips of ``samples`` (``[(t, [(x, y), ...]), ...]``, time ascending) through
+    time.
+
+    At each sample, tips are matched to the open tracks greedily, nearest pair first. A pair
+    links when the tip is at most ``max_speed x (elapsed time) + 3 spacing`` from the track's
+    last point (the tip positions are node positions, so they jump by a few spacings when the
+    analysis moves the tip from one node to another). A track not continued for
+    ``_TRACK_GAP_SAMPLES`` samples closes; a tip left over starts a new track. After a branching
+    the main crack's track thus continues along one branch and each other branch starts its own.
+    """
+    tracks: list[list[tuple[float, float, float]]] = []
+    last_seen: list[int] = []  # sample index at which each track last got a point
+    for k, (t, tips) in enumerate(samples):
+        open_ = [i for i, s in enumerate(last_seen) if k - s <= _TRACK_GAP_SAMPLES]
+        pairs = []
+        for j, (x, y) in enumerate(tips):
+            for i in open_:
+                tl, xl, yl = tracks[i][-1]
+                d = math.hypot(x - xl, y - yl)
+                if d <= max_speed * (t - tl) + 3 * spacing:
+                    pairs.append((d, i, j))
+        used_tracks, used_tips = set(), set()
+        for _, i, j in sorted(pairs):
+            if i in used_tracks or j in used_tips:
+                continue
+            used_tracks.add(i)
+            used_tips.add(j)
+            tracks[i].append((t, *tips[j]))
+            last_seen[i] = k
+        for j, (x, y) in enumerate(tips):
+            if j not in used_tips:
+                tracks.append([(t, x, y)])
+                last_seen.append(k)
+    out = []
+    for pts in tracks:
+        a = np.array(pts, dtype=float)
+        out.append(Track(a[:, 0], a[:, 1], a[:, 2]))
+    return out
+
+
+def windowed_speed(time, x, y, window: float) -> np.ndarray:
+    """Speed along the path [m/s] at each sample: the slopes of straight lines fitted by least
+    squares to x(t) and y(t) over the samples within ``window / 2`` of it, combined as
+    hypot(dx/dt, dy/dt). Tip positions sit on nodes, so the raw differences between samples
+    jump by a spacing per sample interval (2 km/s for 1 mm in 0.5 µs); a window of a few
+    microseconds averages that out, like the 3-µs mean speeds of SPEC 4.4. NaN where the
+    window holds fewer than 3 samples or spans less than two thirds of its width: the first and
+    last samples of a track, where only half a window exists and one grid step weighs double."""
+    t = np.asarray(time, dtype=float)
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    v = np.full(len(t), np.nan)
+    eps = 1e-9 * window
+    for i, ti in enumerate(t):
+        m = np.abs(t - ti) <= 0.5 * window + eps
+        if m.sum() < 3 or np.ptp(t[m]) < _MIN_SPAN * window - eps:
+            continue
+        tm = t[m] - t[m].mean()
+        den = float(tm @ tm)
+        v[i] = math.hypot(float(tm @ x[m]) / den, float(tm @ y[m]) / den)
+    return v
+
+
+def _label_tracks(tracks: list[Track], t_end: float, t_branch: float | None):
+    """Name the tracks: one track is 'crack tip'; tracks still running at the end are the upper
+    and lower (or numbered) branches; the main crack's track that turns into a branch says so."""
+    if len(tracks) == 1:
+        tracks[0].label = "crack tip"
+        return
+    tol = 1e-12 + 1e-6 * max(t_end, 0.0)
+    alive = sorted((tr for tr in tracks if tr.time[-1] >= t_end - tol), key=lambda tr: -tr.y[-1])
+    for k, tr in enumerate(alive):
+        if len(alive) == 2:
+            tr.label = ("upper", "lower")[k] + " branch"
+        else:
+            tr.label = f"branch {k + 1}"
+        if t_branch is not None and tr.time[0] < t_branch:
+            tr.label = "main crack, then " + tr.label
+    for tr in tracks:
+        if not tr.label:
+            tr.label = f"tip ending at {tr.time[-1] * 1e6:.1f} µs"
+
+
+# --- A run's output folder ---------------------------------------------------------------------
+
+
+def _read_csv(path: Path) -> dict[str, np.ndarray] | None:
+    if not path.exists():
+        return None
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return None
+    header, body = rows[0], rows[1:]
+    cols = list(zip(*body)) if body else [() for _ in header]
+    return {h: np.array(c, dtype=float) for h, c in zip(header, cols)}
+
+
+def _material_of(case) -> dict | None:
+    """The [material] table of a Case, a case-file path or a dict (a dict may already be the
+    [material] table)."""
+    if case is None:
+        return None
+    if isinstance(case, (str, Path)):
+        from .case import load_case
+
+        case = load_case(case)
+    if isinstance(case, dict):
+        return case.get("material", case)
+    return case["material"]
+
+
+@dataclass
+class Frame:
+    """One VTU frame of the series: its time [s] and file."""
+
+    time: float
+    file: Path
+
+
+class Run:
+    """The output folder of one run, read lazily.
+
+    The material (for the wave speeds) is the first found of: summary.json's ``material``
+    (E, nu, density, plane); ``case``, a :class:`peripoint.Case`, a case-file path or such a
+    dict; the case file that summary.json names (``case_file``); a single ``*.toml`` in the
+    folder.
+    ``label`` names the run in comparison figures (default: the case name).
+    """
+
+    def __init__(self, out_dir, case=None, label: str | None = None):
+        self.dir = Path(out_dir)
+        if not self.dir.is_dir():
+            raise PeripointError(f"report: {self.dir} is not a folder (give the --out folder of a run)")
+        path = self.dir / "summary.json"
+        if not path.exists():
+            raise PeripointError(
+                f"report: {path} is missing; is {self.dir} the output folder of a finished run?"
+            )
+        self.summary: dict = json.loads(path.read_text())
+        self._case = case
+        self.label = label or self.summary.get("case") or self.dir.name
+        self._frames: dict[int, dict[str, np.ndarray]] = {}
+
+    @classmethod
+    def of(cls, out, **kwargs) -> Run:
+        """``out`` itself if it is a Run, else ``Run(out, **kwargs)``."""
+        return out if isinstance(out, Run) else cls(out, **kwargs)
+
+    # summary ------------------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return self.summary.get("case") or self.dir.name
+
+    @property
+    def spacing(self) -> float:
+        """Grid spacing [m]: sqrt(dx dy) from summary.json, else from the first frame."""
+        sp = self.summary.get("spacing_m")
+        if isinstance(sp, (list, tuple)) and sp:
+            return float(math.sqrt(abs(sp[0] * sp[-1])))
+        if isinstance(sp, (int, float)):
+            return float(sp)
+        if self.frames:
+            pts = self.frame(0)["points"]
+            return float(np.sqrt(np.prod([grid_step(pts[:, 0]), grid_step(pts[:, 1])])))
+        return 1e-3
+
+    @property
+    def branching_time(self) -> float | None:
+        return self.summary.get("branching_time_s")
+
+    @property
+    def is_coupled(self) -> bool:
+        """True for bodies with both PD and FPM nodes at some time (coupled or adaptive)."""
+        if self.summary.get("model") in ("coupled", "adaptive"):
+            return True
+        f = self.pd_fraction
+        if f is not None and len(f[1]):
+            return bool(((f[1] > 0) & (f[1] < 1)).any() or np.ptp(f[1]) > 0)
+        return False
+
+    # material -----------------------------------------------------------------------------
+    @cached_property
+    def material(self) -> dict | None:
+        """E [Pa], nu, density [kg/m^3], plane, from the first source that has them."""
+        candidates = [lambda: self.summary.get("material"), lambda: _material_of(self._case)]
+        cf = self.summary.get("case_file")
+        if cf:
+            candidates.append(lambda: _material_of(cf) if Path(cf).exists() else None)
+        tomls = sorted(self.dir.glob("*.toml"))
+        if len(tomls) == 1:
+            candidates.append(lambda: _material_of(tomls[0]))
+        for get in candidates:
+            m = get()
+            if m and all(k in m for k in ("E", "density")):
+                return {"nu": 1.0 / 3.0, "plane": "stress", **m}
+        return None
+
+    @cached_property
+    def wave_speeds(self) -> WaveSpeeds | None:
+        m = self.material
+        if m is None:
+            return None
+        return wave_speeds(float(m["E"]), float(m["nu"]), float(m["density"]), m.get("plane") or "stress")
+
+    # time series --------------------------------------------------------------------------
+    @cached_property
+    def energy(self) -> dict[str, np.ndarray] | None:
+        """Columns of energy.csv (time_s, kinetic_J, elastic_J, external_work_J, dissipated_J,
+        balance_error_J, ...), or None."""
+        return _read_csv(self.dir / "energy.csv")
+
+    @cached_property
+    def pd_fraction(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(time [s], PD fraction) from pd_fraction.csv, or None."""
+        d = _read_csv(self.dir / "pd_fraction.csv")
+        if d is None or "pd_fraction" not in d:
+            return None
+        return d["time_s"], d["pd_fraction"]
+
+    @cached_property
+    def tip_samples(self) -> list[tuple[float, list[tuple[float, float]]]]:
+        """crack_tip.csv as ``[(t, [(x, y), ...]), ...]`` (samples without a tip are absent)."""
+        path = self.dir / "crack_tip.csv"
+        if not path.exists():
+            return []
+        samples: dict[float, list[tuple[int, float, float]]] = {}
+        with open(path, newline="") as f:
+            for r in csv.DictReader(f):
+                samples.setdefault(float(r["time_s"]), []).append(
+                    (int(r["tip"]), float(r["x_m"]), float(r["y_m"]))
+                )
+        return [(t, [(x, y) for _, x, y in sorted(v)]) for t, v in sorted(samples.items())]
+
+    def tracks(self, window: float = 3e-6) -> list[Track]:
+        """The crack tips as tracks, labelled, each with its speed smoothed over ``window`` [s]
+        (see :func:`windowed_speed`)."""
+        ws = self.wave_speeds
+        max_speed = ws.dilatational if ws else _FALLBACK_MAX_SPEED
+        tracks = link_tips(self.tip_samples, self.spacing, max_speed)
+        t_end = self.summary.get("end_time_s")
+        if t_end is None:
+            t_end = self.tip_samples[-1][0] if self.tip_samples else 0.0
+        _label_tracks(tracks, t_end, self.branching_time)
+        for tr in tracks:
+            tr.speed = windowed_speed(tr.time, tr.x, tr.y, window)
+        return tracks
+
+    def mean_speed_before_branching(self, delay: float = 2e-6) -> float | None:
+        """Mean speed of the main tip along x from initiation + ``delay`` to the branching time
+        [m/s], the measure of SPEC 4.4 (1400 +- 200 m/s on the coarse benchmark)."""
+        t0, tb = self.summary.get("initiation_time_s"), self.branching_time
+        samples = [(t, tips[0][0]) for t, tips in self.tip_samples if tips]
+        if t0 is None or tb is None or not samples:
+            return None
+        t = np.array([s[0] for s in samples])
+        x = np.array([s[1] for s in samples])
+        a = int(np.searchsorted(t, t0 + delay))
+        before = np.flatnonzero(t < tb)
+        if a >= len(t) or not len(before) or before[-1] <= a:
+            return None
+        b = before[-1]
+        return float((x[b] - x[a]) / (t[b] - t[a]))
+
+    # frames -------------------------------------------------------------------------------
+    @cached_property
+    def frames(self) -> list[Frame]:
+        """The VTU frames listed in the .pvd (the one named after the case if several)."""
+        pvds = sorted(self.dir.glob("*.pvd"))
+        if not pvds:
+            return []
+        named = [p for p in pvds if p.stem == self.name]
+        root = ET.parse((named or pvds)[0]).getroot()
+        frames = [Frame(float(d.get("timestep")), self.dir / d.get("file")) for d in root.iter("DataSet")]
+        return sorted((f for f in frames if f.file.exists()), key=lambda f: f.time)
+
+    def frame_index(self, t: float | None) -> int:
+        """Index of the frame nearest to time ``t`` [s]; None: the last frame."""
+        if not self.frames:
+            raise PeripointError(f"report: {self.dir} has no VTU series (the run had output.vtu = false)")
+        if t is None:
+            return len(self.frames) - 1
+        return int(np.argmin([abs(f.time - t) for f in self.frames]))
+
+    def frame(self, i: int) -> dict[str, np.ndarray]:
+        """Frame ``i`` as arrays: points (N, 2) [m], damage (N,), node_kind (N,) (0 = PD,
+        1 = FPM), time [s] (0-d)."""
+        if i not in self._frames:
+            import meshio
+
+            f = self.frames[i]
+            m = meshio.read(f.file)
+            n = len(m.points)
+            pd = m.point_data
+            self._frames[i] = {
+                "points": np.asarray(m.points[:, :2], dtype=float),
+                "damage": np.asarray(pd.get("damage", np.zeros(n)), dtype=float).reshape(-1),
+                "node_kind": np.asarray(pd.get("node_kind", np.zeros(n)), dtype=int).reshape(-1),
+                "time": np.asarray(f.time),
+            }
+        return self._frames[i]
+
+    def tips_at(self, t: float) -> list[tuple[float, float]]:
+        """The crack tips of the crack_tip.csv sample at time ``t`` (within 1 ns), else []."""
+        for ts, tips in self.tip_samples:
+            if abs(ts - t) <= 1e-9:
+                return tips
+        return []
+
+
+def grid_step(values: np.ndarray) -> float:
+    """Smallest gap between distinct coordinate values [m] (the grid step along that axis)."""
+    u = np.unique(np.round(values, 12))
+    d = np.diff(u)
+    return float(d.min()) if len(d) else 1e-3

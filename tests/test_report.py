@@ -1,0 +1,256 @@
+"""`peripoint report`: the pictures of a finished run and the comparison of several
+(peripoint.report, peripoint.plot, peripoint.results)."""
+
+import csv
+import json
+import math
+import shutil
+import subprocess
+import sys
+
+import matplotlib.image
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+from PIL import Image
+
+import peripoint
+from conftest import EXAMPLES
+from peripoint import plot
+from peripoint.case import load_case
+from peripoint.report import write_report
+from peripoint.results import Run, link_tips, wave_speeds, windowed_speed
+
+COARSE = EXAMPLES / "ha_bobaru_2010_coarse.toml"
+C_D, C_S, C_R = 5720.0, 3302.0, 3036.0  # Duran 50, PD plane stress (SPEC 4.2)
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _report_cli(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "peripoint.cli", "report", *map(str, args)], capture_output=True, text=True
+    )
+
+
+def _assert_picture(path):
+    """The PNG decodes, is a real picture (not one flat colour) and has some detail."""
+    img = matplotlib.image.imread(path)
+    assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 400, (path, img.shape)
+    rgb = img[..., :3].reshape(-1, 3)
+    assert rgb.std() > 0.02, path
+    assert len(np.unique((rgb * 255).astype(np.uint8), axis=0)) > 20, path
+
+
+@pytest.fixture(scope="module")
+def coarse(tmp_path_factory):
+    """The coarse benchmark, run once, and its report written by the command line."""
+    out = tmp_path_factory.mktemp("coarse")
+    summary = peripoint.run(load_case(COARSE), out, progress=False)
+    r = _report_cli(out, "--case", COARSE)
+    assert r.returncode == 0, r.stderr
+    return out, summary, r.stdout
+
+
+@pytest.fixture(scope="module")
+def pd_and_model1(tmp_path_factory):
+    """All-PD and Model I (coupled, the stand-in for an adaptive run) on the 4242-node grid."""
+    runs = {}
+    for name in ("pd4242", "model1"):
+        d = tmp_path_factory.mktemp(name)
+        runs[name] = (
+            d,
+            peripoint.run(load_case(EXAMPLES / f"ha_bobaru_2010_{name}.toml"), d, progress=False),
+        )
+    return runs
+
+
+def test_report_writes_every_picture_and_document(coarse):
+    out, s, stdout = coarse
+    rep = out / "report"
+    assert stdout.strip() == f"report: {len(list(rep.iterdir()))} files -> {rep / 'report.md'}"
+    # Snapshots of the seed talk: t = 0, the frame nearest to 32.2 us (frames every 1 us) and the end.
+    pictures = [
+        "damage_000.0us.png",
+        "damage_032.0us.png",
+        "damage_046.0us.png",
+        "snapshots.png",
+        "tip_position.png",
+        "tip_speed.png",
+        "energy.png",
+    ]
+    for name in pictures:
+        _assert_picture(rep / name)
+    assert not (rep / "pd_fraction.png").exists()  # all PD: no PD share to show
+    anim = next(rep.glob("damage.*[fg4]"))  # damage.gif, or damage.mp4 where ffmpeg is present
+    if anim.suffix == ".gif":
+        with Image.open(anim) as gif:
+            assert gif.n_frames == 47  # t = 0 and 46 frames
+            first = np.asarray(gif.convert("L"), dtype=float)
+            gif.seek(gif.n_frames - 1)
+            last = np.asarray(gif.convert("L"), dtype=float)
+        assert np.abs(last - first).mean() > 1.0  # the crack grows
+    else:
+        assert anim.stat().st_size > 10_000
+    md = (rep / "report.md").read_text()
+    for name in [*pictures, anim.name]:
+        assert f"]({name})" in md, name
+    # the numbers of summary.json
+    assert f"{s['branching_x_m'] * 1e3:.1f}, {s['branching_y_m'] * 1e3:.1f}" in md
+    assert "| Rayleigh speed c_R [m/s] | 3,036 |" in md
+    page = (rep / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == len(pictures) and "<table>" in page
+    assert 'src="damage' not in page  # every image inline
+
+
+def test_tip_speed_stays_below_the_dilatational_speed(coarse):
+    out, _, _ = coarse
+    rows = _rows(out / "report" / "tip_speed.csv")
+    speeds = np.array([float(r["speed_m_per_s"]) for r in rows if r["speed_m_per_s"]])
+    print(f"tip speed: max {speeds.max():.0f} m/s, c_d = {C_D:.0f} m/s, c_R = {C_R:.0f} m/s")
+    assert len(speeds) > 50
+    assert speeds.max() <= C_D
+    assert 1000 < np.median(speeds) < 0.6 * C_R  # SPEC 4.4: 1400 +- 200 m/s before branching
+    # one track per branch after branching: the main crack turns into one, the other starts
+    labels = sorted({r["label"] for r in rows})
+    assert labels == ["lower branch", "main crack, then upper branch"], labels
+    run = Run(out, case=COARSE)
+    assert [round(float(np.nanmax(tr.speed)), 1) for tr in run.tracks()] == [
+        round(max(float(r["speed_m_per_s"]) for r in rows if r["track"] == k and r["speed_m_per_s"]), 1)
+        for k in ("0", "1")
+    ]
+    assert abs(run.mean_speed_before_branching() - 1400) < 200
+
+
+def test_compare_table_gives_the_speed_up_from_the_summaries(pd_and_model1):
+    (a, sa), (b, sb) = pd_and_model1["pd4242"], pd_and_model1["model1"]
+    r = _report_cli(a, "--compare", b, "--labels", "all-PD", "Model I", "--animation", "none")
+    assert r.returncode == 0, r.stderr
+    rep = a / "report"
+    rows = _rows(rep / "compare.csv")
+    assert [row["model"] for row in rows] == ["all-PD (pd)", "Model I (coupled)"]
+    assert rows[0]["speed-up"] == "1.00"
+    assert rows[1]["speed-up"] == f"{sa['loop_time_s'] / sb['loop_time_s']:.2f}"
+    assert (rows[0]["PD nodes at t = 0 [%]"], rows[0]["PD nodes at the end [%]"]) == ("100.0", "100.0")
+    assert rows[1]["PD nodes at t = 0 [%]"] == rows[1]["PD nodes at the end [%]"] == "59.4"
+    for row, s in zip(rows, (sa, sb)):
+        assert row["branching x [mm]"] == f"{s['branching_x_m'] * 1e3:.1f}"
+        assert float(row["branching t [µs]"]) == pytest.approx(s["branching_time_s"] * 1e6, abs=0.05)
+    md = (rep / "report.md").read_text()
+    assert "| model | PD nodes at t = 0 [%] | PD nodes at the end [%] | loop time [s] | speed-up |" in md
+    for name in ("compare_tip_position", "compare_tip_speed", "compare_energy", "compare_pd_fraction"):
+        _assert_picture(rep / f"{name}.png")
+    assert not list(rep.glob("damage.gif")) and not list(rep.glob("damage.mp4"))  # --animation none
+
+
+def test_coupled_run_shows_node_kinds_and_the_pd_share(pd_and_model1):
+    out, _ = pd_and_model1["model1"]
+    rep = write_report(out, times=(32.2e-6,), animation="none", dest=out / "rep")
+    assert {p.name for p in rep.files} >= {
+        "damage_032.0us.png",
+        "pd_fraction.png",
+        "report.md",
+        "report.html",
+    }
+    _assert_picture(out / "rep" / "pd_fraction.png")
+    fig = plot.damage(out, t=32.2e-6)
+    maps = [ax for ax in fig.axes if ax.images]
+    assert len(maps) == 2  # damage, node kind
+    kinds = maps[1].images[0].get_array()
+    assert abs(float((kinds == 0).mean()) - 0.594) < 0.01  # PD share of the nodes
+    plot.plt.close(fig)
+    # the material was not given: no wave speeds, and the report says how to give them
+    assert Run(out).wave_speeds is None
+    assert "--case" in rep.markdown.read_text()
+
+
+def test_python_api_returns_figures(coarse):
+    out, s, _ = coarse
+    run = Run(out, case=COARSE)
+    figs = {
+        "damage": plot.damage(run, t=32.2e-6),
+        "snapshots": plot.snapshots(run),
+        "tip_position": plot.tip_position(run),
+        "tip_speed": plot.tip_speed(run),
+        "energy": plot.energy(run),
+        "pd_fraction": plot.pd_fraction(run),
+        "overlay": plot.tip_speed([run, run]),
+    }
+    for name, fig in figs.items():
+        assert isinstance(fig, Figure), name
+        for ax in fig.axes:  # every data axis has units
+            if ax.get_xlabel():
+                assert "[" in ax.get_xlabel() and "[" in ax.get_ylabel(), (name, ax.get_xlabel())
+    dmg = figs["damage"]
+    assert next(ax for ax in dmg.axes if ax.images).get_title().startswith(f"{s['case']}: t = 32.0 µs")
+    # the Rayleigh speed is drawn as a horizontal reference line
+    ax = figs["tip_speed"].axes[0]
+    assert any(
+        np.allclose(line.get_ydata(), C_R, atol=1) and "Rayleigh" in line.get_label() for line in ax.lines
+    )
+    assert ax.get_xlabel() == "time [µs]" and ax.get_ylabel() == "tip speed [m/s]"
+    for fig in figs.values():
+        plot.plt.close(fig)
+
+
+def test_material_is_read_from_the_summary(coarse, tmp_path):
+    out, _, _ = coarse
+    for f in ("summary.json", "crack_tip.csv", "energy.csv"):
+        shutil.copy(out / f, tmp_path / f)
+    assert Run(tmp_path).wave_speeds is None
+    s = json.loads((tmp_path / "summary.json").read_text())
+    s["material"] = {"E": 65e9, "nu": 1 / 3, "density": 2235.0, "plane": "stress"}
+    (tmp_path / "summary.json").write_text(json.dumps(s))
+    assert Run(tmp_path).wave_speeds.rayleigh == pytest.approx(C_R, abs=1)
+    # no VTU series: the report says so and still writes the time series
+    rep = write_report(tmp_path, animation="gif")
+    names = {p.name for p in rep.files}
+    assert {"tip_speed.png", "energy.png", "report.md"} <= names
+    assert not any(n.startswith("damage") for n in names)
+    assert "No VTU series" in rep.markdown.read_text()
+
+
+def test_wave_speeds_of_duran_50():
+    ws = wave_speeds(65e9, 1 / 3, 2235.0)
+    assert (ws.dilatational, ws.shear, ws.rayleigh) == pytest.approx((C_D, C_S, C_R), abs=1)
+    xi, k2 = ws.rayleigh / ws.shear, (ws.shear / ws.dilatational) ** 2  # the Rayleigh equation holds
+    assert (2 - xi**2) ** 2 == pytest.approx(4 * math.sqrt(1 - xi**2) * math.sqrt(1 - k2 * xi**2), abs=1e-12)
+    # SPEC 4.2: real nu = 0.2 in plane stress; soda-lime with the 3D (plane-strain) c_d gives 3102
+    assert wave_speeds(65e9, 0.2, 2235.0).rayleigh == pytest.approx(3151, abs=1)
+    assert wave_speeds(72e9, 1 / 3, 2440.0, "strain").rayleigh == pytest.approx(3102, abs=1)
+
+
+def test_windowed_speed_averages_out_the_grid_steps():
+    """A tip at 1500 m/s whose position snaps to a 1 mm grid, sampled every 0.5 us."""
+    t = np.arange(0, 20e-6, 0.5e-6)
+    x = np.floor(0.05 + 1500 * t / 1e-3) * 1e-3
+    raw = np.diff(x) / np.diff(t)
+    v = windowed_speed(t, x, np.zeros_like(t), 3e-6)
+    assert raw.max() >= 2000  # one grid step in one sample interval
+    ok = np.isfinite(v)
+    assert not ok[0] and not ok[-1] and ok[1:-1].all()  # the ends have no full window
+    assert np.abs(v[ok] - 1500).max() < 250, v
+    # fewer than 3 samples in the window: no speed
+    assert np.isnan(windowed_speed(t[:2], x[:2], np.zeros(2), 3e-6)).all()
+
+
+def test_tips_link_into_one_track_per_branch():
+    samples = [(k * 1e-6, [(0.05 + 1e-3 * k, 0.02)]) for k in range(5)]
+    samples += [
+        (k * 1e-6, [(0.05 + 1e-3 * k, 0.02 + 5e-4 * (k - 4)), (0.05 + 1e-3 * k, 0.02 - 5e-4 * (k - 4))])
+        for k in range(5, 10)
+    ]
+    samples.insert(7, (6.5e-6, [(0.0565, 0.02 + 1.25e-3)]))  # one branch missing for one sample
+    tracks = link_tips(samples, spacing=1e-3, max_speed=C_D)
+    assert [len(tr.time) for tr in tracks] == [11, 5]
+    assert tracks[0].y[-1] > 0.02 > tracks[1].y[-1]
+
+
+def test_report_of_a_missing_folder_is_a_one_line_error(tmp_path):
+    r = _report_cli(tmp_path / "nothing")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "nothing" in r.stderr
+    r = _report_cli(tmp_path, "--times", "soon")
+    assert r.returncode == 2 and "soon" in r.stderr
