@@ -70,6 +70,24 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
             "traction boundary rows: massless collocation (stable) or the FIC equation of motion",
         ),
     },
+    "switching": {
+        "enabled": (
+            "bool",
+            False,
+            "adaptive switching: FPM nodes turn PD ahead of the crack (model.kind = 'coupled')",
+        ),
+        "chi": ("float", 0.6, "trigger at measure >= chi x s0, 0 <= chi <= 1 (SPEC 3.3)"),
+        "measure": (
+            ("stretch", "relative_displacement"),
+            "stretch",
+            "pair measure: bond stretch (rotation invariant) or |u_j - u_i| / |x_j - x_i| (the seed's literal one)",
+        ),
+        "buffer": (
+            "float",
+            None,
+            "m, FPM nodes within this distance of a new PD node switch too (default: 1 grid spacing; 0 to the horizon)",
+        ),
+    },
     "time": {
         "dt": ("float", None, "s, time step (default: safety_factor x stable step)"),
         "safety_factor": ("float", 0.8, "fraction of the stable step used when dt is not given"),
@@ -310,6 +328,16 @@ def validate(raw: dict, source: Path | None = None) -> Case:
         )
     if data["model"]["kind"] == "coupled" and not data["pd_zone"]:
         raise CaseError("pd_zone: a coupled body needs at least one [[pd_zone]] region where nodes are PD")
+    if data["switching"]["enabled"] and data["model"]["kind"] != "coupled":
+        raise CaseError(
+            "switching.enabled: needs model.kind = 'coupled' (an initial [[pd_zone]] and FPM elsewhere)"
+        )
+    if not 0.0 <= data["switching"]["chi"] <= 1.0:
+        raise CaseError(
+            f"switching.chi: must lie in [0, 1] (a fraction of the critical stretch), got {data['switching']['chi']}"
+        )
+    if data["switching"]["buffer"] is not None and data["switching"]["buffer"] < 0.0:
+        raise CaseError(f"switching.buffer: must be >= 0 (m), got {data['switching']['buffer']}")
     if data["model"]["kind"] != "coupled" and data["pd_zone"]:
         raise CaseError("pd_zone: only used with model.kind = 'coupled'; remove it or set kind = 'coupled'")
     for k, z in enumerate(data["pd_zone"]):

@@ -277,6 +277,13 @@ def build_engine(case: Case, grid: Grid | None = None):
             fpm_cloud_size=f["cloud_size"], fpm_q=f["q"], fpm_beta=f["beta"], boundary_faces=len(faces)
         )
 
+    sw = case["switching"]
+    switching = None
+    if sw["enabled"]:
+        buffer = spacing if sw["buffer"] is None else sw["buffer"]
+        switching = (sw["chi"], buffer, sw["measure"])
+        derived.update(switching_chi=sw["chi"], switching_buffer_m=buffer, switching_measure=sw["measure"])
+
     t = case["time"]
     try:
         engine = _core.Simulation2D(
@@ -294,6 +301,7 @@ def build_engine(case: Case, grid: Grid | None = None):
             damping=t["damping"],
             threads=case["run"]["threads"],
             energy_every=case["output"]["energy_every"],
+            switching=switching,
         )
     except _core.DivergenceError:
         raise

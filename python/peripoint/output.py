@@ -60,8 +60,12 @@ class VtuSeries:
         velocity: np.ndarray,
         damage: np.ndarray,
         extra: dict[str, np.ndarray] | None = None,
+        node_kind: np.ndarray | None = None,
     ):
-        """One frame; `extra` adds point fields (e.g. stress as (N, 3): s_xx, s_yy, s_xy)."""
+        """One frame; `extra` adds point fields (e.g. stress as (N, 3): s_xx, s_yy, s_xy);
+        `node_kind` (0 PD, 1 FPM) replaces the kinds given so far (adaptive switching)."""
+        if node_kind is not None:
+            self.node_kind = np.asarray(node_kind, dtype=np.int32)
 
         def pad(a):  # ParaView wants 3-vectors
             return np.column_stack([a, np.zeros(len(a))])

@@ -40,6 +40,9 @@ def run(case: Case, out_dir: str | Path, progress: bool | None = None, quiet: bo
 
 def _common_summary(case: Case, engine, derived: dict) -> dict:
     keys = (
+        "switching_chi",
+        "switching_buffer_m",
+        "switching_measure",
         "micromodulus_N_per_m6",
         "critical_stretch",
         "horizon_m",
@@ -56,6 +59,8 @@ def _common_summary(case: Case, engine, derived: dict) -> dict:
         "model": case["model"]["kind"],
         "analysis": case["run"]["kind"],
         "peripoint_version": _version(),
+        "case_file": str(case.source) if getattr(case, "source", None) else None,
+        "material": dict(case["material"]),
         "nodes": engine.nodes,
         "bonds": engine.bonds,
         **{k: derived[k] for k in keys if k in derived},
@@ -141,6 +146,7 @@ def _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, 
     has_pd, has_fpm = kind in ("pd", "coupled"), kind in ("fpm", "coupled")
     node_kind = engine.node_kind()
     pd_fraction = float((node_kind == 0).mean())
+    adaptive = case["switching"]["enabled"]
     steps = derived["steps"]
     dt = engine.dt
     spacing = math.sqrt(grid.spacing[0] * grid.spacing[1])
@@ -162,10 +168,12 @@ def _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, 
     initiation_time = None
 
     sample_times: list[float] = []
+    pd_fractions: list[float] = []
 
     def sample_tips(t: float):
         nonlocal initiation_time
         sample_times.append(t)
+        pd_fractions.append(float((engine.node_kind() == 0).mean()) if kind == "coupled" else pd_fraction)
         if not has_pd:
             return
         dmg = engine.damage()
@@ -180,7 +188,8 @@ def _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, 
     def write_frame():
         if series is not None:
             extra = {"stress": engine.stresses()} if has_fpm else None
-            series.write(engine.time, engine.displacement(), engine.velocity(), engine.damage(), extra)
+            kinds = engine.node_kind() if adaptive else None
+            series.write(engine.time, engine.displacement(), engine.velocity(), engine.damage(), extra, kinds)
 
     t0 = _time.perf_counter()
     write_frame()
@@ -221,11 +230,17 @@ def _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, 
     history = engine.take_energy_history()
     write_energy_csv(out / "energy.csv", history)
     write_tip_csv(out / "crack_tip.csv", tip_samples)
-    # The PD zone is fixed for now; adaptive switching will make this series move.
     with open(out / "pd_fraction.csv", "w") as f:
         f.write("time_s,pd_fraction\n")
-        for t in sample_times:
-            f.write(f"{t:.9e},{pd_fraction:.6f}\n")
+        for t, fr in zip(sample_times, pd_fractions):
+            f.write(f"{t:.9e},{fr:.6f}\n")
+    switched, late, blocked = engine.switch_counts()
+    if late and not quiet:
+        print(
+            f"warning: {late} node(s) switched only after a bond to them broke; switching.chi = "
+            f"{case['switching']['chi']} is too high for this loading, lower it",
+            file=sys.stderr,
+        )
     if o["damage_png"] and has_pd:
         title = f"{case.name}: damage at t = {engine.time * 1e6:.1f} µs"
         save_damage_png(
@@ -244,6 +259,13 @@ def _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, 
         "broken_bonds": engine.broken_bonds,
         "pd_fraction_initial": pd_fraction,
         "pd_fraction_final": float((engine.node_kind() == 0).mean()),
+        "pd_fraction_mean": float(np.mean(pd_fractions)) if pd_fractions else pd_fraction,
+        "switching": {
+            "enabled": adaptive,
+            "switched_nodes": switched,
+            "late_switches": late,
+            "blocked_triggers": blocked,
+        },
         "steps": steps,
         "dt_s": dt,
         "dt_stable_s": engine.dt_stable,

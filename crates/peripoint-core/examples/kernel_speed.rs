@@ -62,6 +62,7 @@ fn main() {
         safety_factor: 0.8,
         threads,
         energy_every: 20,
+        switching: None,
     };
     let mut sim = Simulation::new(setup).unwrap();
     let setup_s = t0.elapsed().as_secs_f64();

@@ -49,6 +49,10 @@ pub struct BondSpec<'a, const D: usize> {
     /// Nodes that carry PD bonds; None: every node. The others (FPM nodes of a coupled body)
     /// get no family of their own but stay partners of the PD nodes around them.
     pub pd_nodes: Option<&'a [bool]>,
+    /// Adaptive switching (SPEC 3.3): every node gets its family (pd_nodes is then ignored), but
+    /// only these start as PD; the others are FPM nodes whose lanes stay silent until
+    /// `activate` turns them into PD nodes. None: every node with a family is PD.
+    pub active: Option<&'a [bool]>,
 }
 
 #[derive(Debug, Clone)]
@@ -82,6 +86,14 @@ pub struct BondStore {
     pub lane_of: Vec<u32>,
     /// Whether a slice's lanes are consecutive nodes (the common case).
     pub slice_contiguous: Vec<bool>,
+    /// Per slice, bit l set when lane l is a PD node: the kernel writes forces, energies and
+    /// broken counts of those lanes only (the FPM rows own the others).
+    pub lane_active: Vec<u8>,
+    /// What activating a node needs: the critical stretch, whether bonds may break, and the
+    /// nodes whose bonds never break.
+    pub critical_stretch: f64,
+    pub breaking: bool,
+    pub no_fail: Vec<bool>,
 }
 
 impl BondStore {
@@ -151,8 +163,18 @@ impl BondStore {
         // Slices hold the PD nodes only, 8 consecutive ones (by index) per slice: FPM nodes of
         // a coupled body cost nothing in the bond loop. `padded` adds LANES dummy nodes: the
         // partners of padding slots and the owners of padding lanes.
-        let is_pd = |i: usize| spec.pd_nodes.is_none_or(|m| m[i]);
-        let pd: Vec<u32> = (0..n as u32).filter(|&i| is_pd(i as usize)).collect();
+        let has_family = |i: usize| spec.active.is_some() || spec.pd_nodes.is_none_or(|m| m[i]);
+        let is_pd = |i: usize| match spec.active {
+            Some(a) => a[i],
+            None => has_family(i),
+        };
+        if spec.active.is_some_and(|a| a.len() != n) {
+            return Err(PeriError::input(
+                "pd_zone",
+                "mask length differs from the node count",
+            ));
+        }
+        let pd: Vec<u32> = (0..n as u32).filter(|&i| has_family(i as usize)).collect();
         let slices = pd.len().div_ceil(LANES);
         let padded = n + LANES;
         let dummy = n;
@@ -185,7 +207,13 @@ impl BondStore {
         for (i, f) in fpm_node.iter_mut().enumerate().take(n) {
             *f = !is_pd(i);
         }
-        let family = |i: usize| if is_pd(i) { families.of(i) } else { &[][..] };
+        let family = |i: usize| {
+            if has_family(i) {
+                families.of(i)
+            } else {
+                &[][..]
+            }
+        };
         let mut family_size = vec![0u32; padded];
         let mut broken = vec![0u32; padded];
         let mut stiffness_sum = vec![0.0; padded];
@@ -246,7 +274,8 @@ impl BondStore {
                     continue;
                 }
                 weight[e] = w;
-                if spec.breaking && !spec.no_fail[i] && !spec.no_fail[ju] {
+                // An FPM node's bonds cannot break until it switches (`activate`).
+                if is_pd(i) && spec.breaking && !spec.no_fail[i] && !spec.no_fail[ju] {
                     break_length2[e] = ((1.0 + spec.critical_stretch) * len).powi(2);
                 }
             }
@@ -273,11 +302,77 @@ impl BondStore {
                             .all(|l| lane_node[s * LANES + l] == lane_node[s * LANES] + l as u32)
                     })
                     .collect(),
+                lane_active: (0..slices)
+                    .map(|s| {
+                        (0..LANES)
+                            .filter(|&l| {
+                                let i = lane_node[s * LANES + l] as usize;
+                                i >= n || is_pd(i)
+                            })
+                            .fold(0u8, |m, l| m | (1 << l))
+                    })
+                    .collect(),
                 lane_node,
                 lane_of,
+                critical_stretch: spec.critical_stretch,
+                breaking: spec.breaking,
+                no_fail: spec.no_fail.to_vec(),
             },
             coords,
         ))
+    }
+
+    /// The bond entries of node i's family (notch-cut and broken ones included).
+    pub fn entries(&self, i: usize) -> impl Iterator<Item = usize> + '_ {
+        let lane = self.lane_of[i];
+        let (s, l, len) = if lane == u32::MAX {
+            (0, 0, 0)
+        } else {
+            let lane = lane as usize;
+            (lane / LANES, lane % LANES, self.family_size[i] as usize)
+        };
+        (0..len).map(move |k| self.slice_start[s] + k * LANES + l)
+    }
+
+    /// Whether slice s holds at least one PD lane (the kernel can skip the others).
+    pub fn slice_active(&self, s: usize) -> bool {
+        let real = (0..LANES).filter(|&l| (self.lane_node[s * LANES + l] as usize) < self.nodes);
+        real.clone().any(|l| self.lane_active[s] & (1 << l) != 0)
+    }
+
+    /// Turn FPM node i into a PD node (adaptive switching, SPEC 3.3): its lane starts writing,
+    /// its bonds may break from now on, and a bond whose partner already broke the reverse
+    /// bond starts broken, so the crack a PD neighbour saw stays a crack. Notch-cut bonds stay
+    /// cut. Returns false if i has no family or is PD already.
+    pub fn activate(&mut self, i: usize) -> bool {
+        let lane = self.lane_of[i];
+        if lane == u32::MAX || !self.fpm_node[i] {
+            return false;
+        }
+        let (s, l) = (lane as usize / LANES, lane as usize % LANES);
+        self.fpm_node[i] = false;
+        self.lane_active[s] |= 1 << l;
+        let entries: Vec<usize> = self.entries(i).collect();
+        for e in entries {
+            if self.weight[e] == 0.0 {
+                continue; // cut by a notch
+            }
+            let j = self.partner[e] as usize;
+            let reverse_broken = !self.fpm_node[j]
+                && self
+                    .entries(j)
+                    .find(|&r| self.partner[r] as usize == i)
+                    .is_some_and(|r| self.weight[r] == 0.0);
+            if reverse_broken {
+                self.weight[e] = 0.0;
+                self.break_length2[e] = f64::INFINITY;
+                self.broken[i] += 1;
+            } else if self.breaking && !self.no_fail[i] && !self.no_fail[j] {
+                self.break_length2[e] =
+                    ((1.0 + self.critical_stretch) / self.inv_length[e]).powi(2);
+            }
+        }
+        true
     }
 }
 

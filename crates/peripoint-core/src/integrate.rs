@@ -33,30 +33,6 @@ fn for_chunks(n: usize, body: impl Fn(std::ops::Range<usize>) + Sync) {
     }
 }
 
-/// First half kick and drift: v += dt/2 a, u += dt v, over the first `n` nodes.
-pub fn kick_drift<const D: usize>(
-    u: &mut [Vec<f64>; D],
-    v: &mut [Vec<f64>; D],
-    a: &[Vec<f64>; D],
-    dt: f64,
-    n: usize,
-) {
-    let (uu, vv) = (
-        Views::<D>(std::array::from_fn(|d| u[d].as_mut_ptr())),
-        Views::<D>(std::array::from_fn(|d| v[d].as_mut_ptr())),
-    );
-    for_chunks(n, |r| {
-        for d in 0..D {
-            // SAFETY: each chunk owns nodes r of every component.
-            let (u, v) = unsafe { (uu.range(d, &r), vv.range(d, &r)) };
-            for ((u, v), a) in u.iter_mut().zip(v.iter_mut()).zip(&a[d][r.clone()]) {
-                *v += 0.5 * dt * a;
-                *u += dt * *v;
-            }
-        }
-    });
-}
-
 /// a = f / rho - damping v (body forces are added by the caller on their few nodes). The
 /// damping uses the half-step velocity, which keeps the scheme explicit.
 pub fn acceleration<const D: usize>(
@@ -77,27 +53,6 @@ pub fn acceleration<const D: usize>(
             }
         }
     });
-}
-
-/// Second half kick v += dt/2 a; returns false if any velocity is not finite.
-pub fn kick<const D: usize>(v: &mut [Vec<f64>; D], a: &[Vec<f64>; D], dt: f64, n: usize) -> bool {
-    let vv = Views::<D>(std::array::from_fn(|d| v[d].as_mut_ptr()));
-    let finite = std::sync::atomic::AtomicBool::new(true);
-    for_chunks(n, |r| {
-        let mut ok = true;
-        for d in 0..D {
-            // SAFETY: each chunk owns nodes r of every component.
-            let v = unsafe { vv.range(d, &r) };
-            for (v, a) in v.iter_mut().zip(&a[d][r.clone()]) {
-                *v += 0.5 * dt * a;
-                ok &= v.is_finite();
-            }
-        }
-        if !ok {
-            finite.store(false, std::sync::atomic::Ordering::Relaxed);
-        }
-    });
-    finite.into_inner()
 }
 
 /// Raw views of the state a team thread updates over its own node range.

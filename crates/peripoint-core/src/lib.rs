@@ -8,6 +8,7 @@
 //! - `loads`: body forces, amplitudes, prescribed motion;
 //! - `integrate`: velocity Verlet node loops;
 //! - `simulation`: a body (PD, FPM or both) and its time loop;
+//! - `switching`: adaptive switching of FPM nodes to PD (the front, the measures);
 //! - `team`: the barrier and work counter of the threads that run the time loop together.
 
 // Index loops over lanes and dimensions are the form LLVM vectorises in the kernels; and
@@ -24,6 +25,7 @@ pub mod material;
 pub mod neighbours;
 pub mod pd;
 pub mod simulation;
+pub mod switching;
 pub mod team;
 
 pub use error::{PeriError, Result};

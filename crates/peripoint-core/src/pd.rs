@@ -234,19 +234,33 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
             }
         }
     }
-    for d in 0..D {
-        for l in 0..LANES {
-            *w_out.force[d].add(nodes[l]) = acc[d][l];
+    // Lanes of FPM nodes (adaptive switching) are computed but not written: their FPM rows
+    // own those entries. Their bonds cannot break, so `newly` is zero there.
+    let active = *store.lane_active.get_unchecked(s);
+    if active == u8::MAX {
+        for d in 0..D {
+            for l in 0..LANES {
+                *w_out.force[d].add(nodes[l]) = acc[d][l];
+            }
+        }
+        if ENERGY {
+            for l in 0..LANES {
+                *w_out.energy.add(nodes[l]) = energy[l];
+            }
+        }
+    } else {
+        for l in (0..LANES).filter(|l| active & (1 << l) != 0) {
+            for d in 0..D {
+                *w_out.force[d].add(nodes[l]) = acc[d][l];
+            }
+            if ENERGY {
+                *w_out.energy.add(nodes[l]) = energy[l];
+            }
         }
     }
     if BREAK {
         for l in 0..LANES {
             *w_out.broken.add(nodes[l]) += newly[l];
-        }
-    }
-    if ENERGY {
-        for l in 0..LANES {
-            *w_out.energy.add(nodes[l]) = energy[l];
         }
     }
 }

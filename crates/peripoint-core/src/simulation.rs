@@ -12,6 +12,7 @@ use crate::loads::{self, BodyLoad, Motion, Prescribed};
 use crate::material::{Elasticity, Pmb};
 use crate::neighbours::find_families;
 use crate::pd::{bond_forces, KernelMode};
+use crate::switching::{SwitchCounts, Switching, SwitchingSetup};
 
 mod team_loop;
 
@@ -64,6 +65,8 @@ pub struct BodySetup<const D: usize> {
     pub threads: usize,
     /// Strain energy is evaluated every this many steps.
     pub energy_every: u64,
+    /// Adaptive switching FPM -> PD of a coupled body (None: the partition stays fixed).
+    pub switching: Option<SwitchingSetup>,
 }
 
 /// Energies at one time [J].
@@ -131,6 +134,9 @@ pub struct Simulation<const D: usize> {
     /// Work of the body loads over the current step, and whether it samples the energy.
     step_work: f64,
     energy_now: bool,
+    switching: Option<Switching>,
+    /// Per node, its star in the FPM operator (u32::MAX for none).
+    star_of: Vec<u32>,
 }
 
 fn zeros<const D: usize>(n: usize) -> [Vec<f64>; D] {
@@ -214,11 +220,25 @@ impl<const D: usize> Simulation<D> {
             ));
         }
         let pd_mask: Vec<bool> = is_fpm.iter().map(|f| !f).collect();
+        if setup.switching.is_some() && !(setup.pd.is_some() && setup.fpm.is_some()) {
+            return Err(PeriError::input(
+                "switching.enabled",
+                "switching needs a coupled body (model.kind = \"coupled\")",
+            ));
+        }
+        let horizon = setup.pd.as_ref().map_or(0.0, |p| p.horizon);
         let pd = match setup.pd {
             Some(model) => {
                 let coupled = setup.fpm.is_some();
-                let (bonds, material, x) = pool
-                    .install(|| build_pd(&setup.cloud, model, coupled.then_some(&pd_mask[..])))?;
+                let adaptive = setup.switching.is_some();
+                let (bonds, material, x) = pool.install(|| {
+                    build_pd(
+                        &setup.cloud,
+                        model,
+                        (coupled && !adaptive).then_some(&pd_mask[..]),
+                        adaptive.then_some(&pd_mask[..]),
+                    )
+                })?;
                 padded_x = Some(x);
                 Some((bonds, material))
             }
@@ -391,7 +411,19 @@ impl<const D: usize> Simulation<D> {
             plan: None,
             step_work: 0.0,
             energy_now: false,
+            switching: None,
+            star_of: Vec::new(),
         };
+        if let (Some(sw), Some((bonds, _)), Some(op)) = (setup.switching, &sim.pd, &sim.fpm) {
+            let mut switchable = sim.is_fpm.clone();
+            sim.star_of = vec![u32::MAX; n];
+            for (k, &st) in op.stars().iter().enumerate() {
+                sim.star_of[st as usize] = k as u32;
+                // Nodes on a boundary face keep their FPM traction conditions.
+                switchable[st as usize] &= op.face_count[k] == 0;
+            }
+            sim.switching = Some(Switching::new(sw, bonds, switchable, horizon)?);
+        }
         sim.apply_prescribed();
         if let Some(op) = &sim.fpm {
             op.enforce_tractions(
@@ -561,6 +593,22 @@ impl<const D: usize> Simulation<D> {
 
     fn padded(&self) -> usize {
         self.pd.as_ref().map_or(self.n, |(b, _)| b.padded_nodes())
+    }
+
+    /// Overwrite the velocity (initial conditions from outside, restarts); prescribed dofs
+    /// keep their prescribed motion; records an energy sample.
+    pub fn set_velocity(&mut self, v: &[Vec<f64>; D]) -> Result<()> {
+        self.check_field(v)?;
+        for d in 0..D {
+            self.v[d][..self.n].copy_from_slice(&v[d]);
+        }
+        self.apply_prescribed();
+        let s = self.sample();
+        self.initial_energy = self
+            .initial_energy
+            .max(s.kinetic + s.elastic - self.external_work);
+        self.history.push(s);
+        Ok(())
     }
 
     /// Overwrite the displacement (static solutions, restarts); recomputes forces and records
@@ -769,6 +817,12 @@ impl<const D: usize> Simulation<D> {
     pub fn external_work(&self) -> f64 {
         self.external_work
     }
+    /// Switch events so far (all zero without switching).
+    pub fn switch_counts(&self) -> SwitchCounts {
+        self.switching
+            .as_ref()
+            .map_or_else(SwitchCounts::default, |s| s.counts)
+    }
 }
 
 /// The PD bond store and the positions padded to its slices.
@@ -776,6 +830,7 @@ fn build_pd<const D: usize>(
     cloud: &NodeCloud<D>,
     pd: PdModel<D>,
     pd_nodes: Option<&[bool]>,
+    active: Option<&[bool]>,
 ) -> Result<(BondStore, Pmb, [Vec<f64>; D])> {
     if !(pd.horizon.is_finite() && pd.horizon > 0.0) {
         return Err(PeriError::input(
@@ -801,6 +856,7 @@ fn build_pd<const D: usize>(
         no_fail: &pd.no_fail,
         breaking: pd.breaking,
         pd_nodes,
+        active,
     };
     let fam = find_families(cloud, pd.horizon + 0.5 * pd.spacing);
     let (bonds, x) = BondStore::build(cloud, &fam, &spec)?;
@@ -841,7 +897,7 @@ fn internal_forces<const D: usize>(
                     || fpm_part(op, &mut sf[..], se),
                 )
             });
-            for &s in op.stars() {
+            for (&s, _) in op.stars().iter().zip(&op.star_active).filter(|(_, &a)| a) {
                 let s = s as usize;
                 for d in 0..D {
                     f[d][s] = sf[d][s];
@@ -891,6 +947,7 @@ mod tests {
             safety_factor: 0.8,
             threads: 1,
             energy_every: 5,
+            switching: None,
         })
         .unwrap();
         // Bypass the refusal (the public API never allows this) to provoke the instability.

@@ -12,18 +12,27 @@
 
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
-/// Busy-wait rounds before a waiting thread starts yielding its core (an oversubscribed
-/// machine must not be starved by spinners).
-const SPIN_ROUNDS: u32 = 1 << 14;
+/// How long a waiting thread busy-waits before it starts yielding its core: longer than the
+/// usual wait inside a step, short enough that a thread sharing its core with the one it waits
+/// for (an oversubscribed or busy machine) hands the core over quickly. A `pause` costs about
+/// 140 cycles on recent Intel cores, so the budget is in time, not in rounds.
+const SPIN_TIME: std::time::Duration = std::time::Duration::from_micros(30);
 
 /// Wait until `done()` holds: spin first, then yield.
 #[inline]
 pub fn wait_until(mut done: impl FnMut() -> bool) {
+    if done() {
+        return;
+    }
+    let start = std::time::Instant::now();
     let mut rounds = 0u32;
+    let mut spinning = true;
     while !done() {
-        if rounds < SPIN_ROUNDS {
-            rounds += 1;
+        if spinning {
             std::hint::spin_loop();
+            rounds += 1;
+            // Reading the clock costs about as much as a few pauses: every 32 rounds is enough.
+            spinning = !rounds.is_multiple_of(32) || start.elapsed() < SPIN_TIME;
         } else {
             std::thread::yield_now();
         }

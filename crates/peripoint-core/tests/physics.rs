@@ -41,6 +41,7 @@ fn setup(cloud: NodeCloud<2>, dx: f64, delta: f64) -> BodySetup<2> {
         safety_factor: 0.8,
         threads: 0,
         energy_every: 10,
+        switching: None,
     }
 }
 

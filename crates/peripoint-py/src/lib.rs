@@ -6,6 +6,7 @@ use peripoint_core::fpm::{BoundaryMode, Face, WeightParams};
 use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, NodeCloud, Segment};
 use peripoint_core::loads::{Amplitude, BodyLoad, Motion, Prescribed};
 use peripoint_core::material::{Elasticity, Plane, Pmb};
+use peripoint_core::switching::{Measure, SwitchingSetup};
 use peripoint_core::{BodySetup, FpmModel, PdModel, PeriError, Simulation};
 use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
@@ -161,7 +162,7 @@ impl Simulation2D {
     #[new]
     #[pyo3(signature = (positions, volumes, density, loads, constraints, pd=None, fpm=None,
         fpm_nodes=None, initial_displacement=None, initial_velocity=None, dt=None, safety_factor=0.8,
-        damping=0.0, threads=0, energy_every=20))]
+        damping=0.0, threads=0, energy_every=20, switching=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         positions: PyReadonlyArray2<'_, f64>,
@@ -179,7 +180,24 @@ impl Simulation2D {
         damping: f64,
         threads: usize,
         energy_every: u64,
+        switching: Option<(f64, f64, String)>,
     ) -> PyResult<Self> {
+        let switching = match switching {
+            None => None,
+            Some((chi, buffer, measure)) => Some(SwitchingSetup {
+                chi,
+                buffer,
+                measure: match measure.as_str() {
+                    "stretch" => Measure::Stretch,
+                    "relative_displacement" => Measure::RelativeDisplacement,
+                    other => {
+                        return Err(PeripointError::new_err(format!(
+                            "switching.measure: '{other}' is not one of 'stretch', 'relative_displacement'"
+                        )))
+                    }
+                },
+            }),
+        };
         let [xs, ys] = columns(&positions, "positions", None)?;
         let n = xs.len();
         let points: Vec<[f64; 2]> = xs.iter().zip(&ys).map(|(&x, &y)| [x, y]).collect();
@@ -341,9 +359,16 @@ impl Simulation2D {
                 damping,
                 threads,
                 energy_every,
+                switching,
             })
         })?;
         Ok(Simulation2D { sim })
+    }
+
+    /// Switch events so far: (nodes switched, of them late, blocked triggers).
+    fn switch_counts(&self) -> (u64, u64, u64) {
+        let c = self.sim.switch_counts();
+        (c.switched, c.late, c.blocked)
     }
 
     /// Advance `steps` time steps (the GIL is released meanwhile).
@@ -450,6 +475,12 @@ impl Simulation2D {
         let cols = columns(&u, "u", Some(self.sim.nodes()))?;
         let sim = &mut self.sim;
         guarded(|| sim.set_displacement(&cols))
+    }
+    /// Overwrite the velocity (N, 2) [m/s] (prescribed dofs keep their motion).
+    fn set_velocity(&mut self, v: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
+        let cols = columns(&v, "v", Some(self.sim.nodes()))?;
+        let sim = &mut self.sim;
+        guarded(|| sim.set_velocity(&cols))
     }
     /// Node kind per node: 0 = PD, 1 = FPM.
     fn node_kind<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u8>> {

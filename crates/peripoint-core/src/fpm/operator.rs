@@ -108,6 +108,9 @@ pub struct FpmOperator {
     block_node: Vec<u32>,
     block_val: Vec<[f64; 4]>,
     traction: Option<TractionSolve>,
+    /// Per star: false once the node switched to PD (its row is dropped; its displacement still
+    /// serves the clouds that hold it).
+    pub star_active: Vec<bool>,
 }
 
 struct ForcePtr(*mut f64, *mut f64);
@@ -337,7 +340,15 @@ impl FpmOperator {
             block_node,
             block_val,
             traction,
+            star_active: vec![true; stars.len()],
         })
+    }
+
+    /// The stars whose rows are live.
+    pub fn active_stars(&self) -> Vec<u32> {
+        (0..self.star_active.len() as u32)
+            .filter(|&k| self.star_active[k as usize])
+            .collect()
     }
 
     pub fn stars(&self) -> &[u32] {
@@ -350,26 +361,21 @@ impl FpmOperator {
         assert!(u.len() == 2 && f.len() == 2);
         let out = ForcePtr(f[0].as_mut_ptr(), f[1].as_mut_ptr());
         let out = &out;
-        let stars = self.clouds.stars.len();
-        (0..stars.div_ceil(512)).into_par_iter().for_each(|c| {
+        let stars = self.active_stars();
+        stars.par_chunks(512).for_each(|ks| {
             // SAFETY: every star appears once, so each task writes its own nodes' entries.
-            unsafe { self.apply_range(u, out.0, out.1, c * 512..((c + 1) * 512).min(stars)) }
+            unsafe { self.apply_stars(u, out.0, out.1, ks) }
         });
     }
 
-    /// `apply` for stars `range` only, written through raw views of the force components.
+    /// `apply` for stars `ks` only, written through raw views of the force components.
     ///
     /// # Safety
     /// `fx` and `fy` must point to arrays covering every star node, and no other thread may
     /// write the entries of these stars meanwhile.
-    pub unsafe fn apply_range(
-        &self,
-        u: &[Vec<f64>],
-        fx: *mut f64,
-        fy: *mut f64,
-        range: std::ops::Range<usize>,
-    ) {
-        for k in range {
+    pub unsafe fn apply_stars(&self, u: &[Vec<f64>], fx: *mut f64, fy: *mut f64, ks: &[u32]) {
+        for &k in ks {
+            let k = k as usize;
             let s = *self.clouds.stars.get_unchecked(k) as usize;
             let p = *self.block_ptr.get_unchecked(k);
             let mut acc = [0.0; 2];
@@ -389,17 +395,13 @@ impl FpmOperator {
         }
     }
 
-    /// `energy_density` for stars `range` only.
+    /// `energy_density` for stars `ks` only.
     ///
     /// # Safety
-    /// As for `apply_range`, for the energy array.
-    pub unsafe fn energy_range(
-        &self,
-        u: &[Vec<f64>],
-        out: *mut f64,
-        range: std::ops::Range<usize>,
-    ) {
-        for k in range {
+    /// As for `apply_stars`, for the energy array.
+    pub unsafe fn energy_stars(&self, u: &[Vec<f64>], out: *mut f64, ks: &[u32]) {
+        for &k in ks {
+            let k = k as usize;
             *out.add(self.clouds.stars[k] as usize) =
                 self.elastic.energy_density(self.gradient(k, u));
         }
@@ -496,7 +498,7 @@ impl FpmOperator {
 
     /// Strain-energy density [J/m^3] written at each star node of `out`.
     pub fn energy_density(&self, u: &[Vec<f64>], out: &mut [f64]) {
-        for k in 0..self.clouds.stars.len() {
+        for k in (0..self.clouds.stars.len()).filter(|&k| self.star_active[k]) {
             out[self.clouds.stars[k] as usize] = self.elastic.energy_density(self.gradient(k, u));
         }
     }

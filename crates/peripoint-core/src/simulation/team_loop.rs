@@ -25,27 +25,95 @@ use std::sync::Mutex;
 /// PD bond slices per force chunk (128 nodes: a few microseconds of work).
 const SLICES_PER_CHUNK: usize = 16;
 /// FPM rows per force chunk.
-const STARS_PER_CHUNK: usize = 256;
+const STARS_PER_CHUNK: usize = 128;
+
+/// FPM front nodes per switching-check chunk.
+const FRONT_PER_CHUNK: usize = 64;
 
 #[derive(Debug, Clone)]
 enum Chunk {
     /// A range of `ForcePlan::pd_slices`.
     Pd(std::ops::Range<usize>),
-    /// A range of FPM stars.
+    /// A range of `ForcePlan::fpm_stars`.
     Fpm(std::ops::Range<usize>),
 }
 
-/// How the force phase is cut into chunks: first the PD slices that read no massless or
-/// prescribed dof (they may run while thread 0 solves the tractions), then the rest.
+/// How the force phase is cut into chunks: first the PD slices and FPM rows that read no
+/// massless or prescribed dof (they may run while thread 0 solves the tractions), then the
+/// rest. Only slices with a PD lane and live FPM rows take part, and the dependencies are kept,
+/// so rebuilding after a switch is cheap.
 #[derive(Debug, Clone)]
 pub(super) struct ForcePlan {
     pd_slices: Vec<u32>,
+    fpm_stars: Vec<u32>,
     chunks: Vec<Chunk>,
     first_dependent: usize,
+    /// Per slice and per FPM star: whether it reads a massless or prescribed dof.
+    slice_dependent: Vec<bool>,
+    star_dependent: Vec<bool>,
 }
 
 impl ForcePlan {
-    fn build<const D: usize>(sim: &Simulation<D>) -> ForcePlan {
+    fn build<const D: usize>(sim: &Simulation<D>, old: Option<ForcePlan>) -> ForcePlan {
+        let (slice_dependent, star_dependent) = match old {
+            Some(p) => (p.slice_dependent, p.star_dependent),
+            None => Self::dependencies(sim),
+        };
+        let (mut pd_free, mut pd_dep) = (Vec::new(), Vec::new());
+        if let Some((b, _)) = &sim.pd {
+            for s in (0..b.slices()).filter(|&s| b.slice_active(s)) {
+                if slice_dependent[s] {
+                    &mut pd_dep
+                } else {
+                    &mut pd_free
+                }
+                .push(s as u32);
+            }
+        }
+        let (mut fpm_free, mut fpm_dep) = (Vec::new(), Vec::new());
+        if let Some(op) = &sim.fpm {
+            for k in op.active_stars() {
+                if star_dependent[k as usize] {
+                    &mut fpm_dep
+                } else {
+                    &mut fpm_free
+                }
+                .push(k);
+            }
+        }
+        let mut chunks = Vec::new();
+        let cut = |from: usize, to: usize, per: usize, pd: bool, chunks: &mut Vec<Chunk>| {
+            let mut k = from;
+            while k < to {
+                let e = (k + per).min(to);
+                chunks.push(if pd {
+                    Chunk::Pd(k..e)
+                } else {
+                    Chunk::Fpm(k..e)
+                });
+                k = e;
+            }
+        };
+        let (np, nf) = (pd_free.len(), fpm_free.len());
+        cut(0, np, SLICES_PER_CHUNK, true, &mut chunks);
+        cut(0, nf, STARS_PER_CHUNK, false, &mut chunks);
+        let first_dependent = chunks.len();
+        cut(np, np + pd_dep.len(), SLICES_PER_CHUNK, true, &mut chunks);
+        cut(nf, nf + fpm_dep.len(), STARS_PER_CHUNK, false, &mut chunks);
+        pd_free.extend(pd_dep);
+        fpm_free.extend(fpm_dep);
+        ForcePlan {
+            pd_slices: pd_free,
+            fpm_stars: fpm_free,
+            chunks,
+            first_dependent,
+            slice_dependent,
+            star_dependent,
+        }
+    }
+
+    /// Which slices and FPM rows read a massless or prescribed dof (fixed for the run).
+    fn dependencies<const D: usize>(sim: &Simulation<D>) -> (Vec<bool>, Vec<bool>) {
         let mut touched = sim.massless.clone();
         for p in &sim.prescribed {
             for &i in &p.nodes {
@@ -53,47 +121,24 @@ impl ForcePlan {
             }
         }
         touched.resize(sim.padded(), false);
-        let mut free = Vec::new();
-        let mut dependent = Vec::new();
-        if let Some((b, _)) = &sim.pd {
-            for s in 0..b.slices() {
-                let lanes = &b.lane_node[s * LANES..(s + 1) * LANES];
-                let bonds = &b.partner[b.slice_start[s]..b.slice_start[s + 1]];
-                let reads_touched = lanes.iter().chain(bonds).any(|&j| touched[j as usize]);
-                if reads_touched {
-                    dependent.push(s as u32);
-                } else {
-                    free.push(s as u32);
-                }
-            }
-        }
-        let mut chunks = Vec::new();
-        let add_pd = |from: usize, to: usize, chunks: &mut Vec<Chunk>| {
-            let mut k = from;
-            while k < to {
-                let e = (k + SLICES_PER_CHUNK).min(to);
-                chunks.push(Chunk::Pd(k..e));
-                k = e;
-            }
-        };
-        add_pd(0, free.len(), &mut chunks);
-        let first_dependent = chunks.len();
-        add_pd(free.len(), free.len() + dependent.len(), &mut chunks);
-        if let Some(op) = &sim.fpm {
-            let stars = op.stars().len();
-            let mut k = 0;
-            while k < stars {
-                let e = (k + STARS_PER_CHUNK).min(stars);
-                chunks.push(Chunk::Fpm(k..e));
-                k = e;
-            }
-        }
-        free.extend(dependent);
-        ForcePlan {
-            pd_slices: free,
-            chunks,
-            first_dependent,
-        }
+        let slices = sim.pd.as_ref().map_or_else(Vec::new, |(b, _)| {
+            (0..b.slices())
+                .map(|s| {
+                    let lanes = &b.lane_node[s * LANES..(s + 1) * LANES];
+                    let bonds = &b.partner[b.slice_start[s]..b.slice_start[s + 1]];
+                    lanes.iter().chain(bonds).any(|&j| touched[j as usize])
+                })
+                .collect()
+        });
+        let stars = sim.fpm.as_ref().map_or_else(Vec::new, |op| {
+            (0..op.stars().len())
+                .map(|k| {
+                    touched[op.stars()[k] as usize]
+                        || op.clouds.of(k).iter().any(|&j| touched[j as usize])
+                })
+                .collect()
+        });
+        (slices, stars)
     }
 }
 
@@ -112,7 +157,7 @@ impl<const D: usize> Simulation<D> {
             return Ok(());
         }
         if self.plan.is_none() {
-            self.plan = Some(ForcePlan::build(self));
+            self.plan = Some(ForcePlan::build(self, None));
         }
         self.history
             .reserve((steps / self.energy_every + 1) as usize);
@@ -120,6 +165,7 @@ impl<const D: usize> Simulation<D> {
         let threads = pool.current_num_threads();
         let barrier = SpinBarrier::new(threads);
         let counter = ChunkCounter::default();
+        let front_counter = ChunkCounter::default();
         let ready = AtomicBool::new(false);
         let finite = AtomicBool::new(true);
         let stop = AtomicBool::new(false);
@@ -191,14 +237,10 @@ impl<const D: usize> Simulation<D> {
                                 let op = s.fpm.as_ref().expect("FPM chunks need an operator");
                                 // SAFETY: every star is in one chunk, claimed once.
                                 unsafe {
-                                    op.apply_range(
-                                        &s.u,
-                                        force_out[0].0,
-                                        force_out[1 % D].0,
-                                        r.clone(),
-                                    );
+                                    let ks = &plan.fpm_stars[r.clone()];
+                                    op.apply_stars(&s.u, force_out[0].0, force_out[1 % D].0, ks);
                                     if mode.energy {
-                                        op.energy_range(&s.u, energy_out.0, r.clone());
+                                        op.energy_stars(&s.u, energy_out.0, ks);
                                     }
                                 }
                             }
@@ -213,6 +255,25 @@ impl<const D: usize> Simulation<D> {
                 if !unsafe { views.accelerate_kick(inv_rho, damping, dt, share(n, t, threads)) } {
                     finite.store(false, Ordering::Relaxed);
                 }
+                // Switching check of the front, at the displacement of the new time.
+                {
+                    // SAFETY: shared access only (the hit flags are atomic).
+                    let s = unsafe { &*sim.0 };
+                    if let (Some(sw), Some((store, _))) = (&s.switching, &s.pd) {
+                        loop {
+                            let c = front_counter.claim() * FRONT_PER_CHUNK;
+                            if c >= sw.front_len() {
+                                break;
+                            }
+                            sw.check(
+                                store,
+                                &s.x,
+                                &s.u,
+                                c..(c + FRONT_PER_CHUNK).min(sw.front_len()),
+                            );
+                        }
+                    }
+                }
                 if !barrier.wait() {
                     return;
                 }
@@ -221,7 +282,10 @@ impl<const D: usize> Simulation<D> {
                     // SAFETY: every other thread waits at the barrier and holds no reference.
                     let s = unsafe { &mut *sim.0 };
                     let traction_work = phase2.lock().unwrap().traction_work;
-                    match s.end_step(finite.load(Ordering::Relaxed), traction_work) {
+                    let switched = s.commit_switches();
+                    match switched
+                        .and_then(|()| s.end_step(finite.load(Ordering::Relaxed), traction_work))
+                    {
                         Ok(()) => s.begin_step(),
                         Err(e) => {
                             *error.lock().unwrap() = Some(e);
@@ -229,6 +293,7 @@ impl<const D: usize> Simulation<D> {
                         }
                     }
                     counter.reset();
+                    front_counter.reset();
                     ready.store(false, Ordering::Relaxed);
                 }
                 if !barrier.wait() || stop.load(Ordering::Relaxed) {
@@ -257,6 +322,26 @@ impl<const D: usize> Simulation<D> {
             Some(e) => Err(e),
             None => Ok(()),
         }
+    }
+
+    /// Phase 4: switch the nodes the front check and the bond loop asked for, and cut the
+    /// force phase anew when the kinds changed.
+    fn commit_switches(&mut self) -> Result<()> {
+        let (Some(sw), Some((store, _))) = (&mut self.switching, &mut self.pd) else {
+            return Ok(());
+        };
+        let new = sw.commit(store, &self.x, &self.u)?;
+        if new.is_empty() {
+            return Ok(());
+        }
+        let op = self.fpm.as_mut().expect("switching needs an FPM operator");
+        for &i in &new {
+            self.is_fpm[i] = false;
+            op.star_active[self.star_of[i] as usize] = false;
+        }
+        let old = self.plan.take();
+        self.plan = Some(ForcePlan::build(self, old));
+        Ok(())
     }
 
     /// Bookkeeping before a step that needs the state at its start: the work of the body loads

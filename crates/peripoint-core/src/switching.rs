@@ -1,0 +1,335 @@
+//! Adaptive switching FPM -> PD (Shojaei et al.; SPEC 3.3): an FPM node turns into a PD node
+//! when, for a neighbour j within its horizon, the pair measure reaches chi * s0, so the PD
+//! zone moves just ahead of the crack.
+//!
+//! Measures of a pair (xi = x_j - x_i, eta = u_j - u_i):
+//! - `Stretch` (default): (|xi + eta| - |xi|) / |xi|, the bond stretch, invariant under rigid
+//!   rotation;
+//! - `RelativeDisplacement`: |eta| / |xi|, the seed's literal s'_ij. A rigid rotation by w gives
+//!   s' ~ w, and the plate halves of the benchmark rotate by about s0 as the crack opens, so
+//!   this measure switches most of the plate (SPEC 3.3).
+//!
+//! Only the front is checked each step: the switchable FPM nodes with a PD node in their
+//! family. A crack grows out of the PD zone, so the strain that announces it reaches the front
+//! first; a scan of every bond of every node each step would cost as much as an all-PD run.
+//! On a trigger both ends of the pair switch, plus every FPM node within `buffer` of a new PD
+//! node. If a PD-FPM bond breaks before its FPM end switched (chi too high for the loading),
+//! that end switches at once and the event is counted as late.
+//!
+//! Nodes on an FPM boundary face never switch: their displacement comes from the traction
+//! conditions (massless under collocation), which a PD node does not satisfy.
+
+use crate::bonds::{BondStore, LANES};
+use crate::error::{PeriError, Result};
+use std::sync::atomic::{AtomicU8, Ordering};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Measure {
+    Stretch,
+    RelativeDisplacement,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SwitchingSetup {
+    /// Fraction of the critical stretch that triggers a switch, 0 <= chi <= 1.
+    pub chi: f64,
+    /// FPM nodes within this distance [m] of a new PD node switch with it (0: none); at most
+    /// the horizon.
+    pub buffer: f64,
+    pub measure: Measure,
+}
+
+/// Switch events so far.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SwitchCounts {
+    /// Nodes switched during the run.
+    pub switched: u64,
+    /// Of those, nodes switched because a bond to them broke first (chi too high).
+    pub late: u64,
+    /// Triggers that named a node that may not switch (on an FPM boundary face).
+    pub blocked: u64,
+}
+
+pub struct Switching {
+    pub setup: SwitchingSetup,
+    threshold: f64,
+    switchable: Vec<bool>,
+    /// The FPM nodes checked each step, and the bond-store slices that hold them with the
+    /// lanes that are front nodes: the check runs slice by slice like the bond loop.
+    front: Vec<u32>,
+    in_front: Vec<bool>,
+    front_slices: Vec<u32>,
+    front_lanes: Vec<u8>,
+    /// Per front slice, set by `check`: the front lanes with a pair at the threshold.
+    hits: Vec<AtomicU8>,
+    mark: Vec<bool>,
+    pub counts: SwitchCounts,
+}
+
+/// The pair measure of the bond entry e (from node i to its partner).
+#[inline]
+fn pair_measure<const D: usize>(
+    measure: Measure,
+    x: &[Vec<f64>; D],
+    u: &[Vec<f64>; D],
+    i: usize,
+    j: usize,
+    inv_length: f64,
+) -> f64 {
+    let mut r2 = 0.0;
+    let mut eta2 = 0.0;
+    for d in 0..D {
+        let eta = u[d][j] - u[d][i];
+        let y = (x[d][j] - x[d][i]) + eta;
+        r2 += y * y;
+        eta2 += eta * eta;
+    }
+    match measure {
+        Measure::Stretch => r2.sqrt() * inv_length - 1.0,
+        Measure::RelativeDisplacement => eta2.sqrt() * inv_length,
+    }
+}
+
+impl Switching {
+    /// `switchable`: FPM nodes allowed to switch; `horizon` bounds the buffer.
+    pub fn new(
+        setup: SwitchingSetup,
+        store: &BondStore,
+        switchable: Vec<bool>,
+        horizon: f64,
+    ) -> Result<Self> {
+        if !(setup.chi >= 0.0 && setup.chi <= 1.0) {
+            return Err(PeriError::input(
+                "switching.chi",
+                format!(
+                    "must lie in [0, 1] (a fraction of the critical stretch), got {}",
+                    setup.chi
+                ),
+            ));
+        }
+        if !(setup.buffer >= 0.0 && setup.buffer <= horizon * (1.0 + 1e-12)) {
+            return Err(PeriError::input(
+                "switching.buffer",
+                format!(
+                    "must lie between 0 and the horizon {horizon:.4e} m, got {}",
+                    setup.buffer
+                ),
+            ));
+        }
+        let n = store.nodes;
+        let mut s = Switching {
+            setup,
+            threshold: setup.chi * store.critical_stretch,
+            switchable,
+            front: Vec::new(),
+            in_front: vec![false; n],
+            front_slices: Vec::new(),
+            front_lanes: Vec::new(),
+            hits: Vec::new(),
+            mark: vec![false; n],
+            counts: SwitchCounts::default(),
+        };
+        let pd: Vec<usize> = (0..n).filter(|&i| !store.fpm_node[i]).collect();
+        s.extend_front(store, &pd);
+        Ok(s)
+    }
+
+    /// Add the switchable FPM partners of `nodes` to the front (kept sorted).
+    fn extend_front(&mut self, store: &BondStore, nodes: &[usize]) {
+        for &i in nodes {
+            for e in store.entries(i) {
+                let j = store.partner[e] as usize;
+                if j < store.nodes && store.fpm_node[j] && self.switchable[j] && !self.in_front[j] {
+                    self.in_front[j] = true;
+                    self.front.push(j as u32);
+                }
+            }
+        }
+        self.front.retain(|&j| store.fpm_node[j as usize]);
+        self.front.sort_unstable();
+        self.front_slices.clear();
+        self.front_lanes.clear();
+        for &i in &self.front {
+            let lane = store.lane_of[i as usize] as usize;
+            let (s, l) = ((lane / LANES) as u32, lane % LANES);
+            if self.front_slices.last() != Some(&s) {
+                self.front_slices.push(s);
+                self.front_lanes.push(0);
+            }
+            *self.front_lanes.last_mut().unwrap() |= 1 << l;
+        }
+        self.hits
+            .resize_with(self.front_slices.len(), || AtomicU8::new(0));
+    }
+
+    /// Slices of front nodes to check (the unit of `check`).
+    pub fn front_len(&self) -> usize {
+        self.front_slices.len()
+    }
+
+    /// FPM nodes on the front.
+    pub fn front_nodes(&self) -> &[u32] {
+        &self.front
+    }
+
+    /// Check the front slices `range`: every pair of their lanes, 8 nodes at a time as in the
+    /// bond loop, against the threshold in squared form (no square root):
+    /// stretch >= t  <=>  |xi + eta|^2 / |xi|^2 >= (1 + t)^2, and |eta|^2 / |xi|^2 >= t^2.
+    /// The team fills disjoint ranges at once.
+    pub fn check<const D: usize>(
+        &self,
+        store: &BondStore,
+        x: &[Vec<f64>; D],
+        u: &[Vec<f64>; D],
+        range: std::ops::Range<usize>,
+    ) {
+        let stretch = self.setup.measure == Measure::Stretch;
+        let limit = if stretch {
+            (1.0 + self.threshold).powi(2)
+        } else {
+            self.threshold * self.threshold
+        };
+        for f in range {
+            let s = self.front_slices[f] as usize;
+            let nodes: [usize; LANES] =
+                std::array::from_fn(|l| store.lane_node[s * LANES + l] as usize);
+            let own_x: [[f64; LANES]; D] =
+                std::array::from_fn(|d| std::array::from_fn(|l| x[d][nodes[l]]));
+            let own_u: [[f64; LANES]; D] =
+                std::array::from_fn(|d| std::array::from_fn(|l| u[d][nodes[l]]));
+            let start = store.slice_start[s];
+            let mut hit = [false; LANES];
+            for k in 0..store.slice_width[s] as usize {
+                let o = start + k * LANES;
+                let partner = &store.partner[o..o + LANES];
+                let il = &store.inv_length[o..o + LANES];
+                let w = &store.weight[o..o + LANES];
+                for l in 0..LANES {
+                    let j = partner[l] as usize;
+                    let (mut r2, mut e2) = (0.0, 0.0);
+                    for d in 0..D {
+                        let eta = u[d][j] - own_u[d][l];
+                        let y = (x[d][j] - own_x[d][l]) + eta;
+                        r2 += y * y;
+                        e2 += eta * eta;
+                    }
+                    let m = if stretch { r2 } else { e2 } * il[l] * il[l];
+                    hit[l] |= w[l] != 0.0 && m >= limit;
+                }
+            }
+            let mask = (0..LANES)
+                .filter(|&l| hit[l])
+                .fold(0u8, |m, l| m | (1 << l));
+            self.hits[f].store(mask & self.front_lanes[f], Ordering::Relaxed);
+        }
+    }
+
+    fn add(&mut self, store: &BondStore, j: usize, late: bool, new: &mut Vec<usize>) -> Result<()> {
+        if j >= store.nodes || !store.fpm_node[j] || self.mark[j] {
+            return Ok(());
+        }
+        if !self.switchable[j] {
+            if late {
+                return Err(PeriError::Input {
+                    field: "switching".into(),
+                    message: format!(
+                        "a bond to the FPM boundary node {j} broke; boundary nodes cannot switch to PD: \
+                         cover that edge with an initial pd_zone"
+                    ),
+                });
+            }
+            self.counts.blocked += 1;
+            return Ok(());
+        }
+        self.mark[j] = true;
+        new.push(j);
+        if late {
+            self.counts.late += 1;
+        }
+        Ok(())
+    }
+
+    /// Switch the nodes that `check` and the bond loop asked for (serially, in node order, so
+    /// the outcome does not depend on the threads). Returns the new PD nodes.
+    pub fn commit<const D: usize>(
+        &mut self,
+        store: &mut BondStore,
+        x: &[Vec<f64>; D],
+        u: &[Vec<f64>; D],
+    ) -> Result<Vec<usize>> {
+        let mut new = Vec::new();
+        // Triggered pairs: both ends.
+        let lane_node = &store.lane_node;
+        let triggered: Vec<usize> = (0..self.front_slices.len())
+            .flat_map(|f| {
+                let (s, mask) = (
+                    self.front_slices[f] as usize,
+                    self.hits[f].swap(0, Ordering::Relaxed),
+                );
+                (0..LANES)
+                    .filter(move |&l| mask & (1 << l) != 0)
+                    .map(move |l| lane_node[s * LANES + l] as usize)
+            })
+            .collect();
+        for i in triggered {
+            self.add(store, i, false, &mut new)?;
+            let partners: Vec<(usize, f64)> = store
+                .entries(i)
+                .filter(|&e| store.weight[e] != 0.0)
+                .map(|e| (store.partner[e] as usize, store.inv_length[e]))
+                .collect();
+            for (j, il) in partners {
+                if pair_measure(self.setup.measure, x, u, i, j, il) >= self.threshold {
+                    self.add(store, j, false, &mut new)?;
+                }
+            }
+        }
+        // Bonds that broke towards an FPM node: that node switches now.
+        for p in 0..store.nodes {
+            if store.broken_to_fpm[p] == 0 {
+                continue;
+            }
+            store.broken_to_fpm[p] = 0;
+            let broke: Vec<usize> = store
+                .entries(p)
+                .filter(|&e| store.weight[e] == 0.0)
+                .map(|e| store.partner[e] as usize)
+                .filter(|&j| {
+                    j < store.nodes
+                        && store.fpm_node[j]
+                        && store
+                            .entries(j)
+                            .find(|&r| store.partner[r] as usize == p)
+                            .is_some_and(|r| store.weight[r] != 0.0)
+                })
+                .collect();
+            for j in broke {
+                self.add(store, j, true, &mut new)?;
+            }
+        }
+        if self.setup.buffer > 0.0 {
+            let reach = 1.0 / (self.setup.buffer * (1.0 + 1e-9));
+            for c in new.clone() {
+                let near: Vec<usize> = store
+                    .entries(c)
+                    .filter(|&e| store.inv_length[e] >= reach)
+                    .map(|e| store.partner[e] as usize)
+                    .collect();
+                for j in near {
+                    self.add(store, j, false, &mut new)?;
+                }
+            }
+        }
+        new.sort_unstable();
+        for &i in &new {
+            self.mark[i] = false;
+            store.activate(i);
+            self.in_front[i] = false;
+        }
+        if !new.is_empty() {
+            self.counts.switched += new.len() as u64;
+            self.extend_front(store, &new);
+        }
+        Ok(new)
+    }
+}

@@ -1,0 +1,147 @@
+"""Adaptive switching FPM -> PD (issue 5; SPEC 3.3): energy through switches, determinism, the
+case-file keys, and Models II and III of the seed against the all-PD run on the 4242-node grid."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomllib
+
+import peripoint
+from peripoint.case import validate
+from peripoint.errors import CaseError
+from peripoint.model import build_engine
+
+ROOT = Path(__file__).resolve().parents[1]
+EX = ROOT / "examples"
+
+
+def vibrating_plate(threads=2, enabled=True, chi=0.3, steps=400):
+    """40 x 20 mm plate, edges held, PD in a 9 x 9-node block at the centre, no breaking."""
+    return validate(
+        {
+            "case": {"name": "switch_energy"},
+            "model": {"kind": "coupled"},
+            "geometry": {"x": [0.0, 0.04], "y": [0.0, 0.02]},
+            "discretization": {"nodes": [41, 21], "centring": "vertex", "horizon": 3.0e-3},
+            "material": {"E": 65e9, "density": 2235.0, "G0": 204.0},
+            "pd_zone": [{"x": [0.0155, 0.0245], "y": [0.0055, 0.0145]}],
+            "switching": {"enabled": enabled, "chi": chi},
+            "constraint": [{"edge": e, "displacement": 0.0} for e in ("top", "bottom", "left", "right")],
+            "time": {"steps": steps, "dt": 50e-9},
+            "output": {"energy_every": 5},
+            "run": {"breaking": False, "threads": threads},
+        }
+    )
+
+
+def test_switching_mid_run_keeps_the_total_energy():
+    """A standing wave whose strain peaks at the plate centre: the PD zone grows from 9 % while
+    the run goes on, and kinetic + elastic energy stays within 1 % of its value before the
+    first switch (no bonds break; displacement and velocity carry over exactly)."""
+    engine, grid, _ = build_engine(vibrating_plate())
+    x = grid.positions
+    v = np.zeros_like(x)
+    v[:, 0] = 4.0 * np.sin(2 * np.pi * x[:, 0] / 0.04) * np.sin(np.pi * x[:, 1] / 0.02)
+    engine.set_velocity(v)
+    engine.take_energy_history()
+    pd_initial = float((engine.node_kind() == 0).mean())
+    totals, counts = [], []
+    for _ in range(80):
+        engine.run(5)
+        h = engine.take_energy_history()
+        totals.append(h[-1, 2] + h[-1, 3])
+        counts.append(engine.switch_counts()[0])
+    first = next(k for k, c in enumerate(counts) if c > 0)
+    before = totals[first - 1]
+    drift = max(abs(e / before - 1.0) for e in totals[first:])
+    pd_final = float((engine.node_kind() == 0).mean())
+    print(
+        f"\nswitching at constant energy: first switch by step {5 * (first + 1)}, {counts[-1]} nodes switched, "
+        f"PD {100 * pd_initial:.1f} % -> {100 * pd_final:.1f} %, "
+        f"max |E / E_before - 1| = {100 * drift:.2f} %"
+    )
+    assert 5 <= first < 40, "the zone should start growing mid-run"
+    assert counts[-1] >= 50
+    assert drift < 0.01
+
+
+def test_switching_is_identical_on_one_and_two_threads():
+    raw = tomllib.loads((EX / "ha_bobaru_2010_model2.toml").read_text())
+    raw["time"]["end"] = 30e-6
+    results = []
+    for threads in (1, 2):
+        r = dict(raw, run={"threads": threads})
+        engine, _, derived = build_engine(validate(r))
+        engine.run(derived["steps"])
+        results.append((engine.switch_counts(), engine.node_kind(), engine.damage(), engine.displacement()))
+    (c1, k1, d1, u1), (c2, k2, d2, u2) = results
+    assert c1 == c2 and c1[0] > 100
+    assert np.array_equal(k1, k2)
+    assert np.array_equal(d1, d2)
+    assert np.array_equal(u1, u2)
+
+
+def test_bad_switching_keys_name_the_key():
+    base = tomllib.loads((EX / "ha_bobaru_2010_model2.toml").read_text())
+    for patch, key in (
+        ({"chi": 1.5}, "switching.chi"),
+        ({"buffer": -1e-3}, "switching.buffer"),
+        ({"measure": "strain"}, "switching.measure"),
+        ({"speed": 1}, "switching.speed"),
+    ):
+        raw = dict(base, switching={**base["switching"], **patch})
+        with pytest.raises(CaseError, match=key.replace(".", r"\.")):
+            validate(raw)
+    raw = dict(base, switching={**base["switching"], "buffer": 0.01})
+    with pytest.raises(CaseError, match=r"switching\.buffer"):
+        build_engine(validate(raw))
+    raw = dict(base, model={"kind": "pd"})
+    raw.pop("pd_zone")
+    with pytest.raises(CaseError, match=r"switching\.enabled"):
+        validate(raw)
+
+
+@pytest.fixture(scope="module")
+def seed_models(tmp_path_factory):
+    """All-PD, Model II (chi = 0.6) and Model III (chi = 0.8) on the seed's 4242-node grid."""
+    out = {}
+    for name in ("pd4242", "model2", "model3"):
+        raw = tomllib.loads((EX / f"ha_bobaru_2010_{name}.toml").read_text())
+        raw.setdefault("output", {}).update(vtu=False, damage_png=False)
+        d = tmp_path_factory.mktemp(name)
+        out[name] = (peripoint.run(validate(raw), d, progress=False), d)
+    return out
+
+
+@pytest.mark.parametrize("model, target", [("model2", 0.294), ("model3", 0.2569)])
+def test_adaptive_models_follow_the_crack_of_the_all_pd_run(seed_models, model, target):
+    ref, _ = seed_models["pd4242"]
+    s, out = seed_models[model]
+    print(
+        f"\n{model}: PD {100 * s['pd_fraction_initial']:.1f} % -> {100 * s['pd_fraction_final']:.1f} % "
+        f"(seed {100 * target:.1f} %), branching x {s['branching_x_m'] * 1e3:.1f} mm at "
+        f"{s['branching_time_s'] * 1e6:.1f} us (all-PD {ref['branching_x_m'] * 1e3:.1f} mm, "
+        f"{ref['branching_time_s'] * 1e6:.1f} us), tips {np.round(np.array(s['tips_final']) * 1e3, 1).tolist()} "
+        f"(all-PD {np.round(np.array(ref['tips_final']) * 1e3, 1).tolist()}), switches {s['switching']}"
+    )
+    assert abs(s["pd_fraction_initial"] - 0.09) < 0.01
+    assert abs(s["pd_fraction_final"] - target) < 0.06
+    assert abs(s["branching_x_m"] - ref["branching_x_m"]) <= 3e-3
+    assert abs(s["branching_time_s"] - ref["branching_time_s"]) <= 3e-6
+    tips, ref_tips = sorted(map(tuple, s["tips_final"])), sorted(map(tuple, ref["tips_final"]))
+    assert len(tips) == len(ref_tips) == 2
+    for a, b in zip(tips, ref_tips):
+        assert np.hypot(a[0] - b[0], a[1] - b[1]) <= 3e-3
+    # The crack never ran into an FPM node: no bond to an FPM node broke first.
+    assert s["switching"]["late_switches"] == 0
+    rows = list(csv.DictReader(open(out / "pd_fraction.csv")))
+    fractions = [float(r["pd_fraction"]) for r in rows]
+    assert fractions[0] == pytest.approx(s["pd_fraction_initial"], abs=1e-6)
+    assert fractions[-1] == pytest.approx(s["pd_fraction_final"], abs=1e-6)
+    assert all(b >= a for a, b in zip(fractions, fractions[1:])), "switching is one-way"
+    assert json.loads((out / "summary.json").read_text())["switching"]["switched_nodes"] > 0
