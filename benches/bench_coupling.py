@@ -32,7 +32,7 @@ def coupled_variant(path: Path) -> dict:
     raw = copy.deepcopy(raw)
     raw["model"] = {"kind": "coupled"}
     raw["pd_zone"] = [{"x": [0.041, 0.1]}]
-    raw.setdefault("fpm", {})["cloud_size"] = 13
+    raw.setdefault("fpm", {})["cloud_size"] = 9
     raw["case"]["name"] += "_model1"
     return raw
 

@@ -162,9 +162,8 @@ def test_coupled_run_shows_node_kinds_and_the_pd_share(pd_and_model1):
     kinds = maps[1].images[0].get_array()
     assert abs(float((kinds == 0).mean()) - 0.594) < 0.01  # PD share of the nodes
     plot.plt.close(fig)
-    # the material was not given: no wave speeds, and the report says how to give them
-    assert Run(out).wave_speeds is None
-    assert "--case" in rep.markdown.read_text()
+    # the runner records the material in summary.json: the wave speeds come from it
+    assert Run(out).wave_speeds.dilatational == pytest.approx(5720.0, rel=0.01)
 
 
 def test_python_api_returns_figures(coarse):
@@ -200,8 +199,11 @@ def test_material_is_read_from_the_summary(coarse, tmp_path):
     out, _, _ = coarse
     for f in ("summary.json", "crack_tip.csv", "energy.csv"):
         shutil.copy(out / f, tmp_path / f)
-    assert Run(tmp_path).wave_speeds is None
     s = json.loads((tmp_path / "summary.json").read_text())
+    s.pop("material")
+    s.pop("case_file", None)
+    (tmp_path / "summary.json").write_text(json.dumps(s))
+    assert Run(tmp_path).wave_speeds is None
     s["material"] = {"E": 65e9, "nu": 1 / 3, "density": 2235.0, "plane": "stress"}
     (tmp_path / "summary.json").write_text(json.dumps(s))
     assert Run(tmp_path).wave_speeds.rayleigh == pytest.approx(C_R, abs=1)

@@ -4,6 +4,7 @@ case-file keys, and Models II and III of the seed against the all-PD run on the 
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 from pathlib import Path
 
@@ -139,9 +140,10 @@ def test_adaptive_models_follow_the_crack_of_the_all_pd_run(seed_models, model, 
         assert np.hypot(a[0] - b[0], a[1] - b[1]) <= 3e-3
     # The crack never ran into an FPM node: no bond to an FPM node broke first.
     assert s["switching"]["late_switches"] == 0
-    rows = list(csv.DictReader(open(out / "pd_fraction.csv")))
+    with open(out / "pd_fraction.csv") as f:
+        rows = list(csv.DictReader(f))
     fractions = [float(r["pd_fraction"]) for r in rows]
     assert fractions[0] == pytest.approx(s["pd_fraction_initial"], abs=1e-6)
     assert fractions[-1] == pytest.approx(s["pd_fraction_final"], abs=1e-6)
-    assert all(b >= a for a, b in zip(fractions, fractions[1:])), "switching is one-way"
+    assert all(b >= a for a, b in itertools.pairwise(fractions)), "switching is one-way"
     assert json.loads((out / "summary.json").read_text())["switching"]["switched_nodes"] > 0

@@ -87,6 +87,11 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
             None,
             "m, FPM nodes within this distance of a new PD node switch too (default: 1 grid spacing; 0 to the horizon)",
         ),
+        "check_every": (
+            "int",
+            4,
+            "steps between checks of the front (bonds breaking towards FPM nodes are caught every step)",
+        ),
     },
     "time": {
         "dt": ("float", None, "s, time step (default: safety_factor x stable step)"),
@@ -335,6 +340,10 @@ def validate(raw: dict, source: Path | None = None) -> Case:
     if not 0.0 <= data["switching"]["chi"] <= 1.0:
         raise CaseError(
             f"switching.chi: must lie in [0, 1] (a fraction of the critical stretch), got {data['switching']['chi']}"
+        )
+    if data["switching"]["check_every"] < 1:
+        raise CaseError(
+            f"switching.check_every: must be at least 1 step, got {data['switching']['check_every']}"
         )
     if data["switching"]["buffer"] is not None and data["switching"]["buffer"] < 0.0:
         raise CaseError(f"switching.buffer: must be >= 0 (m), got {data['switching']['buffer']}")

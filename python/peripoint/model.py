@@ -281,7 +281,7 @@ def build_engine(case: Case, grid: Grid | None = None):
     switching = None
     if sw["enabled"]:
         buffer = spacing if sw["buffer"] is None else sw["buffer"]
-        switching = (sw["chi"], buffer, sw["measure"])
+        switching = (sw["chi"], buffer, sw["measure"], sw["check_every"])
         derived.update(switching_chi=sw["chi"], switching_buffer_m=buffer, switching_measure=sw["measure"])
 
     t = case["time"]

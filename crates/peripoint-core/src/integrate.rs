@@ -82,27 +82,26 @@ impl<const D: usize> RangeViews<D> {
         }
     }
 
-    /// a = f / rho - damping v, then the second half kick, over nodes `r`; false if a velocity
-    /// is not finite. Body loads and prescribed dofs are corrected by the caller afterwards.
+    /// a = f / rho - damping v, then the second half kick, over the nodes `nodes`; false if a
+    /// velocity is not finite. Body loads and prescribed dofs are corrected by the caller.
     ///
     /// # Safety
-    /// As for `kick_drift`.
-    pub unsafe fn accelerate_kick(
+    /// As for `kick_drift`, for those nodes.
+    #[inline]
+    pub unsafe fn accelerate_kick_nodes(
         &self,
         inv_rho: f64,
         damping: f64,
         dt: f64,
-        r: std::ops::Range<usize>,
+        nodes: impl Iterator<Item = usize> + Clone,
     ) -> bool {
         let mut ok = true;
         for d in 0..D {
-            let v = std::slice::from_raw_parts_mut(self.v[d].add(r.start), r.len());
-            let a = std::slice::from_raw_parts_mut(self.a[d].add(r.start), r.len());
-            let f = std::slice::from_raw_parts(self.f[d].add(r.start), r.len());
-            for ((v, a), f) in v.iter_mut().zip(a.iter_mut()).zip(f) {
-                *a = f * inv_rho - damping * *v;
+            for i in nodes.clone() {
+                let (v, a) = (self.v[d].add(i), self.a[d].add(i));
+                *a = *self.f[d].add(i) * inv_rho - damping * *v;
                 *v += 0.5 * dt * *a;
-                ok &= v.is_finite();
+                ok &= (*v).is_finite();
             }
         }
         ok

@@ -137,6 +137,10 @@ pub struct Simulation<const D: usize> {
     switching: Option<Switching>,
     /// Per node, its star in the FPM operator (u32::MAX for none).
     star_of: Vec<u32>,
+    /// Seconds thread 0 spent in each phase of the time loop (`team_loop::PHASE_NAMES`).
+    phase_seconds: [f64; team_loop::PHASES],
+    /// The threads of the time loop (started at the first run).
+    team: Option<std::sync::Arc<crate::team::Team>>,
 }
 
 fn zeros<const D: usize>(n: usize) -> [Vec<f64>; D] {
@@ -413,6 +417,8 @@ impl<const D: usize> Simulation<D> {
             energy_now: false,
             switching: None,
             star_of: Vec::new(),
+            phase_seconds: [0.0; team_loop::PHASES],
+            team: None,
         };
         if let (Some(sw), Some((bonds, _)), Some(op)) = (setup.switching, &sim.pd, &sim.fpm) {
             let mut switchable = sim.is_fpm.clone();
@@ -816,6 +822,14 @@ impl<const D: usize> Simulation<D> {
     }
     pub fn external_work(&self) -> f64 {
         self.external_work
+    }
+    /// Where the time loop's time went so far: (phase, seconds of thread 0).
+    pub fn phase_seconds(&self) -> Vec<(&'static str, f64)> {
+        team_loop::PHASE_NAMES
+            .iter()
+            .copied()
+            .zip(self.phase_seconds)
+            .collect()
     }
     /// Switch events so far (all zero without switching).
     pub fn switch_counts(&self) -> SwitchCounts {

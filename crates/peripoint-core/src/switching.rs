@@ -37,6 +37,9 @@ pub struct SwitchingSetup {
     /// the horizon.
     pub buffer: f64,
     pub measure: Measure,
+    /// The front is checked every this many steps (1: every step). Bonds that break towards
+    /// an FPM node are caught every step whatever this is.
+    pub check_every: u64,
 }
 
 /// Switch events so far.
@@ -90,6 +93,54 @@ fn pair_measure<const D: usize>(
     }
 }
 
+/// Per lane of bond slice s: whether a live bond has the measure at or above `limit` (squared
+/// form), evaluated 8 lanes at a time like the bond loop.
+#[inline(always)]
+unsafe fn slice_hits<const D: usize>(
+    store: &BondStore,
+    x: &[Vec<f64>; D],
+    u: &[Vec<f64>; D],
+    s: usize,
+    stretch: bool,
+    limit: f64,
+) -> [bool; LANES] {
+    let nodes: [usize; LANES] =
+        std::array::from_fn(|l| *store.lane_node.get_unchecked(s * LANES + l) as usize);
+    let mut own_x = [[0.0f64; LANES]; D];
+    let mut own_u = [[0.0f64; LANES]; D];
+    for d in 0..D {
+        for l in 0..LANES {
+            own_x[d][l] = *x[d].get_unchecked(nodes[l]);
+            own_u[d][l] = *u[d].get_unchecked(nodes[l]);
+        }
+    }
+    let start = *store.slice_start.get_unchecked(s);
+    let partner = store.partner.as_ptr().add(start);
+    let inv_len = store.inv_length.as_ptr().add(start);
+    let weight = store.weight.as_ptr().add(start);
+    let mut hit = [false; LANES];
+    for k in 0..*store.slice_width.get_unchecked(s) as usize {
+        let o = k * LANES;
+        let mut m = [0.0f64; LANES];
+        for l in 0..LANES {
+            let j = *partner.add(o + l) as usize;
+            let (mut r2, mut e2) = (0.0, 0.0);
+            for d in 0..D {
+                let eta = *u[d].get_unchecked(j) - own_u[d][l];
+                let y = (*x[d].get_unchecked(j) - own_x[d][l]) + eta;
+                r2 += y * y;
+                e2 += eta * eta;
+            }
+            let il = *inv_len.add(o + l);
+            m[l] = if stretch { r2 } else { e2 } * il * il;
+        }
+        for l in 0..LANES {
+            hit[l] |= *weight.add(o + l) != 0.0 && m[l] >= limit;
+        }
+    }
+    hit
+}
+
 impl Switching {
     /// `switchable`: FPM nodes allowed to switch; `horizon` bounds the buffer.
     pub fn new(
@@ -105,6 +156,12 @@ impl Switching {
                     "must lie in [0, 1] (a fraction of the critical stretch), got {}",
                     setup.chi
                 ),
+            ));
+        }
+        if setup.check_every == 0 {
+            return Err(PeriError::input(
+                "switching.check_every",
+                "must be at least 1 step",
             ));
         }
         if !(setup.buffer >= 0.0 && setup.buffer <= horizon * (1.0 + 1e-12)) {
@@ -191,32 +248,9 @@ impl Switching {
         };
         for f in range {
             let s = self.front_slices[f] as usize;
-            let nodes: [usize; LANES] =
-                std::array::from_fn(|l| store.lane_node[s * LANES + l] as usize);
-            let own_x: [[f64; LANES]; D] =
-                std::array::from_fn(|d| std::array::from_fn(|l| x[d][nodes[l]]));
-            let own_u: [[f64; LANES]; D] =
-                std::array::from_fn(|d| std::array::from_fn(|l| u[d][nodes[l]]));
-            let start = store.slice_start[s];
-            let mut hit = [false; LANES];
-            for k in 0..store.slice_width[s] as usize {
-                let o = start + k * LANES;
-                let partner = &store.partner[o..o + LANES];
-                let il = &store.inv_length[o..o + LANES];
-                let w = &store.weight[o..o + LANES];
-                for l in 0..LANES {
-                    let j = partner[l] as usize;
-                    let (mut r2, mut e2) = (0.0, 0.0);
-                    for d in 0..D {
-                        let eta = u[d][j] - own_u[d][l];
-                        let y = (x[d][j] - own_x[d][l]) + eta;
-                        r2 += y * y;
-                        e2 += eta * eta;
-                    }
-                    let m = if stretch { r2 } else { e2 } * il[l] * il[l];
-                    hit[l] |= w[l] != 0.0 && m >= limit;
-                }
-            }
+            // SAFETY: slice and partner indices come from the bond store, which validated them
+            // against the padded arrays when it was built.
+            let hit = unsafe { slice_hits(store, x, u, s, stretch, limit) };
             let mask = (0..LANES)
                 .filter(|&l| hit[l])
                 .fold(0u8, |m, l| m | (1 << l));

@@ -5,12 +5,20 @@
 //! handing out one parallel region per loop would leave the second core mostly asleep; the
 //! team instead keeps every thread hot through the whole run.
 //!
+//! The team's threads live as long as the body: the caller of `Team::run` is thread 0, and
+//! the others wait for the next job spinning for a couple of milliseconds before they park.
+//! Between two `run` calls the Python driver spends a millisecond or two on crack tips; a
+//! rayon worker would be asleep by then, and waking a parked thread on this kind of virtual
+//! machine cost up to a millisecond per call (measured: 92 calls of 10 steps spent 130 us
+//! per step waiting, against 4 us when the threads stay warm).
+//!
 //! Work inside a phase is either a fixed node range per thread (element-wise loops) or chunks
 //! claimed from a shared counter (the force loop, whose cost per node varies). Every node's
 //! result is computed by exactly one chunk with the same arithmetic, so results do not depend
 //! on the thread count or on which thread claimed what.
 
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
 
 /// How long a waiting thread busy-waits before it starts yielding its core: longer than the
 /// usual wait inside a step, short enough that a thread sharing its core with the one it waits
@@ -107,6 +115,146 @@ pub struct Shared<T>(pub *mut T);
 unsafe impl<T> Sync for Shared<T> {}
 unsafe impl<T> Send for Shared<T> {}
 
+/// How long an idle team thread keeps polling for the next job before it parks.
+const IDLE_POLL: std::time::Duration = std::time::Duration::from_millis(3);
+
+/// The job of one `Team::run` call, with its lifetime erased (run waits for every thread to
+/// finish it before returning, so the borrow it carries outlives its use).
+type Job = *const (dyn Fn(usize) + Sync);
+
+struct Slot {
+    job: std::cell::UnsafeCell<Option<Job>>,
+    generation: AtomicUsize,
+    finished: AtomicUsize,
+    shutdown: AtomicBool,
+    lock: Mutex<()>,
+    wake: Condvar,
+}
+// SAFETY: `job` is written by the caller only while no worker reads it (between jobs, before
+// the generation is bumped with Release) and read by workers after they saw the new generation
+// (Acquire).
+unsafe impl Sync for Slot {}
+unsafe impl Send for Slot {}
+
+/// A fixed team of threads for the time loop (see the module doc).
+pub struct Team {
+    size: usize,
+    slot: Arc<Slot>,
+    workers: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Team {
+    /// A team of `size` threads: the caller and size - 1 workers.
+    pub fn new(size: usize) -> std::io::Result<Self> {
+        let slot = Arc::new(Slot {
+            job: std::cell::UnsafeCell::new(None),
+            generation: AtomicUsize::new(0),
+            finished: AtomicUsize::new(0),
+            shutdown: AtomicBool::new(false),
+            lock: Mutex::new(()),
+            wake: Condvar::new(),
+        });
+        let mut workers = Vec::new();
+        for index in 1..size.max(1) {
+            let slot = slot.clone();
+            workers.push(
+                std::thread::Builder::new()
+                    .name(format!("peripoint-team-{index}"))
+                    .spawn(move || worker(&slot, index))?,
+            );
+        }
+        Ok(Team {
+            size: size.max(1),
+            slot,
+            workers,
+        })
+    }
+
+    pub fn size(&self) -> usize {
+        self.size
+    }
+
+    /// Run `job(t)` on every thread t of the team (t = 0 on the caller) and wait for all.
+    /// The job must not panic across threads' barriers; a panic inside it is caught per thread
+    /// and reported as false.
+    pub fn run(&self, job: &(dyn Fn(usize) + Sync)) -> bool {
+        let ok = AtomicBool::new(true);
+        let guarded = |t: usize| {
+            if std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| job(t))).is_err() {
+                ok.store(false, Ordering::Relaxed);
+            }
+        };
+        let guarded: &(dyn Fn(usize) + Sync) = &guarded;
+        let slot = &*self.slot;
+        // SAFETY: no worker reads the job between jobs; the lifetime is erased only until every
+        // worker reported finishing below.
+        unsafe {
+            *slot.job.get() = Some(std::mem::transmute::<&(dyn Fn(usize) + Sync), Job>(guarded));
+        }
+        slot.finished.store(0, Ordering::Relaxed);
+        {
+            let _g = slot.lock.lock().unwrap_or_else(|e| e.into_inner());
+            slot.generation.fetch_add(1, Ordering::Release);
+            slot.wake.notify_all();
+        }
+        guarded(0);
+        let others = self.size - 1;
+        wait_until(|| slot.finished.load(Ordering::Acquire) == others);
+        unsafe { *slot.job.get() = None };
+        ok.into_inner()
+    }
+}
+
+fn worker(slot: &Slot, index: usize) {
+    let mut seen = 0;
+    loop {
+        // Poll for the next job for a while, then park.
+        let start = std::time::Instant::now();
+        let mut rounds = 0u32;
+        loop {
+            if slot.generation.load(Ordering::Acquire) != seen {
+                break;
+            }
+            rounds += 1;
+            if rounds < 1 << 10 {
+                std::hint::spin_loop();
+            } else if start.elapsed() < IDLE_POLL {
+                std::thread::yield_now();
+            } else {
+                let mut g = slot.lock.lock().unwrap_or_else(|e| e.into_inner());
+                while slot.generation.load(Ordering::Acquire) == seen {
+                    g = slot.wake.wait(g).unwrap_or_else(|e| e.into_inner());
+                }
+                break;
+            }
+        }
+        seen = slot.generation.load(Ordering::Acquire);
+        if slot.shutdown.load(Ordering::Acquire) {
+            return;
+        }
+        // SAFETY: the caller set the job before bumping the generation and keeps it alive until
+        // this worker reports finishing.
+        if let Some(job) = unsafe { *slot.job.get() } {
+            unsafe { (*job)(index) };
+        }
+        slot.finished.fetch_add(1, Ordering::Release);
+    }
+}
+
+impl Drop for Team {
+    fn drop(&mut self) {
+        self.slot.shutdown.store(true, Ordering::Release);
+        {
+            let _g = self.slot.lock.lock().unwrap_or_else(|e| e.into_inner());
+            self.slot.generation.fetch_add(1, Ordering::Release);
+            self.slot.wake.notify_all();
+        }
+        for w in self.workers.drain(..) {
+            let _ = w.join();
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -151,6 +299,23 @@ mod tests {
             barrier.poison();
         });
         assert!(barrier.is_poisoned());
+    }
+
+    #[test]
+    fn a_team_runs_every_index_once_per_job_and_survives_a_panic() {
+        let team = Team::new(3).unwrap();
+        for round in 0..200 {
+            let hits: Vec<AtomicUsize> = (0..3).map(|_| AtomicUsize::new(0)).collect();
+            assert!(team.run(&|t| {
+                hits[t].fetch_add(1, Ordering::Relaxed);
+            }));
+            assert!(hits.iter().all(|h| h.load(Ordering::Relaxed) == 1));
+            if round == 100 {
+                std::thread::sleep(IDLE_POLL * 2); // the workers park and must wake again
+            }
+        }
+        assert!(!team.run(&|t| assert!(t != 1, "worker 1 fails")));
+        assert!(team.run(&|_| {}));
     }
 
     #[test]

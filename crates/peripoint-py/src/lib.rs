@@ -180,13 +180,14 @@ impl Simulation2D {
         damping: f64,
         threads: usize,
         energy_every: u64,
-        switching: Option<(f64, f64, String)>,
+        switching: Option<(f64, f64, String, u64)>,
     ) -> PyResult<Self> {
         let switching = match switching {
             None => None,
-            Some((chi, buffer, measure)) => Some(SwitchingSetup {
+            Some((chi, buffer, measure, check_every)) => Some(SwitchingSetup {
                 chi,
                 buffer,
+                check_every,
                 measure: match measure.as_str() {
                     "stretch" => Measure::Stretch,
                     "relative_displacement" => Measure::RelativeDisplacement,
@@ -365,6 +366,10 @@ impl Simulation2D {
         Ok(Simulation2D { sim })
     }
 
+    /// Seconds the time loop's thread 0 spent per phase so far: {phase: seconds}.
+    fn phase_seconds(&self) -> std::collections::HashMap<&'static str, f64> {
+        self.sim.phase_seconds().into_iter().collect()
+    }
     /// Switch events so far: (nodes switched, of them late, blocked triggers).
     fn switch_counts(&self) -> (u64, u64, u64) {
         let c = self.sim.switch_counts();

@@ -14,9 +14,14 @@ pub struct BandedLu {
     /// New position of each original index, and the reverse.
     new_of: Vec<usize>,
     old_of: Vec<usize>,
-    /// Row r holds columns r - kl ..= r + ur at offsets 0 ..= kl + ur.
-    ab: Vec<f64>,
     piv: Vec<usize>,
+    /// The factors again, laid out for the solve (it runs every time step): the multipliers
+    /// of column k at lower[k * kl..], column i of U above the diagonal at upper[i * ur..]
+    /// (nearest row first), and 1 / U_ii. Both substitutions then run column by column, whose
+    /// updates are independent (a row-wise dot product would chain every multiply-add).
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+    inv_diag: Vec<f64>,
 }
 
 /// Reverse Cuthill-McKee order of the symmetric pattern of `entries` (n x n).
@@ -76,6 +81,7 @@ impl BandedLu {
         }
         let ur = ku + kl;
         let w = kl + ur + 1;
+        // Row r holds columns r - kl ..= r + ur at offsets 0 ..= kl + ur.
         let mut ab = vec![0.0; n * w];
         for &(i, j, v) in entries {
             let (r, c) = (new_of[i], new_of[j]);
@@ -109,37 +115,62 @@ impl BandedLu {
                 }
             }
         }
+        let mut lower = vec![0.0; n * kl];
+        let mut upper = vec![0.0; n * ur];
+        let mut inv_diag = vec![0.0; n];
+        for k in 0..n {
+            for r in k + 1..=(k + kl).min(n - 1) {
+                lower[k * kl + (r - k - 1)] = ab[at(r, k)];
+            }
+            for r in k.saturating_sub(ur)..k {
+                upper[k * ur + (k - 1 - r)] = ab[at(r, k)];
+            }
+            inv_diag[k] = 1.0 / ab[at(k, k)];
+        }
         Some(BandedLu {
             n,
             kl,
             ur,
             new_of,
             old_of,
-            ab,
             piv,
+            lower,
+            upper,
+            inv_diag,
         })
     }
 
     /// Solve A x = b in place (`b` in the original order); `work` is scratch of length n.
     pub fn solve(&self, b: &mut [f64], work: &mut Vec<f64>) {
         let (n, kl, ur) = (self.n, self.kl, self.ur);
-        let w = kl + ur + 1;
+        assert!(b.len() == n);
         work.clear();
         work.extend(self.old_of.iter().map(|&o| b[o]));
-        let x = work;
-        for k in 0..n {
-            x.swap(k, self.piv[k]);
-            let xk = x[k];
-            for r in k + 1..=(k + kl).min(n.saturating_sub(1)) {
-                x[r] -= self.ab[r * w + (k + kl - r)] * xk;
+        let x = &mut work[..];
+        // SAFETY: every index below is < n by the loop bounds, and lower/upper hold n*kl and
+        // n*ur entries; piv[k] lies in k..n (factor).
+        unsafe {
+            for k in 0..n {
+                let p = *self.piv.get_unchecked(k);
+                if p != k {
+                    x.swap(k, p);
+                }
+                let xk = *x.get_unchecked(k);
+                let m = kl.min(n - 1 - k);
+                let l = self.lower.get_unchecked(k * kl..k * kl + m);
+                for (d, lv) in l.iter().enumerate() {
+                    *x.get_unchecked_mut(k + 1 + d) -= lv * xk;
+                }
             }
-        }
-        for i in (0..n).rev() {
-            let mut s = x[i];
-            for c in i + 1..=(i + ur).min(n - 1) {
-                s -= self.ab[i * w + (c + kl - i)] * x[c];
+            for i in (0..n).rev() {
+                let xi = *x.get_unchecked(i) * self.inv_diag.get_unchecked(i);
+                *x.get_unchecked_mut(i) = xi;
+                let m = ur.min(i);
+                let u = self.upper.get_unchecked(i * ur..i * ur + m);
+                for (d, uv) in u.iter().enumerate() {
+                    *x.get_unchecked_mut(i - 1 - d) -= uv * xi;
+                }
             }
-            x[i] = s / self.ab[i * w + kl];
         }
         for (o, v) in b.iter_mut().enumerate() {
             *v = x[self.new_of[o]];

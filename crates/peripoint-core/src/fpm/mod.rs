@@ -2,11 +2,13 @@
 //! linear elasticity with fixed weighted least squares on clouds of nearby nodes.
 //! - `clouds`: which nodes each star node fits over (nearest visible nodes);
 //! - `wls`: the quadratic least-squares fit and its derivative rows at the star;
-//! - `operator`: the assembled sparse Navier operator with the stabilised boundary rows.
+//! - `operator`: the assembled sparse Navier operator with the stabilised boundary rows;
+//! - `row_slices`: its dynamic rows in the SELL-8 layout of the time loop.
 
 pub mod banded;
 pub mod clouds;
 pub mod operator;
+pub mod row_slices;
 pub mod wls;
 
 pub use clouds::{build_clouds, Clouds};

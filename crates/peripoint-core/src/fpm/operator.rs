@@ -16,7 +16,9 @@
 
 use super::banded::BandedLu;
 use super::clouds::{build_clouds, Clouds};
+use super::row_slices::RowSlices;
 use super::wls::{derivative_rows, DerivativeRows, WeightParams};
+use crate::bonds::LANES;
 use crate::error::{PeriError, Result};
 use crate::geometry::{NodeCloud, Segment};
 use crate::loads::Amplitude;
@@ -61,12 +63,28 @@ impl Rows {
     }
     #[inline]
     fn dot(&self, r: usize, u: &[Vec<f64>]) -> f64 {
-        let mut s = 0.0;
-        for e in self.ptr[r]..self.ptr[r + 1] {
+        // Four partial sums: the gathers and multiply-adds of a row then overlap instead of
+        // waiting on one accumulator.
+        let (ux, uy) = (&u[0], &u[1]);
+        let term = |e: usize| {
             let dof = self.col[e] as usize;
-            s += self.val[e] * u[dof & 1][dof >> 1];
+            let c = if dof & 1 == 0 { ux } else { uy };
+            self.val[e] * c[dof >> 1]
+        };
+        let (a, b) = (self.ptr[r], self.ptr[r + 1]);
+        let mut s = [0.0; 4];
+        let mut e = a;
+        while e + 4 <= b {
+            for k in 0..4 {
+                s[k] += term(e + k);
+            }
+            e += 4;
         }
-        s
+        while e < b {
+            s[0] += term(e);
+            e += 1;
+        }
+        (s[0] + s[1]) + (s[2] + s[3])
     }
     fn len(&self) -> usize {
         self.ptr.len().saturating_sub(1)
@@ -111,6 +129,8 @@ pub struct FpmOperator {
     /// Per star: false once the node switched to PD (its row is dropped; its displacement still
     /// serves the clouds that hold it).
     pub star_active: Vec<bool>,
+    /// The dynamic rows again, laid out for the vectorised time loop.
+    pub row_slices: RowSlices,
 }
 
 struct ForcePtr(*mut f64, *mut f64);
@@ -341,14 +361,28 @@ impl FpmOperator {
             block_val,
             traction,
             star_active: vec![true; stars.len()],
-        })
+            row_slices: RowSlices::default(),
+        }
+        .with_row_slices())
     }
 
-    /// The stars whose rows are live.
-    pub fn active_stars(&self) -> Vec<u32> {
-        (0..self.star_active.len() as u32)
-            .filter(|&k| self.star_active[k as usize])
-            .collect()
+    fn with_row_slices(mut self) -> Self {
+        let empty: (&[u32], &[[f64; 4]]) = (&[], &[]);
+        self.row_slices = RowSlices::build(&self.clouds.stars, |k| {
+            let p = self.block_ptr[k];
+            if p == usize::MAX {
+                return empty;
+            }
+            let len = self.clouds.offsets[k + 1] - self.clouds.offsets[k];
+            (&self.block_node[p..p + len], &self.block_val[p..p + len])
+        });
+        self
+    }
+
+    /// Drop the row of star k: its node switched to PD.
+    pub fn drop_row(&mut self, k: usize) {
+        self.star_active[k] = false;
+        self.row_slices.drop_row(k);
     }
 
     pub fn stars(&self) -> &[u32] {
@@ -361,49 +395,28 @@ impl FpmOperator {
         assert!(u.len() == 2 && f.len() == 2);
         let out = ForcePtr(f[0].as_mut_ptr(), f[1].as_mut_ptr());
         let out = &out;
-        let stars = self.active_stars();
-        stars.par_chunks(512).for_each(|ks| {
-            // SAFETY: every star appears once, so each task writes its own nodes' entries.
-            unsafe { self.apply_stars(u, out.0, out.1, ks) }
-        });
+        let rs = &self.row_slices;
+        (0..rs.slices())
+            .into_par_iter()
+            .with_min_len(32)
+            .for_each(|s| {
+                // SAFETY: every star appears in one slice, so each task writes its own nodes.
+                unsafe { rs.apply_slice(u, out.0, out.1, s) }
+            });
     }
 
-    /// `apply` for stars `ks` only, written through raw views of the force components.
+    /// Strain-energy density of the live rows of row slice s.
     ///
     /// # Safety
-    /// `fx` and `fy` must point to arrays covering every star node, and no other thread may
-    /// write the entries of these stars meanwhile.
-    pub unsafe fn apply_stars(&self, u: &[Vec<f64>], fx: *mut f64, fy: *mut f64, ks: &[u32]) {
-        for &k in ks {
-            let k = k as usize;
-            let s = *self.clouds.stars.get_unchecked(k) as usize;
-            let p = *self.block_ptr.get_unchecked(k);
-            let mut acc = [0.0; 2];
-            if p != usize::MAX {
-                let len = self.clouds.offsets[k + 1] - self.clouds.offsets[k];
-                for (&m, b) in self.block_node[p..p + len]
-                    .iter()
-                    .zip(&self.block_val[p..p + len])
-                {
-                    let (vx, vy) = (u[0][m as usize], u[1][m as usize]);
-                    acc[0] += b[0] * vx + b[1] * vy;
-                    acc[1] += b[2] * vx + b[3] * vy;
-                }
+    /// `out` must cover every star node; no other thread writes slice s's nodes meanwhile.
+    pub unsafe fn energy_slice(&self, u: &[Vec<f64>], out: *mut f64, s: usize) {
+        let rs = &self.row_slices;
+        for l in 0..LANES {
+            if rs.lane_live[s] & (1 << l) != 0 {
+                let k = rs.lane_star[s * LANES + l] as usize;
+                *out.add(self.clouds.stars[k] as usize) =
+                    self.elastic.energy_density(self.gradient(k, u));
             }
-            *fx.add(s) = acc[0];
-            *fy.add(s) = acc[1];
-        }
-    }
-
-    /// `energy_density` for stars `ks` only.
-    ///
-    /// # Safety
-    /// As for `apply_stars`, for the energy array.
-    pub unsafe fn energy_stars(&self, u: &[Vec<f64>], out: *mut f64, ks: &[u32]) {
-        for &k in ks {
-            let k = k as usize;
-            *out.add(self.clouds.stars[k] as usize) =
-                self.elastic.energy_density(self.gradient(k, u));
         }
     }
 

@@ -1,31 +1,33 @@
-//! The time loop, run by every thread of the pool together (`crate::team`). One velocity-Verlet
-//! step (SPEC 1.5, 3.5) in four phases, separated by barriers:
+//! The time loop, run by every thread of the team together (`crate::team`). One velocity-Verlet
+//! step (SPEC 1.5, 3.5) in three phases, separated by barriers:
 //!
 //! 1. every thread: v += dt/2 a, u += dt v over its own node range;
 //! 2. thread 0 first sets the prescribed dofs and solves the traction conditions of the
 //!    massless FPM boundary nodes, while the others already claim force chunks that need
-//!    neither (PD slices away from those nodes); then everybody claims the rest: PD bond slices
-//!    (breaking bonds) and FPM rows;
-//! 3. every thread: a = f / rho - damping v, v += dt/2 a over its own node range;
-//! 4. thread 0: body loads and prescribed dofs, work, energy sample and checks, and the
-//!    bookkeeping of the next step.
+//!    neither (PD slices and FPM rows away from those nodes); then everybody claims the rest.
+//!    A chunk computes the forces of its nodes (PD bonds, breaking them, or FPM rows) and at
+//!    once their a = f / rho - damping v and second half kick. Then, on checking steps, the
+//!    front of FPM nodes is checked for switching;
+//! 3. thread 0: body loads and prescribed dofs, switches, work, energy sample and checks, and
+//!    the bookkeeping of the next step.
 //!
-//! Protocol: outside phase 4 the state is reached through raw views and shared references
+//! Protocol: outside phase 3 the state is reached through raw views and shared references
 //! taken inside a phase and dropped before its barrier; thread 0 holds the simulation mutably
-//! only in phase 4, while every other thread waits at the barrier holding nothing. Nothing
+//! only in phase 3, while every other thread waits at the barrier holding nothing. Nothing
 //! reallocates the state arrays during a run, so the raw views stay valid.
 
 use super::*;
 use crate::integrate::RangeViews;
 use crate::pd::SliceKernel;
-use crate::team::{share, wait_until, ChunkCounter, Shared, SpinBarrier};
+use crate::team::{share, wait_until, ChunkCounter, Shared, SpinBarrier, Team};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 
 /// PD bond slices per force chunk (128 nodes: a few microseconds of work).
 const SLICES_PER_CHUNK: usize = 16;
 /// FPM rows per force chunk.
-const STARS_PER_CHUNK: usize = 128;
+/// FPM row slices per force chunk (128 rows).
+const ROW_SLICES_PER_CHUNK: usize = 16;
 
 /// FPM front nodes per switching-check chunk.
 const FRONT_PER_CHUNK: usize = 64;
@@ -34,7 +36,7 @@ const FRONT_PER_CHUNK: usize = 64;
 enum Chunk {
     /// A range of `ForcePlan::pd_slices`.
     Pd(std::ops::Range<usize>),
-    /// A range of `ForcePlan::fpm_stars`.
+    /// A range of `ForcePlan::fpm_slices`.
     Fpm(std::ops::Range<usize>),
 }
 
@@ -45,10 +47,10 @@ enum Chunk {
 #[derive(Debug, Clone)]
 pub(super) struct ForcePlan {
     pd_slices: Vec<u32>,
-    fpm_stars: Vec<u32>,
+    fpm_slices: Vec<u32>,
     chunks: Vec<Chunk>,
     first_dependent: usize,
-    /// Per slice and per FPM star: whether it reads a massless or prescribed dof.
+    /// Per bond slice and per FPM row slice: whether it reads a massless or prescribed dof.
     slice_dependent: Vec<bool>,
     star_dependent: Vec<bool>,
 }
@@ -72,13 +74,14 @@ impl ForcePlan {
         }
         let (mut fpm_free, mut fpm_dep) = (Vec::new(), Vec::new());
         if let Some(op) = &sim.fpm {
-            for k in op.active_stars() {
-                if star_dependent[k as usize] {
+            let rs = &op.row_slices;
+            for s in (0..rs.slices()).filter(|&s| rs.slice_live(s)) {
+                if star_dependent[s] {
                     &mut fpm_dep
                 } else {
                     &mut fpm_free
                 }
-                .push(k);
+                .push(s as u32);
             }
         }
         let mut chunks = Vec::new();
@@ -96,15 +99,21 @@ impl ForcePlan {
         };
         let (np, nf) = (pd_free.len(), fpm_free.len());
         cut(0, np, SLICES_PER_CHUNK, true, &mut chunks);
-        cut(0, nf, STARS_PER_CHUNK, false, &mut chunks);
+        cut(0, nf, ROW_SLICES_PER_CHUNK, false, &mut chunks);
         let first_dependent = chunks.len();
         cut(np, np + pd_dep.len(), SLICES_PER_CHUNK, true, &mut chunks);
-        cut(nf, nf + fpm_dep.len(), STARS_PER_CHUNK, false, &mut chunks);
+        cut(
+            nf,
+            nf + fpm_dep.len(),
+            ROW_SLICES_PER_CHUNK,
+            false,
+            &mut chunks,
+        );
         pd_free.extend(pd_dep);
         fpm_free.extend(fpm_dep);
         ForcePlan {
             pd_slices: pd_free,
-            fpm_stars: fpm_free,
+            fpm_slices: fpm_free,
             chunks,
             first_dependent,
             slice_dependent,
@@ -131,10 +140,12 @@ impl ForcePlan {
                 .collect()
         });
         let stars = sim.fpm.as_ref().map_or_else(Vec::new, |op| {
-            (0..op.stars().len())
-                .map(|k| {
-                    touched[op.stars()[k] as usize]
-                        || op.clouds.of(k).iter().any(|&j| touched[j as usize])
+            let rs = &op.row_slices;
+            (0..rs.slices())
+                .map(|s| {
+                    let lanes = &rs.lane_node[s * LANES..(s + 1) * LANES];
+                    let members = &rs.member[rs.slice_start[s]..rs.slice_start[s + 1]];
+                    lanes.iter().chain(members).any(|&j| touched[j as usize])
                 })
                 .collect()
         });
@@ -142,7 +153,48 @@ impl ForcePlan {
     }
 }
 
-/// What thread 0 computes in phase 2 and hands to phase 4.
+/// Where thread 0's time goes (`Simulation::phase_seconds`).
+pub const PHASES: usize = 6;
+pub const PHASE_NAMES: [&str; PHASES] = [
+    "integrate",
+    "tractions",
+    "forces",
+    "switch_check",
+    "bookkeeping",
+    "waiting",
+];
+const INTEGRATE: usize = 0;
+const TRACTIONS: usize = 1;
+const FORCES: usize = 2;
+const SWITCH_CHECK: usize = 3;
+const BOOKKEEPING: usize = 4;
+const WAIT: usize = 5;
+
+struct PhaseClock {
+    on: bool,
+    last: std::time::Instant,
+    seconds: [f64; PHASES],
+}
+
+impl PhaseClock {
+    fn new(on: bool) -> Self {
+        PhaseClock {
+            on,
+            last: std::time::Instant::now(),
+            seconds: [0.0; PHASES],
+        }
+    }
+    #[inline]
+    fn lap(&mut self, phase: usize) {
+        if self.on {
+            let now = std::time::Instant::now();
+            self.seconds[phase] += (now - self.last).as_secs_f64();
+            self.last = now;
+        }
+    }
+}
+
+/// What thread 0 computes in phase 2 and hands to phase 3.
 #[derive(Default)]
 struct Phase2 {
     rhs: Vec<f64>,
@@ -161,8 +213,17 @@ impl<const D: usize> Simulation<D> {
         }
         self.history
             .reserve((steps / self.energy_every + 1) as usize);
-        let pool = self.pool.clone();
-        let threads = pool.current_num_threads();
+        if self.team.is_none() {
+            let team = Team::new(self.pool.current_num_threads()).map_err(|e| {
+                PeriError::input(
+                    "run.threads",
+                    format!("cannot start the time-loop threads: {e}"),
+                )
+            })?;
+            self.team = Some(std::sync::Arc::new(team));
+        }
+        let team = self.team.clone().expect("team started above");
+        let threads = team.size();
         let barrier = SpinBarrier::new(threads);
         let counter = ChunkCounter::default();
         let front_counter = ChunkCounter::default();
@@ -193,14 +254,19 @@ impl<const D: usize> Simulation<D> {
         // Closures capture the wrappers, not their raw fields (which are not Sync).
         let (sim, energy_out) = (&sim, &energy_out);
 
+        let phase_times = Mutex::new([0.0f64; PHASES]);
         let body = |t: usize| {
+            // Thread 0 times its phases (a clock read per phase: tens of nanoseconds a step).
+            let mut clock = PhaseClock::new(t == 0);
             for _ in 0..steps {
                 // Phase 1.
                 // SAFETY: each thread owns its node share; nobody else writes u, v meanwhile.
                 unsafe { views.kick_drift(dt, share(n, t, threads)) };
+                clock.lap(INTEGRATE);
                 if !barrier.wait() {
                     return;
                 }
+                clock.lap(WAIT);
                 // Phase 2.
                 {
                     // SAFETY: shared access only; writes go through raw views to disjoint entries.
@@ -211,12 +277,14 @@ impl<const D: usize> Simulation<D> {
                         p.traction_work =
                             unsafe { s.after_drift(&views, &mut p.rhs, &mut p.scratch) };
                         ready.store(true, Ordering::Release);
+                        clock.lap(TRACTIONS);
                     }
                     let plan = s.plan.as_ref().expect("force plan built before the run");
                     let mode = KernelMode {
                         break_bonds: true,
                         energy: s.energy_now,
                     };
+                    let mut kick_ok = true;
                     loop {
                         let c = counter.claim();
                         let Some(chunk) = plan.chunks.get(c) else {
@@ -225,41 +293,76 @@ impl<const D: usize> Simulation<D> {
                         if c >= plan.first_dependent {
                             wait_until(|| ready.load(Ordering::Acquire));
                         }
+                        // Forces of the chunk's nodes, then at once their acceleration and
+                        // second half kick, while the nodes are in cache.
                         match chunk {
                             Chunk::Pd(r) => {
                                 let k = kernel.as_ref().expect("PD chunks need a bond store");
+                                let b = &s.pd.as_ref().expect("PD chunks need a bond store").0;
                                 for &sl in &plan.pd_slices[r.clone()] {
-                                    // SAFETY: every slice is in one chunk, claimed once.
-                                    unsafe { k.slice_in_mode(&s.x, &s.u, sl as usize, mode) };
+                                    let sl = sl as usize;
+                                    // SAFETY: every slice is in one chunk, claimed once; its
+                                    // active lanes are PD nodes no other chunk writes.
+                                    unsafe {
+                                        k.slice_in_mode(&s.x, &s.u, sl, mode);
+                                        let lanes = &b.lane_node[sl * LANES..(sl + 1) * LANES];
+                                        let live = b.lane_active[sl];
+                                        kick_ok &= views.accelerate_kick_nodes(
+                                            inv_rho,
+                                            damping,
+                                            dt,
+                                            (0..LANES)
+                                                .filter(|&l| live & (1 << l) != 0)
+                                                .map(|l| lanes[l] as usize)
+                                                .filter(|&i| i < n),
+                                        );
+                                    }
                                 }
                             }
                             Chunk::Fpm(r) => {
                                 let op = s.fpm.as_ref().expect("FPM chunks need an operator");
-                                // SAFETY: every star is in one chunk, claimed once.
+                                let rs = &op.row_slices;
+                                // SAFETY: every row slice is in one chunk, claimed once; its live
+                                // lanes are FPM nodes no other chunk writes.
                                 unsafe {
-                                    let ks = &plan.fpm_stars[r.clone()];
-                                    op.apply_stars(&s.u, force_out[0].0, force_out[1 % D].0, ks);
-                                    if mode.energy {
-                                        op.energy_stars(&s.u, energy_out.0, ks);
+                                    for &sl in &plan.fpm_slices[r.clone()] {
+                                        let sl = sl as usize;
+                                        rs.apply_slice(
+                                            &s.u,
+                                            force_out[0].0,
+                                            force_out[1 % D].0,
+                                            sl,
+                                        );
+                                        if mode.energy {
+                                            op.energy_slice(&s.u, energy_out.0, sl);
+                                        }
+                                        let lanes = &rs.lane_node[sl * LANES..(sl + 1) * LANES];
+                                        let live = rs.lane_live[sl];
+                                        kick_ok &= views.accelerate_kick_nodes(
+                                            inv_rho,
+                                            damping,
+                                            dt,
+                                            (0..LANES)
+                                                .filter(|&l| live & (1 << l) != 0)
+                                                .map(|l| lanes[l] as usize),
+                                        );
                                     }
                                 }
                             }
                         }
                     }
-                }
-                if !barrier.wait() {
-                    return;
-                }
-                // Phase 3.
-                // SAFETY: as in phase 1.
-                if !unsafe { views.accelerate_kick(inv_rho, damping, dt, share(n, t, threads)) } {
-                    finite.store(false, Ordering::Relaxed);
-                }
-                // Switching check of the front, at the displacement of the new time.
-                {
-                    // SAFETY: shared access only (the hit flags are atomic).
-                    let s = unsafe { &*sim.0 };
-                    if let (Some(sw), Some((store, _))) = (&s.switching, &s.pd) {
+                    if !kick_ok {
+                        finite.store(false, Ordering::Relaxed);
+                    }
+                    clock.lap(FORCES);
+                    // Switching check of the front, at the displacement of the new time (it
+                    // reads massless dofs too, so after the traction solve).
+                    let due = s
+                        .switching
+                        .as_ref()
+                        .is_some_and(|sw| (s.step + 1).is_multiple_of(sw.setup.check_every));
+                    if let (true, Some(sw), Some((store, _))) = (due, &s.switching, &s.pd) {
+                        wait_until(|| ready.load(Ordering::Acquire));
                         loop {
                             let c = front_counter.claim() * FRONT_PER_CHUNK;
                             if c >= sw.front_len() {
@@ -274,10 +377,12 @@ impl<const D: usize> Simulation<D> {
                         }
                     }
                 }
+                clock.lap(SWITCH_CHECK);
                 if !barrier.wait() {
                     return;
                 }
-                // Phase 4.
+                clock.lap(WAIT);
+                // Phase 3.
                 if t == 0 {
                     // SAFETY: every other thread waits at the barrier and holds no reference.
                     let s = unsafe { &mut *sim.0 };
@@ -296,22 +401,34 @@ impl<const D: usize> Simulation<D> {
                     front_counter.reset();
                     ready.store(false, Ordering::Relaxed);
                 }
-                if !barrier.wait() || stop.load(Ordering::Relaxed) {
-                    return;
+                clock.lap(BOOKKEEPING);
+                let go_on = barrier.wait() && !stop.load(Ordering::Relaxed);
+                clock.lap(WAIT);
+                if !go_on {
+                    break;
                 }
             }
+            if clock.on {
+                *phase_times.lock().unwrap() = clock.seconds;
+            }
         };
-        let ok = pool.broadcast(|ctx| {
-            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| body(ctx.index())));
+        let ok = team.run(&|t| {
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| body(t)));
             if r.is_err() {
                 barrier.poison();
             }
-            r.is_ok()
         });
+        for (total, t) in self
+            .phase_seconds
+            .iter_mut()
+            .zip(phase_times.into_inner().unwrap_or_default())
+        {
+            *total += t;
+        }
         let p = phase2.into_inner().unwrap_or_default();
         self.traction_rhs = p.rhs;
         self.traction_work = p.scratch;
-        if ok.iter().any(|&ok| !ok) {
+        if !ok || barrier.is_poisoned() {
             return Err(PeriError::Diverged {
                 step: self.step,
                 time: self.time,
@@ -324,7 +441,7 @@ impl<const D: usize> Simulation<D> {
         }
     }
 
-    /// Phase 4: switch the nodes the front check and the bond loop asked for, and cut the
+    /// Phase 3: switch the nodes the front check and the bond loop asked for, and cut the
     /// force phase anew when the kinds changed.
     fn commit_switches(&mut self) -> Result<()> {
         let (Some(sw), Some((store, _))) = (&mut self.switching, &mut self.pd) else {
@@ -337,7 +454,7 @@ impl<const D: usize> Simulation<D> {
         let op = self.fpm.as_mut().expect("switching needs an FPM operator");
         for &i in &new {
             self.is_fpm[i] = false;
-            op.star_active[self.star_of[i] as usize] = false;
+            op.drop_row(self.star_of[i] as usize);
         }
         let old = self.plan.take();
         self.plan = Some(ForcePlan::build(self, old));
@@ -430,7 +547,7 @@ impl<const D: usize> Simulation<D> {
         work
     }
 
-    /// Phase 4: body loads and prescribed dofs on top of the element-wise kick, the work of the
+    /// Phase 3: body loads and prescribed dofs on top of the element-wise kick, the work of the
     /// step, and the checks of an energy-sampling step.
     fn end_step(&mut self, finite: bool, traction_work: f64) -> Result<()> {
         let dt = self.dt;

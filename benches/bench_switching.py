@@ -1,0 +1,112 @@
+#!/usr/bin/env python3
+"""The seed's table of models for the Ha & Bobaru benchmark, with the all-PD row added:
+
+    python benches/bench_switching.py            # 4242-node and 64,000-node grids (a few minutes)
+    python benches/bench_switching.py --small    # the 4242-node grid only
+
+Models: all-PD; Model I (static partition, PD for x >= 41 mm); Models II and III (adaptive
+switching, chi = 0.6 and 0.8, from 9 % PD around the notch tip), with the default bond-stretch
+measure and, for comparison, the seed's literal relative-displacement measure
+|u_j - u_i| / |x_j - x_i| (SPEC 3.3). Prints PD % at t = 0 and at the end, steps, loop seconds
+(summary.json loop_time_s), speed-up over all-PD, branching point and time, and where each
+adaptive run's time goes; writes the rows as JSON with --json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import tempfile
+from pathlib import Path
+
+import tomllib
+
+import peripoint
+from peripoint.case import validate
+
+ROOT = Path(__file__).resolve().parents[1]
+EX = ROOT / "examples"
+
+
+def load(name: str) -> dict:
+    return tomllib.loads((EX / f"ha_bobaru_2010_{name}.toml").read_text())
+
+
+def on_fine_grid(raw: dict, fine: dict) -> dict:
+    """The same model on the 64,000-node grid (dx = 0.25 mm, delta = 1 mm)."""
+    raw = copy.deepcopy(raw)
+    for key in ("discretization", "time", "no_fail", "traction", "notch", "geometry", "material"):
+        raw[key] = copy.deepcopy(fine[key])
+    raw["case"]["name"] += "_64k"
+    return raw
+
+
+def models(fine: dict | None) -> list[tuple[str, dict]]:
+    pd, m1, m2, m3 = load("pd4242"), load("model1"), load("model2"), load("model3")
+    rows = [("all-PD", pd), ("Model I", m1), ("Model II", m2), ("Model III", m3)]
+    for label, base in (("Model II, rel. disp.", m2), ("Model III, rel. disp.", m3)):
+        raw = copy.deepcopy(base)
+        raw["switching"]["measure"] = "relative_displacement"
+        raw["case"]["name"] += "_reldisp"
+        rows.append((label, raw))
+    if fine is not None:
+        rows = [(label, on_fine_grid(raw, fine) if label != "all-PD" else fine) for label, raw in rows]
+    return rows
+
+
+def run(raw: dict, threads: int | None) -> dict:
+    raw = copy.deepcopy(raw)
+    if threads:
+        raw.setdefault("run", {})["threads"] = threads
+    raw.setdefault("output", {}).update(vtu=False, damage_png=False)
+    with tempfile.TemporaryDirectory() as out:
+        return peripoint.run(validate(raw), out, progress=False, quiet=True)
+
+
+def fmt(v, scale, spec):
+    return format(v * scale, spec) if v is not None else "-"
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--small", action="store_true", help="the 4242-node grid only")
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--json", default=None)
+    a = p.parse_args()
+    grids = [("4242-node grid", None)]
+    if not a.small:
+        grids.append(("64,000-node grid", tomllib.loads((EX / "ha_bobaru_2010.toml").read_text())))
+    head = (
+        f"{'grid':<17} {'model':<22} {'PD % t=0':>8} {'PD % end':>8} {'steps':>6} {'loop s':>7} {'speed-up':>8} "
+        f"{'branch x mm':>11} {'branch t us':>11} {'switched':>8} {'late':>5}"
+    )
+    print(head)
+    out = []
+    for grid, fine in grids:
+        ref = None
+        for label, raw in models(fine):
+            s = run(raw, a.threads)
+            ref = ref or s["loop_time_s"]
+            sw = s.get("switching", {})
+            print(
+                f"{grid:<17} {label:<22} {100 * s['pd_fraction_initial']:>8.1f} {100 * s['pd_fraction_final']:>8.1f} "
+                f"{s['steps']:>6} {s['loop_time_s']:>7.2f} {ref / s['loop_time_s']:>8.2f} "
+                f"{fmt(s['branching_x_m'], 1e3, '11.1f')} {fmt(s['branching_time_s'], 1e6, '11.1f')} "
+                f"{sw.get('switched_nodes', 0):>8} {sw.get('late_switches', 0):>5}",
+                flush=True,
+            )
+            out.append({**s, "grid": grid, "label": label, "speedup": ref / s["loop_time_s"]})
+    print("\nwhere the loop time goes (thread 0, seconds):")
+    names = ("integrate", "tractions", "forces", "switch_check", "bookkeeping", "waiting")
+    print(f"{'grid':<17} {'model':<22} " + " ".join(f"{n:>12}" for n in names))
+    for r in out:
+        ph = r.get("loop_phases_s", {})
+        print(f"{r['grid']:<17} {r['label']:<22} " + " ".join(f"{ph.get(n, 0.0):>12.3f}" for n in names))
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=2, default=str) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
