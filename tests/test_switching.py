@@ -21,53 +21,63 @@ ROOT = Path(__file__).resolve().parents[1]
 EX = ROOT / "examples"
 
 
-def vibrating_plate(threads=2, enabled=True, chi=0.3, steps=400):
-    """40 x 20 mm plate, edges held, PD in a 9 x 9-node block at the centre, no breaking."""
+def vibrating_plate(threads=2, enabled=True, chi=0.3, steps=800):
+    """40 x 20 mm plate (dx = 0.5 mm, delta = 1.5 mm), edges held, PD in a 20 x 20-node block
+    at the centre, no breaking."""
     return validate(
         {
             "case": {"name": "switch_energy"},
             "model": {"kind": "coupled"},
             "geometry": {"x": [0.0, 0.04], "y": [0.0, 0.02]},
-            "discretization": {"nodes": [41, 21], "centring": "vertex", "horizon": 3.0e-3},
+            "discretization": {"nodes": [81, 41], "centring": "vertex", "horizon": 1.5e-3},
             "material": {"E": 65e9, "density": 2235.0, "G0": 204.0},
-            "pd_zone": [{"x": [0.0155, 0.0245], "y": [0.0055, 0.0145]}],
-            "switching": {"enabled": enabled, "chi": chi},
+            "pd_zone": [{"x": [0.01525, 0.02475], "y": [0.00525, 0.01475]}],
+            "switching": {"enabled": enabled, "chi": chi, "check_every": 1},
             "constraint": [{"edge": e, "displacement": 0.0} for e in ("top", "bottom", "left", "right")],
-            "time": {"steps": steps, "dt": 50e-9},
+            "time": {"steps": steps, "dt": 25e-9},
             "output": {"energy_every": 5},
             "run": {"breaking": False, "threads": threads},
         }
     )
 
 
-def test_switching_mid_run_keeps_the_total_energy():
-    """A standing wave whose strain peaks at the plate centre: the PD zone grows from 9 % while
-    the run goes on, and kinetic + elastic energy stays within 1 % of its value before the
-    first switch (no bonds break; displacement and velocity carry over exactly)."""
-    engine, grid, _ = build_engine(vibrating_plate())
+def energy_history(enabled: bool):
+    """Kinetic + elastic energy every 5 steps of a standing wave whose strain peaks at the plate
+    centre, and the switch count at each sample."""
+    engine, grid, _ = build_engine(vibrating_plate(enabled=enabled))
     x = grid.positions
     v = np.zeros_like(x)
-    v[:, 0] = 4.0 * np.sin(2 * np.pi * x[:, 0] / 0.04) * np.sin(np.pi * x[:, 1] / 0.02)
+    v[:, 0] = 6.0 * np.sin(2 * np.pi * x[:, 0] / 0.04) * np.sin(np.pi * x[:, 1] / 0.02)
     engine.set_velocity(v)
     engine.take_energy_history()
     pd_initial = float((engine.node_kind() == 0).mean())
     totals, counts = [], []
-    for _ in range(80):
+    for _ in range(160):
         engine.run(5)
         h = engine.take_energy_history()
         totals.append(h[-1, 2] + h[-1, 3])
         counts.append(engine.switch_counts()[0])
+    return np.array(totals), counts, pd_initial, float((engine.node_kind() == 0).mean())
+
+
+def test_switching_mid_run_keeps_the_total_energy():
+    """The PD zone grows from 11 % to 23 % while the plate vibrates, and kinetic + elastic
+    energy stays within 1 % of its value before the first switch (no bonds break; displacement
+    and velocity carry over exactly). The same run without switching shows the coupled body's
+    own energy error, about 0.25 % here."""
+    totals, counts, pd_initial, pd_final = energy_history(True)
     first = next(k for k, c in enumerate(counts) if c > 0)
     before = totals[first - 1]
-    drift = max(abs(e / before - 1.0) for e in totals[first:])
-    pd_final = float((engine.node_kind() == 0).mean())
+    drift = float(np.max(np.abs(totals[first:] / before - 1.0)))
+    fixed, _, _, _ = energy_history(False)
+    own = float(np.max(np.abs(fixed[first:] / fixed[first - 1] - 1.0)))
     print(
         f"\nswitching at constant energy: first switch by step {5 * (first + 1)}, {counts[-1]} nodes switched, "
-        f"PD {100 * pd_initial:.1f} % -> {100 * pd_final:.1f} %, "
-        f"max |E / E_before - 1| = {100 * drift:.2f} %"
+        f"PD {100 * pd_initial:.1f} % -> {100 * pd_final:.1f} %, max |E / E_before - 1| = {100 * drift:.2f} % "
+        f"(fixed partition: {100 * own:.2f} %)"
     )
-    assert 5 <= first < 40, "the zone should start growing mid-run"
-    assert counts[-1] >= 50
+    assert 5 <= first < 80, "the zone should start growing mid-run"
+    assert counts[-1] >= 200
     assert drift < 0.01
 
 

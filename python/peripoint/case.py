@@ -80,7 +80,7 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
         "measure": (
             ("stretch", "relative_displacement"),
             "stretch",
-            "pair measure: bond stretch (rotation invariant) or |u_j - u_i| / |x_j - x_i| (the seed's literal one)",
+            "pair measure: bond stretch (rotation invariant) or the seed's literal relative displacement (SPEC 3.3)",
         ),
         "buffer": (
             "float",
@@ -89,8 +89,8 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
         ),
         "check_every": (
             "int",
-            4,
-            "steps between checks of the front (bonds breaking towards FPM nodes are caught every step)",
+            None,
+            "steps between checks of the front (default: the steps a crack at the Rayleigh speed needs for half a grid spacing, at least 1; bonds that break towards FPM nodes are caught every step)",
         ),
     },
     "time": {
@@ -341,7 +341,7 @@ def validate(raw: dict, source: Path | None = None) -> Case:
         raise CaseError(
             f"switching.chi: must lie in [0, 1] (a fraction of the critical stretch), got {data['switching']['chi']}"
         )
-    if data["switching"]["check_every"] < 1:
+    if data["switching"]["check_every"] is not None and data["switching"]["check_every"] < 1:
         raise CaseError(
             f"switching.check_every: must be at least 1 step, got {data['switching']['check_every']}"
         )

@@ -179,6 +179,18 @@ def pd_mask(case: Case, grid: Grid) -> np.ndarray:
     return mask
 
 
+def _switch_check_interval(case: Case, spacing: float) -> int:
+    """Steps between switching checks: a crack runs at most at the Rayleigh speed, so checking
+    every time it could have advanced half a grid spacing keeps the PD zone ahead of it.
+    Rayleigh speed from the shear speed by Viktorov's fit c_R = c_s (0.862 + 1.14 nu)/(1 + nu)."""
+    m, dt = case["material"], case["time"]["dt"]
+    if dt is None:
+        return 1
+    c_s = math.sqrt(m["E"] / (2.0 * (1.0 + m["nu"]) * m["density"]))
+    c_r = c_s * (0.862 + 1.14 * m["nu"]) / (1.0 + m["nu"])
+    return max(1, math.floor(0.5 * spacing / (c_r * dt)))
+
+
 def build_engine(case: Case, grid: Grid | None = None):
     """Construct the engine body; returns (engine, grid, derived constants)."""
     grid = grid or Grid(case)
@@ -281,8 +293,14 @@ def build_engine(case: Case, grid: Grid | None = None):
     switching = None
     if sw["enabled"]:
         buffer = spacing if sw["buffer"] is None else sw["buffer"]
-        switching = (sw["chi"], buffer, sw["measure"], sw["check_every"])
-        derived.update(switching_chi=sw["chi"], switching_buffer_m=buffer, switching_measure=sw["measure"])
+        check_every = sw["check_every"] or _switch_check_interval(case, spacing)
+        switching = (sw["chi"], buffer, sw["measure"], check_every)
+        derived.update(
+            switching_chi=sw["chi"],
+            switching_buffer_m=buffer,
+            switching_measure=sw["measure"],
+            switching_check_every=check_every,
+        )
 
     t = case["time"]
     try:
