@@ -609,12 +609,18 @@ impl<const D: usize> Simulation<D> {
             self.v[d][..self.n].copy_from_slice(&v[d]);
         }
         self.apply_prescribed();
+        self.record_state_set_from_outside();
+        Ok(())
+    }
+
+    /// An energy sample after a state change from outside; the energy put in by hand counts
+    /// towards the budget of the runaway check.
+    fn record_state_set_from_outside(&mut self) {
         let s = self.sample();
         self.initial_energy = self
             .initial_energy
             .max(s.kinetic + s.elastic - self.external_work);
         self.history.push(s);
-        Ok(())
     }
 
     /// Overwrite the displacement (static solutions, restarts); recomputes forces and records
@@ -625,12 +631,7 @@ impl<const D: usize> Simulation<D> {
             self.u[d][..self.n].copy_from_slice(&u[d]);
         }
         self.update_forces(true);
-        let s = self.sample();
-        // The energy put in by hand counts towards the budget of the runaway check.
-        self.initial_energy = self
-            .initial_energy
-            .max(s.kinetic + s.elastic - self.external_work);
-        self.history.push(s);
+        self.record_state_set_from_outside();
         Ok(())
     }
 

@@ -23,11 +23,13 @@ use crate::team::{share, wait_until, ChunkCounter, Shared, SpinBarrier, Team};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 
-/// PD bond slices per force chunk (128 nodes: a few microseconds of work).
-const SLICES_PER_CHUNK: usize = 16;
-/// FPM rows per force chunk.
-/// FPM row slices per force chunk (128 rows).
-const ROW_SLICES_PER_CHUNK: usize = 16;
+/// Force chunks per thread and step: enough that the threads finish together however the work
+/// per chunk varies, few enough that a thread mostly works on neighbouring slices (their
+/// partners share cache lines) and the claims cost nothing.
+const CHUNKS_PER_THREAD: usize = 8;
+/// Bounds on the slices per chunk (16 slices = 128 nodes, a few microseconds of work).
+const MIN_SLICES_PER_CHUNK: usize = 16;
+const MAX_SLICES_PER_CHUNK: usize = 512;
 
 /// FPM front nodes per switching-check chunk.
 const FRONT_PER_CHUNK: usize = 64;
@@ -56,7 +58,11 @@ pub(super) struct ForcePlan {
 }
 
 impl ForcePlan {
-    fn build<const D: usize>(sim: &Simulation<D>, old: Option<ForcePlan>) -> ForcePlan {
+    fn build<const D: usize>(
+        sim: &Simulation<D>,
+        old: Option<ForcePlan>,
+        threads: usize,
+    ) -> ForcePlan {
         let (slice_dependent, star_dependent) = match old {
             Some(p) => (p.slice_dependent, p.star_dependent),
             None => Self::dependencies(sim),
@@ -98,17 +104,16 @@ impl ForcePlan {
             }
         };
         let (np, nf) = (pd_free.len(), fpm_free.len());
-        cut(0, np, SLICES_PER_CHUNK, true, &mut chunks);
-        cut(0, nf, ROW_SLICES_PER_CHUNK, false, &mut chunks);
+        let per_chunk = |slices: usize| {
+            (slices / (CHUNKS_PER_THREAD * threads))
+                .clamp(MIN_SLICES_PER_CHUNK, MAX_SLICES_PER_CHUNK)
+        };
+        let (pd_chunk, fpm_chunk) = (per_chunk(np + pd_dep.len()), per_chunk(nf + fpm_dep.len()));
+        cut(0, np, pd_chunk, true, &mut chunks);
+        cut(0, nf, fpm_chunk, false, &mut chunks);
         let first_dependent = chunks.len();
-        cut(np, np + pd_dep.len(), SLICES_PER_CHUNK, true, &mut chunks);
-        cut(
-            nf,
-            nf + fpm_dep.len(),
-            ROW_SLICES_PER_CHUNK,
-            false,
-            &mut chunks,
-        );
+        cut(np, np + pd_dep.len(), pd_chunk, true, &mut chunks);
+        cut(nf, nf + fpm_dep.len(), fpm_chunk, false, &mut chunks);
         pd_free.extend(pd_dep);
         fpm_free.extend(fpm_dep);
         ForcePlan {
@@ -209,7 +214,11 @@ impl<const D: usize> Simulation<D> {
             return Ok(());
         }
         if self.plan.is_none() {
-            self.plan = Some(ForcePlan::build(self, None));
+            self.plan = Some(ForcePlan::build(
+                self,
+                None,
+                self.pool.current_num_threads(),
+            ));
         }
         self.history
             .reserve((steps / self.energy_every + 1) as usize);
@@ -285,6 +294,22 @@ impl<const D: usize> Simulation<D> {
                         energy: s.energy_now,
                     };
                     let mut kick_ok = true;
+                    // The acceleration and second half kick of the live lanes of slice sl
+                    // (lane nodes in `lane_node`, live ones set in `live`; padding dummies
+                    // beyond the real nodes are skipped).
+                    // SAFETY (for the callers): the chunk owns those nodes in this phase.
+                    let kick = |lane_node: &[u32], live: u8, sl: usize| unsafe {
+                        let lanes = &lane_node[sl * LANES..(sl + 1) * LANES];
+                        views.accelerate_kick_nodes(
+                            inv_rho,
+                            damping,
+                            dt,
+                            (0..LANES)
+                                .filter(move |&l| live & (1 << l) != 0)
+                                .map(move |l| lanes[l] as usize)
+                                .filter(move |&i| i < n),
+                        )
+                    };
                     loop {
                         let c = counter.claim();
                         let Some(chunk) = plan.chunks.get(c) else {
@@ -305,17 +330,7 @@ impl<const D: usize> Simulation<D> {
                                     // active lanes are PD nodes no other chunk writes.
                                     unsafe {
                                         k.slice_in_mode(&s.x, &s.u, sl, mode);
-                                        let lanes = &b.lane_node[sl * LANES..(sl + 1) * LANES];
-                                        let live = b.lane_active[sl];
-                                        kick_ok &= views.accelerate_kick_nodes(
-                                            inv_rho,
-                                            damping,
-                                            dt,
-                                            (0..LANES)
-                                                .filter(|&l| live & (1 << l) != 0)
-                                                .map(|l| lanes[l] as usize)
-                                                .filter(|&i| i < n),
-                                        );
+                                        kick_ok &= kick(&b.lane_node, b.lane_active[sl], sl);
                                     }
                                 }
                             }
@@ -336,16 +351,7 @@ impl<const D: usize> Simulation<D> {
                                         if mode.energy {
                                             op.energy_slice(&s.u, energy_out.0, sl);
                                         }
-                                        let lanes = &rs.lane_node[sl * LANES..(sl + 1) * LANES];
-                                        let live = rs.lane_live[sl];
-                                        kick_ok &= views.accelerate_kick_nodes(
-                                            inv_rho,
-                                            damping,
-                                            dt,
-                                            (0..LANES)
-                                                .filter(|&l| live & (1 << l) != 0)
-                                                .map(|l| lanes[l] as usize),
-                                        );
+                                        kick_ok &= kick(&rs.lane_node, rs.lane_live[sl], sl);
                                     }
                                 }
                             }
@@ -457,7 +463,7 @@ impl<const D: usize> Simulation<D> {
             op.drop_row(self.star_of[i] as usize);
         }
         let old = self.plan.take();
-        self.plan = Some(ForcePlan::build(self, old));
+        self.plan = Some(ForcePlan::build(self, old, self.pool.current_num_threads()));
         Ok(())
     }
 
