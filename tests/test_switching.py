@@ -157,3 +157,31 @@ def test_adaptive_models_follow_the_crack_of_the_all_pd_run(seed_models, model, 
     assert fractions[-1] == pytest.approx(s["pd_fraction_final"], abs=1e-6)
     assert all(b >= a for a, b in itertools.pairwise(fractions)), "switching is one-way"
     assert json.loads((out / "summary.json").read_text())["switching"]["switched_nodes"] > 0
+
+
+def test_a_restart_from_the_engine_state_continues_bit_for_bit():
+    """state() after 400 steps, set_state() on a body rebuilt from the case, 520 more steps:
+    the same bonds broken, the same nodes switched, the same fields as 920 steps straight."""
+    case = validate(tomllib.loads((EX / "ha_bobaru_2010_model2.toml").read_text()))
+    straight, _, _ = build_engine(case)
+    straight.run(920)
+    first, _, _ = build_engine(case)
+    first.run(400)
+    state = first.state()
+    again, _, _ = build_engine(case)
+    again.set_state(state)
+    again.run(520)
+    assert again.switch_counts() == straight.switch_counts() and straight.switch_counts()[0] > 100
+    assert np.array_equal(again.node_kind(), straight.node_kind())
+    assert np.array_equal(again.damage(), straight.damage())
+    assert np.array_equal(again.displacement(), straight.displacement())
+    assert np.array_equal(again.velocity(), straight.velocity())
+    assert again.time == straight.time and again.external_work == straight.external_work
+    # A state that does not fit the case is refused with the key named.
+    other, _, _ = build_engine(validate(tomllib.loads((EX / "ha_bobaru_2010_coarse.toml").read_text())))
+    with pytest.raises(peripoint.PeripointError, match="checkpoint"):
+        other.set_state(state)
+    broken = dict(state)
+    del broken["velocity"]
+    with pytest.raises(peripoint.PeripointError, match="velocity"):
+        again.set_state(broken)

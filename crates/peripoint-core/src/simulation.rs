@@ -14,7 +14,10 @@ use crate::neighbours::find_families;
 use crate::pd::{bond_forces, KernelMode};
 use crate::switching::{SwitchCounts, Switching, SwitchingSetup};
 
+mod state;
 mod team_loop;
+
+pub use state::EngineState;
 
 /// The peridynamic part of a body (bond-based PMB).
 pub struct PdModel<const D: usize> {

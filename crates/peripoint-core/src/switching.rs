@@ -219,6 +219,15 @@ impl Switching {
             .resize_with(self.front_slices.len(), || AtomicU8::new(0));
     }
 
+    /// Switch `nodes` as a restart found them (no trigger, no counting).
+    pub fn restore(&mut self, store: &mut BondStore, nodes: &[usize]) {
+        for &i in nodes {
+            store.activate(i);
+            self.in_front[i] = false;
+        }
+        self.extend_front(store, nodes);
+    }
+
     /// Slices of front nodes to check (the unit of `check`).
     pub fn front_len(&self) -> usize {
         self.front_slices.len()

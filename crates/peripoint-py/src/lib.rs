@@ -6,11 +6,13 @@ use peripoint_core::fpm::{BoundaryMode, Face, WeightParams};
 use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, NodeCloud, Segment};
 use peripoint_core::loads::{Amplitude, BodyLoad, Motion, Prescribed};
 use peripoint_core::material::{Elasticity, Plane, Pmb};
+use peripoint_core::simulation::EngineState;
 use peripoint_core::switching::{Measure, SwitchingSetup};
 use peripoint_core::{BodySetup, FpmModel, PdModel, PeriError, Simulation};
 use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 create_exception!(
@@ -481,6 +483,111 @@ impl Simulation2D {
         let sim = &mut self.sim;
         guarded(|| sim.set_displacement(&cols))
     }
+    /// The complete evolving state as a dict of numbers and numpy arrays (checkpoints): step,
+    /// time, external_work, initial_energy, displacement / velocity / acceleration (N, 2),
+    /// reaction / reaction_old (lists of arrays), pd_node (N,) bool, bond_weight and
+    /// bond_break_length2 (bond entries), broken / broken_to_fpm (N,) uint32, dissipated (N,),
+    /// switch_counts (3,) uint64.
+    fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.sim.state();
+        let d = PyDict::new(py);
+        d.set_item("step", s.step)?;
+        d.set_item("time", s.time)?;
+        d.set_item("external_work", s.external_work)?;
+        d.set_item("initial_energy", s.initial_energy)?;
+        fn pair(a: &[Vec<f64>]) -> [&[f64]; 2] {
+            [&a[0][..], &a[1][..]]
+        }
+        d.set_item("displacement", to_array2(py, pair(&s.displacement)))?;
+        d.set_item("velocity", to_array2(py, pair(&s.velocity)))?;
+        d.set_item("acceleration", to_array2(py, pair(&s.acceleration)))?;
+        let list = |r: Vec<Vec<f64>>| {
+            r.into_iter()
+                .map(|v| PyArray1::from_vec(py, v))
+                .collect::<Vec<_>>()
+        };
+        d.set_item("reaction", list(s.reaction))?;
+        d.set_item("reaction_old", list(s.reaction_old))?;
+        d.set_item("pd_node", PyArray1::from_vec(py, s.pd_node))?;
+        d.set_item("bond_weight", PyArray1::from_vec(py, s.bond_weight))?;
+        d.set_item(
+            "bond_break_length2",
+            PyArray1::from_vec(py, s.bond_break_length2),
+        )?;
+        d.set_item("broken", PyArray1::from_vec(py, s.broken))?;
+        d.set_item("broken_to_fpm", PyArray1::from_vec(py, s.broken_to_fpm))?;
+        d.set_item("dissipated", PyArray1::from_vec(py, s.dissipated))?;
+        d.set_item(
+            "switch_counts",
+            PyArray1::from_vec(py, s.switch_counts.to_vec()),
+        )?;
+        Ok(d)
+    }
+
+    /// Continue from a dict written by `state()` of a body built from the same case; a
+    /// missing key, a wrong shape or a mismatch with this case is an error naming it.
+    fn set_state(&mut self, state: &Bound<'_, PyDict>) -> PyResult<()> {
+        fn get<'py, T: pyo3::FromPyObject<'py>>(d: &Bound<'py, PyDict>, key: &str) -> PyResult<T> {
+            d.get_item(key)?
+                .ok_or_else(|| PeripointError::new_err(format!("checkpoint: missing '{key}'")))?
+                .extract()
+                .map_err(|e| {
+                    PeripointError::new_err(format!(
+                        "checkpoint: '{key}' has the wrong type or shape: {e}"
+                    ))
+                })
+        }
+        let n = self.sim.nodes();
+        let field = |key: &str| -> PyResult<Vec<Vec<f64>>> {
+            let a: PyReadonlyArray2<'_, f64> = get(state, key)?;
+            Ok(columns(&a, &format!("checkpoint: '{key}'"), Some(n))?.to_vec())
+        };
+        let vec_list = |key: &str| -> PyResult<Vec<Vec<f64>>> {
+            let l: Vec<PyReadonlyArray1<'_, f64>> = get(state, key)?;
+            Ok(l.iter().map(|a| a.as_array().to_vec()).collect())
+        };
+        let counts: Vec<u64> = get::<PyReadonlyArray1<'_, u64>>(state, "switch_counts")?
+            .as_array()
+            .to_vec();
+        if counts.len() != 3 {
+            return Err(PeripointError::new_err(
+                "checkpoint: 'switch_counts' needs 3 values",
+            ));
+        }
+        let s = EngineState {
+            step: get(state, "step")?,
+            time: get(state, "time")?,
+            external_work: get(state, "external_work")?,
+            initial_energy: get(state, "initial_energy")?,
+            displacement: field("displacement")?,
+            velocity: field("velocity")?,
+            acceleration: field("acceleration")?,
+            reaction: vec_list("reaction")?,
+            reaction_old: vec_list("reaction_old")?,
+            pd_node: get::<PyReadonlyArray1<'_, bool>>(state, "pd_node")?
+                .as_array()
+                .to_vec(),
+            bond_weight: get::<PyReadonlyArray1<'_, f64>>(state, "bond_weight")?
+                .as_array()
+                .to_vec(),
+            bond_break_length2: get::<PyReadonlyArray1<'_, f64>>(state, "bond_break_length2")?
+                .as_array()
+                .to_vec(),
+            broken: get::<PyReadonlyArray1<'_, u32>>(state, "broken")?
+                .as_array()
+                .to_vec(),
+            broken_to_fpm: get::<PyReadonlyArray1<'_, u32>>(state, "broken_to_fpm")?
+                .as_array()
+                .to_vec(),
+            dissipated: get::<PyReadonlyArray1<'_, f64>>(state, "dissipated")?
+                .as_array()
+                .to_vec(),
+            switch_counts: [counts[0], counts[1], counts[2]],
+        };
+        let sim = &mut self.sim;
+        guarded(|| sim.set_state(&s))
+    }
+
     /// Overwrite the velocity (N, 2) [m/s] (prescribed dofs keep their motion).
     fn set_velocity(&mut self, v: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
         let cols = columns(&v, "v", Some(self.sim.nodes()))?;

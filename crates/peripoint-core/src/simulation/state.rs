@@ -1,0 +1,170 @@
+//! The complete evolving state of a body, for checkpoints and restarts: everything the time
+//! loop carries from one step to the next, and nothing the setup derives again from the case
+//! (geometry, families, FPM rows, loads). A body rebuilt from the same case and given this
+//! state continues exactly as the original would have: the same bonds break at the same steps
+//! and the fields agree bit for bit.
+
+use super::*;
+
+/// A snapshot of the evolving state (SI units). Per-node arrays hold the `n` real nodes;
+/// per-bond arrays follow the bond store's entry order (padding included), which a rebuild
+/// from the same case reproduces.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EngineState {
+    pub step: u64,
+    pub time: f64,
+    pub external_work: f64,
+    pub initial_energy: f64,
+    pub displacement: Vec<Vec<f64>>,
+    pub velocity: Vec<Vec<f64>>,
+    pub acceleration: Vec<Vec<f64>>,
+    /// Reactions at the prescribed dofs, this step and the one before (their work).
+    pub reaction: Vec<Vec<f64>>,
+    pub reaction_old: Vec<Vec<f64>>,
+    /// Node kind: true for PD (switching turns FPM nodes into PD nodes).
+    pub pd_node: Vec<bool>,
+    /// Bond weights (0 once broken) and squared breaking lengths.
+    pub bond_weight: Vec<f64>,
+    pub bond_break_length2: Vec<f64>,
+    /// Per node: broken bonds, bonds to FPM nodes broken, energy density dissipated.
+    pub broken: Vec<u32>,
+    pub broken_to_fpm: Vec<u32>,
+    pub dissipated: Vec<f64>,
+    /// Nodes switched, late switches, blocked triggers.
+    pub switch_counts: [u64; 3],
+}
+
+fn wrong(what: &str, detail: String) -> PeriError {
+    PeriError::input(
+        "checkpoint",
+        format!("{what} {detail}; the checkpoint does not belong to this case (rebuild it with the case it was written with)"),
+    )
+}
+
+impl<const D: usize> Simulation<D> {
+    pub fn state(&self) -> EngineState {
+        let n = self.n;
+        let nodes = |a: &[Vec<f64>; D]| a.iter().map(|c| c[..n].to_vec()).collect();
+        let (bond_weight, bond_break_length2, broken, broken_to_fpm, dissipated) = match &self.pd {
+            Some((b, _)) => (
+                b.weight.clone(),
+                b.break_length2.clone(),
+                b.broken[..n].to_vec(),
+                b.broken_to_fpm[..n].to_vec(),
+                b.dissipated[..n].to_vec(),
+            ),
+            None => Default::default(),
+        };
+        let c = self.switch_counts();
+        EngineState {
+            step: self.step,
+            time: self.time,
+            external_work: self.external_work,
+            initial_energy: self.initial_energy,
+            displacement: nodes(&self.u),
+            velocity: nodes(&self.v),
+            acceleration: nodes(&self.a),
+            reaction: self.reaction.clone(),
+            reaction_old: self.reaction_old.clone(),
+            pd_node: self.is_fpm.iter().map(|f| !f).collect(),
+            bond_weight,
+            bond_break_length2,
+            broken,
+            broken_to_fpm,
+            dissipated,
+            switch_counts: [c.switched, c.late, c.blocked],
+        }
+    }
+
+    /// Continue from a snapshot of a body built from the same case. Nodes that are PD in the
+    /// snapshot but FPM here switch first (the snapshot's bond state then overwrites theirs).
+    pub fn set_state(&mut self, s: &EngineState) -> Result<()> {
+        let n = self.n;
+        for (what, a) in [
+            ("displacement", &s.displacement),
+            ("velocity", &s.velocity),
+            ("acceleration", &s.acceleration),
+        ] {
+            if a.len() != D || a.iter().any(|c| c.len() != n) {
+                return Err(wrong(what, format!("needs {D} x {n} values")));
+            }
+            if a.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(wrong(what, "holds a NaN or infinite value".into()));
+            }
+        }
+        let shapes = |r: &Vec<Vec<f64>>| r.iter().map(Vec::len).collect::<Vec<_>>();
+        if shapes(&s.reaction) != shapes(&self.reaction)
+            || shapes(&s.reaction_old) != shapes(&self.reaction)
+        {
+            return Err(wrong(
+                "reaction",
+                "does not match the prescribed dofs".into(),
+            ));
+        }
+        if s.pd_node.len() != n {
+            return Err(wrong("pd_node", format!("needs {n} values")));
+        }
+        let bond_len = self.pd.as_ref().map_or(0, |(b, _)| b.weight.len());
+        if s.bond_weight.len() != bond_len || s.bond_break_length2.len() != bond_len {
+            return Err(wrong(
+                "bond state",
+                format!("needs {bond_len} entries per array"),
+            ));
+        }
+        if self.pd.is_some()
+            && (s.broken.len() != n || s.broken_to_fpm.len() != n || s.dissipated.len() != n)
+        {
+            return Err(wrong("broken/dissipated", format!("need {n} values")));
+        }
+        let to_switch: Vec<usize> = (0..n).filter(|&i| s.pd_node[i] && self.is_fpm[i]).collect();
+        if (0..n).any(|i| !s.pd_node[i] && !self.is_fpm[i]) {
+            return Err(wrong("pd_node", "turns a PD node back into FPM".into()));
+        }
+        if !to_switch.is_empty() {
+            let (Some(sw), Some((store, _)), Some(op)) =
+                (&mut self.switching, &mut self.pd, &mut self.fpm)
+            else {
+                return Err(wrong(
+                    "pd_node",
+                    "switches nodes but this case has no switching".into(),
+                ));
+            };
+            sw.restore(store, &to_switch);
+            for &i in &to_switch {
+                self.is_fpm[i] = false;
+                op.drop_row(self.star_of[i] as usize);
+            }
+        }
+        if let Some((b, _)) = &mut self.pd {
+            b.weight.copy_from_slice(&s.bond_weight);
+            b.break_length2.copy_from_slice(&s.bond_break_length2);
+            b.broken[..n].copy_from_slice(&s.broken);
+            b.broken_to_fpm[..n].copy_from_slice(&s.broken_to_fpm);
+            b.dissipated[..n].copy_from_slice(&s.dissipated);
+        }
+        if let Some(sw) = &mut self.switching {
+            sw.counts = SwitchCounts {
+                switched: s.switch_counts[0],
+                late: s.switch_counts[1],
+                blocked: s.switch_counts[2],
+            };
+        }
+        for d in 0..D {
+            self.u[d][..n].copy_from_slice(&s.displacement[d]);
+            self.v[d][..n].copy_from_slice(&s.velocity[d]);
+            self.a[d][..n].copy_from_slice(&s.acceleration[d]);
+        }
+        self.reaction.clone_from(&s.reaction);
+        self.reaction_old.clone_from(&s.reaction_old);
+        self.step = s.step;
+        self.time = s.time;
+        self.external_work = s.external_work;
+        self.initial_energy = s.initial_energy;
+        self.plan = None;
+        // The strain energy of the restored state (a force pass that breaks nothing).
+        let u: [Vec<f64>; D] = std::array::from_fn(|d| self.u[d][..n].to_vec());
+        let (_, e) = self.evaluate(&u, true)?;
+        self.node_energy[..n].copy_from_slice(&e);
+        Ok(())
+    }
+}
