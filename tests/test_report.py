@@ -57,9 +57,9 @@ def coarse(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def pd_and_model1(tmp_path_factory):
-    """All-PD and Model I (coupled, the stand-in for an adaptive run) on the 4242-node grid."""
+    """All-PD, Model I (fixed partition) and Model II (adaptive) on the 4242-node grid."""
     runs = {}
-    for name in ("pd4242", "model1"):
+    for name in ("pd4242", "model1", "model2"):
         d = tmp_path_factory.mktemp(name)
         runs[name] = (
             d,
@@ -126,16 +126,18 @@ def test_tip_speed_stays_below_the_dilatational_speed(coarse):
 
 
 def test_compare_table_gives_the_speed_up_from_the_summaries(pd_and_model1):
-    (a, sa), (b, sb) = pd_and_model1["pd4242"], pd_and_model1["model1"]
-    r = _report_cli(a, "--compare", b, "--labels", "all-PD", "Model I", "--animation", "none")
+    (a, sa), (b, sb) = pd_and_model1["pd4242"], pd_and_model1["model2"]
+    r = _report_cli(a, "--compare", b, "--labels", "all-PD", "Model II", "--animation", "none")
     assert r.returncode == 0, r.stderr
     rep = a / "report"
     rows = _rows(rep / "compare.csv")
-    assert [row["model"] for row in rows] == ["all-PD (pd)", "Model I (coupled)"]
+    assert [row["model"] for row in rows] == ["all-PD (pd)", "Model II (coupled, adaptive)"]
     assert rows[0]["speed-up"] == "1.00"
     assert rows[1]["speed-up"] == f"{sa['loop_time_s'] / sb['loop_time_s']:.2f}"
     assert (rows[0]["PD nodes at t = 0 [%]"], rows[0]["PD nodes at the end [%]"]) == ("100.0", "100.0")
-    assert rows[1]["PD nodes at t = 0 [%]"] == rows[1]["PD nodes at the end [%]"] == "59.4"
+    assert rows[1]["PD nodes at t = 0 [%]"] == f"{100 * sb['pd_fraction_initial']:.1f}"
+    assert rows[1]["PD nodes at the end [%]"] == f"{100 * sb['pd_fraction_final']:.1f}"
+    assert float(rows[1]["PD nodes at the end [%]"]) > float(rows[1]["PD nodes at t = 0 [%]"]) + 5
     for row, s in zip(rows, (sa, sb)):
         assert row["branching x [mm]"] == f"{s['branching_x_m'] * 1e3:.1f}"
         assert float(row["branching t [µs]"]) == pytest.approx(s["branching_time_s"] * 1e6, abs=0.05)

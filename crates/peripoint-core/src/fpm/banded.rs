@@ -8,8 +8,9 @@ use std::collections::VecDeque;
 #[derive(Debug, Clone)]
 pub struct BandedLu {
     n: usize,
+    /// Widths of L below and U above the diagonal that the factors use (U can grow to
+    /// ku + kl with row interchanges; without them it keeps the matrix's band).
     kl: usize,
-    /// Stored width right of the diagonal: ku + kl (room for the fill of row interchanges).
     ur: usize,
     /// New position of each original index, and the reverse.
     new_of: Vec<usize>,
@@ -115,6 +116,23 @@ impl BandedLu {
                 }
             }
         }
+        // The widths the factors really use: without row interchanges U keeps the matrix's
+        // upper band instead of kl + ku, which halves the back substitution.
+        let mut lw = 0;
+        let mut uw = 0;
+        for k in 0..n {
+            for r in k + 1..=(k + kl).min(n - 1) {
+                if ab[at(r, k)] != 0.0 {
+                    lw = lw.max(r - k);
+                }
+            }
+            for c in k + 1..=(k + ur).min(n - 1) {
+                if ab[at(k, c)] != 0.0 {
+                    uw = uw.max(c - k);
+                }
+            }
+        }
+        let (kl, ur) = (lw, uw);
         let mut lower = vec![0.0; n * kl];
         let mut upper = vec![0.0; n * ur];
         let mut inv_diag = vec![0.0; n];
@@ -127,6 +145,7 @@ impl BandedLu {
             }
             inv_diag[k] = 1.0 / ab[at(k, k)];
         }
+
         Some(BandedLu {
             n,
             kl,
@@ -177,8 +196,9 @@ impl BandedLu {
         }
     }
 
+    /// Widths (below, above the diagonal) of the L and U factors as stored.
     pub fn bandwidth(&self) -> (usize, usize) {
-        (self.kl, self.ur - self.kl)
+        (self.kl, self.ur)
     }
 }
 

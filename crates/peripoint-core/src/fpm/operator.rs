@@ -64,12 +64,12 @@ impl Rows {
     #[inline]
     fn dot(&self, r: usize, u: &[Vec<f64>]) -> f64 {
         // Four partial sums: the gathers and multiply-adds of a row then overlap instead of
-        // waiting on one accumulator.
-        let (ux, uy) = (&u[0], &u[1]);
+        // waiting on one accumulator; the component is picked by indexing, not by a branch
+        // (x and y dofs alternate unpredictably).
+        let comps = [&u[0][..], &u[1][..]];
         let term = |e: usize| {
             let dof = self.col[e] as usize;
-            let c = if dof & 1 == 0 { ux } else { uy };
-            self.val[e] * c[dof >> 1]
+            self.val[e] * comps[dof & 1][dof >> 1]
         };
         let (a, b) = (self.ptr[r], self.ptr[r + 1]);
         let mut s = [0.0; 4];
