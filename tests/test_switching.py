@@ -185,3 +185,34 @@ def test_a_restart_from_the_engine_state_continues_bit_for_bit():
     del broken["velocity"]
     with pytest.raises(peripoint.PeripointError, match="velocity"):
         again.set_state(broken)
+
+
+def test_loaded_boundary_nodes_switch_with_their_traction():
+    """FPM on the outer node rows only, PD inside, chi = 0: the boundary nodes switch at once,
+    their edge traction becomes the PD body force t/h, and the run is the all-PD run again
+    (the same crack, the same work of the loads within 1 %). A restart through these switches
+    continues bit for bit."""
+    base = tomllib.loads((EX / "ha_bobaru_2010_model1.toml").read_text())
+    raw = dict(
+        base,
+        pd_zone=[{"x": [0.0005, 0.0995], "y": [0.0005, 0.0395]}],
+        switching={"enabled": True, "chi": 0.0},
+    )
+    case = validate(raw)
+    ref_case = validate(tomllib.loads((EX / "ha_bobaru_2010_pd4242.toml").read_text()))
+    engine, _, derived = build_engine(case)
+    assert float((engine.node_kind() == 0).mean()) < 0.95
+    engine.run(400)
+    state = engine.state()
+    engine.run(derived["steps"] - 400)
+    assert (engine.node_kind() == 0).all()
+    ref, _, _ = build_engine(ref_case)
+    ref.run(derived["steps"])
+    assert engine.external_work == pytest.approx(ref.external_work, rel=0.01)
+    crack, ref_crack = engine.damage() > 0.35, ref.damage() > 0.35
+    assert (crack != ref_crack).mean() < 0.01
+    again, _, _ = build_engine(case)
+    again.set_state(state)
+    again.run(derived["steps"] - 400)
+    assert np.array_equal(again.displacement(), engine.displacement())
+    assert np.array_equal(again.damage(), engine.damage())

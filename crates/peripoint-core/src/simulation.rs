@@ -142,6 +142,9 @@ pub struct Simulation<const D: usize> {
     star_of: Vec<u32>,
     /// Seconds thread 0 spent in each phase of the time loop (`team_loop::PHASE_NAMES`).
     phase_seconds: [f64; team_loop::PHASES],
+    /// Node volumes before the FPM halved them at boundary faces (a boundary node that switches
+    /// to PD takes its full cell again).
+    full_volume: Vec<f64>,
     /// The threads of the time loop (started at the first run).
     team: Option<std::sync::Arc<crate::team::Team>>,
 }
@@ -422,14 +425,16 @@ impl<const D: usize> Simulation<D> {
             star_of: Vec::new(),
             phase_seconds: [0.0; team_loop::PHASES],
             team: None,
+            full_volume: setup.cloud.volumes.clone(),
         };
         if let (Some(sw), Some((bonds, _)), Some(op)) = (setup.switching, &sim.pd, &sim.fpm) {
             let mut switchable = sim.is_fpm.clone();
             sim.star_of = vec![u32::MAX; n];
             for (k, &st) in op.stars().iter().enumerate() {
                 sim.star_of[st as usize] = k as u32;
-                // Nodes on a boundary face keep their FPM traction conditions.
-                switchable[st as usize] &= op.face_count[k] == 0;
+                // A massless boundary node switches with its traction turned into a PD body
+                // force; other boundary nodes (partly held, or FIC rows) keep their FPM rows.
+                switchable[st as usize] &= op.face_count[k] == 0 || sim.massless[st as usize];
             }
             sim.switching = Some(Switching::new(sw, bonds, switchable, horizon)?);
         }

@@ -16,8 +16,10 @@
 //! node. If a PD-FPM bond breaks before its FPM end switched (chi too high for the loading),
 //! that end switches at once and the event is counted as late.
 //!
-//! Nodes on an FPM boundary face never switch: their displacement comes from the traction
-//! conditions (massless under collocation), which a PD node does not satisfy.
+//! A massless boundary node (traction collocation) switches too: it leaves the traction solve
+//! and carries its faces' traction as the PD body force t / h_f, as the PD edge rows of an
+//! all-PD body do (`Simulation::apply_switches`). Boundary nodes with a held component or FIC
+//! rows keep their FPM rows; a trigger that names one is counted as blocked.
 
 use crate::bonds::{BondStore, LANES};
 use crate::error::{PeriError, Result};

@@ -106,6 +106,70 @@ struct TractionSolve {
     known: Rows,
 }
 
+impl TractionSolve {
+    /// The solve for the boundary dofs `dofs` of n nodes, each with its traction row (all
+    /// columns) and the faces that give its target; None without boundary dofs.
+    fn build(n: usize, dofs: Vec<u32>, rows: Rows, faces: Vec<Vec<usize>>) -> Result<Option<Self>> {
+        if dofs.is_empty() {
+            return Ok(None);
+        }
+        let nb = dofs.len();
+        let mut position = vec![u32::MAX; 2 * n];
+        for (p, &d) in dofs.iter().enumerate() {
+            position[d as usize] = p as u32;
+        }
+        let mut entries = Vec::new();
+        for r in 0..nb {
+            for e in rows.ptr[r]..rows.ptr[r + 1] {
+                let p = position[rows.col[e] as usize];
+                if p != u32::MAX {
+                    entries.push((r, p as usize, rows.val[e]));
+                }
+            }
+        }
+        let lu = BandedLu::factor(nb, &entries).ok_or_else(|| {
+            PeriError::input(
+                "fpm",
+                "the traction conditions of the boundary nodes are singular; check the boundary faces",
+            )
+        })?;
+        let mut known = Rows::default();
+        for r in 0..nb {
+            known.push(
+                (rows.ptr[r]..rows.ptr[r + 1])
+                    .filter(|&e| position[rows.col[e] as usize] == u32::MAX)
+                    .map(|e| (rows.col[e], rows.val[e])),
+            );
+        }
+        Ok(Some(TractionSolve {
+            known,
+            dofs,
+            rows,
+            lu,
+            faces,
+        }))
+    }
+
+    /// The same without the dofs of `nodes` (they stop being unknowns of the traction
+    /// conditions and become known displacements).
+    fn without(&self, n: usize, nodes: &[bool]) -> Result<Option<Self>> {
+        let mut dofs = Vec::new();
+        let mut rows = Rows::default();
+        let mut faces = Vec::new();
+        for (r, &d) in self.dofs.iter().enumerate() {
+            if !nodes[(d >> 1) as usize] {
+                dofs.push(d);
+                faces.push(self.faces[r].clone());
+                rows.push(
+                    (self.rows.ptr[r]..self.rows.ptr[r + 1])
+                        .map(|e| (self.rows.col[e], self.rows.val[e])),
+                );
+            }
+        }
+        Self::build(n, dofs, rows, faces)
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct FpmOperator {
     pub clouds: Clouds,
@@ -306,45 +370,7 @@ impl FpmOperator {
                 );
             }
         }
-        let traction = if bnd_dofs.is_empty() {
-            None
-        } else {
-            let nb = bnd_dofs.len();
-            let mut position = vec![u32::MAX; 2 * n];
-            for (p, &d) in bnd_dofs.iter().enumerate() {
-                position[d as usize] = p as u32;
-            }
-            let mut entries = Vec::new();
-            for r in 0..nb {
-                for e in bnd_rows.ptr[r]..bnd_rows.ptr[r + 1] {
-                    let p = position[bnd_rows.col[e] as usize];
-                    if p != u32::MAX {
-                        entries.push((r, p as usize, bnd_rows.val[e]));
-                    }
-                }
-            }
-            let lu = BandedLu::factor(nb, &entries).ok_or_else(|| {
-                PeriError::input(
-                    "fpm",
-                    "the traction conditions of the boundary nodes are singular; check the boundary faces",
-                )
-            })?;
-            let mut known = Rows::default();
-            for r in 0..nb {
-                known.push(
-                    (bnd_rows.ptr[r]..bnd_rows.ptr[r + 1])
-                        .filter(|&e| position[bnd_rows.col[e] as usize] == u32::MAX)
-                        .map(|e| (bnd_rows.col[e], bnd_rows.val[e])),
-                );
-            }
-            Some(TractionSolve {
-                known,
-                dofs: bnd_dofs,
-                rows: bnd_rows,
-                lu,
-                faces: bnd_faces,
-            })
-        };
+        let traction = TractionSolve::build(n, bnd_dofs, bnd_rows, bnd_faces)?;
         let face_count = star_faces.iter().map(|f| f.len() as u8).collect();
         Ok(FpmOperator {
             clouds,
@@ -377,6 +403,20 @@ impl FpmOperator {
             (&self.block_node[p..p + len], &self.block_val[p..p + len])
         });
         self
+    }
+
+    /// Massless boundary nodes that switched to PD: their dofs leave the traction solve, and
+    /// the other boundary nodes' conditions take their displacements as known.
+    pub fn release_massless(&mut self, n: usize, nodes: &[u32]) -> Result<()> {
+        let mut gone = vec![false; n];
+        for &i in nodes {
+            gone[i as usize] = true;
+        }
+        self.massless.retain(|&i| !gone[i as usize]);
+        if let Some(ts) = &self.traction {
+            self.traction = ts.without(n, &gone)?;
+        }
+        Ok(())
     }
 
     /// Drop the row of star k: its node switched to PD.

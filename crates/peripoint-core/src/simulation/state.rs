@@ -121,8 +121,8 @@ impl<const D: usize> Simulation<D> {
             return Err(wrong("pd_node", "turns a PD node back into FPM".into()));
         }
         if !to_switch.is_empty() {
-            let (Some(sw), Some((store, _)), Some(op)) =
-                (&mut self.switching, &mut self.pd, &mut self.fpm)
+            let (Some(sw), Some((store, _)), Some(_)) =
+                (&mut self.switching, &mut self.pd, &self.fpm)
             else {
                 return Err(wrong(
                     "pd_node",
@@ -130,10 +130,7 @@ impl<const D: usize> Simulation<D> {
                 ));
             };
             sw.restore(store, &to_switch);
-            for &i in &to_switch {
-                self.is_fpm[i] = false;
-                op.drop_row(self.star_of[i] as usize);
-            }
+            self.apply_switches(&to_switch)?;
         }
         if let Some((b, _)) = &mut self.pd {
             b.weight.copy_from_slice(&s.bond_weight);

@@ -454,15 +454,59 @@ impl<const D: usize> Simulation<D> {
             return Ok(());
         };
         let new = sw.commit(store, &self.x, &self.u)?;
-        if new.is_empty() {
-            return Ok(());
+        if !new.is_empty() {
+            self.apply_switches(&new)?;
         }
+        Ok(())
+    }
+
+    /// What turning the FPM nodes `new` into PD nodes means outside the bond store: their
+    /// rows are dropped, and boundary nodes leave the traction solve for the PD loading (their
+    /// faces' tractions become the PD body force t / h_f on them, SPEC 4.1; they get the mass
+    /// of their full cell; their work counts with the body loads from now on). The force
+    /// chunks are cut anew.
+    pub(super) fn apply_switches(&mut self, new: &[usize]) -> Result<()> {
         let op = self.fpm.as_mut().expect("switching needs an FPM operator");
-        for &i in &new {
+        for &i in new {
             self.is_fpm[i] = false;
             op.drop_row(self.star_of[i] as usize);
         }
-        let old = self.plan.take();
+        let released: Vec<u32> = new
+            .iter()
+            .filter(|&&i| self.massless[i])
+            .map(|&i| i as u32)
+            .collect();
+        let old = if released.is_empty() {
+            self.plan.take()
+        } else {
+            op.release_massless(self.n, &released)?;
+            for &i in &released {
+                let i = i as usize;
+                self.massless[i] = false;
+                self.volume[i] = self.full_volume[i];
+                for f in op
+                    .faces
+                    .iter()
+                    .filter(|f| f.node as usize == i && f.traction != [0.0, 0.0])
+                {
+                    self.loads.push(BodyLoad {
+                        nodes: vec![i as u32],
+                        value: std::array::from_fn(|d| {
+                            if d < 2 {
+                                f.traction[d] / f.spacing
+                            } else {
+                                0.0
+                            }
+                        }),
+                        amplitude: f.amplitude,
+                    });
+                }
+            }
+            self.face_massless = op.face_massless_index();
+            self.massless_old.resize(op.massless.len(), [0.0; 2]);
+            self.plan = None;
+            None // the dependencies on massless dofs changed: computed afresh
+        };
         self.plan = Some(ForcePlan::build(self, old, self.pool.current_num_threads()));
         Ok(())
     }
