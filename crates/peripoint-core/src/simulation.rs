@@ -649,7 +649,9 @@ impl<const D: usize> Simulation<D> {
         if let Some(op) = &self.fpm {
             let s = self.pool.install(|| op.stresses(&self.u));
             for (k, &i) in op.stars().iter().enumerate() {
-                out[i as usize] = s[k];
+                if op.star_active[k] {
+                    out[i as usize] = s[k];
+                }
             }
         }
         out
