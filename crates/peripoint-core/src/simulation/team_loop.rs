@@ -477,6 +477,11 @@ impl<const D: usize> Simulation<D> {
             .map(|&i| i as u32)
             .collect();
         let old = if released.is_empty() {
+            // The chunks change only if a bond slice had no PD lane before: a row slice whose
+            // last row died computes nothing harmful until the next rebuild.
+            if self.plan.is_some() && !self.wakes_a_bond_slice(new) {
+                return Ok(());
+            }
             self.plan.take()
         } else {
             op.release_massless(self.n, &released)?;
@@ -509,6 +514,27 @@ impl<const D: usize> Simulation<D> {
         };
         self.plan = Some(ForcePlan::build(self, old, self.pool.current_num_threads()));
         Ok(())
+    }
+
+    /// Whether some bond slice's PD lanes are all among `new` (it was silent before).
+    fn wakes_a_bond_slice(&self, new: &[usize]) -> bool {
+        let Some((b, _)) = &self.pd else { return false };
+        let mut by_slice: Vec<(usize, u8)> = new
+            .iter()
+            .map(|&i| {
+                let lane = b.lane_of[i] as usize;
+                (lane / LANES, 1u8 << (lane % LANES))
+            })
+            .collect();
+        by_slice.sort_unstable();
+        by_slice.chunk_by(|a, c| a.0 == c.0).any(|group| {
+            let s = group[0].0;
+            let fresh = group.iter().fold(0u8, |m, &(_, bit)| m | bit);
+            let real = (0..LANES)
+                .filter(|&l| (b.lane_node[s * LANES + l] as usize) < b.nodes)
+                .fold(0u8, |m, l| m | (1 << l));
+            b.lane_active[s] & real & !fresh == 0
+        })
     }
 
     /// Bookkeeping before a step that needs the state at its start: the work of the body loads
