@@ -175,11 +175,20 @@ impl<const D: usize> Simulation<D> {
             ));
         }
         loads::validate(&setup.loads, &setup.prescribed, n)?;
+        let cores = std::thread::available_parallelism().map_or(1, |t| t.get());
         let threads = if setup.threads == 0 {
-            std::thread::available_parallelism().map_or(1, |t| t.get())
+            cores
         } else {
             setup.threads
         };
+        // The time loop's threads spin while they wait for each other: far more threads than
+        // cores only slows a run down (and thousands exhaust the machine).
+        if threads > 4 * cores {
+            return Err(PeriError::input(
+                "run.threads",
+                format!("{threads} is more than 4 x the {cores} cores of this machine; use 0 for all cores"),
+            ));
+        }
         let pool = std::sync::Arc::new(
             rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
