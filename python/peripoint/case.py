@@ -109,6 +109,11 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
         "tip_every": ("int", 10, "steps between crack-tip samples (crack_tip.csv)"),
         "damage_threshold": ("float", 0.35, "damage above which a node counts as cracked"),
         "min_branch_length": ("float", None, "m, shortest branch counted (default 2 x horizon)"),
+        "checkpoint_every": (
+            "int",
+            None,
+            "steps between checkpoints (checkpoint.npz, the complete state to restart from; none by default)",
+        ),
     },
     "run": {
         "kind": (
@@ -375,6 +380,7 @@ def validate(raw: dict, source: Path | None = None) -> Case:
     for key in ("frames", "energy_every", "tip_every"):
         _positive(f"output.{key}", o[key], "count")
     _positive("output.every", o["every"], "steps")
+    _positive("output.checkpoint_every", o["checkpoint_every"], "steps")
     _positive("output.min_branch_length", o["min_branch_length"], "m")
     if not 0 < o["damage_threshold"] < 1:
         raise CaseError(f"output.damage_threshold: must lie in (0, 1), got {o['damage_threshold']}")

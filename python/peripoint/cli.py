@@ -1,9 +1,14 @@
-"""Command line: `peripoint run CASE.toml [--out DIR] [--set key=value ...]` and
-`peripoint report OUT_DIR [--compare OTHER_OUT ...]`."""
+"""Command line: `peripoint run CASE.toml [--out DIR] [--set key=value ...] [--restart CHECKPOINT]
+[--overwrite]` and `peripoint report OUT_DIR [--compare OTHER_OUT ...]`.
+
+Exit status: 0 done, 2 a bad case file, checkpoint or output folder, 74 an output that could
+not be written (full disk, no permission), 130 / 143 stopped by SIGINT / SIGTERM (a checkpoint
+to resume from is written)."""
 
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
 
@@ -30,25 +35,71 @@ def main(argv=None) -> int:
     r.add_argument(
         "--set", action="append", metavar="KEY=VALUE", help="override a case key, e.g. time.dt=2e-8"
     )
+    r.add_argument(
+        "--restart",
+        type=Path,
+        default=None,
+        metavar="CHECKPOINT",
+        help="continue from a checkpoint of this case (default output folder: the checkpoint's)",
+    )
+    r.add_argument(
+        "--overwrite", action="store_true", help="replace the results of a previous run in the output folder"
+    )
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--quiet", action="store_true", help="print nothing but errors")
     _report_parser(sub)
     args = p.parse_args(argv)
     if args.command == "report":
         return _report(args)
+    return _run(args)
 
+
+def _run(args) -> int:
+    from .checkpoint import RunInterrupted
+    from .output import OutputError
     from .runner import one_line, run
 
+    out = args.out
     try:
         case = load_case(args.case, **_parse_sets(args.set))
-        out = args.out or Path("out") / case.name
-        summary = run(case, out, progress=False if args.no_progress or args.quiet else None, quiet=args.quiet)
+        if out is None:
+            out = args.restart.parent if args.restart else Path("out") / case.name
+        summary = run(
+            case,
+            out,
+            progress=False if args.no_progress or args.quiet else None,
+            quiet=args.quiet,
+            restart=args.restart,
+            overwrite=args.overwrite,
+        )
+    except RunInterrupted as e:
+        print(f"peripoint: {e.args[0].split('; resume with')[0]}", file=sys.stderr)
+        print(f"resume with: {_resume_command(args, e)}", file=sys.stderr)
+        return e.exit_status
+    except OutputError as e:
+        print(f"peripoint: error: {e}", file=sys.stderr)
+        return 74
     except PeripointError as e:
         print(f"peripoint: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("peripoint: interrupted", file=sys.stderr)
+        return 130
     if not args.quiet:
         print(one_line(summary, out))
     return 0
+
+
+def _resume_command(args, e) -> str:
+    """The command line that continues an interrupted run: the same case and overrides, the
+    checkpoint, and --out where the checkpoint's folder is not the output folder."""
+    cmd = ["peripoint", "run", str(args.case)]
+    for item in args.set or []:
+        cmd += ["--set", item]
+    cmd += ["--restart", str(e.checkpoint)]
+    if e.out.resolve() != e.checkpoint.resolve().parent:
+        cmd += ["--out", str(e.out)]
+    return shlex.join(cmd)
 
 
 def _time_us(text: str) -> float | None:

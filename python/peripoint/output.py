@@ -1,15 +1,111 @@
 """Run output: a ParaView series (one .vtu per frame and a .pvd index), CSV time series and
-summary.json."""
+summary.json, and the output folder itself (a folder holding another run is not overwritten)."""
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import os
+import re
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
+
+from .errors import PeripointError
+
+
+class OutputError(PeripointError):
+    """Writing an output file failed (a full disk, no permission); the run stopped."""
+
+
+class OutputFolderInUse(PeripointError):
+    """The output folder holds the results of another run."""
+
+
+# Files whose presence means a folder holds a run, and every file a run writes there.
+RUN_MARKERS = ("summary.json", "run.log", "case.resolved.toml", "checkpoint.npz")
+RUN_FILES = (
+    *RUN_MARKERS,
+    "checkpoint.npz.tmp",
+    "energy.csv",
+    "crack_tip.csv",
+    "pd_fraction.csv",
+    "damage.png",
+    "stress.png",
+)
+
+
+def previous_run(out: Path) -> str | None:
+    """What of a previous run `out` holds (None: nothing), e.g. "summary.json, run.log: case
+    'x', complete"."""
+    out = Path(out)
+    if not out.is_dir():
+        return None
+    found = [m for m in RUN_MARKERS if (out / m).exists()]
+    if not found:
+        return None
+    text = ", ".join(found)
+    try:
+        s = json.loads((out / "summary.json").read_text())
+        status = s.get("status", "complete")
+        if status != "complete" and s.get("steps_done") is not None:
+            status += f" at step {s['steps_done']}"
+        text += f": case '{s.get('case')}', {status}"
+    except (OSError, ValueError, AttributeError):
+        pass
+    return text
+
+
+def clear_run_files(out: Path):
+    """Remove what a run writes into `out`: the files of RUN_FILES and each .pvd series with its
+    numbered .vtu frames. Other files stay."""
+    out = Path(out)
+    for name in RUN_FILES:
+        (out / name).unlink(missing_ok=True)
+    for pvd in out.glob("*.pvd"):
+        frame = re.compile(re.escape(pvd.stem) + r"_\d{4,}\.vtu")
+        for f in out.iterdir():
+            if frame.fullmatch(f.name):
+                f.unlink()
+        pvd.unlink()
+
+
+def check_folder(out: Path, overwrite: bool, restarting: bool):
+    """Refuse an output folder holding another run, unless `overwrite` (its run files are then
+    removed) or the run restarts from the checkpoint in it."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputFolderInUse(f"output folder {out}: is a file, not a folder; choose another --out")
+    prev = previous_run(out)
+    if prev is None or restarting:
+        return
+    if not overwrite:
+        hint = ""
+        if (out / "checkpoint.npz").exists():
+            hint = f", --restart {out / 'checkpoint.npz'} to continue it"
+        raise OutputFolderInUse(
+            f"output folder {out}: holds the results of a previous run ({prev}); pass --overwrite "
+            f"(Python: overwrite=True) to replace them{hint}, or choose another --out"
+        )
+    clear_run_files(out)
+
+
+def replace_text(path: Path, text: str):
+    """Write a text file through a temporary file and a rename: a reader (or a full disk) never
+    sees half of it."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
 
 _VTK_TYPES = {
     np.dtype(np.float64): "Float64",
@@ -129,7 +225,7 @@ def write_energy_csv(path: Path, history: np.ndarray):
     """Columns: step, time [s], kinetic, elastic, external work, dissipated by broken bonds and
     the balance error kinetic + elastic + dissipated - work [J] (zero up to the time-stepping
     and discretisation error)."""
-    with open(path, "w", newline="") as f:
+    with _CsvFile(path) as f:
         w = csv.writer(f)
         w.writerow(
             ["step", "time_s", "kinetic_J", "elastic_J", "external_work_J", "dissipated_J", "balance_error_J"]
@@ -150,7 +246,7 @@ def write_energy_csv(path: Path, history: np.ndarray):
 
 def write_tip_csv(path: Path, samples: list[tuple[float, list[tuple[float, float]]]]):
     """One row per tip per sample: time [s], tip number, x, y [m] (tips sorted by y, top first)."""
-    with open(path, "w", newline="") as f:
+    with _CsvFile(path) as f:
         w = csv.writer(f)
         w.writerow(["time_s", "tip", "x_m", "y_m"])
         for t, tips in samples:
@@ -170,5 +266,26 @@ def _clean(v):
     return v
 
 
+def write_pd_fraction_csv(path: Path, times, fractions):
+    """time [s], share of PD nodes."""
+    with _CsvFile(path) as f:
+        f.write("time_s,pd_fraction\n")
+        for t, fr in zip(times, fractions):
+            f.write(f"{t:.9e},{fr:.6f}\n")
+
+
+class _CsvFile(io.StringIO):
+    """A text buffer that replaces `path` on a clean exit (see replace_text)."""
+
+    def __init__(self, path: Path):
+        super().__init__(newline="")
+        self.path = path
+
+    def __exit__(self, kind, *rest):
+        if kind is None:
+            replace_text(self.path, self.getvalue())
+        return super().__exit__(kind, *rest)
+
+
 def write_json(path: Path, data: dict):
-    path.write_text(json.dumps(_clean(data), indent=2) + "\n")
+    replace_text(path, json.dumps(_clean(data), indent=2) + "\n")

@@ -1,41 +1,180 @@
 """The run loop driver: builds the body, advances the engine between output events, and
-writes the outputs and summary. The time loop itself runs inside the engine (no Python per step)."""
+writes the outputs and summary. The time loop itself runs inside the engine (no Python per step).
+
+A dynamic run can be stopped and continued: `[output] checkpoint_every` writes the complete state
+to `checkpoint.npz` (see `checkpoint`), SIGINT or SIGTERM ends the run after the current step with
+a checkpoint and the outputs so far, and `run(..., restart=PATH)` continues from a checkpoint with
+the results the uninterrupted run gives."""
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import math
 import os
 import platform
 import resource
+import signal
 import sys
+import threading
 import time as _time
 from pathlib import Path
 
 import numpy as np
 
-from . import crack
+from . import checkpoint, crack, provenance
 from .case import Case
-from .errors import CaseError
+from .checkpoint import CheckpointError, RunInterrupted
+from .errors import CaseError, PeripointError
 from .model import build_engine
-from .output import VtuSeries, write_energy_csv, write_json, write_tip_csv
+from .output import (
+    OutputError,
+    VtuSeries,
+    check_folder,
+    replace_text,
+    write_energy_csv,
+    write_json,
+    write_pd_fraction_csv,
+    write_tip_csv,
+)
 from .plot import save_damage_png, save_stress_png
 
+# Longest stretch the engine runs without returning to Python, so that a signal is served soon.
+CHUNK_SECONDS = 0.25
 
-def _events(steps: int, every: int) -> set[int]:
-    return set(range(every, steps + 1, every)) | {steps}
+
+class _Every:
+    """Output events every `every` steps and at the last step (no event when `every` is None)."""
+
+    def __init__(self, steps: int, every: int | None):
+        self.steps, self.every = steps, every
+
+    def __contains__(self, step: int) -> bool:
+        return self.every is not None and (step % self.every == 0 or step == self.steps)
+
+    def after(self, step: int) -> int:
+        """The first event after `step` (past the end: steps + 1)."""
+        if self.every is None:
+            return self.steps + 1
+        return min((step // self.every + 1) * self.every, self.steps) if step < self.steps else self.steps + 1
 
 
-def run(case: Case, out_dir: str | Path, progress: bool | None = None, quiet: bool = False) -> dict:
-    """Run a validated case, write every output into `out_dir` and return the summary dict."""
+def run(
+    case: Case,
+    out_dir: str | Path,
+    progress: bool | None = None,
+    quiet: bool = False,
+    restart: str | Path | None = None,
+    overwrite: bool = False,
+) -> dict:
+    """Run a validated case, write every output into `out_dir` and return the summary dict.
+
+    `restart`: a checkpoint file to continue from (written by a run of the same case; only
+    [output], run.threads, time.end and time.steps may differ). `overwrite`: replace the results
+    of a previous run in `out_dir` (refused otherwise; a restart may write into the folder of its
+    checkpoint). Raises `RunInterrupted` after SIGINT/SIGTERM (checkpoint and outputs written),
+    `OutputError` when an output cannot be written (the last checkpoint is kept)."""
     wall0 = _time.perf_counter()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    ck = None
+    if restart is not None:
+        if case["run"]["kind"] == "static":
+            raise CaseError("run.kind: a static solve has no time loop to restart; run it without --restart")
+        ck = checkpoint.load(restart)
+        checkpoint.check_case(ck, case)
+    own = ck is not None and out.resolve() == ck.path.resolve().parent
+    try:
+        check_folder(out, overwrite, restarting=own)
+    except OSError as e:
+        raise OutputError(_io_message(e, out, None)) from None
     t0 = _time.perf_counter()
     engine, grid, derived = build_engine(case)
     setup_time = _time.perf_counter() - t0
-    if case["run"]["kind"] == "static":
-        return _run_static(case, out, engine, grid, derived, setup_time, wall0)
-    return _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, quiet)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        log = provenance.RunLog(out)
+    except OSError as e:
+        raise OutputError(_io_message(e, out, None)) from None
+    try:
+        log.start(case, out, ck.path if ck else None)
+        replace_text(out / provenance.RESOLVED_NAME, provenance.resolved_case_text(case, derived))
+        log.line(
+            f"body: {engine.nodes} nodes ({derived['pd_nodes']} PD), {engine.bonds} bonds, dt = "
+            f"{engine.dt:.6g} s, {derived['steps']} steps, {engine.threads} threads; setup "
+            f"{setup_time:.3f} s"
+        )
+        if case["run"]["kind"] == "static":
+            summary = _run_static(case, out, engine, grid, derived, setup_time, wall0)
+        else:
+            with _SignalFlag() as signals:
+                dyn = _Dynamic(case, out, engine, grid, derived, setup_time, log, quiet)
+                summary = dyn.run(ck, signals, progress, wall0)
+        log.line(
+            f"finished {provenance.now()}: {summary.get('steps_done', summary.get('steps', 0))} steps, "
+            f"loop {summary.get('loop_time_s', summary.get('solve_time_s', 0.0)):.3f} s, output "
+            f"{summary['output_time_s']:.3f} s, wall {summary['wall_time_s']:.3f} s"
+        )
+        return summary
+    except OSError as e:
+        _log_quietly(log, f"stopped: {e}")
+        raise OutputError(_io_message(e, out, None)) from None
+    except (PeripointError, KeyboardInterrupt) as e:
+        _log_quietly(log, f"stopped {provenance.now()}: {e or type(e).__name__}")
+        raise
+    finally:
+        log.close()
+
+
+def _log_quietly(log, text: str):
+    with contextlib.suppress(OSError):
+        log.line(text)
+
+
+def _io_message(e: OSError, out: Path, last: tuple[Path, int] | None) -> str:
+    what = e.filename or out
+    why = e.strerror or str(e)
+    code = f" [{errno.errorcode[e.errno]}]" if e.errno in errno.errorcode else ""
+    text = f"output: cannot write {what}: {why}{code}; the run stopped"
+    if last:
+        path, step = last
+        text += f"; the last good checkpoint is {path} (step {step}): free space or fix the folder and resume with --restart {path}"
+    else:
+        text += "; free space or fix the folder (or choose another --out) and run again"
+    return text
+
+
+class _SignalFlag:
+    """SIGINT and SIGTERM set a flag that the loop checks between engine calls; a second one
+    stops at once (KeyboardInterrupt / SystemExit). Only the main thread can take signals."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._old: dict = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def _handle(self, signum, frame):
+        if self.signum is None:
+            self.signum = signum
+            return
+        self._restore()
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise SystemExit(128 + signum)
+
+    def _restore(self):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        self._old = {}
+
+    def __exit__(self, *exc):
+        self._restore()
+        return False
 
 
 def _common_summary(case: Case, engine, derived: dict) -> dict:
@@ -58,7 +197,7 @@ def _common_summary(case: Case, engine, derived: dict) -> dict:
         "case": case.name,
         "model": case["model"]["kind"],
         "analysis": case["run"]["kind"],
-        "peripoint_version": _version(),
+        "peripoint_version": provenance.version(),
         "case_file": str(case.source) if getattr(case, "source", None) else None,
         "material": dict(case["material"]),
         "nodes": engine.nodes,
@@ -121,6 +260,7 @@ def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
     output_time = _time.perf_counter() - t0
     summary = {
         **_common_summary(case, engine, derived),
+        "status": "complete",
         "setup_time_s": setup_time,
         "solve_time_s": solve_time,
         "output_time_s": output_time,
@@ -140,174 +280,400 @@ def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
     return summary
 
 
-def _run_dynamic(case, out, engine, grid, derived, setup_time, wall0, progress, quiet) -> dict:
-    o = case["output"]
-    kind = case["model"]["kind"]
-    has_pd, has_fpm = kind in ("pd", "coupled"), kind in ("fpm", "coupled")
-    node_kind = engine.node_kind()
-    pd_fraction = float((node_kind == 0).mean())
-    adaptive = case["switching"]["enabled"]
-    steps = derived["steps"]
-    dt = engine.dt
-    spacing = math.sqrt(grid.spacing[0] * grid.spacing[1])
-    notches = [(*n["start"], *n["end"]) for n in case["notch"]]
-    threshold = o["damage_threshold"]
-    min_branch = o["min_branch_length"] or 2.0 * derived.get("horizon_m", 0.0)
-    frame_every = o["every"] or max(1, round(steps / o["frames"]))
-    frame_steps = _events(steps, frame_every)
-    tip_steps = _events(steps, o["tip_every"])
+class _Dynamic:
+    """One dynamic run, or its continuation from a checkpoint: the stops between engine calls
+    (frames, crack-tip samples, checkpoints), what the outputs accumulate, and the files."""
 
-    output_time = 0.0
-    loop_time = 0.0
-    series = None
-    if o["vtu"]:
-        series = VtuSeries(out, case.name, grid.positions, engine.node_kind())
-    first_damage_time = np.full(grid.nodes, np.inf)
-    clear = crack.clear_of_notches(grid.positions, spacing, notches)
-    tip_samples: list[tuple[float, list[tuple[float, float]]]] = []
-    initiation_time = None
+    def __init__(self, case, out, engine, grid, derived, setup_time, log, quiet):
+        o = case["output"]
+        self.case, self.out, self.engine, self.grid, self.derived = case, out, engine, grid, derived
+        self.log, self.quiet = log, quiet
+        kind = case["model"]["kind"]
+        self.kind = kind
+        self.has_pd, self.has_fpm = kind in ("pd", "coupled"), kind in ("fpm", "coupled")
+        self.adaptive = case["switching"]["enabled"]
+        self.pd_fraction = derived["pd_fraction"]  # of the freshly built body, also on a restart
+        self.steps = derived["steps"]
+        self.spacing = math.sqrt(grid.spacing[0] * grid.spacing[1])
+        self.notches = [(*n["start"], *n["end"]) for n in case["notch"]]
+        self.threshold = o["damage_threshold"]
+        self.min_branch = o["min_branch_length"] or 2.0 * derived.get("horizon_m", 0.0)
+        frame_every = o["every"] or max(1, round(self.steps / o["frames"]))
+        self.frame_steps = _Every(self.steps, frame_every)
+        self.tip_steps = _Every(self.steps, o["tip_every"])
+        self.checkpoint_every = o["checkpoint_every"]
+        self.checkpoint_steps = _Every(self.steps, self.checkpoint_every)
+        self.clear = crack.clear_of_notches(grid.positions, self.spacing, self.notches)
 
-    sample_times: list[float] = []
-    pd_fractions: list[float] = []
+        # What the outputs accumulate (and a checkpoint carries).
+        self.history: list[np.ndarray] = []
+        self.first_damage_time = np.full(grid.nodes, np.inf)
+        self.tip_samples: list[tuple[float, list[tuple[float, float]]]] = []
+        self.sample_times: list[float] = []
+        self.pd_fractions: list[float] = []
+        self.initiation_time: float | None = None
+        self.frames: list[tuple[float, str]] = []
+        self.setup_time = setup_time
+        self.loop_time = self.output_time = self.checkpoint_time = 0.0
+        self.phases_before: dict[str, float] = {}
+        self.restarts: list[dict] = []
+        self.checkpoints = 0
+        self.series: VtuSeries | None = None
 
-    def sample_tips(t: float):
-        nonlocal initiation_time
-        sample_times.append(t)
-        pd_fractions.append(float((engine.node_kind() == 0).mean()) if kind == "coupled" else pd_fraction)
-        if not has_pd:
+        self.case_text = provenance.case_toml(case)
+        self.checkpoint_path = out / checkpoint.FILE_NAME
+        self.last_checkpoint: tuple[Path, int] | None = None
+        self.reference = None
+        self.memory = checkpoint.StateMemory() if self.checkpoint_every else contextlib.nullcontext()
+        self.chunk = 10
+
+    # --- restart ----------------------------------------------------------------------------
+    def restore(self, ck: checkpoint.Checkpoint):
+        engine = self.engine
+        if ck.step > self.steps:
+            raise CheckpointError(
+                f"time.end: the checkpoint {ck.path} is at step {ck.step} (t = {ck.time:.6g} s), past "
+                f"the end of this run ({self.steps} steps); give a later time.end or time.steps"
+            )
+        fresh = engine.state()
+        state = ck.engine_state(fresh)
+        if self.checkpoint_every:
+            self.reference = checkpoint.Reference(fresh)
+        del fresh
+        engine.take_energy_history()  # the fresh body's t = 0 sample; the checkpoint has the history
+        engine.set_state(state)
+        r = {k: ck.get(f"runner.{k}") for k in RUNNER_ARRAYS}
+        if r["first_damage_time"].shape != self.first_damage_time.shape:
+            raise CheckpointError(f"checkpoint {ck.path}: runner.first_damage_time does not fit this body")
+        self.history = [r["energy_history"].reshape(-1, 6)]
+        self.first_damage_time = r["first_damage_time"].astype(float)
+        xy = r["tip_xy"].reshape(-1, 2)
+        ends = np.cumsum(r["tip_counts"])
+        self.tip_samples = [
+            (float(t), [(float(x), float(y)) for x, y in xy[e - c : e]])
+            for t, c, e in zip(r["tip_times"], r["tip_counts"], ends)
+        ]
+        self.sample_times = r["sample_times"].tolist()
+        self.pd_fractions = r["pd_fractions"].tolist()
+        folder = ck.path.resolve().parent
+        here = self.out.resolve()
+        self.frames = [
+            (float(t), f if folder == here else os.path.relpath(folder / f, here))
+            for t, f in zip(r["frame_times"], r["frame_files"].tolist())
+        ]
+        m = ck.meta
+        self.initiation_time = m.get("initiation_time_s")
+        self.setup_time += m.get("setup_time_s", 0.0)
+        self.loop_time = m.get("loop_time_s", 0.0)
+        self.output_time = m.get("output_time_s", 0.0)
+        self.checkpoint_time = m.get("checkpoint_time_s", 0.0)
+        self.checkpoints = m.get("checkpoints", 0)
+        self.phases_before = dict(m.get("loop_phases_s", {}))
+        self.restarts = [
+            *m.get("restarts", []),
+            {"step": ck.step, "time_s": ck.time, "checkpoint": str(ck.path)},
+        ]
+        if folder == here:
+            self.last_checkpoint = (ck.path, ck.step)
+        self.log.line(f"restarted at step {ck.step} (t = {ck.time:.6g} s) from {ck.path}")
+
+    # --- the loop ---------------------------------------------------------------------------
+    def run(self, ck, signals, progress, wall0) -> dict:
+        try:
+            with self.memory:
+                return self._run(ck, signals, progress, wall0)
+        except OSError as e:
+            raise OutputError(_io_message(e, self.out, self.last_checkpoint)) from None
+
+    def _run(self, ck, signals, progress, wall0) -> dict:
+        engine = self.engine
+        if ck is not None:
+            self.restore(ck)
+        elif self.checkpoint_every:
+            t0 = _time.perf_counter()
+            self.reference = checkpoint.Reference(engine.state())
+            self.checkpoint_time += _time.perf_counter() - t0  # what checkpointing costs
+        if self.case["output"]["vtu"]:
+            self.series = VtuSeries(self.out, self.case.name, self.grid.positions, engine.node_kind())
+            self.series.frames = self.frames
+        done = engine.step
+        try:
+            if ck is None:
+                t0 = _time.perf_counter()
+                self.write_frame()
+                self.sample_tips(0.0)
+                self.output_time += _time.perf_counter() - t0
+            show = (
+                progress
+                if progress is not None
+                else self.case["run"]["progress"] and sys.stderr.isatty() and not self.quiet
+            )
+            bar = None
+            if show:
+                from tqdm import tqdm
+
+                bar = tqdm(
+                    total=self.steps,
+                    initial=done,
+                    unit="step",
+                    desc=self.case.name,
+                    dynamic_ncols=True,
+                    leave=False,
+                )
+            events = (self.frame_steps, self.tip_steps, self.checkpoint_steps)
+            try:
+                while done < self.steps:
+                    stop = min(e.after(done) for e in events)
+                    while done < stop:
+                        if signals.signum is not None:
+                            raise _Stop(signals.signum)
+                        n = min(stop - done, self.chunk)
+                        t0 = _time.perf_counter()
+                        engine.run(n)
+                        took = _time.perf_counter() - t0
+                        self.loop_time += took
+                        self.chunk = max(1, min(10_000, int(CHUNK_SECONDS * n / max(took, 1e-9))))
+                        done += n
+                        if bar is not None:
+                            bar.update(n)
+                            bar.set_postfix_str(f"t = {engine.time * 1e6:.2f} us")
+                    t0 = _time.perf_counter()
+                    if stop in self.tip_steps:
+                        self.sample_tips(engine.time)
+                    if stop in self.frame_steps:
+                        self.write_frame()
+                    self.output_time += _time.perf_counter() - t0
+                    if stop in self.checkpoint_steps:
+                        self.write_checkpoint()
+            finally:
+                if bar is not None:
+                    bar.close()
+            return self.finish("complete", wall0)
+        except _Stop as stop:
+            if self.last_checkpoint is None or self.last_checkpoint[1] != engine.step:
+                self.write_checkpoint()
+            self.finish("interrupted", wall0)
+            self.log.line(f"interrupted by {signal.Signals(stop.signum).name} at step {engine.step}")
+            raise RunInterrupted(
+                stop.signum, engine.step, self.steps, engine.time, self.checkpoint_path, self.out
+            ) from None
+        except PeripointError as e:
+            # The engine stopped (divergence, a crack reaching a fixed FPM zone): the outputs up
+            # to here help to see why; the error is what the caller gets.
+            if not isinstance(e, (CheckpointError, OutputError)):
+                with contextlib.suppress(Exception):
+                    self.finish("failed", wall0, error=str(e))
+            raise
+
+    def sample_tips(self, t: float):
+        engine = self.engine
+        self.sample_times.append(t)
+        kinds = engine.node_kind() if self.kind == "coupled" else None
+        self.pd_fractions.append(float((kinds == 0).mean()) if kinds is not None else self.pd_fraction)
+        if not self.has_pd:
             return
         dmg = engine.damage()
-        mask = crack.crack_nodes(grid.positions, dmg, threshold, spacing, notches, clear)
-        newly = mask & ~np.isfinite(first_damage_time)
-        first_damage_time[newly] = t
-        if initiation_time is None and mask.any():
-            initiation_time = t
-        state = crack.analyse(grid.positions, dmg, threshold, spacing, notches, min_branch, clear)
-        tip_samples.append((t, state.tips))
-
-    def write_frame():
-        if series is not None:
-            extra = {"stress": engine.stresses()} if has_fpm else None
-            kinds = engine.node_kind() if adaptive else None
-            series.write(engine.time, engine.displacement(), engine.velocity(), engine.damage(), extra, kinds)
-
-    t0 = _time.perf_counter()
-    write_frame()
-    sample_tips(0.0)
-    output_time += _time.perf_counter() - t0
-
-    show = progress if progress is not None else case["run"]["progress"] and sys.stderr.isatty() and not quiet
-    bar = None
-    if show:
-        from tqdm import tqdm
-
-        bar = tqdm(total=steps, unit="step", desc=case.name, dynamic_ncols=True, leave=False)
-    stops = sorted(frame_steps | tip_steps)
-    done = 0
-    try:
-        for stop in stops:
-            t0 = _time.perf_counter()
-            engine.run(stop - done)
-            loop_time += _time.perf_counter() - t0
-            if bar is not None:
-                bar.update(stop - done)
-                bar.set_postfix_str(f"t = {engine.time * 1e6:.2f} us")
-            done = stop
-            t0 = _time.perf_counter()
-            if stop in tip_steps:
-                sample_tips(engine.time)
-            if stop in frame_steps:
-                write_frame()
-            output_time += _time.perf_counter() - t0
-    finally:
-        if bar is not None:
-            bar.close()
-
-    t0 = _time.perf_counter()
-    damage = engine.damage()
-    final = crack.analyse(grid.positions, damage, threshold, spacing, notches, min_branch, clear)
-    t_branch = crack.branching_time(grid.positions, first_damage_time, final, spacing)
-    history = engine.take_energy_history()
-    write_energy_csv(out / "energy.csv", history)
-    write_tip_csv(out / "crack_tip.csv", tip_samples)
-    with open(out / "pd_fraction.csv", "w") as f:
-        f.write("time_s,pd_fraction\n")
-        for t, fr in zip(sample_times, pd_fractions):
-            f.write(f"{t:.9e},{fr:.6f}\n")
-    switched, late, blocked = engine.switch_counts()
-    if late and not quiet:
-        print(
-            f"warning: {late} node(s) switched only after a bond to them broke; switching.chi = "
-            f"{case['switching']['chi']} is too high for this loading, lower it",
-            file=sys.stderr,
+        pos = self.grid.positions
+        mask = crack.crack_nodes(pos, dmg, self.threshold, self.spacing, self.notches, self.clear)
+        newly = mask & ~np.isfinite(self.first_damage_time)
+        self.first_damage_time[newly] = t
+        if self.initiation_time is None and mask.any():
+            self.initiation_time = t
+        state = crack.analyse(
+            pos, dmg, self.threshold, self.spacing, self.notches, self.min_branch, self.clear
         )
-    if o["damage_png"] and has_pd:
-        title = f"{case.name}: damage at t = {engine.time * 1e6:.1f} µs"
-        save_damage_png(
-            out / "damage.png", grid.positions, damage, spacing, title, final.tips, final.branch_point
+        self.tip_samples.append((t, state.tips))
+
+    def write_frame(self):
+        if self.series is not None:
+            e = self.engine
+            extra = {"stress": e.stresses()} if self.has_fpm else None
+            kinds = e.node_kind() if self.adaptive else None
+            self.series.write(e.time, e.displacement(), e.velocity(), e.damage(), extra, kinds)
+
+    def energy_history(self) -> np.ndarray:
+        new = self.engine.take_energy_history()
+        if len(new):
+            self.history.append(new)
+        self.history = [np.concatenate(self.history).reshape(-1, 6)] if self.history else [np.zeros((0, 6))]
+        return self.history[0]
+
+    def phases(self) -> dict[str, float]:
+        now = self.engine.phase_seconds()
+        return {k: now.get(k, 0.0) + self.phases_before.get(k, 0.0) for k in {*now, *self.phases_before}}
+
+    # --- checkpoints ------------------------------------------------------------------------
+    def runner_arrays(self) -> dict[str, np.ndarray]:
+        tips = [xy for _, ts in self.tip_samples for xy in ts]
+        return {
+            "energy_history": self.energy_history(),
+            "tip_times": np.array([t for t, _ in self.tip_samples], dtype=float),
+            "tip_counts": np.array([len(ts) for _, ts in self.tip_samples], dtype=np.int64),
+            "tip_xy": np.array(tips, dtype=float).reshape(-1, 2),
+            "sample_times": np.array(self.sample_times, dtype=float),
+            "pd_fractions": np.array(self.pd_fractions, dtype=float),
+            "first_damage_time": self.first_damage_time,
+            "frame_times": np.array([t for t, _ in self.frames], dtype=float),
+            "frame_files": np.array([f for _, f in self.frames], dtype=str),
+        }
+
+    def write_checkpoint(self):
+        t0 = _time.perf_counter()
+        e = self.engine
+        meta = {
+            "format": checkpoint.FORMAT,
+            "format_version": checkpoint.FORMAT_VERSION,
+            "peripoint_version": provenance.version(),
+            "git_commit": provenance.git_commit(),
+            "written": provenance.now(),
+            "host": platform.node(),
+            "case_name": self.case.name,
+            "step": e.step,
+            "time_s": e.time,
+            "steps_planned": self.steps,
+            "initiation_time_s": self.initiation_time,
+            "setup_time_s": self.setup_time,
+            "loop_time_s": self.loop_time,
+            "output_time_s": self.output_time,
+            "checkpoint_time_s": self.checkpoint_time,
+            "checkpoints": self.checkpoints + 1,
+            "loop_phases_s": self.phases(),
+            "restarts": self.restarts,
+        }
+        state = self.memory.state(e) if self.checkpoint_every else e.state()
+        members = checkpoint.encode(
+            state, self.reference, self.runner_arrays(), self.case_text, self.grid.positions, meta
         )
-    elif o["damage_png"]:
-        title = f"{case.name}: t = {engine.time * 1e6:.1f} µs"
-        save_stress_png(
-            out / "stress.png", grid.positions, engine.stresses(), engine.displacement(), spacing, title
+        del state
+        size = checkpoint.save(self.checkpoint_path, members)
+        took = _time.perf_counter() - t0
+        self.checkpoint_time += took
+        self.checkpoints += 1
+        self.last_checkpoint = (self.checkpoint_path, e.step)
+        self.log.line(
+            f"checkpoint at step {e.step} (t = {e.time:.6g} s): {size / 1e6:.2f} MB in {took:.3f} s "
+            f"-> {self.checkpoint_path.name}"
         )
-    output_time += _time.perf_counter() - t0
 
-    bond_updates = engine.directed_bonds * steps
-    summary = {
-        **_common_summary(case, engine, derived),
-        "broken_bonds": engine.broken_bonds,
-        "pd_fraction_initial": pd_fraction,
-        "pd_fraction_final": float((engine.node_kind() == 0).mean()),
-        "pd_fraction_mean": float(np.mean(pd_fractions)) if pd_fractions else pd_fraction,
-        "switching": {
-            "enabled": adaptive,
-            "switched_nodes": switched,
-            "late_switches": late,
-            "blocked_triggers": blocked,
-        },
-        "steps": steps,
-        "dt_s": dt,
-        "dt_stable_s": engine.dt_stable,
-        "dt_stable_pd_s": engine.dt_stable_pd,
-        "dt_stable_fpm_s": engine.dt_stable_fpm,
-        "end_time_s": engine.time,
-        "setup_time_s": setup_time,
-        "loop_time_s": loop_time,
-        # Where the loop's time went (thread 0): integration, traction solve, force chunks,
-        # switching check, per-step bookkeeping, waiting at barriers.
-        "loop_phases_s": engine.phase_seconds(),
-        "output_time_s": output_time,
-        "wall_time_s": _time.perf_counter() - wall0,
-        "threads": engine.threads,
-        "bond_updates_per_s": bond_updates / loop_time if loop_time > 0 and bond_updates else None,
-        "bytes_per_bond": engine.bytes_per_bond,
-        "peak_memory_MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-        "damage_threshold": threshold,
-        "initiation_time_s": initiation_time,
-        "branching_time_s": t_branch,
-        "branching_x_m": final.branch_point[0] if final.branch_point else None,
-        "branching_y_m": final.branch_point[1] if final.branch_point else None,
-        "tips_final": [list(t) for t in final.tips],
-        "energy_final_J": dict(
-            zip(("kinetic", "elastic", "external_work", "dissipated"), history[-1, 2:].tolist())
+    # --- the files at the end (or at an interruption) ---------------------------------------
+    def finish(self, status: str, wall0: float, error: str | None = None) -> dict:
+        engine, grid, case, out = self.engine, self.grid, self.case, self.out
+        o = case["output"]
+        t0 = _time.perf_counter()
+        damage = engine.damage()
+        final = crack.analyse(
+            grid.positions, damage, self.threshold, self.spacing, self.notches, self.min_branch, self.clear
         )
-        if len(history)
-        else None,
-        "host": platform.node(),
-        "cpu_count": os.cpu_count(),
-    }
-    write_json(out / "summary.json", summary)
-    return summary
+        t_branch = crack.branching_time(grid.positions, self.first_damage_time, final, self.spacing)
+        history = self.energy_history()
+        write_energy_csv(out / "energy.csv", history)
+        write_tip_csv(out / "crack_tip.csv", self.tip_samples)
+        write_pd_fraction_csv(out / "pd_fraction.csv", self.sample_times, self.pd_fractions)
+        switched, late, blocked = engine.switch_counts()
+        if late and not self.quiet and status == "complete":
+            print(
+                f"warning: {late} node(s) switched only after a bond to them broke; switching.chi = "
+                f"{case['switching']['chi']} is too high for this loading, lower it",
+                file=sys.stderr,
+            )
+        if o["damage_png"] and self.has_pd:
+            title = f"{case.name}: damage at t = {engine.time * 1e6:.1f} µs"
+            save_damage_png(
+                out / "damage.png",
+                grid.positions,
+                damage,
+                self.spacing,
+                title,
+                final.tips,
+                final.branch_point,
+            )
+        elif o["damage_png"]:
+            title = f"{case.name}: t = {engine.time * 1e6:.1f} µs"
+            save_stress_png(
+                out / "stress.png",
+                grid.positions,
+                engine.stresses(),
+                engine.displacement(),
+                self.spacing,
+                title,
+            )
+        self.output_time += _time.perf_counter() - t0
+
+        steps_done = engine.step
+        bond_updates = engine.directed_bonds * steps_done
+        summary = {
+            **_common_summary(case, engine, self.derived),
+            "status": status,
+            **({"error": error} if error else {}),
+            "broken_bonds": engine.broken_bonds,
+            "pd_fraction_initial": self.pd_fraction,
+            "pd_fraction_final": float((engine.node_kind() == 0).mean()),
+            "pd_fraction_mean": float(np.mean(self.pd_fractions)) if self.pd_fractions else self.pd_fraction,
+            "switching": {
+                "enabled": self.adaptive,
+                "switched_nodes": switched,
+                "late_switches": late,
+                "blocked_triggers": blocked,
+            },
+            "steps": self.steps,
+            "steps_done": steps_done,
+            "dt_s": engine.dt,
+            "dt_stable_s": engine.dt_stable,
+            "dt_stable_pd_s": engine.dt_stable_pd,
+            "dt_stable_fpm_s": engine.dt_stable_fpm,
+            "end_time_s": engine.time,
+            "setup_time_s": self.setup_time,
+            "loop_time_s": self.loop_time,
+            # Where the loop's time went (thread 0): integration, traction solve, force chunks,
+            # switching check, per-step bookkeeping, waiting at barriers.
+            "loop_phases_s": self.phases(),
+            "output_time_s": self.output_time,
+            "checkpoint_every": self.checkpoint_every,
+            "checkpoints_written": self.checkpoints,
+            "checkpoint_time_s": self.checkpoint_time,
+            "checkpoint_file": str(self.last_checkpoint[0]) if self.last_checkpoint else None,
+            "restarts": self.restarts,
+            "wall_time_s": _time.perf_counter() - wall0,
+            "threads": engine.threads,
+            "bond_updates_per_s": bond_updates / self.loop_time
+            if self.loop_time > 0 and bond_updates
+            else None,
+            "bytes_per_bond": engine.bytes_per_bond,
+            "peak_memory_MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "damage_threshold": self.threshold,
+            "initiation_time_s": self.initiation_time,
+            "branching_time_s": t_branch,
+            "branching_x_m": final.branch_point[0] if final.branch_point else None,
+            "branching_y_m": final.branch_point[1] if final.branch_point else None,
+            "tips_final": [list(t) for t in final.tips],
+            "energy_final_J": dict(
+                zip(("kinetic", "elastic", "external_work", "dissipated"), history[-1, 2:].tolist())
+            )
+            if len(history)
+            else None,
+            "host": platform.node(),
+            "cpu_count": os.cpu_count(),
+        }
+        write_json(out / "summary.json", summary)
+        return summary
 
 
-def _version() -> str:
-    try:
-        from importlib.metadata import version
+RUNNER_ARRAYS = (
+    "energy_history",
+    "tip_times",
+    "tip_counts",
+    "tip_xy",
+    "sample_times",
+    "pd_fractions",
+    "first_damage_time",
+    "frame_times",
+    "frame_files",
+)
 
-        return version("peripoint")
-    except Exception:
-        return "unknown"
+
+class _Stop(Exception):
+    def __init__(self, signum: int):
+        self.signum = signum
 
 
 def one_line(summary: dict, out_dir) -> str:

@@ -1,0 +1,379 @@
+"""Checkpoints: the complete evolving state of a dynamic run in one file, written atomically,
+from which `peripoint run CASE --restart FILE` continues as if never stopped.
+
+Format (version 1): a NumPy ``.npz`` archive (a zip of ``.npy`` members, stored uncompressed)
+read with ``numpy.load(path, allow_pickle=False)``. Why .npz: NumPy alone reads it (no HDF5
+library to install), every member carries a CRC-32 that the zip reader checks, so a truncated or
+damaged file is an error rather than wrong numbers, and the whole checkpoint is one file that can
+be replaced in one rename. Members:
+
+- ``format`` ("peripoint-checkpoint"), ``format_version`` (1), ``meta``: JSON with the
+  Peripoint version, git commit, case name, step, time, host, the times spent so far and the
+  runner's scalars (crack initiation time, frame list, restarts);
+- ``case``: the validated case as TOML text, every default filled in;
+- ``positions``: reference node positions (N, 2) [m];
+- ``engine.*``: the engine state of `Simulation2D.state()`: step, time, external_work,
+  initial_energy, displacement / velocity / acceleration (N, 2), reaction and reaction_old
+  (``engine.reaction.count`` arrays ``engine.reaction.K``), pd_node (the node kinds), the bond
+  arrays bond_weight and bond_break_length2, per-node broken, broken_to_fpm, dissipated, and
+  switch_counts. A bond array is stored either whole (``engine.bond_weight``) or, when the run
+  kept the fresh body's arrays, as the entries that differ from them
+  (``engine.bond_weight.index`` / ``.value``: the broken bonds, the switched nodes' lanes) with
+  ``engine.bond_weight.crc32`` of the fresh array, so that a restart on a build that sets the
+  body up differently is refused instead of continuing from wrong bonds;
+- ``runner.*``: what the outputs accumulate: the energy history (K, 6), crack-tip samples
+  (``tip_times``, ``tip_counts``, ``tip_xy``), ``sample_times`` and ``pd_fractions``, each node's
+  ``first_damage_time``, and the VTU frames so far (``frame_times``, ``frame_files``).
+
+The file is written to ``NAME.tmp`` in the same folder, flushed to disk (fsync) and renamed over
+``NAME``: a crash or a full disk during the write leaves the previous checkpoint as it was.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import os
+import platform
+import signal
+import sys
+import zipfile
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import tomllib
+
+from .case import SECTIONS, Case, validate
+from .errors import CaseError, PeripointError
+
+FORMAT = "peripoint-checkpoint"
+FORMAT_VERSION = 1
+FILE_NAME = "checkpoint.npz"
+BOND_ARRAYS = ("bond_weight", "bond_break_length2")
+SCALARS = ("step", "time", "external_work", "initial_energy")
+NODE_ARRAYS = (
+    "displacement",
+    "velocity",
+    "acceleration",
+    "pd_node",
+    "broken",
+    "broken_to_fpm",
+    "dissipated",
+    "switch_counts",
+)
+LISTS = ("reaction", "reaction_old")
+# What a restart may change: the outputs, the thread count (results do not depend on it), the
+# progress bar, the description, and the end of the run (to extend it).
+MAY_CHANGE = {
+    ("run", "threads"),
+    ("run", "progress"),
+    ("case", "description"),
+    ("time", "end"),
+    ("time", "steps"),
+}
+
+
+class CheckpointError(PeripointError):
+    """A checkpoint cannot be read, or does not belong to the case it is restarted with."""
+
+
+class RunInterrupted(PeripointError):
+    """SIGINT or SIGTERM stopped a run after a step; the checkpoint and the outputs so far are
+    written. `exit_status` is 128 + the signal number (130 for Ctrl-C, 143 for SIGTERM)."""
+
+    def __init__(self, signum: int, step: int, steps: int, time: float, checkpoint: Path, out: Path):
+        self.signum, self.step, self.steps, self.time = signum, step, steps, time
+        self.checkpoint, self.out = Path(checkpoint), Path(out)
+        self.exit_status = 128 + signum
+        super().__init__(
+            f"interrupted by {signal.Signals(signum).name} at step {step} of {steps} "
+            f"(t = {time * 1e6:.4g} us); checkpoint {checkpoint}; resume with --restart {checkpoint} "
+            f"(from Python: peripoint.run(case, out, restart='{checkpoint}'))"
+        )
+
+
+def _crc(a: np.ndarray) -> int:
+    return zlib.crc32(np.ascontiguousarray(a).view(np.uint8))
+
+
+class Reference:
+    """The bond arrays of the freshly built body, kept so that a checkpoint stores only the
+    entries that changed since (a few thousand broken bonds instead of 2 x 34 MB on the
+    64,000-node benchmark)."""
+
+    def __init__(self, fresh_state: dict):
+        # The fresh state's own arrays (state() returns new arrays, nothing else holds them).
+        self.arrays = {k: np.asarray(fresh_state[k]) for k in BOND_ARRAYS}
+        self.crc = {k: _crc(a) for k, a in self.arrays.items()}
+        # A mask kept between checkpoints (a fresh 4 MB array would fault its pages in each time).
+        self._changed = np.empty(self.arrays[BOND_ARRAYS[0]].size, dtype=bool)
+
+    def changes(self, state: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Per bond array: the indices (uint32 where they fit) and values of the entries that
+        differ from the fresh body's."""
+        out = {}
+        for k in BOND_ARRAYS:
+            a = np.asarray(state[k])
+            np.not_equal(a, self.arrays[k], out=self._changed)
+            idx = np.flatnonzero(self._changed)
+            if a.size < 2**32:
+                idx = idx.astype(np.uint32)
+            out[k] = (idx, a[idx])
+        return out
+
+
+class StateMemory:
+    """Keeps the memory of `engine.state()` between checkpoints (glibc only; elsewhere a no-op).
+
+    `state()` hands over 73 MB of new arrays on the 64,000-node body. glibc serves each array
+    above 32 MB with a fresh mmap, and the kernel faults in and zeroes every page of it: 25 of
+    the 60 ms a checkpoint took there. While a run writes checkpoints, `state()` is called with
+    mmap off (the arrays come from the heap), and freed heap memory is kept up to 1 GiB, so each
+    checkpoint reuses the pages of the one before (35 ms per checkpoint). The settings go back
+    to glibc's defaults when the run ends, and the memory kept is returned. The engine's own
+    allocations are left alone. Results do not depend on any of this."""
+
+    M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4
+    DEFAULT_TRIM_THRESHOLD, DEFAULT_MMAP_MAX = 128 * 1024, 65536
+
+    def __init__(self):
+        self.libc = None
+        if sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc":
+            try:
+                libc = ctypes.CDLL(None)
+                libc.mallopt, libc.malloc_trim  # noqa: B018 - both must exist
+                self.libc = libc
+            except (OSError, AttributeError):
+                pass
+
+    def __enter__(self):
+        if self.libc is not None:
+            self.libc.mallopt(self.M_TRIM_THRESHOLD, 1 << 30)
+        return self
+
+    def state(self, engine) -> dict:
+        if self.libc is None:
+            return engine.state()
+        self.libc.mallopt(self.M_MMAP_MAX, 0)
+        try:
+            return engine.state()
+        finally:
+            self.libc.mallopt(self.M_MMAP_MAX, self.DEFAULT_MMAP_MAX)
+
+    def __exit__(self, *exc):
+        if self.libc is not None:
+            self.libc.mallopt(self.M_TRIM_THRESHOLD, self.DEFAULT_TRIM_THRESHOLD)
+            self.libc.malloc_trim(0)
+        return False
+
+
+def _fsync_dir(folder: Path):
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: Path, write) -> int:
+    """Call `write(file)` on ``path.tmp``, fsync, rename over `path`; returns the bytes written.
+    On any error the temporary file is removed and `path` keeps its previous content."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+            size = f.tell()
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    _fsync_dir(path.parent)
+    return size
+
+
+def encode(
+    engine_state: dict,
+    reference: Reference | None,
+    runner: dict,
+    case_text: str,
+    positions: np.ndarray,
+    meta: dict,
+) -> dict[str, np.ndarray]:
+    """The members of a checkpoint file (see the module docstring)."""
+    m: dict[str, np.ndarray] = {
+        "format": np.array(FORMAT),
+        "format_version": np.array(FORMAT_VERSION),
+        "meta": np.array(json.dumps(meta)),
+        "case": np.array(case_text),
+        "positions": np.asarray(positions),
+    }
+    for k in SCALARS:
+        m[f"engine.{k}"] = np.array(engine_state[k])
+    for k in NODE_ARRAYS:
+        m[f"engine.{k}"] = np.asarray(engine_state[k])
+    for k in LISTS:
+        m[f"engine.{k}.count"] = np.array(len(engine_state[k]))
+        for j, a in enumerate(engine_state[k]):
+            m[f"engine.{k}.{j}"] = np.asarray(a)
+    changes = reference.changes(engine_state) if reference is not None else {}
+    for k in BOND_ARRAYS:
+        a = np.asarray(engine_state[k])
+        if reference is None:
+            m[f"engine.{k}"] = a
+        else:
+            m[f"engine.{k}.index"], m[f"engine.{k}.value"] = changes[k]
+            m[f"engine.{k}.size"] = np.array(a.size)
+            m[f"engine.{k}.crc32"] = np.array(reference.crc[k], dtype=np.uint64)
+    for k, a in runner.items():
+        m[f"runner.{k}"] = np.asarray(a)
+    return m
+
+
+def save(path: Path, members: dict[str, np.ndarray]) -> int:
+    """Write a checkpoint atomically; returns its size in bytes."""
+    return atomic_write(path, lambda f: np.savez(f, **members))
+
+
+@dataclass
+class Checkpoint:
+    """A checkpoint read back: `members` maps every member name to its array."""
+
+    path: Path
+    members: dict[str, np.ndarray]
+    meta: dict
+
+    @property
+    def step(self) -> int:
+        return int(self.members["engine.step"])
+
+    @property
+    def time(self) -> float:
+        return float(self.members["engine.time"])
+
+    @property
+    def case_text(self) -> str:
+        return str(self.members["case"])
+
+    def case(self) -> Case:
+        return validate(tomllib.loads(self.case_text))
+
+    def runner(self) -> dict[str, np.ndarray]:
+        return {k[7:]: v for k, v in self.members.items() if k.startswith("runner.")}
+
+    def get(self, name: str) -> np.ndarray:
+        try:
+            return self.members[name]
+        except KeyError:
+            raise CheckpointError(
+                f"checkpoint {self.path}: member '{name}' is missing; the file is not a complete "
+                "Peripoint checkpoint"
+            ) from None
+
+    def engine_state(self, fresh_state: dict) -> dict:
+        """The state dict for `Simulation2D.set_state`, the bond arrays rebuilt from the fresh
+        body's (`fresh_state`, from `state()` of an engine just built from the same case)."""
+        s = {}
+        for k in SCALARS:
+            v = self.get(f"engine.{k}")
+            s[k] = int(v) if k == "step" else float(v)
+        for k in NODE_ARRAYS:
+            s[k] = self.get(f"engine.{k}")
+        for k in LISTS:
+            s[k] = [self.get(f"engine.{k}.{j}") for j in range(int(self.get(f"engine.{k}.count")))]
+        for k in BOND_ARRAYS:
+            if f"engine.{k}" in self.members:
+                s[k] = self.members[f"engine.{k}"]
+                continue
+            base = np.array(fresh_state[k])
+            if base.size != int(self.get(f"engine.{k}.size")) or _crc(base) != int(
+                self.get(f"engine.{k}.crc32")
+            ):
+                raise CheckpointError(
+                    f"checkpoint {self.path}: this build of Peripoint sets up the bonds of the case "
+                    f"differently from the one that wrote the checkpoint (Peripoint "
+                    f"{self.meta.get('peripoint_version')}, git {self.meta.get('git_commit')}); "
+                    "restart with that version, or run the case again from the start"
+                )
+            idx = self.get(f"engine.{k}.index")
+            if idx.size and not (idx.dtype.kind in "iu" and idx.min() >= 0 and idx.max() < base.size):
+                raise CheckpointError(f"checkpoint {self.path}: engine.{k}.index is out of range")
+            base[idx] = self.get(f"engine.{k}.value")
+            s[k] = base
+        return s
+
+
+def load(path: str | Path) -> Checkpoint:
+    """Read and check a checkpoint; a missing, truncated, damaged or foreign file is a
+    `CheckpointError` naming it."""
+    path = Path(path)
+    bad = (
+        f"checkpoint {path}: not a readable Peripoint checkpoint (truncated or damaged: {{}}); "
+        "restart from an earlier copy or run the case again from the start"
+    )
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            # Reading every member checks its CRC-32.
+            members = {name: z[name] for name in z.files}
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint {path}: no such file") from None
+    except IsADirectoryError:
+        raise CheckpointError(f"checkpoint {path}: is a folder; give the checkpoint file in it") from None
+    except PermissionError as e:
+        raise CheckpointError(f"checkpoint {path}: cannot read it: {e.strerror}") from None
+    except (zipfile.BadZipFile, ValueError, EOFError, OSError, KeyError, zlib.error) as e:
+        raise CheckpointError(bad.format(str(e) or type(e).__name__)) from None
+    if "format" not in members or str(members["format"]) != FORMAT:
+        raise CheckpointError(bad.format("no Peripoint checkpoint format mark"))
+    version = int(members.get("format_version", -1))
+    if version > FORMAT_VERSION:
+        raise CheckpointError(
+            f"checkpoint {path}: written in format version {version} by a newer Peripoint; this one "
+            f"reads up to version {FORMAT_VERSION}"
+        )
+    if version < 1:
+        raise CheckpointError(bad.format(f"format version {version}"))
+    try:
+        meta = json.loads(str(members["meta"]))
+        ck = Checkpoint(path, members, meta)
+        ck.case()
+    except (KeyError, ValueError, tomllib.TOMLDecodeError, CaseError) as e:
+        raise CheckpointError(bad.format(f"meta or case unreadable: {e}")) from None
+    ck.get("engine.step")
+    ck.get("engine.time")
+    return ck
+
+
+def check_case(ck: Checkpoint, case: Case):
+    """A restart needs the case the checkpoint was written with, up to MAY_CHANGE and the
+    [output] section; the first difference is an error naming its key."""
+    old = ck.case().data
+    for sec in old:
+        if sec == "output":
+            continue
+        if sec not in SECTIONS:
+            if old[sec] != case.data[sec]:
+                raise CheckpointError(
+                    f"{sec}: the [[{sec}]] entries differ from those the checkpoint {ck.path} was "
+                    "written with; restart with the same case"
+                )
+            continue
+        for key, was in old[sec].items():
+            now = case.data[sec][key]
+            if was != now and (sec, key) not in MAY_CHANGE:
+                raise CheckpointError(
+                    f"{sec}.{key}: the checkpoint {ck.path} was written with {was!r}, this case has "
+                    f"{now!r}; restart with the same case (only [output], run.threads, time.end and "
+                    "time.steps may change)"
+                )
