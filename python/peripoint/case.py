@@ -178,6 +178,11 @@ ARRAYS: dict[str, dict[str, tuple[Any, Any, str]]] = {
 }
 
 
+def _shown(key: str) -> str:
+    """A key as the message shows it: quoted when it holds a line break or other control."""
+    return key if key.isprintable() else repr(key)
+
+
 def _fmt_allowed(keys) -> str:
     return ", ".join(sorted(keys))
 
@@ -188,7 +193,7 @@ def _check_type(key: str, kind, value):
 
     if isinstance(kind, tuple):
         if value not in kind:
-            raise CaseError(f"{key}: '{value}' is not one of {', '.join(repr(k) for k in kind)}")
+            raise CaseError(f"{key}: {value!r} is not one of {', '.join(repr(k) for k in kind)}")
         return value
     if kind == "float":
         if not num(value) or not math.isfinite(value):
@@ -242,7 +247,7 @@ def _fill(prefix: str, schema, given: dict) -> dict:
     unknown = set(given) - set(schema)
     if unknown:
         k = sorted(unknown)[0]
-        raise CaseError(f"{prefix}.{k}: unknown key; allowed keys are {_fmt_allowed(schema)}")
+        raise CaseError(f"{prefix}.{_shown(k)}: unknown key; allowed keys are {_fmt_allowed(schema)}")
     out = {}
     for key, (kind, default, _) in schema.items():
         if key in given:
@@ -289,7 +294,7 @@ def validate(raw: dict, source: Path | None = None) -> Case:
     unknown = set(raw) - allowed
     if unknown:
         k = sorted(unknown)[0]
-        raise CaseError(f"{k}: unknown section; allowed sections are {_fmt_allowed(allowed)}")
+        raise CaseError(f"{_shown(k)}: unknown section; allowed sections are {_fmt_allowed(allowed)}")
     static = isinstance(raw.get("run"), dict) and raw["run"].get("kind") == "static"
     for required in ("geometry", "discretization", "material") + (() if static else ("time",)):
         if required not in raw:
@@ -305,6 +310,18 @@ def validate(raw: dict, source: Path | None = None) -> Case:
             raise CaseError(f"{sec}: expected one or more [[{sec}]] tables")
         data[sec] = [_fill(f"{sec}[{k}]", schema, it) for k, it in enumerate(items)]
 
+    name = data["case"]["name"]
+    if (
+        not name
+        or name in (".", "..")
+        or len(name) > 200
+        or any(c in name for c in "/\\")
+        or not name.isprintable()
+    ):
+        # The name is part of every output file's name (and of the default output folder).
+        raise CaseError(
+            f"case.name: {name!r} cannot name files; use up to 200 printable characters without / or \\"
+        )
     g, dz, m, t, o = data["geometry"], data["discretization"], data["material"], data["time"], data["output"]
     pd = data["model"]["kind"] in ("pd", "coupled")
     static = data["run"]["kind"] == "static"

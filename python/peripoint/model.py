@@ -4,6 +4,7 @@ derived constants (c, s0, delta, dt, steps)."""
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -13,6 +14,36 @@ from .crack import segment_distance
 from .errors import CaseError, PeripointError
 
 EDGE_AXIS = {"left": (0, -1), "right": (0, 1), "bottom": (1, -1), "top": (1, 1)}
+
+# Rough memory per node, per directed bond and per FPM cloud member during setup and the run
+# (the 64,000-node benchmark peaks at about 2.3 kB per node with 67 directed bonds each).
+NODE_BYTES, BOND_BYTES, CLOUD_BYTES = 512, 64, 256
+MAX_CELL_RATIO = 1000
+MAX_STEPS = 10**10
+
+
+def memory_budget() -> int:
+    """Bytes a body may take: the machine's physical memory."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 1 << 40
+
+
+def check_size(key: str, counts, family: int = 0, cloud: int = 0):
+    """Refuse a body that cannot fit in memory (a mistyped spacing or horizon asks for billions
+    of nodes or bonds) before anything is allocated."""
+    nodes = counts[0] * counts[1]
+    need = nodes * (NODE_BYTES + BOND_BYTES * family + CLOUD_BYTES * cloud)
+    if nodes >= 2**32 or need > memory_budget():
+        what = f"{counts[0]} x {counts[1]} = {nodes:.3g} nodes" + (
+            f" with up to {family} bonds each" if family else ""
+        )
+        raise CaseError(
+            f"{key}: the body would have {what}, about {need / 2**30:.3g} GiB, more than the "
+            f"{memory_budget() / 2**30:.3g} GiB of memory here; use a coarser spacing, a smaller "
+            "horizon or a smaller plate"
+        )
 
 
 class Grid:
@@ -24,10 +55,18 @@ class Grid:
         hi = [g["x"][1], g["y"][1]]
         if dz["nodes"] is not None:
             counts = dz["nodes"]
+            key = "discretization.nodes"
         else:
             h = dz["spacing"]
             extra = 1 if dz["centring"] == "vertex" else 0
-            counts = [round((hi[d] - lo[d]) / h) + extra for d in range(2)]
+            key = "discretization.spacing"
+            cells = [(hi[d] - lo[d]) / h for d in range(2)]
+            if not all(math.isfinite(c) and c < 2**32 for c in cells):
+                raise CaseError(
+                    f"{key}: {h} m gives {cells[0]:.3g} x {cells[1]:.3g} cells on the plate "
+                    f"x = {g['x']}, y = {g['y']} m; use a coarser spacing or a smaller plate"
+                )
+            counts = [round(c) + extra for c in cells]
             for d, axis in enumerate("xy"):
                 cells = counts[d] - extra
                 if cells < 1 or abs(cells * h - (hi[d] - lo[d])) > 1e-6 * h:
@@ -35,10 +74,18 @@ class Grid:
                         f"discretization.spacing: {h} m does not divide the {axis} extent "
                         f"{hi[d] - lo[d]} m into whole cells; pick a divisor or give nodes = [nx, ny]"
                     )
+        check_size(key, counts)
         try:
             pos, vol, spacing = _core.grid_2d(lo, hi, counts, dz["centring"], g["thickness"])
         except PeripointError as e:
             raise CaseError(str(e)) from None
+        if max(spacing) > MAX_CELL_RATIO * min(spacing):
+            # Families and clouds assume cells of similar sides; the neighbour search also slows
+            # with the ratio (43 s for 85 nodes at 1e18).
+            raise CaseError(
+                f"{key}: the cells are {spacing[0]:.4g} m by {spacing[1]:.4g} m, sides more than "
+                f"{MAX_CELL_RATIO} times apart; give node counts in proportion to the plate's sides"
+            )
         self.positions = pos
         self.volumes = vol
         self.spacing = spacing  # (dx, dy)
@@ -82,8 +129,19 @@ def material_constants(case: Case, horizon: float) -> tuple[float, float]:
     """PMB plane-stress micromodulus c [N/m^6] and critical stretch s0 (SPEC 1.2)."""
     m, h = case["material"], case["geometry"]["thickness"]
     if m["s0"] is not None:
-        return 9.0 * m["E"] / (math.pi * h * horizon**3), m["s0"]
-    return _core.pmb_plane_stress(m["E"], m["G0"], h, horizon)
+        denominator = math.pi * h * horizon * horizon * horizon
+        c, s0 = (9.0 * m["E"] / denominator if denominator > 0 else math.inf), m["s0"]
+    else:
+        c, s0 = _core.pmb_plane_stress(m["E"], m["G0"], h, horizon)
+    if not (0 < c < math.inf and 0 < s0 < math.inf):
+        # Extreme moduli, horizons or thicknesses over- or underflow the constants.
+        raise CaseError(
+            f"material.E: with horizon {horizon:.4g} m and thickness {h:.4g} m it gives the "
+            f"micromodulus c = {c:.4g} N/m^6 and critical stretch s0 = {s0:.4g}, which must be "
+            "positive and finite; check material.E, material.G0 or s0, discretization.horizon "
+            "and geometry.thickness"
+        )
+    return c, s0
 
 
 def horizon_of(case: Case, grid: Grid) -> float:
@@ -188,7 +246,9 @@ def _switch_check_interval(case: Case, spacing: float) -> int:
         return 1
     c_s = math.sqrt(m["E"] / (2.0 * (1.0 + m["nu"]) * m["density"]))
     c_r = c_s * (0.862 + 1.14 * m["nu"]) / (1.0 + m["nu"])
-    return max(1, math.floor(0.5 * spacing / (c_r * dt)))
+    if not 0 < c_r * dt < math.inf:
+        return 1
+    return int(max(1.0, min(0.5 * spacing / (c_r * dt), 2.0**32)))
 
 
 def build_engine(case: Case, grid: Grid | None = None):
@@ -199,6 +259,15 @@ def build_engine(case: Case, grid: Grid | None = None):
     pd_nodes = pd_mask(case, grid)
     has_pd, has_fpm = kind in ("pd", "coupled"), kind in ("fpm", "coupled")
     spacing = math.sqrt(grid.spacing[0] * grid.spacing[1])
+    if has_pd:
+        # Families hold every node within delta + dx/2: at most (2m + 2)^2 with m = delta/dx.
+        m = horizon_of(case, grid) / min(grid.spacing)
+        family = int(min(grid.counts[0], 2 * m + 2) * min(grid.counts[1], 2 * m + 2))
+        dz = case["discretization"]
+        key = "discretization.horizon" if dz["horizon"] is not None else "discretization.horizon_factor"
+        check_size(key, grid.counts, family, case["fpm"]["cloud_size"] if has_fpm else 0)
+    elif has_fpm:
+        check_size("fpm.cloud_size", grid.counts, 0, case["fpm"]["cloud_size"])
 
     notches = []
     for k, nt in enumerate(case["notch"]):
@@ -227,6 +296,11 @@ def build_engine(case: Case, grid: Grid | None = None):
         if on_pd.size:
             h = grid.spacing[EDGE_AXIS[edge][0]]
             b = [v / h for v in t["value"]]
+            if not all(math.isfinite(v) for v in b):
+                raise CaseError(
+                    f"traction[{k}].value: {t['value']} Pa over the row spacing {h:.4g} m is a body "
+                    "force beyond floating point; give a traction in Pa of a physical size"
+                )
             loads.append((on_pd.astype(np.uint32), b, t["amplitude"], rise))
         if has_fpm:
             on = np.array([lb == edge for lb in labels], dtype=bool) & np.isin(faces[:, 0].astype(int), idx)
@@ -325,12 +399,23 @@ def build_engine(case: Case, grid: Grid | None = None):
         raise
     except PeripointError as e:
         raise CaseError(str(e)) from None
+    if not 0 < engine.dt < math.inf and case["run"]["kind"] != "static":
+        raise CaseError(
+            f"time.dt: the time step is {engine.dt:.4g} s (stable step {engine.dt_stable:.4g} s); "
+            "check material.E, material.density and the spacing"
+        )
     if case["run"]["kind"] == "static":
         steps = 0
     elif t["steps"] is not None:
         steps = t["steps"]
     else:
-        steps = math.ceil(t["end"] / engine.dt - 1e-9)
+        n = t["end"] / engine.dt
+        steps = math.ceil(n - 1e-9) if n < MAX_STEPS else MAX_STEPS + 1
+    if steps > MAX_STEPS:
+        key = "time.steps" if t["steps"] is not None else "time.end"
+        raise CaseError(
+            f"{key}: more than {MAX_STEPS:.0e} steps of {engine.dt:.4g} s; shorten the run or check time.dt"
+        )
     derived.update(
         spacing_m=list(grid.spacing),
         grid_nodes=list(grid.counts),

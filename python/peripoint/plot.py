@@ -108,7 +108,10 @@ def save_stress_png(path, positions, stress, displacement, spacing, title=""):
     point supports) do not wash out the field."""
     umax = np.abs(displacement).max()
     size = np.ptp(positions, axis=0).max()
-    scale = 0.02 * size / umax if umax > 0 else 0.0
+    with np.errstate(over="ignore"):
+        scale = 0.02 * size / umax if 0 < umax < np.inf else 0.0
+    if not np.isfinite(scale):  # displacements below 1e-300 m: draw the undeformed body
+        scale = 0.0
     vm = von_mises(stress) / 1e6
     fig = field_figure(
         positions,
