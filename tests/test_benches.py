@@ -72,3 +72,19 @@ def test_switching_bench_runs(tmp_path):
     assert all(r["speedup"] > 0 and "loop_phases_s" in r for r in rows)
     # The literal relative-displacement measure switches far more of the plate (SPEC 3.3).
     assert rows[4]["pd_fraction_final"] > rows[2]["pd_fraction_final"] + 0.2
+
+
+def test_checkpoint_bench_runs(tmp_path):
+    out = tmp_path / "checkpoint.json"
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "benches" / "bench_checkpoint.py"), "--small", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "raw state" in r.stdout and "write cost" in r.stdout
+    fig = json.loads(out.read_text())
+    assert fig["nodes"] == 4000 and fig["checkpoints_written"] == 5
+    # Acceptance 3 holds by a wide margin: changes only, a fifth of the raw state or less here.
+    assert fig["size_ratio"] <= 1.5 and fig["full_size_ratio"] <= 1.5

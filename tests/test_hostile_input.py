@@ -32,7 +32,7 @@ PD = {
     "traction": [{"edge": "top", "value": [0.0, 12e6]}, {"edge": "bottom", "value": [0.0, -12e6]}],
     "no_fail": [{"edge": "top"}, {"edge": "bottom"}],
     "time": {"dt": 5e-8, "steps": 3},
-    "output": {"frames": 2, "vtu": False, "damage_png": False},
+    "output": {"frames": 2, "vtu": False, "damage_png": False, "checkpoint_every": 2},
 }
 FPM = {
     "case": {"name": "fpm"},
@@ -52,6 +52,7 @@ SWITCHING = {
     "material": {"E": 65e9, "density": 2235.0, "s0": 0.002},
     "fpm": {"cloud_size": 9},
     "switching": {"enabled": True, "chi": 0.6},
+    "output": {"checkpoint_every": 1},
     "pd_zone": [
         {"x": [0.008, 0.016], "y": [0.002, 0.01]},
         {"segment": [0.0, 0.006, 0.01, 0.006], "distance": 0.002},

@@ -316,6 +316,8 @@ class _Dynamic:
         self.setup_time = setup_time
         self.loop_time = self.output_time = self.checkpoint_time = 0.0
         self.phases_before: dict[str, float] = {}
+        self.wall_before = 0.0  # wall seconds of the sessions before a restart
+        self.wall0 = _time.perf_counter()
         self.restarts: list[dict] = []
         self.checkpoints = 0
         self.series: VtuSeries | None = None
@@ -367,6 +369,7 @@ class _Dynamic:
         self.loop_time = m.get("loop_time_s", 0.0)
         self.output_time = m.get("output_time_s", 0.0)
         self.checkpoint_time = m.get("checkpoint_time_s", 0.0)
+        self.wall_before = m.get("wall_time_s", 0.0)
         self.checkpoints = m.get("checkpoints", 0)
         self.phases_before = dict(m.get("loop_phases_s", {}))
         self.restarts = [
@@ -387,6 +390,7 @@ class _Dynamic:
 
     def _run(self, ck, signals, progress, wall0) -> dict:
         engine = self.engine
+        self.wall0 = wall0
         if ck is not None:
             self.restore(ck)
         elif self.checkpoint_every:
@@ -536,6 +540,7 @@ class _Dynamic:
             "loop_time_s": self.loop_time,
             "output_time_s": self.output_time,
             "checkpoint_time_s": self.checkpoint_time,
+            "wall_time_s": self.wall_before + _time.perf_counter() - self.wall0,
             "checkpoints": self.checkpoints + 1,
             "loop_phases_s": self.phases(),
             "restarts": self.restarts,
@@ -633,7 +638,7 @@ class _Dynamic:
             "checkpoint_time_s": self.checkpoint_time,
             "checkpoint_file": str(self.last_checkpoint[0]) if self.last_checkpoint else None,
             "restarts": self.restarts,
-            "wall_time_s": _time.perf_counter() - wall0,
+            "wall_time_s": self.wall_before + _time.perf_counter() - wall0,
             "threads": engine.threads,
             "bond_updates_per_s": bond_updates / self.loop_time
             if self.loop_time > 0 and bond_updates
