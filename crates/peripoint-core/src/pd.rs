@@ -150,6 +150,27 @@ impl<const D: usize> SliceKernel<D> {
     }
 }
 
+/// Reference positions and displacements of the 8 lane nodes, as vector-lane arrays.
+///
+/// # Safety
+/// The node indices must be valid for `x` and `u`.
+#[inline(always)]
+pub(crate) unsafe fn lane_positions<const D: usize>(
+    x: &[Vec<f64>; D],
+    u: &[Vec<f64>; D],
+    nodes: &[usize; LANES],
+) -> ([[f64; LANES]; D], [[f64; LANES]; D]) {
+    let mut own_x = [[0.0f64; LANES]; D];
+    let mut own_u = [[0.0f64; LANES]; D];
+    for d in 0..D {
+        for l in 0..LANES {
+            own_x[d][l] = *x[d].get_unchecked(nodes[l]);
+            own_u[d][l] = *u[d].get_unchecked(nodes[l]);
+        }
+    }
+    (own_x, own_u)
+}
+
 /// One slice: `node(l)` is the node of lane l (first + l for the usual contiguous slice, which
 /// keeps the own-node loads and force stores contiguous).
 #[inline(always)]
@@ -164,14 +185,7 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
     let nodes: [usize; LANES] = std::array::from_fn(node);
     let start = *store.slice_start.get_unchecked(s);
     let width = *store.slice_width.get_unchecked(s) as usize;
-    let mut own_x = [[0.0f64; LANES]; D];
-    let mut own_u = [[0.0f64; LANES]; D];
-    for d in 0..D {
-        for l in 0..LANES {
-            own_x[d][l] = *x[d].get_unchecked(nodes[l]);
-            own_u[d][l] = *u[d].get_unchecked(nodes[l]);
-        }
-    }
+    let (own_x, own_u) = lane_positions(x, u, &nodes);
     let mut acc = [[0.0f64; LANES]; D];
     let mut energy = [0.0f64; LANES];
     let mut newly = [0u32; LANES];

@@ -108,14 +108,7 @@ unsafe fn slice_hits<const D: usize>(
 ) -> [bool; LANES] {
     let nodes: [usize; LANES] =
         std::array::from_fn(|l| *store.lane_node.get_unchecked(s * LANES + l) as usize);
-    let mut own_x = [[0.0f64; LANES]; D];
-    let mut own_u = [[0.0f64; LANES]; D];
-    for d in 0..D {
-        for l in 0..LANES {
-            own_x[d][l] = *x[d].get_unchecked(nodes[l]);
-            own_u[d][l] = *u[d].get_unchecked(nodes[l]);
-        }
-    }
+    let (own_x, own_u) = crate::pd::lane_positions(x, u, &nodes);
     let start = *store.slice_start.get_unchecked(s);
     let partner = store.partner.as_ptr().add(start);
     let inv_len = store.inv_length.as_ptr().add(start);
