@@ -356,6 +356,14 @@ impl<const D: usize> Simulation<D> {
             Some(dt) => dt,
             None => setup.safety_factor * dt_stable,
         };
+        if !(dt > 0.0) {
+            return Err(PeriError::input(
+                "time.dt",
+                format!(
+                    "the stable time step is {dt_stable:.3e} s, too small to step with; check material.E, material.density and the spacing"
+                ),
+            ));
+        }
 
         volume.resize(padded, 0.0);
         let mut u = zeros::<D>(padded);
