@@ -228,11 +228,6 @@ impl Switching {
         self.front_slices.len()
     }
 
-    /// FPM nodes on the front.
-    pub fn front_nodes(&self) -> &[u32] {
-        &self.front
-    }
-
     /// Check the front slices `range`: every pair of their lanes, 8 nodes at a time as in the
     /// bond loop, against the threshold in squared form (no square root):
     /// stretch >= t  <=>  |xi + eta|^2 / |xi|^2 >= (1 + t)^2, and |eta|^2 / |xi|^2 >= t^2.

@@ -509,7 +509,6 @@ impl<const D: usize> Simulation<D> {
             }
             self.face_massless = op.face_massless_index();
             self.massless_old.resize(op.massless.len(), [0.0; 2]);
-            self.plan = None;
             None // the dependencies on massless dofs changed: computed afresh
         };
         self.plan = Some(ForcePlan::build(self, old, self.pool.current_num_threads()));
