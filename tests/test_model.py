@@ -44,7 +44,10 @@ def test_rigid_translation_gives_zero_force(coarse):
     u = np.tile([1e-4, -3e-5], (grid.nodes, 1))
     f = engine.internal_force(u)
     scale = np.abs(engine.internal_force(grid.positions * 1e-3)).max()
-    assert np.abs(f).max() < 1e-12 * scale
+    # Zero to round-off: the kernel's 1/|xi + eta| (rsqrt and Newton steps, crates pd.rs) is a
+    # few ulp off the stored 1/|xi|, which leaves about 1e-16 of a bond's stiffness per bond
+    # against 1e-3 of it for the strain of the scale: a few 1e-12 of the scale (measured 7e-12).
+    assert np.abs(f).max() < 1e-10 * scale
 
 
 def test_traction_becomes_the_edge_force_and_momentum_is_conserved(coarse, write_case):

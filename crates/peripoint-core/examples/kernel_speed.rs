@@ -77,4 +77,11 @@ fn main() {
         sim.bonds().unwrap().bytes_per_bond(),
         sim.bonds().unwrap().broken_bonds()
     );
+    let b = sim.bonds().unwrap();
+    println!(
+        "stencil slices {} of {}, {} stencil tables",
+        b.stencils.stencil_slices(),
+        b.slices(),
+        b.stencils.start.len() - 1
+    );
 }

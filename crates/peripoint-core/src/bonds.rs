@@ -16,6 +16,7 @@
 use crate::error::{PeriError, Result};
 use crate::geometry::{CrackSurface, NodeCloud};
 use crate::neighbours::Families;
+use crate::stencil::{break_length2, Stencils};
 
 /// Vector width of the kernel (8 doubles = one AVX-512 register, two AVX2 registers).
 pub const LANES: usize = 8;
@@ -94,6 +95,8 @@ pub struct BondStore {
     pub critical_stretch: f64,
     pub breaking: bool,
     pub no_fail: Vec<bool>,
+    /// The compact form of the slices of regular grid rows (`stencil`).
+    pub stencils: Stencils,
 }
 
 impl BondStore {
@@ -276,50 +279,56 @@ impl BondStore {
                 weight[e] = w;
                 // An FPM node's bonds cannot break until it switches (`activate`).
                 if is_pd(i) && spec.breaking && !spec.no_fail[i] && !spec.no_fail[ju] {
-                    break_length2[e] = ((1.0 + spec.critical_stretch) * len).powi(2);
+                    break_length2[e] = self::break_length2(spec.critical_stretch, inv_length[e]);
                 }
             }
         }
-        Ok((
-            BondStore {
-                nodes: n,
-                slice_start,
-                slice_width,
-                partner,
-                inv_length,
-                weight,
-                break_length2,
-                family_size,
-                broken,
-                stiffness_sum,
-                directed_bonds: directed,
-                fpm_node,
-                broken_to_fpm: vec![0; padded],
-                dissipated: vec![0.0; padded],
-                slice_contiguous: (0..slices)
-                    .map(|s| {
-                        (0..LANES)
-                            .all(|l| lane_node[s * LANES + l] == lane_node[s * LANES] + l as u32)
-                    })
-                    .collect(),
-                lane_active: (0..slices)
-                    .map(|s| {
-                        (0..LANES)
-                            .filter(|&l| {
-                                let i = lane_node[s * LANES + l] as usize;
-                                i >= n || is_pd(i)
-                            })
-                            .fold(0u8, |m, l| m | (1 << l))
-                    })
-                    .collect(),
-                lane_node,
-                lane_of,
-                critical_stretch: spec.critical_stretch,
-                breaking: spec.breaking,
-                no_fail: spec.no_fail.to_vec(),
-            },
-            coords,
-        ))
+        let mut store = BondStore {
+            nodes: n,
+            slice_start,
+            slice_width,
+            partner,
+            inv_length,
+            weight,
+            break_length2,
+            family_size,
+            broken,
+            stiffness_sum,
+            directed_bonds: directed,
+            fpm_node,
+            broken_to_fpm: vec![0; padded],
+            dissipated: vec![0.0; padded],
+            slice_contiguous: (0..slices)
+                .map(|s| {
+                    (0..LANES).all(|l| lane_node[s * LANES + l] == lane_node[s * LANES] + l as u32)
+                })
+                .collect(),
+            lane_active: (0..slices)
+                .map(|s| {
+                    (0..LANES)
+                        .filter(|&l| {
+                            let i = lane_node[s * LANES + l] as usize;
+                            i >= n || is_pd(i)
+                        })
+                        .fold(0u8, |m, l| m | (1 << l))
+                })
+                .collect(),
+            lane_node,
+            lane_of,
+            critical_stretch: spec.critical_stretch,
+            breaking: spec.breaking,
+            no_fail: spec.no_fail.to_vec(),
+            stencils: Stencils::default(),
+        };
+        store.stencils = Stencils::find(&mut store);
+        Ok((store, coords))
+    }
+
+    /// Rebuild the stencils' intact bytes after the weights were overwritten (state restore).
+    pub fn refresh_intact(&mut self) {
+        let mut st = std::mem::take(&mut self.stencils);
+        st.refresh_intact(self);
+        self.stencils = st;
     }
 
     /// The bond entries of node i's family (notch-cut and broken ones included).
@@ -365,11 +374,11 @@ impl BondStore {
                     .is_some_and(|r| self.weight[r] == 0.0);
             if reverse_broken {
                 self.weight[e] = 0.0;
+                self.stencils.intact[e / LANES] &= !(1 << (e % LANES));
                 self.break_length2[e] = f64::INFINITY;
                 self.broken[i] += 1;
             } else if self.breaking && !self.no_fail[i] && !self.no_fail[j] {
-                self.break_length2[e] =
-                    ((1.0 + self.critical_stretch) / self.inv_length[e]).powi(2);
+                self.break_length2[e] = break_length2(self.critical_stretch, self.inv_length[e]);
             }
         }
         true

@@ -4,6 +4,7 @@
 //! - `neighbours`: cell-list neighbour search (CSR families);
 //! - `material`: bond-based material constants and bond energy (PMB);
 //! - `bonds`: the SELL-C bond store (partial volumes, notches, no-fail, breaking state);
+//! - `stencil`: the compact slices of regular grid rows (contiguous partner loads);
 //! - `pd`: the bond force kernel;
 //! - `loads`: body forces, amplitudes, prescribed motion;
 //! - `integrate`: velocity Verlet node loops;
@@ -25,6 +26,7 @@ pub mod material;
 pub mod neighbours;
 pub mod pd;
 pub mod simulation;
+pub mod stencil;
 pub mod switching;
 pub mod team;
 

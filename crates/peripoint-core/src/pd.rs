@@ -8,6 +8,7 @@
 //! = 1/4 sum_j w s^2 |xi|.
 
 use crate::bonds::{BondStore, LANES};
+use crate::stencil::GENERAL;
 use rayon::prelude::*;
 
 /// Raw views for the writes of one kernel call. Each slice of the store (and its C nodes) is
@@ -18,6 +19,7 @@ struct Writes<const D: usize> {
     broken: *mut u32,
     broken_to_fpm: *mut u32,
     dissipated: *mut f64,
+    intact: *mut u8,
     force: [*mut f64; D],
     energy: *mut f64,
 }
@@ -91,6 +93,7 @@ impl<const D: usize> SliceKernel<D> {
                 broken: store.broken.as_mut_ptr(),
                 broken_to_fpm: store.broken_to_fpm.as_mut_ptr(),
                 dissipated: store.dissipated.as_mut_ptr(),
+                intact: store.stencils.intact.as_mut_ptr(),
                 force: std::array::from_fn(|d| force[d].as_mut_ptr()),
                 energy: energy.as_mut_ptr(),
             },
@@ -115,13 +118,31 @@ impl<const D: usize> SliceKernel<D> {
         u: &[Vec<f64>; D],
         s: usize,
     ) {
+        // The hand-vectorised stencil kernel (2D force passes, AVX-512 builds); the energy
+        // passes and other targets take the portable form of the same arithmetic.
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+        if D == 2 && !ENERGY {
+            let store = &*self.store;
+            let stencil = *store.stencils.of_slice.get_unchecked(s);
+            if stencil != GENERAL {
+                let first = *store.lane_node.get_unchecked(s * LANES) as usize;
+                // SAFETY of the casts: D == 2, so these are the same types.
+                let x2 = &*(x as *const [Vec<f64>; D] as *const [Vec<f64>; 2]);
+                let u2 = &*(u as *const [Vec<f64>; D] as *const [Vec<f64>; 2]);
+                let w2 = &*(&self.writes as *const Writes<D> as *const Writes<2>);
+                return avx512::stencil_kernel_2d::<BREAK>(store, x2, u2, w2, s, first, stencil);
+            }
+        }
         debug_assert!(x[0].len() == self.padded && u[0].len() == self.padded);
         let store = &*self.store;
         // Slice s owns bond entries slice_start[s]..slice_start[s+1] and the distinct nodes
         // lane_node[s*LANES..(s+1)*LANES]. Partner indices were validated against the padded
         // node count when the store was built.
         let first = *store.lane_node.get_unchecked(s * LANES) as usize;
-        if *store.slice_contiguous.get_unchecked(s) {
+        let stencil = *store.stencils.of_slice.get_unchecked(s);
+        if stencil != GENERAL {
+            stencil_kernel::<D, BREAK, ENERGY>(store, x, u, &self.writes, s, first, stencil)
+        } else if *store.slice_contiguous.get_unchecked(s) {
             slice_kernel::<D, BREAK, ENERGY>(store, x, u, &self.writes, s, |l| first + l)
         } else {
             slice_kernel::<D, BREAK, ENERGY>(store, x, u, &self.writes, s, |l| {
@@ -169,6 +190,32 @@ pub(crate) unsafe fn lane_positions<const D: usize>(
         }
     }
     (own_x, own_u)
+}
+
+/// 1/sqrt(r2) of 8 lanes. With AVX-512 (the build targets the host CPU): the 14-bit estimate
+/// of `vrsqrt14pd` and two Newton steps y <- y (3/2 - r2 y^2 / 2), which square the relative
+/// error each (2^-14 -> 2^-28 -> below 2^-52, then a few ulp of round-off): about a quarter of
+/// the cost of a square root and a division. The bond force w (1/|xi| - 1/r) then carries a
+/// relative error of a few ulp / s, about 1e-12 at the smallest stretches that matter, far below
+/// the discretisation error; it is the same operation on every thread count, so the results
+/// stay deterministic.
+#[inline(always)]
+pub(crate) fn inv_sqrt(r2: &[f64; LANES]) -> [f64; LANES] {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+    // SAFETY: the build enables AVX-512F (cfg above); loads and stores are of 8-double arrays.
+    unsafe {
+        use std::arch::x86_64::*;
+        let mut out = [0.0; LANES];
+        _mm512_storeu_pd(
+            out.as_mut_ptr(),
+            avx512::inv_sqrt(_mm512_loadu_pd(r2.as_ptr())),
+        );
+        out
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
+    {
+        std::array::from_fn(|l| 1.0 / r2[l].sqrt())
+    }
 }
 
 /// One slice: `node(l)` is the node of lane l (first + l for the usual contiguous slice, which
@@ -226,6 +273,7 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
                         *w_out.dissipated.add(nodes[l]) += 0.25 * w[l] * st * st / il;
                         *weight.add(o + l) = 0.0;
                         *brk2.add(o + l) = f64::INFINITY;
+                        *w_out.intact.add((start + o) / LANES) &= !(1u8 << l);
                         w[l] = 0.0;
                         newly[l] += 1;
                         if *store.fpm_node.get_unchecked(*partner.add(o + l) as usize) {
@@ -235,21 +283,34 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
                 }
             }
         }
+        let inv_r = inv_sqrt(&r2);
         for l in 0..LANES {
             let il = *inv_len.add(o + l);
-            let r = r2[l].sqrt();
-            let fs = w[l] * (il - 1.0 / r);
+            let fs = w[l] * (il - inv_r[l]);
             for d in 0..D {
                 acc[d][l] += fs * y[d][l];
             }
             if ENERGY {
-                let st = r * il - 1.0;
+                let st = r2[l] * inv_r[l] * il - 1.0;
                 energy[l] += 0.25 * w[l] * st * st / il;
             }
         }
     }
-    // Lanes of FPM nodes (adaptive switching) are computed but not written: their FPM rows
-    // own those entries. Their bonds cannot break, so `newly` is zero there.
+    write_lanes::<D, BREAK, ENERGY>(store, w_out, s, &nodes, &acc, &energy, &newly);
+}
+
+/// Store the slice's sums. Lanes of FPM nodes (adaptive switching) are computed but not
+/// written: their FPM rows own those entries. Their bonds cannot break, so `newly` is zero there.
+#[inline(always)]
+unsafe fn write_lanes<const D: usize, const BREAK: bool, const ENERGY: bool>(
+    store: &BondStore,
+    w_out: &Writes<D>,
+    s: usize,
+    nodes: &[usize; LANES],
+    acc: &[[f64; LANES]; D],
+    energy: &[f64; LANES],
+    newly: &[u32; LANES],
+) {
     let active = *store.lane_active.get_unchecked(s);
     if active == u8::MAX {
         for d in 0..D {
@@ -276,5 +337,190 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
         for l in 0..LANES {
             *w_out.broken.add(nodes[l]) += newly[l];
         }
+    }
+}
+
+/// A stencil slice (`stencil`): lanes are the nodes first..first+8, slot k's partners the nodes
+/// first+offset_k.. (contiguous loads), and slot data shared by the lanes; the intact byte of
+/// the slot says which lanes' bonds still carry force. The arithmetic is the general kernel's,
+/// in the same order, so the result is bit-identical.
+#[inline(always)]
+unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
+    store: &BondStore,
+    x: &[Vec<f64>; D],
+    u: &[Vec<f64>; D],
+    w_out: &Writes<D>,
+    s: usize,
+    first: usize,
+    stencil: u32,
+) {
+    let nodes: [usize; LANES] = std::array::from_fn(|l| first + l);
+    let st = &store.stencils;
+    let table = *st.start.get_unchecked(stencil as usize);
+    let start = *store.slice_start.get_unchecked(s);
+    let width = *store.slice_width.get_unchecked(s) as usize;
+    let (own_x, own_u) = lane_positions(x, u, &nodes);
+    let active = *store.lane_active.get_unchecked(s);
+    let mut acc = [[0.0f64; LANES]; D];
+    let mut energy = [0.0f64; LANES];
+    let mut newly = [0u32; LANES];
+    let intact = w_out.intact.add(start / LANES);
+    for k in 0..width {
+        let t = table + k;
+        let j0 = (first as isize + *st.offset.get_unchecked(t)) as usize;
+        let il = *st.inv_length.get_unchecked(t);
+        let wk = *st.weight.get_unchecked(t);
+        let mut y = [[0.0f64; LANES]; D];
+        let mut r2 = [0.0f64; LANES];
+        for d in 0..D {
+            let xj = x[d].as_ptr().add(j0);
+            let uj = u[d].as_ptr().add(j0);
+            for l in 0..LANES {
+                let v = (*xj.add(l) - own_x[d][l]) + (*uj.add(l) - own_u[d][l]);
+                y[d][l] = v;
+                r2[l] += v * v;
+            }
+        }
+        let mut bits = *intact.add(k);
+        if BREAK {
+            let brk2 = *st.break_length2.get_unchecked(t);
+            let mut over = 0u8;
+            for l in 0..LANES {
+                over |= ((r2[l] > brk2) as u8) << l;
+            }
+            over &= bits & active;
+            if over != 0 {
+                for l in (0..LANES).filter(|l| over & (1 << l) != 0) {
+                    let e = start + k * LANES + l;
+                    let st2 = r2[l].sqrt() * il - 1.0;
+                    *w_out.dissipated.add(nodes[l]) += 0.25 * wk * st2 * st2 / il;
+                    *w_out.weight.add(e) = 0.0;
+                    *w_out.break_length2.add(e) = f64::INFINITY;
+                    newly[l] += 1;
+                    if *store.fpm_node.get_unchecked(j0 + l) {
+                        *w_out.broken_to_fpm.add(nodes[l]) += 1;
+                    }
+                }
+                bits &= !over;
+                *intact.add(k) = bits;
+            }
+        }
+        let mut w = [0.0f64; LANES];
+        for l in 0..LANES {
+            w[l] = if bits & (1 << l) != 0 { wk } else { 0.0 };
+        }
+        let inv_r = inv_sqrt(&r2);
+        for l in 0..LANES {
+            let fs = w[l] * (il - inv_r[l]);
+            for d in 0..D {
+                acc[d][l] += fs * y[d][l];
+            }
+            if ENERGY {
+                let st2 = r2[l] * inv_r[l] * il - 1.0;
+                energy[l] += 0.25 * w[l] * st2 * st2 / il;
+            }
+        }
+    }
+    write_lanes::<D, BREAK, ENERGY>(store, w_out, s, &nodes, &acc, &energy, &newly);
+}
+
+/// The 2D stencil kernel in AVX-512 intrinsics: one register per lane array, the intact byte
+/// used directly as the mask of the weights and of the breaking test. The operations and their
+/// order are those of `stencil_kernel` (no fused multiply-adds), so both give the same bits.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+mod avx512 {
+    use super::{write_lanes, Writes};
+    use crate::bonds::{BondStore, LANES};
+    use std::arch::x86_64::*;
+
+    /// See `super::inv_sqrt`.
+    #[inline(always)]
+    pub(super) unsafe fn inv_sqrt(x: __m512d) -> __m512d {
+        let half_x = _mm512_mul_pd(x, _mm512_set1_pd(0.5));
+        let three_halves = _mm512_set1_pd(1.5);
+        let mut y = _mm512_rsqrt14_pd(x);
+        for _ in 0..2 {
+            let t = _mm512_fnmadd_pd(half_x, _mm512_mul_pd(y, y), three_halves);
+            y = _mm512_mul_pd(y, t);
+        }
+        y
+    }
+
+    /// # Safety
+    /// As for `super::stencil_kernel`.
+    #[inline(always)]
+    pub(super) unsafe fn stencil_kernel_2d<const BREAK: bool>(
+        store: &BondStore,
+        x: &[Vec<f64>; 2],
+        u: &[Vec<f64>; 2],
+        w_out: &Writes<2>,
+        s: usize,
+        first: usize,
+        stencil: u32,
+    ) {
+        let st = &store.stencils;
+        let table = *st.start.get_unchecked(stencil as usize);
+        let start = *store.slice_start.get_unchecked(s);
+        let width = *store.slice_width.get_unchecked(s) as usize;
+        let active: __mmask8 = *store.lane_active.get_unchecked(s);
+        let (x0, x1) = (x[0].as_ptr(), x[1].as_ptr());
+        let (u0, u1) = (u[0].as_ptr(), u[1].as_ptr());
+        let own_x0 = _mm512_loadu_pd(x0.add(first));
+        let own_x1 = _mm512_loadu_pd(x1.add(first));
+        let own_u0 = _mm512_loadu_pd(u0.add(first));
+        let own_u1 = _mm512_loadu_pd(u1.add(first));
+        let mut acc0 = _mm512_setzero_pd();
+        let mut acc1 = _mm512_setzero_pd();
+        let mut newly = [0u32; LANES];
+        let intact = w_out.intact.add(start / LANES);
+        let offset = st.offset.as_ptr().add(table);
+        let inv_length = st.inv_length.as_ptr().add(table);
+        let weight = st.weight.as_ptr().add(table);
+        let break_length2 = st.break_length2.as_ptr().add(table);
+        for k in 0..width {
+            let j0 = (first as isize + *offset.add(k)) as usize;
+            let y0 = _mm512_add_pd(
+                _mm512_sub_pd(_mm512_loadu_pd(x0.add(j0)), own_x0),
+                _mm512_sub_pd(_mm512_loadu_pd(u0.add(j0)), own_u0),
+            );
+            let y1 = _mm512_add_pd(
+                _mm512_sub_pd(_mm512_loadu_pd(x1.add(j0)), own_x1),
+                _mm512_sub_pd(_mm512_loadu_pd(u1.add(j0)), own_u1),
+            );
+            let r2 = _mm512_add_pd(_mm512_mul_pd(y0, y0), _mm512_mul_pd(y1, y1));
+            let il = *inv_length.add(k);
+            let wk = *weight.add(k);
+            let mut bits: __mmask8 = *intact.add(k);
+            if BREAK {
+                let brk2 = _mm512_set1_pd(*break_length2.add(k));
+                let over = _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(bits & active, r2, brk2);
+                if over != 0 {
+                    let mut r2_lanes = [0.0f64; LANES];
+                    _mm512_storeu_pd(r2_lanes.as_mut_ptr(), r2);
+                    for l in (0..LANES).filter(|l| over & (1 << l) != 0) {
+                        let e = start + k * LANES + l;
+                        let stretch = r2_lanes[l].sqrt() * il - 1.0;
+                        *w_out.dissipated.add(first + l) += 0.25 * wk * stretch * stretch / il;
+                        *w_out.weight.add(e) = 0.0;
+                        *w_out.break_length2.add(e) = f64::INFINITY;
+                        newly[l] += 1;
+                        if *store.fpm_node.get_unchecked(j0 + l) {
+                            *w_out.broken_to_fpm.add(first + l) += 1;
+                        }
+                    }
+                    bits &= !over;
+                    *intact.add(k) = bits;
+                }
+            }
+            let w = _mm512_maskz_mov_pd(bits, _mm512_set1_pd(wk));
+            let fs = _mm512_mul_pd(w, _mm512_sub_pd(_mm512_set1_pd(il), inv_sqrt(r2)));
+            acc0 = _mm512_add_pd(acc0, _mm512_mul_pd(fs, y0));
+            acc1 = _mm512_add_pd(acc1, _mm512_mul_pd(fs, y1));
+        }
+        let mut acc = [[0.0f64; LANES]; 2];
+        _mm512_storeu_pd(acc[0].as_mut_ptr(), acc0);
+        _mm512_storeu_pd(acc[1].as_mut_ptr(), acc1);
+        let nodes: [usize; LANES] = std::array::from_fn(|l| first + l);
+        write_lanes::<2, BREAK, false>(store, w_out, s, &nodes, &acc, &[0.0; LANES], &newly);
     }
 }

@@ -94,7 +94,10 @@ fn rigid_motions_give_zero_force() {
     let scale = max_norm(&sim.internal_force(&strain).unwrap());
     let translation = [vec![3.7e-4; n], vec![-1.1e-4; n]];
     let f = max_norm(&sim.internal_force(&translation).unwrap());
-    assert!(f / scale < 1e-12, "translation: {}", f / scale);
+    // Zero to round-off: the kernel's 1/|xi + eta| (rsqrt and Newton steps) differs from the
+    // stored 1/|xi| by a few ulp, so each bond keeps about 1e-16 w, against 1e-3 w per bond
+    // for the strain; summed over a family at an edge that is a few 1e-12 of the scale.
+    assert!(f / scale < 1e-10, "translation: {}", f / scale);
     // Small rigid rotation (exact: PMB stretch is rotation invariant).
     let th: f64 = 1e-3;
     let (cs, sn) = (th.cos(), th.sin());

@@ -138,6 +138,7 @@ impl<const D: usize> Simulation<D> {
             b.broken[..n].copy_from_slice(&s.broken);
             b.broken_to_fpm[..n].copy_from_slice(&s.broken_to_fpm);
             b.dissipated[..n].copy_from_slice(&s.dissipated);
+            b.refresh_intact();
         }
         if let Some(sw) = &mut self.switching {
             sw.counts = SwitchCounts {

@@ -1,0 +1,239 @@
+//! Stencil slices: the compact form of the bond store for the slices of a regular grid.
+//!
+//! On a regular grid, 8 consecutive nodes of one row have the same family shape: bond slot k
+//! of every lane points the same index offset away (the families are sorted by index), with
+//! the same 1/|xi|, the same weight c beta V_j and the same breaking length. For such a slice
+//! the kernel needs per slot one offset and three numbers shared by the 8 lanes, plus a byte
+//! holding which of the 8 bonds are still intact. Its partner loads become contiguous vector
+//! loads instead of gathers, and it streams about 1/8 of the per-bond data (SPEC 1.1 is
+//! unchanged: the same operations in the same order, so the forces are bit-identical to the
+//! general path; tested).
+//!
+//! Node coordinates of a grid carry round-off, so the lengths of equal bonds differ in their
+//! last bits from node to node, and the partial-volume factor of bonds at the horizon's edge
+//! amplifies that (beta = 0.03 has a relative error 30x the length's: a few 1e-12 at x = 9 cm).
+//! Lengths and weights that agree to 1e-9 count as equal, and the store then gives all 8 lanes
+//! the stencil's values (a change of the bond data below 1e-9, far below the discretisation
+//! error), so that both paths read the same numbers.
+//!
+//! The per-bond arrays of `BondStore` stay the truth for everything else (damage, switching,
+//! engine state); the stencil kernel writes a bond's break there too. After any other change
+//! of the weights (state restore, switching), `refresh_intact` rebuilds the intact bytes.
+
+use crate::bonds::{BondStore, LANES};
+use std::collections::HashMap;
+
+/// No stencil: the slice goes through the general (gathering) kernel.
+pub const GENERAL: u32 = u32::MAX;
+
+#[derive(Debug, Clone, Default)]
+pub struct Stencils {
+    /// Per slice, its stencil or `GENERAL`.
+    pub of_slice: Vec<u32>,
+    /// Stencil t owns slots start[t]..start[t+1] of the arrays below.
+    pub start: Vec<usize>,
+    /// Per slot: partner index minus the node index (the same for the 8 lanes).
+    pub offset: Vec<isize>,
+    pub inv_length: Vec<f64>,
+    /// c beta V_j of an intact bond.
+    pub weight: Vec<f64>,
+    /// ((1 + s0)|xi|)^2, infinite where the bond may not break.
+    pub break_length2: Vec<f64>,
+    /// Per slot row of the store (entry / LANES): bit l set while the bond of lane l is intact.
+    pub intact: Vec<u8>,
+}
+
+/// The squared breaking length of a bond of this length (the one formula of the store).
+#[inline]
+pub fn break_length2(critical_stretch: f64, inv_length: f64) -> f64 {
+    ((1.0 + critical_stretch) / inv_length).powi(2)
+}
+
+impl Stencils {
+    /// Find the stencil slices of a freshly built store (every bond intact except notch-cut
+    /// ones), and make the store's per-bond data of those slices equal across lanes. Identical
+    /// slot tables are stored once.
+    pub fn find(store: &mut BondStore) -> Stencils {
+        let n = store.nodes;
+        let mut st = Stencils {
+            of_slice: vec![GENERAL; store.slices()],
+            start: vec![0],
+            intact: vec![0; store.partner.len() / LANES],
+            ..Default::default()
+        };
+        // Slot tables by their offsets; a slice whose values agree with a stored table (to
+        // SAME) takes that table, so a whole grid needs a few dozen tables (cache-resident).
+        let mut by_offsets: HashMap<Vec<isize>, Vec<u32>> = HashMap::new();
+        for s in 0..store.slices() {
+            let Some(table) = slot_table(store, s, n) else {
+                continue;
+            };
+            let known = by_offsets.entry(table.offset.clone()).or_default();
+            let t = match known.iter().find(|&&t| st.agrees(t, &table)) {
+                Some(&t) => t,
+                None => {
+                    let t = (st.start.len() - 1) as u32;
+                    st.offset.extend_from_slice(&table.offset);
+                    st.inv_length.extend_from_slice(&table.inv_length);
+                    st.weight.extend_from_slice(&table.weight);
+                    st.break_length2.extend_from_slice(&table.break_length2);
+                    st.start.push(st.offset.len());
+                    known.push(t);
+                    t
+                }
+            };
+            st.of_slice[s] = t;
+            st.canonicalise(store, s, t);
+        }
+        st.refresh_intact(store);
+        st
+    }
+
+    fn slots(&self, t: u32) -> std::ops::Range<usize> {
+        self.start[t as usize]..self.start[t as usize + 1]
+    }
+
+    /// Whether table t holds the same numbers as `table` (to SAME; a slot whose bonds are all
+    /// cut has weight 0 and agrees with any weight).
+    fn agrees(&self, t: u32, table: &SlotTable) -> bool {
+        let r = self.slots(t);
+        let all = |a: &[f64], b: &[f64], f: &dyn Fn(f64, f64) -> bool| {
+            a.iter().zip(b).all(|(&x, &y)| f(x, y))
+        };
+        all(&self.inv_length[r.clone()], &table.inv_length, &close)
+            && all(&self.weight[r.clone()], &table.weight, &|a, b| {
+                a == 0.0 || b == 0.0 || close(a, b)
+            })
+            && all(&self.break_length2[r], &table.break_length2, &|a, b| {
+                a.is_finite() == b.is_finite() && (!a.is_finite() || close(a, b))
+            })
+    }
+
+    /// Give every lane of slice s the values of table t (see the module doc).
+    fn canonicalise(&mut self, store: &mut BondStore, s: usize, t: u32) {
+        let start = store.slice_start[s];
+        for (k, slot) in self.slots(t).enumerate() {
+            if self.weight[slot] == 0.0 {
+                // The table's first slice had this slot cut in every lane: take a weight now.
+                self.weight[slot] = (0..LANES)
+                    .map(|l| store.weight[start + k * LANES + l])
+                    .find(|&w| w != 0.0)
+                    .unwrap_or(0.0);
+            }
+            for l in 0..LANES {
+                let e = start + k * LANES + l;
+                store.inv_length[e] = self.inv_length[slot];
+                if store.weight[e] != 0.0 {
+                    store.weight[e] = self.weight[slot];
+                }
+                if store.break_length2[e].is_finite() {
+                    store.break_length2[e] = self.break_length2[slot];
+                }
+            }
+        }
+    }
+
+    /// Rebuild the intact bytes from the store's weights (zero once broken or cut).
+    pub fn refresh_intact(&mut self, store: &BondStore) {
+        for (row, byte) in self.intact.iter_mut().enumerate() {
+            let e = row * LANES;
+            *byte = (0..LANES)
+                .filter(|&l| store.weight[e + l] != 0.0)
+                .fold(0u8, |m, l| m | (1 << l));
+        }
+    }
+
+    /// Slices that use a stencil.
+    pub fn stencil_slices(&self) -> usize {
+        self.of_slice.iter().filter(|&&t| t != GENERAL).count()
+    }
+
+    /// Bytes of stencil data (tables and intact bytes).
+    pub fn bytes(&self) -> usize {
+        self.offset.len() * (8 * 4) + self.intact.len() + self.of_slice.len() * 4
+    }
+}
+
+struct SlotTable {
+    offset: Vec<isize>,
+    inv_length: Vec<f64>,
+    weight: Vec<f64>,
+    break_length2: Vec<f64>,
+}
+
+/// Relative agreement under which two bond lengths or weights are the same number.
+const SAME: f64 = 1e-9;
+
+fn close(a: f64, b: f64) -> bool {
+    (a - b).abs() <= SAME * a.abs().max(b.abs())
+}
+
+/// The shared slot table of slice s (lane 0's values), or None when its lanes differ in any
+/// slot.
+fn slot_table(store: &BondStore, s: usize, n: usize) -> Option<SlotTable> {
+    if !store.slice_contiguous[s] {
+        return None;
+    }
+    let first = store.lane_node[s * LANES] as usize;
+    if first + LANES > n {
+        return None; // padding lanes
+    }
+    let width = store.slice_width[s] as usize;
+    if (0..LANES).any(|l| store.family_size[first + l] as usize != width) {
+        return None;
+    }
+    let start = store.slice_start[s];
+    let mut table = SlotTable {
+        offset: Vec::with_capacity(width),
+        inv_length: Vec::with_capacity(width),
+        weight: Vec::with_capacity(width),
+        break_length2: Vec::with_capacity(width),
+    };
+    for k in 0..width {
+        let row = start + k * LANES;
+        let off = store.partner[row] as isize - first as isize;
+        let il = store.inv_length[row];
+        // The weight of an intact bond: any lane's that is not notch-cut (all equal).
+        let mut w = 0.0;
+        let mut brk: Option<f64> = None;
+        for l in 0..LANES {
+            let e = row + l;
+            let j = store.partner[e] as usize;
+            if j as isize - (first + l) as isize != off || !close(store.inv_length[e], il) {
+                return None;
+            }
+            let we = store.weight[e];
+            if we != 0.0 {
+                if w != 0.0 && !close(we, w) {
+                    return None;
+                }
+                if w == 0.0 {
+                    w = we;
+                }
+            }
+            // What the store gives (or gives on activation) this bond as breaking length.
+            let i = first + l;
+            let b = if store.breaking && !store.no_fail[i] && !store.no_fail[j] {
+                break_length2(store.critical_stretch, il)
+            } else {
+                f64::INFINITY
+            };
+            if brk.is_some_and(|v: f64| v.is_finite() != b.is_finite()) {
+                return None;
+            }
+            if brk.is_none() {
+                brk = Some(b);
+            }
+            // An intact PD bond must already carry a breaking length of that kind.
+            let active = store.lane_active[s] & (1 << l) != 0;
+            if we != 0.0 && active && store.break_length2[e].is_finite() != b.is_finite() {
+                return None;
+            }
+        }
+        table.offset.push(off);
+        table.inv_length.push(il);
+        table.weight.push(w);
+        table.break_length2.push(brk.unwrap_or(f64::INFINITY));
+    }
+    Some(table)
+}

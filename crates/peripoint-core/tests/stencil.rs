@@ -1,0 +1,148 @@
+//! The stencil slices (contiguous partner loads, shared slot data) against the general
+//! gathering kernel: same forces, breaks, energies and dissipation, bit for bit.
+//! Run with `cargo test --release`.
+
+use peripoint_core::bonds::{BondSpec, BondStore};
+use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, Segment};
+use peripoint_core::material::Pmb;
+use peripoint_core::neighbours::find_families;
+use peripoint_core::pd::{bond_forces, KernelMode};
+use peripoint_core::stencil::GENERAL;
+
+/// A notched 64 x 24 plate (dx = 0.25 mm, m = 4) whose top and bottom rows never break, and
+/// every node's PD family (so the stencil slices cover most of it).
+fn store(breaking: bool, active: Option<&[bool]>) -> (BondStore, [Vec<f64>; 2]) {
+    let dx = 0.25e-3;
+    let delta = 4.0 * dx;
+    let (nx, ny) = (64, 24);
+    let (cloud, _) = regular_grid_2d(
+        [0.0, 0.0],
+        [nx as f64 * dx, ny as f64 * dx],
+        [nx, ny],
+        Centring::Cell,
+        1.0,
+    )
+    .unwrap();
+    let n = cloud.len();
+    let no_fail: Vec<bool> = (0..n).map(|i| i < nx || i >= n - nx).collect();
+    let cuts: Vec<Box<dyn CrackSurface<2>>> = vec![Box::new(Segment {
+        p: [0.0, 12.0 * dx],
+        q: [30.0 * dx, 12.0 * dx],
+    })];
+    let pmb = Pmb::plane_stress(65e9, 204.0, 1.0, delta).unwrap();
+    let families = find_families(&cloud, delta + 0.5 * dx);
+    let spec = BondSpec {
+        micromodulus: pmb.micromodulus,
+        critical_stretch: pmb.critical_stretch,
+        horizon: delta,
+        spacing: dx,
+        cuts: &cuts,
+        no_fail: &no_fail,
+        breaking,
+        pd_nodes: None,
+        active,
+    };
+    BondStore::build(&cloud, &families, &spec).unwrap()
+}
+
+/// An opening field around the notch tip with stretches well past s0 near it.
+fn opening(x: &[Vec<f64>; 2], amplitude: f64) -> [Vec<f64>; 2] {
+    let tip = [30.0 * 0.25e-3, 12.0 * 0.25e-3];
+    let uy = x[0]
+        .iter()
+        .zip(&x[1])
+        .map(|(&a, &b)| {
+            let r = ((a - tip[0]).powi(2) + (b - tip[1]).powi(2)).sqrt();
+            amplitude * (b - tip[1]).signum() * (1.0 - r / 0.02).max(0.0)
+        })
+        .collect();
+    [x[0].iter().map(|&a| 1e-4 * a).collect(), uy]
+}
+
+fn run_passes(store: &mut BondStore, x: &[Vec<f64>; 2]) -> Vec<[Vec<f64>; 2]> {
+    let p = store.padded_nodes();
+    let mut out = vec![];
+    for (pass, amplitude) in [0.0, 2e-7, 6e-7, 1.2e-6].into_iter().enumerate() {
+        let u = opening(x, amplitude);
+        let mut f = [vec![0.0; p], vec![0.0; p]];
+        let mut e = vec![0.0; p];
+        let mode = KernelMode {
+            break_bonds: true,
+            energy: pass % 2 == 1,
+        };
+        bond_forces(store, x, &u, &mut f, &mut e, mode);
+        out.push(f);
+        out.push([e, vec![]]);
+    }
+    out
+}
+
+fn compare(active: Option<&[bool]>) {
+    let (mut fast, x) = store(true, active);
+    let (mut general, _) = store(true, active);
+    let covered = fast.stencils.stencil_slices();
+    assert!(
+        covered * 2 > fast.slices(),
+        "only {covered} of {} slices are stencils",
+        fast.slices()
+    );
+    general.stencils.of_slice.fill(GENERAL);
+    let a = run_passes(&mut fast, &x);
+    let b = run_passes(&mut general, &x);
+    for (fa, fb) in a.iter().zip(&b) {
+        for d in 0..2 {
+            assert!(
+                fa[d]
+                    .iter()
+                    .zip(&fb[d])
+                    .all(|(p, q)| p.to_bits() == q.to_bits()),
+                "forces or energies differ"
+            );
+        }
+    }
+    assert!(fast.broken_bonds() > 400, "the passes must break bonds");
+    assert_eq!(fast.broken, general.broken);
+    assert_eq!(fast.weight, general.weight);
+    assert_eq!(fast.dissipated, general.dissipated);
+    // Both kernels keep the intact bytes up to date.
+    let fresh = {
+        let mut g = general.clone();
+        g.refresh_intact();
+        g.stencils.intact
+    };
+    assert!(fast.stencils.intact == fresh && general.stencils.intact == fresh);
+}
+
+#[test]
+fn stencil_slices_match_the_general_kernel_bit_for_bit() {
+    compare(None);
+}
+
+#[test]
+fn stencil_slices_leave_fpm_lanes_silent_as_the_general_kernel() {
+    // Adaptive switching: only a band around the notch tip is PD, the other lanes are silent.
+    let n = 64 * 24;
+    let active: Vec<bool> = (0..n)
+        .map(|i| (24..44).contains(&(i % 64)) && (4..20).contains(&(i / 64)))
+        .collect();
+    compare(Some(&active));
+}
+
+#[test]
+fn equal_bonds_of_a_stencil_slice_get_equal_data() {
+    let (st, _) = store(false, None);
+    let sl = (0..st.slices())
+        .find(|&s| st.stencils.of_slice[s] != GENERAL)
+        .unwrap();
+    let start = st.slice_start[sl];
+    for k in 0..st.slice_width[sl] as usize {
+        let row = start + k * 8;
+        for l in 1..8 {
+            assert_eq!(
+                st.inv_length[row + l].to_bits(),
+                st.inv_length[row].to_bits()
+            );
+            assert_eq!(st.partner[row + l], st.partner[row] + l as u32);
+        }
+    }
+}
