@@ -320,7 +320,7 @@ impl BondStore {
             no_fail: spec.no_fail.to_vec(),
             stencils: Stencils::default(),
         };
-        store.stencils = Stencils::find(&mut store);
+        store.stencils = Stencils::find(&mut store, &coords);
         Ok((store, coords))
     }
 

@@ -118,19 +118,20 @@ impl<const D: usize> SliceKernel<D> {
         u: &[Vec<f64>; D],
         s: usize,
     ) {
-        // The hand-vectorised stencil kernel (2D force passes, AVX-512 builds); the energy
-        // passes and other targets take the portable form of the same arithmetic.
+        // The hand-vectorised stencil kernel (2D, AVX-512 builds); other targets take the
+        // portable form of the same arithmetic.
         #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-        if D == 2 && !ENERGY {
+        if D == 2 {
             let store = &*self.store;
             let stencil = *store.stencils.of_slice.get_unchecked(s);
             if stencil != GENERAL {
                 let first = *store.lane_node.get_unchecked(s * LANES) as usize;
                 // SAFETY of the casts: D == 2, so these are the same types.
-                let x2 = &*(x as *const [Vec<f64>; D] as *const [Vec<f64>; 2]);
                 let u2 = &*(u as *const [Vec<f64>; D] as *const [Vec<f64>; 2]);
                 let w2 = &*(&self.writes as *const Writes<D> as *const Writes<2>);
-                return avx512::stencil_kernel_2d::<BREAK>(store, x2, u2, w2, s, first, stencil);
+                return avx512::stencil_kernel_2d::<BREAK, ENERGY>(
+                    store, u2, w2, s, first, stencil,
+                );
             }
         }
         debug_assert!(x[0].len() == self.padded && u[0].len() == self.padded);
@@ -341,9 +342,10 @@ unsafe fn write_lanes<const D: usize, const BREAK: bool, const ENERGY: bool>(
 }
 
 /// A stencil slice (`stencil`): lanes are the nodes first..first+8, slot k's partners the nodes
-/// first+offset_k.. (contiguous loads), and slot data shared by the lanes; the intact byte of
-/// the slot says which lanes' bonds still carry force. The arithmetic is the general kernel's,
-/// in the same order, so the result is bit-identical.
+/// first+offset_k.. (contiguous loads), and slot data shared by the lanes, the reference bond
+/// vector xi among them; the intact byte of the slot says which lanes' bonds still carry force.
+/// The bond is formed as xi + (u_j - u_i), so the partners' positions are never loaded. This is
+/// the portable form; AVX-512 builds run `avx512::stencil_kernel_2d`, which fuses multiply-adds.
 #[inline(always)]
 unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
     store: &BondStore,
@@ -359,7 +361,7 @@ unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
     let table = *st.start.get_unchecked(stencil as usize);
     let start = *store.slice_start.get_unchecked(s);
     let width = *store.slice_width.get_unchecked(s) as usize;
-    let (own_x, own_u) = lane_positions(x, u, &nodes);
+    let (_, own_u) = lane_positions(x, u, &nodes);
     let active = *store.lane_active.get_unchecked(s);
     let mut acc = [[0.0f64; LANES]; D];
     let mut energy = [0.0f64; LANES];
@@ -373,10 +375,10 @@ unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
         let mut y = [[0.0f64; LANES]; D];
         let mut r2 = [0.0f64; LANES];
         for d in 0..D {
-            let xj = x[d].as_ptr().add(j0);
+            let xi = *st.bond_vector.get_unchecked(t * D + d);
             let uj = u[d].as_ptr().add(j0);
             for l in 0..LANES {
-                let v = (*xj.add(l) - own_x[d][l]) + (*uj.add(l) - own_u[d][l]);
+                let v = xi + (*uj.add(l) - own_u[d][l]);
                 y[d][l] = v;
                 r2[l] += v * v;
             }
@@ -425,8 +427,8 @@ unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
 }
 
 /// The 2D stencil kernel in AVX-512 intrinsics: one register per lane array, the intact byte
-/// used directly as the mask of the weights and of the breaking test. The operations and their
-/// order are those of `stencil_kernel` (no fused multiply-adds), so both give the same bits.
+/// used directly as the mask of the forces and of the breaking test, fused multiply-adds for
+/// |y|^2 and the sums. Its results differ from the general kernel's by round-off only (tested).
 #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
 mod avx512 {
     use super::{write_lanes, Writes};
@@ -449,9 +451,8 @@ mod avx512 {
     /// # Safety
     /// As for `super::stencil_kernel`.
     #[inline(always)]
-    pub(super) unsafe fn stencil_kernel_2d<const BREAK: bool>(
+    pub(super) unsafe fn stencil_kernel_2d<const BREAK: bool, const ENERGY: bool>(
         store: &BondStore,
-        x: &[Vec<f64>; 2],
         u: &[Vec<f64>; 2],
         w_out: &Writes<2>,
         s: usize,
@@ -463,31 +464,31 @@ mod avx512 {
         let start = *store.slice_start.get_unchecked(s);
         let width = *store.slice_width.get_unchecked(s) as usize;
         let active: __mmask8 = *store.lane_active.get_unchecked(s);
-        let (x0, x1) = (x[0].as_ptr(), x[1].as_ptr());
         let (u0, u1) = (u[0].as_ptr(), u[1].as_ptr());
-        let own_x0 = _mm512_loadu_pd(x0.add(first));
-        let own_x1 = _mm512_loadu_pd(x1.add(first));
         let own_u0 = _mm512_loadu_pd(u0.add(first));
         let own_u1 = _mm512_loadu_pd(u1.add(first));
         let mut acc0 = _mm512_setzero_pd();
         let mut acc1 = _mm512_setzero_pd();
+        let mut energy = _mm512_setzero_pd();
         let mut newly = [0u32; LANES];
         let intact = w_out.intact.add(start / LANES);
         let offset = st.offset.as_ptr().add(table);
+        let xi = st.bond_vector.as_ptr().add(2 * table);
         let inv_length = st.inv_length.as_ptr().add(table);
         let weight = st.weight.as_ptr().add(table);
         let break_length2 = st.break_length2.as_ptr().add(table);
         for k in 0..width {
             let j0 = (first as isize + *offset.add(k)) as usize;
+            // xi + eta with eta = u_j - u_i: a rigid translation gives eta = 0 exactly.
             let y0 = _mm512_add_pd(
-                _mm512_sub_pd(_mm512_loadu_pd(x0.add(j0)), own_x0),
+                _mm512_set1_pd(*xi.add(2 * k)),
                 _mm512_sub_pd(_mm512_loadu_pd(u0.add(j0)), own_u0),
             );
             let y1 = _mm512_add_pd(
-                _mm512_sub_pd(_mm512_loadu_pd(x1.add(j0)), own_x1),
+                _mm512_set1_pd(*xi.add(2 * k + 1)),
                 _mm512_sub_pd(_mm512_loadu_pd(u1.add(j0)), own_u1),
             );
-            let r2 = _mm512_add_pd(_mm512_mul_pd(y0, y0), _mm512_mul_pd(y1, y1));
+            let r2 = _mm512_fmadd_pd(y1, y1, _mm512_mul_pd(y0, y0));
             let il = *inv_length.add(k);
             let wk = *weight.add(k);
             let mut bits: __mmask8 = *intact.add(k);
@@ -512,15 +513,36 @@ mod avx512 {
                     *intact.add(k) = bits;
                 }
             }
-            let w = _mm512_maskz_mov_pd(bits, _mm512_set1_pd(wk));
-            let fs = _mm512_mul_pd(w, _mm512_sub_pd(_mm512_set1_pd(il), inv_sqrt(r2)));
-            acc0 = _mm512_add_pd(acc0, _mm512_mul_pd(fs, y0));
-            acc1 = _mm512_add_pd(acc1, _mm512_mul_pd(fs, y1));
+            // Broken and cut bonds: the mask zeroes their force whatever the lane computed.
+            let inv_r = inv_sqrt(r2);
+            let fs = _mm512_maskz_mul_pd(
+                bits,
+                _mm512_set1_pd(wk),
+                _mm512_sub_pd(_mm512_set1_pd(il), inv_r),
+            );
+            acc0 = _mm512_fmadd_pd(fs, y0, acc0);
+            acc1 = _mm512_fmadd_pd(fs, y1, acc1);
+            if ENERGY {
+                // W_i += w s^2 |xi| / 4 with s = r/|xi| - 1 (module doc).
+                let stretch = _mm512_fmsub_pd(
+                    _mm512_mul_pd(r2, inv_r),
+                    _mm512_set1_pd(il),
+                    _mm512_set1_pd(1.0),
+                );
+                let term = _mm512_maskz_mul_pd(
+                    bits,
+                    _mm512_mul_pd(stretch, stretch),
+                    _mm512_set1_pd(0.25 * wk / il),
+                );
+                energy = _mm512_add_pd(energy, term);
+            }
         }
         let mut acc = [[0.0f64; LANES]; 2];
         _mm512_storeu_pd(acc[0].as_mut_ptr(), acc0);
         _mm512_storeu_pd(acc[1].as_mut_ptr(), acc1);
+        let mut e = [0.0f64; LANES];
+        _mm512_storeu_pd(e.as_mut_ptr(), energy);
         let nodes: [usize; LANES] = std::array::from_fn(|l| first + l);
-        write_lanes::<2, BREAK, false>(store, w_out, s, &nodes, &acc, &[0.0; LANES], &newly);
+        write_lanes::<2, BREAK, ENERGY>(store, w_out, s, &nodes, &acc, &e, &newly);
     }
 }

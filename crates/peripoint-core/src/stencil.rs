@@ -2,12 +2,12 @@
 //!
 //! On a regular grid, 8 consecutive nodes of one row have the same family shape: bond slot k
 //! of every lane points the same index offset away (the families are sorted by index), with
-//! the same 1/|xi|, the same weight c beta V_j and the same breaking length. For such a slice
-//! the kernel needs per slot one offset and three numbers shared by the 8 lanes, plus a byte
-//! holding which of the 8 bonds are still intact. Its partner loads become contiguous vector
-//! loads instead of gathers, and it streams about 1/8 of the per-bond data (SPEC 1.1 is
-//! unchanged: the same operations in the same order, so the forces are bit-identical to the
-//! general path; tested).
+//! the same bond vector xi, 1/|xi|, weight c beta V_j and breaking length. For such a slice
+//! the kernel needs per slot one offset and these numbers, shared by the 8 lanes, plus a byte
+//! holding which of the 8 bonds are still intact. It forms xi + (u_j - u_i) with contiguous
+//! vector loads of the partners' displacements instead of gathers of positions and
+//! displacements, and streams about 1/8 of the per-bond data. The equations (SPEC 1.1) are
+//! unchanged; the forces agree with the general path's to round-off (tested).
 //!
 //! Node coordinates of a grid carry round-off, so the lengths of equal bonds differ in their
 //! last bits from node to node, and the partial-volume factor of bonds at the horizon's edge
@@ -34,6 +34,10 @@ pub struct Stencils {
     pub start: Vec<usize>,
     /// Per slot: partner index minus the node index (the same for the 8 lanes).
     pub offset: Vec<isize>,
+    /// Reference bond vector xi = x_j - x_i, `dims` values per slot: the kernel forms
+    /// xi + (u_j - u_i) without loading the partners' positions.
+    pub bond_vector: Vec<f64>,
+    pub dims: usize,
     pub inv_length: Vec<f64>,
     /// c beta V_j of an intact bond.
     pub weight: Vec<f64>,
@@ -53,19 +57,20 @@ impl Stencils {
     /// Find the stencil slices of a freshly built store (every bond intact except notch-cut
     /// ones), and make the store's per-bond data of those slices equal across lanes. Identical
     /// slot tables are stored once.
-    pub fn find(store: &mut BondStore) -> Stencils {
+    pub fn find(store: &mut BondStore, coords: &[Vec<f64>]) -> Stencils {
         let n = store.nodes;
         let mut st = Stencils {
             of_slice: vec![GENERAL; store.slices()],
             start: vec![0],
             intact: vec![0; store.partner.len() / LANES],
+            dims: coords.len(),
             ..Default::default()
         };
         // Slot tables by their offsets; a slice whose values agree with a stored table (to
         // SAME) takes that table, so a whole grid needs a few dozen tables (cache-resident).
         let mut by_offsets: HashMap<Vec<isize>, Vec<u32>> = HashMap::new();
         for s in 0..store.slices() {
-            let Some(table) = slot_table(store, s, n) else {
+            let Some(table) = slot_table(store, coords, s, n) else {
                 continue;
             };
             let known = by_offsets.entry(table.offset.clone()).or_default();
@@ -74,6 +79,7 @@ impl Stencils {
                 None => {
                     let t = (st.start.len() - 1) as u32;
                     st.offset.extend_from_slice(&table.offset);
+                    st.bond_vector.extend_from_slice(&table.bond_vector);
                     st.inv_length.extend_from_slice(&table.inv_length);
                     st.weight.extend_from_slice(&table.weight);
                     st.break_length2.extend_from_slice(&table.break_length2);
@@ -100,7 +106,15 @@ impl Stencils {
         let all = |a: &[f64], b: &[f64], f: &dyn Fn(f64, f64) -> bool| {
             a.iter().zip(b).all(|(&x, &y)| f(x, y))
         };
-        all(&self.inv_length[r.clone()], &table.inv_length, &close)
+        // Bond vectors agree component by component to SAME of the bond's length.
+        let dims = self.dims;
+        let vectors = self.bond_vector[r.start * dims..r.end * dims]
+            .chunks(dims)
+            .zip(table.bond_vector.chunks(dims))
+            .zip(&table.inv_length)
+            .all(|((a, b), il)| a.iter().zip(b).all(|(p, q)| (p - q).abs() * il <= SAME));
+        vectors
+            && all(&self.inv_length[r.clone()], &table.inv_length, &close)
             && all(&self.weight[r.clone()], &table.weight, &|a, b| {
                 a == 0.0 || b == 0.0 || close(a, b)
             })
@@ -150,12 +164,13 @@ impl Stencils {
 
     /// Bytes of stencil data (tables and intact bytes).
     pub fn bytes(&self) -> usize {
-        self.offset.len() * (8 * 4) + self.intact.len() + self.of_slice.len() * 4
+        self.offset.len() * 8 * (4 + self.dims) + self.intact.len() + self.of_slice.len() * 4
     }
 }
 
 struct SlotTable {
     offset: Vec<isize>,
+    bond_vector: Vec<f64>,
     inv_length: Vec<f64>,
     weight: Vec<f64>,
     break_length2: Vec<f64>,
@@ -170,7 +185,7 @@ fn close(a: f64, b: f64) -> bool {
 
 /// The shared slot table of slice s (lane 0's values), or None when its lanes differ in any
 /// slot.
-fn slot_table(store: &BondStore, s: usize, n: usize) -> Option<SlotTable> {
+fn slot_table(store: &BondStore, coords: &[Vec<f64>], s: usize, n: usize) -> Option<SlotTable> {
     if !store.slice_contiguous[s] {
         return None;
     }
@@ -185,6 +200,7 @@ fn slot_table(store: &BondStore, s: usize, n: usize) -> Option<SlotTable> {
     let start = store.slice_start[s];
     let mut table = SlotTable {
         offset: Vec::with_capacity(width),
+        bond_vector: Vec::with_capacity(width * coords.len()),
         inv_length: Vec::with_capacity(width),
         weight: Vec::with_capacity(width),
         break_length2: Vec::with_capacity(width),
@@ -200,6 +216,14 @@ fn slot_table(store: &BondStore, s: usize, n: usize) -> Option<SlotTable> {
             let e = row + l;
             let j = store.partner[e] as usize;
             if j as isize - (first + l) as isize != off || !close(store.inv_length[e], il) {
+                return None;
+            }
+            // Same length is not enough: the bond vectors must agree too.
+            let j_first = store.partner[row] as usize;
+            if coords
+                .iter()
+                .any(|c| ((c[j] - c[first + l]) - (c[j_first] - c[first])).abs() * il > SAME)
+            {
                 return None;
             }
             let we = store.weight[e];
@@ -231,6 +255,10 @@ fn slot_table(store: &BondStore, s: usize, n: usize) -> Option<SlotTable> {
             }
         }
         table.offset.push(off);
+        let j = store.partner[row] as usize;
+        table
+            .bond_vector
+            .extend(coords.iter().map(|c| c[j] - c[first]));
         table.inv_length.push(il);
         table.weight.push(w);
         table.break_length2.push(brk.unwrap_or(f64::INFINITY));

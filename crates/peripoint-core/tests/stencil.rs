@@ -1,5 +1,5 @@
 //! The stencil slices (contiguous partner loads, shared slot data) against the general
-//! gathering kernel: same forces, breaks, energies and dissipation, bit for bit.
+//! gathering kernel: the same breaks, and forces, energies and dissipation to round-off.
 //! Run with `cargo test --release`.
 
 use peripoint_core::bonds::{BondSpec, BondStore};
@@ -89,21 +89,34 @@ fn compare(active: Option<&[bool]>) {
     general.stencils.of_slice.fill(GENERAL);
     let a = run_passes(&mut fast, &x);
     let b = run_passes(&mut general, &x);
+    // Round-off only. The stencil kernel forms xi + (u_j - u_i) with one xi per slot, the general
+    // one (x_j - x_i) + (u_j - u_i) per lane: the two reference vectors differ by the round-off
+    // of the coordinates (~4e-18 m here), against bond elongations s |xi| ~ 2.5e-8 m at the
+    // strain 1e-4 of the first pass: forces then agree to ~1e-10 of the largest.
     for (fa, fb) in a.iter().zip(&b) {
         for d in 0..2 {
+            let scale = fb[d].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let worst = fa[d]
+                .iter()
+                .zip(&fb[d])
+                .fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
             assert!(
-                fa[d]
-                    .iter()
-                    .zip(&fb[d])
-                    .all(|(p, q)| p.to_bits() == q.to_bits()),
-                "forces or energies differ"
+                worst <= 1e-9 * scale,
+                "forces or energies differ by {worst:e} of {scale:e}"
             );
         }
     }
     assert!(fast.broken_bonds() > 400, "the passes must break bonds");
     assert_eq!(fast.broken, general.broken);
     assert_eq!(fast.weight, general.weight);
-    assert_eq!(fast.dissipated, general.dissipated);
+    let worst = fast
+        .dissipated
+        .iter()
+        .zip(&general.dissipated)
+        .fold(0.0f64, |m, (p, q)| {
+            m.max((p - q).abs() / q.abs().max(1e-300))
+        });
+    assert!(worst < 1e-9, "dissipated energy differs by {worst:e}");
     // Both kernels keep the intact bytes up to date.
     let fresh = {
         let mut g = general.clone();
@@ -114,7 +127,7 @@ fn compare(active: Option<&[bool]>) {
 }
 
 #[test]
-fn stencil_slices_match_the_general_kernel_bit_for_bit() {
+fn stencil_slices_match_the_general_kernel() {
     compare(None);
 }
 
