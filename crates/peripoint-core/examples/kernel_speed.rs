@@ -77,6 +77,7 @@ fn main() {
         sim.bonds().unwrap().bytes_per_bond(),
         sim.bonds().unwrap().broken_bonds()
     );
+    println!("thread 0 phases: {:?}", sim.phase_seconds());
     let b = sim.bonds().unwrap();
     println!(
         "stencil slices {} of {}, {} stencil tables",

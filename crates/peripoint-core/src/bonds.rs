@@ -331,16 +331,24 @@ impl BondStore {
         self.stencils = st;
     }
 
-    /// The bond entries of node i's family (notch-cut and broken ones included).
+    /// The bond entries of node i's family (notch-cut and broken ones included). They fill the
+    /// first slots of the lane, or (stencil slices at grid edges) sit among padding slots.
     pub fn entries(&self, i: usize) -> impl Iterator<Item = usize> + '_ {
         let lane = self.lane_of[i];
         let (s, l, len) = if lane == u32::MAX {
             (0, 0, 0)
         } else {
             let lane = lane as usize;
-            (lane / LANES, lane % LANES, self.family_size[i] as usize)
+            (
+                lane / LANES,
+                lane % LANES,
+                self.slice_width[lane / LANES] as usize,
+            )
         };
-        (0..len).map(move |k| self.slice_start[s] + k * LANES + l)
+        let dummy = self.nodes as u32;
+        (0..len)
+            .map(move |k| self.slice_start[s] + k * LANES + l)
+            .filter(move |&e| self.partner[e] != dummy)
     }
 
     /// Whether slice s holds at least one PD lane (the kernel can skip the others).

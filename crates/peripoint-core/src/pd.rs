@@ -369,21 +369,27 @@ unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
     let intact = w_out.intact.add(start / LANES);
     for k in 0..width {
         let t = table + k;
-        let j0 = (first as isize + *st.offset.get_unchecked(t)) as usize;
+        let j0 = (first as isize).wrapping_add(*st.offset.get_unchecked(t)) as usize;
         let il = *st.inv_length.get_unchecked(t);
         let wk = *st.weight.get_unchecked(t);
+        let mut bits = *intact.add(k);
         let mut y = [[0.0f64; LANES]; D];
         let mut r2 = [0.0f64; LANES];
         for d in 0..D {
             let xi = *st.bond_vector.get_unchecked(t * D + d);
-            let uj = u[d].as_ptr().add(j0);
+            let uj = u[d].as_ptr().wrapping_add(j0);
             for l in 0..LANES {
-                let v = xi + (*uj.add(l) - own_u[d][l]);
+                // Only intact bonds read their partner (an absent one may lie outside the array).
+                let u_j = if bits & (1 << l) != 0 {
+                    *uj.add(l)
+                } else {
+                    0.0
+                };
+                let v = xi + (u_j - own_u[d][l]);
                 y[d][l] = v;
                 r2[l] += v * v;
             }
         }
-        let mut bits = *intact.add(k);
         if BREAK {
             let brk2 = *st.break_length2.get_unchecked(t);
             let mut over = 0u8;
@@ -478,20 +484,22 @@ mod avx512 {
         let weight = st.weight.as_ptr().add(table);
         let break_length2 = st.break_length2.as_ptr().add(table);
         for k in 0..width {
-            let j0 = (first as isize + *offset.add(k)) as usize;
+            let j0 = (first as isize).wrapping_add(*offset.add(k)) as usize;
             // xi + eta with eta = u_j - u_i: a rigid translation gives eta = 0 exactly.
+            let mut bits: __mmask8 = *intact.add(k);
+            // Only intact bonds load their partner: at a grid edge, a lane without the bond may
+            // point outside the arrays, and a masked-off element of a masked load never faults.
             let y0 = _mm512_add_pd(
                 _mm512_set1_pd(*xi.add(2 * k)),
-                _mm512_sub_pd(_mm512_loadu_pd(u0.add(j0)), own_u0),
+                _mm512_sub_pd(_mm512_maskz_loadu_pd(bits, u0.wrapping_add(j0)), own_u0),
             );
             let y1 = _mm512_add_pd(
                 _mm512_set1_pd(*xi.add(2 * k + 1)),
-                _mm512_sub_pd(_mm512_loadu_pd(u1.add(j0)), own_u1),
+                _mm512_sub_pd(_mm512_maskz_loadu_pd(bits, u1.wrapping_add(j0)), own_u1),
             );
             let r2 = _mm512_fmadd_pd(y1, y1, _mm512_mul_pd(y0, y0));
             let il = *inv_length.add(k);
             let wk = *weight.add(k);
-            let mut bits: __mmask8 = *intact.add(k);
             if BREAK {
                 let brk2 = _mm512_set1_pd(*break_length2.add(k));
                 let over = _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(bits & active, r2, brk2);

@@ -70,6 +70,9 @@ impl Stencils {
         // SAME) takes that table, so a whole grid needs a few dozen tables (cache-resident).
         let mut by_offsets: HashMap<Vec<isize>, Vec<u32>> = HashMap::new();
         for s in 0..store.slices() {
+            if !align_lanes(store, s, n) {
+                continue;
+            }
             let Some(table) = slot_table(store, coords, s, n) else {
                 continue;
             };
@@ -136,6 +139,9 @@ impl Stencils {
             }
             for l in 0..LANES {
                 let e = start + k * LANES + l;
+                if store.partner[e] as usize == store.nodes {
+                    continue; // padding: this lane has no such bond
+                }
                 store.inv_length[e] = self.inv_length[slot];
                 if store.weight[e] != 0.0 {
                     store.weight[e] = self.weight[slot];
@@ -183,20 +189,55 @@ fn close(a: f64, b: f64) -> bool {
     (a - b).abs() <= SAME * a.abs().max(b.abs())
 }
 
-/// The shared slot table of slice s (lane 0's values), or None when its lanes differ in any
-/// slot.
-fn slot_table(store: &BondStore, coords: &[Vec<f64>], s: usize, n: usize) -> Option<SlotTable> {
+/// Put the bonds of slice s's lanes in the slots of their offsets when the lanes' families
+/// are parts of one family shape of `width` offsets (the slices at a grid's left and right
+/// edges, where the outer lanes miss bonds): bond slot k of every lane then points offset k
+/// away or holds padding. Returns false (and leaves the slice alone) otherwise.
+fn align_lanes(store: &mut BondStore, s: usize, n: usize) -> bool {
     if !store.slice_contiguous[s] {
-        return None;
+        return false;
     }
     let first = store.lane_node[s * LANES] as usize;
     if first + LANES > n {
-        return None; // padding lanes
+        return false; // padding lanes
     }
+    let (start, width) = (store.slice_start[s], store.slice_width[s] as usize);
+    let present = |e: usize| store.partner[e] as usize != n;
+    let mut union: Vec<isize> = (0..width * LANES)
+        .filter(|&o| present(start + o))
+        .map(|o| store.partner[start + o] as isize - (first + o % LANES) as isize)
+        .collect();
+    union.sort_unstable();
+    union.dedup();
+    if union.len() != width {
+        return false;
+    }
+    // New slot of every entry (padding entries keep their padding values).
+    let mut moved = vec![usize::MAX; width * LANES];
+    for o in (0..width * LANES).filter(|&o| present(start + o)) {
+        let off = store.partner[start + o] as isize - (first + o % LANES) as isize;
+        let k = union.binary_search(&off).expect("offset is in the union");
+        moved[k * LANES + o % LANES] = o;
+    }
+    fn permute<T: Copy>(v: &mut [T], start: usize, moved: &[usize], pad: T) {
+        let old: Vec<T> = v[start..start + moved.len()].to_vec();
+        for (slot, &o) in moved.iter().enumerate() {
+            v[start + slot] = if o == usize::MAX { pad } else { old[o] };
+        }
+    }
+    let dummy = n as u32;
+    permute(&mut store.partner, start, &moved, dummy);
+    permute(&mut store.inv_length, start, &moved, 1.0);
+    permute(&mut store.weight, start, &moved, 0.0);
+    permute(&mut store.break_length2, start, &moved, f64::INFINITY);
+    true
+}
+
+/// The shared slot table of slice s (the first present lane's values), or None when its lanes
+/// differ in any slot. Padding entries (lanes without that bond) take no part.
+fn slot_table(store: &BondStore, coords: &[Vec<f64>], s: usize, n: usize) -> Option<SlotTable> {
+    let first = store.lane_node[s * LANES] as usize;
     let width = store.slice_width[s] as usize;
-    if (0..LANES).any(|l| store.family_size[first + l] as usize != width) {
-        return None;
-    }
     let start = store.slice_start[s];
     let mut table = SlotTable {
         offset: Vec::with_capacity(width),
@@ -207,22 +248,28 @@ fn slot_table(store: &BondStore, coords: &[Vec<f64>], s: usize, n: usize) -> Opt
     };
     for k in 0..width {
         let row = start + k * LANES;
-        let off = store.partner[row] as isize - first as isize;
-        let il = store.inv_length[row];
+        let lanes: Vec<usize> = (0..LANES)
+            .filter(|&l| store.partner[row + l] as usize != n)
+            .collect();
+        let &l0 = lanes.first()?;
+        let j0 = store.partner[row + l0] as usize;
+        let off = j0 as isize - (first + l0) as isize;
+        let il = store.inv_length[row + l0];
+        let xi: Vec<f64> = coords.iter().map(|c| c[j0] - c[first + l0]).collect();
         // The weight of an intact bond: any lane's that is not notch-cut (all equal).
         let mut w = 0.0;
         let mut brk: Option<f64> = None;
-        for l in 0..LANES {
+        for &l in &lanes {
             let e = row + l;
             let j = store.partner[e] as usize;
             if j as isize - (first + l) as isize != off || !close(store.inv_length[e], il) {
                 return None;
             }
             // Same length is not enough: the bond vectors must agree too.
-            let j_first = store.partner[row] as usize;
             if coords
                 .iter()
-                .any(|c| ((c[j] - c[first + l]) - (c[j_first] - c[first])).abs() * il > SAME)
+                .zip(&xi)
+                .any(|(c, x)| ((c[j] - c[first + l]) - x).abs() * il > SAME)
             {
                 return None;
             }
@@ -255,10 +302,7 @@ fn slot_table(store: &BondStore, coords: &[Vec<f64>], s: usize, n: usize) -> Opt
             }
         }
         table.offset.push(off);
-        let j = store.partner[row] as usize;
-        table
-            .bond_vector
-            .extend(coords.iter().map(|c| c[j] - c[first]));
+        table.bond_vector.extend_from_slice(&xi);
         table.inv_length.push(il);
         table.weight.push(w);
         table.break_length2.push(brk.unwrap_or(f64::INFINITY));

@@ -144,18 +144,33 @@ fn stencil_slices_leave_fpm_lanes_silent_as_the_general_kernel() {
 #[test]
 fn equal_bonds_of_a_stencil_slice_get_equal_data() {
     let (st, _) = store(false, None);
-    let sl = (0..st.slices())
-        .find(|&s| st.stencils.of_slice[s] != GENERAL)
-        .unwrap();
-    let start = st.slice_start[sl];
-    for k in 0..st.slice_width[sl] as usize {
-        let row = start + k * 8;
-        for l in 1..8 {
-            assert_eq!(
-                st.inv_length[row + l].to_bits(),
-                st.inv_length[row].to_bits()
-            );
-            assert_eq!(st.partner[row + l], st.partner[row] + l as u32);
+    assert_eq!(
+        st.stencils.stencil_slices(),
+        st.slices(),
+        "a regular grid is all stencils"
+    );
+    let dummy = st.nodes as u32;
+    for sl in 0..st.slices() {
+        let start = st.slice_start[sl];
+        let first = st.lane_node[sl * 8];
+        for k in 0..st.slice_width[sl] as usize {
+            let row = start + k * 8;
+            let lanes: Vec<usize> = (0..8).filter(|&l| st.partner[row + l] != dummy).collect();
+            let l0 = lanes[0];
+            for &l in &lanes {
+                assert_eq!(
+                    st.inv_length[row + l].to_bits(),
+                    st.inv_length[row + l0].to_bits()
+                );
+                assert_eq!(
+                    st.partner[row + l] as i64 - (first as i64 + l as i64),
+                    st.partner[row + l0] as i64 - (first as i64 + l0 as i64)
+                );
+            }
         }
     }
+    // Every node keeps its whole family, wherever its bonds sit in the slice.
+    let total: usize = (0..st.nodes).map(|i| st.entries(i).count()).sum();
+    assert_eq!(total, st.directed_bonds);
+    assert!((0..st.nodes).all(|i| st.entries(i).count() == st.family_size[i] as usize));
 }
