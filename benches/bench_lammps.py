@@ -24,7 +24,6 @@ import argparse
 import json
 import os
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -167,7 +166,9 @@ def main() -> int:
             f"{lm['particles']} particles; runs {lm['walls_s']})"
         )
         print(f"  crack            branching x = {fmt(lm['branching_x_mm'])} mm, tips {lm['tips_mm']}")
-        print(f"ratio              Peripoint is {result['ratio']:.1f}x faster (whole process against whole process)")
+        print(
+            f"ratio              Peripoint is {result['ratio']:.1f}x faster (whole process against whole process)"
+        )
     else:
         print("LAMMPS             not available (install it: apt-get install -y lammps); no ratio")
     if a.json:

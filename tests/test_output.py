@@ -28,8 +28,9 @@ def test_meshio_reads_back_every_field(series):
     u, v, d = frames[2]
     assert np.array_equal(m.points[:, :2], pos)
     assert np.array_equal(m.point_data["displacement"][:, :2], u)
-    assert np.array_equal(m.point_data["velocity"][:, :2], v)
-    assert np.array_equal(m.point_data["damage"], d)
+    # Velocity and damage are Float32 in the file (output.VtuSeries).
+    assert np.array_equal(m.point_data["velocity"][:, :2], v.astype(np.float32))
+    assert np.array_equal(m.point_data["damage"], d.astype(np.float32))
     assert m.cells[0].type == "vertex" and len(m.cells[0].data) == 500
 
 
@@ -43,7 +44,7 @@ def test_vtk_reads_the_files_as_paraview_does(series):
     r.Update()
     g = r.GetOutput()
     assert g.GetNumberOfPoints() == 500 and g.GetNumberOfCells() == 500
-    assert np.array_equal(vtk_to_numpy(g.GetPointData().GetArray("damage")), frames[1][2])
+    assert np.array_equal(vtk_to_numpy(g.GetPointData().GetArray("damage")), frames[1][2].astype(np.float32))
     assert np.array_equal(vtk_to_numpy(g.GetPoints().GetData())[:, :2], pos)
 
 

@@ -131,6 +131,11 @@ class VtuSeries:
     The writer is ours rather than meshio's because meshio base64-encodes every array as text,
     which made output a fifth of the 64,000-node benchmark's run time; the geometry blocks are
     encoded once per series here. The tests read the files back with meshio.
+
+    Precision: points and displacement are written as Float64 (they read back exactly);
+    velocity and damage as Float32 (7 digits, plenty for pictures and plots), cell
+    connectivity as Int32 and node kinds as UInt8. That is 74 bytes per node and frame
+    instead of 101, and writing frames is a real part of a run's wall time.
     """
 
     def __init__(self, out_dir: Path, name: str, positions: np.ndarray, node_kind: np.ndarray):
@@ -141,12 +146,12 @@ class VtuSeries:
         points = np.column_stack([positions, np.zeros(n)]).astype(np.float64)
         self.static = [
             ("Points", None, points),
-            ("Cells", "connectivity", np.arange(n, dtype=np.int64)),
-            ("Cells", "offsets", np.arange(1, n + 1, dtype=np.int64)),
+            ("Cells", "connectivity", np.arange(n, dtype=np.int32)),
+            ("Cells", "offsets", np.arange(1, n + 1, dtype=np.int32)),
             ("Cells", "types", np.full(n, VTK_VERTEX, dtype=np.uint8)),
         ]
         self.static_blocks = [_block(a) for *_, a in self.static]
-        self.node_kind = np.asarray(node_kind, dtype=np.int32)
+        self.node_kind = np.asarray(node_kind, dtype=np.uint8)
         self.frames: list[tuple[float, str]] = []
 
     def write(
@@ -161,15 +166,17 @@ class VtuSeries:
         """One frame; `extra` adds point fields (e.g. stress as (N, 3): s_xx, s_yy, s_xy);
         `node_kind` (0 PD, 1 FPM) replaces the kinds given so far (adaptive switching)."""
         if node_kind is not None:
-            self.node_kind = np.asarray(node_kind, dtype=np.int32)
+            self.node_kind = np.asarray(node_kind, dtype=np.uint8)
 
-        def pad(a):  # ParaView wants 3-vectors
-            return np.column_stack([a, np.zeros(len(a))])
+        def pad(a, dtype):  # ParaView wants 3-vectors
+            out = np.zeros((len(a), 3), dtype=dtype)
+            out[:, :2] = a
+            return out
 
         fields = [
-            ("displacement", pad(displacement)),
-            ("velocity", pad(velocity)),
-            ("damage", np.asarray(damage, dtype=np.float64)),
+            ("displacement", pad(displacement, np.float64)),
+            ("velocity", pad(velocity, np.float32)),
+            ("damage", np.asarray(damage, dtype=np.float32)),
             ("node_kind", self.node_kind),
         ]
         for name, a in (extra or {}).items():

@@ -34,16 +34,45 @@ from matplotlib.colors import ListedColormap
 from .results import Run, Track, grid_step
 
 
+def _raster(x, y, values, spacing):
+    """`values` as an image with its extent, when the nodes (x, y) fill a regular grid of this
+    spacing (every cell once); else None. An image draws in a fraction of a scatter's time."""
+    if len(x) < 4:
+        return None
+    x0, y0 = x.min(), y.min()
+    ix = np.rint((x - x0) / spacing).astype(np.int64)
+    iy = np.rint((y - y0) / spacing).astype(np.int64)
+    if (
+        np.abs(ix * spacing + x0 - x).max() > 1e-6 * spacing
+        or np.abs(iy * spacing + y0 - y).max() > 1e-6 * spacing
+    ):
+        return None
+    nx, ny = ix.max() + 1, iy.max() + 1
+    if nx * ny != len(x):
+        return None
+    img = np.full((ny, nx), np.nan)
+    img[iy, ix] = values
+    if np.isnan(img).any():
+        return None
+    h = 0.5 * spacing
+    return img, (x0 - h, x0 + (nx - 1) * spacing + h, y0 - h, y0 + (ny - 1) * spacing + h)
+
+
 def damage_figure(positions, damage, spacing, title="", tips=(), branch_point=None):
     """Damage map with axes in mm; 'gray_r' reads in grey scale as well as in colour."""
     x, y = positions[:, 0] * 1e3, positions[:, 1] * 1e3
     w = x.max() - x.min()
     h = y.max() - y.min()
     fig, ax = plt.subplots(figsize=(8, 8 * h / w + 1.0), dpi=150)
-    # Marker area matched to the node spacing so the map looks continuous.
-    pts_per_mm = fig.get_figwidth() * 72 * 0.8 / w
-    size = (spacing * 1e3 * pts_per_mm) ** 2
-    sc = ax.scatter(x, y, c=damage, s=size, marker="s", cmap="gray_r", vmin=0, vmax=1, linewidths=0)
+    style = {"cmap": "gray_r", "vmin": 0, "vmax": 1}
+    raster = _raster(x, y, np.asarray(damage), spacing * 1e3)
+    if raster is not None:
+        sc = ax.imshow(raster[0], extent=raster[1], origin="lower", interpolation="nearest", **style)
+    else:
+        # Marker area matched to the node spacing so the map looks continuous.
+        pts_per_mm = fig.get_figwidth() * 72 * 0.8 / w
+        size = (spacing * 1e3 * pts_per_mm) ** 2
+        sc = ax.scatter(x, y, c=damage, s=size, marker="s", linewidths=0, **style)
     for k, (tx, ty) in enumerate(tips):
         ax.plot(
             tx * 1e3, ty * 1e3, "o", mfc="none", mec="tab:red", ms=8, label="crack tip" if k == 0 else None

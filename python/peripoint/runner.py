@@ -37,7 +37,6 @@ from .output import (
     write_pd_fraction_csv,
     write_tip_csv,
 )
-from .plot import save_damage_png, save_stress_png
 
 # Longest stretch the engine runs without returning to Python, so that a signal is served soon.
 CHUNK_SECONDS = 0.25
@@ -249,6 +248,8 @@ def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
         series.write(0.0, u, np.zeros_like(u), engine.damage(), {"stress": stress})
     if o["damage_png"]:
         sp = math.sqrt(grid.spacing[0] * grid.spacing[1])
+        from .plot import save_stress_png  # matplotlib: imported only when a picture is drawn
+
         save_stress_png(out / "stress.png", grid.positions, stress, u, sp, f"{case.name}: static solution")
     hist = engine.take_energy_history()
     elastic = float(hist[-1, 3])
@@ -581,6 +582,9 @@ class _Dynamic:
                 f"{case['switching']['chi']} is too high for this loading, lower it",
                 file=sys.stderr,
             )
+        if o["damage_png"]:
+            # matplotlib: imported only when a picture is drawn (a third of a second).
+            from .plot import save_damage_png, save_stress_png
         if o["damage_png"] and self.has_pd:
             title = f"{case.name}: damage at t = {engine.time * 1e6:.1f} µs"
             save_damage_png(

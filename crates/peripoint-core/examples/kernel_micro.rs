@@ -33,7 +33,15 @@ fn main() {
         pd_nodes: None,
         active: None,
     };
+    let t = Instant::now();
     let (mut store, x) = BondStore::build(&cloud, &families, &spec).unwrap();
+    let build_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let _ = peripoint_core::stencil::Stencils::find(&mut store.clone(), &x);
+    println!(
+        "store build {build_s:.3} s, of which finding stencils about {:.3} s",
+        t.elapsed().as_secs_f64()
+    );
     if std::env::var("SHOW_GENERAL").is_ok() {
         let cols: Vec<usize> = (0..store.slices())
             .filter(|&s| store.stencils.of_slice[s] == GENERAL)

@@ -21,6 +21,7 @@
 //! of the weights (state restore, switching), `refresh_intact` rebuilds the intact bytes.
 
 use crate::bonds::{BondStore, LANES};
+use rayon::prelude::*;
 use std::collections::HashMap;
 
 /// No stencil: the slice goes through the general (gathering) kernel.
@@ -69,14 +70,29 @@ impl Stencils {
         // Slot tables by their offsets; a slice whose values agree with a stored table (to
         // SAME) takes that table, so a whole grid needs a few dozen tables (cache-resident).
         let mut by_offsets: HashMap<Vec<isize>, Vec<u32>> = HashMap::new();
-        for s in 0..store.slices() {
-            if !align_lanes(store, s, n) {
-                continue;
-            }
-            let Some(table) = slot_table(store, coords, s, n) else {
+        let aligned: Vec<bool> = (0..store.slices())
+            .map(|s| align_lanes(store, s, n))
+            .collect();
+        // The slices' tables are independent of each other: built in parallel.
+        let shared: &BondStore = store;
+        let tables: Vec<Option<SlotTable>> = (0..shared.slices())
+            .into_par_iter()
+            .map(|s| {
+                if aligned[s] {
+                    slot_table(shared, coords, s, n)
+                } else {
+                    None
+                }
+            })
+            .collect();
+        for (s, table) in tables.into_iter().enumerate() {
+            let Some(table) = table else {
                 continue;
             };
-            let known = by_offsets.entry(table.offset.clone()).or_default();
+            let known = match by_offsets.get_mut(&table.offset) {
+                Some(known) => known,
+                None => by_offsets.entry(table.offset.clone()).or_default(),
+            };
             let t = match known.iter().find(|&&t| st.agrees(t, &table)) {
                 Some(&t) => t,
                 None => {
@@ -203,6 +219,18 @@ fn align_lanes(store: &mut BondStore, s: usize, n: usize) -> bool {
     }
     let (start, width) = (store.slice_start[s], store.slice_width[s] as usize);
     let present = |e: usize| store.partner[e] as usize != n;
+    let offset = |o: usize| store.partner[start + o] as isize - (first + o % LANES) as isize;
+    // Already aligned (every slice of a grid's interior): nothing to move.
+    let aligned = (0..width).all(|k| {
+        let row = k * LANES;
+        let mut lanes = (row..row + LANES).filter(|&o| present(start + o));
+        lanes
+            .next()
+            .is_none_or(|o0| lanes.all(|o| offset(o) == offset(o0)))
+    });
+    if aligned {
+        return true;
+    }
     let mut union: Vec<isize> = (0..width * LANES)
         .filter(|&o| present(start + o))
         .map(|o| store.partner[start + o] as isize - (first + o % LANES) as isize)
@@ -248,18 +276,19 @@ fn slot_table(store: &BondStore, coords: &[Vec<f64>], s: usize, n: usize) -> Opt
     };
     for k in 0..width {
         let row = start + k * LANES;
-        let lanes: Vec<usize> = (0..LANES)
-            .filter(|&l| store.partner[row + l] as usize != n)
-            .collect();
-        let &l0 = lanes.first()?;
+        let present = |l: &usize| store.partner[row + l] as usize != n;
+        let l0 = (0..LANES).find(present)?;
         let j0 = store.partner[row + l0] as usize;
         let off = j0 as isize - (first + l0) as isize;
         let il = store.inv_length[row + l0];
-        let xi: Vec<f64> = coords.iter().map(|c| c[j0] - c[first + l0]).collect();
+        let mut xi = [0.0f64; 3];
+        for (d, c) in coords.iter().enumerate() {
+            xi[d] = c[j0] - c[first + l0];
+        }
         // The weight of an intact bond: any lane's that is not notch-cut (all equal).
         let mut w = 0.0;
         let mut brk: Option<f64> = None;
-        for &l in &lanes {
+        for l in (0..LANES).filter(present) {
             let e = row + l;
             let j = store.partner[e] as usize;
             if j as isize - (first + l) as isize != off || !close(store.inv_length[e], il) {
@@ -302,7 +331,7 @@ fn slot_table(store: &BondStore, coords: &[Vec<f64>], s: usize, n: usize) -> Opt
             }
         }
         table.offset.push(off);
-        table.bond_vector.extend_from_slice(&xi);
+        table.bond_vector.extend_from_slice(&xi[..coords.len()]);
         table.inv_length.push(il);
         table.weight.push(w);
         table.break_length2.push(brk.unwrap_or(f64::INFINITY));
