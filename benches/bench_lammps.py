@@ -12,8 +12,12 @@ particles with the plane-stress constants, no partial volumes), Peripoint with
 count, on the same number of cores (``--np`` MPI ranks against as many threads). Input
 generation is not timed; the Peripoint process includes its own setup and all of its outputs.
 
-Prints both wall times, the ratio, and each side's crack (branching point and tips, read from
-the damage field with the same analysis, ``peripoint.crack``), and writes them as JSON (--json).
+Peripoint runs twice: with the case's own outputs (47 VTU frames, damage.png, crack tips
+every 10 steps, energy every 20), and with outputs matched to the LAMMPS deck, which writes
+thermo lines every 184 steps and one final dump (``output.frames = 1``, no PNG, tips and
+energy every 184 steps). Prints the wall times, both ratios, and each side's crack (branching
+point and tips, read from the damage field with the same analysis, ``peripoint.crack``), and
+writes them as JSON (--json).
 Installs LAMMPS from Debian (``apt-get install -y lammps``) when ``lmp`` is missing, unless
 ``--no-install``; without LAMMPS it runs the Peripoint side only and says so.
 """
@@ -98,9 +102,20 @@ def run_lammps(lmp: str, work: Path, dx_mm: float, delta_mm: float, ranks: int) 
     return {"wall_s": wall, "particles": len(dmg), **crack_of(pos, dmg, dx_mm * 1e-3, delta_mm * 1e-3)}
 
 
-def run_peripoint(work: Path, dx_mm: float, delta_mm: float, threads: int) -> dict:
+# Outputs like the LAMMPS deck's: thermo every 184 steps and the final state.
+MATCHED_OUTPUT = [
+    "output.frames=1",
+    "output.damage_png=false",
+    "output.tip_every=184",
+    "output.energy_every=184",
+]
+
+
+def run_peripoint(work: Path, dx_mm: float, delta_mm: float, threads: int, extra: list[str]) -> dict:
     out = work / "peripoint"
     cmd = [sys.executable, "-m", "peripoint.cli", "run", str(CASE), "--out", str(out), "--quiet"]
+    for setting in extra:
+        cmd += ["--set", setting]
     cmd += ["--set", f"discretization.spacing={dx_mm * 1e-3!r}"]
     cmd += ["--set", f"discretization.horizon={delta_mm * 1e-3!r}"]
     cmd += ["--set", f"run.threads={threads}"]
@@ -118,13 +133,15 @@ def run_peripoint(work: Path, dx_mm: float, delta_mm: float, threads: int) -> di
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--dx", type=float, default=0.25, help="grid spacing [mm] (default 0.25)")
-    p.add_argument("--delta", type=float, default=1.0, help="horizon [mm] (default 1.0)")
+    p.add_argument("--dx", type=float, default=0.25, help="grid spacing [mm] (default 0.25: 64,000 nodes)")
+    p.add_argument("--delta", type=float, default=None, help="horizon [mm] (default 4 spacings)")
     p.add_argument("--np", type=int, default=2, help="MPI ranks of LAMMPS = Peripoint threads (default 2)")
     p.add_argument("--repeat", type=int, default=1, help="runs of each side (median)")
     p.add_argument("--no-install", action="store_true", help="do not apt-get LAMMPS when missing")
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args()
+    if a.delta is None:
+        a.delta = 4.0 * a.dx
 
     lmp = find_lammps(not a.no_install)
     if lmp and a.np > 1 and not shutil.which("mpirun"):
@@ -132,16 +149,17 @@ def main() -> int:
         a_np_lammps = 1
     else:
         a_np_lammps = a.np
-    rows: dict[str, list[dict]] = {"lammps": [], "peripoint": []}
+    rows: dict[str, list[dict]] = {"lammps": [], "peripoint": [], "peripoint_matched": []}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(a.repeat):
             if lmp:
                 work = Path(tmp) / f"lammps{r}"
                 work.mkdir()
                 rows["lammps"].append(run_lammps(lmp, work, a.dx, a.delta, a_np_lammps))
-            work = Path(tmp) / f"peripoint{r}"
-            work.mkdir()
-            rows["peripoint"].append(run_peripoint(work, a.dx, a.delta, a.np))
+            for side, extra in (("peripoint", []), ("peripoint_matched", MATCHED_OUTPUT)):
+                work = Path(tmp) / f"{side}{r}"
+                work.mkdir()
+                rows[side].append(run_peripoint(work, a.dx, a.delta, a.np, extra))
 
     def median(side: str) -> dict:
         runs = rows[side]
@@ -149,25 +167,32 @@ def main() -> int:
         return {**best, "walls_s": [round(s["wall_s"], 2) for s in runs]}
 
     pp = median("peripoint")
+    pm = median("peripoint_matched")
     print(f"machine            {cpu_model()} ({os.cpu_count()} cpus)")
     print(f"case               Ha & Bobaru, dx = {a.dx} mm, delta = {a.delta} mm, 1840 steps")
-    result = {"dx_mm": a.dx, "delta_mm": a.delta, "cores": a.np, "peripoint": pp}
+    result = {"dx_mm": a.dx, "delta_mm": a.delta, "cores": a.np, "peripoint": pp, "peripoint_matched": pm}
     print(
-        f"Peripoint          {pp['wall_s']:.2f} s whole process ({a.np} threads, {pp['nodes']} nodes; "
+        f"Peripoint          {pp['wall_s']:.2f} s whole process, the case's outputs ({a.np} threads, {pp['nodes']} nodes; "
         f"loop {pp['loop_s']:.2f} s; runs {pp['walls_s']})"
+    )
+    print(
+        f"Peripoint          {pm['wall_s']:.2f} s whole process, outputs as the LAMMPS deck's "
+        f"(loop {pm['loop_s']:.2f} s; runs {pm['walls_s']})"
     )
     print(f"  crack            branching x = {fmt(pp['branching_x_mm'])} mm, tips {pp['tips_mm']}")
     if lmp:
         lm = median("lammps")
         result["lammps"] = lm
         result["ratio"] = lm["wall_s"] / pp["wall_s"]
+        result["ratio_matched_output"] = lm["wall_s"] / pm["wall_s"]
         print(
             f"LAMMPS peri/pmb    {lm['wall_s']:.2f} s whole process (mpirun -np {a_np_lammps}, "
             f"{lm['particles']} particles; runs {lm['walls_s']})"
         )
         print(f"  crack            branching x = {fmt(lm['branching_x_mm'])} mm, tips {lm['tips_mm']}")
         print(
-            f"ratio              Peripoint is {result['ratio']:.1f}x faster (whole process against whole process)"
+            f"ratio              Peripoint is {result['ratio']:.1f}x faster with its own outputs, "
+            f"{result['ratio_matched_output']:.1f}x with matched outputs (whole process against whole process)"
         )
     else:
         print("LAMMPS             not available (install it: apt-get install -y lammps); no ratio")

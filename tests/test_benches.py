@@ -88,3 +88,30 @@ def test_checkpoint_bench_runs(tmp_path):
     assert fig["nodes"] == 4000 and fig["checkpoints_written"] == 5
     # Acceptance 3 holds by a wide margin: changes only, a fifth of the raw state or less here.
     assert fig["size_ratio"] <= 1.5 and fig["full_size_ratio"] <= 1.5
+
+
+def test_lammps_side_by_side_bench_runs(tmp_path):
+    # LAMMPS is not installed in CI (the script then runs the Peripoint side only); where it
+    # is, the 4,000-particle variant takes a few seconds.
+    out = tmp_path / "lammps.json"
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benches" / "bench_lammps.py"),
+            "--dx",
+            "1.0",
+            "--no-install",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    fig = json.loads(out.read_text())
+    assert fig["peripoint"]["nodes"] == 4000 and fig["peripoint_matched"]["wall_s"] > 0
+    if "lammps" in fig:
+        assert fig["lammps"]["particles"] == 4000 and fig["ratio"] > 0
+    else:
+        assert "LAMMPS             not available" in r.stdout
