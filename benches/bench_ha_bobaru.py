@@ -82,6 +82,7 @@ def main() -> int:
         "process_wall_s_all": [round(r["process_wall_s"], 3) for r in runs],
         "bond_updates_per_s": 2 * s["bonds"] * s["steps"] / med("loop_time_s"),
         "bytes_per_bond": s["bytes_per_bond"],
+        "kernel_bytes_per_bond": s.get("kernel_bytes_per_bond"),
         "peak_memory_MiB": max(r["peak_memory_MiB_process"] for r in runs),
         "branching_x_m": s["branching_x_m"],
         "branching_time_s": s["branching_time_s"],
@@ -97,6 +98,10 @@ def main() -> int:
     print(f"setup / output     {fig['setup_s_median']:.2f} s / {fig['output_s_median']:.2f} s")
     print(f"bond updates       {fig['bond_updates_per_s'] / 1e6:.0f} M/s (directed bonds x steps / loop)")
     print(f"bond storage       {fig['bytes_per_bond']:.1f} bytes per directed bond (padding included)")
+    if fig["kernel_bytes_per_bond"] is not None:
+        print(
+            f"bond data read     {fig['kernel_bytes_per_bond']:.2f} bytes per directed bond and step (kernel)"
+        )
     print(f"peak memory        {fig['peak_memory_MiB']:.0f} MiB")
     if a.json:
         a.json.write_text(json.dumps(fig, indent=2) + "\n")

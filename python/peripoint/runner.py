@@ -648,6 +648,7 @@ class _Dynamic:
             if self.loop_time > 0 and bond_updates
             else None,
             "bytes_per_bond": engine.bytes_per_bond,
+            "kernel_bytes_per_bond": engine.kernel_bytes_per_bond,
             "peak_memory_MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "damage_threshold": self.threshold,
             "initiation_time_s": self.initiation_time,

@@ -112,6 +112,25 @@ impl BondStore {
         let per_entry = 4 + 8 + 8 + 8;
         (self.partner.len() * per_entry) as f64 / self.directed_bonds.max(1) as f64
     }
+    /// Bytes of bond data the force kernel reads per real directed bond and step: a stencil
+    /// slice reads one intact byte per slot row of 8 bonds (its slot table is shared and stays
+    /// in cache: counted once), a general slice its entries' partner, 1/|xi|, weight and
+    /// breaking length. Node positions and displacements are not bond data.
+    pub fn kernel_bytes_per_bond(&self) -> f64 {
+        let per_entry = 4 + 8 + 8 + 8;
+        let slices: usize = (0..self.slices())
+            .map(|s| {
+                let width = self.slice_width[s] as usize;
+                if self.stencils.of_slice[s] == crate::stencil::GENERAL {
+                    width * LANES * per_entry
+                } else {
+                    width
+                }
+            })
+            .sum();
+        let tables = self.stencils.offset.len() * 8 * (4 + self.stencils.dims);
+        (slices + tables) as f64 / self.directed_bonds.max(1) as f64
+    }
     /// Damage phi_i = broken / initial bonds (EMUNE's definition, SPEC 1.1).
     pub fn damage(&self) -> Vec<f64> {
         (0..self.nodes)

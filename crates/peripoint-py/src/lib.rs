@@ -624,6 +624,11 @@ impl Simulation2D {
     fn bytes_per_bond(&self) -> f64 {
         self.sim.bonds().map_or(0.0, |b| b.bytes_per_bond())
     }
+    /// Bytes of bond data the force kernel reads per directed bond and step.
+    #[getter]
+    fn kernel_bytes_per_bond(&self) -> f64 {
+        self.sim.bonds().map_or(0.0, |b| b.kernel_bytes_per_bond())
+    }
     #[getter]
     fn dt(&self) -> f64 {
         self.sim.dt()
