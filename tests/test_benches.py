@@ -115,3 +115,19 @@ def test_lammps_side_by_side_bench_runs(tmp_path):
         assert fig["lammps"]["particles"] == 4000 and fig["ratio"] > 0
     else:
         assert "LAMMPS             not available" in r.stdout
+
+
+def test_performance_bench_runs(tmp_path):
+    out = tmp_path / "perf.json"
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "benches" / "bench_performance.py"), "--small", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "Scaling" in r.stdout and "G bond upd/s" in r.stdout
+    fig = json.loads(out.read_text())
+    rows = fig["benchmark"]
+    assert [r["threads"] for r in rows] == [fig["cpus"], 1] and rows[0]["bond_updates_per_s"] > 0
+    assert fig["scaling"][0]["nodes"] == 16000 and fig["scaling"][0]["peak_memory_MiB"] > 0

@@ -120,19 +120,35 @@ def test_outputs_are_complete_and_readable(coarse_run):
         ]
 
 
-def test_same_damage_on_one_and_two_threads(tmp_path):
-    runs = {}
-    for threads in (1, 2):
-        case = load_case(
-            EXAMPLES / "ha_bobaru_2010_coarse.toml",
-            **{"run.threads": threads, "time.end": 30e-6, "output.vtu": False, "output.damage_png": False},
-        )
+@pytest.mark.parametrize(
+    "grid",
+    [
+        # 100 x 40 nodes: slices of 8 straddle the rows, a mix of stencil and general slices.
+        {},
+        # 200 x 80 nodes (dx = 0.5 mm, m = 4): every slice is a stencil slice.
+        {"discretization.spacing": 0.5e-3, "discretization.horizon": 2e-3, "time.dt": 50e-9},
+    ],
+    ids=["mixed-slices", "stencil-slices"],
+)
+def test_same_damage_on_one_and_two_threads_and_from_run_to_run(grid):
+    """Determinism: the damage and displacement fields are bit-identical on 1 and 2 threads and
+    between two runs on 2 threads (the kernel sums each node's bonds in a fixed order)."""
+    runs = []
+    for threads in (1, 2, 2):
+        settings = {
+            "run.threads": threads,
+            "time.end": 30e-6,
+            "output.vtu": False,
+            "output.damage_png": False,
+        }
+        case = load_case(EXAMPLES / "ha_bobaru_2010_coarse.toml", **settings, **grid)
         engine, _grid, d = peripoint.build_engine(case)
         engine.run(d["steps"])
-        runs[threads] = (engine.damage(), engine.displacement())
-    assert np.array_equal(runs[1][0], runs[2][0])
-    assert np.array_equal(runs[1][1], runs[2][1])
-    assert runs[1][0].max() > 0.5
+        runs.append((engine.damage(), engine.displacement()))
+    for damage, displacement in runs[1:]:
+        assert np.array_equal(runs[0][0], damage)
+        assert np.array_equal(runs[0][1], displacement)
+    assert runs[0][0].max() > 0.5
 
 
 @pytest.mark.slow
