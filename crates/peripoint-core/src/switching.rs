@@ -110,6 +110,10 @@ unsafe fn slice_hits<const D: usize>(
         std::array::from_fn(|l| *store.lane_node.get_unchecked(s * LANES + l) as usize);
     let (own_x, own_u) = crate::pd::lane_positions(x, u, &nodes);
     let start = *store.slice_start.get_unchecked(s);
+    let stencil = *store.stencils.of_slice.get_unchecked(s);
+    if stencil != crate::stencil::GENERAL {
+        return stencil_slice_hits(store, u, s, &own_u, stencil as usize, stretch, limit);
+    }
     let partner = store.partner.as_ptr().add(start);
     let inv_len = store.inv_length.as_ptr().add(start);
     let weight = store.weight.as_ptr().add(start);
@@ -134,6 +138,56 @@ unsafe fn slice_hits<const D: usize>(
         }
     }
     hit
+}
+
+/// `slice_hits` for a stencil slice (`crate::stencil`): partners' displacements loaded
+/// contiguously, the slot's bond vector and length shared by the lanes.
+#[inline(always)]
+unsafe fn stencil_slice_hits<const D: usize>(
+    store: &BondStore,
+    u: &[Vec<f64>; D],
+    s: usize,
+    own_u: &[[f64; LANES]; D],
+    stencil: usize,
+    stretch: bool,
+    limit: f64,
+) -> [bool; LANES] {
+    let st = &store.stencils;
+    let table = *st.start.get_unchecked(stencil);
+    let first = *store.lane_node.get_unchecked(s * LANES) as isize;
+    let intact = st
+        .intact
+        .as_ptr()
+        .add(*store.slice_start.get_unchecked(s) / LANES);
+    let mut hit = 0u8;
+    for k in 0..*store.slice_width.get_unchecked(s) as usize {
+        let t = table + k;
+        let j0 = first.wrapping_add(*st.offset.get_unchecked(t)) as usize;
+        let il = *st.inv_length.get_unchecked(t);
+        let bits = *intact.add(k);
+        let mut m = [0.0f64; LANES];
+        for d in 0..D {
+            let xi = *st.bond_vector.get_unchecked(t * D + d);
+            let uj = u[d].as_ptr().wrapping_add(j0);
+            for l in 0..LANES {
+                // Only intact bonds read their partner (an absent one may lie outside the array).
+                let u_j = if bits & (1 << l) != 0 {
+                    *uj.add(l)
+                } else {
+                    0.0
+                };
+                let eta = u_j - own_u[d][l];
+                let y = if stretch { xi + eta } else { eta };
+                m[l] += y * y;
+            }
+        }
+        let mut over = 0u8;
+        for l in 0..LANES {
+            over |= ((m[l] * il * il >= limit) as u8) << l;
+        }
+        hit |= over & bits;
+    }
+    std::array::from_fn(|l| hit & (1 << l) != 0)
 }
 
 impl Switching {

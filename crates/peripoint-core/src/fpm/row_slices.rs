@@ -4,8 +4,22 @@
 //! loads of the 2x2 coefficient blocks (a vector lane per star), as the bond loop does for PD
 //! nodes. Each row still sums its members in cloud order, so the result does not depend on
 //! how slices are shared among threads. Padding members carry zero blocks.
+//!
+//! Stencil slices (as for the bonds, `crate::stencil`): on a regular grid, 8 consecutive
+//! interior stars have the same cloud shape, so member m of every lane sits the same index
+//! offset away and carries the same blocks up to round-off. Such a slice keeps one offset and
+//! one block per member (a table shared by all slices of that shape) and loads the members'
+//! displacements contiguously instead of gathering them. Blocks that agree to 1e-9 of the
+//! row's largest are made equal; every table is one real star's operator, so consistency
+//! (rigid motions, linear fields) holds to round-off as before.
 
 use crate::bonds::LANES;
+use std::collections::HashMap;
+
+/// No stencil: the slice gathers its members.
+pub const GENERAL: u32 = u32::MAX;
+/// Blocks of two stars agree when they differ by at most this fraction of the row's largest.
+const SAME: f64 = 1e-9;
 
 #[derive(Debug, Clone, Default)]
 pub struct RowSlices {
@@ -21,6 +35,12 @@ pub struct RowSlices {
     /// Per slice, bit l set while lane l's row is live (it is dropped when its node switches
     /// to PD, and padding lanes are never live).
     pub lane_live: Vec<u8>,
+    /// Per slice its stencil table or `GENERAL`; table t owns members
+    /// table_start[t]..table_start[t+1] of `table_offset` and `table_block`.
+    pub slice_table: Vec<u32>,
+    pub table_start: Vec<usize>,
+    pub table_offset: Vec<isize>,
+    pub table_block: [Vec<f64>; 4],
 }
 
 impl RowSlices {
@@ -79,7 +99,113 @@ impl RowSlices {
                 }
             }
         }
+        let lens: Vec<usize> = (0..stars).map(|k| row(k).0.len()).collect();
+        r.find_stencils(&lens);
         r
+    }
+
+    /// Mark the stencil slices (module doc) and make their lanes' blocks equal.
+    fn find_stencils(&mut self, lens: &[usize]) {
+        self.slice_table = vec![GENERAL; self.slices()];
+        self.table_start = vec![0];
+        let mut by_offsets: HashMap<Vec<isize>, Vec<u32>> = HashMap::new();
+        for s in 0..self.slices() {
+            let width = self.slice_width[s] as usize;
+            let first = self.lane_node[s * LANES] as usize;
+            let regular = width > 0
+                && (0..LANES).all(|l| {
+                    let k = s * LANES + l;
+                    k < lens.len() && lens[k] == width && self.lane_node[k] as usize == first + l
+                });
+            if !regular {
+                continue;
+            }
+            let start = self.slice_start[s];
+            let offset =
+                |e: usize| self.member[e] as isize - (first + (e - start) % LANES) as isize;
+            // Clouds list members by distance, and equal distances come in an order set by
+            // round-off: put every lane's members in offset order first (both paths then sum
+            // in that order).
+            let sorted: Vec<Vec<(isize, usize)>> = (0..LANES)
+                .map(|l| {
+                    let mut v: Vec<(isize, usize)> = (0..width)
+                        .map(|m| (offset(start + m * LANES + l), start + m * LANES + l))
+                        .collect();
+                    v.sort_unstable();
+                    v
+                })
+                .collect();
+            let offsets: Vec<isize> = sorted[0].iter().map(|&(o, _)| o).collect();
+            if sorted
+                .iter()
+                .any(|v| v.iter().map(|&(o, _)| o).ne(offsets.iter().copied()))
+            {
+                continue;
+            }
+            let member: Vec<u32> = (0..width * LANES)
+                .map(|o| self.member[sorted[o % LANES][o / LANES].1])
+                .collect();
+            let block: [Vec<f64>; 4] = std::array::from_fn(|c| {
+                (0..width * LANES)
+                    .map(|o| self.block[c][sorted[o % LANES][o / LANES].1])
+                    .collect()
+            });
+            self.member[start..start + width * LANES].copy_from_slice(&member);
+            for c in 0..4 {
+                self.block[c][start..start + width * LANES].copy_from_slice(&block[c]);
+            }
+            // Lane 0's blocks, and whether every lane agrees with them.
+            let lane = |l: usize| -> Vec<[f64; 4]> {
+                (0..width)
+                    .map(|m| std::array::from_fn(|c| self.block[c][start + m * LANES + l]))
+                    .collect()
+            };
+            let blocks = lane(0);
+            let agree = |a: &[[f64; 4]], b: &[[f64; 4]]| {
+                let scale = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+                a.iter()
+                    .flatten()
+                    .zip(b.iter().flatten())
+                    .all(|(p, q)| (p - q).abs() <= SAME * scale)
+            };
+            if !(1..LANES).all(|l| agree(&blocks, &lane(l))) {
+                continue;
+            }
+            let known = by_offsets.entry(offsets.clone()).or_default();
+            let t = match known.iter().find(|&&t| {
+                let r = self.table_start[t as usize]..self.table_start[t as usize + 1];
+                let table: Vec<[f64; 4]> = r
+                    .map(|i| std::array::from_fn(|c| self.table_block[c][i]))
+                    .collect();
+                agree(&table, &blocks)
+            }) {
+                Some(&t) => t,
+                None => {
+                    let t = (self.table_start.len() - 1) as u32;
+                    self.table_offset.extend_from_slice(&offsets);
+                    for (c, col) in self.table_block.iter_mut().enumerate() {
+                        col.extend(blocks.iter().map(|b| b[c]));
+                    }
+                    self.table_start.push(self.table_offset.len());
+                    known.push(t);
+                    t
+                }
+            };
+            self.slice_table[s] = t;
+            let t0 = self.table_start[t as usize];
+            for m in 0..width {
+                for l in 0..LANES {
+                    for c in 0..4 {
+                        self.block[c][start + m * LANES + l] = self.table_block[c][t0 + m];
+                    }
+                }
+            }
+        }
+    }
+
+    /// Slices that use a stencil table.
+    pub fn stencil_slices(&self) -> usize {
+        self.slice_table.iter().filter(|&&t| t != GENERAL).count()
     }
 
     pub fn slices(&self) -> usize {
@@ -103,6 +229,10 @@ impl RowSlices {
     /// member indices are valid for `u` (checked when the operator was built).
     #[inline]
     pub unsafe fn apply_slice(&self, u: &[Vec<f64>], fx: *mut f64, fy: *mut f64, s: usize) {
+        let table = *self.slice_table.get_unchecked(s);
+        if table != GENERAL {
+            return self.apply_stencil_slice(u, fx, fy, s, table as usize);
+        }
         let start = *self.slice_start.get_unchecked(s);
         let width = *self.slice_width.get_unchecked(s) as usize;
         let (ux, uy) = (u[0].as_ptr(), u[1].as_ptr());
@@ -119,6 +249,47 @@ impl RowSlices {
                 ay[l] += *b[2].add(o + l) * vx + *b[3].add(o + l) * vy;
             }
         }
+        self.write_live(fx, fy, s, &ax, &ay);
+    }
+
+    /// `apply_slice` for a stencil slice: members first + offset_m.. loaded contiguously, one
+    /// block per member shared by the 8 lanes (same sums in the same order as the general path).
+    #[inline]
+    unsafe fn apply_stencil_slice(
+        &self,
+        u: &[Vec<f64>],
+        fx: *mut f64,
+        fy: *mut f64,
+        s: usize,
+        t: usize,
+    ) {
+        let width = *self.slice_width.get_unchecked(s) as usize;
+        let first = *self.lane_node.get_unchecked(s * LANES) as isize;
+        let t0 = *self.table_start.get_unchecked(t);
+        let (ux, uy) = (u[0].as_ptr(), u[1].as_ptr());
+        let mut ax = [0.0f64; LANES];
+        let mut ay = [0.0f64; LANES];
+        for m in 0..width {
+            let j0 = (first + *self.table_offset.get_unchecked(t0 + m)) as usize;
+            let b: [f64; 4] = std::array::from_fn(|c| *self.table_block[c].get_unchecked(t0 + m));
+            for l in 0..LANES {
+                let (vx, vy) = (*ux.add(j0 + l), *uy.add(j0 + l));
+                ax[l] += b[0] * vx + b[1] * vy;
+                ay[l] += b[2] * vx + b[3] * vy;
+            }
+        }
+        self.write_live(fx, fy, s, &ax, &ay);
+    }
+
+    #[inline(always)]
+    unsafe fn write_live(
+        &self,
+        fx: *mut f64,
+        fy: *mut f64,
+        s: usize,
+        ax: &[f64; LANES],
+        ay: &[f64; LANES],
+    ) {
         let live = *self.lane_live.get_unchecked(s);
         for l in 0..LANES {
             if live & (1 << l) != 0 {
@@ -126,6 +297,90 @@ impl RowSlices {
                 *fx.add(i) = ax[l];
                 *fy.add(i) = ay[l];
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Stars on a 32 x 6 index grid, clouds of the 5-point shape listed in an order that varies
+    /// from star to star, blocks equal up to round-off-sized noise.
+    type Rows = (Vec<u32>, Vec<Vec<u32>>, Vec<Vec<[f64; 4]>>);
+
+    fn rows() -> Rows {
+        let nx = 32usize;
+        let stars: Vec<u32> = (nx as u32..(5 * nx) as u32).collect();
+        let shape: [(isize, [f64; 4]); 5] = [
+            (0, [-4.0, 0.5, 0.5, -4.0]),
+            (-1, [1.0, 0.1, 0.2, 1.0]),
+            (1, [1.0, -0.1, -0.2, 1.0]),
+            (-(nx as isize), [1.1, 0.0, 0.3, 0.9]),
+            (nx as isize, [0.9, 0.0, -0.3, 1.1]),
+        ];
+        let mut members = vec![];
+        let mut blocks = vec![];
+        for (k, &i) in stars.iter().enumerate() {
+            let mut order: Vec<usize> = (0..5).collect();
+            order.rotate_left(k % 5);
+            members.push(
+                order
+                    .iter()
+                    .map(|&m| (i as isize + shape[m].0) as u32)
+                    .collect(),
+            );
+            let noise = 1.0 + 1e-14 * (k % 7) as f64;
+            blocks.push(
+                order
+                    .iter()
+                    .map(|&m| shape[m].1.map(|b| b * noise))
+                    .collect(),
+            );
+        }
+        (stars, members, blocks)
+    }
+
+    #[test]
+    fn stencil_rows_give_the_general_rows_results() {
+        let (stars, members, blocks) = rows();
+        let build = || RowSlices::build(&stars, |k| (&members[k][..], &blocks[k][..]));
+        let fast = build();
+        assert_eq!(
+            fast.stencil_slices(),
+            fast.slices(),
+            "every slice is a stencil"
+        );
+        assert_eq!(fast.table_start.len(), 2, "one shape, one table");
+        let mut general = fast.clone();
+        general.slice_table.fill(GENERAL);
+        let n = 6 * 32;
+        let u: Vec<Vec<f64>> = (0..2)
+            .map(|d| {
+                (0..n)
+                    .map(|i| ((i * 7 + d * 3) % 11) as f64 * 1e-6)
+                    .collect()
+            })
+            .collect();
+        let apply = |r: &RowSlices| {
+            let (mut fx, mut fy) = (vec![0.0; n], vec![0.0; n]);
+            for s in 0..r.slices() {
+                unsafe { r.apply_slice(&u, fx.as_mut_ptr(), fy.as_mut_ptr(), s) };
+            }
+            (fx, fy)
+        };
+        let (a, b) = (apply(&fast), apply(&general));
+        assert_eq!(a, b, "stencil and general paths agree bit for bit");
+        // Against the rows as given (before reordering and making blocks equal): round-off.
+        for (k, &i) in stars.iter().enumerate() {
+            let (mut rx, mut ry) = (0.0, 0.0);
+            for (&j, bl) in members[k].iter().zip(&blocks[k]) {
+                let (vx, vy) = (u[0][j as usize], u[1][j as usize]);
+                rx += bl[0] * vx + bl[1] * vy;
+                ry += bl[2] * vx + bl[3] * vy;
+            }
+            let i = i as usize;
+            assert!((a.0[i] - rx).abs() <= 1e-12 * 1e-5 && (a.1[i] - ry).abs() <= 1e-12 * 1e-5);
         }
     }
 }
