@@ -300,6 +300,19 @@ impl<const D: usize> Simulation<D> {
                     // SAFETY (for the callers): the chunk owns those nodes in this phase.
                     let kick = |lane_node: &[u32], live: u8, sl: usize| unsafe {
                         let lanes = &lane_node[sl * LANES..(sl + 1) * LANES];
+                        let first = lanes[0] as usize;
+                        // The usual slice: 8 live consecutive nodes, a loop LLVM vectorises.
+                        if live == u8::MAX
+                            && first + LANES <= n
+                            && (0..LANES).all(|l| lanes[l] as usize == first + l)
+                        {
+                            return views.accelerate_kick_nodes(
+                                inv_rho,
+                                damping,
+                                dt,
+                                first..first + LANES,
+                            );
+                        }
                         views.accelerate_kick_nodes(
                             inv_rho,
                             damping,
