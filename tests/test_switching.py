@@ -159,6 +159,26 @@ def test_adaptive_models_follow_the_crack_of_the_all_pd_run(seed_models, model, 
     assert json.loads((out / "summary.json").read_text())["switching"]["switched_nodes"] > 0
 
 
+def test_a_bond_breaking_towards_an_fpm_node_switches_it_at_once(seed_models, tmp_path):
+    """chi = 1: a pair reaches s0 in the same step as it breaks, so FPM ends of broken bonds
+    switch late (SPEC 3.4). Every such switch is counted, the crack stays the all-PD one, and
+    1 and 2 threads agree."""
+    ref, _ = seed_models["pd4242"]
+    runs = []
+    for threads in (1, 2):
+        raw = tomllib.loads((EX / "ha_bobaru_2010_model2.toml").read_text())
+        raw["switching"]["chi"] = 1.0
+        raw.setdefault("output", {}).update(vtu=False, damage_png=False)
+        raw.setdefault("run", {})["threads"] = threads
+        d = tmp_path / f"t{threads}"
+        runs.append(peripoint.run(validate(raw), d, progress=False, quiet=True))
+    late = [r["switching"]["late_switches"] for r in runs]
+    assert late[0] > 0 and late[0] == late[1], late
+    assert runs[0]["switching"] == runs[1]["switching"]
+    assert runs[0]["tips_final"] == runs[1]["tips_final"]
+    assert abs(runs[0]["branching_x_m"] - ref["branching_x_m"]) <= 3e-3
+
+
 def test_a_restart_from_the_engine_state_continues_bit_for_bit():
     """state() after 400 steps, set_state() on a body rebuilt from the case, 520 more steps:
     the same bonds broken, the same nodes switched, the same fields as 920 steps straight."""

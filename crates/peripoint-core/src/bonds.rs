@@ -79,6 +79,9 @@ pub struct BondStore {
     pub fpm_node: Vec<bool>,
     /// Bonds of each node to FPM nodes broken during the run (not the notch-cut ones).
     pub broken_to_fpm: Vec<u32>,
+    /// Per slice, set by the kernel when a bond of one of its lanes broke towards an FPM node
+    /// (`broken_to_fpm` of that lane grew): switching then looks at those slices only.
+    pub slice_broke_to_fpm: Vec<u8>,
     /// Strain-energy density [J/m^3] each node lost with the bonds that broke.
     pub dissipated: Vec<f64>,
     /// The node of each lane (slice s, lane l at s * LANES + l); dummies n.. pad the last slice.
@@ -316,6 +319,7 @@ impl BondStore {
             directed_bonds: directed,
             fpm_node,
             broken_to_fpm: vec![0; padded],
+            slice_broke_to_fpm: vec![0; slices],
             dissipated: vec![0.0; padded],
             slice_contiguous: (0..slices)
                 .map(|s| {
@@ -341,6 +345,15 @@ impl BondStore {
         };
         store.stencils = Stencils::find(&mut store, &coords);
         Ok((store, coords))
+    }
+
+    /// Rebuild the per-slice flags from `broken_to_fpm` (state restore).
+    pub fn refresh_broke_to_fpm(&mut self) {
+        for s in 0..self.slices() {
+            let lanes = &self.lane_node[s * LANES..(s + 1) * LANES];
+            self.slice_broke_to_fpm[s] =
+                lanes.iter().any(|&i| self.broken_to_fpm[i as usize] > 0) as u8;
+        }
     }
 
     /// Rebuild the stencils' intact bytes after the weights were overwritten (state restore).

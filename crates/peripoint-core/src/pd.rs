@@ -18,6 +18,7 @@ struct Writes<const D: usize> {
     break_length2: *mut f64,
     broken: *mut u32,
     broken_to_fpm: *mut u32,
+    slice_broke_to_fpm: *mut u8,
     dissipated: *mut f64,
     intact: *mut u8,
     force: [*mut f64; D],
@@ -92,6 +93,7 @@ impl<const D: usize> SliceKernel<D> {
                 break_length2: store.break_length2.as_mut_ptr(),
                 broken: store.broken.as_mut_ptr(),
                 broken_to_fpm: store.broken_to_fpm.as_mut_ptr(),
+                slice_broke_to_fpm: store.slice_broke_to_fpm.as_mut_ptr(),
                 dissipated: store.dissipated.as_mut_ptr(),
                 intact: store.stencils.intact.as_mut_ptr(),
                 force: std::array::from_fn(|d| force[d].as_mut_ptr()),
@@ -279,6 +281,7 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
                         newly[l] += 1;
                         if *store.fpm_node.get_unchecked(*partner.add(o + l) as usize) {
                             *w_out.broken_to_fpm.add(nodes[l]) += 1;
+                            *w_out.slice_broke_to_fpm.add(s) = 1;
                         }
                     }
                 }
@@ -407,6 +410,7 @@ unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
                     newly[l] += 1;
                     if *store.fpm_node.get_unchecked(j0 + l) {
                         *w_out.broken_to_fpm.add(nodes[l]) += 1;
+                        *w_out.slice_broke_to_fpm.add(s) = 1;
                     }
                 }
                 bits &= !over;
@@ -515,6 +519,7 @@ mod avx512 {
                         newly[l] += 1;
                         if *store.fpm_node.get_unchecked(j0 + l) {
                             *w_out.broken_to_fpm.add(first + l) += 1;
+                            *w_out.slice_broke_to_fpm.add(s) = 1;
                         }
                     }
                     bits &= !over;

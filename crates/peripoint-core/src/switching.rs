@@ -371,8 +371,22 @@ impl Switching {
                 }
             }
         }
-        // Bonds that broke towards an FPM node: that node switches now.
-        for p in 0..store.nodes {
+        // Bonds that broke towards an FPM node: that node switches now. The kernel flags the
+        // slices of such bonds, so only those are looked at.
+        let flagged: Vec<usize> = (0..store.slices())
+            .filter(|&s| store.slice_broke_to_fpm[s] != 0)
+            .collect();
+        let mut lanes_to_look_at = Vec::new();
+        for s in flagged {
+            store.slice_broke_to_fpm[s] = 0;
+            lanes_to_look_at.extend(
+                store.lane_node[s * LANES..(s + 1) * LANES]
+                    .iter()
+                    .map(|&p| p as usize)
+                    .filter(|&p| p < store.nodes),
+            );
+        }
+        for p in lanes_to_look_at {
             if store.broken_to_fpm[p] == 0 {
                 continue;
             }

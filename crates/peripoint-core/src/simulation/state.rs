@@ -139,6 +139,7 @@ impl<const D: usize> Simulation<D> {
             b.broken_to_fpm[..n].copy_from_slice(&s.broken_to_fpm);
             b.dissipated[..n].copy_from_slice(&s.dissipated);
             b.refresh_intact();
+            b.refresh_broke_to_fpm();
         }
         if let Some(sw) = &mut self.switching {
             sw.counts = SwitchCounts {
