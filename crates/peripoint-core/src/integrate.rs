@@ -82,6 +82,37 @@ impl<const D: usize> RangeViews<D> {
         }
     }
 
+    /// `accelerate_kick_nodes` for the 8 consecutive nodes first..first+8, through local lane
+    /// arrays so that LLVM vectorises it (the raw views might alias as far as it knows). The
+    /// same operations, so the same bits.
+    ///
+    /// # Safety
+    /// As for `kick_drift`, for those nodes.
+    #[inline(always)]
+    pub unsafe fn accelerate_kick_lanes(
+        &self,
+        inv_rho: f64,
+        damping: f64,
+        dt: f64,
+        first: usize,
+    ) -> bool {
+        const L: usize = crate::bonds::LANES;
+        let mut ok = true;
+        for d in 0..D {
+            let (mut v, mut f, mut a) = ([0.0f64; L], [0.0f64; L], [0.0f64; L]);
+            std::ptr::copy_nonoverlapping(self.v[d].add(first), v.as_mut_ptr(), L);
+            std::ptr::copy_nonoverlapping(self.f[d].add(first), f.as_mut_ptr(), L);
+            for l in 0..L {
+                a[l] = f[l] * inv_rho - damping * v[l];
+                v[l] += 0.5 * dt * a[l];
+            }
+            ok &= v.iter().fold(true, |k, x| k & x.is_finite());
+            std::ptr::copy_nonoverlapping(a.as_ptr(), self.a[d].add(first), L);
+            std::ptr::copy_nonoverlapping(v.as_ptr(), self.v[d].add(first), L);
+        }
+        ok
+    }
+
     /// a = f / rho - damping v, then the second half kick, over the nodes `nodes`; false if a
     /// velocity is not finite. Body loads and prescribed dofs are corrected by the caller.
     ///

@@ -112,6 +112,13 @@ unsafe fn slice_hits<const D: usize>(
     let start = *store.slice_start.get_unchecked(s);
     let stencil = *store.stencils.of_slice.get_unchecked(s);
     if stencil != crate::stencil::GENERAL {
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+        if D == 2 {
+            // SAFETY of the cast: D == 2.
+            let u2 = &*(u as *const [Vec<f64>; D] as *const [Vec<f64>; 2]);
+            let hit = stencil_slice_hits_2d(store, u2, s, stencil as usize, stretch, limit);
+            return std::array::from_fn(|l| hit & (1 << l) != 0);
+        }
         return stencil_slice_hits(store, u, s, &own_u, stencil as usize, stretch, limit);
     }
     let partner = store.partner.as_ptr().add(start);
@@ -188,6 +195,50 @@ unsafe fn stencil_slice_hits<const D: usize>(
         hit |= over & bits;
     }
     std::array::from_fn(|l| hit & (1 << l) != 0)
+}
+
+/// `stencil_slice_hits` in AVX-512 for 2D: the intact byte masks the partner loads and the
+/// comparison; returns the lanes with a hit as a bit mask.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+#[inline(always)]
+unsafe fn stencil_slice_hits_2d(
+    store: &BondStore,
+    u: &[Vec<f64>; 2],
+    s: usize,
+    stencil: usize,
+    stretch: bool,
+    limit: f64,
+) -> u8 {
+    use std::arch::x86_64::*;
+    let st = &store.stencils;
+    let table = *st.start.get_unchecked(stencil);
+    let first = *store.lane_node.get_unchecked(s * LANES) as usize;
+    let intact = st
+        .intact
+        .as_ptr()
+        .add(*store.slice_start.get_unchecked(s) / LANES);
+    let (u0, u1) = (u[0].as_ptr(), u[1].as_ptr());
+    let own0 = _mm512_loadu_pd(u0.add(first));
+    let own1 = _mm512_loadu_pd(u1.add(first));
+    let lim = _mm512_set1_pd(limit);
+    let mut hit: __mmask8 = 0;
+    for k in 0..*store.slice_width.get_unchecked(s) as usize {
+        let t = table + k;
+        let j0 = (first as isize).wrapping_add(*st.offset.get_unchecked(t)) as usize;
+        let il = *st.inv_length.get_unchecked(t);
+        let bits: __mmask8 = *intact.add(k);
+        // Only intact bonds read their partner (a masked-off element never faults).
+        let mut y0 = _mm512_sub_pd(_mm512_maskz_loadu_pd(bits, u0.wrapping_add(j0)), own0);
+        let mut y1 = _mm512_sub_pd(_mm512_maskz_loadu_pd(bits, u1.wrapping_add(j0)), own1);
+        if stretch {
+            y0 = _mm512_add_pd(_mm512_set1_pd(*st.bond_vector.get_unchecked(2 * t)), y0);
+            y1 = _mm512_add_pd(_mm512_set1_pd(*st.bond_vector.get_unchecked(2 * t + 1)), y1);
+        }
+        let m = _mm512_fmadd_pd(y1, y1, _mm512_mul_pd(y0, y0));
+        let m = _mm512_mul_pd(_mm512_mul_pd(m, _mm512_set1_pd(il)), _mm512_set1_pd(il));
+        hit |= _mm512_mask_cmp_pd_mask::<_CMP_GE_OQ>(bits, m, lim);
+    }
+    hit
 }
 
 impl Switching {

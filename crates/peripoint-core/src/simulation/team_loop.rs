@@ -306,12 +306,7 @@ impl<const D: usize> Simulation<D> {
                             && first + LANES <= n
                             && (0..LANES).all(|l| lanes[l] as usize == first + l)
                         {
-                            return views.accelerate_kick_nodes(
-                                inv_rho,
-                                damping,
-                                dt,
-                                first..first + LANES,
-                            );
+                            return views.accelerate_kick_lanes(inv_rho, damping, dt, first);
                         }
                         views.accelerate_kick_nodes(
                             inv_rho,
