@@ -3,7 +3,8 @@
 //! Discrete equation of motion (Silling & Askari 2005; SPEC 1.1):
 //!   rho u_i'' = sum_j c s_ij mu_ij beta_ij V_j e_ij + b_i,  e_ij = (xi+eta)/|xi+eta|.
 //! With w = c beta V_j mu and s = r/|xi| - 1 the bond term is w (1/|xi| - 1/r) (xi+eta): one
-//! square root and one division per bond. Bond energy (same model, `Pmb::bond_energy`):
+//! reciprocal square root per bond (`inv_sqrt`). Stencil slices (`crate::stencil`) take the
+//! contiguous-load kernel; the others gather their partners. Bond energy (`Pmb::bond_energy`):
 //! the node's strain-energy density is W_i = 1/2 sum_j (c s^2 |xi| / 2) beta V_j
 //! = 1/4 sum_j w s^2 |xi|.
 
