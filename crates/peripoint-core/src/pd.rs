@@ -560,3 +560,82 @@ mod avx512 {
         write_lanes::<2, BREAK, ENERGY>(store, w_out, s, &nodes, &acc, &e, &newly);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bonds::BondSpec;
+    use crate::geometry::{regular_grid_2d, Centring};
+    use crate::neighbours::find_families;
+
+    /// The portable stencil kernel (what builds without AVX-512 run) against the general
+    /// kernel, breaking and energies included; `tests/stencil.rs` checks the AVX-512 one.
+    #[test]
+    fn portable_stencil_kernel_matches_the_general_kernel() {
+        let dx = 0.25e-3;
+        let (cloud, _) = regular_grid_2d(
+            [0.0, 0.0],
+            [48.0 * dx, 16.0 * dx],
+            [48, 16],
+            Centring::Cell,
+            1.0,
+        )
+        .unwrap();
+        let n = cloud.len();
+        let families = find_families(&cloud, 4.5 * dx);
+        let no_fail = vec![false; n];
+        let spec = BondSpec {
+            micromodulus: 1e20,
+            critical_stretch: 1e-3,
+            horizon: 4.0 * dx,
+            spacing: dx,
+            cuts: &[],
+            no_fail: &no_fail,
+            breaking: true,
+            pd_nodes: None,
+            active: None,
+        };
+        let (mut fast, x) = BondStore::build(&cloud, &families, &spec).unwrap();
+        assert_eq!(fast.stencils.stencil_slices(), fast.slices());
+        let mut general = fast.clone();
+        general.stencils.of_slice.fill(GENERAL);
+        let p = fast.padded_nodes();
+        // Strain 1e-4 plus a bump that breaks bonds around x = 6 mm.
+        let u: [Vec<f64>; 2] = [
+            x[0].iter().map(|&v| 1e-4 * v).collect(),
+            x[0].iter()
+                .map(|&v| 2e-6 * (-((v - 0.006) / 5e-4).powi(2)).exp())
+                .collect(),
+        ];
+        let run = |store: &mut BondStore, portable: bool| {
+            let mut f = [vec![0.0; p], vec![0.0; p]];
+            let mut e = vec![0.0; p];
+            let k = SliceKernel::new(store, &mut f, &mut e);
+            for s in 0..k.slices() {
+                let st = unsafe { &*k.store };
+                let t = st.stencils.of_slice[s];
+                unsafe {
+                    if portable && t != GENERAL {
+                        let first = st.lane_node[s * LANES] as usize;
+                        stencil_kernel::<2, true, true>(st, &x, &u, &k.writes, s, first, t);
+                    } else {
+                        k.slice::<true, true>(&x, &u, s);
+                    }
+                }
+            }
+            (f, e)
+        };
+        let (fa, ea) = run(&mut fast, true);
+        let (fb, eb) = run(&mut general, false);
+        assert!(fast.broken_bonds() > 100, "the bump must break bonds");
+        assert_eq!(fast.broken, general.broken);
+        for (a, b) in fa.iter().chain([&ea]).zip(fb.iter().chain([&eb])) {
+            let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let worst = a
+                .iter()
+                .zip(b)
+                .fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
+            assert!(worst <= 1e-9 * scale, "{worst:e} of {scale:e}");
+        }
+    }
+}
