@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+# The deck sits beside the repository (../shared/peers/lammps); --deck points elsewhere.
 DECK = ROOT.parent / "shared" / "peers" / "lammps"
 CASE = ROOT / "examples" / "ha_bobaru_2010.toml"
 
@@ -82,9 +83,9 @@ def read_lammps_dump(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return data[:, 2:4], data[:, 5]
 
 
-def run_lammps(lmp: str, work: Path, dx_mm: float, delta_mm: float, ranks: int) -> dict:
+def run_lammps(lmp: str, deck: Path, work: Path, dx_mm: float, delta_mm: float, ranks: int) -> dict:
     for f in ("gen_hb.py", "in.hb"):
-        shutil.copy(DECK / f, work / f)
+        shutil.copy(deck / f, work / f)
     name = f"hb_dx{dx_mm:g}"
     subprocess.run(
         [sys.executable, "gen_hb.py", "--dx", str(dx_mm), "--delta", str(delta_mm), "--name", name],
@@ -138,12 +139,16 @@ def main() -> int:
     p.add_argument("--np", type=int, default=2, help="MPI ranks of LAMMPS = Peripoint threads (default 2)")
     p.add_argument("--repeat", type=int, default=1, help="runs of each side (median)")
     p.add_argument("--no-install", action="store_true", help="do not apt-get LAMMPS when missing")
+    p.add_argument("--deck", type=Path, default=DECK, help="folder with gen_hb.py and in.hb")
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args()
     if a.delta is None:
         a.delta = 4.0 * a.dx
 
     lmp = find_lammps(not a.no_install)
+    if lmp and not all((a.deck / f).is_file() for f in ("gen_hb.py", "in.hb")):
+        print(f"the LAMMPS deck is not in {a.deck} (gen_hb.py, in.hb): give --deck")
+        lmp = None
     if lmp and a.np > 1 and not shutil.which("mpirun"):
         print("mpirun not found: LAMMPS runs on one rank")
         a_np_lammps = 1
@@ -155,7 +160,7 @@ def main() -> int:
             if lmp:
                 work = Path(tmp) / f"lammps{r}"
                 work.mkdir()
-                rows["lammps"].append(run_lammps(lmp, work, a.dx, a.delta, a_np_lammps))
+                rows["lammps"].append(run_lammps(lmp, a.deck, work, a.dx, a.delta, a_np_lammps))
             for side, extra in (("peripoint", []), ("peripoint_matched", MATCHED_OUTPUT)):
                 work = Path(tmp) / f"{side}{r}"
                 work.mkdir()
