@@ -100,28 +100,28 @@ def _crc(a: np.ndarray) -> int:
 
 
 class Reference:
-    """The bond arrays of the freshly built body, kept so that a checkpoint stores only the
-    entries that changed since (a few thousand broken bonds instead of 2 x 34 MB on the
-    64,000-node benchmark)."""
+    """What a checkpoint needs of the freshly built body to store only the bond entries that
+    changed since (a few thousand broken bonds instead of 2 x 34 MB on the 64,000-node
+    benchmark): the engine keeps a copy of the fresh bond arrays (`keep_fresh_bonds`) and hands
+    over the changed entries itself (`bond_changes`), so a checkpoint copies no bond array out
+    of the engine. The CRC and size of the fresh arrays go into the file (a restart checks them)."""
 
-    def __init__(self, fresh_state: dict):
-        # The fresh state's own arrays (state() returns new arrays, nothing else holds them).
-        self.arrays = {k: np.asarray(fresh_state[k]) for k in BOND_ARRAYS}
-        self.crc = {k: _crc(a) for k, a in self.arrays.items()}
-        # A mask kept between checkpoints (a fresh 4 MB array would fault its pages in each time).
-        self._changed = np.empty(self.arrays[BOND_ARRAYS[0]].size, dtype=bool)
+    def __init__(self, engine, fresh_state: dict):
+        self.engine = engine
+        self.crc = {k: _crc(np.asarray(fresh_state[k])) for k in BOND_ARRAYS}
+        self.size = {k: int(np.asarray(fresh_state[k]).size) for k in BOND_ARRAYS}
+        engine.keep_fresh_bonds()
 
-    def changes(self, state: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    def changes(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Per bond array: the indices (uint32 where they fit) and values of the entries that
         differ from the fresh body's."""
+        found = self.engine.bond_changes() or {k: (np.zeros(0, np.uint64), np.zeros(0)) for k in BOND_ARRAYS}
         out = {}
         for k in BOND_ARRAYS:
-            a = np.asarray(state[k])
-            np.not_equal(a, self.arrays[k], out=self._changed)
-            idx = np.flatnonzero(self._changed)
-            if a.size < 2**32:
+            idx, val = found[k]
+            if self.size[k] < 2**32:
                 idx = idx.astype(np.uint32)
-            out[k] = (idx, a[idx])
+            out[k] = (idx, val)
         return out
 
 
@@ -154,12 +154,12 @@ class StateMemory:
             self.libc.mallopt(self.M_TRIM_THRESHOLD, 1 << 30)
         return self
 
-    def state(self, engine) -> dict:
+    def state(self, engine, bonds: bool = True) -> dict:
         if self.libc is None:
-            return engine.state()
+            return engine.state(bonds)
         self.libc.mallopt(self.M_MMAP_MAX, 0)
         try:
-            return engine.state()
+            return engine.state(bonds)
         finally:
             self.libc.mallopt(self.M_MMAP_MAX, self.DEFAULT_MMAP_MAX)
 
@@ -227,14 +227,13 @@ def encode(
         m[f"engine.{k}.count"] = np.array(len(engine_state[k]))
         for j, a in enumerate(engine_state[k]):
             m[f"engine.{k}.{j}"] = np.asarray(a)
-    changes = reference.changes(engine_state) if reference is not None else {}
+    changes = reference.changes() if reference is not None else {}
     for k in BOND_ARRAYS:
-        a = np.asarray(engine_state[k])
         if reference is None:
-            m[f"engine.{k}"] = a
+            m[f"engine.{k}"] = np.asarray(engine_state[k])
         else:
             m[f"engine.{k}.index"], m[f"engine.{k}.value"] = changes[k]
-            m[f"engine.{k}.size"] = np.array(a.size)
+            m[f"engine.{k}.size"] = np.array(reference.size[k])
             m[f"engine.{k}.crc32"] = np.array(reference.crc[k], dtype=np.uint64)
     for k, a in runner.items():
         m[f"runner.{k}"] = np.asarray(a)

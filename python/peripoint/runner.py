@@ -341,7 +341,7 @@ class _Dynamic:
         fresh = engine.state()
         state = ck.engine_state(fresh)
         if self.checkpoint_every:
-            self.reference = checkpoint.Reference(fresh)
+            self.reference = checkpoint.Reference(engine, fresh)
         del fresh
         engine.take_energy_history()  # the fresh body's t = 0 sample; the checkpoint has the history
         engine.set_state(state)
@@ -396,7 +396,7 @@ class _Dynamic:
             self.restore(ck)
         elif self.checkpoint_every:
             t0 = _time.perf_counter()
-            self.reference = checkpoint.Reference(engine.state())
+            self.reference = checkpoint.Reference(engine, engine.state())
             self.checkpoint_time += _time.perf_counter() - t0  # what checkpointing costs
         if self.case["output"]["vtu"]:
             self.series = VtuSeries(self.out, self.case.name, self.grid.positions, engine.node_kind())
@@ -546,7 +546,9 @@ class _Dynamic:
             "loop_phases_s": self.phases(),
             "restarts": self.restarts,
         }
-        state = self.memory.state(e) if self.checkpoint_every else e.state()
+        # With a reference the bond arrays come from `bond_changes`, not from the state.
+        bonds = self.reference is None
+        state = self.memory.state(e, bonds) if self.checkpoint_every else e.state(bonds)
         members = checkpoint.encode(
             state, self.reference, self.runner_arrays(), self.case_text, self.grid.positions, meta
         )

@@ -134,6 +134,9 @@ pub struct Simulation<const D: usize> {
     pool: std::sync::Arc<rayon::ThreadPool>,
     /// The force chunks of the time loop (built at the first run, rebuilt when kinds change).
     plan: Option<team_loop::ForcePlan>,
+    /// The bond arrays (weights, breaking lengths) as they were when `keep_fresh_bonds` was
+    /// called: checkpoints store only the entries that changed since (`bond_changes`).
+    fresh_bonds: Option<[Vec<f64>; 2]>,
     /// Work of the body loads over the current step, and whether it samples the energy.
     step_work: f64,
     energy_now: bool,
@@ -436,6 +439,7 @@ impl<const D: usize> Simulation<D> {
             history: Vec::new(),
             pool,
             plan: None,
+            fresh_bonds: None,
             step_work: 0.0,
             energy_now: false,
             switching: None,

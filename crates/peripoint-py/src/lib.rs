@@ -487,9 +487,11 @@ impl Simulation2D {
     /// time, external_work, initial_energy, displacement / velocity / acceleration (N, 2),
     /// reaction / reaction_old (lists of arrays), pd_node (N,) bool, bond_weight and
     /// bond_break_length2 (bond entries), broken / broken_to_fpm (N,) uint32, dissipated (N,),
-    /// switch_counts (3,) uint64.
-    fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let s = self.sim.state();
+    /// switch_counts (3,) uint64. `bonds=False` leaves the two bond arrays empty (a checkpoint
+    /// takes `bond_changes()` instead).
+    #[pyo3(signature = (bonds = true))]
+    fn state<'py>(&self, py: Python<'py>, bonds: bool) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.sim.state_with(bonds);
         let d = PyDict::new(py);
         d.set_item("step", s.step)?;
         d.set_item("time", s.time)?;
@@ -526,6 +528,26 @@ impl Simulation2D {
 
     /// Continue from a dict written by `state()` of a body built from the same case; a
     /// missing key, a wrong shape or a mismatch with this case is an error naming it.
+    /// Keep a copy of the bond arrays as they are now (call it on the freshly built body).
+    fn keep_fresh_bonds(&mut self) {
+        self.sim.keep_fresh_bonds();
+    }
+    /// {"bond_weight": (index, value), "bond_break_length2": (index, value)}: the entries
+    /// that changed since `keep_fresh_bonds()` (uint64 indices into the state arrays); None
+    /// before it or without PD bonds.
+    fn bond_changes<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let Some([w, b]) = self.sim.bond_changes() else {
+            return Ok(None);
+        };
+        let d = PyDict::new(py);
+        for (key, (idx, val)) in [("bond_weight", w), ("bond_break_length2", b)] {
+            d.set_item(
+                key,
+                (PyArray1::from_vec(py, idx), PyArray1::from_vec(py, val)),
+            )?;
+        }
+        Ok(Some(d))
+    }
     fn set_state(&mut self, state: &Bound<'_, PyDict>) -> PyResult<()> {
         fn get<'py, T: pyo3::FromPyObject<'py>>(d: &Bound<'py, PyDict>, key: &str) -> PyResult<T> {
             d.get_item(key)?

@@ -5,6 +5,7 @@
 //! and the fields agree bit for bit.
 
 use super::*;
+use rayon::prelude::*;
 
 /// A snapshot of the evolving state (SI units). Per-node arrays hold the `n` real nodes;
 /// per-bond arrays follow the bond store's entry order (padding included), which a rebuild
@@ -43,12 +44,19 @@ fn wrong(what: &str, detail: String) -> PeriError {
 
 impl<const D: usize> Simulation<D> {
     pub fn state(&self) -> EngineState {
+        self.state_with(true)
+    }
+
+    /// `state`, with the two bond arrays (most of its bytes) left empty unless `bonds`: a
+    /// checkpoint takes them from `bond_changes` instead.
+    pub fn state_with(&self, bonds: bool) -> EngineState {
         let n = self.n;
         let nodes = |a: &[Vec<f64>; D]| a.iter().map(|c| c[..n].to_vec()).collect();
+        let copy = |v: &Vec<f64>| if bonds { v.clone() } else { Vec::new() };
         let (bond_weight, bond_break_length2, broken, broken_to_fpm, dissipated) = match &self.pd {
             Some((b, _)) => (
-                b.weight.clone(),
-                b.break_length2.clone(),
+                copy(&b.weight),
+                copy(&b.break_length2),
                 b.broken[..n].to_vec(),
                 b.broken_to_fpm[..n].to_vec(),
                 b.dissipated[..n].to_vec(),
@@ -74,6 +82,47 @@ impl<const D: usize> Simulation<D> {
             dissipated,
             switch_counts: [c.switched, c.late, c.blocked],
         }
+    }
+
+    /// Keep a copy of the bond arrays as they are now (a freshly built body) for
+    /// `bond_changes`.
+    pub fn keep_fresh_bonds(&mut self) {
+        self.fresh_bonds = self
+            .pd
+            .as_ref()
+            .map(|(b, _)| [b.weight.clone(), b.break_length2.clone()]);
+    }
+
+    /// For the bond weights and the squared breaking lengths: the entries that differ from
+    /// the copy `keep_fresh_bonds` kept, and their values now (bonds broken or switched since).
+    /// None before `keep_fresh_bonds` or without PD bonds.
+    pub fn bond_changes(&self) -> Option<[(Vec<u64>, Vec<f64>); 2]> {
+        let (Some(fresh), Some((b, _))) = (&self.fresh_bonds, &self.pd) else {
+            return None;
+        };
+        let diff = |now: &[f64], then: &[f64]| -> (Vec<u64>, Vec<f64>) {
+            const CHUNK: usize = 1 << 16;
+            let parts: Vec<Vec<u64>> = self.pool.install(|| {
+                now.par_chunks(CHUNK)
+                    .zip(then.par_chunks(CHUNK))
+                    .enumerate()
+                    .map(|(c, (a, f))| {
+                        let base = (c * CHUNK) as u64;
+                        (0..a.len())
+                            .filter(|&i| a[i] != f[i])
+                            .map(|i| base + i as u64)
+                            .collect()
+                    })
+                    .collect()
+            });
+            let idx: Vec<u64> = parts.concat();
+            let vals = idx.iter().map(|&i| now[i as usize]).collect();
+            (idx, vals)
+        };
+        Some([
+            diff(&b.weight, &fresh[0]),
+            diff(&b.break_length2, &fresh[1]),
+        ])
     }
 
     /// Continue from a snapshot of a body built from the same case. Nodes that are PD in the
