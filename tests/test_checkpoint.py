@@ -394,3 +394,23 @@ def test_the_toml_writer_round_trips_awkward_values():
     del data["none"]
     assert back == data
     assert math.isnan(tomllib.loads(provenance.dumps_toml({"n": math.nan}))["n"])
+
+
+def test_the_engine_hands_over_exactly_the_bond_entries_that_changed():
+    """`bond_changes` compares only rows whose intact byte or active lanes changed: on an
+    adaptive run with breaks and switches it must find exactly the entries a full comparison
+    of the arrays finds."""
+    case = load_case(EXAMPLES / "ha_bobaru_2010_model2.toml", **{"output.vtu": False})
+    engine, _, _ = peripoint.build_engine(case)
+    fresh = engine.state()
+    reference = checkpoint.Reference(engine, fresh)
+    engine.run(700)
+    now = engine.state()
+    changes = reference.changes()
+    for k in checkpoint.BOND_ARRAYS:
+        full = np.flatnonzero(now[k] != fresh[k])
+        assert full.size > 1000, k
+        idx, val = changes[k]
+        assert np.array_equal(idx.astype(np.int64), full) and np.array_equal(val, now[k][full]), k
+    assert engine.switch_counts()[0] > 0 and engine.broken_bonds > 0
+    assert engine.state(False)["bond_weight"].size == 0

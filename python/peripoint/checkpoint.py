@@ -38,6 +38,8 @@ import os
 import platform
 import signal
 import sys
+import threading
+import time
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -238,6 +240,35 @@ def encode(
     for k, a in runner.items():
         m[f"runner.{k}"] = np.asarray(a)
     return m
+
+
+class BackgroundSave:
+    """`save` in a thread: the time loop goes on while the file is written and fsynced (the
+    engine releases the GIL while it runs). `result()` waits, then returns the size or raises
+    the write's error; until then the previous checkpoint file stays in place (atomic_write)."""
+
+    def __init__(self, path: Path, members: dict[str, np.ndarray]):
+        self._size: int | None = None
+        self._error: BaseException | None = None
+        self.seconds = 0.0
+
+        def work():
+            t0 = time.perf_counter()
+            try:
+                self._size = save(path, members)
+            except BaseException as e:  # handed to the caller by result()
+                self._error = e
+            self.seconds = time.perf_counter() - t0
+
+        self._thread = threading.Thread(target=work, name="peripoint-checkpoint")
+        self._thread.start()
+
+    def result(self) -> int:
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        assert self._size is not None
+        return self._size
 
 
 def save(path: Path, members: dict[str, np.ndarray]) -> int:

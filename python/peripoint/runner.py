@@ -326,6 +326,7 @@ class _Dynamic:
         self.case_text = provenance.case_toml(case)
         self.checkpoint_path = out / checkpoint.FILE_NAME
         self.last_checkpoint: tuple[Path, int] | None = None
+        self.pending = None  # (checkpoint.BackgroundSave, step, time) of the file being written
         self.reference = None
         self.memory = checkpoint.StateMemory() if self.checkpoint_every else contextlib.nullcontext()
         self.chunk = 10
@@ -385,7 +386,14 @@ class _Dynamic:
     def run(self, ck, signals, progress, wall0) -> dict:
         try:
             with self.memory:
-                return self._run(ck, signals, progress, wall0)
+                try:
+                    return self._run(ck, signals, progress, wall0)
+                finally:
+                    # Whatever stopped the run, the checkpoint being written is finished first
+                    # (its own error, if the run stopped for another reason, is dropped).
+                    if self.pending is not None:
+                        with contextlib.suppress(OSError):
+                            self.finish_checkpoint()
         except OSError as e:
             raise OutputError(_io_message(e, self.out, self.last_checkpoint)) from None
 
@@ -455,6 +463,7 @@ class _Dynamic:
                     bar.close()
             return self.finish("complete", wall0)
         except _Stop as stop:
+            self.finish_checkpoint()
             if self.last_checkpoint is None or self.last_checkpoint[1] != engine.step:
                 self.write_checkpoint()
             self.finish("interrupted", wall0)
@@ -546,25 +555,38 @@ class _Dynamic:
             "loop_phases_s": self.phases(),
             "restarts": self.restarts,
         }
+        self.finish_checkpoint()
         # With a reference the bond arrays come from `bond_changes`, not from the state.
         bonds = self.reference is None
         state = self.memory.state(e, bonds) if self.checkpoint_every else e.state(bonds)
-        members = checkpoint.encode(
-            state, self.reference, self.runner_arrays(), self.case_text, self.grid.positions, meta
-        )
+        # Copies of the runner's arrays: the loop goes on changing them while the file is written.
+        runner = {k: np.array(a, copy=True) for k, a in self.runner_arrays().items()}
+        members = checkpoint.encode(state, self.reference, runner, self.case_text, self.grid.positions, meta)
         del state
-        size = checkpoint.save(self.checkpoint_path, members)
-        took = _time.perf_counter() - t0
-        self.checkpoint_time += took
+        # The file is written and fsynced by a thread while the loop goes on (most of a
+        # checkpoint's time is the disk); `finish_checkpoint` collects it.
+        self.pending = (checkpoint.BackgroundSave(self.checkpoint_path, members), e.step, e.time)
+        self.checkpoint_time += _time.perf_counter() - t0
+
+    def finish_checkpoint(self):
+        """Wait for the checkpoint being written, if any; log it, or raise its error."""
+        if self.pending is None:
+            return
+        t0 = _time.perf_counter()
+        job, step, time = self.pending
+        self.pending = None
+        size = job.result()  # raises the OSError of a failed write
+        self.checkpoint_time += _time.perf_counter() - t0
         self.checkpoints += 1
-        self.last_checkpoint = (self.checkpoint_path, e.step)
+        self.last_checkpoint = (self.checkpoint_path, step)
         self.log.line(
-            f"checkpoint at step {e.step} (t = {e.time:.6g} s): {size / 1e6:.2f} MB in {took:.3f} s "
-            f"-> {self.checkpoint_path.name}"
+            f"checkpoint at step {step} (t = {time:.6g} s): {size / 1e6:.2f} MB, written in "
+            f"{job.seconds:.3f} s beside the loop -> {self.checkpoint_path.name}"
         )
 
     # --- the files at the end (or at an interruption) ---------------------------------------
     def finish(self, status: str, wall0: float, error: str | None = None) -> dict:
+        self.finish_checkpoint()
         engine, grid, case, out = self.engine, self.grid, self.case, self.out
         o = case["output"]
         t0 = _time.perf_counter()

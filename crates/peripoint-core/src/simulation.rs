@@ -85,6 +85,16 @@ pub struct EnergySample {
     pub dissipated: f64,
 }
 
+/// The bond state of the freshly built body (`Simulation::keep_fresh_bonds`).
+struct FreshBonds {
+    weight: Vec<f64>,
+    break_length2: Vec<f64>,
+    /// The stencils' intact bytes (kept for every slice) and the slices' active lanes: a bond
+    /// entry can change only where one of them changed (a break, a switch).
+    intact: Vec<u8>,
+    lane_active: Vec<u8>,
+}
+
 pub struct Simulation<const D: usize> {
     n: usize,
     x: [Vec<f64>; D],
@@ -136,7 +146,7 @@ pub struct Simulation<const D: usize> {
     plan: Option<team_loop::ForcePlan>,
     /// The bond arrays (weights, breaking lengths) as they were when `keep_fresh_bonds` was
     /// called: checkpoints store only the entries that changed since (`bond_changes`).
-    fresh_bonds: Option<[Vec<f64>; 2]>,
+    fresh_bonds: Option<FreshBonds>,
     /// Work of the body loads over the current step, and whether it samples the energy.
     step_work: f64,
     energy_now: bool,

@@ -5,7 +5,6 @@
 //! and the fields agree bit for bit.
 
 use super::*;
-use rayon::prelude::*;
 
 /// A snapshot of the evolving state (SI units). Per-node arrays hold the `n` real nodes;
 /// per-bond arrays follow the bond store's entry order (padding included), which a rebuild
@@ -87,41 +86,45 @@ impl<const D: usize> Simulation<D> {
     /// Keep a copy of the bond arrays as they are now (a freshly built body) for
     /// `bond_changes`.
     pub fn keep_fresh_bonds(&mut self) {
-        self.fresh_bonds = self
-            .pd
-            .as_ref()
-            .map(|(b, _)| [b.weight.clone(), b.break_length2.clone()]);
+        self.fresh_bonds = self.pd.as_ref().map(|(b, _)| FreshBonds {
+            weight: b.weight.clone(),
+            break_length2: b.break_length2.clone(),
+            intact: b.stencils.intact.clone(),
+            lane_active: b.lane_active.clone(),
+        });
     }
 
     /// For the bond weights and the squared breaking lengths: the entries that differ from
     /// the copy `keep_fresh_bonds` kept, and their values now (bonds broken or switched since).
-    /// None before `keep_fresh_bonds` or without PD bonds.
+    /// Only the slot rows whose intact byte changed, and the slices whose active lanes changed,
+    /// are compared entry by entry: about a hundredth of the arrays. None before
+    /// `keep_fresh_bonds` or without PD bonds.
     pub fn bond_changes(&self) -> Option<[(Vec<u64>, Vec<f64>); 2]> {
         let (Some(fresh), Some((b, _))) = (&self.fresh_bonds, &self.pd) else {
             return None;
         };
+        let mut rows: Vec<usize> = (0..b.stencils.intact.len())
+            .filter(|&r| b.stencils.intact[r] != fresh.intact[r])
+            .collect();
+        for s in (0..b.slices()).filter(|&s| b.lane_active[s] != fresh.lane_active[s]) {
+            let first = b.slice_start[s] / LANES;
+            rows.extend(first..first + b.slice_width[s] as usize);
+        }
+        rows.sort_unstable();
+        rows.dedup();
         let diff = |now: &[f64], then: &[f64]| -> (Vec<u64>, Vec<f64>) {
-            const CHUNK: usize = 1 << 16;
-            let parts: Vec<Vec<u64>> = self.pool.install(|| {
-                now.par_chunks(CHUNK)
-                    .zip(then.par_chunks(CHUNK))
-                    .enumerate()
-                    .map(|(c, (a, f))| {
-                        let base = (c * CHUNK) as u64;
-                        (0..a.len())
-                            .filter(|&i| a[i] != f[i])
-                            .map(|i| base + i as u64)
-                            .collect()
-                    })
-                    .collect()
-            });
-            let idx: Vec<u64> = parts.concat();
-            let vals = idx.iter().map(|&i| now[i as usize]).collect();
+            let idx: Vec<u64> = rows
+                .iter()
+                .flat_map(|&r| r * LANES..(r + 1) * LANES)
+                .filter(|&e| now[e] != then[e])
+                .map(|e| e as u64)
+                .collect();
+            let vals = idx.iter().map(|&e| now[e as usize]).collect();
             (idx, vals)
         };
         Some([
-            diff(&b.weight, &fresh[0]),
-            diff(&b.break_length2, &fresh[1]),
+            diff(&b.weight, &fresh.weight),
+            diff(&b.break_length2, &fresh.break_length2),
         ])
     }
 
