@@ -17,8 +17,10 @@
 //! error), so that both paths read the same numbers.
 //!
 //! The per-bond arrays of `BondStore` stay the truth for everything else (damage, switching,
-//! engine state); the stencil kernel writes a bond's break there too. After any other change
-//! of the weights (state restore, switching), `refresh_intact` rebuilds the intact bytes.
+//! engine state); the stencil kernel writes a bond's break there too. The intact bytes are kept
+//! for every slice, stencil or not: both kernels and `BondStore::activate` clear a bit when
+//! they zero a weight, and a state restore rebuilds them (`refresh_intact`). Checkpoints rely
+//! on that to find the changed bonds (`Simulation::bond_changes`).
 
 use crate::bonds::{BondStore, LANES};
 use rayon::prelude::*;
