@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import statistics
 import subprocess
@@ -22,18 +21,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from peripoint import provenance
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def one_run(case: Path, threads: int | None) -> dict:
@@ -68,7 +58,7 @@ def main() -> int:
     s = runs[0]
     fig = {
         "case": s["case"],
-        "machine": cpu_model(),
+        "machine": provenance.cpu_model(),
         "cpus": os.cpu_count(),
         "threads": s["threads"],
         "repeats": a.repeat,

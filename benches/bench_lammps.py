@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from peripoint import provenance
+
 ROOT = Path(__file__).resolve().parents[1]
 # The deck sits beside the repository (../shared/peers/lammps); --deck points elsewhere.
 DECK = ROOT.parent / "shared" / "peers" / "lammps"
@@ -173,7 +175,7 @@ def main() -> int:
 
     pp = median("peripoint")
     pm = median("peripoint_matched")
-    print(f"machine            {cpu_model()} ({os.cpu_count()} cpus)")
+    print(f"machine            {provenance.cpu_model()} ({os.cpu_count()} cpus)")
     print(f"case               Ha & Bobaru, dx = {a.dx} mm, delta = {a.delta} mm, 1840 steps")
     result = {"dx_mm": a.dx, "delta_mm": a.delta, "cores": a.np, "peripoint": pp, "peripoint_matched": pm}
     print(
@@ -208,17 +210,6 @@ def main() -> int:
 
 def fmt(v) -> str:
     return "none" if v is None else f"{v:.1f}"
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown"
 
 
 if __name__ == "__main__":

@@ -32,22 +32,12 @@ from pathlib import Path
 
 import tomllib
 
+from peripoint import provenance
 from peripoint.provenance import dumps_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 EX = ROOT / "examples"
 QUIET_OUTPUT = {"vtu": False, "damage_png": False}
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown"
 
 
 def load(name: str) -> dict:
@@ -142,7 +132,7 @@ def main() -> int:
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args()
     cores = os.cpu_count() or 1
-    result: dict = {"machine": cpu_model(), "cpus": cores, "benchmark": [], "scaling": []}
+    result: dict = {"machine": provenance.cpu_model(), "cpus": cores, "benchmark": [], "scaling": []}
     print(f"machine  {result['machine']} ({cores} cpus)")
 
     with tempfile.TemporaryDirectory() as tmp:

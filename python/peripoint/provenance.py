@@ -114,6 +114,18 @@ def resolved_case_text(case: Case, derived: dict) -> str:
 
 
 # --- the code's identity ------------------------------------------------------------------------
+def cpu_model() -> str:
+    """The processor's model name (Linux /proc/cpuinfo), for benchmark figures."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 @functools.cache
 def version() -> str:
     try:

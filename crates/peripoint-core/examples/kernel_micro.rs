@@ -1,6 +1,7 @@
 //! The bare bond kernel on one thread, minimum over repeats (steadier than a full run on a
 //! shared machine): `cargo run --release --example kernel_micro -- DX_MM REPS [general]`.
-//! "general" turns the stencil slices off, to compare the two paths.
+//! "general" turns the stencil slices off, to compare the two paths; SHOW_GENERAL=1 prints
+//! which grid columns hold the slices that are not stencils.
 use peripoint_core::bonds::{BondSpec, BondStore};
 use peripoint_core::geometry::{regular_grid_2d, Centring};
 use peripoint_core::material::Pmb;

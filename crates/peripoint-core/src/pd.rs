@@ -377,19 +377,13 @@ unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
         let il = *st.inv_length.get_unchecked(t);
         let wk = *st.weight.get_unchecked(t);
         let mut bits = *intact.add(k);
+        let eta = crate::stencil::slot_eta(u, j0, bits, &own_u);
         let mut y = [[0.0f64; LANES]; D];
         let mut r2 = [0.0f64; LANES];
         for d in 0..D {
             let xi = *st.bond_vector.get_unchecked(t * D + d);
-            let uj = u[d].as_ptr().wrapping_add(j0);
             for l in 0..LANES {
-                // Only intact bonds read their partner (an absent one may lie outside the array).
-                let u_j = if bits & (1 << l) != 0 {
-                    *uj.add(l)
-                } else {
-                    0.0
-                };
-                let v = xi + (u_j - own_u[d][l]);
+                let v = xi + eta[d][l];
                 y[d][l] = v;
                 r2[l] += v * v;
             }

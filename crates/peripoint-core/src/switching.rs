@@ -172,19 +172,12 @@ unsafe fn stencil_slice_hits<const D: usize>(
         let j0 = first.wrapping_add(*st.offset.get_unchecked(t)) as usize;
         let il = *st.inv_length.get_unchecked(t);
         let bits = *intact.add(k);
+        let eta = crate::stencil::slot_eta(u, j0, bits, own_u);
         let mut m = [0.0f64; LANES];
         for d in 0..D {
             let xi = *st.bond_vector.get_unchecked(t * D + d);
-            let uj = u[d].as_ptr().wrapping_add(j0);
             for l in 0..LANES {
-                // Only intact bonds read their partner (an absent one may lie outside the array).
-                let u_j = if bits & (1 << l) != 0 {
-                    *uj.add(l)
-                } else {
-                    0.0
-                };
-                let eta = u_j - own_u[d][l];
-                let y = if stretch { xi + eta } else { eta };
+                let y = if stretch { xi + eta[d][l] } else { eta[d][l] };
                 m[l] += y * y;
             }
         }
