@@ -5,21 +5,38 @@
 
 use std::collections::VecDeque;
 
+/// Unknowns the register window of the solve holds: bands up to 7 either side (the FPM
+/// traction systems of regular grids have 7); wider ones take the loop over memory.
+const WINDOW: usize = 8;
+
+/// x - l * y, fused where the CPU has FMA (the build targets the host, Cargo config).
+#[inline(always)]
+fn fms(x: f64, l: f64, y: f64) -> f64 {
+    if cfg!(target_feature = "fma") {
+        (-l).mul_add(y, x)
+    } else {
+        x - l * y
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct BandedLu {
     n: usize,
-    /// Widths of L below and U above the diagonal that the factors use (U can grow to
-    /// ku + kl with row interchanges; without them it keeps the matrix's band).
-    kl: usize,
-    ur: usize,
+    /// Stride of the stored factors: at least the widths of L below and U above the diagonal
+    /// that they use (U can grow to ku + kl with row interchanges; without them it keeps the
+    /// matrix's band), rounded up to a window of the solve.
+    w: usize,
+    /// Whether the solve runs in the register window (w == WINDOW then).
+    windowed: bool,
     /// New position of each original index, and the reverse.
     new_of: Vec<usize>,
     old_of: Vec<usize>,
     piv: Vec<usize>,
     /// The factors again, laid out for the solve (it runs every time step): the multipliers
-    /// of column k at lower[k * kl..], column i of U above the diagonal at upper[i * ur..]
-    /// (nearest row first), and 1 / U_ii. Both substitutions then run column by column, whose
-    /// updates are independent (a row-wise dot product would chain every multiply-add).
+    /// of column k at lower[k * w..], column i of U above the diagonal, each entry divided by
+    /// its row's diagonal, at upper[i * w..] (nearest row first), and 1 / U_ii. Both
+    /// substitutions then run column by column, whose updates are independent (a row-wise dot
+    /// product would chain every multiply-add).
     lower: Vec<f64>,
     upper: Vec<f64>,
     inv_diag: Vec<f64>,
@@ -133,23 +150,37 @@ impl BandedLu {
             }
         }
         let (kl, ur) = (lw, uw);
-        let mut lower = vec![0.0; n * kl];
-        let mut upper = vec![0.0; n * ur];
+        // Windows of 4, 8 or 16 keep the substitutions in registers (solve_in_window); wider
+        // bands take the loop over memory.
+        // The window holds the unknown of the row and the WINDOW - 1 it may update.
+        let windowed = kl.max(ur) < WINDOW;
+        let window = if windowed { WINDOW } else { kl.max(ur) };
+        let rows = n.div_ceil(window) * window;
+        let mut lower = vec![0.0; rows * window];
+        let mut upper = vec![0.0; rows * window];
         let mut inv_diag = vec![0.0; n];
+        piv.resize(rows, 0);
+        for (k, p) in piv.iter_mut().enumerate().skip(n) {
+            *p = k;
+        }
+        for k in 0..n {
+            inv_diag[k] = 1.0 / ab[at(k, k)];
+        }
         for k in 0..n {
             for r in k + 1..=(k + kl).min(n - 1) {
-                lower[k * kl + (r - k - 1)] = ab[at(r, k)];
+                lower[k * window + (r - k - 1)] = ab[at(r, k)];
             }
+            // U scaled to a unit diagonal (row r divided by U_rr): the back substitution then
+            // chains one multiply-add per row instead of a multiply-add and a multiply.
             for r in k.saturating_sub(ur)..k {
-                upper[k * ur + (k - 1 - r)] = ab[at(r, k)];
+                upper[k * window + (k - 1 - r)] = ab[at(r, k)] * inv_diag[r];
             }
-            inv_diag[k] = 1.0 / ab[at(k, k)];
         }
 
         Some(BandedLu {
             n,
-            kl,
-            ur,
+            w: window,
+            windowed,
             new_of,
             old_of,
             piv,
@@ -159,46 +190,247 @@ impl BandedLu {
         })
     }
 
-    /// Solve A x = b in place (`b` in the original order); `work` is scratch of length n.
+    /// Solve A x = b in place (`b` in the original order); `work` is scratch.
     pub fn solve(&self, b: &mut [f64], work: &mut Vec<f64>) {
-        let (n, kl, ur) = (self.n, self.kl, self.ur);
+        let n = self.n;
         assert!(b.len() == n);
+        // x[pad + i] holds unknown i, with zeros either side: the windows read up to w past
+        // both ends and run to a multiple of w, where the factors hold zeros.
+        let pad = self.w;
         work.clear();
-        work.extend(self.old_of.iter().map(|&o| b[o]));
-        let x = &mut work[..];
-        // SAFETY: every index below is < n by the loop bounds, and lower/upper hold n*kl and
-        // n*ur entries; piv[k] lies in k..n (factor).
-        unsafe {
-            for k in 0..n {
-                let p = *self.piv.get_unchecked(k);
-                if p != k {
-                    x.swap(k, p);
-                }
-                let xk = *x.get_unchecked(k);
-                let m = kl.min(n - 1 - k);
-                let l = self.lower.get_unchecked(k * kl..k * kl + m);
-                for (d, lv) in l.iter().enumerate() {
-                    *x.get_unchecked_mut(k + 1 + d) -= lv * xk;
-                }
-            }
-            for i in (0..n).rev() {
-                let xi = *x.get_unchecked(i) * self.inv_diag.get_unchecked(i);
-                *x.get_unchecked_mut(i) = xi;
-                let m = ur.min(i);
-                let u = self.upper.get_unchecked(i * ur..i * ur + m);
-                for (d, uv) in u.iter().enumerate() {
-                    *x.get_unchecked_mut(i - 1 - d) -= uv * xi;
-                }
-            }
+        work.resize(self.rows() + 2 * pad, 0.0);
+        for (i, &o) in self.old_of.iter().enumerate() {
+            work[pad + i] = b[o];
+        }
+        if self.windowed {
+            self.solve_in_window(work);
+        } else {
+            self.solve_in_memory(work);
         }
         for (o, v) in b.iter_mut().enumerate() {
-            *v = x[self.new_of[o]];
+            *v = work[pad + self.new_of[o]];
+        }
+    }
+
+    /// Rows of the stored factors: n rounded up to the window (zero rows beyond n).
+    fn rows(&self) -> usize {
+        self.n.div_ceil(self.w) * self.w
+    }
+
+    /// Both substitutions with the 8 unknowns that a row may update (itself and 7 more) held in
+    /// registers: eight variables whose roles rotate from row to row, unrolled eight rows at a
+    /// time. Each row then costs one multiply-add of latency on the chain from unknown to
+    /// unknown, instead of a store and a reload (an array indexed by the row, or one vector
+    /// shifted each row, goes through memory). A row interchange writes the window back, swaps
+    /// in memory and reloads it (a handful per factorisation).
+    fn solve_in_window(&self, x: &mut [f64]) {
+        const W: usize = WINDOW;
+        let (rows, pad) = (self.rows(), W);
+        // One row of a substitution: $x0 is unknown $k (final), $x1.. the next ones in the
+        // direction of the sweep, $f the factor column, $next the unknown W rows on.
+        macro_rules! row {
+            ($k:expr, $f:expr, $next:expr, $x0:ident $(, $xs:ident)*) => {{
+                let (k, f) = ($k, $f);
+                x[pad + k] = $x0;
+                let mut d = 0;
+                $(
+                    $xs = fms($xs, f[d], $x0);
+                    d += 1;
+                )*
+                let _ = d;
+                $x0 = x[$next];
+            }};
+        }
+        // Eight rows, the variables' roles rotating by one each row (macro hygiene: the
+        // caller names them).
+        macro_rules! eight_rows {
+            ($at:expr, $f:expr, $next:expr, $a:ident, $b:ident, $c:ident, $d:ident, $e:ident,
+             $g:ident, $h:ident, $p:ident) => {{
+                row!(
+                    $at(0),
+                    $f($at(0)),
+                    $next($at(0)),
+                    $a,
+                    $b,
+                    $c,
+                    $d,
+                    $e,
+                    $g,
+                    $h,
+                    $p
+                );
+                row!(
+                    $at(1),
+                    $f($at(1)),
+                    $next($at(1)),
+                    $b,
+                    $c,
+                    $d,
+                    $e,
+                    $g,
+                    $h,
+                    $p,
+                    $a
+                );
+                row!(
+                    $at(2),
+                    $f($at(2)),
+                    $next($at(2)),
+                    $c,
+                    $d,
+                    $e,
+                    $g,
+                    $h,
+                    $p,
+                    $a,
+                    $b
+                );
+                row!(
+                    $at(3),
+                    $f($at(3)),
+                    $next($at(3)),
+                    $d,
+                    $e,
+                    $g,
+                    $h,
+                    $p,
+                    $a,
+                    $b,
+                    $c
+                );
+                row!(
+                    $at(4),
+                    $f($at(4)),
+                    $next($at(4)),
+                    $e,
+                    $g,
+                    $h,
+                    $p,
+                    $a,
+                    $b,
+                    $c,
+                    $d
+                );
+                row!(
+                    $at(5),
+                    $f($at(5)),
+                    $next($at(5)),
+                    $g,
+                    $h,
+                    $p,
+                    $a,
+                    $b,
+                    $c,
+                    $d,
+                    $e
+                );
+                row!(
+                    $at(6),
+                    $f($at(6)),
+                    $next($at(6)),
+                    $h,
+                    $p,
+                    $a,
+                    $b,
+                    $c,
+                    $d,
+                    $e,
+                    $g
+                );
+                row!(
+                    $at(7),
+                    $f($at(7)),
+                    $next($at(7)),
+                    $p,
+                    $a,
+                    $b,
+                    $c,
+                    $d,
+                    $e,
+                    $g,
+                    $h
+                );
+            }};
+        }
+        let load = |x: &[f64], at: [usize; W]| at.map(|i| x[i]);
+        // Forward, L y = P b. Rows with an interchange go through memory.
+        let [mut a, mut b, mut c, mut d, mut e, mut g, mut h, mut p] =
+            load(x, std::array::from_fn(|j| pad + j));
+        let lower = |k: usize| -> &[f64] { &self.lower[k * W..k * W + W - 1] };
+        let mut block = 0;
+        while block < rows {
+            if self.piv[block..block + W]
+                .iter()
+                .enumerate()
+                .any(|(j, &q)| q != block + j)
+            {
+                for (j, v) in [a, b, c, d, e, g, h, p].into_iter().enumerate() {
+                    x[pad + block + j] = v;
+                }
+                for k in block..block + W {
+                    x.swap(pad + k, pad + self.piv[k]);
+                    let xk = x[pad + k];
+                    for (j, &l) in lower(k).iter().enumerate() {
+                        x[pad + k + 1 + j] = fms(x[pad + k + 1 + j], l, xk);
+                    }
+                }
+                [a, b, c, d, e, g, h, p] = load(x, std::array::from_fn(|j| pad + block + W + j));
+            } else {
+                let at = |j: usize| block + j;
+                eight_rows!(at, lower, |k: usize| pad + k + W, a, b, c, d, e, g, h, p);
+            }
+            block += W;
+        }
+        // Backward, U x = y with U of unit diagonal, so y first takes 1 / U_ii; rows counted
+        // from the end.
+        for (xi, inv) in x[pad..pad + self.n].iter_mut().zip(&self.inv_diag) {
+            *xi *= inv;
+        }
+        let [mut a, mut b, mut c, mut d, mut e, mut g, mut h, mut p] =
+            load(x, std::array::from_fn(|j| pad + rows - 1 - j));
+        let upper = |i: usize| -> &[f64] { &self.upper[i * W..i * W + W - 1] };
+        let mut block = 0;
+        while block < rows {
+            let at = |j: usize| rows - 1 - (block + j);
+            // Unknown i - W, or a zero of the front padding.
+            eight_rows!(at, upper, |i: usize| pad + i - W, a, b, c, d, e, g, h, p);
+            block += W;
+        }
+    }
+
+    /// The same substitutions over memory, for bands wider than 16.
+    fn solve_in_memory(&self, x: &mut [f64]) {
+        let (n, w, pad) = (self.n, self.w, self.w);
+        for k in 0..n {
+            let p = self.piv[k];
+            if p != k {
+                x.swap(pad + k, pad + p);
+            }
+            let xk = x[pad + k];
+            for d in 0..w {
+                x[pad + k + 1 + d] = fms(x[pad + k + 1 + d], self.lower[k * w + d], xk);
+            }
+        }
+        for (xi, inv) in x[pad..pad + n].iter_mut().zip(&self.inv_diag) {
+            *xi *= inv;
+        }
+        for i in (0..n).rev() {
+            let xi = x[pad + i];
+            for d in 0..w {
+                x[pad + i - 1 - d] = fms(x[pad + i - 1 - d], self.upper[i * w + d], xi);
+            }
         }
     }
 
     /// Widths (below, above the diagonal) of the L and U factors as stored.
     pub fn bandwidth(&self) -> (usize, usize) {
-        (self.kl, self.ur)
+        let used = |f: &[f64]| {
+            (0..self.w)
+                .rev()
+                .find(|&d| f.iter().skip(d).step_by(self.w).any(|&v| v != 0.0))
+                .map_or(0, |d| d + 1)
+        };
+        (used(&self.lower), used(&self.upper))
     }
 }
 
@@ -207,48 +439,81 @@ mod tests {
     use super::*;
     use nalgebra::{DMatrix, DVector};
 
-    #[test]
-    fn matches_a_dense_solve_on_a_scrambled_banded_system() {
-        let n = 60;
-        let mut s: u64 = 99;
+    /// A ring-like coupling of half-width h (as along a closed boundary; or a chain, as along an
+    /// open one), scrambled numbering, a weak diagonal so that pivoting is needed.
+    fn ring(n: usize, h: i64, closed: bool, diagonal: f64, seed: u64) -> Vec<(usize, usize, f64)> {
+        let mut s = seed;
         let mut rnd = || {
             s = s
                 .wrapping_mul(6364136223846793005)
                 .wrapping_add(1442695040888963407);
             (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
         };
-        // A ring-like coupling (as along a closed boundary), scrambled numbering, weak diagonal
-        // so that pivoting is needed.
         let perm: Vec<usize> = (0..n).map(|i| (i * 37) % n).collect();
         let mut entries = Vec::new();
         for i in 0..n {
-            for d in [-2i64, -1, 0, 1, 2] {
-                let j = ((i as i64 + d).rem_euclid(n as i64)) as usize;
-                let v = if d == 0 { 0.1 * rnd() } else { rnd() };
+            for d in -h..=h {
+                let j = i as i64 + d;
+                if !closed && !(0..n as i64).contains(&j) {
+                    continue;
+                }
+                let j = j.rem_euclid(n as i64) as usize;
+                let v = if d == 0 { diagonal * rnd() } else { rnd() };
                 entries.push((perm[i], perm[j], v));
             }
         }
-        let mut dense = DMatrix::<f64>::zeros(n, n);
-        for &(i, j, v) in &entries {
-            dense[(i, j)] += v;
-        }
-        let b: Vec<f64> = (0..n).map(|_| rnd()).collect();
-        let x_dense = dense
-            .clone()
-            .lu()
-            .solve(&DVector::from_vec(b.clone()))
-            .unwrap();
-        let lu = BandedLu::factor(n, &entries).unwrap();
-        let mut x = b.clone();
-        lu.solve(&mut x, &mut Vec::new());
-        for i in 0..n {
+        entries
+    }
+
+    #[test]
+    fn matches_a_dense_solve_on_scrambled_banded_systems_of_every_window() {
+        // Bands that take the window (narrow, and as wide as it holds), and the solve over
+        // memory (a little wider, and much wider). 0: the factors' own width.
+        for (h, closed, dg, window) in [
+            (1, false, 0.1, WINDOW),
+            (1, true, 0.1, WINDOW),
+            (2, true, 10.0, 0),
+            (9, true, 0.1, 0),
+        ] {
+            let n = 60;
+            let entries = ring(n, h, closed, dg, 99 + h as u64);
+            let mut dense = DMatrix::<f64>::zeros(n, n);
+            for &(i, j, v) in &entries {
+                dense[(i, j)] += v;
+            }
+            let b: Vec<f64> = (0..n).map(|i| ((i * 7919) % 61) as f64 - 30.0).collect();
+            let x_dense = dense
+                .clone()
+                .lu()
+                .solve(&DVector::from_vec(b.clone()))
+                .unwrap();
+            let lu = BandedLu::factor(n, &entries).unwrap();
             assert!(
-                (x[i] - x_dense[i]).abs() < 1e-9 * x_dense.amax(),
-                "{i}: {} vs {}",
-                x[i],
-                x_dense[i]
+                lu.piv.iter().enumerate().any(|(k, &p)| p != k),
+                "h = {h}: no row interchange tested"
             );
+            let (kl, ur) = lu.bandwidth();
+            assert_eq!(
+                lu.w,
+                if window == 0 { kl.max(ur) } else { window },
+                "h = {h}: {kl}, {ur}"
+            );
+            let mut x = b.clone();
+            lu.solve(&mut x, &mut Vec::new());
+            for i in 0..n {
+                assert!(
+                    (x[i] - x_dense[i]).abs() < 1e-9 * x_dense.amax(),
+                    "h = {h}, {i}: {} vs {}",
+                    x[i],
+                    x_dense[i]
+                );
+            }
         }
+    }
+
+    #[test]
+    fn rcm_finds_a_narrow_band_on_a_scrambled_ring() {
+        let lu = BandedLu::factor(60, &ring(60, 2, true, 0.1, 99)).unwrap();
         assert!(
             lu.bandwidth().0 <= 8,
             "RCM should find a narrow band: {:?}",

@@ -100,16 +100,46 @@ struct TractionSolve {
     rows: Rows,
     /// Banded LU of the boundary-boundary block.
     lu: BandedLu,
-    /// Faces contributing to each boundary dof's target traction.
-    faces: Vec<Vec<usize>>,
-    /// The traction rows restricted to the known (non-boundary) dofs: the right-hand side.
-    known: Rows,
+    /// The face that gives each boundary dof's target traction.
+    faces: Vec<usize>,
+    /// The traction rows restricted to the known (non-boundary) dofs, the right-hand side.
+    known: KnownRows,
+}
+
+/// The traction rows over the known nodes, in groups of the rows of one boundary node (its x and
+/// y conditions share their cloud, so each member's displacement is read once for both): group
+/// g gives rows first[g].. (count[g] of them, 1 or 2), and member e of ptr[g].. adds
+/// val[e][2c] u_x + val[e][2c + 1] u_y to its row c (a component that is itself unknown has
+/// weight 0). The right-hand side is built from these each step.
+#[derive(Debug, Clone, Default)]
+struct KnownRows {
+    first: Vec<u32>,
+    count: Vec<u8>,
+    ptr: Vec<usize>,
+    node: Vec<u32>,
+    val: Vec<[f64; 4]>,
+}
+
+impl KnownRows {
+    /// Known parts of the rows of group g.
+    #[inline]
+    fn dots(&self, g: usize, u: &[Vec<f64>]) -> [f64; 2] {
+        let (ux, uy) = (&u[0][..], &u[1][..]);
+        let (a, b) = (self.ptr[g], self.ptr[g + 1]);
+        let mut s = [0.0; 2];
+        for (&j, v) in self.node[a..b].iter().zip(&self.val[a..b]) {
+            let (x, y) = (ux[j as usize], uy[j as usize]);
+            s[0] += v[0] * x + v[1] * y;
+            s[1] += v[2] * x + v[3] * y;
+        }
+        s
+    }
 }
 
 impl TractionSolve {
     /// The solve for the boundary dofs `dofs` of n nodes, each with its traction row (all
     /// columns) and the faces that give its target; None without boundary dofs.
-    fn build(n: usize, dofs: Vec<u32>, rows: Rows, faces: Vec<Vec<usize>>) -> Result<Option<Self>> {
+    fn build(n: usize, dofs: Vec<u32>, rows: Rows, faces: Vec<usize>) -> Result<Option<Self>> {
         if dofs.is_empty() {
             return Ok(None);
         }
@@ -133,13 +163,56 @@ impl TractionSolve {
                 "the traction conditions of the boundary nodes are singular; check the boundary faces",
             )
         })?;
-        let mut known = Rows::default();
-        for r in 0..nb {
-            known.push(
-                (rows.ptr[r]..rows.ptr[r + 1])
-                    .filter(|&e| position[rows.col[e] as usize] == u32::MAX)
-                    .map(|e| (rows.col[e], rows.val[e])),
-            );
+        let mut known = KnownRows {
+            ptr: vec![0],
+            ..Default::default()
+        };
+        let mut r = 0;
+        while r < nb {
+            // Rows of one node are consecutive (build lists a node's free components in turn)
+            // and list the members in the same order, each member's two components together.
+            let pair = r + 1 < nb && dofs[r + 1] >> 1 == dofs[r] >> 1;
+            known.first.push(r as u32);
+            known.count.push(1 + pair as u8);
+            for (c, row) in (r..r + 1 + pair as usize).enumerate() {
+                let mut m = 0;
+                let mut last = u32::MAX;
+                let start = *known.ptr.last().unwrap();
+                for e in rows.ptr[row]..rows.ptr[row + 1] {
+                    let dof = rows.col[e] as usize;
+                    let node = (dof >> 1) as u32;
+                    if node != last {
+                        if c == 0 {
+                            known.node.push(node);
+                            known.val.push([0.0; 4]);
+                        } else if known.node.get(start + m) != Some(&node) {
+                            return Err(PeriError::input(
+                                "fpm",
+                                "internal: the traction rows of a boundary node differ in their members",
+                            ));
+                        }
+                        last = node;
+                        m += 1;
+                    }
+                    if position[dof] == u32::MAX {
+                        known.val[start + m - 1][2 * c + (dof & 1)] += rows.val[e];
+                    }
+                }
+            }
+            // Members that are boundary nodes themselves (all four weights 0) drop out.
+            let start = *known.ptr.last().unwrap();
+            let mut kept = start;
+            for e in start..known.node.len() {
+                if known.val[e] != [0.0; 4] {
+                    known.node[kept] = known.node[e];
+                    known.val[kept] = known.val[e];
+                    kept += 1;
+                }
+            }
+            known.node.truncate(kept);
+            known.val.truncate(kept);
+            known.ptr.push(kept);
+            r += 1 + pair as usize;
         }
         Ok(Some(TractionSolve {
             known,
@@ -159,7 +232,7 @@ impl TractionSolve {
         for (r, &d) in self.dofs.iter().enumerate() {
             if !nodes[(d >> 1) as usize] {
                 dofs.push(d);
-                faces.push(self.faces[r].clone());
+                faces.push(self.faces[r]);
                 rows.push(
                     (self.rows.ptr[r]..self.rows.ptr[r + 1])
                         .map(|e| (self.rows.col[e], self.rows.val[e])),
@@ -325,7 +398,7 @@ impl FpmOperator {
                     .collect();
                 for c in free {
                     bnd_dofs.push(2 * s + c as u32);
-                    bnd_faces.push(vec![face_for(c)]);
+                    bnd_faces.push(face_for(c));
                     bnd_rows.push(
                         members
                             .iter()
@@ -491,14 +564,15 @@ impl FpmOperator {
         };
         let nb = ts.dofs.len();
         rhs.clear();
-        for r in 0..nb {
-            let dof = ts.dofs[r] as usize;
-            let c = dof & 1;
-            let s: f64 = ts.faces[r]
-                .iter()
-                .map(|&fi| self.faces[fi].amplitude.at(t) * self.faces[fi].traction[c])
-                .sum();
-            rhs.push(s - ts.known.dot(r, u));
+        rhs.resize(nb, 0.0);
+        let k = &ts.known;
+        for g in 0..k.first.len() {
+            let known = k.dots(g, u);
+            let r0 = k.first[g] as usize;
+            for (r, known) in (r0..r0 + k.count[g] as usize).zip(known) {
+                let f = &self.faces[ts.faces[r]];
+                rhs[r] = f.amplitude.at(t) * f.traction[ts.dofs[r] as usize & 1] - known;
+            }
         }
         ts.lu.solve(rhs, work);
         true
@@ -589,10 +663,7 @@ impl FpmOperator {
                 rows[dof as usize] = (ts.rows.ptr[r]..ts.rows.ptr[r + 1])
                     .map(|e| (ts.rows.col[e], ts.rows.val[e]))
                     .collect();
-                rhs[dof as usize] = ts.faces[r]
-                    .iter()
-                    .map(|&fi| self.faces[fi].traction[c])
-                    .sum();
+                rhs[dof as usize] = self.faces[ts.faces[r]].traction[c];
             }
         }
         for (dof, v) in fixed.iter().enumerate() {
