@@ -286,17 +286,32 @@ impl Switching {
 
     /// Add the switchable FPM partners of `nodes` to the front (kept sorted).
     fn extend_front(&mut self, store: &BondStore, nodes: &[usize]) {
+        let mut added = Vec::new();
         for &i in nodes {
             for e in store.entries(i) {
                 let j = store.partner[e] as usize;
                 if j < store.nodes && store.fpm_node[j] && self.switchable[j] && !self.in_front[j] {
                     self.in_front[j] = true;
-                    self.front.push(j as u32);
+                    added.push(j as u32);
                 }
             }
         }
-        self.front.retain(|&j| store.fpm_node[j as usize]);
-        self.front.sort_unstable();
+        // The front stays sorted: merge the few new nodes in (a switch event runs this; a
+        // sort of the whole front each time cost more than the event's other work).
+        added.sort_unstable();
+        let old = std::mem::take(&mut self.front);
+        self.front.reserve(old.len() + added.len());
+        let (mut a, mut b) = (
+            old.into_iter()
+                .filter(|&j| store.fpm_node[j as usize])
+                .peekable(),
+            added.into_iter().peekable(),
+        );
+        while let (Some(&p), Some(&q)) = (a.peek(), b.peek()) {
+            self.front
+                .push(if p <= q { a.next() } else { b.next() }.unwrap());
+        }
+        self.front.extend(a.chain(b));
         self.front_slices.clear();
         self.front_lanes.clear();
         for &i in &self.front {
@@ -391,7 +406,10 @@ impl Switching {
         let mut new = Vec::new();
         // Triggered pairs: both ends.
         let lane_node = &store.lane_node;
+        // Plain loads first: hits are rare, and an atomic swap on every front slice each step
+        // cost more than the check itself.
         let triggered: Vec<usize> = (0..self.front_slices.len())
+            .filter(|&f| self.hits[f].load(Ordering::Relaxed) != 0)
             .flat_map(|f| {
                 let (s, mask) = (
                     self.front_slices[f] as usize,

@@ -17,7 +17,7 @@
 //! result is computed by exactly one chunk with the same arithmetic, so results do not depend
 //! on the thread count or on which thread claimed what.
 
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 
 /// How long a waiting thread busy-waits before it starts yielding its core: longer than the
@@ -100,6 +100,46 @@ impl ChunkCounter {
     }
     pub fn reset(&self) {
         self.0.store(0, Ordering::Relaxed);
+    }
+}
+
+/// Chunk indices 0..len handed out from both ends: one thread takes them from the back, the
+/// others from the front, until they meet. Each thread then gets about the same chunks from
+/// step to step (their nodes stay in its cache), and the back-end thread, which solved the
+/// tractions first, starts with the chunks that waited for them.
+pub struct TwoEndedCounter(AtomicU64);
+
+impl TwoEndedCounter {
+    pub fn new(len: usize) -> Self {
+        TwoEndedCounter(AtomicU64::new(Self::pack(0, len)))
+    }
+    fn pack(front: usize, back: usize) -> u64 {
+        front as u64 | ((back as u64) << 32)
+    }
+    /// The next chunk from the front (from the back if `back`), or None when all are taken.
+    pub fn claim(&self, back: bool) -> Option<usize> {
+        let mut cur = self.0.load(Ordering::Relaxed);
+        loop {
+            let (front, end) = ((cur & u32::MAX as u64) as usize, (cur >> 32) as usize);
+            if front >= end {
+                return None;
+            }
+            let (next, got) = if back {
+                (Self::pack(front, end - 1), end - 1)
+            } else {
+                (Self::pack(front + 1, end), front)
+            };
+            match self
+                .0
+                .compare_exchange_weak(cur, next, Ordering::Relaxed, Ordering::Relaxed)
+            {
+                Ok(_) => return Some(got),
+                Err(now) => cur = now,
+            }
+        }
+    }
+    pub fn reset(&self, len: usize) {
+        self.0.store(Self::pack(0, len), Ordering::Relaxed);
     }
 }
 

@@ -1,13 +1,14 @@
 //! The time loop, run by every thread of the team together (`crate::team`). One velocity-Verlet
 //! step (SPEC 1.5, 3.5) in three phases, separated by barriers:
 //!
-//! 1. every thread: v += dt/2 a, u += dt v over its own node range;
+//! 1. every thread: v += dt/2 a, u += dt v over its own node range (thread 0 from where the
+//!    two ends of the last force phase met, the others before);
 //! 2. thread 0 first sets the prescribed dofs and solves the traction conditions of the
-//!    massless FPM boundary nodes, while the others already claim force chunks that need
-//!    neither (PD slices and FPM rows away from those nodes); then everybody claims the rest.
-//!    A chunk computes the forces of its nodes (PD bonds, breaking them, or FPM rows) and at
-//!    once their a = f / rho - damping v and second half kick. Then, on checking steps, the
-//!    front of FPM nodes is checked for switching;
+//!    massless FPM boundary nodes, then claims force chunks from the back end of the body,
+//!    while the others claim them from the front end (`ForcePlan`); an item of a chunk that
+//!    reads those dofs waits for the solve. An item computes the forces of its nodes (PD bonds,
+//!    breaking them, or FPM rows) and at once their a = f / rho - damping v and second half
+//!    kick. Then, on checking steps, the front of FPM nodes is checked for switching;
 //! 3. thread 0: body loads and prescribed dofs, switches, work, energy sample and checks, and
 //!    the bookkeeping of the next step.
 //!
@@ -19,8 +20,8 @@
 use super::*;
 use crate::integrate::RangeViews;
 use crate::pd::SliceKernel;
-use crate::team::{share, wait_until, ChunkCounter, Shared, SpinBarrier, Team};
-use std::sync::atomic::{AtomicBool, Ordering};
+use crate::team::{share, wait_until, ChunkCounter, Shared, SpinBarrier, Team, TwoEndedCounter};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 /// Force chunks per thread and step: enough that the threads finish together however the work
@@ -34,24 +35,35 @@ const MAX_SLICES_PER_CHUNK: usize = 512;
 /// FPM front nodes per switching-check chunk.
 const FRONT_PER_CHUNK: usize = 64;
 
-#[derive(Debug, Clone)]
-enum Chunk {
-    /// A range of `ForcePlan::pd_slices`.
-    Pd(std::ops::Range<usize>),
-    /// A range of `ForcePlan::fpm_slices`.
-    Fpm(std::ops::Range<usize>),
-}
+/// An FPM row slice among the plan's items (a bond slice otherwise).
+const FPM_ITEM: u32 = 1 << 31;
 
-/// How the force phase is cut into chunks: first the PD slices and FPM rows that read no
-/// massless or prescribed dof (they may run while thread 0 solves the tractions), then the
-/// rest. Only slices with a PD lane and live FPM rows take part, and the dependencies are kept,
-/// so rebuilding after a switch is cheap.
+/// How the force phase is cut into chunks: the bond slices with a PD lane (with switching,
+/// also those that may get one) and the FPM row slices with a live row, in the order of their
+/// first node, cut into runs of about equal work. Chunks are thus pieces of the body: thread 0
+/// takes them from one end, the others from the other, and each thread's nodes stay about the
+/// same from step to step, in its cache (also for the drift of the next step, which splits the
+/// nodes where the two ends met). Claiming them in any order gives the same bits. Items that
+/// read a massless or prescribed dof wait for thread 0's traction solve; a thread that meets
+/// one before that puts it aside and comes back to it. The dependencies are kept, so rebuilding
+/// after a switch is cheap.
 #[derive(Debug, Clone)]
 pub(super) struct ForcePlan {
-    pd_slices: Vec<u32>,
-    fpm_slices: Vec<u32>,
-    chunks: Vec<Chunk>,
-    first_dependent: usize,
+    /// Bond slice s, or FPM row slice s | FPM_ITEM.
+    items: Vec<u32>,
+    /// Per item: whether it reads a massless or prescribed dof.
+    item_dependent: Vec<bool>,
+    /// Per item: its first node (the order of the items).
+    item_node: Vec<u32>,
+    /// Chunk c is items[chunk_start[c]..chunk_start[c + 1]].
+    chunk_start: Vec<usize>,
+    /// Per item: its real lanes (bond slices; u8::MAX for FPM row slices). An item with no
+    /// active (bond) or live (FPM) lane among them is skipped.
+    item_real: Vec<u8>,
+    /// PD nodes when the plan was cut, and switches since: the chunks' work drifts as the PD
+    /// zone grows, and the plan is cut anew when it grew by a tenth.
+    pd_nodes: usize,
+    switched_since: usize,
     /// Per bond slice and per FPM row slice: whether it reads a massless or prescribed dof.
     slice_dependent: Vec<bool>,
     star_dependent: Vec<bool>,
@@ -67,63 +79,123 @@ impl ForcePlan {
             Some(p) => (p.slice_dependent, p.star_dependent),
             None => Self::dependencies(sim),
         };
-        let (mut pd_free, mut pd_dep) = (Vec::new(), Vec::new());
+        // (first node, item, dependent, work): the work of a slice is its slots, a bond slot
+        // costing about twice a cloud member (kernel_micro and the row product).
+        // With switching, the bond slices still without a PD lane are items too, skipped while
+        // they stay so: a switch then needs no new plan.
+        let dormant_too = sim.switching.is_some();
+        let mut pd = Vec::new();
+        let mut item_real = Vec::new();
         if let Some((b, _)) = &sim.pd {
-            for s in (0..b.slices()).filter(|&s| b.slice_active(s)) {
-                if slice_dependent[s] {
-                    &mut pd_dep
-                } else {
-                    &mut pd_free
+            for s in 0..b.slices() {
+                let real = (0..LANES)
+                    .filter(|&l| (b.lane_node[s * LANES + l] as usize) < b.nodes)
+                    .fold(0u8, |m, l| m | (1 << l));
+                let active = b.lane_active[s] & real != 0;
+                if !(active || dormant_too && real != 0) {
+                    continue;
                 }
-                .push(s as u32);
+                let first = b.lane_node[s * LANES];
+                let work = if active {
+                    2 * b.slice_width[s] as usize
+                } else {
+                    1
+                };
+                pd.push((first, s as u32, slice_dependent[s], work));
+                item_real.push((s as u32, real));
             }
         }
-        let (mut fpm_free, mut fpm_dep) = (Vec::new(), Vec::new());
+        let mut fpm = Vec::new();
         if let Some(op) = &sim.fpm {
             let rs = &op.row_slices;
             for s in (0..rs.slices()).filter(|&s| rs.slice_live(s)) {
-                if star_dependent[s] {
-                    &mut fpm_dep
-                } else {
-                    &mut fpm_free
-                }
-                .push(s as u32);
+                let first = rs.lane_node[s * LANES];
+                fpm.push((
+                    first,
+                    s as u32 | FPM_ITEM,
+                    star_dependent[s],
+                    rs.slice_width[s] as usize,
+                ));
             }
         }
-        let mut chunks = Vec::new();
-        let cut = |from: usize, to: usize, per: usize, pd: bool, chunks: &mut Vec<Chunk>| {
-            let mut k = from;
-            while k < to {
-                let e = (k + per).min(to);
-                chunks.push(if pd {
-                    Chunk::Pd(k..e)
+        // Both kinds of slices come in node order already: merge them (the plan is rebuilt
+        // after many switches), and sort only if that order did not hold.
+        let mut keyed: Vec<(u32, u32, bool, usize)> = Vec::with_capacity(pd.len() + fpm.len());
+        let (mut a, mut b) = (pd.into_iter().peekable(), fpm.into_iter().peekable());
+        while let (Some(p), Some(f)) = (a.peek(), b.peek()) {
+            keyed.push(
+                if (p.0, p.1) <= (f.0, f.1) {
+                    a.next()
                 } else {
-                    Chunk::Fpm(k..e)
-                });
-                k = e;
+                    b.next()
+                }
+                .unwrap(),
+            );
+        }
+        keyed.extend(a.chain(b));
+        if !keyed.is_sorted_by_key(|&(node, item, ..)| (node, item)) {
+            keyed.sort_unstable_by_key(|&(node, item, ..)| (node, item));
+        }
+        let total: usize = keyed.iter().map(|k| k.3).sum();
+        let per_chunk = (total / (CHUNKS_PER_THREAD * threads)).max(1);
+        let mut chunk_start = vec![0];
+        let mut work = 0;
+        let mut items_in = 0;
+        for (k, item) in keyed.iter().enumerate() {
+            work += item.3;
+            items_in += 1;
+            if (work >= per_chunk && items_in >= MIN_SLICES_PER_CHUNK)
+                || items_in >= MAX_SLICES_PER_CHUNK
+            {
+                chunk_start.push(k + 1);
+                work = 0;
+                items_in = 0;
             }
-        };
-        let (np, nf) = (pd_free.len(), fpm_free.len());
-        let per_chunk = |slices: usize| {
-            (slices / (CHUNKS_PER_THREAD * threads))
-                .clamp(MIN_SLICES_PER_CHUNK, MAX_SLICES_PER_CHUNK)
-        };
-        let (pd_chunk, fpm_chunk) = (per_chunk(np + pd_dep.len()), per_chunk(nf + fpm_dep.len()));
-        cut(0, np, pd_chunk, true, &mut chunks);
-        cut(0, nf, fpm_chunk, false, &mut chunks);
-        let first_dependent = chunks.len();
-        cut(np, np + pd_dep.len(), pd_chunk, true, &mut chunks);
-        cut(nf, nf + fpm_dep.len(), fpm_chunk, false, &mut chunks);
-        pd_free.extend(pd_dep);
-        fpm_free.extend(fpm_dep);
+        }
+        if *chunk_start.last().unwrap() != keyed.len() {
+            chunk_start.push(keyed.len());
+        }
+        let mut real_of = vec![0u8; sim.pd.as_ref().map_or(0, |(b, _)| b.slices())];
+        for (sl, real) in item_real {
+            real_of[sl as usize] = real;
+        }
         ForcePlan {
-            pd_slices: pd_free,
-            fpm_slices: fpm_free,
-            chunks,
-            first_dependent,
+            item_real: keyed
+                .iter()
+                .map(|k| {
+                    if k.1 & FPM_ITEM == 0 {
+                        real_of[k.1 as usize]
+                    } else {
+                        u8::MAX
+                    }
+                })
+                .collect(),
+            pd_nodes: sim.is_fpm[..sim.n].iter().filter(|&&f| !f).count(),
+            switched_since: 0,
+            items: keyed.iter().map(|k| k.1).collect(),
+            item_dependent: keyed.iter().map(|k| k.2).collect(),
+            item_node: keyed.iter().map(|k| k.0).collect(),
+            chunk_start,
             slice_dependent,
             star_dependent,
         }
+    }
+
+    /// Count `switched` more PD nodes; true when the chunks should be cut anew.
+    fn outgrown(&mut self, switched: usize) -> bool {
+        self.switched_since += switched;
+        self.switched_since * 10 > self.pd_nodes.max(64 * LANES)
+    }
+
+    fn chunks(&self) -> usize {
+        self.chunk_start.len() - 1
+    }
+
+    /// The first node of chunk c (n past the last).
+    fn chunk_node(&self, c: usize, n: usize) -> usize {
+        self.item_node
+            .get(self.chunk_start[c])
+            .map_or(n, |&i| i as usize)
     }
 
     /// Which slices and FPM rows read a massless or prescribed dof (fixed for the run).
@@ -234,7 +306,13 @@ impl<const D: usize> Simulation<D> {
         let team = self.team.clone().expect("team started above");
         let threads = team.size();
         let barrier = SpinBarrier::new(threads);
-        let counter = ChunkCounter::default();
+        let counter = TwoEndedCounter::new(self.plan.as_ref().map_or(0, |p| p.chunks()));
+        // Where thread 0's drift starts (all of it on one thread).
+        let drift_split = AtomicUsize::new(if threads > 1 {
+            self.drift_split.min(self.n)
+        } else {
+            0
+        });
         let front_counter = ChunkCounter::default();
         let ready = AtomicBool::new(false);
         let finite = AtomicBool::new(true);
@@ -267,10 +345,20 @@ impl<const D: usize> Simulation<D> {
         let body = |t: usize| {
             // Thread 0 times its phases (a clock read per phase: tens of nanoseconds a step).
             let mut clock = PhaseClock::new(t == 0);
+            // Items of the chunks taken that wait for the traction solve.
+            let mut waiting_items: Vec<usize> = Vec::new();
             for _ in 0..steps {
-                // Phase 1.
-                // SAFETY: each thread owns its node share; nobody else writes u, v meanwhile.
-                unsafe { views.kick_drift(dt, share(n, t, threads)) };
+                // Phase 1: thread 0 drifts the nodes from where the two ends of the force phase
+                // met in the last step on (mostly those of its own chunks, in its cache), the
+                // others share the nodes before.
+                let split = drift_split.load(Ordering::Relaxed).min(n);
+                let mine = if t == 0 {
+                    split..n
+                } else {
+                    share(split, t - 1, threads - 1)
+                };
+                // SAFETY: the ranges partition the nodes; nobody else writes u, v meanwhile.
+                unsafe { views.kick_drift(dt, mine) };
                 clock.lap(INTEGRATE);
                 if !barrier.wait() {
                     return;
@@ -318,52 +406,55 @@ impl<const D: usize> Simulation<D> {
                                 .filter(move |&i| i < n),
                         )
                     };
-                    loop {
-                        let c = counter.claim();
-                        let Some(chunk) = plan.chunks.get(c) else {
-                            break;
-                        };
-                        if c >= plan.first_dependent {
-                            wait_until(|| ready.load(Ordering::Acquire));
-                        }
-                        // Forces of the chunk's nodes, then at once their acceleration and
-                        // second half kick, while the nodes are in cache.
-                        match chunk {
-                            Chunk::Pd(r) => {
-                                let k = kernel.as_ref().expect("PD chunks need a bond store");
-                                let b = &s.pd.as_ref().expect("PD chunks need a bond store").0;
-                                for &sl in &plan.pd_slices[r.clone()] {
-                                    let sl = sl as usize;
-                                    // SAFETY: every slice is in one chunk, claimed once; its
-                                    // active lanes are PD nodes no other chunk writes.
-                                    unsafe {
-                                        k.slice_in_mode(&s.x, &s.u, sl, mode);
-                                        kick_ok &= kick(&b.lane_node, b.lane_active[sl], sl);
-                                    }
-                                }
+                    // Forces of an item's nodes, then at once their acceleration and second
+                    // half kick, while the nodes are in cache.
+                    // SAFETY (for the callers): every item is in one chunk, claimed once; its
+                    // active (PD) or live (FPM) lanes are nodes no other item writes.
+                    let force = |e: usize| unsafe {
+                        let item = plan.items[e];
+                        let sl = (item & !FPM_ITEM) as usize;
+                        if item & FPM_ITEM == 0 {
+                            let b = &s.pd.as_ref().expect("PD items need a bond store").0;
+                            if b.lane_active[sl] & plan.item_real[e] == 0 {
+                                return true;
                             }
-                            Chunk::Fpm(r) => {
-                                let op = s.fpm.as_ref().expect("FPM chunks need an operator");
-                                let rs = &op.row_slices;
-                                // SAFETY: every row slice is in one chunk, claimed once; its live
-                                // lanes are FPM nodes no other chunk writes.
-                                unsafe {
-                                    for &sl in &plan.fpm_slices[r.clone()] {
-                                        let sl = sl as usize;
-                                        rs.apply_slice(
-                                            &s.u,
-                                            force_out[0].0,
-                                            force_out[1 % D].0,
-                                            sl,
-                                        );
-                                        if mode.energy {
-                                            op.energy_slice(&s.u, energy_out.0, sl);
-                                        }
-                                        kick_ok &= kick(&rs.lane_node, rs.lane_live[sl], sl);
-                                    }
-                                }
+                            let k = kernel.as_ref().expect("PD items need a bond store");
+                            k.slice_in_mode(&s.x, &s.u, sl, mode);
+                            kick(&b.lane_node, b.lane_active[sl], sl)
+                        } else {
+                            let op = s.fpm.as_ref().expect("FPM items need an operator");
+                            let rs = &op.row_slices;
+                            if rs.lane_live[sl] == 0 {
+                                return true;
+                            }
+                            rs.apply_slice(&s.u, force_out[0].0, force_out[1 % D].0, sl);
+                            if mode.energy {
+                                op.energy_slice(&s.u, energy_out.0, sl);
+                            }
+                            kick(&rs.lane_node, rs.lane_live[sl], sl)
+                        }
+                    };
+                    // Thread 0 takes chunks from the back, the others from the front.
+                    waiting_items.clear();
+                    let mut lowest = plan.chunks();
+                    while let Some(c) = counter.claim(t == 0) {
+                        lowest = lowest.min(c);
+                        for e in plan.chunk_start[c]..plan.chunk_start[c + 1] {
+                            if plan.item_dependent[e] && !ready.load(Ordering::Acquire) {
+                                waiting_items.push(e);
+                            } else {
+                                kick_ok &= force(e);
                             }
                         }
+                    }
+                    if !waiting_items.is_empty() {
+                        wait_until(|| ready.load(Ordering::Acquire));
+                        for &e in &waiting_items {
+                            kick_ok &= force(e);
+                        }
+                    }
+                    if t == 0 && threads > 1 {
+                        drift_split.store(plan.chunk_node(lowest, n), Ordering::Relaxed);
                     }
                     if !kick_ok {
                         finite.store(false, Ordering::Relaxed);
@@ -411,7 +502,7 @@ impl<const D: usize> Simulation<D> {
                             stop.store(true, Ordering::Relaxed);
                         }
                     }
-                    counter.reset();
+                    counter.reset(s.plan.as_ref().map_or(0, |p| p.chunks()));
                     front_counter.reset();
                     ready.store(false, Ordering::Relaxed);
                 }
@@ -438,6 +529,9 @@ impl<const D: usize> Simulation<D> {
             .zip(phase_times.into_inner().unwrap_or_default())
         {
             *total += t;
+        }
+        if threads > 1 {
+            self.drift_split = drift_split.load(Ordering::Relaxed);
         }
         let p = phase2.into_inner().unwrap_or_default();
         self.traction_rhs = p.rhs;
@@ -485,10 +579,13 @@ impl<const D: usize> Simulation<D> {
             .map(|&i| i as u32)
             .collect();
         let old = if released.is_empty() {
-            // The chunks change only if a bond slice had no PD lane before: a row slice whose
-            // last row died computes nothing harmful until the next rebuild.
-            if self.plan.is_some() && !self.wakes_a_bond_slice(new) {
-                return Ok(());
+            // Every bond slice that may get a PD lane is in the plan already (dormant), and a
+            // row slice whose last row died is skipped: the chunks are cut anew only when the
+            // PD zone has grown enough to unbalance them.
+            if let Some(plan) = self.plan.as_mut() {
+                if !plan.outgrown(new.len()) {
+                    return Ok(());
+                }
             }
             self.plan.take()
         } else {
@@ -521,27 +618,6 @@ impl<const D: usize> Simulation<D> {
         };
         self.plan = Some(ForcePlan::build(self, old, self.pool.current_num_threads()));
         Ok(())
-    }
-
-    /// Whether some bond slice's PD lanes are all among `new` (it was silent before).
-    fn wakes_a_bond_slice(&self, new: &[usize]) -> bool {
-        let Some((b, _)) = &self.pd else { return false };
-        let mut by_slice: Vec<(usize, u8)> = new
-            .iter()
-            .map(|&i| {
-                let lane = b.lane_of[i] as usize;
-                (lane / LANES, 1u8 << (lane % LANES))
-            })
-            .collect();
-        by_slice.sort_unstable();
-        by_slice.chunk_by(|a, c| a.0 == c.0).any(|group| {
-            let s = group[0].0;
-            let fresh = group.iter().fold(0u8, |m, &(_, bit)| m | bit);
-            let real = (0..LANES)
-                .filter(|&l| (b.lane_node[s * LANES + l] as usize) < b.nodes)
-                .fold(0u8, |m, l| m | (1 << l));
-            b.lane_active[s] & real & !fresh == 0
-        })
     }
 
     /// Bookkeeping before a step that needs the state at its start: the work of the body loads
