@@ -467,14 +467,18 @@ impl FpmOperator {
 
     fn with_row_slices(mut self) -> Self {
         let empty: (&[u32], &[[f64; 4]]) = (&[], &[]);
-        self.row_slices = RowSlices::build(&self.clouds.stars, |k| {
-            let p = self.block_ptr[k];
-            if p == usize::MAX {
-                return empty;
-            }
-            let len = self.clouds.offsets[k + 1] - self.clouds.offsets[k];
-            (&self.block_node[p..p + len], &self.block_val[p..p + len])
-        });
+        self.row_slices = RowSlices::build(
+            &self.clouds.stars,
+            |k| {
+                let p = self.block_ptr[k];
+                if p == usize::MAX {
+                    return empty;
+                }
+                let len = self.clouds.offsets[k + 1] - self.clouds.offsets[k];
+                (&self.block_node[p..p + len], &self.block_val[p..p + len])
+            },
+            |k| &self.rows.weights[self.clouds.offsets[k]..self.clouds.offsets[k + 1]],
+        );
         self
     }
 
@@ -524,11 +528,15 @@ impl FpmOperator {
     /// `out` must cover every star node; no other thread writes slice s's nodes meanwhile.
     pub unsafe fn energy_slice(&self, u: &[Vec<f64>], out: *mut f64, s: usize) {
         let rs = &self.row_slices;
+        let stencil = rs.gradient_stencil_slice(u, s);
         for l in 0..LANES {
             if rs.lane_live[s] & (1 << l) != 0 {
                 let k = rs.lane_star[s * LANES + l] as usize;
-                *out.add(self.clouds.stars[k] as usize) =
-                    self.elastic.energy_density(self.gradient(k, u));
+                let g = match &stencil {
+                    Some(g) => [g[0][l], g[1][l], g[2][l], g[3][l]],
+                    None => self.gradient(k, u),
+                };
+                *out.add(self.clouds.stars[k] as usize) = self.elastic.energy_density(g);
             }
         }
     }

@@ -41,12 +41,19 @@ pub struct RowSlices {
     pub table_start: Vec<usize>,
     pub table_offset: Vec<isize>,
     pub table_block: [Vec<f64>; 4],
+    /// Per table member its gradient weights (d/dx, d/dy): the strain of a stencil slice's 8
+    /// stars comes from the same contiguous loads as its forces (`gradient_stencil_slice`).
+    pub table_grad: [Vec<f64>; 2],
 }
 
 impl RowSlices {
     /// Rows of the stars `nodes` (star k at node nodes[k]); `row(k)` gives its members and
     /// blocks, empty for rows that are identically zero (massless boundary nodes).
-    pub fn build<'a>(nodes: &[u32], row: impl Fn(usize) -> (&'a [u32], &'a [[f64; 4]])) -> Self {
+    pub fn build<'a>(
+        nodes: &[u32],
+        row: impl Fn(usize) -> (&'a [u32], &'a [[f64; 4]]),
+        grad: impl Fn(usize) -> &'a [[f64; 5]],
+    ) -> Self {
         let stars = nodes.len();
         let slices = stars.div_ceil(LANES);
         let mut r = RowSlices {
@@ -78,6 +85,8 @@ impl RowSlices {
         let total = *r.slice_start.last().unwrap();
         r.member = vec![0; total];
         r.block = std::array::from_fn(|_| vec![0.0; total]);
+        // Gradient weights per entry, only while the stencils are found.
+        let mut grads: [Vec<f64>; 2] = std::array::from_fn(|_| vec![0.0; total]);
         for s in 0..slices {
             for l in 0..LANES {
                 let k = s * LANES + l;
@@ -90,22 +99,26 @@ impl RowSlices {
                     let e = r.slice_start[s] + m * LANES + l;
                     r.member[e] = nodes[k];
                 }
+                let g = if members.is_empty() { &[][..] } else { grad(k) };
                 for (m, (&node, b)) in members.iter().zip(blocks).enumerate() {
                     let e = r.slice_start[s] + m * LANES + l;
                     r.member[e] = node;
                     for c in 0..4 {
                         r.block[c][e] = b[c];
                     }
+                    for (c, col) in grads.iter_mut().enumerate() {
+                        col[e] = g.get(m).map_or(0.0, |w| w[c]);
+                    }
                 }
             }
         }
         let lens: Vec<usize> = (0..stars).map(|k| row(k).0.len()).collect();
-        r.find_stencils(&lens);
+        r.find_stencils(&lens, &grads);
         r
     }
 
     /// Mark the stencil slices (module doc) and make their lanes' blocks equal.
-    fn find_stencils(&mut self, lens: &[usize]) {
+    fn find_stencils(&mut self, lens: &[usize], grads: &[Vec<f64>; 2]) {
         self.slice_table = vec![GENERAL; self.slices()];
         self.table_start = vec![0];
         let mut by_offsets: HashMap<Vec<isize>, Vec<u32>> = HashMap::new();
@@ -154,10 +167,23 @@ impl RowSlices {
             for c in 0..4 {
                 self.block[c][start..start + width * LANES].copy_from_slice(&block[c]);
             }
-            // Lane 0's blocks, and whether every lane agrees with them.
+            let grad: [Vec<f64>; 2] = std::array::from_fn(|c| {
+                (0..width * LANES)
+                    .map(|o| grads[c][sorted[o % LANES][o / LANES].1])
+                    .collect()
+            });
+            // Lane 0's blocks (and gradient weights), and whether every lane agrees with them.
             let lane = |l: usize| -> Vec<[f64; 4]> {
                 (0..width)
                     .map(|m| std::array::from_fn(|c| self.block[c][start + m * LANES + l]))
+                    .collect()
+            };
+            let lane_grad = |l: usize| -> Vec<[f64; 4]> {
+                (0..width)
+                    .map(|m| {
+                        let w = |c: usize| grad[c][m * LANES + l];
+                        [w(0), w(1), 0.0, 0.0]
+                    })
                     .collect()
             };
             let blocks = lane(0);
@@ -168,7 +194,8 @@ impl RowSlices {
                     .zip(b.iter().flatten())
                     .all(|(p, q)| (p - q).abs() <= SAME * scale)
             };
-            if !(1..LANES).all(|l| agree(&blocks, &lane(l))) {
+            let grad0 = lane_grad(0);
+            if !(1..LANES).all(|l| agree(&blocks, &lane(l)) && agree(&grad0, &lane_grad(l))) {
                 continue;
             }
             let known = by_offsets.entry(offsets.clone()).or_default();
@@ -177,7 +204,11 @@ impl RowSlices {
                 let table: Vec<[f64; 4]> = r
                     .map(|i| std::array::from_fn(|c| self.table_block[c][i]))
                     .collect();
-                agree(&table, &blocks)
+                let table_grad: Vec<[f64; 4]> = (self.table_start[t as usize]
+                    ..self.table_start[t as usize + 1])
+                    .map(|i| [self.table_grad[0][i], self.table_grad[1][i], 0.0, 0.0])
+                    .collect();
+                agree(&table, &blocks) && agree(&table_grad, &grad0)
             }) {
                 Some(&t) => t,
                 None => {
@@ -185,6 +216,9 @@ impl RowSlices {
                     self.table_offset.extend_from_slice(&offsets);
                     for (c, col) in self.table_block.iter_mut().enumerate() {
                         col.extend(blocks.iter().map(|b| b[c]));
+                    }
+                    for (c, col) in self.table_grad.iter_mut().enumerate() {
+                        col.extend(grad0.iter().map(|w| w[c]));
                     }
                     self.table_start.push(self.table_offset.len());
                     known.push(t);
@@ -281,6 +315,43 @@ impl RowSlices {
         self.write_live(fx, fy, s, &ax, &ay);
     }
 
+    /// The displacement gradients (u_x,x, u_x,y, u_y,x, u_y,y) of the 8 stars of stencil slice
+    /// s, lane by lane; None for a general slice.
+    ///
+    /// # Safety
+    /// As for `apply_slice`.
+    #[inline]
+    pub unsafe fn gradient_stencil_slice(
+        &self,
+        u: &[Vec<f64>],
+        s: usize,
+    ) -> Option<[[f64; LANES]; 4]> {
+        let t = *self.slice_table.get_unchecked(s);
+        if t == GENERAL {
+            return None;
+        }
+        let width = *self.slice_width.get_unchecked(s) as usize;
+        let first = *self.lane_node.get_unchecked(s * LANES) as isize;
+        let t0 = *self.table_start.get_unchecked(t as usize);
+        let (ux, uy) = (u[0].as_ptr(), u[1].as_ptr());
+        let mut g = [[0.0f64; LANES]; 4];
+        for m in 0..width {
+            let j0 = (first + *self.table_offset.get_unchecked(t0 + m)) as usize;
+            let (wx, wy) = (
+                *self.table_grad[0].get_unchecked(t0 + m),
+                *self.table_grad[1].get_unchecked(t0 + m),
+            );
+            for l in 0..LANES {
+                let (vx, vy) = (*ux.add(j0 + l), *uy.add(j0 + l));
+                g[0][l] += wx * vx;
+                g[1][l] += wy * vx;
+                g[2][l] += wx * vy;
+                g[3][l] += wy * vy;
+            }
+        }
+        Some(g)
+    }
+
     #[inline(always)]
     unsafe fn write_live(
         &self,
@@ -307,7 +378,12 @@ mod tests {
 
     /// Stars on a 32 x 6 index grid, clouds of the 5-point shape listed in an order that varies
     /// from star to star, blocks equal up to round-off-sized noise.
-    type Rows = (Vec<u32>, Vec<Vec<u32>>, Vec<Vec<[f64; 4]>>);
+    type Rows = (
+        Vec<u32>,
+        Vec<Vec<u32>>,
+        Vec<Vec<[f64; 4]>>,
+        Vec<Vec<[f64; 5]>>,
+    );
 
     fn rows() -> Rows {
         let nx = 32usize;
@@ -321,6 +397,15 @@ mod tests {
         ];
         let mut members = vec![];
         let mut blocks = vec![];
+        let mut grads = vec![];
+        // Central differences: d/dx from the x neighbours, d/dy from the y ones.
+        let grad_shape: [[f64; 5]; 5] = [
+            [0.0; 5],
+            [-0.5, 0.0, 1.0, 0.0, 0.0],
+            [0.5, 0.0, 1.0, 0.0, 0.0],
+            [0.0, -0.5, 0.0, 0.0, 1.0],
+            [0.0, 0.5, 0.0, 0.0, 1.0],
+        ];
         for (k, &i) in stars.iter().enumerate() {
             let mut order: Vec<usize> = (0..5).collect();
             order.rotate_left(k % 5);
@@ -337,14 +422,26 @@ mod tests {
                     .map(|&m| shape[m].1.map(|b| b * noise))
                     .collect(),
             );
+            grads.push(
+                order
+                    .iter()
+                    .map(|&m| grad_shape[m].map(|w| w * noise))
+                    .collect(),
+            );
         }
-        (stars, members, blocks)
+        (stars, members, blocks, grads)
     }
 
     #[test]
     fn stencil_rows_give_the_general_rows_results() {
-        let (stars, members, blocks) = rows();
-        let build = || RowSlices::build(&stars, |k| (&members[k][..], &blocks[k][..]));
+        let (stars, members, blocks, grads) = rows();
+        let build = || {
+            RowSlices::build(
+                &stars,
+                |k| (&members[k][..], &blocks[k][..]),
+                |k| &grads[k][..],
+            )
+        };
         let fast = build();
         assert_eq!(
             fast.stencil_slices(),
@@ -381,6 +478,26 @@ mod tests {
             }
             let i = i as usize;
             assert!((a.0[i] - rx).abs() <= 1e-12 * 1e-5 && (a.1[i] - ry).abs() <= 1e-12 * 1e-5);
+            // The strain of the stencil path against the rows' own gradient weights.
+            let (s, l) = (k / LANES, k % LANES);
+            let g = unsafe { fast.gradient_stencil_slice(&u, s) }.expect("a stencil slice");
+            let mut want = [0.0; 4];
+            for (&j, w) in members[k].iter().zip(&grads[k]) {
+                let (vx, vy) = (u[0][j as usize], u[1][j as usize]);
+                want = [
+                    want[0] + w[0] * vx,
+                    want[1] + w[1] * vx,
+                    want[2] + w[0] * vy,
+                    want[3] + w[1] * vy,
+                ];
+            }
+            for c in 0..4 {
+                assert!(
+                    (g[c][l] - want[c]).abs() <= 1e-12 * 1e-5,
+                    "gradient {c} of star {k}"
+                );
+            }
         }
+        assert!(unsafe { general.gradient_stencil_slice(&u, 0) }.is_none());
     }
 }
