@@ -56,6 +56,7 @@ pub fn acceleration<const D: usize>(
 }
 
 /// Raw views of the state a team thread updates over its own node range.
+#[derive(Clone, Copy)]
 pub struct RangeViews<const D: usize> {
     pub u: [*mut f64; D],
     pub v: [*mut f64; D],
@@ -109,6 +110,80 @@ impl<const D: usize> RangeViews<D> {
             ok &= v.iter().fold(true, |k, x| k & x.is_finite());
             std::ptr::copy_nonoverlapping(a.as_ptr(), self.a[d].add(first), L);
             std::ptr::copy_nonoverlapping(v.as_ptr(), self.v[d].add(first), L);
+        }
+        ok
+    }
+
+    /// The step's second half kick and the next step's first half kick and drift in one pass,
+    /// for the 8 consecutive nodes first..first+8: with `half` (v holds v(n-1/2), the drift of
+    /// this step done in place) a = f / rho - damping v, v += dt/2 a; without it (v, a hold
+    /// v(n-1), a(n-1)) the first half kick of this step comes first, vh = v + dt/2 a. Then
+    /// u_next = u + dt (v + dt/2 a), into the other displacement buffer. The same operations
+    /// as `kick_drift` and `accelerate_kick_lanes` in turn, so the same bits.
+    ///
+    /// # Safety
+    /// As for `kick_drift`, for those nodes, and `next` must not alias `u`.
+    #[inline(always)]
+    pub unsafe fn kick_and_drift_lanes(
+        &self,
+        next: &[*mut f64; D],
+        coefficients: [f64; 3],
+        half: bool,
+        first: usize,
+    ) -> bool {
+        const L: usize = crate::bonds::LANES;
+        let [inv_rho, damping, dt] = coefficients;
+        let mut ok = true;
+        for d in 0..D {
+            let (mut v, mut f, mut a, mut u) = ([0.0f64; L], [0.0f64; L], [0.0f64; L], [0.0f64; L]);
+            std::ptr::copy_nonoverlapping(self.v[d].add(first), v.as_mut_ptr(), L);
+            std::ptr::copy_nonoverlapping(self.f[d].add(first), f.as_mut_ptr(), L);
+            std::ptr::copy_nonoverlapping(self.u[d].add(first), u.as_mut_ptr(), L);
+            if !half {
+                std::ptr::copy_nonoverlapping(self.a[d].add(first), a.as_mut_ptr(), L);
+                for l in 0..L {
+                    v[l] += 0.5 * dt * a[l];
+                }
+            }
+            let mut un = [0.0f64; L];
+            for l in 0..L {
+                a[l] = f[l] * inv_rho - damping * v[l];
+                v[l] += 0.5 * dt * a[l];
+                un[l] = u[l] + dt * (v[l] + 0.5 * dt * a[l]);
+            }
+            ok &= v.iter().fold(true, |k, x| k & x.is_finite());
+            std::ptr::copy_nonoverlapping(a.as_ptr(), self.a[d].add(first), L);
+            std::ptr::copy_nonoverlapping(v.as_ptr(), self.v[d].add(first), L);
+            std::ptr::copy_nonoverlapping(un.as_ptr(), next[d].add(first), L);
+        }
+        ok
+    }
+
+    /// `kick_and_drift_lanes` over the nodes `nodes`.
+    ///
+    /// # Safety
+    /// As for `kick_and_drift_lanes`.
+    #[inline]
+    pub unsafe fn kick_and_drift_nodes(
+        &self,
+        next: &[*mut f64; D],
+        coefficients: [f64; 3],
+        half: bool,
+        nodes: impl Iterator<Item = usize> + Clone,
+    ) -> bool {
+        let [inv_rho, damping, dt] = coefficients;
+        let mut ok = true;
+        for d in 0..D {
+            for i in nodes.clone() {
+                let (v, a) = (self.v[d].add(i), self.a[d].add(i));
+                if !half {
+                    *v += 0.5 * dt * *a;
+                }
+                *a = *self.f[d].add(i) * inv_rho - damping * *v;
+                *v += 0.5 * dt * *a;
+                ok &= (*v).is_finite();
+                *next[d].add(i) = *self.u[d].add(i) + dt * (*v + 0.5 * dt * *a);
+            }
         }
         ok
     }

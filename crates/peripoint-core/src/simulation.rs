@@ -144,6 +144,8 @@ pub struct Simulation<const D: usize> {
     pool: std::sync::Arc<rayon::ThreadPool>,
     /// The force chunks of the time loop (built at the first run, rebuilt when kinds change).
     plan: Option<team_loop::ForcePlan>,
+    /// The displacements of the next step, written by the force items of this one (team_loop).
+    u_next: [Vec<f64>; D],
     /// The node from which thread 0 drifts (team_loop), kept from one run of steps to the next.
     drift_split: usize,
     /// The bond arrays (weights, breaking lengths) as they were when `keep_fresh_bonds` was
@@ -451,6 +453,7 @@ impl<const D: usize> Simulation<D> {
             history: Vec::new(),
             pool,
             plan: None,
+            u_next: std::array::from_fn(|_| Vec::new()),
             drift_split: n / 2,
             fresh_bonds: None,
             step_work: 0.0,

@@ -12,6 +12,13 @@
 //! 3. thread 0: body loads and prescribed dofs, switches, work, energy sample and checks, and
 //!    the bookkeeping of the next step.
 //!
+//! Phase 1 runs only in the first step of a call: after that, an item also does the next
+//! step's first half kick and drift of its nodes while they are in cache, writing the new
+//! displacements into a second buffer (`u_next`; this step's are still being read as
+//! partners), and phase 3 swaps the buffers. Nodes whose a or v the bookkeeping changes (loads,
+//! prescribed dofs) and nodes in no item drift again there. The operations are those of the
+//! separate phases, in the same order: the bits do not change.
+//!
 //! Protocol: outside phase 3 the state is reached through raw views and shared references
 //! taken inside a phase and dropped before its barrier; thread 0 holds the simulation mutably
 //! only in phase 3, while every other thread waits at the barrier holding nothing. Nothing
@@ -64,6 +71,10 @@ pub(super) struct ForcePlan {
     /// zone grows, and the plan is cut anew when it grew by a tenth.
     pd_nodes: usize,
     switched_since: usize,
+    /// Nodes in no lane of the items (the massless FPM boundary nodes, nodes without bonds):
+    /// no item drifts them, phase 3 does. Every other node is in a PD or FPM lane of the plan
+    /// until it is cut anew (a switch moves a node from its row lane to its bond lane).
+    uncovered: Vec<u32>,
     /// Per bond slice and per FPM row slice: whether it reads a massless or prescribed dof.
     slice_dependent: Vec<bool>,
     star_dependent: Vec<bool>,
@@ -159,7 +170,30 @@ impl ForcePlan {
         for (sl, real) in item_real {
             real_of[sl as usize] = real;
         }
+        let mut covered = vec![false; sim.n];
+        for &(_, item, ..) in &keyed {
+            let sl = (item & !FPM_ITEM) as usize;
+            let (lane_node, live) = if item & FPM_ITEM == 0 {
+                let b = &sim.pd.as_ref().expect("bond items need a bond store").0;
+                (&b.lane_node, b.lane_active[sl] & real_of[sl])
+            } else {
+                let rs = &sim
+                    .fpm
+                    .as_ref()
+                    .expect("row items need an operator")
+                    .row_slices;
+                (&rs.lane_node, rs.lane_live[sl])
+            };
+            for l in (0..LANES).filter(|&l| live & (1 << l) != 0) {
+                if let Some(c) = covered.get_mut(lane_node[sl * LANES + l] as usize) {
+                    *c = true;
+                }
+            }
+        }
         ForcePlan {
+            uncovered: (0..sim.n as u32)
+                .filter(|&i| !covered[i as usize])
+                .collect(),
             item_real: keyed
                 .iter()
                 .map(|k| {
@@ -327,12 +361,32 @@ impl<const D: usize> Simulation<D> {
             .pd
             .as_mut()
             .map(|(b, _)| SliceKernel::new(b, &mut self.f, &mut self.node_energy));
+        // The next step's displacements go to a second buffer while this step's are read
+        // (module doc); the padding dummies keep their (fixed) displacement in both.
+        for d in 0..D {
+            if self.u_next[d].len() != self.u[d].len() {
+                self.u_next[d] = self.u[d].clone();
+            } else {
+                let n = self.n;
+                let (cur, next) = (&self.u[d], &mut self.u_next[d]);
+                next[n..].copy_from_slice(&cur[n..]);
+            }
+        }
         let views = RangeViews::<D> {
             u: std::array::from_fn(|d| self.u[d].as_mut_ptr()),
             v: std::array::from_fn(|d| self.v[d].as_mut_ptr()),
             a: std::array::from_fn(|d| self.a[d].as_mut_ptr()),
             f: std::array::from_fn(|d| self.f[d].as_ptr()),
         };
+        // The views with either buffer as the displacements of the step.
+        let buffers = [
+            views,
+            RangeViews {
+                u: std::array::from_fn(|d| self.u_next[d].as_mut_ptr()),
+                ..views
+            },
+        ];
+        let buffers = &buffers;
         let force_out: [Shared<f64>; D] = std::array::from_fn(|d| Shared(self.f[d].as_mut_ptr()));
         let energy_out = Shared(self.node_energy.as_mut_ptr());
         let (n, dt, inv_rho, damping) = (self.n, self.dt, 1.0 / self.density, self.damping);
@@ -347,23 +401,30 @@ impl<const D: usize> Simulation<D> {
             let mut clock = PhaseClock::new(t == 0);
             // Items of the chunks taken that wait for the traction solve.
             let mut waiting_items: Vec<usize> = Vec::new();
-            for _ in 0..steps {
-                // Phase 1: thread 0 drifts the nodes from where the two ends of the force phase
-                // met in the last step on (mostly those of its own chunks, in its cache), the
-                // others share the nodes before.
-                let split = drift_split.load(Ordering::Relaxed).min(n);
-                let mine = if t == 0 {
-                    split..n
-                } else {
-                    share(split, t - 1, threads - 1)
-                };
-                // SAFETY: the ranges partition the nodes; nobody else writes u, v meanwhile.
-                unsafe { views.kick_drift(dt, mine) };
-                clock.lap(INTEGRATE);
-                if !barrier.wait() {
-                    return;
+            // Which buffer holds this step's displacements (the same on every thread).
+            let mut parity = 0;
+            for step in 0..steps {
+                // After the first step, the drift of this step was done by the last one's items.
+                let fused = step > 0;
+                let views = buffers[parity];
+                let next = buffers[1 - parity].u;
+                if !fused {
+                    // Phase 1: thread 0 drifts the nodes from where the two ends of the force
+                    // phase met in the last step on, the others share the nodes before.
+                    let split = drift_split.load(Ordering::Relaxed).min(n);
+                    let mine = if t == 0 {
+                        split..n
+                    } else {
+                        share(split, t - 1, threads - 1)
+                    };
+                    // SAFETY: the ranges partition the nodes; nobody else writes u, v meanwhile.
+                    unsafe { views.kick_drift(dt, mine) };
+                    clock.lap(INTEGRATE);
+                    if !barrier.wait() {
+                        return;
+                    }
+                    clock.lap(WAIT);
                 }
-                clock.lap(WAIT);
                 // Phase 2.
                 {
                     // SAFETY: shared access only; writes go through raw views to disjoint entries.
@@ -390,16 +451,18 @@ impl<const D: usize> Simulation<D> {
                         let lanes = &lane_node[sl * LANES..(sl + 1) * LANES];
                         let first = lanes[0] as usize;
                         // The usual slice: 8 live consecutive nodes, a loop LLVM vectorises.
+                        // With the next step's first half kick and drift (into `next`).
+                        let k = [inv_rho, damping, dt];
                         if live == u8::MAX
                             && first + LANES <= n
                             && (0..LANES).all(|l| lanes[l] as usize == first + l)
                         {
-                            return views.accelerate_kick_lanes(inv_rho, damping, dt, first);
+                            return views.kick_and_drift_lanes(&next, k, !fused, first);
                         }
-                        views.accelerate_kick_nodes(
-                            inv_rho,
-                            damping,
-                            dt,
+                        views.kick_and_drift_nodes(
+                            &next,
+                            k,
+                            !fused,
                             (0..LANES)
                                 .filter(move |&l| live & (1 << l) != 0)
                                 .map(move |l| lanes[l] as usize)
@@ -492,11 +555,30 @@ impl<const D: usize> Simulation<D> {
                     // SAFETY: every other thread waits at the barrier and holds no reference.
                     let s = unsafe { &mut *sim.0 };
                     let traction_work = phase2.lock().unwrap().traction_work;
+                    let more = step + 1 < steps;
+                    if more {
+                        // Nodes no item kicks (the massless ones, before a switch may release
+                        // them) drift as they are.
+                        let plan = s.plan.take().expect("force plan built before the run");
+                        for &i in &plan.uncovered {
+                            s.drift_into_next(i as usize);
+                        }
+                        s.plan = Some(plan);
+                    }
                     let switched = s.commit_switches();
                     match switched
                         .and_then(|()| s.end_step(finite.load(Ordering::Relaxed), traction_work))
                     {
-                        Ok(()) => s.begin_step(),
+                        Ok(()) => {
+                            if more {
+                                // The bookkeeping changed a and v of these: drift them again.
+                                s.drift_corrected_into_next();
+                            }
+                            s.begin_step();
+                            if more {
+                                std::mem::swap(&mut s.u, &mut s.u_next);
+                            }
+                        }
                         Err(e) => {
                             *error.lock().unwrap() = Some(e);
                             stop.store(true, Ordering::Relaxed);
@@ -512,6 +594,7 @@ impl<const D: usize> Simulation<D> {
                 if !go_on {
                     break;
                 }
+                parity = 1 - parity;
             }
             if clock.on {
                 *phase_times.lock().unwrap() = clock.seconds;
@@ -623,6 +706,30 @@ impl<const D: usize> Simulation<D> {
     /// Bookkeeping before a step that needs the state at its start: the work of the body loads
     /// over the step (trapezoidal in the amplitude, exact for a step load), the prescribed and
     /// massless displacements, and whether the step samples the energy.
+    /// Node i's first half kick and drift of the next step into `u_next`, from u, v, a as
+    /// they are (`RangeViews::drift_into`).
+    fn drift_into_next(&mut self, i: usize) {
+        let dt = self.dt;
+        for d in 0..D {
+            self.u_next[d][i] = self.u[d][i] + dt * (self.v[d][i] + 0.5 * dt * self.a[d][i]);
+        }
+    }
+
+    /// `drift_into_next` for the nodes whose a or v the bookkeeping of the step changed (body
+    /// loads, prescribed dofs).
+    fn drift_corrected_into_next(&mut self) {
+        let nodes: Vec<usize> = self
+            .loads
+            .iter()
+            .flat_map(|l| l.nodes.iter())
+            .chain(self.prescribed.iter().flat_map(|p| p.nodes.iter()))
+            .map(|&i| i as usize)
+            .collect();
+        for i in nodes {
+            self.drift_into_next(i);
+        }
+    }
+
     fn begin_step(&mut self) {
         let (dt, t0) = (self.dt, self.time);
         let mut work = 0.0;
@@ -688,6 +795,9 @@ impl<const D: usize> Simulation<D> {
             for c in 0..2 {
                 let i = i as usize;
                 *views.v[c].add(i) = (*views.u[c].add(i) - old[k][c]) / dt;
+                // Massless: the kick takes this velocity as it is (whether or not the half kick
+                // of this step is redone from v and a first).
+                *views.a[c].add(i) = 0.0;
             }
         }
         let mut work = 0.0;
