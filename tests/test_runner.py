@@ -151,6 +151,28 @@ def test_same_damage_on_one_and_two_threads_and_from_run_to_run(grid):
     assert runs[0][0].max() > 0.5
 
 
+def test_a_run_in_pieces_gives_the_bits_of_one_run():
+    """After the first step of a call, the force items also drift their nodes for the next step
+    into a second buffer (team_loop); the first step of every call drifts in a phase of its own.
+    An adaptive run with tractions, body loads, breaking and switches, done in one call and in
+    pieces of 1, 7 and 50 steps, must agree bit for bit."""
+    settings = {"time.end": 20e-6, "output.vtu": False, "output.damage_png": False}
+    case = load_case(EXAMPLES / "ha_bobaru_2010_model2.toml", **settings)
+    runs = []
+    for pieces in ([None], [1, 7, 50, None]):
+        engine, _grid, d = peripoint.build_engine(case)
+        done = 0
+        for k in pieces:
+            k = d["steps"] - done if k is None else k
+            engine.run(k)
+            done += k
+        runs.append((engine.displacement(), engine.velocity(), engine.damage(), engine.switch_counts()))
+    for a, b in zip(*runs):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+    assert runs[0][3][0] > 0, "nodes switched"
+    assert runs[0][2].max() > 0.3, "bonds broke"
+
+
 @pytest.mark.slow
 def test_full_benchmark_reproduces_the_reference_pattern(tmp_path):
     """The 64,000-node Ha & Bobaru run (about 12 s): SPEC 4.4 d1m4 and the LAMMPS run."""

@@ -300,6 +300,50 @@ mod tests {
     use super::*;
 
     #[test]
+    fn two_ended_claims_hand_out_every_chunk_once_and_meet() {
+        let threads = 3;
+        let len = 1000;
+        let barrier = SpinBarrier::new(threads);
+        let counter = TwoEndedCounter::new(len);
+        let claimed: Vec<AtomicUsize> = (0..len).map(|_| AtomicUsize::new(0)).collect();
+        let back_min = AtomicUsize::new(len);
+        let front_max = AtomicUsize::new(0);
+        std::thread::scope(|s| {
+            for t in 0..threads {
+                let (barrier, counter, claimed) = (&barrier, &counter, &claimed);
+                let (back_min, front_max) = (&back_min, &front_max);
+                s.spawn(move || {
+                    for _ in 0..20 {
+                        while let Some(c) = counter.claim(t == 0) {
+                            claimed[c].fetch_add(1, Ordering::Relaxed);
+                            if t == 0 {
+                                back_min.fetch_min(c, Ordering::Relaxed);
+                            } else {
+                                front_max.fetch_max(c + 1, Ordering::Relaxed);
+                            }
+                        }
+                        assert!(barrier.wait());
+                        if t == 0 {
+                            // The back end's chunks all lie behind the front end's.
+                            assert!(
+                                front_max.load(Ordering::Relaxed)
+                                    <= back_min.load(Ordering::Relaxed)
+                            );
+                            back_min.store(len, Ordering::Relaxed);
+                            front_max.store(0, Ordering::Relaxed);
+                            counter.reset(len);
+                        }
+                        assert!(barrier.wait());
+                    }
+                });
+            }
+        });
+        assert!(claimed.iter().all(|c| c.load(Ordering::Relaxed) == 20));
+        assert_eq!(counter.claim(false), Some(0));
+        assert_eq!(counter.claim(true), Some(len - 1));
+    }
+
+    #[test]
     fn barrier_orders_phases_and_chunks_are_each_claimed_once() {
         let threads = 3;
         let barrier = SpinBarrier::new(threads);
