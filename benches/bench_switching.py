@@ -1,15 +1,18 @@
 #!/usr/bin/env python3
 """The seed's table of models for the Ha & Bobaru benchmark, with the all-PD row added:
 
-    python benches/bench_switching.py            # 4242-node and 64,000-node grids (a few minutes)
+    python benches/bench_switching.py            # 4242-node and 64,000-node grids (about 5 minutes)
     python benches/bench_switching.py --small    # the 4242-node grid only
+    python benches/bench_switching.py --repeat 5 # median of 5 runs per row (default 3)
 
 Models: all-PD; Model I (static partition, PD for x >= 41 mm); Models II and III (adaptive
 switching, chi = 0.6 and 0.8, from 9 % PD around the notch tip), with the default bond-stretch
 measure and, for comparison, the seed's literal relative-displacement measure
 |u_j - u_i| / |x_j - x_i| (SPEC 3.3). Prints PD % at t = 0 and at the end, steps, loop seconds
-(summary.json loop_time_s), speed-up over all-PD, branching point and time, and where each
-adaptive run's time goes; writes the rows as JSON with --json.
+(summary.json loop_time_s, the median of --repeat runs: a 4242-node loop takes a few hundredths
+of a second, where one run can be off by a third on a shared machine), speed-up over all-PD,
+branching point and time, and where each run's time goes (thread 0, the run of median loop
+time); writes the rows as JSON with --json.
 """
 
 from __future__ import annotations
@@ -55,13 +58,18 @@ def models(fine: dict | None) -> list[tuple[str, dict]]:
     return rows
 
 
-def run(raw: dict, threads: int | None) -> dict:
+def run(raw: dict, threads: int | None, repeat: int) -> dict:
+    """The summary of the run of median loop time among `repeat` runs (with all loop times)."""
     raw = copy.deepcopy(raw)
     if threads:
         raw.setdefault("run", {})["threads"] = threads
     raw.setdefault("output", {}).update(vtu=False, damage_png=False)
-    with tempfile.TemporaryDirectory() as out:
-        return peripoint.run(validate(raw), out, progress=False, quiet=True)
+    runs = []
+    for _ in range(repeat):
+        with tempfile.TemporaryDirectory() as out:
+            runs.append(peripoint.run(validate(raw), out, progress=False, quiet=True))
+    runs.sort(key=lambda s: s["loop_time_s"])
+    return {**runs[len(runs) // 2], "loop_times_s": [s["loop_time_s"] for s in runs]}
 
 
 def fmt(v, scale, spec):
@@ -72,6 +80,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--small", action="store_true", help="the 4242-node grid only")
     p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--repeat", type=int, default=3, help="runs per row; the row shows the median")
     p.add_argument("--json", default=None)
     a = p.parse_args()
     grids = [("4242-node grid", None)]
@@ -86,7 +95,7 @@ def main() -> int:
     for grid, fine in grids:
         ref = None
         for label, raw in models(fine):
-            s = run(raw, a.threads)
+            s = run(raw, a.threads, max(1, a.repeat))
             ref = ref or s["loop_time_s"]
             sw = s.get("switching", {})
             print(

@@ -60,7 +60,15 @@ def test_coupling_bench_runs(tmp_path):
 def test_switching_bench_runs(tmp_path):
     out = tmp_path / "switching.json"
     r = subprocess.run(
-        [sys.executable, str(ROOT / "benches" / "bench_switching.py"), "--small", "--json", str(out)],
+        [
+            sys.executable,
+            str(ROOT / "benches" / "bench_switching.py"),
+            "--small",
+            "--repeat",
+            "1",
+            "--json",
+            str(out),
+        ],
         capture_output=True,
         text=True,
         check=False,
@@ -69,7 +77,7 @@ def test_switching_bench_runs(tmp_path):
     assert "where the loop time goes" in r.stdout
     rows = json.loads(out.read_text())
     assert [r["label"] for r in rows][:4] == ["all-PD", "Model I", "Model II", "Model III"]
-    assert all(r["speedup"] > 0 and "loop_phases_s" in r for r in rows)
+    assert all(r["speedup"] > 0 and "loop_phases_s" in r and len(r["loop_times_s"]) == 1 for r in rows)
     # The literal relative-displacement measure switches far more of the plate (SPEC 3.3).
     assert rows[4]["pd_fraction_final"] > rows[2]["pd_fraction_final"] + 0.2
 
