@@ -697,7 +697,10 @@ impl<const D: usize> Simulation<D> {
             }
             self.face_massless = op.face_massless_index();
             self.massless_old.resize(op.massless.len(), [0.0; 2]);
-            None // the dependencies on massless dofs changed: computed afresh
+            // Fewer massless dofs now: an item that read one of them may no longer need to
+            // wait for the traction solve, but waiting stays correct, and recomputing the
+            // dependencies (every bond) at each release cost milliseconds.
+            self.plan.take()
         };
         self.plan = Some(ForcePlan::build(self, old, self.pool.current_num_threads()));
         Ok(())
