@@ -115,7 +115,8 @@ pub struct Simulation<const D: usize> {
     traction_work: Vec<f64>,
     /// FPM forces and energies of a coupled body, computed beside the bond loop.
     force_scratch: ([Vec<f64>; D], Vec<f64>),
-    face_massless: Vec<u32>,
+    /// The loaded faces on massless nodes: (face, position among the massless nodes).
+    loaded_faces: Vec<(u32, u32)>,
     damping: f64,
     dt_stable_pd: f64,
     dt_stable_fpm: f64,
@@ -424,9 +425,9 @@ impl<const D: usize> Simulation<D> {
             traction_rhs: Vec::new(),
             traction_work: Vec::new(),
             force_scratch: (std::array::from_fn(|_| Vec::new()), Vec::new()),
-            face_massless: fpm
+            loaded_faces: fpm
                 .as_ref()
-                .map_or_else(Vec::new, |op| op.face_massless_index()),
+                .map_or_else(Vec::new, |op| op.loaded_massless_faces()),
             pd,
             fpm,
             is_fpm,

@@ -593,15 +593,18 @@ impl FpmOperator {
             .flat_map(|ts| ts.dofs.iter().map(|&d| d as usize))
     }
 
-    /// For each face, the position of its node in `massless`, or u32::MAX.
-    pub fn face_massless_index(&self) -> Vec<u32> {
+    /// The faces with a traction on massless nodes, each with the position of its node in
+    /// `massless`: they do work as the traction solve moves them (free faces do none).
+    pub fn loaded_massless_faces(&self) -> Vec<(u32, u32)> {
         let mut pos = std::collections::HashMap::new();
         for (k, &i) in self.massless.iter().enumerate() {
             pos.insert(i, k as u32);
         }
         self.faces
             .iter()
-            .map(|f| *pos.get(&f.node).unwrap_or(&u32::MAX))
+            .enumerate()
+            .filter(|(_, f)| f.traction != [0.0, 0.0])
+            .filter_map(|(fi, f)| pos.get(&f.node).map(|&k| (fi as u32, k)))
             .collect()
     }
 

@@ -695,7 +695,7 @@ impl<const D: usize> Simulation<D> {
                     });
                 }
             }
-            self.face_massless = op.face_massless_index();
+            self.loaded_faces = op.loaded_massless_faces();
             self.massless_old.resize(op.massless.len(), [0.0; 2]);
             // Fewer massless dofs now: an item that read one of them may no longer need to
             // wait for the traction solve, but waiting stays correct, and recomputing the
@@ -804,16 +804,15 @@ impl<const D: usize> Simulation<D> {
             }
         }
         let mut work = 0.0;
-        for (f, &k) in op.faces.iter().zip(&self.face_massless) {
-            if k != u32::MAX {
-                let amp = 0.5 * (f.amplitude.at(t0) + f.amplitude.at(t0 + dt));
-                let area = 2.0 * self.volume[f.node as usize] / f.spacing;
-                for c in 0..2 {
-                    work += amp
-                        * f.traction[c]
-                        * (*views.u[c].add(f.node as usize) - old[k as usize][c])
-                        * area;
-                }
+        for &(fi, k) in &self.loaded_faces {
+            let f = &op.faces[fi as usize];
+            let amp = 0.5 * (f.amplitude.at(t0) + f.amplitude.at(t0 + dt));
+            let area = 2.0 * self.volume[f.node as usize] / f.spacing;
+            for c in 0..2 {
+                work += amp
+                    * f.traction[c]
+                    * (*views.u[c].add(f.node as usize) - old[k as usize][c])
+                    * area;
             }
         }
         work
