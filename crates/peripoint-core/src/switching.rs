@@ -23,7 +23,7 @@
 
 use crate::bonds::{BondStore, LANES};
 use crate::error::{PeriError, Result};
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Measure {
@@ -59,12 +59,14 @@ pub struct Switching {
     pub setup: SwitchingSetup,
     threshold: f64,
     switchable: Vec<bool>,
-    /// The FPM nodes checked each step, and the bond-store slices that hold them with the
-    /// lanes that are front nodes: the check runs slice by slice like the bond loop.
-    front: Vec<u32>,
+    /// The FPM nodes checked each step (`in_front`), as the bond-store slices that hold them
+    /// (ascending) with the lanes that are front nodes: the check runs slice by slice like the
+    /// bond loop.
     in_front: Vec<bool>,
     front_slices: Vec<u32>,
     front_lanes: Vec<u8>,
+    /// Set by `check` when some slice had a hit: a step without one commits nothing.
+    any_hit: AtomicBool,
     /// Per front slice, set by `check`: the front lanes with a pair at the threshold.
     hits: Vec<AtomicU8>,
     mark: Vec<bool>,
@@ -271,8 +273,8 @@ impl Switching {
             setup,
             threshold: setup.chi * store.critical_stretch,
             switchable,
-            front: Vec::new(),
             in_front: vec![false; n],
+            any_hit: AtomicBool::new(false),
             front_slices: Vec::new(),
             front_lanes: Vec::new(),
             hits: Vec::new(),
@@ -284,47 +286,63 @@ impl Switching {
         Ok(s)
     }
 
-    /// Add the switchable FPM partners of `nodes` to the front (kept sorted).
+    /// `nodes` became PD: they leave the front, and their switchable FPM partners join it. The
+    /// slice list is updated in place (a merge of the few slices that change), not rebuilt
+    /// from the front's nodes: a switch event runs this, and a rebuild cost more than the
+    /// event's other work.
     fn extend_front(&mut self, store: &BondStore, nodes: &[usize]) {
+        let slot = |i: usize| {
+            let lane = store.lane_of[i] as usize;
+            ((lane / LANES) as u32, 1u8 << (lane % LANES))
+        };
+        for &i in nodes {
+            if store.lane_of[i] == u32::MAX {
+                continue;
+            }
+            let (s, bit) = slot(i);
+            if let Ok(f) = self.front_slices.binary_search(&s) {
+                self.front_lanes[f] &= !bit;
+            }
+        }
         let mut added = Vec::new();
         for &i in nodes {
             for e in store.entries(i) {
                 let j = store.partner[e] as usize;
                 if j < store.nodes && store.fpm_node[j] && self.switchable[j] && !self.in_front[j] {
                     self.in_front[j] = true;
-                    added.push(j as u32);
+                    added.push(slot(j));
                 }
             }
         }
-        // The front stays sorted: merge the few new nodes in (a switch event runs this; a
-        // sort of the whole front each time cost more than the event's other work).
         added.sort_unstable();
-        let old = std::mem::take(&mut self.front);
-        self.front.reserve(old.len() + added.len());
-        let (mut a, mut b) = (
-            old.into_iter()
-                .filter(|&j| store.fpm_node[j as usize])
-                .peekable(),
-            added.into_iter().peekable(),
+        let (old_slices, old_lanes) = (
+            std::mem::take(&mut self.front_slices),
+            std::mem::take(&mut self.front_lanes),
         );
-        while let (Some(&p), Some(&q)) = (a.peek(), b.peek()) {
-            self.front
-                .push(if p <= q { a.next() } else { b.next() }.unwrap());
-        }
-        self.front.extend(a.chain(b));
-        self.front_slices.clear();
-        self.front_lanes.clear();
-        for &i in &self.front {
-            let lane = store.lane_of[i as usize] as usize;
-            let (s, l) = ((lane / LANES) as u32, lane % LANES);
-            if self.front_slices.last() != Some(&s) {
-                self.front_slices.push(s);
-                self.front_lanes.push(0);
+        let mut old = old_slices.into_iter().zip(old_lanes).peekable();
+        let mut new = added.into_iter().peekable();
+        let push = |s: u32, bits: u8, slices: &mut Vec<u32>, lanes: &mut Vec<u8>| {
+            if slices.last() == Some(&s) {
+                *lanes.last_mut().unwrap() |= bits;
+            } else if bits != 0 {
+                slices.push(s);
+                lanes.push(bits);
             }
-            *self.front_lanes.last_mut().unwrap() |= 1 << l;
+        };
+        loop {
+            let next = match (old.peek(), new.peek()) {
+                (Some(a), Some(b)) if a.0 <= b.0 => old.next(),
+                (Some(_), Some(_)) | (None, Some(_)) => new.next(),
+                (Some(_), None) => old.next(),
+                (None, None) => break,
+            };
+            let (s, bits) = next.unwrap();
+            push(s, bits, &mut self.front_slices, &mut self.front_lanes);
         }
-        self.hits
-            .resize_with(self.front_slices.len(), || AtomicU8::new(0));
+        // Every hit was taken by the commit before this runs.
+        self.hits = (0..self.front_slices.len())
+            .map(|_| AtomicU8::new(0))
+            .collect();
     }
 
     /// Switch `nodes` as a restart found them (no trigger, no counting).
@@ -366,7 +384,11 @@ impl Switching {
             let mask = (0..LANES)
                 .filter(|&l| hit[l])
                 .fold(0u8, |m, l| m | (1 << l));
-            self.hits[f].store(mask & self.front_lanes[f], Ordering::Relaxed);
+            let mask = mask & self.front_lanes[f];
+            if mask != 0 {
+                self.hits[f].store(mask, Ordering::Relaxed);
+                self.any_hit.store(true, Ordering::Relaxed);
+            }
         }
     }
 
@@ -408,7 +430,8 @@ impl Switching {
         let lane_node = &store.lane_node;
         // Plain loads first: hits are rare, and an atomic swap on every front slice each step
         // cost more than the check itself.
-        let triggered: Vec<usize> = (0..self.front_slices.len())
+        let any_hit = self.any_hit.swap(false, Ordering::Relaxed);
+        let triggered: Vec<usize> = (0..if any_hit { self.front_slices.len() } else { 0 })
             .filter(|&f| self.hits[f].load(Ordering::Relaxed) != 0)
             .flat_map(|f| {
                 let (s, mask) = (
@@ -435,9 +458,13 @@ impl Switching {
         }
         // Bonds that broke towards an FPM node: that node switches now. The kernel flags the
         // slices of such bonds, so only those are looked at.
-        let flagged: Vec<usize> = (0..store.slices())
-            .filter(|&s| store.slice_broke_to_fpm[s] != 0)
-            .collect();
+        let flagged: Vec<usize> = if store.slice_broke_to_fpm.iter().any(|&b| b != 0) {
+            (0..store.slices())
+                .filter(|&s| store.slice_broke_to_fpm[s] != 0)
+                .collect()
+        } else {
+            Vec::new() // the usual step: one vectorised pass over the flags
+        };
         let mut lanes_to_look_at = Vec::new();
         for s in flagged {
             store.slice_broke_to_fpm[s] = 0;
