@@ -42,6 +42,23 @@ const MAX_SLICES_PER_CHUNK: usize = 512;
 /// FPM front nodes per switching-check chunk.
 const FRONT_PER_CHUNK: usize = 64;
 
+/// The next step's first half kick and drift of `nodes` into `next`, from u, v, a as they are
+/// (the operations of `RangeViews::kick_drift`, without writing v).
+fn drift_into_next<const D: usize>(
+    next: &mut [Vec<f64>; D],
+    u: &[Vec<f64>; D],
+    v: &[Vec<f64>; D],
+    a: &[Vec<f64>; D],
+    dt: f64,
+    nodes: impl Iterator<Item = usize> + Clone,
+) {
+    for d in 0..D {
+        for i in nodes.clone() {
+            next[d][i] = u[d][i] + dt * (v[d][i] + 0.5 * dt * a[d][i]);
+        }
+    }
+}
+
 /// An FPM row slice among the plan's items (a bond slice otherwise).
 const FPM_ITEM: u32 = 1 << 31;
 
@@ -557,13 +574,10 @@ impl<const D: usize> Simulation<D> {
                     let traction_work = phase2.lock().unwrap().traction_work;
                     let more = step + 1 < steps;
                     if more {
-                        // Nodes no item kicks (the massless ones, before a switch may release
-                        // them) drift as they are.
-                        let plan = s.plan.take().expect("force plan built before the run");
-                        for &i in &plan.uncovered {
-                            s.drift_into_next(i as usize);
-                        }
-                        s.plan = Some(plan);
+                        // Nodes no item kicks drift as they are.
+                        let plan = s.plan.as_ref().expect("force plan built before the run");
+                        let nodes = plan.uncovered.iter().map(|&i| i as usize);
+                        drift_into_next(&mut s.u_next, &s.u, &s.v, &s.a, s.dt, nodes);
                     }
                     let switched = s.commit_switches();
                     match switched
@@ -709,28 +723,16 @@ impl<const D: usize> Simulation<D> {
     /// Bookkeeping before a step that needs the state at its start: the work of the body loads
     /// over the step (trapezoidal in the amplitude, exact for a step load), the prescribed and
     /// massless displacements, and whether the step samples the energy.
-    /// Node i's first half kick and drift of the next step into `u_next`, from u, v, a as
-    /// they are (`RangeViews::drift_into`).
-    fn drift_into_next(&mut self, i: usize) {
-        let dt = self.dt;
-        for d in 0..D {
-            self.u_next[d][i] = self.u[d][i] + dt * (self.v[d][i] + 0.5 * dt * self.a[d][i]);
-        }
-    }
-
     /// `drift_into_next` for the nodes whose a or v the bookkeeping of the step changed (body
     /// loads, prescribed dofs).
     fn drift_corrected_into_next(&mut self) {
-        let nodes: Vec<usize> = self
+        let nodes = self
             .loads
             .iter()
             .flat_map(|l| l.nodes.iter())
             .chain(self.prescribed.iter().flat_map(|p| p.nodes.iter()))
-            .map(|&i| i as usize)
-            .collect();
-        for i in nodes {
-            self.drift_into_next(i);
-        }
+            .map(|&i| i as usize);
+        drift_into_next(&mut self.u_next, &self.u, &self.v, &self.a, self.dt, nodes);
     }
 
     fn begin_step(&mut self) {
