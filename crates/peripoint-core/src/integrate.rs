@@ -83,43 +83,15 @@ impl<const D: usize> RangeViews<D> {
         }
     }
 
-    /// `accelerate_kick_nodes` for the 8 consecutive nodes first..first+8, through local lane
-    /// arrays so that LLVM vectorises it (the raw views might alias as far as it knows). The
-    /// same operations, so the same bits.
-    ///
-    /// # Safety
-    /// As for `kick_drift`, for those nodes.
-    #[inline(always)]
-    pub unsafe fn accelerate_kick_lanes(
-        &self,
-        inv_rho: f64,
-        damping: f64,
-        dt: f64,
-        first: usize,
-    ) -> bool {
-        const L: usize = crate::bonds::LANES;
-        let mut ok = true;
-        for d in 0..D {
-            let (mut v, mut f, mut a) = ([0.0f64; L], [0.0f64; L], [0.0f64; L]);
-            std::ptr::copy_nonoverlapping(self.v[d].add(first), v.as_mut_ptr(), L);
-            std::ptr::copy_nonoverlapping(self.f[d].add(first), f.as_mut_ptr(), L);
-            for l in 0..L {
-                a[l] = f[l] * inv_rho - damping * v[l];
-                v[l] += 0.5 * dt * a[l];
-            }
-            ok &= v.iter().fold(true, |k, x| k & x.is_finite());
-            std::ptr::copy_nonoverlapping(a.as_ptr(), self.a[d].add(first), L);
-            std::ptr::copy_nonoverlapping(v.as_ptr(), self.v[d].add(first), L);
-        }
-        ok
-    }
-
     /// The step's second half kick and the next step's first half kick and drift in one pass,
     /// for the 8 consecutive nodes first..first+8: with `half` (v holds v(n-1/2), the drift of
     /// this step done in place) a = f / rho - damping v, v += dt/2 a; without it (v, a hold
     /// v(n-1), a(n-1)) the first half kick of this step comes first, vh = v + dt/2 a. Then
-    /// u_next = u + dt (v + dt/2 a), into the other displacement buffer. The same operations
-    /// as `kick_drift` and `accelerate_kick_lanes` in turn, so the same bits.
+    /// u_next = u + dt (v + dt/2 a), into the other displacement buffer; false if a velocity
+    /// is not finite (body loads and prescribed dofs are corrected by the caller). The same
+    /// operations, in the same order, as a separate kick and drift phase (same bits); through
+    /// local lane arrays, so that LLVM vectorises it (the raw views might alias as far as it
+    /// knows).
     ///
     /// # Safety
     /// As for `kick_drift`, for those nodes, and `next` must not alias `u`.
@@ -183,31 +155,6 @@ impl<const D: usize> RangeViews<D> {
                 *v += 0.5 * dt * *a;
                 ok &= (*v).is_finite();
                 *next[d].add(i) = *self.u[d].add(i) + dt * (*v + 0.5 * dt * *a);
-            }
-        }
-        ok
-    }
-
-    /// a = f / rho - damping v, then the second half kick, over the nodes `nodes`; false if a
-    /// velocity is not finite. Body loads and prescribed dofs are corrected by the caller.
-    ///
-    /// # Safety
-    /// As for `kick_drift`, for those nodes.
-    #[inline]
-    pub unsafe fn accelerate_kick_nodes(
-        &self,
-        inv_rho: f64,
-        damping: f64,
-        dt: f64,
-        nodes: impl Iterator<Item = usize> + Clone,
-    ) -> bool {
-        let mut ok = true;
-        for d in 0..D {
-            for i in nodes.clone() {
-                let (v, a) = (self.v[d].add(i), self.a[d].add(i));
-                *a = *self.f[d].add(i) * inv_rho - damping * *v;
-                *v += 0.5 * dt * *a;
-                ok &= (*v).is_finite();
             }
         }
         ok
