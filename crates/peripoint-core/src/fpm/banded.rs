@@ -1,7 +1,9 @@
 //! A banded LU with partial pivoting (the scheme of LAPACK's gbtrf/gbtrs) after a reverse
 //! Cuthill-McKee ordering, for the boundary traction system of the FPM: its unknowns are the
 //! boundary dofs, each coupled to the few boundary nodes in its cloud, so after RCM the band is
-//! a few dozen wide and a solve costs O(n * band) instead of the O(n^2) of a dense LU.
+//! narrow (7 either side on the benchmark's grids) and a solve costs O(n * band) instead of the
+//! O(n^2) of a dense LU. The solve runs every time step and is a chain from unknown to unknown:
+//! with bands up to 7 it keeps the unknowns a row updates in registers (`solve_in_window`).
 
 use std::collections::VecDeque;
 
