@@ -12,13 +12,8 @@ fn main() {
     let n = *args.first().unwrap_or(&728);
     let reps = *args.get(1).unwrap_or(&20000);
     let half = *args.get(2).unwrap_or(&3);
-    let mut s: u64 = 7;
-    let mut rnd = || {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    };
+    // Fixed pseudo-random coefficients in [-0.5, 0.5).
+    let rnd = |k: usize| ((k * 7919) % 997) as f64 / 997.0 - 0.5;
     let perm: Vec<usize> = (0..n).map(|i| (i * 37) % n).collect();
     let mut entries = Vec::new();
     // An open chain (the ring cut at the notch mouth): half-width 3 (or the third argument), strong diagonal.
@@ -26,13 +21,14 @@ fn main() {
         for d in -(half as i64)..=half as i64 {
             let j = i as i64 + d;
             if j >= 0 && (j as usize) < n {
-                let v = if d == 0 { 4.0 + rnd() } else { rnd() };
+                let k = entries.len();
+                let v = if d == 0 { 4.0 + rnd(k) } else { rnd(k) };
                 entries.push((perm[i], perm[j as usize], v));
             }
         }
     }
     let lu = BandedLu::factor(n, &entries).unwrap();
-    let b: Vec<f64> = (0..n).map(|_| rnd()).collect();
+    let b: Vec<f64> = (0..n).map(|i| rnd(n + 3 * i)).collect();
     let mut x = b.clone();
     let mut work = Vec::new();
     let t = Instant::now();

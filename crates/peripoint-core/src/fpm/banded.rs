@@ -243,116 +243,14 @@ impl BandedLu {
                 $x0 = x[$next];
             }};
         }
-        // Eight rows, the variables' roles rotating by one each row (macro hygiene: the
-        // caller names them).
-        macro_rules! eight_rows {
-            ($at:expr, $f:expr, $next:expr, $a:ident, $b:ident, $c:ident, $d:ident, $e:ident,
-             $g:ident, $h:ident, $p:ident) => {{
-                row!(
-                    $at(0),
-                    $f($at(0)),
-                    $next($at(0)),
-                    $a,
-                    $b,
-                    $c,
-                    $d,
-                    $e,
-                    $g,
-                    $h,
-                    $p
-                );
-                row!(
-                    $at(1),
-                    $f($at(1)),
-                    $next($at(1)),
-                    $b,
-                    $c,
-                    $d,
-                    $e,
-                    $g,
-                    $h,
-                    $p,
-                    $a
-                );
-                row!(
-                    $at(2),
-                    $f($at(2)),
-                    $next($at(2)),
-                    $c,
-                    $d,
-                    $e,
-                    $g,
-                    $h,
-                    $p,
-                    $a,
-                    $b
-                );
-                row!(
-                    $at(3),
-                    $f($at(3)),
-                    $next($at(3)),
-                    $d,
-                    $e,
-                    $g,
-                    $h,
-                    $p,
-                    $a,
-                    $b,
-                    $c
-                );
-                row!(
-                    $at(4),
-                    $f($at(4)),
-                    $next($at(4)),
-                    $e,
-                    $g,
-                    $h,
-                    $p,
-                    $a,
-                    $b,
-                    $c,
-                    $d
-                );
-                row!(
-                    $at(5),
-                    $f($at(5)),
-                    $next($at(5)),
-                    $g,
-                    $h,
-                    $p,
-                    $a,
-                    $b,
-                    $c,
-                    $d,
-                    $e
-                );
-                row!(
-                    $at(6),
-                    $f($at(6)),
-                    $next($at(6)),
-                    $h,
-                    $p,
-                    $a,
-                    $b,
-                    $c,
-                    $d,
-                    $e,
-                    $g
-                );
-                row!(
-                    $at(7),
-                    $f($at(7)),
-                    $next($at(7)),
-                    $p,
-                    $a,
-                    $b,
-                    $c,
-                    $d,
-                    $e,
-                    $g,
-                    $h
-                );
-            }};
+        // Rows j, j + 1, .. of the list, the variables' roles rotating by one each row (the
+        // caller names them: macro hygiene).
+        macro_rules! rotating_rows {
+            ($at:expr, $f:expr, $next:expr; $x0:ident $($xs:ident)*; $j:tt $($js:tt)*) => {
+                row!($at($j), $f($at($j)), $next($at($j)), $x0 $(, $xs)*);
+                rotating_rows!($at, $f, $next; $($xs)* $x0; $($js)*);
+            };
+            ($at:expr, $f:expr, $next:expr; $($xs:ident)*;) => {};
         }
         let load = |x: &[f64], at: [usize; W]| at.map(|i| x[i]);
         // Forward, L y = P b. Rows with an interchange go through memory.
@@ -379,7 +277,7 @@ impl BandedLu {
                 [a, b, c, d, e, g, h, p] = load(x, std::array::from_fn(|j| pad + block + W + j));
             } else {
                 let at = |j: usize| block + j;
-                eight_rows!(at, lower, |k: usize| pad + k + W, a, b, c, d, e, g, h, p);
+                rotating_rows!(at, lower, |k: usize| pad + k + W; a b c d e g h p; 0 1 2 3 4 5 6 7);
             }
             block += W;
         }
@@ -395,7 +293,7 @@ impl BandedLu {
         while block < rows {
             let at = |j: usize| rows - 1 - (block + j);
             // Unknown i - W, or a zero of the front padding.
-            eight_rows!(at, upper, |i: usize| pad + i - W, a, b, c, d, e, g, h, p);
+            rotating_rows!(at, upper, |i: usize| pad + i - W; a b c d e g h p; 0 1 2 3 4 5 6 7);
             block += W;
         }
     }
