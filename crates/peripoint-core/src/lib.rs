@@ -6,6 +6,7 @@
 //! - `bonds`: the SELL-C bond store (partial volumes, notches, no-fail, breaking state);
 //! - `stencil`: the compact slices of regular grid rows (contiguous partner loads);
 //! - `pd`: the bond force kernel;
+//! - `simd`: the 8 lanes of a slice as one vector value (AVX-512, AVX2 or portable);
 //! - `loads`: body forces, amplitudes, prescribed motion;
 //! - `integrate`: velocity Verlet node loops;
 //! - `simulation`: a body (PD, FPM or both) and its time loop;
@@ -25,6 +26,7 @@ pub mod loads;
 pub mod material;
 pub mod neighbours;
 pub mod pd;
+pub mod simd;
 pub mod simulation;
 pub mod stencil;
 pub mod switching;

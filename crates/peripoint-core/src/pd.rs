@@ -3,12 +3,13 @@
 //! Discrete equation of motion (Silling & Askari 2005; SPEC 1.1):
 //!   rho u_i'' = sum_j c s_ij mu_ij beta_ij V_j e_ij + b_i,  e_ij = (xi+eta)/|xi+eta|.
 //! With w = c beta V_j mu and s = r/|xi| - 1 the bond term is w (1/|xi| - 1/r) (xi+eta): one
-//! reciprocal square root per bond (`inv_sqrt`). Stencil slices (`crate::stencil`) take the
+//! reciprocal square root per bond (`F64x8::inv_sqrt`). Stencil slices (`crate::stencil`) take the
 //! contiguous-load kernel; the others gather their partners. Bond energy (`Pmb::bond_energy`):
 //! the node's strain-energy density is W_i = 1/2 sum_j (c s^2 |xi| / 2) beta V_j
 //! = 1/4 sum_j w s^2 |xi|.
 
 use crate::bonds::{BondStore, LANES};
+use crate::simd::F64x8;
 use crate::stencil::GENERAL;
 use rayon::prelude::*;
 
@@ -121,22 +122,6 @@ impl<const D: usize> SliceKernel<D> {
         u: &[Vec<f64>; D],
         s: usize,
     ) {
-        // The hand-vectorised stencil kernel (2D, AVX-512 builds); other targets take the
-        // portable form of the same arithmetic.
-        #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-        if D == 2 {
-            let store = &*self.store;
-            let stencil = *store.stencils.of_slice.get_unchecked(s);
-            if stencil != GENERAL {
-                let first = *store.lane_node.get_unchecked(s * LANES) as usize;
-                // SAFETY of the casts: D == 2, so these are the same types.
-                let u2 = &*(u as *const [Vec<f64>; D] as *const [Vec<f64>; 2]);
-                let w2 = &*(&self.writes as *const Writes<D> as *const Writes<2>);
-                return avx512::stencil_kernel_2d::<BREAK, ENERGY>(
-                    store, u2, w2, s, first, stencil,
-                );
-            }
-        }
         debug_assert!(x[0].len() == self.padded && u[0].len() == self.padded);
         let store = &*self.store;
         // Slice s owns bond entries slice_start[s]..slice_start[s+1] and the distinct nodes
@@ -145,7 +130,7 @@ impl<const D: usize> SliceKernel<D> {
         let first = *store.lane_node.get_unchecked(s * LANES) as usize;
         let stencil = *store.stencils.of_slice.get_unchecked(s);
         if stencil != GENERAL {
-            stencil_kernel::<D, BREAK, ENERGY>(store, x, u, &self.writes, s, first, stencil)
+            stencil_kernel::<D, BREAK, ENERGY>(store, u, &self.writes, s, first, stencil)
         } else if *store.slice_contiguous.get_unchecked(s) {
             slice_kernel::<D, BREAK, ENERGY>(store, x, u, &self.writes, s, |l| first + l)
         } else {
@@ -194,32 +179,6 @@ pub(crate) unsafe fn lane_positions<const D: usize>(
         }
     }
     (own_x, own_u)
-}
-
-/// 1/sqrt(r2) of 8 lanes. With AVX-512 (the build targets the host CPU): the 14-bit estimate
-/// of `vrsqrt14pd` and two Newton steps y <- y (3/2 - r2 y^2 / 2), which square the relative
-/// error each (2^-14 -> 2^-28 -> below 2^-52, then a few ulp of round-off): about a quarter of
-/// the cost of a square root and a division. The bond force w (1/|xi| - 1/r) then carries a
-/// relative error of a few ulp / s, about 1e-12 at the smallest stretches that matter, far below
-/// the discretisation error; it is the same operation on every thread count, so the results
-/// stay deterministic.
-#[inline(always)]
-pub(crate) fn inv_sqrt(r2: &[f64; LANES]) -> [f64; LANES] {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-    // SAFETY: the build enables AVX-512F (cfg above); loads and stores are of 8-double arrays.
-    unsafe {
-        use std::arch::x86_64::*;
-        let mut out = [0.0; LANES];
-        _mm512_storeu_pd(
-            out.as_mut_ptr(),
-            avx512::inv_sqrt(_mm512_loadu_pd(r2.as_ptr())),
-        );
-        out
-    }
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
-    {
-        std::array::from_fn(|l| 1.0 / r2[l].sqrt())
-    }
 }
 
 /// One slice: `node(l)` is the node of lane l (first + l for the usual contiguous slice, which
@@ -288,7 +247,7 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
                 }
             }
         }
-        let inv_r = inv_sqrt(&r2);
+        let inv_r = F64x8::load(r2.as_ptr()).inv_sqrt().to_array();
         for l in 0..LANES {
             let il = *inv_len.add(o + l);
             let fs = w[l] * (il - inv_r[l]);
@@ -348,63 +307,62 @@ unsafe fn write_lanes<const D: usize, const BREAK: bool, const ENERGY: bool>(
 /// A stencil slice (`stencil`): lanes are the nodes first..first+8, slot k's partners the nodes
 /// first+offset_k.. (contiguous loads), and slot data shared by the lanes, the reference bond
 /// vector xi among them; the intact byte of the slot says which lanes' bonds still carry force.
-/// The bond is formed as xi + (u_j - u_i), so the partners' positions are never loaded. This is
-/// the portable form; AVX-512 builds run `avx512::stencil_kernel_2d`, which fuses multiply-adds.
+/// The bond is formed as xi + (u_j - u_i), so the partners' positions are never loaded. The
+/// intact byte is the mask of the partner loads, of the breaking test and of the forces. Its
+/// results differ from the general kernel's by round-off only (tested).
 #[inline(always)]
 unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
     store: &BondStore,
-    x: &[Vec<f64>; D],
     u: &[Vec<f64>; D],
     w_out: &Writes<D>,
     s: usize,
     first: usize,
     stencil: u32,
 ) {
-    let nodes: [usize; LANES] = std::array::from_fn(|l| first + l);
     let st = &store.stencils;
     let table = *st.start.get_unchecked(stencil as usize);
     let start = *store.slice_start.get_unchecked(s);
     let width = *store.slice_width.get_unchecked(s) as usize;
-    let (_, own_u) = lane_positions(x, u, &nodes);
     let active = *store.lane_active.get_unchecked(s);
-    let mut acc = [[0.0f64; LANES]; D];
-    let mut energy = [0.0f64; LANES];
+    let own_u: [F64x8; D] = std::array::from_fn(|d| F64x8::load(u[d].as_ptr().add(first)));
+    let mut acc = [F64x8::zero(); D];
+    let mut energy = F64x8::zero();
     let mut newly = [0u32; LANES];
     let intact = w_out.intact.add(start / LANES);
+    let offset = st.offset.as_ptr().add(table);
+    let xi = st.bond_vector.as_ptr().add(D * table);
+    let inv_length = st.inv_length.as_ptr().add(table);
+    let weight = st.weight.as_ptr().add(table);
+    let break_length2 = st.break_length2.as_ptr().add(table);
     for k in 0..width {
-        let t = table + k;
-        let j0 = (first as isize).wrapping_add(*st.offset.get_unchecked(t)) as usize;
-        let il = *st.inv_length.get_unchecked(t);
-        let wk = *st.weight.get_unchecked(t);
+        let j0 = (first as isize).wrapping_add(*offset.add(k)) as usize;
         let mut bits = *intact.add(k);
-        let eta = crate::stencil::slot_eta(u, j0, bits, &own_u);
-        let mut y = [[0.0f64; LANES]; D];
-        let mut r2 = [0.0f64; LANES];
-        for d in 0..D {
-            let xi = *st.bond_vector.get_unchecked(t * D + d);
-            for l in 0..LANES {
-                let v = xi + eta[d][l];
-                y[d][l] = v;
-                r2[l] += v * v;
-            }
+        // xi + eta with eta = u_j - u_i: a rigid translation gives eta = 0 exactly. Only intact
+        // bonds load their partner: at a grid edge, a lane without the bond may point outside
+        // the arrays, and a masked-off lane of a masked load reads nothing.
+        let y: [F64x8; D] = std::array::from_fn(|d| {
+            F64x8::splat(*xi.add(D * k + d))
+                + (F64x8::maskz_load(bits, u[d].as_ptr().wrapping_add(j0)) - own_u[d])
+        });
+        let mut r2 = y[0] * y[0];
+        for d in 1..D {
+            r2 = y[d].mul_add(y[d], r2);
         }
+        let il = *inv_length.add(k);
+        let wk = *weight.add(k);
         if BREAK {
-            let brk2 = *st.break_length2.get_unchecked(t);
-            let mut over = 0u8;
-            for l in 0..LANES {
-                over |= ((r2[l] > brk2) as u8) << l;
-            }
-            over &= bits & active;
+            let over = r2.gt(F64x8::splat(*break_length2.add(k))) & bits & active;
             if over != 0 {
+                let r2_lanes = r2.to_array();
                 for l in (0..LANES).filter(|l| over & (1 << l) != 0) {
                     let e = start + k * LANES + l;
-                    let st2 = r2[l].sqrt() * il - 1.0;
-                    *w_out.dissipated.add(nodes[l]) += 0.25 * wk * st2 * st2 / il;
+                    let stretch = r2_lanes[l].sqrt() * il - 1.0;
+                    *w_out.dissipated.add(first + l) += 0.25 * wk * stretch * stretch / il;
                     *w_out.weight.add(e) = 0.0;
                     *w_out.break_length2.add(e) = f64::INFINITY;
                     newly[l] += 1;
                     if *store.fpm_node.get_unchecked(j0 + l) {
-                        *w_out.broken_to_fpm.add(nodes[l]) += 1;
+                        *w_out.broken_to_fpm.add(first + l) += 1;
                         *w_out.slice_broke_to_fpm.add(s) = 1;
                     }
                 }
@@ -412,224 +370,19 @@ unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
                 *intact.add(k) = bits;
             }
         }
-        let mut w = [0.0f64; LANES];
-        for l in 0..LANES {
-            w[l] = if bits & (1 << l) != 0 { wk } else { 0.0 };
+        // Broken and cut bonds: the mask zeroes their force whatever the lane computed.
+        let inv_r = r2.inv_sqrt();
+        let fs = F64x8::splat(wk).maskz_mul(bits, F64x8::splat(il) - inv_r);
+        for d in 0..D {
+            acc[d] = fs.mul_add(y[d], acc[d]);
         }
-        let inv_r = inv_sqrt(&r2);
-        for l in 0..LANES {
-            let fs = w[l] * (il - inv_r[l]);
-            for d in 0..D {
-                acc[d][l] += fs * y[d][l];
-            }
-            if ENERGY {
-                let st2 = r2[l] * inv_r[l] * il - 1.0;
-                energy[l] += 0.25 * w[l] * st2 * st2 / il;
-            }
+        if ENERGY {
+            // W_i += w s^2 |xi| / 4 with s = r/|xi| - 1 (module doc).
+            let stretch = (r2 * inv_r).mul_add(F64x8::splat(il), F64x8::splat(-1.0));
+            energy = energy + (stretch * stretch).maskz_mul(bits, F64x8::splat(0.25 * wk / il));
         }
     }
-    write_lanes::<D, BREAK, ENERGY>(store, w_out, s, &nodes, &acc, &energy, &newly);
-}
-
-/// The 2D stencil kernel in AVX-512 intrinsics: one register per lane array, the intact byte
-/// used directly as the mask of the forces and of the breaking test, fused multiply-adds for
-/// |y|^2 and the sums. Its results differ from the general kernel's by round-off only (tested).
-#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-mod avx512 {
-    use super::{write_lanes, Writes};
-    use crate::bonds::{BondStore, LANES};
-    use std::arch::x86_64::*;
-
-    /// See `super::inv_sqrt`.
-    #[inline(always)]
-    pub(super) unsafe fn inv_sqrt(x: __m512d) -> __m512d {
-        let half_x = _mm512_mul_pd(x, _mm512_set1_pd(0.5));
-        let three_halves = _mm512_set1_pd(1.5);
-        let mut y = _mm512_rsqrt14_pd(x);
-        for _ in 0..2 {
-            let t = _mm512_fnmadd_pd(half_x, _mm512_mul_pd(y, y), three_halves);
-            y = _mm512_mul_pd(y, t);
-        }
-        y
-    }
-
-    /// # Safety
-    /// As for `super::stencil_kernel`.
-    #[inline(always)]
-    pub(super) unsafe fn stencil_kernel_2d<const BREAK: bool, const ENERGY: bool>(
-        store: &BondStore,
-        u: &[Vec<f64>; 2],
-        w_out: &Writes<2>,
-        s: usize,
-        first: usize,
-        stencil: u32,
-    ) {
-        let st = &store.stencils;
-        let table = *st.start.get_unchecked(stencil as usize);
-        let start = *store.slice_start.get_unchecked(s);
-        let width = *store.slice_width.get_unchecked(s) as usize;
-        let active: __mmask8 = *store.lane_active.get_unchecked(s);
-        let (u0, u1) = (u[0].as_ptr(), u[1].as_ptr());
-        let own_u0 = _mm512_loadu_pd(u0.add(first));
-        let own_u1 = _mm512_loadu_pd(u1.add(first));
-        let mut acc0 = _mm512_setzero_pd();
-        let mut acc1 = _mm512_setzero_pd();
-        let mut energy = _mm512_setzero_pd();
-        let mut newly = [0u32; LANES];
-        let intact = w_out.intact.add(start / LANES);
-        let offset = st.offset.as_ptr().add(table);
-        let xi = st.bond_vector.as_ptr().add(2 * table);
-        let inv_length = st.inv_length.as_ptr().add(table);
-        let weight = st.weight.as_ptr().add(table);
-        let break_length2 = st.break_length2.as_ptr().add(table);
-        for k in 0..width {
-            let j0 = (first as isize).wrapping_add(*offset.add(k)) as usize;
-            // xi + eta with eta = u_j - u_i: a rigid translation gives eta = 0 exactly.
-            let mut bits: __mmask8 = *intact.add(k);
-            // Only intact bonds load their partner: at a grid edge, a lane without the bond may
-            // point outside the arrays, and a masked-off element of a masked load never faults.
-            let y0 = _mm512_add_pd(
-                _mm512_set1_pd(*xi.add(2 * k)),
-                _mm512_sub_pd(_mm512_maskz_loadu_pd(bits, u0.wrapping_add(j0)), own_u0),
-            );
-            let y1 = _mm512_add_pd(
-                _mm512_set1_pd(*xi.add(2 * k + 1)),
-                _mm512_sub_pd(_mm512_maskz_loadu_pd(bits, u1.wrapping_add(j0)), own_u1),
-            );
-            let r2 = _mm512_fmadd_pd(y1, y1, _mm512_mul_pd(y0, y0));
-            let il = *inv_length.add(k);
-            let wk = *weight.add(k);
-            if BREAK {
-                let brk2 = _mm512_set1_pd(*break_length2.add(k));
-                let over = _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(bits & active, r2, brk2);
-                if over != 0 {
-                    let mut r2_lanes = [0.0f64; LANES];
-                    _mm512_storeu_pd(r2_lanes.as_mut_ptr(), r2);
-                    for l in (0..LANES).filter(|l| over & (1 << l) != 0) {
-                        let e = start + k * LANES + l;
-                        let stretch = r2_lanes[l].sqrt() * il - 1.0;
-                        *w_out.dissipated.add(first + l) += 0.25 * wk * stretch * stretch / il;
-                        *w_out.weight.add(e) = 0.0;
-                        *w_out.break_length2.add(e) = f64::INFINITY;
-                        newly[l] += 1;
-                        if *store.fpm_node.get_unchecked(j0 + l) {
-                            *w_out.broken_to_fpm.add(first + l) += 1;
-                            *w_out.slice_broke_to_fpm.add(s) = 1;
-                        }
-                    }
-                    bits &= !over;
-                    *intact.add(k) = bits;
-                }
-            }
-            // Broken and cut bonds: the mask zeroes their force whatever the lane computed.
-            let inv_r = inv_sqrt(r2);
-            let fs = _mm512_maskz_mul_pd(
-                bits,
-                _mm512_set1_pd(wk),
-                _mm512_sub_pd(_mm512_set1_pd(il), inv_r),
-            );
-            acc0 = _mm512_fmadd_pd(fs, y0, acc0);
-            acc1 = _mm512_fmadd_pd(fs, y1, acc1);
-            if ENERGY {
-                // W_i += w s^2 |xi| / 4 with s = r/|xi| - 1 (module doc).
-                let stretch = _mm512_fmsub_pd(
-                    _mm512_mul_pd(r2, inv_r),
-                    _mm512_set1_pd(il),
-                    _mm512_set1_pd(1.0),
-                );
-                let term = _mm512_maskz_mul_pd(
-                    bits,
-                    _mm512_mul_pd(stretch, stretch),
-                    _mm512_set1_pd(0.25 * wk / il),
-                );
-                energy = _mm512_add_pd(energy, term);
-            }
-        }
-        let mut acc = [[0.0f64; LANES]; 2];
-        _mm512_storeu_pd(acc[0].as_mut_ptr(), acc0);
-        _mm512_storeu_pd(acc[1].as_mut_ptr(), acc1);
-        let mut e = [0.0f64; LANES];
-        _mm512_storeu_pd(e.as_mut_ptr(), energy);
-        let nodes: [usize; LANES] = std::array::from_fn(|l| first + l);
-        write_lanes::<2, BREAK, ENERGY>(store, w_out, s, &nodes, &acc, &e, &newly);
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::bonds::BondSpec;
-    use crate::geometry::{regular_grid_2d, Centring};
-    use crate::neighbours::find_families;
-
-    /// The portable stencil kernel (what builds without AVX-512 run) against the general
-    /// kernel, breaking and energies included; `tests/stencil.rs` checks the AVX-512 one.
-    #[test]
-    fn portable_stencil_kernel_matches_the_general_kernel() {
-        let dx = 0.25e-3;
-        let (cloud, _) = regular_grid_2d(
-            [0.0, 0.0],
-            [48.0 * dx, 16.0 * dx],
-            [48, 16],
-            Centring::Cell,
-            1.0,
-        )
-        .unwrap();
-        let n = cloud.len();
-        let families = find_families(&cloud, 4.5 * dx);
-        let no_fail = vec![false; n];
-        let spec = BondSpec {
-            micromodulus: 1e20,
-            critical_stretch: 1e-3,
-            horizon: 4.0 * dx,
-            spacing: dx,
-            cuts: &[],
-            no_fail: &no_fail,
-            breaking: true,
-            pd_nodes: None,
-            active: None,
-        };
-        let (mut fast, x) = BondStore::build(&cloud, &families, &spec).unwrap();
-        assert_eq!(fast.stencils.stencil_slices(), fast.slices());
-        let mut general = fast.clone();
-        general.stencils.of_slice.fill(GENERAL);
-        let p = fast.padded_nodes();
-        // Strain 1e-4 plus a bump that breaks bonds around x = 6 mm.
-        let u: [Vec<f64>; 2] = [
-            x[0].iter().map(|&v| 1e-4 * v).collect(),
-            x[0].iter()
-                .map(|&v| 2e-6 * (-((v - 0.006) / 5e-4).powi(2)).exp())
-                .collect(),
-        ];
-        let run = |store: &mut BondStore, portable: bool| {
-            let mut f = [vec![0.0; p], vec![0.0; p]];
-            let mut e = vec![0.0; p];
-            let k = SliceKernel::new(store, &mut f, &mut e);
-            for s in 0..k.slices() {
-                let st = unsafe { &*k.store };
-                let t = st.stencils.of_slice[s];
-                unsafe {
-                    if portable && t != GENERAL {
-                        let first = st.lane_node[s * LANES] as usize;
-                        stencil_kernel::<2, true, true>(st, &x, &u, &k.writes, s, first, t);
-                    } else {
-                        k.slice::<true, true>(&x, &u, s);
-                    }
-                }
-            }
-            (f, e)
-        };
-        let (fa, ea) = run(&mut fast, true);
-        let (fb, eb) = run(&mut general, false);
-        assert!(fast.broken_bonds() > 100, "the bump must break bonds");
-        assert_eq!(fast.broken, general.broken);
-        for (a, b) in fa.iter().chain([&ea]).zip(fb.iter().chain([&eb])) {
-            let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            let worst = a
-                .iter()
-                .zip(b)
-                .fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
-            assert!(worst <= 1e-9 * scale, "{worst:e} of {scale:e}");
-        }
-    }
+    let acc: [[f64; LANES]; D] = std::array::from_fn(|d| acc[d].to_array());
+    let nodes: [usize; LANES] = std::array::from_fn(|l| first + l);
+    write_lanes::<D, BREAK, ENERGY>(store, w_out, s, &nodes, &acc, &energy.to_array(), &newly);
 }

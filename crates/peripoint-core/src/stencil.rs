@@ -50,34 +50,6 @@ pub struct Stencils {
     pub intact: Vec<u8>,
 }
 
-/// eta = u_j - u_i of one slot's 8 bonds, partners j0 + l (portable form). Lanes not in
-/// `bits` read no partner (one without the bond may point outside the arrays) and take u_j = 0;
-/// their results are masked off by the callers.
-///
-/// # Safety
-/// The lanes in `bits` must point into `u`.
-#[inline(always)]
-pub(crate) unsafe fn slot_eta<const D: usize>(
-    u: &[Vec<f64>; D],
-    j0: usize,
-    bits: u8,
-    own_u: &[[f64; LANES]; D],
-) -> [[f64; LANES]; D] {
-    let mut eta = [[0.0f64; LANES]; D];
-    for d in 0..D {
-        let uj = u[d].as_ptr().wrapping_add(j0);
-        for l in 0..LANES {
-            let u_j = if bits & (1 << l) != 0 {
-                *uj.add(l)
-            } else {
-                0.0
-            };
-            eta[d][l] = u_j - own_u[d][l];
-        }
-    }
-    eta
-}
-
 /// The squared breaking length of a bond of this length (the one formula of the store).
 #[inline]
 pub fn break_length2(critical_stretch: f64, inv_length: f64) -> f64 {

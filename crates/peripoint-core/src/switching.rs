@@ -23,6 +23,7 @@
 
 use crate::bonds::{BondStore, LANES};
 use crate::error::{PeriError, Result};
+use crate::simd::F64x8;
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -108,21 +109,15 @@ unsafe fn slice_hits<const D: usize>(
     stretch: bool,
     limit: f64,
 ) -> [bool; LANES] {
+    let stencil = *store.stencils.of_slice.get_unchecked(s);
+    if stencil != crate::stencil::GENERAL {
+        let hit = stencil_slice_hits(store, u, s, stencil as usize, stretch, limit);
+        return std::array::from_fn(|l| hit & (1 << l) != 0);
+    }
     let nodes: [usize; LANES] =
         std::array::from_fn(|l| *store.lane_node.get_unchecked(s * LANES + l) as usize);
     let (own_x, own_u) = crate::pd::lane_positions(x, u, &nodes);
     let start = *store.slice_start.get_unchecked(s);
-    let stencil = *store.stencils.of_slice.get_unchecked(s);
-    if stencil != crate::stencil::GENERAL {
-        #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-        if D == 2 {
-            // SAFETY of the cast: D == 2.
-            let u2 = &*(u as *const [Vec<f64>; D] as *const [Vec<f64>; 2]);
-            let hit = stencil_slice_hits_2d(store, u2, s, stencil as usize, stretch, limit);
-            return std::array::from_fn(|l| hit & (1 << l) != 0);
-        }
-        return stencil_slice_hits(store, u, s, &own_u, stencil as usize, stretch, limit);
-    }
     let partner = store.partner.as_ptr().add(start);
     let inv_len = store.inv_length.as_ptr().add(start);
     let weight = store.weight.as_ptr().add(start);
@@ -150,61 +145,18 @@ unsafe fn slice_hits<const D: usize>(
 }
 
 /// `slice_hits` for a stencil slice (`crate::stencil`): partners' displacements loaded
-/// contiguously, the slot's bond vector and length shared by the lanes.
+/// contiguously, the slot's bond vector and length shared by the lanes; the intact byte masks
+/// the partner loads (a lane without the bond reads nothing) and the comparison. Returns the
+/// lanes with a hit as a bit mask.
 #[inline(always)]
 unsafe fn stencil_slice_hits<const D: usize>(
     store: &BondStore,
     u: &[Vec<f64>; D],
     s: usize,
-    own_u: &[[f64; LANES]; D],
-    stencil: usize,
-    stretch: bool,
-    limit: f64,
-) -> [bool; LANES] {
-    let st = &store.stencils;
-    let table = *st.start.get_unchecked(stencil);
-    let first = *store.lane_node.get_unchecked(s * LANES) as isize;
-    let intact = st
-        .intact
-        .as_ptr()
-        .add(*store.slice_start.get_unchecked(s) / LANES);
-    let mut hit = 0u8;
-    for k in 0..*store.slice_width.get_unchecked(s) as usize {
-        let t = table + k;
-        let j0 = first.wrapping_add(*st.offset.get_unchecked(t)) as usize;
-        let il = *st.inv_length.get_unchecked(t);
-        let bits = *intact.add(k);
-        let eta = crate::stencil::slot_eta(u, j0, bits, own_u);
-        let mut m = [0.0f64; LANES];
-        for d in 0..D {
-            let xi = *st.bond_vector.get_unchecked(t * D + d);
-            for l in 0..LANES {
-                let y = if stretch { xi + eta[d][l] } else { eta[d][l] };
-                m[l] += y * y;
-            }
-        }
-        let mut over = 0u8;
-        for l in 0..LANES {
-            over |= ((m[l] * il * il >= limit) as u8) << l;
-        }
-        hit |= over & bits;
-    }
-    std::array::from_fn(|l| hit & (1 << l) != 0)
-}
-
-/// `stencil_slice_hits` in AVX-512 for 2D: the intact byte masks the partner loads and the
-/// comparison; returns the lanes with a hit as a bit mask.
-#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-#[inline(always)]
-unsafe fn stencil_slice_hits_2d(
-    store: &BondStore,
-    u: &[Vec<f64>; 2],
-    s: usize,
     stencil: usize,
     stretch: bool,
     limit: f64,
 ) -> u8 {
-    use std::arch::x86_64::*;
     let st = &store.stencils;
     let table = *st.start.get_unchecked(stencil);
     let first = *store.lane_node.get_unchecked(s * LANES) as usize;
@@ -212,26 +164,27 @@ unsafe fn stencil_slice_hits_2d(
         .intact
         .as_ptr()
         .add(*store.slice_start.get_unchecked(s) / LANES);
-    let (u0, u1) = (u[0].as_ptr(), u[1].as_ptr());
-    let own0 = _mm512_loadu_pd(u0.add(first));
-    let own1 = _mm512_loadu_pd(u1.add(first));
-    let lim = _mm512_set1_pd(limit);
-    let mut hit: __mmask8 = 0;
+    let own_u: [F64x8; D] = std::array::from_fn(|d| F64x8::load(u[d].as_ptr().add(first)));
+    let lim = F64x8::splat(limit);
+    let mut hit = 0u8;
     for k in 0..*store.slice_width.get_unchecked(s) as usize {
         let t = table + k;
         let j0 = (first as isize).wrapping_add(*st.offset.get_unchecked(t)) as usize;
-        let il = *st.inv_length.get_unchecked(t);
-        let bits: __mmask8 = *intact.add(k);
-        // Only intact bonds read their partner (a masked-off element never faults).
-        let mut y0 = _mm512_sub_pd(_mm512_maskz_loadu_pd(bits, u0.wrapping_add(j0)), own0);
-        let mut y1 = _mm512_sub_pd(_mm512_maskz_loadu_pd(bits, u1.wrapping_add(j0)), own1);
-        if stretch {
-            y0 = _mm512_add_pd(_mm512_set1_pd(*st.bond_vector.get_unchecked(2 * t)), y0);
-            y1 = _mm512_add_pd(_mm512_set1_pd(*st.bond_vector.get_unchecked(2 * t + 1)), y1);
+        let il = F64x8::splat(*st.inv_length.get_unchecked(t));
+        let bits = *intact.add(k);
+        let y: [F64x8; D] = std::array::from_fn(|d| {
+            let eta = F64x8::maskz_load(bits, u[d].as_ptr().wrapping_add(j0)) - own_u[d];
+            if stretch {
+                F64x8::splat(*st.bond_vector.get_unchecked(D * t + d)) + eta
+            } else {
+                eta
+            }
+        });
+        let mut m = y[0] * y[0];
+        for d in 1..D {
+            m = y[d].mul_add(y[d], m);
         }
-        let m = _mm512_fmadd_pd(y1, y1, _mm512_mul_pd(y0, y0));
-        let m = _mm512_mul_pd(_mm512_mul_pd(m, _mm512_set1_pd(il)), _mm512_set1_pd(il));
-        hit |= _mm512_mask_cmp_pd_mask::<_CMP_GE_OQ>(bits, m, lim);
+        hit |= (m * il * il).ge(lim) & bits;
     }
     hit
 }
