@@ -308,6 +308,11 @@ impl F64x8 {
         imp::store(self.0, p)
     }
     #[inline(always)]
+    pub fn from_array(a: [f64; 8]) -> Self {
+        // SAFETY: a holds 8 doubles.
+        unsafe { Self::load(a.as_ptr()) }
+    }
+    #[inline(always)]
     pub fn to_array(self) -> [f64; 8] {
         let mut a = [0.0; 8];
         // SAFETY: a holds 8 doubles.

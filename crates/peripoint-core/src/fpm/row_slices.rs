@@ -14,12 +14,23 @@
 //! (rigid motions, linear fields) holds to round-off as before.
 
 use crate::bonds::LANES;
+use crate::simd::F64x8;
 use std::collections::HashMap;
 
 /// No stencil: the slice gathers its members.
 pub const GENERAL: u32 = u32::MAX;
 /// Blocks of two stars agree when they differ by at most this fraction of the row's largest.
 const SAME: f64 = 1e-9;
+
+/// One cloud member's share of 8 rows: a += B u_j with the 2x2 blocks B = [xx, xy, yx, yy], in
+/// one order for both kinds of slices (so they agree bit for bit).
+#[inline(always)]
+fn member_term(b: [F64x8; 4], vx: F64x8, vy: F64x8, ax: F64x8, ay: F64x8) -> (F64x8, F64x8) {
+    (
+        b[1].mul_add(vy, b[0].mul_add(vx, ax)),
+        b[3].mul_add(vy, b[2].mul_add(vx, ay)),
+    )
+}
 
 #[derive(Debug, Clone, Default)]
 pub struct RowSlices {
@@ -272,18 +283,17 @@ impl RowSlices {
         let (ux, uy) = (u[0].as_ptr(), u[1].as_ptr());
         let member = self.member.as_ptr().add(start);
         let b: [*const f64; 4] = std::array::from_fn(|c| self.block[c].as_ptr().add(start));
-        let mut ax = [0.0f64; LANES];
-        let mut ay = [0.0f64; LANES];
+        let mut ax = F64x8::zero();
+        let mut ay = F64x8::zero();
         for m in 0..width {
             let o = m * LANES;
-            for l in 0..LANES {
-                let j = *member.add(o + l) as usize;
-                let (vx, vy) = (*ux.add(j), *uy.add(j));
-                ax[l] += *b[0].add(o + l) * vx + *b[1].add(o + l) * vy;
-                ay[l] += *b[2].add(o + l) * vx + *b[3].add(o + l) * vy;
-            }
+            let j: [usize; LANES] = std::array::from_fn(|l| *member.add(o + l) as usize);
+            let vx = F64x8::from_array(std::array::from_fn(|l| *ux.add(j[l])));
+            let vy = F64x8::from_array(std::array::from_fn(|l| *uy.add(j[l])));
+            let bl: [F64x8; 4] = std::array::from_fn(|c| F64x8::load(b[c].add(o)));
+            (ax, ay) = member_term(bl, vx, vy, ax, ay);
         }
-        self.write_live(fx, fy, s, &ax, &ay);
+        self.write_live(fx, fy, s, &ax.to_array(), &ay.to_array());
     }
 
     /// `apply_slice` for a stencil slice: members first + offset_m.. loaded contiguously, one
@@ -301,18 +311,16 @@ impl RowSlices {
         let first = *self.lane_node.get_unchecked(s * LANES) as isize;
         let t0 = *self.table_start.get_unchecked(t);
         let (ux, uy) = (u[0].as_ptr(), u[1].as_ptr());
-        let mut ax = [0.0f64; LANES];
-        let mut ay = [0.0f64; LANES];
+        let mut ax = F64x8::zero();
+        let mut ay = F64x8::zero();
         for m in 0..width {
             let j0 = (first + *self.table_offset.get_unchecked(t0 + m)) as usize;
-            let b: [f64; 4] = std::array::from_fn(|c| *self.table_block[c].get_unchecked(t0 + m));
-            for l in 0..LANES {
-                let (vx, vy) = (*ux.add(j0 + l), *uy.add(j0 + l));
-                ax[l] += b[0] * vx + b[1] * vy;
-                ay[l] += b[2] * vx + b[3] * vy;
-            }
+            let bl: [F64x8; 4] =
+                std::array::from_fn(|c| F64x8::splat(*self.table_block[c].get_unchecked(t0 + m)));
+            let (vx, vy) = (F64x8::load(ux.add(j0)), F64x8::load(uy.add(j0)));
+            (ax, ay) = member_term(bl, vx, vy, ax, ay);
         }
-        self.write_live(fx, fy, s, &ax, &ay);
+        self.write_live(fx, fy, s, &ax.to_array(), &ay.to_array());
     }
 
     /// The displacement gradients (u_x,x, u_x,y, u_y,x, u_y,y) of the 8 stars of stencil slice
