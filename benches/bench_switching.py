@@ -1,18 +1,23 @@
 #!/usr/bin/env python3
 """The seed's table of models for the Ha & Bobaru benchmark, with the all-PD row added:
 
-    python benches/bench_switching.py            # 4242-node and 64,000-node grids (about 5 minutes)
+    python benches/bench_switching.py            # 4242-node and 64,000-node grids (about 10 minutes)
     python benches/bench_switching.py --small    # the 4242-node grid only
-    python benches/bench_switching.py --repeat 5 # median of 5 runs per row (default 3)
+    python benches/bench_switching.py --repeat 9 # 9 rounds of runs (default 5)
 
 Models: all-PD; Model I (static partition, PD for x >= 41 mm); Models II and III (adaptive
 switching, chi = 0.6 and 0.8, from 9 % PD around the notch tip), with the default bond-stretch
 measure and, for comparison, the seed's literal relative-displacement measure
 |u_j - u_i| / |x_j - x_i| (SPEC 3.3). Prints PD % at t = 0 and at the end, steps, loop seconds
-(summary.json loop_time_s, the median of --repeat runs: a 4242-node loop takes a few hundredths
-of a second, where one run can be off by a third on a shared machine), speed-up over all-PD,
-branching point and time, and where each run's time goes (thread 0, the run of median loop
-time); writes the rows as JSON with --json.
+(summary.json loop_time_s of the median run), speed-up over all-PD, branching point and time,
+and where each run's time goes (thread 0, the run of median loop time); writes the rows as
+JSON with --json.
+
+The rows of a grid run in rounds, each round running every row once, and a row's speed-up is
+the median over the rounds of the all-PD loop time of the round over the row's. A 4242-node
+loop takes a few hundredths of a second, and on a shared virtual machine the speed drifts by
+tens of percent from minute to minute: rows run one after the other would compare different
+machines.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import statistics
 import tempfile
 from pathlib import Path
 
@@ -58,18 +64,44 @@ def models(fine: dict | None) -> list[tuple[str, dict]]:
     return rows
 
 
-def run(raw: dict, threads: int | None, repeat: int) -> dict:
-    """The summary of the run of median loop time among `repeat` runs (with all loop times)."""
+def run_once(raw: dict, threads: int | None) -> dict:
+    """The summary of one run, without pictures or VTU output."""
     raw = copy.deepcopy(raw)
     if threads:
         raw.setdefault("run", {})["threads"] = threads
     raw.setdefault("output", {}).update(vtu=False, damage_png=False)
-    runs = []
+    with tempfile.TemporaryDirectory() as out:
+        return peripoint.run(validate(raw), out, progress=False, quiet=True)
+
+
+def run(raw: dict, threads: int | None, repeat: int) -> dict:
+    """The summary of the run of median loop time among `repeat` runs (with all loop times)."""
+    return median_run([run_once(raw, threads) for _ in range(repeat)])
+
+
+def median_run(runs: list[dict]) -> dict:
+    """The run of median loop time, with every run's loop time (in the order run) added."""
+    ordered = sorted(runs, key=lambda s: s["loop_time_s"])
+    return {**ordered[len(ordered) // 2], "loop_times_s": [s["loop_time_s"] for s in runs]}
+
+
+def rounds(rows: list[tuple[str, dict]], threads: int | None, repeat: int) -> list[dict]:
+    """Every row run `repeat` times in rounds (each round runs every row once), so that all
+    rows see the machine alike: a shared virtual machine's speed drifts by tens of percent over
+    a minute. Each row gets the run of median loop time and the speed-up over the first row,
+    the median over the rounds of the ratio of the two loop times of a round."""
+    runs: list[list[dict]] = [[] for _ in rows]
     for _ in range(repeat):
-        with tempfile.TemporaryDirectory() as out:
-            runs.append(peripoint.run(validate(raw), out, progress=False, quiet=True))
-    runs.sort(key=lambda s: s["loop_time_s"])
-    return {**runs[len(runs) // 2], "loop_times_s": [s["loop_time_s"] for s in runs]}
+        for k, (_, raw) in enumerate(rows):
+            runs[k].append(run_once(raw, threads))
+    ref = [s["loop_time_s"] for s in runs[0]]
+    return [
+        {
+            **median_run(r),
+            "speedup": statistics.median(a / s["loop_time_s"] for a, s in zip(ref, r)),
+        }
+        for r in runs
+    ]
 
 
 def fmt(v, scale, spec):
@@ -80,7 +112,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--small", action="store_true", help="the 4242-node grid only")
     p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--repeat", type=int, default=3, help="runs per row; the row shows the median")
+    p.add_argument("--repeat", type=int, default=5, help="rounds of runs; each row shows its median run")
     p.add_argument("--json", default=None)
     a = p.parse_args()
     grids = [("4242-node grid", None)]
@@ -93,19 +125,17 @@ def main() -> int:
     print(head)
     out = []
     for grid, fine in grids:
-        ref = None
-        for label, raw in models(fine):
-            s = run(raw, a.threads, max(1, a.repeat))
-            ref = ref or s["loop_time_s"]
+        rows = models(fine)
+        for (label, _), s in zip(rows, rounds(rows, a.threads, max(1, a.repeat))):
             sw = s.get("switching", {})
             print(
                 f"{grid:<17} {label:<22} {100 * s['pd_fraction_initial']:>8.1f} {100 * s['pd_fraction_final']:>8.1f} "
-                f"{s['steps']:>6} {s['loop_time_s']:>7.2f} {ref / s['loop_time_s']:>8.2f} "
+                f"{s['steps']:>6} {s['loop_time_s']:>7.3f} {s['speedup']:>8.2f} "
                 f"{fmt(s['branching_x_m'], 1e3, '11.1f')} {fmt(s['branching_time_s'], 1e6, '11.1f')} "
                 f"{sw.get('switched_nodes', 0):>8} {sw.get('late_switches', 0):>5}",
                 flush=True,
             )
-            out.append({**s, "grid": grid, "label": label, "speedup": ref / s["loop_time_s"]})
+            out.append({**s, "grid": grid, "label": label})
     print("\nwhere the loop time goes (thread 0, seconds):")
     names = ("integrate", "tractions", "forces", "switch_check", "bookkeeping", "waiting")
     print(f"{'grid':<17} {'model':<22} " + " ".join(f"{n:>12}" for n in names))
