@@ -407,7 +407,10 @@ impl BondStore {
                 continue; // cut by a notch
             }
             let j = self.partner[e] as usize;
+            // Only a bond that broke has weight 0 here (the pair is not cut, so neither is its
+            // reverse), and a node without a broken bond needs no search.
             let reverse_broken = !self.fpm_node[j]
+                && self.broken[j] != 0
                 && self
                     .entries(j)
                     .find(|&r| self.partner[r] as usize == i)
