@@ -85,17 +85,30 @@ mod imp {
     use std::arch::x86_64::*;
     pub type Inner = [__m256d; 2];
 
+    /// Every mask byte as 8 lanes of all ones (bit set) or zeros: two loads instead of five
+    /// operations per use, and a slice touches few entries (most slots are fully intact).
+    static LANE_MASKS: [[i64; 8]; 256] = {
+        let mut t = [[0i64; 8]; 256];
+        let mut b = 0;
+        while b < 256 {
+            let mut l = 0;
+            while l < 8 {
+                if b & (1 << l) != 0 {
+                    t[b][l] = -1;
+                }
+                l += 1;
+            }
+            b += 1;
+        }
+        t
+    };
+
     /// Lanes 4h..4h+4 of a mask byte as a vector mask (all ones where the bit is set).
     #[inline(always)]
     fn lanes(bits: u8) -> [__m256i; 2] {
         unsafe {
-            let b = _mm256_set1_epi64x(bits as i64);
-            let lo = _mm256_setr_epi64x(1, 2, 4, 8);
-            let hi = _mm256_setr_epi64x(16, 32, 64, 128);
-            [
-                _mm256_cmpeq_epi64(_mm256_and_si256(b, lo), lo),
-                _mm256_cmpeq_epi64(_mm256_and_si256(b, hi), hi),
-            ]
+            let p = LANE_MASKS.get_unchecked(bits as usize).as_ptr() as *const __m256i;
+            [_mm256_loadu_si256(p), _mm256_loadu_si256(p.add(1))]
         }
     }
     #[inline(always)]
