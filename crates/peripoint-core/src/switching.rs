@@ -98,8 +98,8 @@ fn pair_measure<const D: usize>(
     }
 }
 
-/// Per lane of bond slice s: whether a live bond has the measure at or above `limit` (squared
-/// form), evaluated 8 lanes at a time like the bond loop.
+/// The lanes of bond slice s (bit l for lane l) with a live bond whose measure is at or above
+/// `limit` (squared form), evaluated 8 lanes at a time like the bond loop.
 #[inline(always)]
 unsafe fn slice_hits<const D: usize>(
     store: &BondStore,
@@ -108,11 +108,10 @@ unsafe fn slice_hits<const D: usize>(
     s: usize,
     stretch: bool,
     limit: f64,
-) -> [bool; LANES] {
+) -> u8 {
     let stencil = *store.stencils.of_slice.get_unchecked(s);
     if stencil != crate::stencil::GENERAL {
-        let hit = stencil_slice_hits(store, u, s, stencil as usize, stretch, limit);
-        return std::array::from_fn(|l| hit & (1 << l) != 0);
+        return stencil_slice_hits(store, u, s, stencil as usize, stretch, limit);
     }
     let nodes: [usize; LANES] =
         std::array::from_fn(|l| *store.lane_node.get_unchecked(s * LANES + l) as usize);
@@ -121,7 +120,7 @@ unsafe fn slice_hits<const D: usize>(
     let partner = store.partner.as_ptr().add(start);
     let inv_len = store.inv_length.as_ptr().add(start);
     let weight = store.weight.as_ptr().add(start);
-    let mut hit = [false; LANES];
+    let mut hit = 0u8;
     for k in 0..*store.slice_width.get_unchecked(s) as usize {
         let o = k * LANES;
         let mut m = [0.0f64; LANES];
@@ -138,7 +137,7 @@ unsafe fn slice_hits<const D: usize>(
             m[l] = if stretch { r2 } else { e2 } * il * il;
         }
         for l in 0..LANES {
-            hit[l] |= *weight.add(o + l) != 0.0 && m[l] >= limit;
+            hit |= ((*weight.add(o + l) != 0.0 && m[l] >= limit) as u8) << l;
         }
     }
     hit
@@ -333,11 +332,7 @@ impl Switching {
             let s = self.front_slices[f] as usize;
             // SAFETY: slice and partner indices come from the bond store, which validated them
             // against the padded arrays when it was built.
-            let hit = unsafe { slice_hits(store, x, u, s, stretch, limit) };
-            let mask = (0..LANES)
-                .filter(|&l| hit[l])
-                .fold(0u8, |m, l| m | (1 << l));
-            let mask = mask & self.front_lanes[f];
+            let mask = unsafe { slice_hits(store, x, u, s, stretch, limit) } & self.front_lanes[f];
             if mask != 0 {
                 self.hits[f].store(mask, Ordering::Relaxed);
                 self.any_hit.store(true, Ordering::Relaxed);
