@@ -185,8 +185,8 @@ mod imp {
     pub fn ge(a: Inner, b: Inner) -> u8 {
         cmp::<_CMP_GE_OQ>(a, b)
     }
-    /// 1/sqrt(x) exactly rounded (square root, then division): on the AVX2 machines measured,
-    /// the single-precision estimate `vrsqrtps` with three Newton steps was slower.
+    /// 1/sqrt(x) as a square root and a division: on the AVX2 machine measured (AMD EPYC),
+    /// the single-precision estimate `vrsqrtps` with two or three Newton steps was slower.
     #[inline(always)]
     pub fn inv_sqrt(x: Inner) -> Inner {
         unsafe {
