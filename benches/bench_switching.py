@@ -74,11 +74,6 @@ def run_once(raw: dict, threads: int | None) -> dict:
         return peripoint.run(validate(raw), out, progress=False, quiet=True)
 
 
-def run(raw: dict, threads: int | None, repeat: int) -> dict:
-    """The summary of the run of median loop time among `repeat` runs (with all loop times)."""
-    return median_run([run_once(raw, threads) for _ in range(repeat)])
-
-
 def median_run(runs: list[dict]) -> dict:
     """The run of median loop time, with every run's loop time (in the order run) added."""
     ordered = sorted(runs, key=lambda s: s["loop_time_s"])

@@ -247,7 +247,7 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
                 }
             }
         }
-        let inv_r = F64x8::load(r2.as_ptr()).inv_sqrt().to_array();
+        let inv_r = F64x8::from_array(r2).inv_sqrt().to_array();
         for l in 0..LANES {
             let il = *inv_len.add(o + l);
             let fs = w[l] * (il - inv_r[l]);
