@@ -131,6 +131,47 @@ impl<const D: usize> RangeViews<D> {
         ok
     }
 
+    /// `kick_and_drift_lanes` for the lanes in `live` of the 8 nodes first.. (a slice that
+    /// shares its nodes with others: the PD zone's edge, rows of switched nodes). Masked loads
+    /// and stores: the other lanes' entries are neither read nor written (other items own
+    /// them), and the live lanes get the bits of the scalar form.
+    ///
+    /// # Safety
+    /// As for `kick_and_drift_lanes`, for the live lanes.
+    #[inline(always)]
+    pub unsafe fn kick_and_drift_masked(
+        &self,
+        next: &[*mut f64; D],
+        coefficients: [f64; 3],
+        half: bool,
+        first: usize,
+        live: u8,
+    ) -> bool {
+        use crate::simd::F64x8;
+        const L: usize = crate::bonds::LANES;
+        let [inv_rho, damping, dt] = coefficients;
+        let (half_dt, dt_v) = (F64x8::splat(0.5 * dt), F64x8::splat(dt));
+        let (inv_rho, damping) = (F64x8::splat(inv_rho), F64x8::splat(damping));
+        let mut ok = true;
+        for d in 0..D {
+            let mut v = F64x8::maskz_load(live, self.v[d].add(first));
+            let f = F64x8::maskz_load(live, self.f[d].add(first));
+            let u = F64x8::maskz_load(live, self.u[d].add(first));
+            if !half {
+                v = v + half_dt * F64x8::maskz_load(live, self.a[d].add(first));
+            }
+            let a = f * inv_rho - damping * v;
+            v = v + half_dt * a;
+            let un = u + dt_v * (v + half_dt * a);
+            let lanes = v.to_array();
+            ok &= (0..L).all(|l| live & (1 << l) == 0 || lanes[l].is_finite());
+            a.mask_store(live, self.a[d].add(first));
+            v.mask_store(live, self.v[d].add(first));
+            un.mask_store(live, next[d].add(first));
+        }
+        ok
+    }
+
     /// `kick_and_drift_lanes` over the nodes `nodes`.
     ///
     /// # Safety

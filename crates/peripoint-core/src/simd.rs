@@ -32,6 +32,10 @@ mod imp {
         _mm512_storeu_pd(p, a)
     }
     #[inline(always)]
+    pub unsafe fn mask_store(a: Inner, bits: u8, p: *mut f64) {
+        _mm512_mask_storeu_pd(p, bits, a)
+    }
+    #[inline(always)]
     pub fn add(a: Inner, b: Inner) -> Inner {
         unsafe { _mm512_add_pd(a, b) }
     }
@@ -136,6 +140,13 @@ mod imp {
     pub unsafe fn store(a: Inner, p: *mut f64) {
         _mm256_storeu_pd(p, a[0]);
         _mm256_storeu_pd(p.add(4), a[1]);
+    }
+    /// `vmaskmovpd`: masked-off elements are not written.
+    #[inline(always)]
+    pub unsafe fn mask_store(a: Inner, bits: u8, p: *mut f64) {
+        let m = lanes(bits);
+        _mm256_maskstore_pd(p, m[0], a[0]);
+        _mm256_maskstore_pd(p.wrapping_add(4), m[1], a[1]);
     }
     #[inline(always)]
     pub fn add(a: Inner, b: Inner) -> Inner {
@@ -243,6 +254,14 @@ mod imp {
         }
     }
     #[inline(always)]
+    pub unsafe fn mask_store(a: Inner, bits: u8, p: *mut f64) {
+        for (l, v) in a.into_iter().enumerate() {
+            if bits & (1 << l) != 0 {
+                *p.wrapping_add(l) = v;
+            }
+        }
+    }
+    #[inline(always)]
     pub fn add(a: Inner, b: Inner) -> Inner {
         each(a, b, |x, y| x + y)
     }
@@ -319,6 +338,14 @@ impl F64x8 {
     #[inline(always)]
     pub unsafe fn store(self, p: *mut f64) {
         imp::store(self.0, p)
+    }
+    /// Lanes in `bits` write p[l], the others write nothing.
+    ///
+    /// # Safety
+    /// p + l must be writable for every lane l in `bits`.
+    #[inline(always)]
+    pub unsafe fn mask_store(self, bits: u8, p: *mut f64) {
+        imp::mask_store(self.0, bits, p)
     }
     #[inline(always)]
     pub fn from_array(a: [f64; 8]) -> Self {

@@ -245,6 +245,8 @@ impl TractionSolve {
 
 #[derive(Debug, Clone)]
 pub struct FpmOperator {
+    /// Nodes of the body (stars and the others).
+    pub nodes: usize,
     pub clouds: Clouds,
     pub rows: DerivativeRows,
     pub elastic: Elasticity,
@@ -461,6 +463,7 @@ impl FpmOperator {
             traction,
             star_active: vec![true; stars.len()],
             row_slices: RowSlices::default(),
+            nodes: n,
         }
         .with_row_slices())
     }
@@ -469,6 +472,7 @@ impl FpmOperator {
         let empty: (&[u32], &[[f64; 4]]) = (&[], &[]);
         self.row_slices = RowSlices::build(
             &self.clouds.stars,
+            self.nodes,
             |k| {
                 let p = self.block_ptr[k];
                 if p == usize::MAX {
@@ -518,23 +522,38 @@ impl FpmOperator {
             .with_min_len(32)
             .for_each(|s| {
                 // SAFETY: every star appears in one slice, so each task writes its own nodes.
-                unsafe { rs.apply_slice(u, out.0, out.1, s) }
+                unsafe {
+                    rs.apply_slice(u, out.0, out.1, s);
+                    let rowless = rs.lane_kick[s] & !rs.lane_live[s];
+                    for l in (0..LANES).filter(|&l| rowless & (1 << l) != 0) {
+                        let i = rs.lane_node[s * LANES + l] as usize;
+                        *out.0.add(i) = 0.0;
+                        *out.1.add(i) = 0.0;
+                    }
+                }
             });
     }
 
-    /// Strain-energy density of the live rows of row slice s.
+    /// Strain-energy density of the stars of row slice s that are still FPM: the live rows,
+    /// and the massless stars (their control volumes hold strain energy too; their own clouds
+    /// give their strain, not the slice's stencil).
     ///
     /// # Safety
     /// `out` must cover every star node; no other thread writes slice s's nodes meanwhile.
     pub unsafe fn energy_slice(&self, u: &[Vec<f64>], out: *mut f64, s: usize) {
         let rs = &self.row_slices;
-        let stencil = rs.gradient_stencil_slice(u, s);
+        let live = rs.lane_live[s];
+        let stencil = if live != 0 {
+            rs.gradient_stencil_slice(u, s)
+        } else {
+            None
+        };
         for l in 0..LANES {
-            if rs.lane_live[s] & (1 << l) != 0 {
+            if rs.lane_kick[s] & (1 << l) != 0 {
                 let k = rs.lane_star[s * LANES + l] as usize;
                 let g = match &stencil {
-                    Some(g) => [g[0][l], g[1][l], g[2][l], g[3][l]],
-                    None => self.gradient(k, u),
+                    Some(g) if live & (1 << l) != 0 => [g[0][l], g[1][l], g[2][l], g[3][l]],
+                    _ => self.gradient(k, u),
                 };
                 *out.add(self.clouds.stars[k] as usize) = self.elastic.energy_density(g);
             }
@@ -570,20 +589,68 @@ impl FpmOperator {
         let Some(ts) = &self.traction else {
             return false;
         };
-        let nb = ts.dofs.len();
         rhs.clear();
-        rhs.resize(nb, 0.0);
+        rhs.resize(ts.dofs.len(), 0.0);
+        self.traction_rhs(u, t, 0..ts.known.first.len(), rhs);
+        ts.lu.solve(rhs, work);
+        true
+    }
+
+    /// The traction conditions' right-hand side is built in groups, one per massless node (its
+    /// x and y rows), in node order: their number (0 without a traction solve).
+    pub fn traction_groups(&self) -> usize {
+        self.traction.as_ref().map_or(0, |ts| ts.known.first.len())
+    }
+
+    /// The first group whose massless node is `node` or later (`traction_groups()` if none):
+    /// the groups before it read only nodes near the front of the node order.
+    pub fn traction_groups_before(&self, node: usize) -> usize {
+        self.traction.as_ref().map_or(0, |ts| {
+            let k = &ts.known;
+            k.first
+                .partition_point(|&r| (ts.dofs[r as usize] >> 1) < node as u32)
+        })
+    }
+
+    /// The rows of `rhs` (of `massless_dofs().count()` entries) that the groups `groups` fill.
+    pub fn traction_rows(&self, groups: std::ops::Range<usize>) -> std::ops::Range<usize> {
+        let Some(ts) = &self.traction else {
+            return 0..0;
+        };
         let k = &ts.known;
-        for g in 0..k.first.len() {
+        let row = |g: usize| k.first.get(g).map_or(ts.dofs.len(), |&r| r as usize);
+        row(groups.start)..row(groups.end)
+    }
+
+    /// Rows `traction_rows(groups)` of the right-hand side of the traction conditions at time
+    /// t, given every known dof of `u`: the target traction minus the known part of the row.
+    /// `rhs` holds exactly those rows. Threads may fill disjoint groups at once.
+    pub fn traction_rhs(
+        &self,
+        u: &[Vec<f64>],
+        t: f64,
+        groups: std::ops::Range<usize>,
+        rhs: &mut [f64],
+    ) {
+        let Some(ts) = &self.traction else { return };
+        let k = &ts.known;
+        let offset = self.traction_rows(groups.clone()).start;
+        for g in groups {
             let known = k.dots(g, u);
             let r0 = k.first[g] as usize;
             for (r, known) in (r0..r0 + k.count[g] as usize).zip(known) {
                 let f = &self.faces[ts.faces[r]];
-                rhs[r] = f.amplitude.at(t) * f.traction[ts.dofs[r] as usize & 1] - known;
+                rhs[r - offset] = f.amplitude.at(t) * f.traction[ts.dofs[r] as usize & 1] - known;
             }
         }
-        ts.lu.solve(rhs, work);
-        true
+    }
+
+    /// Solve the traction conditions for the right-hand side `rhs` (all rows, from
+    /// `traction_rhs`) in place; `work` is scratch.
+    pub fn solve_traction_rhs(&self, rhs: &mut [f64], work: &mut Vec<f64>) {
+        if let Some(ts) = &self.traction {
+            ts.lu.solve(rhs, work);
+        }
     }
 
     /// The massless dofs (2 node + component), in the order `solve_tractions` returns them.

@@ -1,13 +1,14 @@
-//! The FPM dynamic rows in the sliced ELLPACK layout of the bond store (SELL-8): stars are
-//! grouped 8 consecutive ones to a slice, and member m of lane l sits at
+//! The FPM dynamic rows in the sliced ELLPACK layout of the bond store (SELL-8): slice s holds
+//! the nodes 8s..8s+8 as a bond slice does (lanes of nodes without a row are not live), and
+//! member m of lane l sits at
 //! `slice_start + m * 8 + l`, so one pass over a slice evaluates 8 rows at once with contiguous
 //! loads of the 2x2 coefficient blocks (a vector lane per star), as the bond loop does for PD
 //! nodes. Each row still sums its members in cloud order, so the result does not depend on
 //! how slices are shared among threads. Padding members carry zero blocks.
 //!
-//! Stencil slices (as for the bonds, `crate::stencil`): on a regular grid, 8 consecutive
-//! interior stars have the same cloud shape, so member m of every lane sits the same index
-//! offset away and carries the same blocks up to round-off. Such a slice keeps one offset and
+//! Stencil slices (as for the bonds, `crate::stencil`): on a regular grid, the live lanes of a
+//! slice of interior stars have the same cloud shape, so member m of every lane sits the same
+//! index offset away and carries the same blocks up to round-off. Such a slice keeps one offset and
 //! one block per member (a table shared by all slices of that shape) and loads the members'
 //! displacements contiguously instead of gathering them. Blocks that agree to 1e-9 of the
 //! row's largest are made equal; every table is one real star's operator, so consistency
@@ -34,18 +35,24 @@ fn member_term(b: [F64x8; 4], vx: F64x8, vy: F64x8, ax: F64x8, ay: F64x8) -> (F6
 
 #[derive(Debug, Clone, Default)]
 pub struct RowSlices {
-    /// Star (operator index k) of each lane; u32::MAX pads the last slice.
+    /// Star (operator index k) of each lane; u32::MAX for nodes that are no star and the
+    /// padding of the last slice.
     pub lane_star: Vec<u32>,
-    /// Node of each lane (the row's own node; the dummy 0 for padding lanes).
+    /// Node of each lane (node 8s + l; the dummy 0 for padding lanes past the last node).
     pub lane_node: Vec<u32>,
+    /// Lane of each star.
+    pub star_lane: Vec<u32>,
     pub slice_start: Vec<usize>,
     pub slice_width: Vec<u32>,
     /// Member node and coefficient blocks [xx, xy, yx, yy] of each entry.
     pub member: Vec<u32>,
     pub block: [Vec<f64>; 4],
     /// Per slice, bit l set while lane l's row is live (it is dropped when its node switches
-    /// to PD, and padding lanes are never live).
+    /// to PD; lanes that are no star never are).
     pub lane_live: Vec<u8>,
+    /// The live lanes and the massless stars (no row: f stays 0 there), which the time loop's
+    /// item of the slice kicks.
+    pub lane_kick: Vec<u8>,
     /// Per slice its stencil table or `GENERAL`; table t owns members
     /// table_start[t]..table_start[t+1] of `table_offset` and `table_block`.
     pub slice_table: Vec<u32>,
@@ -58,40 +65,55 @@ pub struct RowSlices {
 }
 
 impl RowSlices {
-    /// Rows of the stars `nodes` (star k at node nodes[k]); `row(k)` gives its members and
-    /// blocks, empty for rows that are identically zero (massless boundary nodes).
+    /// Rows of the stars `nodes` (star k at node nodes[k]) of a body of `n` nodes; `row(k)`
+    /// gives its members and blocks, empty for rows that are identically zero (massless
+    /// boundary nodes).
+    ///
+    /// Slice s holds the nodes 8s..8s+8, as the bond slices do, whatever their kind: lanes of
+    /// nodes without a row (PD nodes, massless ones) are not live. A row of the grid cut by
+    /// such nodes then still gives stencil slices; with slices of 8 consecutive stars, every
+    /// slice that skipped a node (each grid row's ends, the PD zone's edge) gathered.
     pub fn build<'a>(
         nodes: &[u32],
+        n: usize,
         row: impl Fn(usize) -> (&'a [u32], &'a [[f64; 4]]),
         grad: impl Fn(usize) -> &'a [[f64; 5]],
     ) -> Self {
-        let stars = nodes.len();
-        let slices = stars.div_ceil(LANES);
+        let slices = n.div_ceil(LANES);
+        let mut star_of = vec![u32::MAX; slices * LANES];
+        for (k, &i) in nodes.iter().enumerate() {
+            star_of[i as usize] = k as u32;
+        }
+        let len = |lane: usize| match star_of[lane] {
+            u32::MAX => 0,
+            k => row(k as usize).0.len(),
+        };
         let mut r = RowSlices {
-            lane_star: (0..slices * LANES)
-                .map(|k| if k < stars { k as u32 } else { u32::MAX })
-                .collect(),
+            lane_star: star_of.clone(),
             lane_node: (0..slices * LANES)
-                .map(|k| if k < stars { nodes[k] } else { 0 })
+                .map(|k| if k < n { k as u32 } else { 0 })
                 .collect(),
+            star_lane: vec![0; nodes.len()],
             slice_start: vec![0],
             ..Default::default()
         };
+        for (k, &i) in nodes.iter().enumerate() {
+            r.star_lane[k] = i;
+        }
         for s in 0..slices {
-            let width = (0..LANES)
-                .map(|l| s * LANES + l)
-                .filter(|&k| k < stars)
-                .map(|k| row(k).0.len())
-                .max()
-                .unwrap_or(0);
+            let width = (s * LANES..(s + 1) * LANES).map(len).max().unwrap_or(0);
             r.slice_width.push(width as u32);
             let start = *r.slice_start.last().unwrap();
             r.slice_start.push(start + width * LANES);
-            r.lane_live.push(
+            let lanes_with = |f: &dyn Fn(usize) -> bool| {
                 (0..LANES)
-                    .filter(|&l| s * LANES + l < stars)
-                    .fold(0, |m, l| m | (1 << l)),
-            );
+                    .filter(|&l| f(s * LANES + l))
+                    .fold(0u8, |m, l| m | (1 << l))
+            };
+            r.lane_live.push(lanes_with(&|lane| len(lane) > 0));
+            // Massless stars: no row, but the slice's item kicks them (their a stays 0).
+            r.lane_kick
+                .push(lanes_with(&|lane| star_of[lane] != u32::MAX));
         }
         let total = *r.slice_start.last().unwrap();
         r.member = vec![0; total];
@@ -100,17 +122,17 @@ impl RowSlices {
         let mut grads: [Vec<f64>; 2] = std::array::from_fn(|_| vec![0.0; total]);
         for s in 0..slices {
             for l in 0..LANES {
-                let k = s * LANES + l;
-                if k >= stars {
+                let lane = s * LANES + l;
+                // Padding entries point at the lane's own node with zero blocks.
+                for m in 0..r.slice_width[s] as usize {
+                    r.member[r.slice_start[s] + m * LANES + l] = r.lane_node[lane];
+                }
+                if len(lane) == 0 {
                     continue;
                 }
+                let k = star_of[lane] as usize;
                 let (members, blocks) = row(k);
-                // Padding entries point at the row's own node with zero blocks.
-                for m in 0..r.slice_width[s] as usize {
-                    let e = r.slice_start[s] + m * LANES + l;
-                    r.member[e] = nodes[k];
-                }
-                let g = if members.is_empty() { &[][..] } else { grad(k) };
+                let g = grad(k);
                 for (m, (&node, b)) in members.iter().zip(blocks).enumerate() {
                     let e = r.slice_start[s] + m * LANES + l;
                     r.member[e] = node;
@@ -123,28 +145,31 @@ impl RowSlices {
                 }
             }
         }
-        let lens: Vec<usize> = (0..stars).map(|k| row(k).0.len()).collect();
-        r.find_stencils(&lens, &grads);
+        let lens: Vec<usize> = (0..slices * LANES).map(len).collect();
+        r.find_stencils(n, &lens, &grads);
         r
     }
 
-    /// Mark the stencil slices (module doc) and make their lanes' blocks equal.
-    fn find_stencils(&mut self, lens: &[usize], grads: &[Vec<f64>; 2]) {
+    /// Mark the stencil slices (module doc) and make their lanes' blocks equal: every live
+    /// lane has the same member offsets and, to `SAME`, the same blocks and gradient weights,
+    /// and every lane's loads stay inside the body. The other lanes' entries then name the
+    /// nodes those loads read (zero blocks), so that the dependencies of the slice see them.
+    fn find_stencils(&mut self, n: usize, lens: &[usize], grads: &[Vec<f64>; 2]) {
         self.slice_table = vec![GENERAL; self.slices()];
         self.table_start = vec![0];
         let mut by_offsets: HashMap<Vec<isize>, Vec<u32>> = HashMap::new();
         for s in 0..self.slices() {
             let width = self.slice_width[s] as usize;
-            let first = self.lane_node[s * LANES] as usize;
-            let regular = width > 0
-                && (0..LANES).all(|l| {
-                    let k = s * LANES + l;
-                    k < lens.len() && lens[k] == width && self.lane_node[k] as usize == first + l
-                });
-            if !regular {
+            let first = s * LANES;
+            let live = self.lane_live[s];
+            let is_live = |l: usize| live & (1 << l) != 0;
+            let start = self.slice_start[s];
+            if width == 0
+                || first + LANES > n
+                || !(0..LANES).all(|l| !is_live(l) || lens[first + l] == width)
+            {
                 continue;
             }
-            let start = self.slice_start[s];
             let offset =
                 |e: usize| self.member[e] as isize - (first + (e - start) % LANES) as isize;
             // Clouds list members by distance, and equal distances come in an order set by
@@ -159,34 +184,47 @@ impl RowSlices {
                     v
                 })
                 .collect();
-            let offsets: Vec<isize> = sorted[0].iter().map(|&(o, _)| o).collect();
-            if sorted
-                .iter()
-                .any(|v| v.iter().map(|&(o, _)| o).ne(offsets.iter().copied()))
-            {
+            let reference = (0..LANES).find(|&l| is_live(l)).expect("a live lane");
+            let offsets: Vec<isize> = sorted[reference].iter().map(|&(o, _)| o).collect();
+            let same_offsets = (0..LANES).filter(|&l| is_live(l)).all(|l| {
+                sorted[l]
+                    .iter()
+                    .map(|&(o, _)| o)
+                    .eq(offsets.iter().copied())
+            });
+            let inside = offsets.iter().all(|&o| {
+                let (lo, hi) = (first as isize + o, (first + LANES - 1) as isize + o);
+                lo >= 0 && hi < n as isize
+            });
+            if !(same_offsets && inside) {
                 continue;
             }
+            // Entry (m, l) of the stencil: member m in offset order of a live lane, or the
+            // node that lane l's load of member m reads.
+            let entry = |o: usize| -> Option<usize> {
+                let (m, l) = (o / LANES, o % LANES);
+                is_live(l).then(|| sorted[l][m].1)
+            };
             let member: Vec<u32> = (0..width * LANES)
-                .map(|o| self.member[sorted[o % LANES][o / LANES].1])
+                .map(|o| match entry(o) {
+                    Some(e) => self.member[e],
+                    None => (first as isize + (o % LANES) as isize + offsets[o / LANES]) as u32,
+                })
                 .collect();
             let block: [Vec<f64>; 4] = std::array::from_fn(|c| {
                 (0..width * LANES)
-                    .map(|o| self.block[c][sorted[o % LANES][o / LANES].1])
+                    .map(|o| entry(o).map_or(0.0, |e| self.block[c][e]))
                     .collect()
             });
-            self.member[start..start + width * LANES].copy_from_slice(&member);
-            for c in 0..4 {
-                self.block[c][start..start + width * LANES].copy_from_slice(&block[c]);
-            }
             let grad: [Vec<f64>; 2] = std::array::from_fn(|c| {
                 (0..width * LANES)
-                    .map(|o| grads[c][sorted[o % LANES][o / LANES].1])
+                    .map(|o| entry(o).map_or(0.0, |e| grads[c][e]))
                     .collect()
             });
-            // Lane 0's blocks (and gradient weights), and whether every lane agrees with them.
+            // Blocks (and gradient weights) of lane l in offset order.
             let lane = |l: usize| -> Vec<[f64; 4]> {
                 (0..width)
-                    .map(|m| std::array::from_fn(|c| self.block[c][start + m * LANES + l]))
+                    .map(|m| std::array::from_fn(|c| block[c][m * LANES + l]))
                     .collect()
             };
             let lane_grad = |l: usize| -> Vec<[f64; 4]> {
@@ -197,7 +235,7 @@ impl RowSlices {
                     })
                     .collect()
             };
-            let blocks = lane(0);
+            let blocks = lane(reference);
             let agree = |a: &[[f64; 4]], b: &[[f64; 4]]| {
                 let scale = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
                 a.iter()
@@ -205,18 +243,22 @@ impl RowSlices {
                     .zip(b.iter().flatten())
                     .all(|(p, q)| (p - q).abs() <= SAME * scale)
             };
-            let grad0 = lane_grad(0);
-            if !(1..LANES).all(|l| agree(&blocks, &lane(l)) && agree(&grad0, &lane_grad(l))) {
+            let grad0 = lane_grad(reference);
+            if !(0..LANES)
+                .filter(|&l| is_live(l))
+                .all(|l| agree(&blocks, &lane(l)) && agree(&grad0, &lane_grad(l)))
+            {
                 continue;
             }
+            self.member[start..start + width * LANES].copy_from_slice(&member);
             let known = by_offsets.entry(offsets.clone()).or_default();
             let t = match known.iter().find(|&&t| {
                 let r = self.table_start[t as usize]..self.table_start[t as usize + 1];
                 let table: Vec<[f64; 4]> = r
+                    .clone()
                     .map(|i| std::array::from_fn(|c| self.table_block[c][i]))
                     .collect();
-                let table_grad: Vec<[f64; 4]> = (self.table_start[t as usize]
-                    ..self.table_start[t as usize + 1])
+                let table_grad: Vec<[f64; 4]> = r
                     .map(|i| [self.table_grad[0][i], self.table_grad[1][i], 0.0, 0.0])
                     .collect();
                 agree(&table, &blocks) && agree(&table_grad, &grad0)
@@ -237,6 +279,8 @@ impl RowSlices {
                 }
             };
             self.slice_table[s] = t;
+            // Every lane carries the table's blocks (the general path, run on this slice, then
+            // gives the stencil's sums in the live lanes).
             let t0 = self.table_start[t as usize];
             for m in 0..width {
                 for l in 0..LANES {
@@ -257,14 +301,16 @@ impl RowSlices {
         self.slice_width.len()
     }
 
-    /// Whether slice s still has a live row.
+    /// Whether slice s still has a node to kick (a live row or a massless star).
     pub fn slice_live(&self, s: usize) -> bool {
-        self.lane_live[s] != 0
+        self.lane_kick[s] != 0
     }
 
     /// Drop the row of star k (its node switched to PD).
     pub fn drop_row(&mut self, k: usize) {
-        self.lane_live[k / LANES] &= !(1 << (k % LANES));
+        let lane = self.star_lane[k] as usize;
+        self.lane_live[lane / LANES] &= !(1 << (lane % LANES));
+        self.lane_kick[lane / LANES] &= !(1 << (lane % LANES));
     }
 
     /// f[c][node] = (K u)_node,c for the live rows of slice s.
@@ -293,7 +339,7 @@ impl RowSlices {
             let bl: [F64x8; 4] = std::array::from_fn(|c| F64x8::load(b[c].add(o)));
             (ax, ay) = member_term(bl, vx, vy, ax, ay);
         }
-        self.write_live(fx, fy, s, &ax.to_array(), &ay.to_array());
+        self.write_live(fx, fy, s, ax, ay);
     }
 
     /// `apply_slice` for a stencil slice: members first + offset_m.. loaded contiguously, one
@@ -320,7 +366,7 @@ impl RowSlices {
             let (vx, vy) = (F64x8::load(ux.add(j0)), F64x8::load(uy.add(j0)));
             (ax, ay) = member_term(bl, vx, vy, ax, ay);
         }
-        self.write_live(fx, fy, s, &ax.to_array(), &ay.to_array());
+        self.write_live(fx, fy, s, ax, ay);
     }
 
     /// The displacement gradients (u_x,x, u_x,y, u_y,x, u_y,y) of the 8 stars of stencil slice
@@ -361,15 +407,20 @@ impl RowSlices {
     }
 
     #[inline(always)]
-    unsafe fn write_live(
-        &self,
-        fx: *mut f64,
-        fy: *mut f64,
-        s: usize,
-        ax: &[f64; LANES],
-        ay: &[f64; LANES],
-    ) {
+    unsafe fn write_live(&self, fx: *mut f64, fy: *mut f64, s: usize, ax: F64x8, ay: F64x8) {
         let live = *self.lane_live.get_unchecked(s);
+        let first = *self.lane_node.get_unchecked(s * LANES) as usize;
+        // Eight consecutive live rows: vector stores, which the kick's vector loads of f right
+        // after can take from the store buffer (eight scalar stores cannot be forwarded to one
+        // vector load: it waited for them to reach the cache).
+        if live == u8::MAX
+            && *self.lane_node.get_unchecked(s * LANES + LANES - 1) as usize == first + LANES - 1
+        {
+            ax.store(fx.add(first));
+            ay.store(fy.add(first));
+            return;
+        }
+        let (ax, ay) = (ax.to_array(), ay.to_array());
         for l in 0..LANES {
             if live & (1 << l) != 0 {
                 let i = *self.lane_node.get_unchecked(s * LANES + l) as usize;
@@ -384,8 +435,9 @@ impl RowSlices {
 mod tests {
     use super::*;
 
-    /// Stars on a 32 x 6 index grid, clouds of the 5-point shape listed in an order that varies
-    /// from star to star, blocks equal up to round-off-sized noise.
+    /// Stars on a 32 x 6 index grid (rows 1 to 4, a few nodes that are no star: PD nodes or
+    /// massless ones), clouds of the 5-point shape listed in an order that varies from star to
+    /// star, blocks equal up to round-off-sized noise.
     type Rows = (
         Vec<u32>,
         Vec<Vec<u32>>,
@@ -395,7 +447,9 @@ mod tests {
 
     fn rows() -> Rows {
         let nx = 32usize;
-        let stars: Vec<u32> = (nx as u32..(5 * nx) as u32).collect();
+        let stars: Vec<u32> = (nx as u32..(5 * nx) as u32)
+            .filter(|i| ![45, 70, 71, 100, 127].contains(i))
+            .collect();
         let shape: [(isize, [f64; 4]); 5] = [
             (0, [-4.0, 0.5, 0.5, -4.0]),
             (-1, [1.0, 0.1, 0.2, 1.0]),
@@ -443,9 +497,11 @@ mod tests {
     #[test]
     fn stencil_rows_give_the_general_rows_results() {
         let (stars, members, blocks, grads) = rows();
+        let n = 6 * 32;
         let build = || {
             RowSlices::build(
                 &stars,
+                n,
                 |k| (&members[k][..], &blocks[k][..]),
                 |k| &grads[k][..],
             )
@@ -453,13 +509,19 @@ mod tests {
         let fast = build();
         assert_eq!(
             fast.stencil_slices(),
-            fast.slices(),
-            "every slice is a stencil"
+            (0..fast.slices())
+                .filter(|&s| fast.lane_live[s] != 0)
+                .count(),
+            "every slice with a row is a stencil, also those with nodes that are no star"
+        );
+        assert_eq!(
+            fast.lane_live[70 / LANES],
+            !0b1100_0000u8,
+            "nodes 70, 71: no row"
         );
         assert_eq!(fast.table_start.len(), 2, "one shape, one table");
         let mut general = fast.clone();
         general.slice_table.fill(GENERAL);
-        let n = 6 * 32;
         let u: Vec<Vec<f64>> = (0..2)
             .map(|d| {
                 (0..n)
@@ -487,7 +549,8 @@ mod tests {
             let i = i as usize;
             assert!((a.0[i] - rx).abs() <= 1e-12 * 1e-5 && (a.1[i] - ry).abs() <= 1e-12 * 1e-5);
             // The strain of the stencil path against the rows' own gradient weights.
-            let (s, l) = (k / LANES, k % LANES);
+            let lane = fast.star_lane[k] as usize;
+            let (s, l) = (lane / LANES, lane % LANES);
             let g = unsafe { fast.gradient_stencil_slice(&u, s) }.expect("a stencil slice");
             let mut want = [0.0; 4];
             for (&j, w) in members[k].iter().zip(&grads[k]) {
@@ -507,5 +570,9 @@ mod tests {
             }
         }
         assert!(unsafe { general.gradient_stencil_slice(&u, 0) }.is_none());
+        // Nodes that are no star keep their forces.
+        for i in [0, 45, 70, 71, 100, 127, 191] {
+            assert_eq!((a.0[i], a.1[i]), (0.0, 0.0), "node {i}");
+        }
     }
 }

@@ -199,7 +199,7 @@ impl ForcePlan {
                     .as_ref()
                     .expect("row items need an operator")
                     .row_slices;
-                (&rs.lane_node, rs.lane_live[sl])
+                (&rs.lane_node, rs.lane_kick[sl])
             };
             for l in (0..LANES).filter(|&l| live & (1 << l) != 0) {
                 if let Some(c) = covered.get_mut(lane_node[sl * LANES + l] as usize) {
@@ -325,9 +325,64 @@ impl PhaseClock {
 /// What thread 0 computes in phase 2 and hands to phase 3.
 #[derive(Default)]
 struct Phase2 {
-    rhs: Vec<f64>,
     scratch: Vec<f64>,
     traction_work: f64,
+}
+
+/// The right-hand side of the traction solve, filled in two parts at once (phase 2): thread 1
+/// builds the rows of the massless nodes before `split` (the groups in the front part of the
+/// body, whose displacements thread 1 has just written and holds in its cache), thread 0 the
+/// rest, and thread 0 solves once `front_done` says the front rows are in. Reading those
+/// displacements from the other core cost thread 0 more than the LU solve itself.
+struct TractionRhs<'a> {
+    rows: Shared<f64>,
+    split: AtomicUsize,
+    front_done: AtomicBool,
+    /// Poisoned when a thread failed: thread 0 then stops waiting for the front rows.
+    barrier: &'a SpinBarrier,
+}
+
+impl TractionRhs<'_> {
+    /// Groups before `split` go to thread 1 (none with one thread, or where prescribed
+    /// displacements, set by thread 0 in phase 2, could be among the rows' known dofs).
+    fn set_split<const D: usize>(&self, sim: &Simulation<D>, threads: usize, drift_split: usize) {
+        let split = match &sim.fpm {
+            Some(op)
+                if threads > 1
+                    && sim
+                        .prescribed
+                        .iter()
+                        .all(|p| matches!(p.motion, Motion::Velocity(_))) =>
+            {
+                op.traction_groups_before(drift_split)
+            }
+            _ => 0,
+        };
+        self.split.store(split, Ordering::Relaxed);
+        self.front_done.store(false, Ordering::Relaxed);
+    }
+
+    /// Thread 1's part, at the displacements `u` of the new time t.
+    ///
+    /// # Safety
+    /// The buffer holds every row; thread 0 writes only rows past the split meanwhile.
+    unsafe fn fill_front(&self, op: &FpmOperator, u: &[Vec<f64>], t: f64) {
+        let split = self.split.load(Ordering::Relaxed);
+        if split > 0 {
+            let rows = op.traction_rows(0..split);
+            let part = std::slice::from_raw_parts_mut(self.rows.0.add(rows.start), rows.len());
+            op.traction_rhs(u, t, 0..split, part);
+            self.front_done.store(true, Ordering::Release);
+        }
+    }
+
+    /// Thread 0: wait for thread 1's part; false if a thread failed meanwhile.
+    fn front_rows_in(&self) -> bool {
+        if self.split.load(Ordering::Relaxed) > 0 {
+            wait_until(|| self.front_done.load(Ordering::Acquire) || self.barrier.is_poisoned());
+        }
+        !self.barrier.is_poisoned()
+    }
 }
 
 impl<const D: usize> Simulation<D> {
@@ -370,10 +425,22 @@ impl<const D: usize> Simulation<D> {
         let stop = AtomicBool::new(false);
         let error: Mutex<Option<PeriError>> = Mutex::new(None);
         let phase2 = Mutex::new(Phase2 {
-            rhs: std::mem::take(&mut self.traction_rhs),
             scratch: std::mem::take(&mut self.traction_work),
             traction_work: 0.0,
         });
+        // Sized once: massless nodes only leave the traction solve during a run.
+        let mut rhs_rows = std::mem::take(&mut self.traction_rhs);
+        rhs_rows.resize(
+            self.fpm.as_ref().map_or(0, |op| op.massless_dofs().count()),
+            0.0,
+        );
+        let traction_rhs = TractionRhs {
+            rows: Shared(rhs_rows.as_mut_ptr()),
+            split: AtomicUsize::new(0),
+            front_done: AtomicBool::new(false),
+            barrier: &barrier,
+        };
+        traction_rhs.set_split(self, threads, drift_split.load(Ordering::Relaxed));
         let kernel = self
             .pd
             .as_mut()
@@ -410,7 +477,7 @@ impl<const D: usize> Simulation<D> {
         self.begin_step();
         let sim = Shared(self as *mut Self);
         // Closures capture the wrappers, not their raw fields (which are not Sync).
-        let (sim, energy_out) = (&sim, &energy_out);
+        let (sim, energy_out, traction_rhs) = (&sim, &energy_out, &traction_rhs);
 
         let phase_times = Mutex::new([0.0f64; PHASES]);
         let body = |t: usize| {
@@ -450,9 +517,14 @@ impl<const D: usize> Simulation<D> {
                         let mut p = phase2.lock().unwrap();
                         let p = &mut *p;
                         p.traction_work =
-                            unsafe { s.after_drift(&views, &mut p.rhs, &mut p.scratch) };
+                            unsafe { s.after_drift(&views, traction_rhs, &mut p.scratch) };
                         ready.store(true, Ordering::Release);
                         clock.lap(TRACTIONS);
+                    } else if t == 1 {
+                        if let Some(op) = &s.fpm {
+                            // SAFETY: see `TractionRhs::fill_front`.
+                            unsafe { traction_rhs.fill_front(op, &s.u, s.time + dt) };
+                        }
                     }
                     let plan = s.plan.as_ref().expect("force plan built before the run");
                     let mode = KernelMode {
@@ -467,14 +539,17 @@ impl<const D: usize> Simulation<D> {
                     let kick = |lane_node: &[u32], live: u8, sl: usize| unsafe {
                         let lanes = &lane_node[sl * LANES..(sl + 1) * LANES];
                         let first = lanes[0] as usize;
-                        // The usual slice: 8 live consecutive nodes, a loop LLVM vectorises.
-                        // With the next step's first half kick and drift (into `next`).
+                        // The usual slice: 8 consecutive nodes, all live (a loop LLVM
+                        // vectorises) or some (masked vector loads and stores: a slice on the
+                        // edge of the PD zone, or with massless nodes). With the next step's
+                        // first half kick and drift (into `next`).
                         let k = [inv_rho, damping, dt];
-                        if live == u8::MAX
-                            && first + LANES <= n
-                            && (0..LANES).all(|l| lanes[l] as usize == first + l)
+                        if first + LANES <= n && (0..LANES).all(|l| lanes[l] as usize == first + l)
                         {
-                            return views.kick_and_drift_lanes(&next, k, !fused, first);
+                            if live == u8::MAX {
+                                return views.kick_and_drift_lanes(&next, k, !fused, first);
+                            }
+                            return views.kick_and_drift_masked(&next, k, !fused, first, live);
                         }
                         views.kick_and_drift_nodes(
                             &next,
@@ -504,14 +579,16 @@ impl<const D: usize> Simulation<D> {
                         } else {
                             let op = s.fpm.as_ref().expect("FPM items need an operator");
                             let rs = &op.row_slices;
-                            if rs.lane_live[sl] == 0 {
+                            if rs.lane_kick[sl] == 0 {
                                 return true;
                             }
-                            rs.apply_slice(&s.u, force_out[0].0, force_out[1 % D].0, sl);
+                            if rs.lane_live[sl] != 0 {
+                                rs.apply_slice(&s.u, force_out[0].0, force_out[1 % D].0, sl);
+                            }
                             if mode.energy {
                                 op.energy_slice(&s.u, energy_out.0, sl);
                             }
-                            kick(&rs.lane_node, rs.lane_live[sl], sl)
+                            kick(&rs.lane_node, rs.lane_kick[sl], sl)
                         }
                     };
                     // Thread 0 takes chunks from the back, the others from the front.
@@ -600,6 +677,7 @@ impl<const D: usize> Simulation<D> {
                     }
                     counter.reset(s.plan.as_ref().map_or(0, |p| p.chunks()));
                     front_counter.reset();
+                    traction_rhs.set_split(s, threads, drift_split.load(Ordering::Relaxed));
                     ready.store(false, Ordering::Relaxed);
                 }
                 clock.lap(BOOKKEEPING);
@@ -631,7 +709,7 @@ impl<const D: usize> Simulation<D> {
             self.drift_split = drift_split.load(Ordering::Relaxed);
         }
         let p = phase2.into_inner().unwrap_or_default();
-        self.traction_rhs = p.rhs;
+        self.traction_rhs = rhs_rows;
         self.traction_work = p.scratch;
         if !ok || barrier.is_poisoned() {
             return Err(PeriError::Diverged {
@@ -769,10 +847,12 @@ impl<const D: usize> Simulation<D> {
     /// # Safety
     /// Writes u and v of prescribed and massless nodes through `views`; no force chunk that
     /// reads them may run before this returns (the plan's dependent chunks wait for it).
+    /// `parts` holds every row of the traction conditions; thread 1 fills the front ones
+    /// meanwhile.
     unsafe fn after_drift(
         &self,
         views: &RangeViews<D>,
-        rhs: &mut Vec<f64>,
+        parts: &TractionRhs,
         scratch: &mut Vec<f64>,
     ) -> f64 {
         for p in &self.prescribed {
@@ -789,9 +869,24 @@ impl<const D: usize> Simulation<D> {
         }
         let Some(op) = &self.fpm else { return 0.0 };
         let (t0, dt) = (self.time, self.dt);
-        if op.massless.is_empty() || !op.solve_tractions(&self.u, t0 + dt, rhs, scratch) {
+        let groups = op.traction_groups();
+        if op.massless.is_empty() || groups == 0 {
             return 0.0;
         }
+        // Thread 1 fills the rows before the split (`TractionRhs`), this thread the rest.
+        let split = parts.split.load(Ordering::Relaxed);
+        let back = op.traction_rows(split..groups);
+        op.traction_rhs(
+            &self.u,
+            t0 + dt,
+            split..groups,
+            std::slice::from_raw_parts_mut(parts.rows.0.add(back.start), back.len()),
+        );
+        if !parts.front_rows_in() {
+            return 0.0;
+        }
+        let rhs = std::slice::from_raw_parts_mut(parts.rows.0, back.end);
+        op.solve_traction_rhs(rhs, scratch);
         for (dof, val) in op.massless_dofs().zip(rhs.iter()) {
             *views.u[dof & 1].add(dof >> 1) = *val;
         }
