@@ -353,7 +353,8 @@ def load(path: str | Path) -> Checkpoint:
         "restart from an earlier copy or run the case again from the start"
     )
     try:
-        with np.load(path, allow_pickle=False) as z:
+        # The file is opened here: np.load leaves its own handle open when the archive is bad.
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             # Reading every member checks its CRC-32.
             members = {name: z[name] for name in z.files}
     except FileNotFoundError:

@@ -56,6 +56,29 @@ pub struct BondSpec<'a, const D: usize> {
     pub active: Option<&'a [bool]>,
 }
 
+/// A flag any thread may raise while the others read nothing of it (`Clone` copies its value).
+#[derive(Debug, Default)]
+pub struct Flag(std::sync::atomic::AtomicBool);
+
+impl Clone for Flag {
+    fn clone(&self) -> Self {
+        Flag(std::sync::atomic::AtomicBool::new(self.get()))
+    }
+}
+
+impl Flag {
+    pub fn raise(&self) {
+        self.0.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+    pub fn get(&self) -> bool {
+        self.0.load(std::sync::atomic::Ordering::Relaxed)
+    }
+    /// The value, and the flag lowered.
+    pub fn take(&mut self) -> bool {
+        std::mem::take(self.0.get_mut())
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct BondStore {
     /// Real nodes (the padded arrays hold `padded_nodes()` entries).
@@ -82,6 +105,9 @@ pub struct BondStore {
     /// Per slice, set by the kernel when a bond of one of its lanes broke towards an FPM node
     /// (`broken_to_fpm` of that lane grew): switching then looks at those slices only.
     pub slice_broke_to_fpm: Vec<u8>,
+    /// Raised with any of those flags: the usual step then reads none of them (they are
+    /// written by the thread that ran the slice, and reading them all cost a microsecond).
+    pub any_broke_to_fpm: Flag,
     /// Strain-energy density [J/m^3] each node lost with the bonds that broke.
     pub dissipated: Vec<f64>,
     /// The node of each lane (slice s, lane l at s * LANES + l); dummies n.. pad the last slice.
@@ -320,6 +346,7 @@ impl BondStore {
             fpm_node,
             broken_to_fpm: vec![0; padded],
             slice_broke_to_fpm: vec![0; slices],
+            any_broke_to_fpm: Flag::default(),
             dissipated: vec![0.0; padded],
             slice_contiguous: (0..slices)
                 .map(|s| {
@@ -353,6 +380,9 @@ impl BondStore {
             let lanes = &self.lane_node[s * LANES..(s + 1) * LANES];
             self.slice_broke_to_fpm[s] =
                 lanes.iter().any(|&i| self.broken_to_fpm[i as usize] > 0) as u8;
+        }
+        if self.slice_broke_to_fpm.contains(&1) {
+            self.any_broke_to_fpm.raise();
         }
     }
 

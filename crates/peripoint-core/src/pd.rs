@@ -21,6 +21,7 @@ struct Writes<const D: usize> {
     broken: *mut u32,
     broken_to_fpm: *mut u32,
     slice_broke_to_fpm: *mut u8,
+    any_broke_to_fpm: *const crate::bonds::Flag,
     dissipated: *mut f64,
     intact: *mut u8,
     force: [*mut f64; D],
@@ -96,6 +97,7 @@ impl<const D: usize> SliceKernel<D> {
                 broken: store.broken.as_mut_ptr(),
                 broken_to_fpm: store.broken_to_fpm.as_mut_ptr(),
                 slice_broke_to_fpm: store.slice_broke_to_fpm.as_mut_ptr(),
+                any_broke_to_fpm: &store.any_broke_to_fpm,
                 dissipated: store.dissipated.as_mut_ptr(),
                 intact: store.stencils.intact.as_mut_ptr(),
                 force: std::array::from_fn(|d| force[d].as_mut_ptr()),
@@ -242,6 +244,7 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
                         if *store.fpm_node.get_unchecked(*partner.add(o + l) as usize) {
                             *w_out.broken_to_fpm.add(nodes[l]) += 1;
                             *w_out.slice_broke_to_fpm.add(s) = 1;
+                            (*w_out.any_broke_to_fpm).raise();
                         }
                     }
                 }
@@ -364,6 +367,7 @@ unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
                     if *store.fpm_node.get_unchecked(j0 + l) {
                         *w_out.broken_to_fpm.add(first + l) += 1;
                         *w_out.slice_broke_to_fpm.add(s) = 1;
+                        (*w_out.any_broke_to_fpm).raise();
                     }
                 }
                 bits &= !over;

@@ -406,12 +406,12 @@ impl Switching {
         }
         // Bonds that broke towards an FPM node: that node switches now. The kernel flags the
         // slices of such bonds, so only those are looked at.
-        let flagged: Vec<usize> = if store.slice_broke_to_fpm.iter().any(|&b| b != 0) {
+        let flagged: Vec<usize> = if store.any_broke_to_fpm.take() {
             (0..store.slices())
                 .filter(|&s| store.slice_broke_to_fpm[s] != 0)
                 .collect()
         } else {
-            Vec::new() // the usual step: one vectorised pass over the flags
+            Vec::new() // the usual step
         };
         let mut lanes_to_look_at = Vec::new();
         for s in flagged {

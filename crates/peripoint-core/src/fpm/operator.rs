@@ -256,6 +256,8 @@ pub struct FpmOperator {
     pub faces: Vec<Face>,
     /// Nodes whose displacement comes from the traction solve (massless), Collocation only.
     pub massless: Vec<u32>,
+    /// The star of each of them.
+    massless_star: Vec<u32>,
     /// Per star: its two dof rows in `dynamic` (Navier, or FIC rows at boundary nodes), or
     /// usize::MAX for massless stars.
     dyn_row: Vec<usize>,
@@ -367,6 +369,7 @@ impl FpmOperator {
         let mut bnd_dofs = Vec::new();
         let mut bnd_faces = Vec::new();
         let mut massless = Vec::new();
+        let mut massless_star = Vec::new();
         for (k, &s) in stars.iter().enumerate() {
             let members = clouds.of(k);
             let g = weights(k);
@@ -375,6 +378,7 @@ impl FpmOperator {
                 let free: Vec<usize> = (0..2).filter(|&c| !fixed[s as usize][c]).collect();
                 if free.len() == 2 {
                     massless.push(s);
+                    massless_star.push(k as u32);
                 }
                 // Component c of the traction condition comes from the face whose normal is most
                 // aligned with axis c: at a corner this imposes both normal stresses (e.g.
@@ -455,6 +459,7 @@ impl FpmOperator {
             face_count,
             faces: faces.to_vec(),
             massless,
+            massless_star,
             dyn_row,
             dynamic,
             block_ptr,
@@ -493,7 +498,12 @@ impl FpmOperator {
         for &i in nodes {
             gone[i as usize] = true;
         }
-        self.massless.retain(|&i| !gone[i as usize]);
+        let kept = |i: &u32| !gone[*i as usize];
+        self.massless_star = (self.massless.iter().zip(&self.massless_star))
+            .filter(|(i, _)| kept(i))
+            .map(|(_, &k)| k)
+            .collect();
+        self.massless.retain(kept);
         if let Some(ts) = &self.traction {
             self.traction = ts.without(n, &gone)?;
         }
@@ -522,41 +532,41 @@ impl FpmOperator {
             .with_min_len(32)
             .for_each(|s| {
                 // SAFETY: every star appears in one slice, so each task writes its own nodes.
-                unsafe {
-                    rs.apply_slice(u, out.0, out.1, s);
-                    let rowless = rs.lane_kick[s] & !rs.lane_live[s];
-                    for l in (0..LANES).filter(|&l| rowless & (1 << l) != 0) {
-                        let i = rs.lane_node[s * LANES + l] as usize;
-                        *out.0.add(i) = 0.0;
-                        *out.1.add(i) = 0.0;
-                    }
-                }
+                unsafe { rs.apply_slice(u, out.0, out.1, s) }
             });
+        for &i in &self.massless {
+            f[0][i as usize] = 0.0;
+            f[1][i as usize] = 0.0;
+        }
     }
 
-    /// Strain-energy density of the stars of row slice s that are still FPM: the live rows,
-    /// and the massless stars (their control volumes hold strain energy too; their own clouds
-    /// give their strain, not the slice's stencil).
+    /// Strain-energy density of the live rows of row slice s (the massless stars' come with
+    /// the traction solve, `Simulation::after_drift`).
     ///
     /// # Safety
     /// `out` must cover every star node; no other thread writes slice s's nodes meanwhile.
     pub unsafe fn energy_slice(&self, u: &[Vec<f64>], out: *mut f64, s: usize) {
         let rs = &self.row_slices;
-        let live = rs.lane_live[s];
-        let stencil = if live != 0 {
-            rs.gradient_stencil_slice(u, s)
-        } else {
-            None
-        };
+        let stencil = rs.gradient_stencil_slice(u, s);
         for l in 0..LANES {
-            if rs.lane_kick[s] & (1 << l) != 0 {
+            if rs.lane_live[s] & (1 << l) != 0 {
                 let k = rs.lane_star[s * LANES + l] as usize;
                 let g = match &stencil {
-                    Some(g) if live & (1 << l) != 0 => [g[0][l], g[1][l], g[2][l], g[3][l]],
-                    _ => self.gradient(k, u),
+                    Some(g) => [g[0][l], g[1][l], g[2][l], g[3][l]],
+                    None => self.gradient(k, u),
                 };
                 *out.add(self.clouds.stars[k] as usize) = self.elastic.energy_density(g);
             }
+        }
+    }
+
+    /// Strain-energy density of the massless stars (no row slice holds them).
+    ///
+    /// # Safety
+    /// `out` must cover every star node; no other thread writes the massless nodes' entries.
+    pub unsafe fn massless_energy(&self, u: &[Vec<f64>], out: *mut f64) {
+        for (&i, &k) in self.massless.iter().zip(&self.massless_star) {
+            *out.add(i as usize) = self.elastic.energy_density(self.gradient(k as usize, u));
         }
     }
 

@@ -48,11 +48,8 @@ pub struct RowSlices {
     pub member: Vec<u32>,
     pub block: [Vec<f64>; 4],
     /// Per slice, bit l set while lane l's row is live (it is dropped when its node switches
-    /// to PD; lanes that are no star never are).
+    /// to PD; lanes that are no star, or a massless one, never are).
     pub lane_live: Vec<u8>,
-    /// The live lanes and the massless stars (no row: f stays 0 there), which the time loop's
-    /// item of the slice kicks.
-    pub lane_kick: Vec<u8>,
     /// Per slice its stencil table or `GENERAL`; table t owns members
     /// table_start[t]..table_start[t+1] of `table_offset` and `table_block`.
     pub slice_table: Vec<u32>,
@@ -105,15 +102,11 @@ impl RowSlices {
             r.slice_width.push(width as u32);
             let start = *r.slice_start.last().unwrap();
             r.slice_start.push(start + width * LANES);
-            let lanes_with = |f: &dyn Fn(usize) -> bool| {
+            r.lane_live.push(
                 (0..LANES)
-                    .filter(|&l| f(s * LANES + l))
-                    .fold(0u8, |m, l| m | (1 << l))
-            };
-            r.lane_live.push(lanes_with(&|lane| len(lane) > 0));
-            // Massless stars: no row, but the slice's item kicks them (their a stays 0).
-            r.lane_kick
-                .push(lanes_with(&|lane| star_of[lane] != u32::MAX));
+                    .filter(|&l| len(s * LANES + l) > 0)
+                    .fold(0u8, |m, l| m | (1 << l)),
+            );
         }
         let total = *r.slice_start.last().unwrap();
         r.member = vec![0; total];
@@ -301,16 +294,15 @@ impl RowSlices {
         self.slice_width.len()
     }
 
-    /// Whether slice s still has a node to kick (a live row or a massless star).
+    /// Whether slice s still has a live row.
     pub fn slice_live(&self, s: usize) -> bool {
-        self.lane_kick[s] != 0
+        self.lane_live[s] != 0
     }
 
     /// Drop the row of star k (its node switched to PD).
     pub fn drop_row(&mut self, k: usize) {
         let lane = self.star_lane[k] as usize;
         self.lane_live[lane / LANES] &= !(1 << (lane % LANES));
-        self.lane_kick[lane / LANES] &= !(1 << (lane % LANES));
     }
 
     /// f[c][node] = (K u)_node,c for the live rows of slice s.

@@ -88,9 +88,10 @@ pub(super) struct ForcePlan {
     /// zone grows, and the plan is cut anew when it grew by a tenth.
     pd_nodes: usize,
     switched_since: usize,
-    /// Nodes in no lane of the items (the massless FPM boundary nodes, nodes without bonds):
-    /// no item drifts them, phase 3 does. Every other node is in a PD or FPM lane of the plan
-    /// until it is cut anew (a switch moves a node from its row lane to its bond lane).
+    /// Nodes in no lane of the items (nodes without bonds): no item drifts them, phase 3
+    /// does. The massless FPM boundary nodes are in no lane either; the traction solve drifts
+    /// them. Every other node is in a PD or FPM lane of the plan until it is cut anew (a
+    /// switch moves a node from its row lane to its bond lane).
     uncovered: Vec<u32>,
     /// Per bond slice and per FPM row slice: whether it reads a massless or prescribed dof.
     slice_dependent: Vec<bool>,
@@ -199,7 +200,7 @@ impl ForcePlan {
                     .as_ref()
                     .expect("row items need an operator")
                     .row_slices;
-                (&rs.lane_node, rs.lane_kick[sl])
+                (&rs.lane_node, rs.lane_live[sl])
             };
             for l in (0..LANES).filter(|&l| live & (1 << l) != 0) {
                 if let Some(c) = covered.get_mut(lane_node[sl * LANES + l] as usize) {
@@ -208,8 +209,9 @@ impl ForcePlan {
             }
         }
         ForcePlan {
+            // The massless nodes drift with the traction solve (`after_drift`).
             uncovered: (0..sim.n as u32)
-                .filter(|&i| !covered[i as usize])
+                .filter(|&i| !covered[i as usize] && !sim.massless[i as usize])
                 .collect(),
             item_real: keyed
                 .iter()
@@ -327,6 +329,20 @@ impl PhaseClock {
 struct Phase2 {
     scratch: Vec<f64>,
     traction_work: f64,
+    /// The massless displacements just solved for: the next step's `massless_old`, kept here
+    /// so that phase 3 swaps them in instead of reading them back.
+    massless_new: Vec<[f64; 2]>,
+}
+
+/// Where the traction solve leaves what it found besides the massless displacements.
+struct Solved<'a, const D: usize> {
+    /// The next step's displacements (`u_next`): the massless nodes drift there at once, no
+    /// item owns them.
+    next: &'a [*mut f64; D],
+    /// Strain-energy densities (written on energy-sampling steps).
+    energy: *mut f64,
+    /// The massless displacements solved for (`Phase2::massless_new`).
+    massless: &'a mut Vec<[f64; 2]>,
 }
 
 /// The right-hand side of the traction solve, filled in two parts at once (phase 2): thread 1
@@ -427,6 +443,7 @@ impl<const D: usize> Simulation<D> {
         let phase2 = Mutex::new(Phase2 {
             scratch: std::mem::take(&mut self.traction_work),
             traction_work: 0.0,
+            massless_new: Vec::new(),
         });
         // Sized once: massless nodes only leave the traction solve during a run.
         let mut rhs_rows = std::mem::take(&mut self.traction_rhs);
@@ -474,7 +491,7 @@ impl<const D: usize> Simulation<D> {
         let force_out: [Shared<f64>; D] = std::array::from_fn(|d| Shared(self.f[d].as_mut_ptr()));
         let energy_out = Shared(self.node_energy.as_mut_ptr());
         let (n, dt, inv_rho, damping) = (self.n, self.dt, 1.0 / self.density, self.damping);
-        self.begin_step();
+        self.begin_step(None);
         let sim = Shared(self as *mut Self);
         // Closures capture the wrappers, not their raw fields (which are not Sync).
         let (sim, energy_out, traction_rhs) = (&sim, &energy_out, &traction_rhs);
@@ -516,8 +533,13 @@ impl<const D: usize> Simulation<D> {
                     if t == 0 {
                         let mut p = phase2.lock().unwrap();
                         let p = &mut *p;
+                        let out = Solved {
+                            next: &next,
+                            energy: energy_out.0,
+                            massless: &mut p.massless_new,
+                        };
                         p.traction_work =
-                            unsafe { s.after_drift(&views, traction_rhs, &mut p.scratch) };
+                            unsafe { s.after_drift(&views, traction_rhs, &mut p.scratch, out) };
                         ready.store(true, Ordering::Release);
                         clock.lap(TRACTIONS);
                     } else if t == 1 {
@@ -579,16 +601,14 @@ impl<const D: usize> Simulation<D> {
                         } else {
                             let op = s.fpm.as_ref().expect("FPM items need an operator");
                             let rs = &op.row_slices;
-                            if rs.lane_kick[sl] == 0 {
+                            if rs.lane_live[sl] == 0 {
                                 return true;
                             }
-                            if rs.lane_live[sl] != 0 {
-                                rs.apply_slice(&s.u, force_out[0].0, force_out[1 % D].0, sl);
-                            }
+                            rs.apply_slice(&s.u, force_out[0].0, force_out[1 % D].0, sl);
                             if mode.energy {
                                 op.energy_slice(&s.u, energy_out.0, sl);
                             }
-                            kick(&rs.lane_node, rs.lane_kick[sl], sl)
+                            kick(&rs.lane_node, rs.lane_live[sl], sl)
                         }
                     };
                     // Thread 0 takes chunks from the back, the others from the front.
@@ -604,8 +624,16 @@ impl<const D: usize> Simulation<D> {
                             }
                         }
                     }
+                    // Waits for the traction solve give up when a thread failed (the barrier
+                    // is poisoned then: thread 0 may never set `ready`).
+                    let solved = || {
+                        wait_until(|| ready.load(Ordering::Acquire) || barrier.is_poisoned());
+                        !barrier.is_poisoned()
+                    };
                     if !waiting_items.is_empty() {
-                        wait_until(|| ready.load(Ordering::Acquire));
+                        if !solved() {
+                            return;
+                        }
                         for &e in &waiting_items {
                             kick_ok &= force(e);
                         }
@@ -624,7 +652,9 @@ impl<const D: usize> Simulation<D> {
                         .as_ref()
                         .is_some_and(|sw| (s.step + 1).is_multiple_of(sw.setup.check_every));
                     if let (true, Some(sw), Some((store, _))) = (due, &s.switching, &s.pd) {
-                        wait_until(|| ready.load(Ordering::Acquire));
+                        if !solved() {
+                            return;
+                        }
                         loop {
                             let c = front_counter.claim() * FRONT_PER_CHUNK;
                             if c >= sw.front_len() {
@@ -665,7 +695,7 @@ impl<const D: usize> Simulation<D> {
                                 // The bookkeeping changed a and v of these: drift them again.
                                 s.drift_corrected_into_next();
                             }
-                            s.begin_step();
+                            s.begin_step(Some(&mut phase2.lock().unwrap().massless_new));
                             if more {
                                 std::mem::swap(&mut s.u, &mut s.u_next);
                             }
@@ -813,7 +843,10 @@ impl<const D: usize> Simulation<D> {
         drift_into_next(&mut self.u_next, &self.u, &self.v, &self.a, self.dt, nodes);
     }
 
-    fn begin_step(&mut self) {
+    /// `solved`: the massless displacements after this step's traction solve, if phase 2 kept
+    /// them (`Phase2::massless_new`); they are the ones at the next step's start unless nodes
+    /// left the massless set since.
+    fn begin_step(&mut self, solved: Option<&mut Vec<[f64; 2]>>) {
         let (dt, t0) = (self.dt, self.time);
         let mut work = 0.0;
         for l in &self.loads {
@@ -833,8 +866,15 @@ impl<const D: usize> Simulation<D> {
             }
         }
         if let Some(op) = &self.fpm {
-            for (k, &i) in op.massless.iter().enumerate() {
-                self.massless_old[k] = [self.u[0][i as usize], self.u[1 % D][i as usize]];
+            match solved {
+                Some(new) if new.len() == op.massless.len() && !new.is_empty() => {
+                    std::mem::swap(&mut self.massless_old, new);
+                }
+                _ => {
+                    for (k, &i) in op.massless.iter().enumerate() {
+                        self.massless_old[k] = [self.u[0][i as usize], self.u[1 % D][i as usize]];
+                    }
+                }
             }
         }
         self.energy_now = (self.step + 1).is_multiple_of(self.energy_every);
@@ -842,7 +882,10 @@ impl<const D: usize> Simulation<D> {
 
     /// Phase 2, thread 0: prescribed dofs at the new time, then the massless FPM boundary dofs
     /// from the traction conditions; returns the work of the tractions over the step,
-    /// t . du over each face's area 2 V / h_f.
+    /// t . du over each face's area 2 V / h_f. The massless nodes then also drift into the
+    /// next step's displacements (a = 0: they move at the velocity of the step) and, on an
+    /// energy-sampling step, get their strain energy; the displacements solved for are left in
+    /// `out.massless` (empty when there was no solve).
     ///
     /// # Safety
     /// Writes u and v of prescribed and massless nodes through `views`; no force chunk that
@@ -854,7 +897,10 @@ impl<const D: usize> Simulation<D> {
         views: &RangeViews<D>,
         parts: &TractionRhs,
         scratch: &mut Vec<f64>,
+        out: Solved<D>,
     ) -> f64 {
+        let solved = out.massless;
+        solved.clear();
         for p in &self.prescribed {
             for &i in &p.nodes {
                 let i = i as usize;
@@ -891,14 +937,23 @@ impl<const D: usize> Simulation<D> {
             *views.u[dof & 1].add(dof >> 1) = *val;
         }
         let old = &self.massless_old;
+        solved.resize(op.massless.len(), [0.0; 2]);
         for (k, &i) in op.massless.iter().enumerate() {
+            let i = i as usize;
             for c in 0..2 {
-                let i = i as usize;
-                *views.v[c].add(i) = (*views.u[c].add(i) - old[k][c]) / dt;
-                // Massless: the kick takes this velocity as it is (whether or not the half kick
-                // of this step is redone from v and a first).
-                *views.a[c].add(i) = 0.0;
+                let (u, a) = (*views.u[c].add(i), 0.0);
+                let v = (u - old[k][c]) / dt;
+                solved[k][c] = u;
+                *views.v[c].add(i) = v;
+                // Massless: a = 0 (a first half kick from v and a leaves v as it is), and the
+                // drift of `drift_into_next` moves the node at v: the next solve replaces that
+                // guess. No item touches these nodes, so their lines stay on this thread.
+                *views.a[c].add(i) = a;
+                *out.next[c].add(i) = u + dt * (v + 0.5 * dt * a);
             }
+        }
+        if self.energy_now {
+            op.massless_energy(&self.u, out.energy);
         }
         let mut work = 0.0;
         for &(fi, k) in &self.loaded_faces {
