@@ -132,7 +132,7 @@ def main() -> int:
             )
             out.append({**s, "grid": grid, "label": label})
     print("\nwhere the loop time goes (thread 0, seconds):")
-    names = ("integrate", "tractions", "forces", "switch_check", "bookkeeping", "waiting")
+    names = ("integrate", "tractions", "forces", "bookkeeping", "waiting")
     print(f"{'grid':<17} {'model':<22} " + " ".join(f"{n:>12}" for n in names))
     for r in out:
         ph = r.get("loop_phases_s", {})

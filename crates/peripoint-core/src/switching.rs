@@ -62,13 +62,15 @@ pub struct Switching {
     switchable: Vec<bool>,
     /// The FPM nodes checked each step (`in_front`), as the bond-store slices that hold them
     /// (ascending) with the lanes that are front nodes: the check runs slice by slice like the
-    /// bond loop.
+    /// bond loop, in the time loop's item of the slice (`check_slice`).
     in_front: Vec<bool>,
     front_slices: Vec<u32>,
     front_lanes: Vec<u8>,
-    /// Set by `check` when some slice had a hit: a step without one commits nothing.
+    /// Per bond slice, its front lanes (0 for a slice without front nodes).
+    front_of_slice: Vec<u8>,
+    /// Set by `check_slice` when some slice had a hit: a step without one commits nothing.
     any_hit: AtomicBool,
-    /// Per front slice, set by `check`: the front lanes with a pair at the threshold.
+    /// Per bond slice, set by `check_slice`: the front lanes with a pair at the threshold.
     hits: Vec<AtomicU8>,
     mark: Vec<bool>,
     pub counts: SwitchCounts,
@@ -229,7 +231,8 @@ impl Switching {
             any_hit: AtomicBool::new(false),
             front_slices: Vec::new(),
             front_lanes: Vec::new(),
-            hits: Vec::new(),
+            front_of_slice: vec![0; store.slices()],
+            hits: (0..store.slices()).map(|_| AtomicU8::new(0)).collect(),
             mark: vec![false; n],
             counts: SwitchCounts::default(),
         };
@@ -291,10 +294,15 @@ impl Switching {
             let (s, bits) = next.unwrap();
             push(s, bits, &mut self.front_slices, &mut self.front_lanes);
         }
-        // Every hit was taken by the commit before this runs.
-        self.hits = (0..self.front_slices.len())
-            .map(|_| AtomicU8::new(0))
-            .collect();
+        for &i in nodes {
+            if store.lane_of[i] != u32::MAX {
+                let (s, bit) = slot(i);
+                self.front_of_slice[s as usize] &= !bit;
+            }
+        }
+        for (&s, &bits) in self.front_slices.iter().zip(&self.front_lanes) {
+            self.front_of_slice[s as usize] = bits;
+        }
     }
 
     /// Switch `nodes` as a restart found them (no trigger, no counting).
@@ -306,37 +314,39 @@ impl Switching {
         self.extend_front(store, nodes);
     }
 
-    /// Slices of front nodes to check (the unit of `check`).
+    /// Slices of front nodes.
     pub fn front_len(&self) -> usize {
         self.front_slices.len()
     }
 
-    /// Check the front slices `range`: every pair of their lanes, 8 nodes at a time as in the
-    /// bond loop, against the threshold in squared form (no square root):
-    /// stretch >= t  <=>  |xi + eta|^2 / |xi|^2 >= (1 + t)^2, and |eta|^2 / |xi|^2 >= t^2.
-    /// The team fills disjoint ranges at once.
-    pub fn check<const D: usize>(
+    /// Check the front nodes of bond slice s (none: nothing to do): every pair of its front
+    /// lanes, 8 nodes at a time as in the bond loop, against the threshold in squared form (no
+    /// square root): stretch >= t  <=>  |xi + eta|^2 / |xi|^2 >= (1 + t)^2, and
+    /// |eta|^2 / |xi|^2 >= t^2. The team checks different slices at once.
+    #[inline]
+    pub fn check_slice<const D: usize>(
         &self,
         store: &BondStore,
         x: &[Vec<f64>; D],
         u: &[Vec<f64>; D],
-        range: std::ops::Range<usize>,
+        s: usize,
     ) {
+        let lanes = self.front_of_slice[s];
+        if lanes == 0 {
+            return;
+        }
         let stretch = self.setup.measure == Measure::Stretch;
         let limit = if stretch {
             (1.0 + self.threshold).powi(2)
         } else {
             self.threshold * self.threshold
         };
-        for f in range {
-            let s = self.front_slices[f] as usize;
-            // SAFETY: slice and partner indices come from the bond store, which validated them
-            // against the padded arrays when it was built.
-            let mask = unsafe { slice_hits(store, x, u, s, stretch, limit) } & self.front_lanes[f];
-            if mask != 0 {
-                self.hits[f].store(mask, Ordering::Relaxed);
-                self.any_hit.store(true, Ordering::Relaxed);
-            }
+        // SAFETY: slice and partner indices come from the bond store, which validated them
+        // against the padded arrays when it was built.
+        let mask = unsafe { slice_hits(store, x, u, s, stretch, limit) } & lanes;
+        if mask != 0 {
+            self.hits[s].store(mask, Ordering::Relaxed);
+            self.any_hit.store(true, Ordering::Relaxed);
         }
     }
 
@@ -380,12 +390,10 @@ impl Switching {
         // cost more than the check itself.
         let any_hit = self.any_hit.swap(false, Ordering::Relaxed);
         let triggered: Vec<usize> = (0..if any_hit { self.front_slices.len() } else { 0 })
-            .filter(|&f| self.hits[f].load(Ordering::Relaxed) != 0)
-            .flat_map(|f| {
-                let (s, mask) = (
-                    self.front_slices[f] as usize,
-                    self.hits[f].swap(0, Ordering::Relaxed),
-                );
+            .map(|f| self.front_slices[f] as usize)
+            .filter(|&s| self.hits[s].load(Ordering::Relaxed) != 0)
+            .flat_map(|s| {
+                let mask = self.hits[s].swap(0, Ordering::Relaxed);
                 (0..LANES)
                     .filter(move |&l| mask & (1 << l) != 0)
                     .map(move |l| lane_node[s * LANES + l] as usize)

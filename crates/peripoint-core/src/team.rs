@@ -90,19 +90,6 @@ impl SpinBarrier {
     }
 }
 
-/// Chunk indices handed out one at a time.
-#[derive(Default)]
-pub struct ChunkCounter(AtomicUsize);
-
-impl ChunkCounter {
-    pub fn claim(&self) -> usize {
-        self.0.fetch_add(1, Ordering::Relaxed)
-    }
-    pub fn reset(&self) {
-        self.0.store(0, Ordering::Relaxed);
-    }
-}
-
 /// Chunk indices 0..len handed out from both ends: one thread takes them from the back, the
 /// others from the front, until they meet. Each thread then gets about the same chunks from
 /// step to step (their nodes stay in its cache), and the back-end thread, which solved the
@@ -347,25 +334,24 @@ mod tests {
     fn barrier_orders_phases_and_chunks_are_each_claimed_once() {
         let threads = 3;
         let barrier = SpinBarrier::new(threads);
-        let counter = ChunkCounter::default();
         let claimed: Vec<AtomicUsize> = (0..100).map(|_| AtomicUsize::new(0)).collect();
+        let counter = TwoEndedCounter::new(claimed.len());
         let phase = AtomicUsize::new(0);
         std::thread::scope(|s| {
-            for _ in 0..threads {
-                s.spawn(|| {
+            for t in 0..threads {
+                let (barrier, counter, claimed, phase) = (&barrier, &counter, &claimed, &phase);
+                s.spawn(move || {
                     for round in 0..50 {
                         assert_eq!(phase.load(Ordering::SeqCst) / threads, round);
                         phase.fetch_add(1, Ordering::SeqCst);
                         assert!(barrier.wait());
-                        loop {
-                            let c = counter.claim();
-                            if c >= claimed.len() {
-                                break;
-                            }
+                        while let Some(c) = counter.claim(t == 0) {
                             claimed[c].fetch_add(1, Ordering::Relaxed);
                         }
                         assert!(barrier.wait());
-                        counter.reset();
+                        if t == 0 {
+                            counter.reset(claimed.len());
+                        }
                         assert!(barrier.wait());
                     }
                 });

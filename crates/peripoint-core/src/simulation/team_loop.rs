@@ -8,7 +8,8 @@
 //!    while the others claim them from the front end (`ForcePlan`); an item of a chunk that
 //!    reads those dofs waits for the solve. An item computes the forces of its nodes (PD bonds,
 //!    breaking them, or FPM rows) and at once their a = f / rho - damping v and second half
-//!    kick. Then, on checking steps, the front of FPM nodes is checked for switching;
+//!    kick; on checking steps, a bond slice's item also checks its FPM front nodes for
+//!    switching;
 //! 3. thread 0: body loads and prescribed dofs, switches, work, energy sample and checks, and
 //!    the bookkeeping of the next step.
 //!
@@ -27,7 +28,7 @@
 use super::*;
 use crate::integrate::RangeViews;
 use crate::pd::SliceKernel;
-use crate::team::{share, wait_until, ChunkCounter, Shared, SpinBarrier, Team, TwoEndedCounter};
+use crate::team::{share, wait_until, Shared, SpinBarrier, Team, TwoEndedCounter};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 
@@ -38,9 +39,6 @@ const CHUNKS_PER_THREAD: usize = 8;
 /// Bounds on the slices per chunk (16 slices = 128 nodes, a few microseconds of work).
 const MIN_SLICES_PER_CHUNK: usize = 16;
 const MAX_SLICES_PER_CHUNK: usize = 512;
-
-/// FPM front nodes per switching-check chunk.
-const FRONT_PER_CHUNK: usize = 64;
 
 /// The next step's first half kick and drift of `nodes` into `next`, from u, v, a as they are
 /// (the operations of `RangeViews::kick_drift`, without writing v).
@@ -284,21 +282,14 @@ impl ForcePlan {
 }
 
 /// Where thread 0's time goes (`Simulation::phase_seconds`).
-pub const PHASES: usize = 6;
-pub const PHASE_NAMES: [&str; PHASES] = [
-    "integrate",
-    "tractions",
-    "forces",
-    "switch_check",
-    "bookkeeping",
-    "waiting",
-];
+pub const PHASES: usize = 5;
+pub const PHASE_NAMES: [&str; PHASES] =
+    ["integrate", "tractions", "forces", "bookkeeping", "waiting"];
 const INTEGRATE: usize = 0;
 const TRACTIONS: usize = 1;
 const FORCES: usize = 2;
-const SWITCH_CHECK: usize = 3;
-const BOOKKEEPING: usize = 4;
-const WAIT: usize = 5;
+const BOOKKEEPING: usize = 3;
+const WAIT: usize = 4;
 
 struct PhaseClock {
     on: bool,
@@ -435,7 +426,6 @@ impl<const D: usize> Simulation<D> {
         } else {
             0
         });
-        let front_counter = ChunkCounter::default();
         let ready = AtomicBool::new(false);
         let finite = AtomicBool::new(true);
         let stop = AtomicBool::new(false);
@@ -553,6 +543,12 @@ impl<const D: usize> Simulation<D> {
                         break_bonds: true,
                         energy: s.energy_now,
                     };
+                    // On checking steps, a bond slice's item also checks its front nodes for
+                    // switching, at the displacements of the new time (the forces' own): its
+                    // partners are in cache, and the work is shared as the forces are.
+                    let front = s.switching.as_ref().filter(|sw| {
+                        (s.step + 1).is_multiple_of(sw.setup.check_every) && sw.front_len() > 0
+                    });
                     let mut kick_ok = true;
                     // The acceleration and second half kick of the live lanes of slice sl
                     // (lane nodes in `lane_node`, live ones set in `live`; padding dummies
@@ -592,6 +588,9 @@ impl<const D: usize> Simulation<D> {
                         let sl = (item & !FPM_ITEM) as usize;
                         if item & FPM_ITEM == 0 {
                             let b = &s.pd.as_ref().expect("PD items need a bond store").0;
+                            if let Some(sw) = front {
+                                sw.check_slice(b, &s.x, &s.u, sl);
+                            }
                             if b.lane_active[sl] & plan.item_real[e] == 0 {
                                 return true;
                             }
@@ -645,31 +644,7 @@ impl<const D: usize> Simulation<D> {
                         finite.store(false, Ordering::Relaxed);
                     }
                     clock.lap(FORCES);
-                    // Switching check of the front, at the displacement of the new time (it
-                    // reads massless dofs too, so after the traction solve).
-                    let due = s
-                        .switching
-                        .as_ref()
-                        .is_some_and(|sw| (s.step + 1).is_multiple_of(sw.setup.check_every));
-                    if let (true, Some(sw), Some((store, _))) = (due, &s.switching, &s.pd) {
-                        if !solved() {
-                            return;
-                        }
-                        loop {
-                            let c = front_counter.claim() * FRONT_PER_CHUNK;
-                            if c >= sw.front_len() {
-                                break;
-                            }
-                            sw.check(
-                                store,
-                                &s.x,
-                                &s.u,
-                                c..(c + FRONT_PER_CHUNK).min(sw.front_len()),
-                            );
-                        }
-                    }
                 }
-                clock.lap(SWITCH_CHECK);
                 if !barrier.wait() {
                     return;
                 }
@@ -706,7 +681,6 @@ impl<const D: usize> Simulation<D> {
                         }
                     }
                     counter.reset(s.plan.as_ref().map_or(0, |p| p.chunks()));
-                    front_counter.reset();
                     traction_rhs.set_split(s, threads, drift_split.load(Ordering::Relaxed));
                     ready.store(false, Ordering::Relaxed);
                 }
