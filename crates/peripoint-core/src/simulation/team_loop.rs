@@ -339,12 +339,15 @@ struct Solved<'a, const D: usize> {
 /// The right-hand side of the traction solve, filled in two parts at once (phase 2): thread 1
 /// builds the rows of the massless nodes before `split` (the groups in the front part of the
 /// body, whose displacements thread 1 has just written and holds in its cache), thread 0 the
-/// rest, and thread 0 solves once `front_done` says the front rows are in. Reading those
-/// displacements from the other core cost thread 0 more than the LU solve itself.
+/// rest, and thread 0 solves once the front rows are in. Reading those displacements from the
+/// other core cost thread 0 more than the LU solve itself. Whichever thread gets to the front
+/// part first takes it (`front`): thread 0 never waits for a thread 1 that is late out of the
+/// barrier, only for one that is filling the rows.
 struct TractionRhs<'a> {
     rows: Shared<f64>,
     split: AtomicUsize,
-    front_done: AtomicBool,
+    /// FRONT_FREE, FRONT_TAKEN (thread 1 fills it), FRONT_DONE, or FRONT_OWN (thread 0 did).
+    front: std::sync::atomic::AtomicU8,
     /// Poisoned when a thread failed: thread 0 then stops waiting for the front rows.
     barrier: &'a SpinBarrier,
 }
@@ -366,31 +369,62 @@ impl TractionRhs<'_> {
             _ => 0,
         };
         self.split.store(split, Ordering::Relaxed);
-        self.front_done.store(false, Ordering::Relaxed);
+        self.front.store(FRONT_FREE, Ordering::Relaxed);
     }
 
-    /// Thread 1's part, at the displacements `u` of the new time t.
+    /// Take the front part if no thread has: true if the caller is to fill it.
+    fn take_front(&self, state: u8) -> bool {
+        self.split.load(Ordering::Relaxed) > 0
+            && self
+                .front
+                .compare_exchange(FRONT_FREE, state, Ordering::Acquire, Ordering::Relaxed)
+                .is_ok()
+    }
+
+    /// The front rows at the displacements `u` of the new time t.
     ///
     /// # Safety
-    /// The buffer holds every row; thread 0 writes only rows past the split meanwhile.
-    unsafe fn fill_front(&self, op: &FpmOperator, u: &[Vec<f64>], t: f64) {
+    /// The buffer holds every row; the other thread writes only rows past the split meanwhile
+    /// (the caller took the front part).
+    unsafe fn fill(&self, op: &FpmOperator, u: &[Vec<f64>], t: f64) {
         let split = self.split.load(Ordering::Relaxed);
-        if split > 0 {
-            let rows = op.traction_rows(0..split);
-            let part = std::slice::from_raw_parts_mut(self.rows.0.add(rows.start), rows.len());
-            op.traction_rhs(u, t, 0..split, part);
-            self.front_done.store(true, Ordering::Release);
+        let rows = op.traction_rows(0..split);
+        let part = std::slice::from_raw_parts_mut(self.rows.0.add(rows.start), rows.len());
+        op.traction_rhs(u, t, 0..split, part);
+    }
+
+    /// Thread 1, first thing in phase 2.
+    ///
+    /// # Safety
+    /// As for `fill`.
+    unsafe fn fill_front(&self, op: &FpmOperator, u: &[Vec<f64>], t: f64) {
+        if self.take_front(FRONT_TAKEN) {
+            self.fill(op, u, t);
+            self.front.store(FRONT_DONE, Ordering::Release);
         }
     }
 
-    /// Thread 0: wait for thread 1's part; false if a thread failed meanwhile.
-    fn front_rows_in(&self) -> bool {
-        if self.split.load(Ordering::Relaxed) > 0 {
-            wait_until(|| self.front_done.load(Ordering::Acquire) || self.barrier.is_poisoned());
+    /// Thread 0, after its own rows: the front rows too if thread 1 has not started them, or
+    /// wait for thread 1 to finish them; false if a thread failed meanwhile.
+    ///
+    /// # Safety
+    /// As for `fill`.
+    unsafe fn front_rows_in(&self, op: &FpmOperator, u: &[Vec<f64>], t: f64) -> bool {
+        if self.take_front(FRONT_OWN) {
+            self.fill(op, u, t);
+        } else if self.split.load(Ordering::Relaxed) > 0 {
+            wait_until(|| {
+                self.front.load(Ordering::Acquire) == FRONT_DONE || self.barrier.is_poisoned()
+            });
         }
         !self.barrier.is_poisoned()
     }
 }
+
+const FRONT_FREE: u8 = 0;
+const FRONT_TAKEN: u8 = 1;
+const FRONT_DONE: u8 = 2;
+const FRONT_OWN: u8 = 3;
 
 impl<const D: usize> Simulation<D> {
     /// Advance `steps` steps with the whole pool (see the module doc).
@@ -444,7 +478,7 @@ impl<const D: usize> Simulation<D> {
         let traction_rhs = TractionRhs {
             rows: Shared(rhs_rows.as_mut_ptr()),
             split: AtomicUsize::new(0),
-            front_done: AtomicBool::new(false),
+            front: std::sync::atomic::AtomicU8::new(FRONT_FREE),
             barrier: &barrier,
         };
         traction_rhs.set_split(self, threads, drift_split.load(Ordering::Relaxed));
@@ -615,6 +649,15 @@ impl<const D: usize> Simulation<D> {
                     let mut lowest = plan.chunks();
                     while let Some(c) = counter.claim(t == 0) {
                         lowest = lowest.min(c);
+                        // Items put aside go first once the solve is in: the chunks still to
+                        // claim then even out the threads' work (done after the last chunk,
+                        // they were the front thread's alone, and the other waited for it).
+                        if !waiting_items.is_empty() && ready.load(Ordering::Acquire) {
+                            for &e in &waiting_items {
+                                kick_ok &= force(e);
+                            }
+                            waiting_items.clear();
+                        }
                         for e in plan.chunk_start[c]..plan.chunk_start[c + 1] {
                             if plan.item_dependent[e] && !ready.load(Ordering::Acquire) {
                                 waiting_items.push(e);
@@ -902,7 +945,7 @@ impl<const D: usize> Simulation<D> {
             split..groups,
             std::slice::from_raw_parts_mut(parts.rows.0.add(back.start), back.len()),
         );
-        if !parts.front_rows_in() {
+        if !parts.front_rows_in(op, &self.u, t0 + dt) {
             return 0.0;
         }
         let rhs = std::slice::from_raw_parts_mut(parts.rows.0, back.end);
