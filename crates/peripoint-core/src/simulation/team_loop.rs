@@ -1027,7 +1027,8 @@ impl<const D: usize> Simulation<D> {
             });
         }
         if self.energy_now {
-            if let Some((bonds, _)) = &self.pd {
+            // Only a raised flag can leave a count (switching lowers it with the counts).
+            if let Some((bonds, _)) = self.pd.as_ref().filter(|(b, _)| b.any_broke_to_fpm.get()) {
                 if let Some(i) = bonds.broken_to_fpm[..self.n].iter().position(|&c| c > 0) {
                     return Err(PeriError::CrackReachedFpm {
                         step: self.step,
