@@ -413,6 +413,36 @@ impl BondStore {
             .filter(move |&e| self.partner[e] != dummy)
     }
 
+    /// Ask the CPU for the cache lines of node i's bond entries (partner, length, weight,
+    /// breaking length): in the SELL layout each of a node's entries sits in a line of its own,
+    /// and switching reads a few nodes' entries while the bond loop has not touched them for a
+    /// long time (FPM nodes). Requested together, the misses overlap instead of coming one by
+    /// one (a switched node took about 1.5 us in `activate`).
+    pub fn prefetch_entries(&self, i: usize) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            let lane = self.lane_of[i];
+            if lane == u32::MAX {
+                return;
+            }
+            let (s, l) = (lane as usize / LANES, lane as usize % LANES);
+            let start = self.slice_start[s] + l;
+            for k in 0..self.slice_width[s] as usize {
+                let e = start + k * LANES;
+                // SAFETY: e is an entry of the store; prefetching never faults anyway.
+                unsafe {
+                    _mm_prefetch::<_MM_HINT_T0>(self.partner.as_ptr().add(e) as *const i8);
+                    _mm_prefetch::<_MM_HINT_T0>(self.inv_length.as_ptr().add(e) as *const i8);
+                    _mm_prefetch::<_MM_HINT_T0>(self.weight.as_ptr().add(e) as *const i8);
+                    _mm_prefetch::<_MM_HINT_T0>(self.break_length2.as_ptr().add(e) as *const i8);
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = i;
+    }
+
     /// Whether slice s holds at least one PD lane (the kernel can skip the others).
     pub fn slice_active(&self, s: usize) -> bool {
         let real = (0..LANES).filter(|&l| (self.lane_node[s * LANES + l] as usize) < self.nodes);

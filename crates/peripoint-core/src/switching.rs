@@ -399,6 +399,9 @@ impl Switching {
                     .map(move |l| lane_node[s * LANES + l] as usize)
             })
             .collect();
+        for &i in &triggered {
+            store.prefetch_entries(i);
+        }
         for i in triggered {
             self.add(store, i, false, &mut new)?;
             let partners: Vec<(usize, f64)> = store
@@ -453,6 +456,10 @@ impl Switching {
                 self.add(store, j, true, &mut new)?;
             }
         }
+        for &i in &new {
+            store.prefetch_entries(i);
+        }
+        let before_buffer = new.len();
         if self.setup.buffer > 0.0 {
             let reach = 1.0 / (self.setup.buffer * (1.0 + 1e-9));
             for c in new.clone() {
@@ -465,6 +472,9 @@ impl Switching {
                     self.add(store, j, false, &mut new)?;
                 }
             }
+        }
+        for &i in &new[before_buffer..] {
+            store.prefetch_entries(i);
         }
         new.sort_unstable();
         for &i in &new {
