@@ -61,11 +61,10 @@ pub struct Switching {
     threshold: f64,
     switchable: Vec<bool>,
     /// The FPM nodes checked each step (`in_front`), as the bond-store slices that hold them
-    /// (ascending) with the lanes that are front nodes: the check runs slice by slice like the
-    /// bond loop, in the time loop's item of the slice (`check_slice`).
+    /// (ascending) and each slice's lanes that are front nodes: the check runs slice by slice
+    /// like the bond loop, in the time loop's item of the slice (`check_slice`).
     in_front: Vec<bool>,
     front_slices: Vec<u32>,
-    front_lanes: Vec<u8>,
     /// Per bond slice, its front lanes (0 for a slice without front nodes).
     front_of_slice: Vec<u8>,
     /// Set by `check_slice` when some slice had a hit: a step without one commits nothing.
@@ -230,7 +229,6 @@ impl Switching {
             in_front: vec![false; n],
             any_hit: AtomicBool::new(false),
             front_slices: Vec::new(),
-            front_lanes: Vec::new(),
             front_of_slice: vec![0; store.slices()],
             hits: (0..store.slices()).map(|_| AtomicU8::new(0)).collect(),
             mark: vec![false; n],
@@ -242,22 +240,17 @@ impl Switching {
     }
 
     /// `nodes` became PD: they leave the front, and their switchable FPM partners join it. The
-    /// slice list is updated in place (a merge of the few slices that change), not rebuilt
-    /// from the front's nodes: a switch event runs this, and a rebuild cost more than the
-    /// event's other work.
+    /// lanes change in place and the slice list is merged with the few slices that join, not
+    /// rebuilt from the front's nodes: a switch event runs this, and a rebuild cost more than
+    /// the event's other work.
     fn extend_front(&mut self, store: &BondStore, nodes: &[usize]) {
         let slot = |i: usize| {
             let lane = store.lane_of[i] as usize;
-            ((lane / LANES) as u32, 1u8 << (lane % LANES))
+            (lane / LANES, 1u8 << (lane % LANES))
         };
-        for &i in nodes {
-            if store.lane_of[i] == u32::MAX {
-                continue;
-            }
+        for &i in nodes.iter().filter(|&&i| store.lane_of[i] != u32::MAX) {
             let (s, bit) = slot(i);
-            if let Ok(f) = self.front_slices.binary_search(&s) {
-                self.front_lanes[f] &= !bit;
-            }
+            self.front_of_slice[s] &= !bit;
         }
         let mut added = Vec::new();
         for &i in nodes {
@@ -265,43 +258,32 @@ impl Switching {
                 let j = store.partner[e] as usize;
                 if j < store.nodes && store.fpm_node[j] && self.switchable[j] && !self.in_front[j] {
                     self.in_front[j] = true;
-                    added.push(slot(j));
+                    let (s, bit) = slot(j);
+                    self.front_of_slice[s] |= bit;
+                    added.push(s as u32);
                 }
             }
         }
         added.sort_unstable();
-        let (old_slices, old_lanes) = (
-            std::mem::take(&mut self.front_slices),
-            std::mem::take(&mut self.front_lanes),
-        );
-        let mut old = old_slices.into_iter().zip(old_lanes).peekable();
-        let mut new = added.into_iter().peekable();
-        let push = |s: u32, bits: u8, slices: &mut Vec<u32>, lanes: &mut Vec<u8>| {
-            if slices.last() == Some(&s) {
-                *lanes.last_mut().unwrap() |= bits;
-            } else if bits != 0 {
-                slices.push(s);
-                lanes.push(bits);
-            }
-        };
+        added.dedup();
+        // Merge the two ascending lists, keeping the slices that still have a front lane.
+        let old = std::mem::take(&mut self.front_slices);
+        let (mut a, mut b) = (old.into_iter().peekable(), added.into_iter().peekable());
         loop {
-            let next = match (old.peek(), new.peek()) {
-                (Some(a), Some(b)) if a.0 <= b.0 => old.next(),
-                (Some(_), Some(_)) | (None, Some(_)) => new.next(),
-                (Some(_), None) => old.next(),
+            let next = match (a.peek(), b.peek()) {
+                (Some(x), Some(y)) if x < y => a.next(),
+                (Some(x), Some(y)) if x == y => {
+                    b.next();
+                    a.next()
+                }
+                (Some(_), None) => a.next(),
+                (_, Some(_)) => b.next(),
                 (None, None) => break,
             };
-            let (s, bits) = next.unwrap();
-            push(s, bits, &mut self.front_slices, &mut self.front_lanes);
-        }
-        for &i in nodes {
-            if store.lane_of[i] != u32::MAX {
-                let (s, bit) = slot(i);
-                self.front_of_slice[s as usize] &= !bit;
+            let s = next.unwrap();
+            if self.front_of_slice[s as usize] != 0 {
+                self.front_slices.push(s);
             }
-        }
-        for (&s, &bits) in self.front_slices.iter().zip(&self.front_lanes) {
-            self.front_of_slice[s as usize] = bits;
         }
     }
 
