@@ -132,7 +132,7 @@ impl<const D: usize> RangeViews<D> {
     }
 
     /// `kick_and_drift_lanes` for the lanes in `live` of the 8 nodes first.. (a slice that
-    /// shares its nodes with others: the PD zone's edge, rows of switched nodes). Masked loads
+    /// shares its nodes with others: the PD zone's edge, rows of switched or massless nodes). Masked loads
     /// and stores: the other lanes' entries are neither read nor written (other items own
     /// them), and the live lanes get the bits of the scalar form.
     ///

@@ -513,7 +513,7 @@ impl FpmOperator {
     /// Drop the row of star k: its node switched to PD.
     pub fn drop_row(&mut self, k: usize) {
         self.star_active[k] = false;
-        self.row_slices.drop_row(k);
+        self.row_slices.drop_row(self.clouds.stars[k] as usize);
     }
 
     pub fn stars(&self) -> &[u32] {

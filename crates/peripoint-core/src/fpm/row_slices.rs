@@ -38,10 +38,9 @@ pub struct RowSlices {
     /// Star (operator index k) of each lane; u32::MAX for nodes that are no star and the
     /// padding of the last slice.
     pub lane_star: Vec<u32>,
-    /// Node of each lane (node 8s + l; the dummy 0 for padding lanes past the last node).
+    /// Node of each lane (node 8s + l: lane and node are the same index; the dummy 0 for
+    /// padding lanes past the last node).
     pub lane_node: Vec<u32>,
-    /// Lane of each star.
-    pub star_lane: Vec<u32>,
     pub slice_start: Vec<usize>,
     pub slice_width: Vec<u32>,
     /// Member node and coefficient blocks [xx, xy, yx, yy] of each entry.
@@ -77,26 +76,21 @@ impl RowSlices {
         grad: impl Fn(usize) -> &'a [[f64; 5]],
     ) -> Self {
         let slices = n.div_ceil(LANES);
-        let mut star_of = vec![u32::MAX; slices * LANES];
+        let mut lane_star = vec![u32::MAX; slices * LANES];
         for (k, &i) in nodes.iter().enumerate() {
-            star_of[i as usize] = k as u32;
+            lane_star[i as usize] = k as u32;
         }
-        let len = |lane: usize| match star_of[lane] {
+        let len = |lane: usize| match lane_star[lane] {
             u32::MAX => 0,
             k => row(k as usize).0.len(),
         };
         let mut r = RowSlices {
-            lane_star: star_of.clone(),
             lane_node: (0..slices * LANES)
                 .map(|k| if k < n { k as u32 } else { 0 })
                 .collect(),
-            star_lane: vec![0; nodes.len()],
             slice_start: vec![0],
             ..Default::default()
         };
-        for (k, &i) in nodes.iter().enumerate() {
-            r.star_lane[k] = i;
-        }
         for s in 0..slices {
             let width = (s * LANES..(s + 1) * LANES).map(len).max().unwrap_or(0);
             r.slice_width.push(width as u32);
@@ -123,7 +117,7 @@ impl RowSlices {
                 if len(lane) == 0 {
                     continue;
                 }
-                let k = star_of[lane] as usize;
+                let k = lane_star[lane] as usize;
                 let (members, blocks) = row(k);
                 let g = grad(k);
                 for (m, (&node, b)) in members.iter().zip(blocks).enumerate() {
@@ -139,6 +133,7 @@ impl RowSlices {
             }
         }
         let lens: Vec<usize> = (0..slices * LANES).map(len).collect();
+        r.lane_star = lane_star;
         r.find_stencils(n, &lens, &grads);
         r
     }
@@ -299,10 +294,9 @@ impl RowSlices {
         self.lane_live[s] != 0
     }
 
-    /// Drop the row of star k (its node switched to PD).
-    pub fn drop_row(&mut self, k: usize) {
-        let lane = self.star_lane[k] as usize;
-        self.lane_live[lane / LANES] &= !(1 << (lane % LANES));
+    /// Drop the row of the star at `node` (it switched to PD).
+    pub fn drop_row(&mut self, node: usize) {
+        self.lane_live[node / LANES] &= !(1 << (node % LANES));
     }
 
     /// f[c][node] = (K u)_node,c for the live rows of slice s.
@@ -541,8 +535,7 @@ mod tests {
             let i = i as usize;
             assert!((a.0[i] - rx).abs() <= 1e-12 * 1e-5 && (a.1[i] - ry).abs() <= 1e-12 * 1e-5);
             // The strain of the stencil path against the rows' own gradient weights.
-            let lane = fast.star_lane[k] as usize;
-            let (s, l) = (lane / LANES, lane % LANES);
+            let (s, l) = (i / LANES, i % LANES);
             let g = unsafe { fast.gradient_stencil_slice(&u, s) }.expect("a stencil slice");
             let mut want = [0.0; 4];
             for (&j, w) in members[k].iter().zip(&grads[k]) {

@@ -346,7 +346,7 @@ struct Solved<'a, const D: usize> {
 struct TractionRhs<'a> {
     rows: Shared<f64>,
     split: AtomicUsize,
-    /// FRONT_FREE, FRONT_TAKEN (thread 1 fills it), FRONT_DONE, or FRONT_OWN (thread 0 did).
+    /// FRONT_FREE, FRONT_TAKEN (by the thread filling it), or FRONT_DONE (thread 1 filled it).
     front: std::sync::atomic::AtomicU8,
     /// Poisoned when a thread failed: thread 0 then stops waiting for the front rows.
     barrier: &'a SpinBarrier,
@@ -373,11 +373,16 @@ impl TractionRhs<'_> {
     }
 
     /// Take the front part if no thread has: true if the caller is to fill it.
-    fn take_front(&self, state: u8) -> bool {
+    fn take_front(&self) -> bool {
         self.split.load(Ordering::Relaxed) > 0
             && self
                 .front
-                .compare_exchange(FRONT_FREE, state, Ordering::Acquire, Ordering::Relaxed)
+                .compare_exchange(
+                    FRONT_FREE,
+                    FRONT_TAKEN,
+                    Ordering::Acquire,
+                    Ordering::Relaxed,
+                )
                 .is_ok()
     }
 
@@ -398,7 +403,7 @@ impl TractionRhs<'_> {
     /// # Safety
     /// As for `fill`.
     unsafe fn fill_front(&self, op: &FpmOperator, u: &[Vec<f64>], t: f64) {
-        if self.take_front(FRONT_TAKEN) {
+        if self.take_front() {
             self.fill(op, u, t);
             self.front.store(FRONT_DONE, Ordering::Release);
         }
@@ -410,7 +415,7 @@ impl TractionRhs<'_> {
     /// # Safety
     /// As for `fill`.
     unsafe fn front_rows_in(&self, op: &FpmOperator, u: &[Vec<f64>], t: f64) -> bool {
-        if self.take_front(FRONT_OWN) {
+        if self.take_front() {
             self.fill(op, u, t);
         } else if self.split.load(Ordering::Relaxed) > 0 {
             wait_until(|| {
@@ -424,7 +429,6 @@ impl TractionRhs<'_> {
 const FRONT_FREE: u8 = 0;
 const FRONT_TAKEN: u8 = 1;
 const FRONT_DONE: u8 = 2;
-const FRONT_OWN: u8 = 3;
 
 impl<const D: usize> Simulation<D> {
     /// Advance `steps` steps with the whole pool (see the module doc).
