@@ -172,6 +172,51 @@ impl<const D: usize> RangeViews<D> {
         ok
     }
 
+    /// `kick_and_drift_masked` with whole-vector loads and stores: the other lanes' entries are
+    /// read and written back unchanged (a blend), which costs about what the full kick does,
+    /// where the masked stores of AVX2 (`vmaskmovpd`) cost several times that on AMD Zen.
+    ///
+    /// # Safety
+    /// As for `kick_and_drift_lanes`, for the live lanes; and no other thread may write any of
+    /// the 8 nodes' entries of a, v or `next` meanwhile (the force plan keeps every item of an
+    /// 8-node group on one thread, `ForcePlan`).
+    #[inline(always)]
+    pub unsafe fn kick_and_drift_blended(
+        &self,
+        next: &[*mut f64; D],
+        coefficients: [f64; 3],
+        half: bool,
+        first: usize,
+        live: u8,
+    ) -> bool {
+        use crate::simd::F64x8;
+        const L: usize = crate::bonds::LANES;
+        let [inv_rho, damping, dt] = coefficients;
+        let (half_dt, dt_v) = (F64x8::splat(0.5 * dt), F64x8::splat(dt));
+        let (inv_rho, damping) = (F64x8::splat(inv_rho), F64x8::splat(damping));
+        let mut ok = true;
+        for d in 0..D {
+            let v_old = F64x8::load(self.v[d].add(first));
+            let a_old = F64x8::load(self.a[d].add(first));
+            let next_old = F64x8::load(next[d].add(first));
+            let f = F64x8::load(self.f[d].add(first));
+            let u = F64x8::load(self.u[d].add(first));
+            let mut v = v_old;
+            if !half {
+                v = v + half_dt * a_old;
+            }
+            let a = f * inv_rho - damping * v;
+            v = v + half_dt * a;
+            let un = u + dt_v * (v + half_dt * a);
+            let lanes = v.to_array();
+            ok &= (0..L).all(|l| live & (1 << l) == 0 || lanes[l].is_finite());
+            a.select(live, a_old).store(self.a[d].add(first));
+            v.select(live, v_old).store(self.v[d].add(first));
+            un.select(live, next_old).store(next[d].add(first));
+        }
+        ok
+    }
+
     /// `kick_and_drift_lanes` over the nodes `nodes`.
     ///
     /// # Safety

@@ -56,6 +56,10 @@ mod imp {
         unsafe { _mm512_maskz_mul_pd(bits, a, b) }
     }
     #[inline(always)]
+    pub fn select(bits: u8, a: Inner, b: Inner) -> Inner {
+        unsafe { _mm512_mask_blend_pd(bits, b, a) }
+    }
+    #[inline(always)]
     pub fn gt(a: Inner, b: Inner) -> u8 {
         unsafe { _mm512_cmp_pd_mask::<_CMP_GT_OQ>(a, b) }
     }
@@ -181,6 +185,16 @@ mod imp {
         }
     }
     #[inline(always)]
+    pub fn select(bits: u8, a: Inner, b: Inner) -> Inner {
+        let m = lanes(bits);
+        unsafe {
+            [
+                _mm256_blendv_pd(b[0], a[0], _mm256_castsi256_pd(m[0])),
+                _mm256_blendv_pd(b[1], a[1], _mm256_castsi256_pd(m[1])),
+            ]
+        }
+    }
+    #[inline(always)]
     fn cmp<const OP: i32>(a: Inner, b: Inner) -> u8 {
         unsafe {
             let lo = _mm256_movemask_pd(_mm256_cmp_pd::<OP>(a[0], b[0]));
@@ -293,6 +307,10 @@ mod imp {
         })
     }
     #[inline(always)]
+    pub fn select(bits: u8, a: Inner, b: Inner) -> Inner {
+        std::array::from_fn(|l| if bits & (1 << l) != 0 { a[l] } else { b[l] })
+    }
+    #[inline(always)]
     pub fn gt(a: Inner, b: Inner) -> u8 {
         mask(a, b, |x, y| x > y)
     }
@@ -368,6 +386,11 @@ impl F64x8 {
     #[inline(always)]
     pub fn maskz_mul(self, bits: u8, b: Self) -> Self {
         F64x8(imp::maskz_mul(bits, self.0, b.0))
+    }
+    /// self in the lanes of `bits`, b in the others.
+    #[inline(always)]
+    pub fn select(self, bits: u8, b: Self) -> Self {
+        F64x8(imp::select(bits, self.0, b.0))
     }
     /// The lanes where self > b (false where either is NaN).
     #[inline(always)]
@@ -454,10 +477,15 @@ mod tests {
             let m = F64x8::splat(2.0)
                 .maskz_mul(bits, F64x8::splat(3.0))
                 .to_array();
+            let picked = F64x8::splat(-1.0)
+                .select(bits, F64x8::splat(f64::NAN))
+                .to_array();
             for l in 0..8 {
                 let on = bits & (1 << l) != 0;
                 assert_eq!(v[l], if on { data[l] } else { 0.0 });
                 assert_eq!(m[l], if on { 6.0 } else { 0.0 });
+                assert_eq!(picked[l] == -1.0, on);
+                assert_eq!(picked[l].is_nan(), !on);
             }
         }
     }

@@ -86,6 +86,14 @@ pub(super) struct ForcePlan {
     /// zone grows, and the plan is cut anew when it grew by a tenth.
     pd_nodes: usize,
     switched_since: usize,
+    /// Whether every item's lanes are the nodes of one group of 8 (first = 8g..8g+8, as bond and
+    /// row slices are when every node has a slice lane). Chunks then hold whole groups, so the
+    /// items that write a group's entries run on one thread, one after the other, and the kick
+    /// of a partly live slice may write all 8 lanes back (`kick_and_drift_blended`). The other
+    /// writers of those entries in phase 2 wait for nobody: the traction solve (massless and
+    /// prescribed nodes) runs before `ready`, and an item with such a node among its lanes (live
+    /// or not) waits for `ready` (`dependencies`); phase 3 runs alone.
+    groups_aligned: bool,
     /// Nodes in no lane of the items (nodes without bonds): no item drifts them, phase 3
     /// does. The massless FPM boundary nodes are in no lane either; the traction solve drifts
     /// them. Every other node is in a PD or FPM lane of the plan until it is cut anew (a
@@ -168,11 +176,15 @@ impl ForcePlan {
         let mut chunk_start = vec![0];
         let mut work = 0;
         let mut items_in = 0;
+        // A chunk ends only where the 8-node group of the items changes: a bond slice and the
+        // row slice of the same nodes then go to one thread (see `groups_aligned`).
+        let group = |k: usize| keyed.get(k).map(|item| item.0 as usize / LANES);
         for (k, item) in keyed.iter().enumerate() {
             work += item.3;
             items_in += 1;
-            if (work >= per_chunk && items_in >= MIN_SLICES_PER_CHUNK)
-                || items_in >= MAX_SLICES_PER_CHUNK
+            if ((work >= per_chunk && items_in >= MIN_SLICES_PER_CHUNK)
+                || items_in >= MAX_SLICES_PER_CHUNK)
+                && group(k + 1) != group(k)
             {
                 chunk_start.push(k + 1);
                 work = 0;
@@ -187,7 +199,8 @@ impl ForcePlan {
             real_of[sl as usize] = real;
         }
         let mut covered = vec![false; sim.n];
-        for &(_, item, ..) in &keyed {
+        let mut groups_aligned = true;
+        for &(first, item, ..) in &keyed {
             let sl = (item & !FPM_ITEM) as usize;
             let (lane_node, live) = if item & FPM_ITEM == 0 {
                 let b = &sim.pd.as_ref().expect("bond items need a bond store").0;
@@ -205,6 +218,11 @@ impl ForcePlan {
                     *c = true;
                 }
             }
+            // Every real lane, live or not, in the group of the item's first node.
+            groups_aligned &= first as usize % LANES == 0
+                && lane_node[sl * LANES..(sl + 1) * LANES]
+                    .iter()
+                    .all(|&i| i as usize >= sim.n || i / LANES as u32 == first / LANES as u32);
         }
         ForcePlan {
             // The massless nodes drift with the traction solve (`after_drift`).
@@ -221,6 +239,7 @@ impl ForcePlan {
                     }
                 })
                 .collect(),
+            groups_aligned,
             pd_nodes: sim.is_fpm[..sim.n].iter().filter(|&&f| !f).count(),
             switched_since: 0,
             items: keyed.iter().map(|k| k.1).collect(),
@@ -604,6 +623,9 @@ impl<const D: usize> Simulation<D> {
                         {
                             if live == u8::MAX {
                                 return views.kick_and_drift_lanes(&next, k, !fused, first);
+                            }
+                            if plan.groups_aligned {
+                                return views.kick_and_drift_blended(&next, k, !fused, first, live);
                             }
                             return views.kick_and_drift_masked(&next, k, !fused, first, live);
                         }
