@@ -219,7 +219,7 @@ impl ForcePlan {
                 }
             }
             // Every real lane, live or not, in the group of the item's first node.
-            groups_aligned &= first as usize % LANES == 0
+            groups_aligned &= (first as usize).is_multiple_of(LANES)
                 && lane_node[sl * LANES..(sl + 1) * LANES]
                     .iter()
                     .all(|&i| i as usize >= sim.n || i / LANES as u32 == first / LANES as u32);
