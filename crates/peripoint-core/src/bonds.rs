@@ -126,6 +126,10 @@ pub struct BondStore {
     pub no_fail: Vec<bool>,
     /// The compact form of the slices of regular grid rows (`stencil`).
     pub stencils: Stencils,
+    /// Per slot row (entry / LANES), bit l set where lane l's entry is a bond of its family
+    /// (not padding): with the intact bytes and a stencil's slot table, a node's family is
+    /// read from a few cache lines (`family`).
+    pub in_family: Vec<u8>,
 }
 
 impl BondStore {
@@ -369,8 +373,16 @@ impl BondStore {
             breaking: spec.breaking,
             no_fail: spec.no_fail.to_vec(),
             stencils: Stencils::default(),
+            in_family: Vec::new(),
         };
         store.stencils = Stencils::find(&mut store, &coords);
+        // After `find`, which may move a stencil slice's entries to their slots.
+        let dummy = n as u32;
+        store.in_family = store
+            .partner
+            .chunks_exact(LANES)
+            .map(|row| (0..LANES).fold(0u8, |m, l| m | (((row[l] != dummy) as u8) << l)))
+            .collect();
         Ok((store, coords))
     }
 
@@ -413,6 +425,60 @@ impl BondStore {
             .filter(move |&e| self.partner[e] != dummy)
     }
 
+    /// Node i's family as (entry, partner, 1/|xi|), notch-cut and broken bonds included, in
+    /// the order of `entries`. Where i's slice is a stencil, from the slot table and the
+    /// per-slot-row bytes: a node switching to PD reads a few cache lines instead of one line
+    /// per bond and array (the SELL layout puts each of a node's entries on a line of its
+    /// own, and an FPM node's lines are cold).
+    pub fn family(&self, i: usize) -> Family<'_> {
+        let lane = self.lane_of[i];
+        let (s, l, width) = if lane == u32::MAX {
+            (0, 0, 0)
+        } else {
+            let lane = lane as usize;
+            let s = lane / LANES;
+            (s, lane % LANES, self.slice_width[s] as usize)
+        };
+        let table = match self.stencils.of_slice.get(s) {
+            Some(&t) if width > 0 && t != crate::stencil::GENERAL => {
+                Some(self.stencils.start[t as usize])
+            }
+            _ => None,
+        };
+        Family {
+            store: self,
+            node: i,
+            start: self.slice_start.get(s).map_or(0, |&e| e + l),
+            lane: l,
+            table,
+            k: 0,
+            width,
+        }
+    }
+
+    /// Whether bond entry e carries force (not broken, cut or padding): its intact bit.
+    #[inline]
+    pub fn is_intact(&self, e: usize) -> bool {
+        self.stencils.intact[e / LANES] & (1 << (e % LANES)) != 0
+    }
+
+    /// The entry of the bond from j to i, if i is in j's family. In a stencil slice, the slot
+    /// of offset i - j (a slot table's offsets are distinct).
+    pub fn reverse_entry(&self, j: usize, i: usize) -> Option<usize> {
+        let f = self.family(j);
+        match f.table {
+            Some(t0) => {
+                let offsets = &self.stencils.offset[t0..t0 + f.width];
+                let k = offsets
+                    .iter()
+                    .position(|&o| o == i as isize - j as isize)?;
+                let e = f.start + k * LANES;
+                (self.in_family[e / LANES] & (1 << f.lane) != 0).then_some(e)
+            }
+            None => f.into_iter().find(|&(_, p, _)| p == i).map(|(e, ..)| e),
+        }
+    }
+
     /// Ask the CPU for the cache lines of node i's bond entries (partner, length, weight,
     /// breaking length): in the SELL layout each of a node's entries sits in a line of its own,
     /// and switching reads a few nodes' entries while the bond loop has not touched them for a
@@ -428,14 +494,18 @@ impl BondStore {
             }
             let (s, l) = (lane as usize / LANES, lane as usize % LANES);
             let start = self.slice_start[s] + l;
+            // A stencil slice's family comes from its slot table (`family`): only the breaking
+            // lengths that `activate` writes are per entry.
+            let stencil = self.stencils.of_slice[s] != crate::stencil::GENERAL;
             for k in 0..self.slice_width[s] as usize {
                 let e = start + k * LANES;
                 // SAFETY: e is an entry of the store; prefetching never faults anyway.
                 unsafe {
-                    _mm_prefetch::<_MM_HINT_T0>(self.partner.as_ptr().add(e) as *const i8);
-                    _mm_prefetch::<_MM_HINT_T0>(self.inv_length.as_ptr().add(e) as *const i8);
-                    _mm_prefetch::<_MM_HINT_T0>(self.weight.as_ptr().add(e) as *const i8);
                     _mm_prefetch::<_MM_HINT_T0>(self.break_length2.as_ptr().add(e) as *const i8);
+                    if !stencil {
+                        _mm_prefetch::<_MM_HINT_T0>(self.partner.as_ptr().add(e) as *const i8);
+                        _mm_prefetch::<_MM_HINT_T0>(self.inv_length.as_ptr().add(e) as *const i8);
+                    }
                 }
             }
         }
@@ -461,30 +531,64 @@ impl BondStore {
         let (s, l) = (lane as usize / LANES, lane as usize % LANES);
         self.fpm_node[i] = false;
         self.lane_active[s] |= 1 << l;
-        let entries: Vec<usize> = self.entries(i).collect();
-        for e in entries {
-            if self.weight[e] == 0.0 {
+        let family: Vec<(usize, usize, f64)> = self.family(i).collect();
+        for (e, j, il) in family {
+            if !self.is_intact(e) {
                 continue; // cut by a notch
             }
-            let j = self.partner[e] as usize;
-            // Only a bond that broke has weight 0 here (the pair is not cut, so neither is its
-            // reverse), and a node without a broken bond needs no search.
+            // Only a bond that broke is not intact here (the pair is not cut, so neither is
+            // its reverse), and a node without a broken bond needs no search.
             let reverse_broken = !self.fpm_node[j]
                 && self.broken[j] != 0
-                && self
-                    .entries(j)
-                    .find(|&r| self.partner[r] as usize == i)
-                    .is_some_and(|r| self.weight[r] == 0.0);
+                && self.reverse_entry(j, i).is_some_and(|r| !self.is_intact(r));
             if reverse_broken {
                 self.weight[e] = 0.0;
                 self.stencils.intact[e / LANES] &= !(1 << (e % LANES));
                 self.break_length2[e] = f64::INFINITY;
                 self.broken[i] += 1;
             } else if self.breaking && !self.no_fail[i] && !self.no_fail[j] {
-                self.break_length2[e] = break_length2(self.critical_stretch, self.inv_length[e]);
+                self.break_length2[e] = break_length2(self.critical_stretch, il);
             }
         }
         true
+    }
+}
+
+/// The iterator of `BondStore::family`.
+pub struct Family<'a> {
+    store: &'a BondStore,
+    node: usize,
+    /// Entry of slot 0 of the node's lane.
+    start: usize,
+    lane: usize,
+    /// Where the slot table of the node's stencil starts (None: a general slice).
+    table: Option<usize>,
+    k: usize,
+    width: usize,
+}
+
+impl Iterator for Family<'_> {
+    type Item = (usize, usize, f64);
+    #[inline]
+    fn next(&mut self) -> Option<Self::Item> {
+        let b = self.store;
+        while self.k < self.width {
+            let k = self.k;
+            self.k += 1;
+            let e = self.start + k * LANES;
+            if b.in_family[e / LANES] & (1 << self.lane) == 0 {
+                continue;
+            }
+            return Some(match self.table {
+                Some(t0) => {
+                    let st = &b.stencils;
+                    let j = (self.node as isize + st.offset[t0 + k]) as usize;
+                    (e, j, st.inv_length[t0 + k])
+                }
+                None => (e, b.partner[e] as usize, b.inv_length[e]),
+            });
+        }
+        None
     }
 }
 

@@ -254,8 +254,7 @@ impl Switching {
         }
         let mut added = Vec::new();
         for &i in nodes {
-            for e in store.entries(i) {
-                let j = store.partner[e] as usize;
+            for (_, j, _) in store.family(i) {
                 if j < store.nodes && store.fpm_node[j] && self.switchable[j] && !self.in_front[j] {
                     self.in_front[j] = true;
                     let (s, bit) = slot(j);
@@ -387,9 +386,9 @@ impl Switching {
         for i in triggered {
             self.add(store, i, false, &mut new)?;
             let partners: Vec<(usize, f64)> = store
-                .entries(i)
-                .filter(|&e| store.weight[e] != 0.0)
-                .map(|e| (store.partner[e] as usize, store.inv_length[e]))
+                .family(i)
+                .filter(|&(e, ..)| store.is_intact(e))
+                .map(|(_, j, il)| (j, il))
                 .collect();
             for (j, il) in partners {
                 if pair_measure(self.setup.measure, x, u, i, j, il) >= self.threshold {
@@ -446,9 +445,9 @@ impl Switching {
             let reach = 1.0 / (self.setup.buffer * (1.0 + 1e-9));
             for c in new.clone() {
                 let near: Vec<usize> = store
-                    .entries(c)
-                    .filter(|&e| store.inv_length[e] >= reach)
-                    .map(|e| store.partner[e] as usize)
+                    .family(c)
+                    .filter(|&(_, _, il)| il >= reach)
+                    .map(|(_, j, _)| j)
                     .collect();
                 for j in near {
                     self.add(store, j, false, &mut new)?;

@@ -174,3 +174,36 @@ fn equal_bonds_of_a_stencil_slice_get_equal_data() {
     assert_eq!(total, st.directed_bonds);
     assert!((0..st.nodes).all(|i| st.entries(i).count() == st.family_size[i] as usize));
 }
+
+/// `family` (slot tables and per-slot-row bytes where a slice is a stencil) reads what the
+/// per-bond arrays hold, and `reverse_entry` finds the bond back, on stencil and general
+/// slices and after bonds broke.
+#[test]
+fn compact_family_reads_match_the_bond_arrays() {
+    for stencils in [true, false] {
+        let (mut st, x) = store(true, None);
+        if !stencils {
+            st.stencils.of_slice.fill(GENERAL);
+        }
+        run_passes(&mut st, &x);
+        assert!(st.broken_bonds() > 400);
+        for i in 0..st.nodes {
+            let from_arrays: Vec<(usize, usize, u64)> = st
+                .entries(i)
+                .map(|e| (e, st.partner[e] as usize, st.inv_length[e].to_bits()))
+                .collect();
+            let compact: Vec<(usize, usize, u64)> = st
+                .family(i)
+                .map(|(e, j, il)| (e, j, il.to_bits()))
+                .collect();
+            assert_eq!(compact, from_arrays, "node {i}");
+            for (e, j, _) in compact {
+                assert_eq!(st.is_intact(e), st.weight[e] != 0.0, "entry {e}");
+                let reverse = st.entries(j).find(|&r| st.partner[r] as usize == i);
+                assert_eq!(st.reverse_entry(j, i), reverse, "bond {j} -> {i}");
+            }
+        }
+        // A node outside j's family has no reverse entry.
+        assert_eq!(st.reverse_entry(0, st.nodes - 1), None);
+    }
+}
