@@ -469,9 +469,7 @@ impl BondStore {
         match f.table {
             Some(t0) => {
                 let offsets = &self.stencils.offset[t0..t0 + f.width];
-                let k = offsets
-                    .iter()
-                    .position(|&o| o == i as isize - j as isize)?;
+                let k = offsets.iter().position(|&o| o == i as isize - j as isize)?;
                 let e = f.start + k * LANES;
                 (self.in_family[e / LANES] & (1 << f.lane) != 0).then_some(e)
             }

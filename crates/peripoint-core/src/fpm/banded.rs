@@ -194,6 +194,15 @@ impl BandedLu {
 
     /// Solve A x = b in place (`b` in the original order); `work` is scratch.
     pub fn solve(&self, b: &mut [f64], work: &mut Vec<f64>) {
+        let x = self.solve_in_order(b, work);
+        for (o, v) in b.iter_mut().enumerate() {
+            *v = x[self.new_of[o]];
+        }
+    }
+
+    /// Solve A x = b (`b` in the original order) and return x in the solve's order: entry p
+    /// is unknown `order()[p]`. `work` is scratch and holds the result.
+    pub fn solve_in_order<'w>(&self, b: &[f64], work: &'w mut Vec<f64>) -> &'w [f64] {
         let n = self.n;
         assert!(b.len() == n);
         // x[pad + i] holds unknown i, with zeros either side: the windows read up to w past
@@ -209,9 +218,12 @@ impl BandedLu {
         } else {
             self.solve_in_memory(work);
         }
-        for (o, v) in b.iter_mut().enumerate() {
-            *v = work[pad + self.new_of[o]];
-        }
+        &work[pad..pad + n]
+    }
+
+    /// The original index of each unknown in the solve's order.
+    pub fn order(&self) -> &[usize] {
+        &self.old_of
     }
 
     /// Rows of the stored factors: n rounded up to the window (zero rows beyond n).

@@ -104,6 +104,13 @@ struct TractionSolve {
     faces: Vec<usize>,
     /// The traction rows restricted to the known (non-boundary) dofs, the right-hand side.
     known: KnownRows,
+    /// Per row, its face's target traction component, and which of `amplitudes` scales it
+    /// (the distinct amplitudes of the faces, each evaluated once per right-hand side).
+    target: Vec<f64>,
+    amplitude_of: Vec<u8>,
+    amplitudes: Vec<Amplitude>,
+    /// The dof of each unknown in the LU's order (`BandedLu::solve_in_order`).
+    dof_in_order: Vec<u32>,
 }
 
 /// The traction rows over the known nodes, in groups of the rows of one boundary node (its x and
@@ -139,7 +146,13 @@ impl KnownRows {
 impl TractionSolve {
     /// The solve for the boundary dofs `dofs` of n nodes, each with its traction row (all
     /// columns) and the faces that give its target; None without boundary dofs.
-    fn build(n: usize, dofs: Vec<u32>, rows: Rows, faces: Vec<usize>) -> Result<Option<Self>> {
+    fn build(
+        n: usize,
+        dofs: Vec<u32>,
+        rows: Rows,
+        faces: Vec<usize>,
+        all_faces: &[Face],
+    ) -> Result<Option<Self>> {
         if dofs.is_empty() {
             return Ok(None);
         }
@@ -214,18 +227,38 @@ impl TractionSolve {
             known.ptr.push(kept);
             r += 1 + pair as usize;
         }
+        let mut amplitudes: Vec<Amplitude> = Vec::new();
+        let mut amplitude_of = Vec::with_capacity(nb);
+        for &fi in &faces {
+            let a = all_faces[fi].amplitude;
+            let k = amplitudes.iter().position(|&b| b == a).unwrap_or_else(|| {
+                amplitudes.push(a);
+                amplitudes.len() - 1
+            });
+            amplitude_of.push(u8::try_from(k).map_err(|_| {
+                PeriError::input("fpm", "more than 256 distinct traction amplitudes")
+            })?);
+        }
+        let target = (0..nb)
+            .map(|r| all_faces[faces[r]].traction[dofs[r] as usize & 1])
+            .collect();
+        let dof_in_order = lu.order().iter().map(|&o| dofs[o]).collect();
         Ok(Some(TractionSolve {
             known,
             dofs,
             rows,
             lu,
             faces,
+            target,
+            amplitude_of,
+            amplitudes,
+            dof_in_order,
         }))
     }
 
     /// The same without the dofs of `nodes` (they stop being unknowns of the traction
     /// conditions and become known displacements).
-    fn without(&self, n: usize, nodes: &[bool]) -> Result<Option<Self>> {
+    fn without(&self, n: usize, nodes: &[bool], all_faces: &[Face]) -> Result<Option<Self>> {
         let mut dofs = Vec::new();
         let mut rows = Rows::default();
         let mut faces = Vec::new();
@@ -239,7 +272,7 @@ impl TractionSolve {
                 );
             }
         }
-        Self::build(n, dofs, rows, faces)
+        Self::build(n, dofs, rows, faces, all_faces)
     }
 }
 
@@ -449,7 +482,7 @@ impl FpmOperator {
                 );
             }
         }
-        let traction = TractionSolve::build(n, bnd_dofs, bnd_rows, bnd_faces)?;
+        let traction = TractionSolve::build(n, bnd_dofs, bnd_rows, bnd_faces, faces)?;
         let face_count = star_faces.iter().map(|f| f.len() as u8).collect();
         Ok(FpmOperator {
             clouds,
@@ -505,7 +538,7 @@ impl FpmOperator {
             .collect();
         self.massless.retain(kept);
         if let Some(ts) = &self.traction {
-            self.traction = ts.without(n, &gone)?;
+            self.traction = ts.without(n, &gone, &self.faces)?;
         }
         Ok(())
     }
@@ -645,12 +678,15 @@ impl FpmOperator {
         let Some(ts) = &self.traction else { return };
         let k = &ts.known;
         let offset = self.traction_rows(groups.clone()).start;
+        let mut amplitude = [0.0; 256];
+        for (a, amp) in amplitude.iter_mut().zip(&ts.amplitudes) {
+            *a = amp.at(t);
+        }
         for g in groups {
             let known = k.dots(g, u);
             let r0 = k.first[g] as usize;
             for (r, known) in (r0..r0 + k.count[g] as usize).zip(known) {
-                let f = &self.faces[ts.faces[r]];
-                rhs[r - offset] = f.amplitude.at(t) * f.traction[ts.dofs[r] as usize & 1] - known;
+                rhs[r - offset] = amplitude[ts.amplitude_of[r] as usize] * ts.target[r] - known;
             }
         }
     }
@@ -660,6 +696,22 @@ impl FpmOperator {
     pub fn solve_traction_rhs(&self, rhs: &mut [f64], work: &mut Vec<f64>) {
         if let Some(ts) = &self.traction {
             ts.lu.solve(rhs, work);
+        }
+    }
+
+    /// `solve_traction_rhs`, handing each massless dof (2 node + component) and its value to
+    /// `set` instead of writing `rhs` back (in the LU's order: no permutation back).
+    pub fn solve_traction_rhs_into(
+        &self,
+        rhs: &[f64],
+        work: &mut Vec<f64>,
+        mut set: impl FnMut(usize, f64),
+    ) {
+        if let Some(ts) = &self.traction {
+            let x = ts.lu.solve_in_order(rhs, work);
+            for (&dof, &v) in ts.dof_in_order.iter().zip(x) {
+                set(dof as usize, v);
+            }
         }
     }
 

@@ -342,6 +342,8 @@ struct Phase2 {
     /// The massless displacements just solved for: the next step's `massless_old`, kept here
     /// so that phase 3 swaps them in instead of reading them back.
     massless_new: Vec<[f64; 2]>,
+    /// Scratch of the traction solve (`Solved::packed`).
+    packed: (Vec<[f64; 2]>, Vec<[f64; 2]>),
 }
 
 /// Where the traction solve leaves what it found besides the massless displacements.
@@ -353,6 +355,8 @@ struct Solved<'a, const D: usize> {
     energy: *mut f64,
     /// The massless displacements solved for (`Phase2::massless_new`).
     massless: &'a mut Vec<[f64; 2]>,
+    /// Scratch for the massless nodes' velocities and drifts, packed (`Phase2::packed`).
+    packed: (&'a mut Vec<[f64; 2]>, &'a mut Vec<[f64; 2]>),
 }
 
 /// The right-hand side of the traction solve, filled in two parts at once (phase 2): thread 1
@@ -491,6 +495,7 @@ impl<const D: usize> Simulation<D> {
             scratch: std::mem::take(&mut self.traction_work),
             traction_work: 0.0,
             massless_new: Vec::new(),
+            packed: Default::default(),
         });
         // Sized once: massless nodes only leave the traction solve during a run.
         let mut rhs_rows = std::mem::take(&mut self.traction_rhs);
@@ -538,6 +543,15 @@ impl<const D: usize> Simulation<D> {
         let force_out: [Shared<f64>; D] = std::array::from_fn(|d| Shared(self.f[d].as_mut_ptr()));
         let energy_out = Shared(self.node_energy.as_mut_ptr());
         let (n, dt, inv_rho, damping) = (self.n, self.dt, 1.0 / self.density, self.damping);
+        // A massless node's acceleration is 0, and nothing writes it during the run (no item
+        // owns the node, and no body load acts on it): the traction solve need not.
+        if let Some(op) = &self.fpm {
+            for &i in &op.massless {
+                for d in 0..D {
+                    self.a[d][i as usize] = 0.0;
+                }
+            }
+        }
         self.begin_step(None);
         let sim = Shared(self as *mut Self);
         // Closures capture the wrappers, not their raw fields (which are not Sync).
@@ -584,6 +598,7 @@ impl<const D: usize> Simulation<D> {
                             next: &next,
                             energy: energy_out.0,
                             massless: &mut p.massless_new,
+                            packed: (&mut p.packed.0, &mut p.packed.1),
                         };
                         p.traction_work =
                             unsafe { s.after_drift(&views, traction_rhs, &mut p.scratch, out) };
@@ -974,25 +989,38 @@ impl<const D: usize> Simulation<D> {
         if !parts.front_rows_in(op, &self.u, t0 + dt) {
             return 0.0;
         }
-        let rhs = std::slice::from_raw_parts_mut(parts.rows.0, back.end);
-        op.solve_traction_rhs(rhs, scratch);
-        for (dof, val) in op.massless_dofs().zip(rhs.iter()) {
-            *views.u[dof & 1].add(dof >> 1) = *val;
-        }
+        let rhs = std::slice::from_raw_parts(parts.rows.0, back.end);
+        op.solve_traction_rhs_into(rhs, scratch, |dof, val| {
+            *views.u[dof & 1].add(dof >> 1) = val;
+        });
+        // v = (u - u_old) / dt and the drift of `drift_into_next` with a = 0 (massless: a first
+        // half kick leaves v as it is; `run_team` zeroed their a, which nothing else writes),
+        // so the node moves at v; the next solve replaces that guess unless the node switches
+        // to PD meanwhile. Computed over the packed arrays first (the divisions vectorise), then
+        // scattered; no item touches these nodes, so their lines stay on this thread.
         let old = &self.massless_old;
-        solved.resize(op.massless.len(), [0.0; 2]);
-        for (k, &i) in op.massless.iter().enumerate() {
+        let nm = op.massless.len();
+        solved.resize(nm, [0.0; 2]);
+        for (s, &i) in solved.iter_mut().zip(&op.massless) {
+            *s = [*views.u[0].add(i as usize), *views.u[1].add(i as usize)];
+        }
+        let (v, drift) = out.packed;
+        v.clear();
+        v.extend(
+            solved
+                .iter()
+                .zip(old)
+                .map(|(u, o)| [(u[0] - o[0]) / dt, (u[1] - o[1]) / dt]),
+        );
+        drift.clear();
+        drift.extend(solved.iter().zip(v.iter()).map(|(u, v)| {
+            std::array::from_fn::<f64, 2, _>(|c| u[c] + dt * (v[c] + 0.5 * dt * 0.0))
+        }));
+        for ((&i, v), d) in op.massless.iter().zip(v.iter()).zip(drift.iter()) {
             let i = i as usize;
             for c in 0..2 {
-                let (u, a) = (*views.u[c].add(i), 0.0);
-                let v = (u - old[k][c]) / dt;
-                solved[k][c] = u;
-                *views.v[c].add(i) = v;
-                // Massless: a = 0 (a first half kick from v and a leaves v as it is), and the
-                // drift of `drift_into_next` moves the node at v: the next solve replaces that
-                // guess. No item touches these nodes, so their lines stay on this thread.
-                *views.a[c].add(i) = a;
-                *out.next[c].add(i) = u + dt * (v + 0.5 * dt * a);
+                *views.v[c].add(i) = v[c];
+                *out.next[c].add(i) = d[c];
             }
         }
         if self.energy_now {
