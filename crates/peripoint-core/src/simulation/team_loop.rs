@@ -67,8 +67,9 @@ const FPM_ITEM: u32 = 1 << 31;
 /// same from step to step, in its cache (also for the drift of the next step, which splits the
 /// nodes where the two ends met). Claiming them in any order gives the same bits. Items that
 /// read a massless or prescribed dof wait for thread 0's traction solve; a thread that meets
-/// one before that puts it aside and comes back to it. The dependencies are kept, so rebuilding
-/// after a switch is cheap.
+/// one before that puts it aside and comes back to it. The plan is built once per run; a switch
+/// only changes the work of its items, and the chunks are cut anew as the PD zone grows
+/// (`cut`).
 #[derive(Debug, Clone)]
 pub(super) struct ForcePlan {
     /// Bond slice s, or FPM row slice s | FPM_ITEM.
@@ -99,24 +100,12 @@ pub(super) struct ForcePlan {
     /// them. Every other node is in a PD or FPM lane of the plan until it is cut anew (a
     /// switch moves a node from its row lane to its bond lane).
     uncovered: Vec<u32>,
-    /// Per bond slice and per FPM row slice: whether it reads a massless or prescribed dof.
-    slice_dependent: Vec<bool>,
-    star_dependent: Vec<bool>,
 }
 
 impl ForcePlan {
-    fn build<const D: usize>(
-        sim: &Simulation<D>,
-        old: Option<ForcePlan>,
-        threads: usize,
-    ) -> ForcePlan {
-        let (slice_dependent, star_dependent) = match old {
-            Some(p) => (p.slice_dependent, p.star_dependent),
-            None => Self::dependencies(sim),
-        };
-        // (first node, item, dependent, work): the work of a slice is its slots, a bond slot
-        // costing about twice a cloud member (kernel_micro and the row product).
-        // With switching, the bond slices still without a PD lane are items too, skipped while
+    fn build<const D: usize>(sim: &Simulation<D>, threads: usize) -> ForcePlan {
+        let (slice_dependent, star_dependent) = Self::dependencies(sim);
+        // (first node, item, dependent). With switching, the bond slices still without a PD lane are items too, skipped while
         // they stay so: a switch then needs no new plan.
         let dormant_too = sim.switching.is_some();
         let mut pd = Vec::new();
@@ -131,12 +120,7 @@ impl ForcePlan {
                     continue;
                 }
                 let first = b.lane_node[s * LANES];
-                let work = if active {
-                    2 * b.slice_width[s] as usize
-                } else {
-                    1
-                };
-                pd.push((first, s as u32, slice_dependent[s], work));
+                pd.push((first, s as u32, slice_dependent[s]));
                 item_real.push((s as u32, real));
             }
         }
@@ -145,17 +129,12 @@ impl ForcePlan {
             let rs = &op.row_slices;
             for s in (0..rs.slices()).filter(|&s| rs.slice_live(s)) {
                 let first = rs.lane_node[s * LANES];
-                fpm.push((
-                    first,
-                    s as u32 | FPM_ITEM,
-                    star_dependent[s],
-                    rs.slice_width[s] as usize,
-                ));
+                fpm.push((first, s as u32 | FPM_ITEM, star_dependent[s]));
             }
         }
         // Both kinds of slices come in node order already: merge them (the plan is rebuilt
         // after many switches), and sort only if that order did not hold.
-        let mut keyed: Vec<(u32, u32, bool, usize)> = Vec::with_capacity(pd.len() + fpm.len());
+        let mut keyed: Vec<(u32, u32, bool)> = Vec::with_capacity(pd.len() + fpm.len());
         let (mut a, mut b) = (pd.into_iter().peekable(), fpm.into_iter().peekable());
         while let (Some(p), Some(f)) = (a.peek(), b.peek()) {
             keyed.push(
@@ -170,29 +149,6 @@ impl ForcePlan {
         keyed.extend(a.chain(b));
         if !keyed.is_sorted_by_key(|&(node, item, ..)| (node, item)) {
             keyed.sort_unstable_by_key(|&(node, item, ..)| (node, item));
-        }
-        let total: usize = keyed.iter().map(|k| k.3).sum();
-        let per_chunk = (total / (CHUNKS_PER_THREAD * threads)).max(1);
-        let mut chunk_start = vec![0];
-        let mut work = 0;
-        let mut items_in = 0;
-        // A chunk ends only where the 8-node group of the items changes: a bond slice and the
-        // row slice of the same nodes then go to one thread (see `groups_aligned`).
-        let group = |k: usize| keyed.get(k).map(|item| item.0 as usize / LANES);
-        for (k, item) in keyed.iter().enumerate() {
-            work += item.3;
-            items_in += 1;
-            if ((work >= per_chunk && items_in >= MIN_SLICES_PER_CHUNK)
-                || items_in >= MAX_SLICES_PER_CHUNK)
-                && group(k + 1) != group(k)
-            {
-                chunk_start.push(k + 1);
-                work = 0;
-                items_in = 0;
-            }
-        }
-        if *chunk_start.last().unwrap() != keyed.len() {
-            chunk_start.push(keyed.len());
         }
         let mut real_of = vec![0u8; sim.pd.as_ref().map_or(0, |(b, _)| b.slices())];
         for (sl, real) in item_real {
@@ -224,7 +180,7 @@ impl ForcePlan {
                     .iter()
                     .all(|&i| i as usize >= sim.n || i / LANES as u32 == first / LANES as u32);
         }
-        ForcePlan {
+        let mut plan = ForcePlan {
             // The massless nodes drift with the traction solve (`after_drift`).
             uncovered: (0..sim.n as u32)
                 .filter(|&i| !covered[i as usize] && !sim.massless[i as usize])
@@ -240,15 +196,73 @@ impl ForcePlan {
                 })
                 .collect(),
             groups_aligned,
-            pd_nodes: sim.is_fpm[..sim.n].iter().filter(|&&f| !f).count(),
+            pd_nodes: 0,
             switched_since: 0,
             items: keyed.iter().map(|k| k.1).collect(),
             item_dependent: keyed.iter().map(|k| k.2).collect(),
             item_node: keyed.iter().map(|k| k.0).collect(),
-            chunk_start,
-            slice_dependent,
-            star_dependent,
+            chunk_start: Vec::new(),
+        };
+        plan.cut(sim, threads);
+        plan
+    }
+
+    /// Cut the items into chunks of about equal work at the present kinds of the nodes: the
+    /// work of a slice is its slots, a bond slot costing about twice a cloud member
+    /// (kernel_micro and the row product); a slice without an active or live lane is skipped
+    /// at about the cost of one slot. A switch changes only the work of the items (every bond
+    /// slice that may get a PD lane is an item already), so the PD zone's growth needs only
+    /// this, not a new plan.
+    fn cut<const D: usize>(&mut self, sim: &Simulation<D>, threads: usize) {
+        let work: Vec<usize> = (0..self.items.len())
+            .map(|e| {
+                let sl = (self.items[e] & !FPM_ITEM) as usize;
+                if self.items[e] & FPM_ITEM == 0 {
+                    let b = &sim.pd.as_ref().expect("bond items need a bond store").0;
+                    if b.lane_active[sl] & self.item_real[e] != 0 {
+                        2 * b.slice_width[sl] as usize
+                    } else {
+                        1
+                    }
+                } else {
+                    let rs = &sim
+                        .fpm
+                        .as_ref()
+                        .expect("row items need an operator")
+                        .row_slices;
+                    if rs.lane_live[sl] != 0 {
+                        rs.slice_width[sl] as usize
+                    } else {
+                        1
+                    }
+                }
+            })
+            .collect();
+        let total: usize = work.iter().sum();
+        let per_chunk = (total / (CHUNKS_PER_THREAD * threads)).max(1);
+        // A chunk ends only where the 8-node group of the items changes: a bond slice and the
+        // row slice of the same nodes then go to one thread (see `groups_aligned`).
+        let group = |e: usize| self.item_node.get(e).map(|&i| i as usize / LANES);
+        let mut chunk_start = vec![0];
+        let (mut acc, mut items_in) = (0, 0);
+        for (e, w) in work.iter().enumerate() {
+            acc += w;
+            items_in += 1;
+            if ((acc >= per_chunk && items_in >= MIN_SLICES_PER_CHUNK)
+                || items_in >= MAX_SLICES_PER_CHUNK)
+                && group(e + 1) != group(e)
+            {
+                chunk_start.push(e + 1);
+                acc = 0;
+                items_in = 0;
+            }
         }
+        if *chunk_start.last().unwrap() != self.items.len() {
+            chunk_start.push(self.items.len());
+        }
+        self.chunk_start = chunk_start;
+        self.pd_nodes = sim.is_fpm[..sim.n].iter().filter(|&&f| !f).count();
+        self.switched_since = 0;
     }
 
     /// Count `switched` more PD nodes; true when the chunks should be cut anew.
@@ -460,11 +474,7 @@ impl<const D: usize> Simulation<D> {
             return Ok(());
         }
         if self.plan.is_none() {
-            self.plan = Some(ForcePlan::build(
-                self,
-                None,
-                self.pool.current_num_threads(),
-            ));
+            self.plan = Some(ForcePlan::build(self, self.pool.current_num_threads()));
         }
         self.history
             .reserve((steps / self.energy_every + 1) as usize);
@@ -829,7 +839,7 @@ impl<const D: usize> Simulation<D> {
     /// rows are dropped, and boundary nodes leave the traction solve for the PD loading (their
     /// faces' tractions become the PD body force t / h_f on them, SPEC 4.1; they get the mass
     /// of their full cell; their work counts with the body loads from now on). The force
-    /// chunks are cut anew.
+    /// chunks are cut anew when the PD zone has grown by a tenth.
     pub(super) fn apply_switches(&mut self, new: &[usize]) -> Result<()> {
         let op = self.fpm.as_mut().expect("switching needs an FPM operator");
         for &i in new {
@@ -841,17 +851,7 @@ impl<const D: usize> Simulation<D> {
             .filter(|&&i| self.massless[i])
             .map(|&i| i as u32)
             .collect();
-        let old = if released.is_empty() {
-            // Every bond slice that may get a PD lane is in the plan already (dormant), and a
-            // row slice whose last row died is skipped: the chunks are cut anew only when the
-            // PD zone has grown enough to unbalance them.
-            if let Some(plan) = self.plan.as_mut() {
-                if !plan.outgrown(new.len()) {
-                    return Ok(());
-                }
-            }
-            self.plan.take()
-        } else {
+        if !released.is_empty() {
             op.release_massless(self.n, &released)?;
             for &i in &released {
                 let i = i as usize;
@@ -879,10 +879,27 @@ impl<const D: usize> Simulation<D> {
             self.massless_old.resize(op.massless.len(), [0.0; 2]);
             // Fewer massless dofs now: an item that read one of them may no longer need to
             // wait for the traction solve, but waiting stays correct, and recomputing the
-            // dependencies (every bond) at each release cost milliseconds.
-            self.plan.take()
-        };
-        self.plan = Some(ForcePlan::build(self, old, self.pool.current_num_threads()));
+            // dependencies (every bond) at each release cost milliseconds. A released node
+            // drifts with its bond slice's item from now on; one without a bond lane would
+            // drift in phase 3 (switching gives every node a family, so none so far).
+            let store = &self.pd.as_ref().expect("switching needs a bond store").0;
+            if let Some(plan) = self.plan.as_mut() {
+                plan.uncovered.extend(
+                    released
+                        .iter()
+                        .filter(|&&i| store.lane_of[i as usize] == u32::MAX),
+                );
+            }
+        }
+        // Every bond slice that may get a PD lane is in the plan already (dormant), and a row
+        // slice whose last row died is skipped: the chunks are cut anew only when the PD zone
+        // has grown enough to unbalance them.
+        if let Some(mut plan) = self.plan.take() {
+            if plan.outgrown(new.len()) {
+                plan.cut(self, self.pool.current_num_threads());
+            }
+            self.plan = Some(plan);
+        }
         Ok(())
     }
 
