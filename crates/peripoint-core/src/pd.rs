@@ -132,7 +132,15 @@ impl<const D: usize> SliceKernel<D> {
         let first = *store.lane_node.get_unchecked(s * LANES) as usize;
         let stencil = *store.stencils.of_slice.get_unchecked(s);
         if stencil != GENERAL {
-            stencil_kernel::<D, BREAK, ENERGY>(store, u, &self.writes, s, first, stencil)
+            stencil_kernel::<D, BREAK, ENERGY, false>(
+                store,
+                u,
+                &self.writes,
+                s,
+                first,
+                stencil,
+                0.0,
+            );
         } else if *store.slice_contiguous.get_unchecked(s) {
             slice_kernel::<D, BREAK, ENERGY>(store, x, u, &self.writes, s, |l| first + l)
         } else {
@@ -159,6 +167,44 @@ impl<const D: usize> SliceKernel<D> {
             (false, false) => self.slice::<false, false>(x, u, s),
             (false, true) => self.slice::<false, true>(x, u, s),
         }
+    }
+
+    /// `slice_in_mode` for a stencil slice (None for a general one, which the kernel leaves
+    /// alone) that also runs the switching check of its lanes (`Switching::fused_check`):
+    /// returns the lanes with an intact bond whose |xi + eta|^2 / |xi|^2 is at or above
+    /// `limit`, before this step's breaks, as the separate check finds them. On a checking
+    /// step about half the front's slices hold PD lanes: their bonds are then formed once.
+    ///
+    /// # Safety
+    /// As for `slice`.
+    pub unsafe fn stencil_slice_checked(
+        &self,
+        u: &[Vec<f64>; D],
+        s: usize,
+        mode: KernelMode,
+        limit: f64,
+    ) -> Option<u8> {
+        let store = &*self.store;
+        let stencil = *store.stencils.of_slice.get_unchecked(s);
+        if stencil == GENERAL {
+            return None;
+        }
+        let first = *store.lane_node.get_unchecked(s * LANES) as usize;
+        let w = &self.writes;
+        Some(match (mode.break_bonds, mode.energy) {
+            (true, false) => {
+                stencil_kernel::<D, true, false, true>(store, u, w, s, first, stencil, limit)
+            }
+            (true, true) => {
+                stencil_kernel::<D, true, true, true>(store, u, w, s, first, stencil, limit)
+            }
+            (false, false) => {
+                stencil_kernel::<D, false, false, true>(store, u, w, s, first, stencil, limit)
+            }
+            (false, true) => {
+                stencil_kernel::<D, false, true, true>(store, u, w, s, first, stencil, limit)
+            }
+        })
     }
 }
 
@@ -314,14 +360,20 @@ unsafe fn write_lanes<const D: usize, const BREAK: bool, const ENERGY: bool>(
 /// intact byte is the mask of the partner loads, of the breaking test and of the forces. Its
 /// results differ from the general kernel's by round-off only (tested).
 #[inline(always)]
-unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
+unsafe fn stencil_kernel<
+    const D: usize,
+    const BREAK: bool,
+    const ENERGY: bool,
+    const CHECK: bool,
+>(
     store: &BondStore,
     u: &[Vec<f64>; D],
     w_out: &Writes<D>,
     s: usize,
     first: usize,
     stencil: u32,
-) {
+    check_limit: f64,
+) -> u8 {
     let st = &store.stencils;
     let table = *st.start.get_unchecked(stencil as usize);
     let start = *store.slice_start.get_unchecked(s);
@@ -337,6 +389,7 @@ unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
     let inv_length = st.inv_length.as_ptr().add(table);
     let weight = st.weight.as_ptr().add(table);
     let break_length2 = st.break_length2.as_ptr().add(table);
+    let mut hits = 0u8;
     for k in 0..width {
         let j0 = (first as isize).wrapping_add(*offset.add(k)) as usize;
         let mut bits = *intact.add(k);
@@ -353,6 +406,12 @@ unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
         }
         let il = *inv_length.add(k);
         let wk = *weight.add(k);
+        if CHECK {
+            // The switching check of `Switching::check_slice` (stretch measure) on the same
+            // |xi + eta|^2, before this step's breaks: the same bits as the separate check.
+            let il = F64x8::splat(il);
+            hits |= (r2 * il * il).ge(F64x8::splat(check_limit)) & bits;
+        }
         if BREAK {
             let over = r2.gt(F64x8::splat(*break_length2.add(k))) & bits & active;
             if over != 0 {
@@ -389,4 +448,5 @@ unsafe fn stencil_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
     let acc: [[f64; LANES]; D] = std::array::from_fn(|d| acc[d].to_array());
     let nodes: [usize; LANES] = std::array::from_fn(|l| first + l);
     write_lanes::<D, BREAK, ENERGY>(store, w_out, s, &nodes, &acc, &energy.to_array(), &newly);
+    hits
 }

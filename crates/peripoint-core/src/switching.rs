@@ -331,6 +331,28 @@ impl Switching {
         }
     }
 
+    /// Where the bond loop of slice s may run its check itself (`SliceKernel::
+    /// stencil_slice_checked`, for a stencil slice with PD lanes): the squared-form limit and
+    /// the front lanes, with the stretch measure (the kernel forms |xi + eta|^2); None without
+    /// front lanes or with the relative-displacement measure (`check_slice` then).
+    #[inline]
+    pub fn fused_check(&self, s: usize) -> Option<(f64, u8)> {
+        let lanes = self.front_of_slice[s];
+        (lanes != 0 && self.setup.measure == Measure::Stretch)
+            .then(|| ((1.0 + self.threshold).powi(2), lanes))
+    }
+
+    /// The hits of a fused check of slice s (`fused_check`): `mask` holds the lanes at the
+    /// threshold, front lanes or not.
+    #[inline]
+    pub fn record_hits(&self, s: usize, mask: u8) {
+        let mask = mask & self.front_of_slice[s];
+        if mask != 0 {
+            self.hits[s].store(mask, Ordering::Relaxed);
+            self.any_hit.store(true, Ordering::Relaxed);
+        }
+    }
+
     fn add(&mut self, store: &BondStore, j: usize, late: bool, new: &mut Vec<usize>) -> Result<()> {
         if j >= store.nodes || !store.fpm_node[j] || self.mark[j] {
             return Ok(());

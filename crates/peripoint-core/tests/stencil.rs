@@ -6,7 +6,7 @@ use peripoint_core::bonds::{BondSpec, BondStore};
 use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, Segment};
 use peripoint_core::material::Pmb;
 use peripoint_core::neighbours::find_families;
-use peripoint_core::pd::{bond_forces, KernelMode};
+use peripoint_core::pd::{bond_forces, KernelMode, SliceKernel};
 use peripoint_core::stencil::GENERAL;
 
 /// A notched 64 x 24 plate (dx = 0.25 mm, m = 4) whose top and bottom rows never break, and
@@ -206,4 +206,60 @@ fn compact_family_reads_match_the_bond_arrays() {
         // A node outside j's family has no reverse entry.
         assert_eq!(st.reverse_entry(0, st.nodes - 1), None);
     }
+}
+
+/// The switching check that the bond loop of a stencil slice runs itself
+/// (`SliceKernel::stencil_slice_checked`) finds the lanes with an intact bond at or above the
+/// threshold, |xi + eta|^2 / |xi|^2 >= limit, as a bond-by-bond evaluation does.
+#[test]
+fn fused_switching_check_finds_the_lanes_at_the_threshold() {
+    let (mut st, x) = store(true, None);
+    let u = opening(&x, 6e-7);
+    // Some bonds past the limit, most below: a squared stretch ratio (1 + 0.6 s0)^2.
+    let limit = (1.0f64 + 0.6 * st.critical_stretch).powi(2);
+    let expected: Vec<Option<u8>> = (0..st.slices())
+        .map(|s| {
+            if st.stencils.of_slice[s] == GENERAL {
+                return None;
+            }
+            let mut hits = 0u8;
+            for l in 0..8 {
+                let i = st.lane_node[s * 8 + l] as usize;
+                for (e, j, il) in st.family(i).filter(|&(e, ..)| st.is_intact(e)) {
+                    let r2: f64 = (0..2)
+                        .map(|d| ((x[d][j] - x[d][i]) + (u[d][j] - u[d][i])).powi(2))
+                        .sum();
+                    let ratio = r2 * il * il;
+                    assert!(
+                        (ratio - limit).abs() > 1e-9 * limit,
+                        "a bond at the limit ({e})"
+                    );
+                    if ratio >= limit {
+                        hits |= 1 << l;
+                    }
+                }
+            }
+            Some(hits)
+        })
+        .collect();
+    let p = st.padded_nodes();
+    let (mut f, mut w) = ([vec![0.0; p], vec![0.0; p]], vec![0.0; p]);
+    let kernel = SliceKernel::new(&mut st, &mut f, &mut w);
+    let mode = KernelMode {
+        break_bonds: false,
+        energy: false,
+    };
+    let found: Vec<Option<u8>> = (0..expected.len())
+        .map(|s| unsafe { kernel.stencil_slice_checked(&u, s, mode, limit) })
+        .collect();
+    assert_eq!(found, expected);
+    let hit_lanes: u32 = found.iter().flatten().map(|h| h.count_ones()).sum();
+    assert!(
+        hit_lanes > 20,
+        "the opening must reach the threshold somewhere: {hit_lanes}"
+    );
+    assert!(
+        found.iter().flatten().any(|&h| h == 0),
+        "and stay below it elsewhere"
+    );
 }

@@ -673,14 +673,27 @@ impl<const D: usize> Simulation<D> {
                         let sl = (item & !FPM_ITEM) as usize;
                         if item & FPM_ITEM == 0 {
                             let b = &s.pd.as_ref().expect("PD items need a bond store").0;
-                            if let Some(sw) = front {
-                                sw.check_slice(b, &s.x, &s.u, sl);
-                            }
-                            if b.lane_active[sl] & plan.item_real[e] == 0 {
-                                return true;
-                            }
                             let k = kernel.as_ref().expect("PD items need a bond store");
-                            k.slice_in_mode(&s.x, &s.u, sl, mode);
+                            let active = b.lane_active[sl] & plan.item_real[e] != 0;
+                            // A slice with PD lanes checks its front lanes in its bond loop
+                            // where it can (the same bits), the others separately.
+                            let fused = front
+                                .filter(|_| active)
+                                .and_then(|sw| Some((sw, sw.fused_check(sl)?)))
+                                .and_then(|(sw, (limit, _))| {
+                                    let hits = k.stencil_slice_checked(&s.u, sl, mode, limit)?;
+                                    sw.record_hits(sl, hits);
+                                    Some(())
+                                });
+                            if fused.is_none() {
+                                if let Some(sw) = front {
+                                    sw.check_slice(b, &s.x, &s.u, sl);
+                                }
+                                if !active {
+                                    return true;
+                                }
+                                k.slice_in_mode(&s.x, &s.u, sl, mode);
+                            }
                             kick(&b.lane_node, b.lane_active[sl], sl)
                         } else {
                             let op = s.fpm.as_ref().expect("FPM items need an operator");
