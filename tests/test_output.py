@@ -34,6 +34,24 @@ def test_meshio_reads_back_every_field(series):
     assert m.cells[0].type == "vertex" and len(m.cells[0].data) == 500
 
 
+def test_a_velocity_beyond_float32_is_written_as_it_is(tmp_path):
+    # The last frame of a diverging run: Float64 for that frame's velocity, no overflow to inf.
+    import warnings
+
+    pos = np.random.default_rng(1).random((20, 2))
+    s = VtuSeries(tmp_path, "run", pos, np.zeros(20))
+    v = np.ones((20, 2))
+    v[3, 1] = 1e300
+    v[4, 0] = -np.inf
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        s.write(0.0, np.zeros((20, 2)), v, np.zeros(20))
+        s.write(1e-6, np.zeros((20, 2)), np.ones((20, 2)), np.zeros(20))
+    back = meshio.read(tmp_path / "run_0000.vtu").point_data["velocity"]
+    assert back.dtype == np.float64 and np.array_equal(back[:, :2], v)
+    assert meshio.read(tmp_path / "run_0001.vtu").point_data["velocity"].dtype == np.float32
+
+
 def test_vtk_reads_the_files_as_paraview_does(series):
     vtk = pytest.importorskip("vtk")
     from vtk.util.numpy_support import vtk_to_numpy

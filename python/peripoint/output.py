@@ -135,7 +135,9 @@ class VtuSeries:
     Precision: points and displacement are written as Float64 (they read back exactly);
     velocity and damage as Float32 (7 digits, plenty for pictures and plots), cell
     connectivity as Int32 and node kinds as UInt8. That is 74 bytes per node and frame
-    instead of 101, and writing frames is a real part of a run's wall time.
+    instead of 101, and writing frames is a real part of a run's wall time. A frame whose
+    velocity leaves the Float32 range (the last frame of a diverging run) writes it as Float64
+    instead, so that the file shows the values rather than infinities.
     """
 
     def __init__(self, out_dir: Path, name: str, positions: np.ndarray, node_kind: np.ndarray):
@@ -173,9 +175,11 @@ class VtuSeries:
             out[:, :2] = a
             return out
 
+        velocity = np.asarray(velocity, dtype=np.float64)
+        beyond = np.abs(velocity[np.isfinite(velocity)]) > np.finfo(np.float32).max
         fields = [
             ("displacement", pad(displacement, np.float64)),
-            ("velocity", pad(velocity, np.float32)),
+            ("velocity", pad(velocity, np.float64 if beyond.any() else np.float32)),
             ("damage", np.asarray(damage, dtype=np.float32)),
             ("node_kind", self.node_kind),
         ]
