@@ -9,7 +9,7 @@
 //! = 1/4 sum_j w s^2 |xi|.
 
 use crate::bonds::{BondStore, LANES};
-use crate::simd::F64x8;
+use crate::simd::{F64x8, Lanes};
 use crate::stencil::GENERAL;
 use rayon::prelude::*;
 
@@ -132,15 +132,8 @@ impl<const D: usize> SliceKernel<D> {
         let first = *store.lane_node.get_unchecked(s * LANES) as usize;
         let stencil = *store.stencils.of_slice.get_unchecked(s);
         if stencil != GENERAL {
-            stencil_kernel::<D, BREAK, ENERGY, false>(
-                store,
-                u,
-                &self.writes,
-                s,
-                first,
-                stencil,
-                0.0,
-            );
+            let active = *store.lane_active.get_unchecked(s);
+            self.stencil::<BREAK, ENERGY, false>(u, s, stencil, 0.0, active);
         } else if *store.slice_contiguous.get_unchecked(s) {
             slice_kernel::<D, BREAK, ENERGY>(store, x, u, &self.writes, s, |l| first + l)
         } else {
@@ -170,8 +163,8 @@ impl<const D: usize> SliceKernel<D> {
     }
 
     /// `slice_in_mode` for a stencil slice (None for a general one, which the kernel leaves
-    /// alone) that also runs the switching check of its lanes (`Switching::fused_check`):
-    /// returns the lanes with an intact bond whose |xi + eta|^2 / |xi|^2 is at or above
+    /// alone) that also runs the switching check of its lanes `lanes` (`Switching::
+    /// fused_check`): returns the lanes (at least those of `lanes`) with an intact bond whose |xi + eta|^2 / |xi|^2 is at or above
     /// `limit`, before this step's breaks, as the separate check finds them. On a checking
     /// step about half the front's slices hold PD lanes: their bonds are then formed once.
     ///
@@ -183,28 +176,50 @@ impl<const D: usize> SliceKernel<D> {
         s: usize,
         mode: KernelMode,
         limit: f64,
+        lanes: u8,
     ) -> Option<u8> {
         let store = &*self.store;
         let stencil = *store.stencils.of_slice.get_unchecked(s);
         if stencil == GENERAL {
             return None;
         }
+        let needed = *store.lane_active.get_unchecked(s) | lanes;
+        Some(match (mode.break_bonds, mode.energy) {
+            (true, false) => self.stencil::<true, false, true>(u, s, stencil, limit, needed),
+            (true, true) => self.stencil::<true, true, true>(u, s, stencil, limit, needed),
+            (false, false) => self.stencil::<false, false, true>(u, s, stencil, limit, needed),
+            (false, true) => self.stencil::<false, true, true>(u, s, stencil, limit, needed),
+        })
+    }
+
+    /// The stencil kernel on slice s: on the half that holds every lane of `needed` where
+    /// half-slice vectors exist (AVX2, `F64x4`) and one does, on all 8 lanes otherwise.
+    #[inline(always)]
+    unsafe fn stencil<const BREAK: bool, const ENERGY: bool, const CHECK: bool>(
+        &self,
+        u: &[Vec<f64>; D],
+        s: usize,
+        stencil: u32,
+        limit: f64,
+        needed: u8,
+    ) -> u8 {
+        let store = &*self.store;
         let first = *store.lane_node.get_unchecked(s * LANES) as usize;
         let w = &self.writes;
-        Some(match (mode.break_bonds, mode.energy) {
-            (true, false) => {
-                stencil_kernel::<D, true, false, true>(store, u, w, s, first, stencil, limit)
-            }
-            (true, true) => {
-                stencil_kernel::<D, true, true, true>(store, u, w, s, first, stencil, limit)
-            }
-            (false, false) => {
-                stencil_kernel::<D, false, false, true>(store, u, w, s, first, stencil, limit)
-            }
-            (false, true) => {
-                stencil_kernel::<D, false, true, true>(store, u, w, s, first, stencil, limit)
-            }
-        })
+        #[cfg(all(
+            target_arch = "x86_64",
+            target_feature = "avx2",
+            target_feature = "fma",
+            not(target_feature = "avx512f")
+        ))]
+        if needed != 0 && (needed & 0xf0 == 0 || needed & 0x0f == 0) {
+            let off = if needed & 0x0f == 0 { 4 } else { 0 };
+            return stencil_kernel::<D, BREAK, ENERGY, CHECK, crate::simd::F64x4>(
+                store, u, w, s, first, stencil, limit, off,
+            );
+        }
+        let _ = needed;
+        stencil_kernel::<D, BREAK, ENERGY, CHECK, F64x8>(store, u, w, s, first, stencil, limit, 0)
     }
 }
 
@@ -359,12 +374,20 @@ unsafe fn write_lanes<const D: usize, const BREAK: bool, const ENERGY: bool>(
 /// The bond is formed as xi + (u_j - u_i), so the partners' positions are never loaded. The
 /// intact byte is the mask of the partner loads, of the breaking test and of the forces. Its
 /// results differ from the general kernel's by round-off only (tested).
+///
+/// `V` holds the lanes computed: the 8 of the slice (`F64x8`, `off` = 0), or with AVX2 the
+/// half `off`..`off` + 4 (`F64x4`) when the slice's PD lanes (and, checking, its front lanes)
+/// all sit there: at the edge of the PD zone about half the partly PD slices do (Model II),
+/// and their other half would be computed for nothing. A lane's arithmetic is the same either
+/// way.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 unsafe fn stencil_kernel<
     const D: usize,
     const BREAK: bool,
     const ENERGY: bool,
     const CHECK: bool,
+    V: Lanes,
 >(
     store: &BondStore,
     u: &[Vec<f64>; D],
@@ -373,15 +396,18 @@ unsafe fn stencil_kernel<
     first: usize,
     stencil: u32,
     check_limit: f64,
+    off: usize,
 ) -> u8 {
     let st = &store.stencils;
     let table = *st.start.get_unchecked(stencil as usize);
     let start = *store.slice_start.get_unchecked(s);
     let width = *store.slice_width.get_unchecked(s) as usize;
-    let active = *store.lane_active.get_unchecked(s);
-    let own_u: [F64x8; D] = std::array::from_fn(|d| F64x8::load(u[d].as_ptr().add(first)));
-    let mut acc = [F64x8::zero(); D];
-    let mut energy = F64x8::zero();
+    // The bits of V's lanes, lane 0 of V being lane `off` of the slice.
+    let ours = |byte: u8| ((byte as u32 >> off) & ((1u32 << V::N) - 1)) as u8;
+    let active = ours(*store.lane_active.get_unchecked(s));
+    let own_u: [V; D] = std::array::from_fn(|d| V::load(u[d].as_ptr().add(first + off)));
+    let mut acc = [V::splat(0.0); D];
+    let mut energy = V::splat(0.0);
     let mut newly = [0u32; LANES];
     let intact = w_out.intact.add(start / LANES);
     let offset = st.offset.as_ptr().add(table);
@@ -392,13 +418,13 @@ unsafe fn stencil_kernel<
     let mut hits = 0u8;
     for k in 0..width {
         let j0 = (first as isize).wrapping_add(*offset.add(k)) as usize;
-        let mut bits = *intact.add(k);
+        let mut bits = ours(*intact.add(k));
         // xi + eta with eta = u_j - u_i: a rigid translation gives eta = 0 exactly. Only intact
         // bonds load their partner: at a grid edge, a lane without the bond may point outside
         // the arrays, and a masked-off lane of a masked load reads nothing.
-        let y: [F64x8; D] = std::array::from_fn(|d| {
-            F64x8::splat(*xi.add(D * k + d))
-                + (F64x8::maskz_load(bits, u[d].as_ptr().wrapping_add(j0)) - own_u[d])
+        let y: [V; D] = std::array::from_fn(|d| {
+            V::splat(*xi.add(D * k + d))
+                + (V::maskz_load(bits, u[d].as_ptr().wrapping_add(j0 + off)) - own_u[d])
         });
         let mut r2 = y[0] * y[0];
         for d in 1..D {
@@ -409,44 +435,53 @@ unsafe fn stencil_kernel<
         if CHECK {
             // The switching check of `Switching::check_slice` (stretch measure) on the same
             // |xi + eta|^2, before this step's breaks: the same bits as the separate check.
-            let il = F64x8::splat(il);
-            hits |= (r2 * il * il).ge(F64x8::splat(check_limit)) & bits;
+            let il = V::splat(il);
+            hits |= (r2 * il * il).ge(V::splat(check_limit)) & bits;
         }
         if BREAK {
-            let over = r2.gt(F64x8::splat(*break_length2.add(k))) & bits & active;
+            let over = r2.gt(V::splat(*break_length2.add(k))) & bits & active;
             if over != 0 {
-                let r2_lanes = r2.to_array();
-                for l in (0..LANES).filter(|l| over & (1 << l) != 0) {
-                    let e = start + k * LANES + l;
+                let mut r2_lanes = [0.0; LANES];
+                r2.write_to(&mut r2_lanes);
+                for l in (0..V::N).filter(|l| over & (1 << l) != 0) {
+                    let lane = off + l;
+                    let e = start + k * LANES + lane;
                     let stretch = r2_lanes[l].sqrt() * il - 1.0;
-                    *w_out.dissipated.add(first + l) += 0.25 * wk * stretch * stretch / il;
+                    *w_out.dissipated.add(first + lane) += 0.25 * wk * stretch * stretch / il;
                     *w_out.weight.add(e) = 0.0;
                     *w_out.break_length2.add(e) = f64::INFINITY;
-                    newly[l] += 1;
-                    if *store.fpm_node.get_unchecked(j0 + l) {
-                        *w_out.broken_to_fpm.add(first + l) += 1;
+                    newly[lane] += 1;
+                    if *store.fpm_node.get_unchecked(j0 + lane) {
+                        *w_out.broken_to_fpm.add(first + lane) += 1;
                         *w_out.slice_broke_to_fpm.add(s) = 1;
                         (*w_out.any_broke_to_fpm).raise();
                     }
                 }
                 bits &= !over;
-                *intact.add(k) = bits;
+                *intact.add(k) &= !(over << off);
             }
         }
         // Broken and cut bonds: the mask zeroes their force whatever the lane computed.
         let inv_r = r2.inv_sqrt();
-        let fs = F64x8::splat(wk).maskz_mul(bits, F64x8::splat(il) - inv_r);
+        let fs = V::splat(wk).maskz_mul(bits, V::splat(il) - inv_r);
         for d in 0..D {
             acc[d] = fs.mul_add(y[d], acc[d]);
         }
         if ENERGY {
             // W_i += w s^2 |xi| / 4 with s = r/|xi| - 1 (module doc).
-            let stretch = (r2 * inv_r).mul_add(F64x8::splat(il), F64x8::splat(-1.0));
-            energy = energy + (stretch * stretch).maskz_mul(bits, F64x8::splat(0.25 * wk / il));
+            let stretch = (r2 * inv_r).mul_add(V::splat(il), V::splat(-1.0));
+            energy = energy + (stretch * stretch).maskz_mul(bits, V::splat(0.25 * wk / il));
         }
     }
-    let acc: [[f64; LANES]; D] = std::array::from_fn(|d| acc[d].to_array());
+    // Back to the slice's 8 lanes (the others stay 0: not PD, so not written).
+    let lanes_of = |v: V| {
+        let (mut part, mut all) = ([0.0; LANES], [0.0; LANES]);
+        v.write_to(&mut part);
+        all[off..off + V::N].copy_from_slice(&part[..V::N]);
+        all
+    };
+    let acc: [[f64; LANES]; D] = std::array::from_fn(|d| lanes_of(acc[d]));
     let nodes: [usize; LANES] = std::array::from_fn(|l| first + l);
-    write_lanes::<D, BREAK, ENERGY>(store, w_out, s, &nodes, &acc, &energy.to_array(), &newly);
-    hits
+    write_lanes::<D, BREAK, ENERGY>(store, w_out, s, &nodes, &acc, &lanes_of(energy), &newly);
+    hits << off
 }

@@ -113,7 +113,7 @@ mod imp {
 
     /// Lanes 4h..4h+4 of a mask byte as a vector mask (all ones where the bit is set).
     #[inline(always)]
-    fn lanes(bits: u8) -> [__m256i; 2] {
+    pub(super) fn lanes(bits: u8) -> [__m256i; 2] {
         unsafe {
             let p = LANE_MASKS.get_unchecked(bits as usize).as_ptr() as *const __m256i;
             [_mm256_loadu_si256(p), _mm256_loadu_si256(p.add(1))]
@@ -327,6 +327,162 @@ mod imp {
 /// 8 doubles, one per lane of a slice.
 #[derive(Clone, Copy)]
 pub struct F64x8(imp::Inner);
+
+/// What the stencil kernel needs of a vector of lanes (`crate::pd`): `F64x8`, the 8 lanes of a
+/// slice, and with AVX2 `F64x4`, half of them.
+pub trait Lanes: Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> {
+    /// Lanes held.
+    const N: usize;
+    fn splat(v: f64) -> Self;
+    /// # Safety
+    /// As for `F64x8::load`, for N lanes.
+    unsafe fn load(p: *const f64) -> Self;
+    /// # Safety
+    /// As for `F64x8::maskz_load`, for N lanes.
+    unsafe fn maskz_load(bits: u8, p: *const f64) -> Self;
+    fn mul_add(self, b: Self, c: Self) -> Self;
+    fn maskz_mul(self, bits: u8, b: Self) -> Self;
+    fn gt(self, b: Self) -> u8;
+    fn ge(self, b: Self) -> u8;
+    fn inv_sqrt(self) -> Self;
+    /// The lanes into out[..N].
+    fn write_to(self, out: &mut [f64; 8]);
+}
+
+impl Lanes for F64x8 {
+    const N: usize = 8;
+    #[inline(always)]
+    fn splat(v: f64) -> Self {
+        F64x8::splat(v)
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f64) -> Self {
+        F64x8::load(p)
+    }
+    #[inline(always)]
+    unsafe fn maskz_load(bits: u8, p: *const f64) -> Self {
+        F64x8::maskz_load(bits, p)
+    }
+    #[inline(always)]
+    fn mul_add(self, b: Self, c: Self) -> Self {
+        F64x8::mul_add(self, b, c)
+    }
+    #[inline(always)]
+    fn maskz_mul(self, bits: u8, b: Self) -> Self {
+        F64x8::maskz_mul(self, bits, b)
+    }
+    #[inline(always)]
+    fn gt(self, b: Self) -> u8 {
+        F64x8::gt(self, b)
+    }
+    #[inline(always)]
+    fn ge(self, b: Self) -> u8 {
+        F64x8::ge(self, b)
+    }
+    #[inline(always)]
+    fn inv_sqrt(self) -> Self {
+        F64x8::inv_sqrt(self)
+    }
+    #[inline(always)]
+    fn write_to(self, out: &mut [f64; 8]) {
+        *out = self.to_array();
+    }
+}
+
+/// Half a slice (4 lanes) where `F64x8` is two AVX2 registers: one of them, with the same
+/// instructions, so a lane gets the same bits as in the whole vector. A slice whose PD lanes
+/// all sit in one half (the edge of the PD zone) then costs half as much (`crate::pd`). Other
+/// targets have no such type.
+#[cfg(all(
+    target_arch = "x86_64",
+    target_feature = "avx2",
+    target_feature = "fma",
+    not(target_feature = "avx512f")
+))]
+pub use half::F64x4;
+
+#[cfg(all(
+    target_arch = "x86_64",
+    target_feature = "avx2",
+    target_feature = "fma",
+    not(target_feature = "avx512f")
+))]
+mod half {
+    use super::{imp, Lanes};
+    use std::arch::x86_64::*;
+    use std::ops::{Add, Mul, Sub};
+
+    #[derive(Clone, Copy)]
+    pub struct F64x4(__m256d);
+
+    impl Lanes for F64x4 {
+        const N: usize = 4;
+        #[inline(always)]
+        fn splat(v: f64) -> Self {
+            F64x4(unsafe { _mm256_set1_pd(v) })
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f64) -> Self {
+            F64x4(_mm256_loadu_pd(p))
+        }
+        #[inline(always)]
+        unsafe fn maskz_load(bits: u8, p: *const f64) -> Self {
+            F64x4(_mm256_maskload_pd(p, imp::lanes(bits & 0x0f)[0]))
+        }
+        #[inline(always)]
+        fn mul_add(self, b: Self, c: Self) -> Self {
+            F64x4(unsafe { _mm256_fmadd_pd(self.0, b.0, c.0) })
+        }
+        #[inline(always)]
+        fn maskz_mul(self, bits: u8, b: Self) -> Self {
+            let m = imp::lanes(bits & 0x0f)[0];
+            unsafe {
+                F64x4(_mm256_and_pd(
+                    _mm256_mul_pd(self.0, b.0),
+                    _mm256_castsi256_pd(m),
+                ))
+            }
+        }
+        #[inline(always)]
+        fn gt(self, b: Self) -> u8 {
+            unsafe { _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(self.0, b.0)) as u8 }
+        }
+        #[inline(always)]
+        fn ge(self, b: Self) -> u8 {
+            unsafe { _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(self.0, b.0)) as u8 }
+        }
+        #[inline(always)]
+        fn inv_sqrt(self) -> Self {
+            unsafe { F64x4(_mm256_div_pd(_mm256_set1_pd(1.0), _mm256_sqrt_pd(self.0))) }
+        }
+        #[inline(always)]
+        fn write_to(self, out: &mut [f64; 8]) {
+            unsafe { _mm256_storeu_pd(out.as_mut_ptr(), self.0) }
+        }
+    }
+
+    impl Add for F64x4 {
+        type Output = Self;
+        #[inline(always)]
+        fn add(self, b: Self) -> Self {
+            F64x4(unsafe { _mm256_add_pd(self.0, b.0) })
+        }
+    }
+    impl Sub for F64x4 {
+        type Output = Self;
+        #[inline(always)]
+        fn sub(self, b: Self) -> Self {
+            F64x4(unsafe { _mm256_sub_pd(self.0, b.0) })
+        }
+    }
+    impl Mul for F64x4 {
+        type Output = Self;
+        #[inline(always)]
+        fn mul(self, b: Self) -> Self {
+            F64x4(unsafe { _mm256_mul_pd(self.0, b.0) })
+        }
+    }
+}
 
 impl F64x8 {
     #[inline(always)]

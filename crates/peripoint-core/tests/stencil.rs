@@ -134,9 +134,11 @@ fn stencil_slices_match_the_general_kernel() {
 #[test]
 fn stencil_slices_leave_fpm_lanes_silent_as_the_general_kernel() {
     // Adaptive switching: only a band around the notch tip is PD, the other lanes are silent.
+    // Its edges leave PD lanes in one half of a slice only (lanes 4-7 of nodes 24..32, 0-3 of
+    // 40..48): with AVX2 the kernel then computes that half alone.
     let n = 64 * 24;
     let active: Vec<bool> = (0..n)
-        .map(|i| (24..44).contains(&(i % 64)) && (4..20).contains(&(i / 64)))
+        .map(|i| (28..44).contains(&(i % 64)) && (4..20).contains(&(i / 64)))
         .collect();
     compare(Some(&active));
 }
@@ -213,7 +215,17 @@ fn compact_family_reads_match_the_bond_arrays() {
 /// threshold, |xi + eta|^2 / |xi|^2 >= limit, as a bond-by-bond evaluation does.
 #[test]
 fn fused_switching_check_finds_the_lanes_at_the_threshold() {
-    let (mut st, x) = store(true, None);
+    fused_check(None);
+    // PD lanes in one half of some slices: the check then covers that half (and with AVX2
+    // only that half is computed).
+    let active: Vec<bool> = (0..64 * 24)
+        .map(|i| (28..44).contains(&(i % 64)) && (2..22).contains(&(i / 64)))
+        .collect();
+    fused_check(Some(&active));
+}
+
+fn fused_check(active: Option<&[bool]>) {
+    let (mut st, x) = store(true, active);
     let u = opening(&x, 6e-7);
     // Some bonds past the limit, most below: a squared stretch ratio (1 + 0.6 s0)^2.
     let limit = (1.0f64 + 0.6 * st.critical_stretch).powi(2);
@@ -243,14 +255,31 @@ fn fused_switching_check_finds_the_lanes_at_the_threshold() {
         })
         .collect();
     let p = st.padded_nodes();
+    let lane_active = st.lane_active.clone();
     let (mut f, mut w) = ([vec![0.0; p], vec![0.0; p]], vec![0.0; p]);
     let kernel = SliceKernel::new(&mut st, &mut f, &mut w);
     let mode = KernelMode {
         break_bonds: false,
         energy: false,
     };
+    // The lanes to check: all of them, or (adaptive) the PD ones.
+    let lanes: Vec<u8> = (0..expected.len())
+        .map(|s| {
+            if active.is_some() {
+                lane_active[s]
+            } else {
+                0xff
+            }
+        })
+        .collect();
     let found: Vec<Option<u8>> = (0..expected.len())
-        .map(|s| unsafe { kernel.stencil_slice_checked(&u, s, mode, limit) })
+        .map(|s| {
+            unsafe { kernel.stencil_slice_checked(&u, s, mode, limit, lanes[s]) }
+                .map(|h| h & lanes[s])
+        })
+        .collect();
+    let expected: Vec<Option<u8>> = (0..expected.len())
+        .map(|s| expected[s].map(|h| h & lanes[s]))
         .collect();
     assert_eq!(found, expected);
     let hit_lanes: u32 = found.iter().flatten().map(|h| h.count_ones()).sum();

@@ -680,8 +680,9 @@ impl<const D: usize> Simulation<D> {
                             let fused = front
                                 .filter(|_| active)
                                 .and_then(|sw| Some((sw, sw.fused_check(sl)?)))
-                                .and_then(|(sw, (limit, _))| {
-                                    let hits = k.stencil_slice_checked(&s.u, sl, mode, limit)?;
+                                .and_then(|(sw, (limit, lanes))| {
+                                    let hits =
+                                        k.stencil_slice_checked(&s.u, sl, mode, limit, lanes)?;
                                     sw.record_hits(sl, hits);
                                     Some(())
                                 });
