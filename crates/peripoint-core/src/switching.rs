@@ -23,7 +23,7 @@
 
 use crate::bonds::{BondStore, LANES};
 use crate::error::{PeriError, Result};
-use crate::simd::F64x8;
+use crate::simd::{F64x8, Lanes};
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -100,7 +100,8 @@ fn pair_measure<const D: usize>(
 }
 
 /// The lanes of bond slice s (bit l for lane l) with a live bond whose measure is at or above
-/// `limit` (squared form), evaluated 8 lanes at a time like the bond loop.
+/// `limit` (squared form), evaluated 8 lanes at a time like the bond loop: among the lanes of
+/// `lanes` at least.
 #[inline(always)]
 unsafe fn slice_hits<const D: usize>(
     store: &BondStore,
@@ -109,10 +110,11 @@ unsafe fn slice_hits<const D: usize>(
     s: usize,
     stretch: bool,
     limit: f64,
+    lanes: u8,
 ) -> u8 {
     let stencil = *store.stencils.of_slice.get_unchecked(s);
     if stencil != crate::stencil::GENERAL {
-        return stencil_slice_hits(store, u, s, stencil as usize, stretch, limit);
+        return stencil_slice_hits(store, u, s, stencil as usize, stretch, limit, lanes);
     }
     let nodes: [usize; LANES] =
         std::array::from_fn(|l| *store.lane_node.get_unchecked(s * LANES + l) as usize);
@@ -147,7 +149,9 @@ unsafe fn slice_hits<const D: usize>(
 /// `slice_hits` for a stencil slice (`crate::stencil`): partners' displacements loaded
 /// contiguously, the slot's bond vector and length shared by the lanes; the intact byte masks
 /// the partner loads (a lane without the bond reads nothing) and the comparison. Returns the
-/// lanes with a hit as a bit mask.
+/// lanes with a hit as a bit mask, among those of `lanes` at least: with AVX2, a slice whose
+/// lanes to check all sit in one half checks that half alone (`crate::simd::F64x4`, as the
+/// bond loop does).
 #[inline(always)]
 unsafe fn stencil_slice_hits<const D: usize>(
     store: &BondStore,
@@ -156,26 +160,53 @@ unsafe fn stencil_slice_hits<const D: usize>(
     stencil: usize,
     stretch: bool,
     limit: f64,
+    lanes: u8,
+) -> u8 {
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "avx2",
+        target_feature = "fma",
+        not(target_feature = "avx512f")
+    ))]
+    if lanes != 0 && (lanes & 0xf0 == 0 || lanes & 0x0f == 0) {
+        let off = if lanes & 0x0f == 0 { 4 } else { 0 };
+        return stencil_hits_of::<D, crate::simd::F64x4>(store, u, s, stencil, stretch, limit, off);
+    }
+    let _ = lanes;
+    stencil_hits_of::<D, F64x8>(store, u, s, stencil, stretch, limit, 0)
+}
+
+/// `stencil_slice_hits` on the lanes off..off + V::N of the slice.
+#[inline(always)]
+unsafe fn stencil_hits_of<const D: usize, V: Lanes>(
+    store: &BondStore,
+    u: &[Vec<f64>; D],
+    s: usize,
+    stencil: usize,
+    stretch: bool,
+    limit: f64,
+    off: usize,
 ) -> u8 {
     let st = &store.stencils;
     let table = *st.start.get_unchecked(stencil);
-    let first = *store.lane_node.get_unchecked(s * LANES) as usize;
+    let first = *store.lane_node.get_unchecked(s * LANES) as usize + off;
     let intact = st
         .intact
         .as_ptr()
         .add(*store.slice_start.get_unchecked(s) / LANES);
-    let own_u: [F64x8; D] = std::array::from_fn(|d| F64x8::load(u[d].as_ptr().add(first)));
-    let lim = F64x8::splat(limit);
+    let ours = |byte: u8| ((byte as u32 >> off) & ((1u32 << V::N) - 1)) as u8;
+    let own_u: [V; D] = std::array::from_fn(|d| V::load(u[d].as_ptr().add(first)));
+    let lim = V::splat(limit);
     let mut hit = 0u8;
     for k in 0..*store.slice_width.get_unchecked(s) as usize {
         let t = table + k;
         let j0 = (first as isize).wrapping_add(*st.offset.get_unchecked(t)) as usize;
-        let il = F64x8::splat(*st.inv_length.get_unchecked(t));
-        let bits = *intact.add(k);
-        let y: [F64x8; D] = std::array::from_fn(|d| {
-            let eta = F64x8::maskz_load(bits, u[d].as_ptr().wrapping_add(j0)) - own_u[d];
+        let il = V::splat(*st.inv_length.get_unchecked(t));
+        let bits = ours(*intact.add(k));
+        let y: [V; D] = std::array::from_fn(|d| {
+            let eta = V::maskz_load(bits, u[d].as_ptr().wrapping_add(j0)) - own_u[d];
             if stretch {
-                F64x8::splat(*st.bond_vector.get_unchecked(D * t + d)) + eta
+                V::splat(*st.bond_vector.get_unchecked(D * t + d)) + eta
             } else {
                 eta
             }
@@ -186,7 +217,7 @@ unsafe fn stencil_slice_hits<const D: usize>(
         }
         hit |= (m * il * il).ge(lim) & bits;
     }
-    hit
+    hit << off
 }
 
 impl Switching {
@@ -324,7 +355,7 @@ impl Switching {
         };
         // SAFETY: slice and partner indices come from the bond store, which validated them
         // against the padded arrays when it was built.
-        let mask = unsafe { slice_hits(store, x, u, s, stretch, limit) } & lanes;
+        let mask = unsafe { slice_hits(store, x, u, s, stretch, limit, lanes) } & lanes;
         if mask != 0 {
             self.hits[s].store(mask, Ordering::Relaxed);
             self.any_hit.store(true, Ordering::Relaxed);
