@@ -57,6 +57,15 @@ fn drift_into_next<const D: usize>(
     }
 }
 
+/// The work of the items in cloud members of a row slice: a bond slot (8 bonds: a square
+/// root and a division per bond) costs about four (1-thread profile of Model II on AMD Zen 3:
+/// 17 ns per slot against 4.8 ns per member), and every item has a fixed part of about four
+/// (the kick of its nodes). Chunks of equal work end at about the same time: at two, a chunk
+/// of the PD zone took several times one of the FPM zone, and the threads, which meet in the
+/// middle of the body where the crack runs, waited for each other about 10 us a step.
+const BOND_SLOT_WORK: usize = 4;
+const ITEM_WORK: usize = 4;
+
 /// An FPM row slice among the plan's items (a bond slice otherwise).
 const FPM_ITEM: u32 = 1 << 31;
 
@@ -207,31 +216,36 @@ impl ForcePlan {
         plan
     }
 
-    /// Cut the items into chunks of about equal work at the present kinds of the nodes: the
-    /// work of a slice is its slots, a bond slot costing about twice a cloud member
-    /// (kernel_micro and the row product); a slice without an active or live lane is skipped
-    /// at about the cost of one slot. A switch changes only the work of the items (every bond
-    /// slice that may get a PD lane is an item already), so the PD zone's growth needs only
-    /// this, not a new plan.
+    /// Cut the items into chunks of about equal work at the present kinds of the nodes (see
+    /// `BOND_SLOT_WORK`); a slice without an active or live lane is skipped at about the cost
+    /// of one cloud member. A switch changes only the work of the items (every bond slice that
+    /// may get a PD lane is an item already), so the PD zone's growth needs only this, not a
+    /// new plan.
     fn cut<const D: usize>(&mut self, sim: &Simulation<D>, threads: usize) {
         let work: Vec<usize> = (0..self.items.len())
             .map(|e| {
                 let sl = (self.items[e] & !FPM_ITEM) as usize;
                 if self.items[e] & FPM_ITEM == 0 {
                     let b = &sim.pd.as_ref().expect("bond items need a bond store").0;
-                    if b.lane_active[sl] & self.item_real[e] != 0 {
-                        2 * b.slice_width[sl] as usize
-                    } else {
-                        1
+                    let active = b.lane_active[sl] & self.item_real[e];
+                    if active == 0 {
+                        return 1;
                     }
+                    // The bond loop of a slice whose PD lanes sit in one half runs on that half
+                    // where F64x8 is two registers (`crate::pd`).
+                    let half = cfg!(all(
+                        target_arch = "x86_64",
+                        target_feature = "avx2",
+                        target_feature = "fma",
+                        not(target_feature = "avx512f")
+                    )) && (active & 0xf0 == 0 || active & 0x0f == 0);
+                    let slots = b.slice_width[sl] as usize * BOND_SLOT_WORK;
+                    ITEM_WORK + if half { slots / 2 } else { slots }
                 } else {
-                    let rs = &sim
-                        .fpm
-                        .as_ref()
-                        .expect("row items need an operator")
-                        .row_slices;
+                    let op = sim.fpm.as_ref().expect("row items need an operator");
+                    let rs = &op.row_slices;
                     if rs.lane_live[sl] != 0 {
-                        rs.slice_width[sl] as usize
+                        ITEM_WORK + rs.slice_width[sl] as usize
                     } else {
                         1
                     }
