@@ -34,8 +34,11 @@ use std::sync::Mutex;
 
 /// Force chunks per thread and step: enough that the threads finish together however the work
 /// per chunk varies, few enough that a thread mostly works on neighbouring slices (their
-/// partners share cache lines) and the claims cost nothing.
-const CHUNKS_PER_THREAD: usize = 8;
+/// partners share cache lines) and the claims cost nothing. On the shared 2-core machine
+/// measured, 16 took 8 % (all-PD) and 14 % (Model II) less loop time than 8 on the 4242-node
+/// grid (medians of 6 alternating pairs): a core that runs slow for a while holds up the
+/// other for at most a smaller last chunk.
+const CHUNKS_PER_THREAD: usize = 16;
 /// Bounds on the slices per chunk (16 slices = 128 nodes, a few microseconds of work).
 const MIN_SLICES_PER_CHUNK: usize = 16;
 const MAX_SLICES_PER_CHUNK: usize = 512;
