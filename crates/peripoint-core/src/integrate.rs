@@ -132,14 +132,19 @@ impl<const D: usize> RangeViews<D> {
     }
 
     /// `kick_and_drift_lanes` for the lanes in `live` of the 8 nodes first.. (a slice that
-    /// shares its nodes with others: the PD zone's edge, rows of switched or massless nodes). Masked loads
-    /// and stores: the other lanes' entries are neither read nor written (other items own
-    /// them), and the live lanes get the bits of the scalar form.
+    /// shares its nodes with others: the PD zone's edge, rows of switched or massless nodes);
+    /// the live lanes get the bits of the scalar form. Without BLEND, masked loads and stores:
+    /// the other lanes' entries are neither read nor written (other items own them). With
+    /// BLEND, whole-vector loads and stores that write the other lanes' entries back unchanged,
+    /// which costs about what the full kick does, where the masked stores of AVX2
+    /// (`vmaskmovpd`) cost several times that on AMD Zen.
     ///
     /// # Safety
-    /// As for `kick_and_drift_lanes`, for the live lanes.
+    /// As for `kick_and_drift_lanes`, for the live lanes; with BLEND, no other thread may write
+    /// any of the 8 nodes' entries of a, v or `next` meanwhile (the force plan keeps every item
+    /// of an 8-node group on one thread, `ForcePlan`).
     #[inline(always)]
-    pub unsafe fn kick_and_drift_masked(
+    pub unsafe fn kick_and_drift_partial<const BLEND: bool>(
         &self,
         next: &[*mut f64; D],
         coefficients: [f64; 3],
@@ -152,67 +157,36 @@ impl<const D: usize> RangeViews<D> {
         let [inv_rho, damping, dt] = coefficients;
         let (half_dt, dt_v) = (F64x8::splat(0.5 * dt), F64x8::splat(dt));
         let (inv_rho, damping) = (F64x8::splat(inv_rho), F64x8::splat(damping));
-        let mut ok = true;
-        for d in 0..D {
-            let mut v = F64x8::maskz_load(live, self.v[d].add(first));
-            let f = F64x8::maskz_load(live, self.f[d].add(first));
-            let u = F64x8::maskz_load(live, self.u[d].add(first));
-            if !half {
-                v = v + half_dt * F64x8::maskz_load(live, self.a[d].add(first));
+        let load = |p: *const f64| {
+            if BLEND {
+                F64x8::load(p)
+            } else {
+                F64x8::maskz_load(live, p)
             }
-            let a = f * inv_rho - damping * v;
-            v = v + half_dt * a;
-            let un = u + dt_v * (v + half_dt * a);
-            let lanes = v.to_array();
-            ok &= (0..L).all(|l| live & (1 << l) == 0 || lanes[l].is_finite());
-            a.mask_store(live, self.a[d].add(first));
-            v.mask_store(live, self.v[d].add(first));
-            un.mask_store(live, next[d].add(first));
-        }
-        ok
-    }
-
-    /// `kick_and_drift_masked` with whole-vector loads and stores: the other lanes' entries are
-    /// read and written back unchanged (a blend), which costs about what the full kick does,
-    /// where the masked stores of AVX2 (`vmaskmovpd`) cost several times that on AMD Zen.
-    ///
-    /// # Safety
-    /// As for `kick_and_drift_lanes`, for the live lanes; and no other thread may write any of
-    /// the 8 nodes' entries of a, v or `next` meanwhile (the force plan keeps every item of an
-    /// 8-node group on one thread, `ForcePlan`).
-    #[inline(always)]
-    pub unsafe fn kick_and_drift_blended(
-        &self,
-        next: &[*mut f64; D],
-        coefficients: [f64; 3],
-        half: bool,
-        first: usize,
-        live: u8,
-    ) -> bool {
-        use crate::simd::F64x8;
-        const L: usize = crate::bonds::LANES;
-        let [inv_rho, damping, dt] = coefficients;
-        let (half_dt, dt_v) = (F64x8::splat(0.5 * dt), F64x8::splat(dt));
-        let (inv_rho, damping) = (F64x8::splat(inv_rho), F64x8::splat(damping));
+        };
+        let store = |x: F64x8, old: Option<F64x8>, p: *mut f64| match old {
+            Some(old) => x.select(live, old).store(p),
+            None => x.mask_store(live, p),
+        };
         let mut ok = true;
         for d in 0..D {
-            let v_old = F64x8::load(self.v[d].add(first));
-            let a_old = F64x8::load(self.a[d].add(first));
-            let next_old = F64x8::load(next[d].add(first));
-            let f = F64x8::load(self.f[d].add(first));
-            let u = F64x8::load(self.u[d].add(first));
+            let v_old = load(self.v[d].add(first));
+            let a_old = (BLEND || !half).then(|| load(self.a[d].add(first)));
+            let next_old = BLEND.then(|| F64x8::load(next[d].add(first)));
+            let f = load(self.f[d].add(first));
+            let u = load(self.u[d].add(first));
             let mut v = v_old;
             if !half {
-                v = v + half_dt * a_old;
+                v = v + half_dt * a_old.expect("loaded when !half");
             }
             let a = f * inv_rho - damping * v;
             v = v + half_dt * a;
             let un = u + dt_v * (v + half_dt * a);
             let lanes = v.to_array();
             ok &= (0..L).all(|l| live & (1 << l) == 0 || lanes[l].is_finite());
-            a.select(live, a_old).store(self.a[d].add(first));
-            v.select(live, v_old).store(self.v[d].add(first));
-            un.select(live, next_old).store(next[d].add(first));
+            store(a, a_old.filter(|_| BLEND), self.a[d].add(first));
+            store(v, BLEND.then_some(v_old), self.v[d].add(first));
+            store(un, next_old, next[d].add(first));
         }
         ok
     }

@@ -206,19 +206,11 @@ impl<const D: usize> SliceKernel<D> {
         let store = &*self.store;
         let first = *store.lane_node.get_unchecked(s * LANES) as usize;
         let w = &self.writes;
-        #[cfg(all(
-            target_arch = "x86_64",
-            target_feature = "avx2",
-            target_feature = "fma",
-            not(target_feature = "avx512f")
-        ))]
-        if needed != 0 && (needed & 0xf0 == 0 || needed & 0x0f == 0) {
-            let off = if needed & 0x0f == 0 { 4 } else { 0 };
+        if let Some(off) = crate::simd::half_of(needed) {
             return stencil_kernel::<D, BREAK, ENERGY, CHECK, crate::simd::F64x4>(
                 store, u, w, s, first, stencil, limit, off,
             );
         }
-        let _ = needed;
         stencil_kernel::<D, BREAK, ENERGY, CHECK, F64x8>(store, u, w, s, first, stencil, limit, 0)
     }
 }

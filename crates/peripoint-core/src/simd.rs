@@ -391,15 +391,126 @@ impl Lanes for F64x8 {
 
 /// Half a slice (4 lanes) where `F64x8` is two AVX2 registers: one of them, with the same
 /// instructions, so a lane gets the same bits as in the whole vector. A slice whose PD lanes
-/// all sit in one half (the edge of the PD zone) then costs half as much (`crate::pd`). Other
-/// targets have no such type.
-#[cfg(all(
+/// all sit in one half (the edge of the PD zone) then costs half as much (`crate::pd`). On
+/// other targets F64x8 is one register or an array, a half would save nothing, and `half_of`
+/// never picks one (the type is an array there, for the callers to compile).
+pub use half::F64x4;
+
+/// Where the vector kernels may run on half a slice: the first lane of the half (0 or 4) that
+/// holds every lane of `lanes`, with AVX2; None when no half does, or on other targets.
+#[inline(always)]
+pub fn half_of(lanes: u8) -> Option<usize> {
+    let pays = cfg!(all(
+        target_arch = "x86_64",
+        target_feature = "avx2",
+        target_feature = "fma",
+        not(target_feature = "avx512f")
+    ));
+    if !pays || lanes == 0 {
+        None
+    } else if lanes & 0xf0 == 0 {
+        Some(0)
+    } else if lanes & 0x0f == 0 {
+        Some(4)
+    } else {
+        None
+    }
+}
+
+#[cfg(not(all(
     target_arch = "x86_64",
     target_feature = "avx2",
     target_feature = "fma",
     not(target_feature = "avx512f")
-))]
-pub use half::F64x4;
+)))]
+mod half {
+    use super::Lanes;
+    use std::ops::{Add, Mul, Sub};
+
+    /// 4 lanes as an array (unused by the kernels here: `half_of` is None).
+    #[derive(Clone, Copy)]
+    pub struct F64x4([f64; 4]);
+
+    impl F64x4 {
+        #[inline(always)]
+        fn each(self, b: Self, f: impl Fn(f64, f64) -> f64) -> Self {
+            F64x4(std::array::from_fn(|l| f(self.0[l], b.0[l])))
+        }
+        #[inline(always)]
+        fn mask(self, b: Self, f: impl Fn(f64, f64) -> bool) -> u8 {
+            (0..4).fold(0, |m, l| m | ((f(self.0[l], b.0[l]) as u8) << l))
+        }
+    }
+
+    impl Lanes for F64x4 {
+        const N: usize = 4;
+        fn splat(v: f64) -> Self {
+            F64x4([v; 4])
+        }
+        unsafe fn load(p: *const f64) -> Self {
+            F64x4(std::array::from_fn(|l| *p.add(l)))
+        }
+        unsafe fn maskz_load(bits: u8, p: *const f64) -> Self {
+            F64x4(std::array::from_fn(|l| {
+                if bits & (1 << l) != 0 {
+                    *p.wrapping_add(l)
+                } else {
+                    0.0
+                }
+            }))
+        }
+        fn mul_add(self, b: Self, c: Self) -> Self {
+            // As F64x8 does here: fused only where the CPU has FMA.
+            F64x4(std::array::from_fn(|l| {
+                if cfg!(target_feature = "fma") {
+                    self.0[l].mul_add(b.0[l], c.0[l])
+                } else {
+                    self.0[l] * b.0[l] + c.0[l]
+                }
+            }))
+        }
+        fn maskz_mul(self, bits: u8, b: Self) -> Self {
+            F64x4(std::array::from_fn(|l| {
+                if bits & (1 << l) != 0 {
+                    self.0[l] * b.0[l]
+                } else {
+                    0.0
+                }
+            }))
+        }
+        fn gt(self, b: Self) -> u8 {
+            self.mask(b, |x, y| x > y)
+        }
+        fn ge(self, b: Self) -> u8 {
+            self.mask(b, |x, y| x >= y)
+        }
+        fn inv_sqrt(self) -> Self {
+            F64x4(self.0.map(|x| 1.0 / x.sqrt()))
+        }
+        fn write_to(self, out: &mut [f64; 8]) {
+            out[..4].copy_from_slice(&self.0);
+        }
+    }
+
+    impl Add for F64x4 {
+        type Output = Self;
+        fn add(self, b: Self) -> Self {
+            self.each(b, |x, y| x + y)
+        }
+    }
+    impl Sub for F64x4 {
+        type Output = Self;
+        fn sub(self, b: Self) -> Self {
+            self.each(b, |x, y| x - y)
+        }
+    }
+    impl Mul for F64x4 {
+        type Output = Self;
+        fn mul(self, b: Self) -> Self {
+            self.each(b, |x, y| x * y)
+        }
+    }
+}
 
 #[cfg(all(
     target_arch = "x86_64",

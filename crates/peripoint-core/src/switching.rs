@@ -162,17 +162,9 @@ unsafe fn stencil_slice_hits<const D: usize>(
     limit: f64,
     lanes: u8,
 ) -> u8 {
-    #[cfg(all(
-        target_arch = "x86_64",
-        target_feature = "avx2",
-        target_feature = "fma",
-        not(target_feature = "avx512f")
-    ))]
-    if lanes != 0 && (lanes & 0xf0 == 0 || lanes & 0x0f == 0) {
-        let off = if lanes & 0x0f == 0 { 4 } else { 0 };
+    if let Some(off) = crate::simd::half_of(lanes) {
         return stencil_hits_of::<D, crate::simd::F64x4>(store, u, s, stencil, stretch, limit, off);
     }
-    let _ = lanes;
     stencil_hits_of::<D, F64x8>(store, u, s, stencil, stretch, limit, 0)
 }
 

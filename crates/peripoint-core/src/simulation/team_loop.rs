@@ -102,7 +102,7 @@ pub(super) struct ForcePlan {
     /// Whether every item's lanes are the nodes of one group of 8 (first = 8g..8g+8, as bond and
     /// row slices are when every node has a slice lane). Chunks then hold whole groups, so the
     /// items that write a group's entries run on one thread, one after the other, and the kick
-    /// of a partly live slice may write all 8 lanes back (`kick_and_drift_blended`). The other
+    /// of a partly live slice may write all 8 lanes back (`kick_and_drift_partial`). The other
     /// writers of those entries in phase 2 wait for nobody: the traction solve (massless and
     /// prescribed nodes) runs before `ready`, and an item with such a node among its lanes (live
     /// or not) waits for `ready` (`dependencies`); phase 3 runs alone.
@@ -236,14 +236,12 @@ impl ForcePlan {
                     }
                     // The bond loop of a slice whose PD lanes sit in one half runs on that half
                     // where F64x8 is two registers (`crate::pd`).
-                    let half = cfg!(all(
-                        target_arch = "x86_64",
-                        target_feature = "avx2",
-                        target_feature = "fma",
-                        not(target_feature = "avx512f")
-                    )) && (active & 0xf0 == 0 || active & 0x0f == 0);
                     let slots = b.slice_width[sl] as usize * BOND_SLOT_WORK;
-                    ITEM_WORK + if half { slots / 2 } else { slots }
+                    ITEM_WORK
+                        + match crate::simd::half_of(active) {
+                            Some(_) => slots / 2,
+                            None => slots,
+                        }
                 } else {
                     let op = sim.fpm.as_ref().expect("row items need an operator");
                     let rs = &op.row_slices;
@@ -667,9 +665,11 @@ impl<const D: usize> Simulation<D> {
                                 return views.kick_and_drift_lanes(&next, k, !fused, first);
                             }
                             if plan.groups_aligned {
-                                return views.kick_and_drift_blended(&next, k, !fused, first, live);
+                                return views
+                                    .kick_and_drift_partial::<true>(&next, k, !fused, first, live);
                             }
-                            return views.kick_and_drift_masked(&next, k, !fused, first, live);
+                            return views
+                                .kick_and_drift_partial::<false>(&next, k, !fused, first, live);
                         }
                         views.kick_and_drift_nodes(
                             &next,
