@@ -117,8 +117,8 @@ pub(super) struct ForcePlan {
 impl ForcePlan {
     fn build<const D: usize>(sim: &Simulation<D>, threads: usize) -> ForcePlan {
         let (slice_dependent, star_dependent) = Self::dependencies(sim);
-        // (first node, item, dependent). With switching, the bond slices still without a PD lane are items too, skipped while
-        // they stay so: a switch then needs no new plan.
+        // (first node, item, dependent). With switching, the bond slices still without a PD
+        // lane are items too, skipped while they stay so: a switch then needs no new plan.
         let dormant_too = sim.switching.is_some();
         let mut pd = Vec::new();
         let mut item_real = Vec::new();
@@ -144,8 +144,8 @@ impl ForcePlan {
                 fpm.push((first, s as u32 | FPM_ITEM, star_dependent[s]));
             }
         }
-        // Both kinds of slices come in node order already: merge them (the plan is rebuilt
-        // after many switches), and sort only if that order did not hold.
+        // Both kinds of slices come in node order already: merge them, and sort only if that
+        // order did not hold.
         let mut keyed: Vec<(u32, u32, bool)> = Vec::with_capacity(pd.len() + fpm.len());
         let (mut a, mut b) = (pd.into_iter().peekable(), fpm.into_iter().peekable());
         while let (Some(p), Some(f)) = (a.peek(), b.peek()) {
