@@ -561,14 +561,19 @@ impl<const D: usize> Simulation<D> {
 
     /// Energies now; the strain energy is the one of the last force pass that computed it.
     fn sample(&self) -> EnergySample {
-        let mut kinetic = 0.0;
-        let mut elastic = 0.0;
+        // The three sums in one pass: each is a chain of additions in node order (the same
+        // bits on any thread count), and three chains side by side take the time of one.
+        let dissipated = self.pd.as_ref().map(|(b, _)| &b.dissipated[..self.n]);
+        let (mut kinetic, mut elastic, mut lost) = (0.0, 0.0, 0.0);
         for i in 0..self.n {
             let v2: f64 = (0..D).map(|d| self.v[d][i] * self.v[d][i]).sum();
             if !self.massless[i] {
                 kinetic += 0.5 * self.density * self.volume[i] * v2;
             }
             elastic += self.volume[i] * self.node_energy[i];
+            if let Some(w) = dissipated {
+                lost += w[i] * self.volume[i];
+            }
         }
         EnergySample {
             step: self.step,
@@ -576,9 +581,7 @@ impl<const D: usize> Simulation<D> {
             kinetic,
             elastic,
             external_work: self.external_work,
-            dissipated: self.pd.as_ref().map_or(0.0, |(b, _)| {
-                (0..self.n).map(|i| b.dissipated[i] * self.volume[i]).sum()
-            }),
+            dissipated: if dissipated.is_some() { lost } else { 0.0 },
         }
     }
 
