@@ -179,17 +179,9 @@ impl BondStore {
     }
     /// The intact bonds of node i as (partner, 1/|xi|, weight c beta V_j).
     pub fn intact_bonds(&self, i: usize) -> impl Iterator<Item = (usize, f64, f64)> + '_ {
-        let lane = self.lane_of[i] as usize;
-        let (s, l) = (lane / LANES, lane % LANES);
-        let width = if lane == u32::MAX as usize {
-            0
-        } else {
-            self.slice_width[s] as usize
-        };
-        (0..width)
-            .map(move |k| self.slice_start[s] + k * LANES + l)
-            .filter(move |&e| self.weight[e] != 0.0)
-            .map(move |e| (self.partner[e] as usize, self.inv_length[e], self.weight[e]))
+        self.family(i)
+            .filter(|&(e, ..)| self.is_intact(e))
+            .map(|(e, j, il)| (j, il, self.weight[e]))
     }
 
     pub fn broken_bonds(&self) -> u64 {

@@ -81,6 +81,9 @@ mod imp {
             y
         }
     }
+    /// One register or an array already: no half is worth computing alone.
+    pub const HALVES: bool = false;
+    pub use crate::simd::array4::F64x4;
 }
 
 #[cfg(all(
@@ -222,6 +225,87 @@ mod imp {
             ]
         }
     }
+    /// Half a slice: one of the two registers (`crate::simd::F64x4`).
+    pub const HALVES: bool = true;
+    pub use half::F64x4;
+
+    pub mod half {
+        use super::super::Lanes;
+        use super::lanes;
+        use std::arch::x86_64::*;
+        use std::ops::{Add, Mul, Sub};
+
+        #[derive(Clone, Copy)]
+        pub struct F64x4(__m256d);
+
+        impl Lanes for F64x4 {
+            const N: usize = 4;
+            #[inline(always)]
+            fn splat(v: f64) -> Self {
+                F64x4(unsafe { _mm256_set1_pd(v) })
+            }
+            #[inline(always)]
+            unsafe fn load(p: *const f64) -> Self {
+                F64x4(_mm256_loadu_pd(p))
+            }
+            #[inline(always)]
+            unsafe fn maskz_load(bits: u8, p: *const f64) -> Self {
+                F64x4(_mm256_maskload_pd(p, lanes(bits & 0x0f)[0]))
+            }
+            #[inline(always)]
+            fn mul_add(self, b: Self, c: Self) -> Self {
+                F64x4(unsafe { _mm256_fmadd_pd(self.0, b.0, c.0) })
+            }
+            #[inline(always)]
+            fn maskz_mul(self, bits: u8, b: Self) -> Self {
+                let m = lanes(bits & 0x0f)[0];
+                unsafe {
+                    F64x4(_mm256_and_pd(
+                        _mm256_mul_pd(self.0, b.0),
+                        _mm256_castsi256_pd(m),
+                    ))
+                }
+            }
+            #[inline(always)]
+            fn gt(self, b: Self) -> u8 {
+                unsafe { _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(self.0, b.0)) as u8 }
+            }
+            #[inline(always)]
+            fn ge(self, b: Self) -> u8 {
+                unsafe { _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(self.0, b.0)) as u8 }
+            }
+            #[inline(always)]
+            fn inv_sqrt(self) -> Self {
+                unsafe { F64x4(_mm256_div_pd(_mm256_set1_pd(1.0), _mm256_sqrt_pd(self.0))) }
+            }
+            #[inline(always)]
+            fn write_to(self, out: &mut [f64; 8]) {
+                unsafe { _mm256_storeu_pd(out.as_mut_ptr(), self.0) }
+            }
+        }
+
+        impl Add for F64x4 {
+            type Output = Self;
+            #[inline(always)]
+            fn add(self, b: Self) -> Self {
+                F64x4(unsafe { _mm256_add_pd(self.0, b.0) })
+            }
+        }
+        impl Sub for F64x4 {
+            type Output = Self;
+            #[inline(always)]
+            fn sub(self, b: Self) -> Self {
+                F64x4(unsafe { _mm256_sub_pd(self.0, b.0) })
+            }
+        }
+        impl Mul for F64x4 {
+            type Output = Self;
+            #[inline(always)]
+            fn mul(self, b: Self) -> Self {
+                F64x4(unsafe { _mm256_mul_pd(self.0, b.0) })
+            }
+        }
+    }
 }
 
 #[cfg(not(all(
@@ -322,6 +406,9 @@ mod imp {
     pub fn inv_sqrt(x: Inner) -> Inner {
         std::array::from_fn(|l| 1.0 / x[l].sqrt())
     }
+    /// One register or an array already: no half is worth computing alone.
+    pub const HALVES: bool = false;
+    pub use crate::simd::array4::F64x4;
 }
 
 /// 8 doubles, one per lane of a slice.
@@ -394,19 +481,13 @@ impl Lanes for F64x8 {
 /// all sit in one half (the edge of the PD zone) then costs half as much (`crate::pd`). On
 /// other targets F64x8 is one register or an array, a half would save nothing, and `half_of`
 /// never picks one (the type is an array there, for the callers to compile).
-pub use half::F64x4;
+pub use imp::F64x4;
 
 /// Where the vector kernels may run on half a slice: the first lane of the half (0 or 4) that
 /// holds every lane of `lanes`, with AVX2; None when no half does, or on other targets.
 #[inline(always)]
 pub fn half_of(lanes: u8) -> Option<usize> {
-    let pays = cfg!(all(
-        target_arch = "x86_64",
-        target_feature = "avx2",
-        target_feature = "fma",
-        not(target_feature = "avx512f")
-    ));
-    if !pays || lanes == 0 {
+    if !imp::HALVES || lanes == 0 {
         None
     } else if lanes & 0xf0 == 0 {
         Some(0)
@@ -417,17 +498,12 @@ pub fn half_of(lanes: u8) -> Option<usize> {
     }
 }
 
-#[cfg(not(all(
-    target_arch = "x86_64",
-    target_feature = "avx2",
-    target_feature = "fma",
-    not(target_feature = "avx512f")
-)))]
-mod half {
+#[allow(dead_code)] // unused where F64x4 is an AVX2 register
+mod array4 {
     use super::Lanes;
     use std::ops::{Add, Mul, Sub};
 
-    /// 4 lanes as an array (unused by the kernels here: `half_of` is None).
+    /// 4 lanes as an array: `F64x4` where a half would save nothing (`half_of` never picks it).
     #[derive(Clone, Copy)]
     pub struct F64x4([f64; 4]);
 
@@ -508,89 +584,6 @@ mod half {
         type Output = Self;
         fn mul(self, b: Self) -> Self {
             self.each(b, |x, y| x * y)
-        }
-    }
-}
-
-#[cfg(all(
-    target_arch = "x86_64",
-    target_feature = "avx2",
-    target_feature = "fma",
-    not(target_feature = "avx512f")
-))]
-mod half {
-    use super::{imp, Lanes};
-    use std::arch::x86_64::*;
-    use std::ops::{Add, Mul, Sub};
-
-    #[derive(Clone, Copy)]
-    pub struct F64x4(__m256d);
-
-    impl Lanes for F64x4 {
-        const N: usize = 4;
-        #[inline(always)]
-        fn splat(v: f64) -> Self {
-            F64x4(unsafe { _mm256_set1_pd(v) })
-        }
-        #[inline(always)]
-        unsafe fn load(p: *const f64) -> Self {
-            F64x4(_mm256_loadu_pd(p))
-        }
-        #[inline(always)]
-        unsafe fn maskz_load(bits: u8, p: *const f64) -> Self {
-            F64x4(_mm256_maskload_pd(p, imp::lanes(bits & 0x0f)[0]))
-        }
-        #[inline(always)]
-        fn mul_add(self, b: Self, c: Self) -> Self {
-            F64x4(unsafe { _mm256_fmadd_pd(self.0, b.0, c.0) })
-        }
-        #[inline(always)]
-        fn maskz_mul(self, bits: u8, b: Self) -> Self {
-            let m = imp::lanes(bits & 0x0f)[0];
-            unsafe {
-                F64x4(_mm256_and_pd(
-                    _mm256_mul_pd(self.0, b.0),
-                    _mm256_castsi256_pd(m),
-                ))
-            }
-        }
-        #[inline(always)]
-        fn gt(self, b: Self) -> u8 {
-            unsafe { _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(self.0, b.0)) as u8 }
-        }
-        #[inline(always)]
-        fn ge(self, b: Self) -> u8 {
-            unsafe { _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(self.0, b.0)) as u8 }
-        }
-        #[inline(always)]
-        fn inv_sqrt(self) -> Self {
-            unsafe { F64x4(_mm256_div_pd(_mm256_set1_pd(1.0), _mm256_sqrt_pd(self.0))) }
-        }
-        #[inline(always)]
-        fn write_to(self, out: &mut [f64; 8]) {
-            unsafe { _mm256_storeu_pd(out.as_mut_ptr(), self.0) }
-        }
-    }
-
-    impl Add for F64x4 {
-        type Output = Self;
-        #[inline(always)]
-        fn add(self, b: Self) -> Self {
-            F64x4(unsafe { _mm256_add_pd(self.0, b.0) })
-        }
-    }
-    impl Sub for F64x4 {
-        type Output = Self;
-        #[inline(always)]
-        fn sub(self, b: Self) -> Self {
-            F64x4(unsafe { _mm256_sub_pd(self.0, b.0) })
-        }
-    }
-    impl Mul for F64x4 {
-        type Output = Self;
-        #[inline(always)]
-        fn mul(self, b: Self) -> Self {
-            F64x4(unsafe { _mm256_mul_pd(self.0, b.0) })
         }
     }
 }

@@ -347,11 +347,8 @@ impl Switching {
         };
         // SAFETY: slice and partner indices come from the bond store, which validated them
         // against the padded arrays when it was built.
-        let mask = unsafe { slice_hits(store, x, u, s, stretch, limit, lanes) } & lanes;
-        if mask != 0 {
-            self.hits[s].store(mask, Ordering::Relaxed);
-            self.any_hit.store(true, Ordering::Relaxed);
-        }
+        let mask = unsafe { slice_hits(store, x, u, s, stretch, limit, lanes) };
+        self.record_hits(s, mask);
     }
 
     /// Where the bond loop of slice s may run its check itself (`SliceKernel::
@@ -365,8 +362,8 @@ impl Switching {
             .then(|| ((1.0 + self.threshold).powi(2), lanes))
     }
 
-    /// The hits of a fused check of slice s (`fused_check`): `mask` holds the lanes at the
-    /// threshold, front lanes or not.
+    /// The hits of a check of slice s (`check_slice`, or the bond loop's: `fused_check`):
+    /// `mask` holds the lanes at the threshold, front lanes or not.
     #[inline]
     pub fn record_hits(&self, s: usize, mask: u8) {
         let mask = mask & self.front_of_slice[s];

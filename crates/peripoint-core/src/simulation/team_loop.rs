@@ -694,16 +694,18 @@ impl<const D: usize> Simulation<D> {
                             let active = b.lane_active[sl] & plan.item_real[e] != 0;
                             // A slice with PD lanes checks its front lanes in its bond loop
                             // where it can (the same bits), the others separately.
-                            let fused = front
-                                .filter(|_| active)
-                                .and_then(|sw| Some((sw, sw.fused_check(sl)?)))
-                                .and_then(|(sw, (limit, lanes))| {
+                            let mut fused = false;
+                            if let Some(sw) = front.filter(|_| active) {
+                                if let Some((limit, lanes)) = sw.fused_check(sl) {
                                     let hits =
-                                        k.stencil_slice_checked(&s.u, sl, mode, limit, lanes)?;
-                                    sw.record_hits(sl, hits);
-                                    Some(())
-                                });
-                            if fused.is_none() {
+                                        k.stencil_slice_checked(&s.u, sl, mode, limit, lanes);
+                                    if let Some(hits) = hits {
+                                        sw.record_hits(sl, hits);
+                                        fused = true;
+                                    }
+                                }
+                            }
+                            if !fused {
                                 if let Some(sw) = front {
                                     sw.check_slice(b, &s.x, &s.u, sl);
                                 }
