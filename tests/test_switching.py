@@ -236,3 +236,29 @@ def test_loaded_boundary_nodes_switch_with_their_traction():
     again.run(derived["steps"] - 400)
     assert np.array_equal(again.displacement(), engine.displacement())
     assert np.array_equal(again.damage(), engine.damage())
+
+
+def test_boundary_nodes_switching_mid_run_keep_their_motion():
+    """chi = 0.2 on the Model II case: the PD zone reaches the loaded edges within 200 steps,
+    and their massless FPM nodes switch at steps inside a run call. Such a node moves on at the
+    velocity of its last traction solve; the engine hands that velocity over when the node
+    switches (it is not written every step), so 200 steps in one call must give the bits of
+    20 calls of 10, whose ends write it anyway."""
+    raw = tomllib.loads((EX / "ha_bobaru_2010_model2.toml").read_text())
+    raw["switching"]["chi"] = 0.2
+    case = validate(raw)
+    stepwise, grid, _ = build_engine(case)
+    y = grid.positions[:, 1]
+    edge = (y == y.min()) | (y == y.max())
+    stepwise.run(10)
+    fpm_edge_at_10 = (stepwise.node_kind()[edge] == 1).sum()
+    for _ in range(19):
+        stepwise.run(10)
+    switched_later = fpm_edge_at_10 - (stepwise.node_kind()[edge] == 1).sum()
+    assert switched_later > 10
+    straight, _, _ = build_engine(case)
+    straight.run(200)
+    assert np.array_equal(straight.node_kind(), stepwise.node_kind())
+    assert np.array_equal(straight.velocity(), stepwise.velocity())
+    assert np.array_equal(straight.displacement(), stepwise.displacement())
+    assert straight.external_work == stepwise.external_work

@@ -371,21 +371,31 @@ struct Phase2 {
     /// The massless displacements just solved for: the next step's `massless_old`, kept here
     /// so that phase 3 swaps them in instead of reading them back.
     massless_new: Vec<[f64; 2]>,
-    /// Scratch of the traction solve (`Solved::packed`).
-    packed: (Vec<[f64; 2]>, Vec<[f64; 2]>),
+    /// The massless nodes' velocities and drifts from the last solve, in `massless` order
+    /// (`Solved::motion`); empty when there was none.
+    motion: MasslessMotion,
+}
+
+/// Velocities v = (u - u_old) / dt and drifts u + dt v of the massless nodes after a traction
+/// solve, in the order of `FpmOperator::massless`. Nothing reads them during a step (a
+/// massless node has no kinetic energy, and the next solve replaces the drift), so they stay
+/// packed, and v and `u_next` get them only when a massless node switches to PD or the run
+/// returns: written every step, the stores to the boundary nodes' scattered cache lines took
+/// longer than the rest of the traction phase's bookkeeping.
+#[derive(Default)]
+struct MasslessMotion {
+    v: Vec<[f64; 2]>,
+    drift: Vec<[f64; 2]>,
 }
 
 /// Where the traction solve leaves what it found besides the massless displacements.
-struct Solved<'a, const D: usize> {
-    /// The next step's displacements (`u_next`): the massless nodes drift there at once, no
-    /// item owns them.
-    next: &'a [*mut f64; D],
+struct Solved<'a> {
     /// Strain-energy densities (written on energy-sampling steps).
     energy: *mut f64,
     /// The massless displacements solved for (`Phase2::massless_new`).
     massless: &'a mut Vec<[f64; 2]>,
-    /// Scratch for the massless nodes' velocities and drifts, packed (`Phase2::packed`).
-    packed: (&'a mut Vec<[f64; 2]>, &'a mut Vec<[f64; 2]>),
+    /// Their velocities and drifts (`Phase2::motion`).
+    motion: &'a mut MasslessMotion,
 }
 
 /// The right-hand side of the traction solve, filled in two parts at once (phase 2): thread 1
@@ -520,7 +530,7 @@ impl<const D: usize> Simulation<D> {
             scratch: std::mem::take(&mut self.traction_work),
             traction_work: 0.0,
             massless_new: Vec::new(),
-            packed: Default::default(),
+            motion: MasslessMotion::default(),
         });
         // Sized once: massless nodes only leave the traction solve during a run.
         let mut rhs_rows = std::mem::take(&mut self.traction_rhs);
@@ -620,10 +630,9 @@ impl<const D: usize> Simulation<D> {
                         let mut p = phase2.lock().unwrap();
                         let p = &mut *p;
                         let out = Solved {
-                            next: &next,
                             energy: energy_out.0,
                             massless: &mut p.massless_new,
-                            packed: (&mut p.packed.0, &mut p.packed.1),
+                            motion: &mut p.motion,
                         };
                         p.traction_work =
                             unsafe { s.after_drift(&views, traction_rhs, &mut p.scratch, out) };
@@ -788,7 +797,7 @@ impl<const D: usize> Simulation<D> {
                         let nodes = plan.uncovered.iter().map(|&i| i as usize);
                         drift_into_next(&mut s.u_next, &s.u, &s.v, &s.a, s.dt, nodes);
                     }
-                    let switched = s.commit_switches();
+                    let switched = s.commit_switches(&mut phase2.lock().unwrap().motion);
                     match switched
                         .and_then(|()| s.end_step(finite.load(Ordering::Relaxed), traction_work))
                     {
@@ -839,7 +848,8 @@ impl<const D: usize> Simulation<D> {
         if threads > 1 {
             self.drift_split = drift_split.load(Ordering::Relaxed);
         }
-        let p = phase2.into_inner().unwrap_or_default();
+        let mut p = phase2.into_inner().unwrap_or_default();
+        self.write_massless_motion(&mut p.motion, false);
         self.traction_rhs = rhs_rows;
         self.traction_work = p.scratch;
         if !ok || barrier.is_poisoned() {
@@ -857,15 +867,42 @@ impl<const D: usize> Simulation<D> {
 
     /// Phase 3: switch the nodes the front check and the bond loop asked for, and cut the
     /// force phase anew when the kinds changed.
-    fn commit_switches(&mut self) -> Result<()> {
+    /// `motion`: the massless nodes' motion of this step, which v and the next step's
+    /// displacements get before a massless node switches.
+    fn commit_switches(&mut self, motion: &mut MasslessMotion) -> Result<()> {
         let (Some(sw), Some((store, _))) = (&mut self.switching, &mut self.pd) else {
             return Ok(());
         };
         let new = sw.commit(store, &self.x, &self.u)?;
         if !new.is_empty() {
+            if new.iter().any(|&i| self.massless[i]) {
+                self.write_massless_motion(motion, true);
+            }
             self.apply_switches(&new)?;
         }
         Ok(())
+    }
+
+    /// Write the packed motion of the massless nodes (`MasslessMotion`) to v and, with
+    /// `drift`, to the next step's displacements (phase 3, before the buffers swap), and
+    /// empty it: the massless set must not have changed since the solve that computed it.
+    fn write_massless_motion(&mut self, motion: &mut MasslessMotion, drift: bool) {
+        let Some(op) = &self.fpm else { return };
+        if motion.v.is_empty() {
+            return;
+        }
+        debug_assert_eq!(motion.v.len(), op.massless.len());
+        for ((&i, v), d) in op.massless.iter().zip(&motion.v).zip(&motion.drift) {
+            let i = i as usize;
+            for c in 0..2 {
+                self.v[c][i] = v[c];
+                if drift {
+                    self.u_next[c][i] = d[c];
+                }
+            }
+        }
+        motion.v.clear();
+        motion.drift.clear();
     }
 
     /// What turning the FPM nodes `new` into PD nodes means outside the bond store: their
@@ -1005,10 +1042,12 @@ impl<const D: usize> Simulation<D> {
         views: &RangeViews<D>,
         parts: &TractionRhs,
         scratch: &mut Vec<f64>,
-        out: Solved<D>,
+        out: Solved,
     ) -> f64 {
         let solved = out.massless;
         solved.clear();
+        out.motion.v.clear();
+        out.motion.drift.clear();
         for p in &self.prescribed {
             for &i in &p.nodes {
                 let i = i as usize;
@@ -1046,33 +1085,24 @@ impl<const D: usize> Simulation<D> {
         // v = (u - u_old) / dt and the drift of `drift_into_next` with a = 0 (massless: a first
         // half kick leaves v as it is; `run_team` zeroed their a, which nothing else writes),
         // so the node moves at v; the next solve replaces that guess unless the node switches
-        // to PD meanwhile. Computed over the packed arrays first (the divisions vectorise), then
-        // scattered; no item touches these nodes, so their lines stay on this thread.
+        // to PD meanwhile. Over packed arrays (the divisions vectorise), kept there
+        // (`MasslessMotion`).
         let old = &self.massless_old;
         let nm = op.massless.len();
         solved.resize(nm, [0.0; 2]);
         for (s, &i) in solved.iter_mut().zip(&op.massless) {
             *s = [*views.u[0].add(i as usize), *views.u[1].add(i as usize)];
         }
-        let (v, drift) = out.packed;
-        v.clear();
+        let MasslessMotion { v, drift } = out.motion;
         v.extend(
             solved
                 .iter()
                 .zip(old)
                 .map(|(u, o)| [(u[0] - o[0]) / dt, (u[1] - o[1]) / dt]),
         );
-        drift.clear();
         drift.extend(solved.iter().zip(v.iter()).map(|(u, v)| {
             std::array::from_fn::<f64, 2, _>(|c| u[c] + dt * (v[c] + 0.5 * dt * 0.0))
         }));
-        for ((&i, v), d) in op.massless.iter().zip(v.iter()).zip(drift.iter()) {
-            let i = i as usize;
-            for c in 0..2 {
-                *views.v[c].add(i) = v[c];
-                *out.next[c].add(i) = d[c];
-            }
-        }
         if self.energy_now {
             op.massless_energy(&self.u, out.energy);
         }
@@ -1081,11 +1111,9 @@ impl<const D: usize> Simulation<D> {
             let f = &op.faces[fi as usize];
             let amp = 0.5 * (f.amplitude.at(t0) + f.amplitude.at(t0 + dt));
             let area = 2.0 * self.volume[f.node as usize] / f.spacing;
+            let (u, o) = (solved[k as usize], old[k as usize]);
             for c in 0..2 {
-                work += amp
-                    * f.traction[c]
-                    * (*views.u[c].add(f.node as usize) - old[k as usize][c])
-                    * area;
+                work += amp * f.traction[c] * (u[c] - o[c]) * area;
             }
         }
         work
