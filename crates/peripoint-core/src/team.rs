@@ -94,6 +94,11 @@ impl SpinBarrier {
 /// others from the front, until they meet. Each thread then gets about the same chunks from
 /// step to step (their nodes stay in its cache), and the back-end thread, which solved the
 /// tractions first, starts with the chunks that waited for them.
+///
+/// A claim takes a share of what is left (guided self-scheduling): many small chunks even the
+/// threads out at the end of a phase, while a thread claims only a few times per phase. Every
+/// claim moves the counter's cache line between the cores (about 0.1 us on the 2-core machine
+/// measured), which one claim per chunk paid 30 times a step.
 pub struct TwoEndedCounter(AtomicU64);
 
 impl TwoEndedCounter {
@@ -103,18 +108,20 @@ impl TwoEndedCounter {
     fn pack(front: usize, back: usize) -> u64 {
         front as u64 | ((back as u64) << 32)
     }
-    /// The next chunk from the front (from the back if `back`), or None when all are taken.
-    pub fn claim(&self, back: bool) -> Option<usize> {
+    /// The next chunks from the front (from the back if `back`): 1 / `parts` of those left,
+    /// at least one; None when all are taken.
+    pub fn claim(&self, back: bool, parts: usize) -> Option<std::ops::Range<usize>> {
         let mut cur = self.0.load(Ordering::Relaxed);
         loop {
             let (front, end) = ((cur & u32::MAX as u64) as usize, (cur >> 32) as usize);
             if front >= end {
                 return None;
             }
+            let take = ((end - front) / parts.max(1)).max(1);
             let (next, got) = if back {
-                (Self::pack(front, end - 1), end - 1)
+                (Self::pack(front, end - take), end - take..end)
             } else {
-                (Self::pack(front + 1, end), front)
+                (Self::pack(front + take, end), front..front + take)
             };
             match self
                 .0
@@ -301,12 +308,14 @@ mod tests {
                 let (back_min, front_max) = (&back_min, &front_max);
                 s.spawn(move || {
                     for _ in 0..20 {
-                        while let Some(c) = counter.claim(t == 0) {
-                            claimed[c].fetch_add(1, Ordering::Relaxed);
+                        while let Some(r) = counter.claim(t == 0, 2 * threads) {
+                            for c in r.clone() {
+                                claimed[c].fetch_add(1, Ordering::Relaxed);
+                            }
                             if t == 0 {
-                                back_min.fetch_min(c, Ordering::Relaxed);
+                                back_min.fetch_min(r.start, Ordering::Relaxed);
                             } else {
-                                front_max.fetch_max(c + 1, Ordering::Relaxed);
+                                front_max.fetch_max(r.end, Ordering::Relaxed);
                             }
                         }
                         assert!(barrier.wait());
@@ -326,8 +335,10 @@ mod tests {
             }
         });
         assert!(claimed.iter().all(|c| c.load(Ordering::Relaxed) == 20));
-        assert_eq!(counter.claim(false), Some(0));
-        assert_eq!(counter.claim(true), Some(len - 1));
+        // A claim takes 1 / parts of what is left, at least one chunk.
+        assert_eq!(counter.claim(false, 4), Some(0..250));
+        assert_eq!(counter.claim(true, 4), Some((len - 187)..len));
+        assert_eq!(counter.claim(false, len), Some(250..251));
     }
 
     #[test]
@@ -345,8 +356,10 @@ mod tests {
                         assert_eq!(phase.load(Ordering::SeqCst) / threads, round);
                         phase.fetch_add(1, Ordering::SeqCst);
                         assert!(barrier.wait());
-                        while let Some(c) = counter.claim(t == 0) {
-                            claimed[c].fetch_add(1, Ordering::Relaxed);
+                        while let Some(r) = counter.claim(t == 0, 1000) {
+                            for c in r {
+                                claimed[c].fetch_add(1, Ordering::Relaxed);
+                            }
                         }
                         assert!(barrier.wait());
                         if t == 0 {

@@ -39,6 +39,8 @@ use std::sync::Mutex;
 /// grid (medians of 6 alternating pairs): a core that runs slow for a while holds up the
 /// other for at most a smaller last chunk.
 const CHUNKS_PER_THREAD: usize = 16;
+/// A claim takes 1 / (CLAIM_PARTS * threads) of the chunks left (`TwoEndedCounter::claim`).
+const CLAIM_PARTS: usize = 2;
 /// Bounds on the slices per chunk (16 slices = 128 nodes, a few microseconds of work).
 const MIN_SLICES_PER_CHUNK: usize = 16;
 const MAX_SLICES_PER_CHUNK: usize = 512;
@@ -740,22 +742,24 @@ impl<const D: usize> Simulation<D> {
                     // Thread 0 takes chunks from the back, the others from the front.
                     waiting_items.clear();
                     let mut lowest = plan.chunks();
-                    while let Some(c) = counter.claim(t == 0) {
-                        lowest = lowest.min(c);
-                        // Items put aside go first once the solve is in: the chunks still to
-                        // claim then even out the threads' work (done after the last chunk,
-                        // they were the front thread's alone, and the other waited for it).
-                        if !waiting_items.is_empty() && ready.load(Ordering::Acquire) {
-                            for &e in &waiting_items {
-                                kick_ok &= force(e);
+                    while let Some(claimed) = counter.claim(t == 0, CLAIM_PARTS * threads) {
+                        lowest = lowest.min(claimed.start);
+                        for c in claimed {
+                            // Items put aside go first once the solve is in: the chunks still to
+                            // claim then even out the threads' work (done after the last chunk,
+                            // they were the front thread's alone, and the other waited for it).
+                            if !waiting_items.is_empty() && ready.load(Ordering::Acquire) {
+                                for &e in &waiting_items {
+                                    kick_ok &= force(e);
+                                }
+                                waiting_items.clear();
                             }
-                            waiting_items.clear();
-                        }
-                        for e in plan.chunk_start[c]..plan.chunk_start[c + 1] {
-                            if plan.item_dependent[e] && !ready.load(Ordering::Acquire) {
-                                waiting_items.push(e);
-                            } else {
-                                kick_ok &= force(e);
+                            for e in plan.chunk_start[c]..plan.chunk_start[c + 1] {
+                                if plan.item_dependent[e] && !ready.load(Ordering::Acquire) {
+                                    waiting_items.push(e);
+                                } else {
+                                    kick_ok &= force(e);
+                                }
                             }
                         }
                     }
