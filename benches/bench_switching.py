@@ -17,7 +17,10 @@ The rows of a grid run in rounds, each round running every row once, and a row's
 the median over the rounds of the all-PD loop time of the round over the row's. A 4242-node
 loop takes a few hundredths of a second, and on a shared virtual machine the speed drifts by
 tens of percent from minute to minute: rows run one after the other would compare different
-machines.
+machines. Even runs a second apart can see different machines, so the table also gives each
+row's fastest run ("best s") and the all-PD row's fastest over it ("best x"): slowdowns from
+a busy host only add time, and the fastest of several runs is the least disturbed (the
+estimate `timeit` uses).
 """
 
 from __future__ import annotations
@@ -84,7 +87,8 @@ def rounds(rows: list[tuple[str, dict]], threads: int | None, repeat: int) -> li
     """Every row run `repeat` times in rounds (each round runs every row once), so that all
     rows see the machine alike: a shared virtual machine's speed drifts by tens of percent over
     a minute. Each row gets the run of median loop time and the speed-up over the first row,
-    the median over the rounds of the ratio of the two loop times of a round."""
+    the median over the rounds of the ratio of the two loop times of a round, and the ratio of
+    the two rows' fastest runs."""
     runs: list[list[dict]] = [[] for _ in rows]
     for _ in range(repeat):
         for k, (_, raw) in enumerate(rows):
@@ -94,6 +98,8 @@ def rounds(rows: list[tuple[str, dict]], threads: int | None, repeat: int) -> li
         {
             **median_run(r),
             "speedup": statistics.median(a / s["loop_time_s"] for a, s in zip(ref, r)),
+            "best_loop_time_s": min(s["loop_time_s"] for s in r),
+            "speedup_best": min(ref) / min(s["loop_time_s"] for s in r),
         }
         for r in runs
     ]
@@ -115,6 +121,7 @@ def main() -> int:
         grids.append(("64,000-node grid", tomllib.loads((EX / "ha_bobaru_2010.toml").read_text())))
     head = (
         f"{'grid':<17} {'model':<22} {'PD % t=0':>8} {'PD % end':>8} {'steps':>6} {'loop s':>7} {'speed-up':>8} "
+        f"{'best s':>7} {'best x':>6} "
         f"{'branch x mm':>11} {'branch t us':>11} {'switched':>8} {'late':>5}"
     )
     print(head)
@@ -126,6 +133,7 @@ def main() -> int:
             print(
                 f"{grid:<17} {label:<22} {100 * s['pd_fraction_initial']:>8.1f} {100 * s['pd_fraction_final']:>8.1f} "
                 f"{s['steps']:>6} {s['loop_time_s']:>7.3f} {s['speedup']:>8.2f} "
+                f"{s['best_loop_time_s']:>7.3f} {s['speedup_best']:>6.2f} "
                 f"{fmt(s['branching_x_m'], 1e3, '11.1f')} {fmt(s['branching_time_s'], 1e6, '11.1f')} "
                 f"{sw.get('switched_nodes', 0):>8} {sw.get('late_switches', 0):>5}",
                 flush=True,

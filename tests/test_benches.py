@@ -78,6 +78,7 @@ def test_switching_bench_runs(tmp_path):
     rows = json.loads(out.read_text())
     assert [r["label"] for r in rows][:4] == ["all-PD", "Model I", "Model II", "Model III"]
     assert all(r["speedup"] > 0 and "loop_phases_s" in r and len(r["loop_times_s"]) == 1 for r in rows)
+    assert all(r["best_loop_time_s"] == r["loop_time_s"] and r["speedup_best"] == r["speedup"] for r in rows)
     # The literal relative-displacement measure switches far more of the plate (SPEC 3.3).
     assert rows[4]["pd_fraction_final"] > rows[2]["pd_fraction_final"] + 0.2
 
