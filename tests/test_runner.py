@@ -184,3 +184,19 @@ def test_full_benchmark_reproduces_the_reference_pattern(tmp_path):
     for x, y in s["tips_final"]:
         assert abs(x - 0.094) <= 0.003
         assert abs(abs(y - 0.02) - 0.015) <= 0.003
+
+
+def test_the_largest_von_mises_stress_does_not_overflow_for_absurd_stresses():
+    """A static case with absurd moduli gives stresses past 1e154 Pa: the summary's von Mises
+    figure must still be the right number, without an overflow warning."""
+    import warnings
+
+    from peripoint.runner import _max_von_mises
+
+    stress = np.array([[1.0e3, -2.0e3, 5.0e2], [0.0, 0.0, 0.0]])
+    exact = np.sqrt(1.0e6 + 2.0e6 + 4.0e6 + 3 * 2.5e5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert _max_von_mises(stress) == pytest.approx(exact, rel=1e-15)
+        assert _max_von_mises(stress * 1e200) == pytest.approx(exact * 1e200, rel=1e-15)
+        assert _max_von_mises(np.zeros((0, 3))) == 0.0

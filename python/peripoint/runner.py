@@ -271,14 +271,21 @@ def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
         "max_displacement_m": float(np.abs(u).max()),
         "elastic_energy_J": elastic,
         "load_work_half_J": work,
-        "max_von_mises_Pa": float(
-            np.sqrt(
-                stress[:, 0] ** 2 - stress[:, 0] * stress[:, 1] + stress[:, 1] ** 2 + 3 * stress[:, 2] ** 2
-            ).max()
-        ),
+        "max_von_mises_Pa": _max_von_mises(stress),
     }
     write_json(out / "summary.json", summary)
     return summary
+
+
+def _max_von_mises(stress: np.ndarray) -> float:
+    """The largest plane von Mises stress sqrt(sxx^2 - sxx syy + syy^2 + 3 sxy^2) [Pa] of the
+    rows (sxx, syy, sxy), scaled by the largest component first: stresses past 1e154 Pa (a
+    case with absurd moduli or loads) would overflow the squares although the result fits."""
+    scale = float(np.abs(stress).max()) if stress.size else 0.0
+    if not np.isfinite(scale) or scale == 0.0:
+        return scale
+    s = stress / scale
+    return scale * float(np.sqrt(s[:, 0] ** 2 - s[:, 0] * s[:, 1] + s[:, 1] ** 2 + 3 * s[:, 2] ** 2).max())
 
 
 class _Dynamic:
