@@ -114,7 +114,14 @@ unsafe fn slice_hits<const D: usize>(
 ) -> u8 {
     let stencil = *store.stencils.of_slice.get_unchecked(s);
     if stencil != crate::stencil::GENERAL {
-        return stencil_slice_hits(store, u, s, stencil as usize, stretch, limit, lanes);
+        // With AVX2, a slice whose lanes to check all sit in one half checks that half alone.
+        let st = stencil as usize;
+        return match crate::simd::half_of(lanes) {
+            Some(off) => {
+                stencil_hits_of::<D, crate::simd::F64x4>(store, u, s, st, stretch, limit, off)
+            }
+            None => stencil_hits_of::<D, F64x8>(store, u, s, st, stretch, limit, 0),
+        };
     }
     let nodes: [usize; LANES] =
         std::array::from_fn(|l| *store.lane_node.get_unchecked(s * LANES + l) as usize);
@@ -146,29 +153,11 @@ unsafe fn slice_hits<const D: usize>(
     hit
 }
 
-/// `slice_hits` for a stencil slice (`crate::stencil`): partners' displacements loaded
-/// contiguously, the slot's bond vector and length shared by the lanes; the intact byte masks
-/// the partner loads (a lane without the bond reads nothing) and the comparison. Returns the
-/// lanes with a hit as a bit mask, among those of `lanes` at least: with AVX2, a slice whose
-/// lanes to check all sit in one half checks that half alone (`crate::simd::F64x4`, as the
-/// bond loop does).
-#[inline(always)]
-unsafe fn stencil_slice_hits<const D: usize>(
-    store: &BondStore,
-    u: &[Vec<f64>; D],
-    s: usize,
-    stencil: usize,
-    stretch: bool,
-    limit: f64,
-    lanes: u8,
-) -> u8 {
-    if let Some(off) = crate::simd::half_of(lanes) {
-        return stencil_hits_of::<D, crate::simd::F64x4>(store, u, s, stencil, stretch, limit, off);
-    }
-    stencil_hits_of::<D, F64x8>(store, u, s, stencil, stretch, limit, 0)
-}
-
-/// `stencil_slice_hits` on the lanes off..off + V::N of the slice.
+/// `slice_hits` for a stencil slice (`crate::stencil`) on its lanes off..off + V::N:
+/// partners' displacements loaded contiguously, the slot's bond vector and length shared by
+/// the lanes; the intact byte masks the partner loads (a lane without the bond reads nothing)
+/// and the comparison. Returns the lanes with a hit as a bit mask of the whole slice (as the
+/// bond loop does with `crate::simd::F64x4` halves).
 #[inline(always)]
 unsafe fn stencil_hits_of<const D: usize, V: Lanes>(
     store: &BondStore,
