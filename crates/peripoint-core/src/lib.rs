@@ -11,6 +11,7 @@
 //! - `integrate`: velocity Verlet node loops;
 //! - `simulation`: a body (PD, FPM or both) and its time loop;
 //! - `switching`: adaptive switching of FPM nodes to PD (the front, the measures);
+//! - `placement`: keeping the team's threads on distinct CPUs;
 //! - `team`: the barrier and work counter of the threads that run the time loop together.
 
 // Index loops over lanes and dimensions are the form LLVM vectorises in the kernels; and
@@ -26,6 +27,7 @@ pub mod loads;
 pub mod material;
 pub mod neighbours;
 pub mod pd;
+pub mod placement;
 pub mod simd;
 pub mod simulation;
 pub mod stencil;

@@ -163,7 +163,11 @@ struct Slot {
     shutdown: AtomicBool,
     lock: Mutex<()>,
     wake: Condvar,
+    /// The CPU each thread last started a job on (`NO_CPU` if unknown): see `placement`.
+    cpus: Box<[AtomicUsize]>,
 }
+
+const NO_CPU: usize = usize::MAX;
 // SAFETY: `job` is written by the caller only while no worker reads it (between jobs, before
 // the generation is bumped with Release) and read by workers after they saw the new generation
 // (Acquire).
@@ -187,6 +191,7 @@ impl Team {
             shutdown: AtomicBool::new(false),
             lock: Mutex::new(()),
             wake: Condvar::new(),
+            cpus: (0..size.max(1)).map(|_| AtomicUsize::new(NO_CPU)).collect(),
         });
         let mut workers = Vec::new();
         for index in 1..size.max(1) {
@@ -226,6 +231,10 @@ impl Team {
             *slot.job.get() = Some(std::mem::transmute::<&(dyn Fn(usize) + Sync), Job>(guarded));
         }
         slot.finished.store(0, Ordering::Relaxed);
+        slot.cpus[0].store(
+            crate::placement::current_cpu().unwrap_or(NO_CPU),
+            Ordering::Relaxed,
+        );
         {
             let _g = slot.lock.lock().unwrap_or_else(|e| e.into_inner());
             slot.generation.fetch_add(1, Ordering::Release);
@@ -269,10 +278,36 @@ fn worker(slot: &Slot, index: usize) {
         // SAFETY: the caller set the job before bumping the generation and keeps it alive until
         // this worker reports finishing.
         if let Some(job) = unsafe { *slot.job.get() } {
+            keep_apart(&slot.cpus, index);
             unsafe { (*job)(index) };
         }
         slot.finished.fetch_add(1, Ordering::Release);
     }
+}
+
+/// Worker `index` at the start of a job: off the CPU of a lower-numbered thread, if it is on
+/// one (see `placement`; thread 0, the caller, never moves). An entry of the last job may be
+/// stale: the worst that does is one needless move.
+fn keep_apart(cpus: &[AtomicUsize], index: usize) {
+    let Some(mut cpu) = crate::placement::current_cpu() else {
+        return;
+    };
+    let shared = cpus[..index]
+        .iter()
+        .any(|c| c.load(Ordering::Relaxed) == cpu);
+    if shared {
+        let taken: Vec<usize> = cpus
+            .iter()
+            .enumerate()
+            .filter(|&(t, _)| t != index)
+            .map(|(_, c)| c.load(Ordering::Relaxed))
+            .filter(|&c| c != NO_CPU)
+            .collect();
+        if crate::placement::move_off(&taken) {
+            cpu = crate::placement::current_cpu().unwrap_or(NO_CPU);
+        }
+    }
+    cpus[index].store(cpu, Ordering::Relaxed);
 }
 
 impl Drop for Team {
@@ -399,6 +434,34 @@ mod tests {
         }
         assert!(!team.run(&|t| assert!(t != 1, "worker 1 fails")));
         assert!(team.run(&|_| {}));
+    }
+
+    #[test]
+    fn a_worker_on_a_lower_threads_cpu_moves_off_it() {
+        if crate::placement::current_cpu().is_none() {
+            return; // no CPU numbers on this platform: nothing to keep apart
+        }
+        std::thread::spawn(move || {
+            let here = crate::placement::current_cpu().unwrap();
+            // Thread 0 is said to run here: worker 1 moves if another CPU is allowed.
+            let cpus = [AtomicUsize::new(here), AtomicUsize::new(NO_CPU)];
+            keep_apart(&cpus, 1);
+            let now = cpus[1].load(Ordering::Relaxed);
+            assert_eq!(Some(now), crate::placement::current_cpu());
+            if std::thread::available_parallelism().map_or(1, |n| n.get()) > 1 {
+                assert_ne!(now, here);
+            }
+            // Thread 0's own entry never makes it move, nor a CPU of a higher thread.
+            let cpus = [
+                AtomicUsize::new(NO_CPU),
+                AtomicUsize::new(NO_CPU),
+                AtomicUsize::new(now),
+            ];
+            keep_apart(&cpus, 1);
+            assert_eq!(cpus[1].load(Ordering::Relaxed), now);
+        })
+        .join()
+        .unwrap();
     }
 
     #[test]
