@@ -3,7 +3,7 @@
 
     python benches/bench_switching.py            # 4242-node and 64,000-node grids (about 10 minutes)
     python benches/bench_switching.py --small    # the 4242-node grid only
-    python benches/bench_switching.py --repeat 9 # 9 rounds of runs (default 5)
+    python benches/bench_switching.py --repeat 9 # 9 rounds of runs on each grid
 
 Models: all-PD; Model I (static partition, PD for x >= 41 mm); Models II and III (adaptive
 switching, chi = 0.6 and 0.8, from 9 % PD around the notch tip), with the default bond-stretch
@@ -20,7 +20,9 @@ tens of percent from minute to minute: rows run one after the other would compar
 machines. Even runs a second apart can see different machines, so the table also gives each
 row's fastest run ("best s") and the all-PD row's fastest over it ("best x"): slowdowns from
 a busy host only add time, and the fastest of several runs is the least disturbed (the
-estimate `timeit` uses).
+estimate `timeit` uses). Without --repeat, the 4242-node grid runs 15 rounds and the
+64,000-node grid 5: a 4242-node round takes about two seconds, and at 7 rounds Model II's
+median speed-up moved from 1.87 to 2.23 over ten bench runs within an hour.
 """
 
 from __future__ import annotations
@@ -113,12 +115,18 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--small", action="store_true", help="the 4242-node grid only")
     p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--repeat", type=int, default=5, help="rounds of runs; each row shows its median run")
+    p.add_argument(
+        "--repeat",
+        type=int,
+        default=None,
+        help="rounds of runs on each grid (default 15 on the 4242-node grid, 5 on the 64,000-node one); "
+        "each row shows its median run",
+    )
     p.add_argument("--json", default=None)
     a = p.parse_args()
-    grids = [("4242-node grid", None)]
+    grids = [("4242-node grid", None, 15)]
     if not a.small:
-        grids.append(("64,000-node grid", tomllib.loads((EX / "ha_bobaru_2010.toml").read_text())))
+        grids.append(("64,000-node grid", tomllib.loads((EX / "ha_bobaru_2010.toml").read_text()), 5))
     head = (
         f"{'grid':<17} {'model':<22} {'PD % t=0':>8} {'PD % end':>8} {'steps':>6} {'loop s':>7} {'speed-up':>8} "
         f"{'best s':>7} {'best x':>6} "
@@ -126,9 +134,10 @@ def main() -> int:
     )
     print(head)
     out = []
-    for grid, fine in grids:
+    for grid, fine, default_rounds in grids:
         rows = models(fine)
-        for (label, _), s in zip(rows, rounds(rows, a.threads, max(1, a.repeat))):
+        repeat = max(1, a.repeat if a.repeat is not None else default_rounds)
+        for (label, _), s in zip(rows, rounds(rows, a.threads, repeat)):
             sw = s.get("switching", {})
             print(
                 f"{grid:<17} {label:<22} {100 * s['pd_fraction_initial']:>8.1f} {100 * s['pd_fraction_final']:>8.1f} "
