@@ -74,18 +74,19 @@ mod tests {
         };
         let before = mask();
         let count = unsafe { libc::CPU_COUNT(&before) };
-        let cpu = current_cpu().expect("Linux reports the CPU");
-        if count < 2 {
-            // One allowed CPU: nowhere to go, and saying so.
-            assert!(!move_off(&[cpu]));
-        } else {
-            assert!(move_off(&[cpu]));
-            assert_ne!(current_cpu(), Some(cpu));
-        }
+        // The scheduler may move the thread at any time (other tests run beside this one), so
+        // a few tries may be needed to see the move itself.
+        let moved = (0..5).any(|_| {
+            let cpu = current_cpu().expect("Linux reports the CPU");
+            move_off(&[cpu]) && current_cpu() != Some(cpu)
+        });
+        // One allowed CPU: nowhere to go, and saying so.
+        assert_eq!(moved, count > 1);
         let after = mask();
         assert!(unsafe { libc::CPU_EQUAL(&before, &after) });
         // Every CPU taken: refused, nothing changed.
         let all: Vec<usize> = (0..libc::CPU_SETSIZE as usize).collect();
         assert!(!move_off(&all));
+        assert!(unsafe { libc::CPU_EQUAL(&before, &mask()) });
     }
 }
