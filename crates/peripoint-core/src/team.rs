@@ -156,6 +156,9 @@ const IDLE_POLL: std::time::Duration = std::time::Duration::from_millis(3);
 /// finish it before returning, so the borrow it carries outlives its use).
 type Job = *const (dyn Fn(usize) + Sync);
 
+/// A `Slot::cpus` entry of a thread whose CPU is not known.
+const NO_CPU: usize = usize::MAX;
+
 struct Slot {
     job: std::cell::UnsafeCell<Option<Job>>,
     generation: AtomicUsize,
@@ -166,8 +169,6 @@ struct Slot {
     /// The CPU each thread last started a job on (`NO_CPU` if unknown): see `placement`.
     cpus: Box<[AtomicUsize]>,
 }
-
-const NO_CPU: usize = usize::MAX;
 // SAFETY: `job` is written by the caller only while no worker reads it (between jobs, before
 // the generation is bumped with Release) and read by workers after they saw the new generation
 // (Acquire).
