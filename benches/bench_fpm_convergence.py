@@ -27,8 +27,8 @@ def main() -> int:
     p.add_argument("--json", default=None)
     a = p.parse_args()
     warnings.simplefilter("ignore")
-    cant = (4, 8, 16) if a.quick else (4, 8, 16, 32, 64)
-    crack = (4, 12) if a.quick else (2, 4, 8, 16, 24)
+    cant = (8, 16, 32) if a.quick else (4, 8, 16, 32, 64)
+    crack = (2, 4, 8) if a.quick else (2, 4, 8, 16, 24)
     out = {"cantilever": [], "centre_crack": []}
     print("Timoshenko cantilever, 13-node clouds")
     print(f"{'cells in depth':>15} {'nodes':>7} {'L2 error':>10} {'order':>6} {'seconds':>8}")

@@ -84,31 +84,63 @@ def test_rigid_and_affine_fields_give_no_ghost_forces(name):
 
 
 def test_seed_static_ghost_force_test():
-    """u = (1, 1) on the whole boundary of a coupled plate; the static solution must be
-    u = (1, 1) in the PD layers a, b and FPM layers c, d next to the interface."""
+    """The seed's static test with an affine field: u = u0 + F x (stretch, shear and rotation
+    parts) held on the three outer node rows of every edge of a plate with a PD strip, solved
+    statically. The affine field is then the exact discrete solution: every free PD node has its
+    whole horizon (the held rows are as deep as the horizon), the PD rows of a complete horizon
+    vanish for any affine field, and the FPM rows are exact for linear fields. So the solution
+    equals the affine field to round-off in the PD layers a, b and the FPM layers c, d on both
+    sides of each interface. For scale: held on one row only, the PD nodes near the top and
+    bottom edges miss part of their horizon, and that surface effect alone moves layer a off
+    the affine field by 2e-3 of the largest displacement."""
     extra = '[run]\nkind = "static"\n' + "".join(
-        f'[[constraint]]\nedge = "{e}"\ncomponent = "both"\ndisplacement = 1.0\n'
+        f'[[constraint]]\nedge = "{e}"\nrows = 3\ncomponent = "both"\ndisplacement = 0.0\n'
         for e in ("top", "bottom", "left", "right")
     )
     case = coupled([{"x": [0.02, 0.04]}], extra)
     engine, grid, _ = peripoint.build_engine(case)
     from peripoint.runner import solve_static
 
-    u, _ = solve_static(engine)
-    x, kind, h = grid.positions[:, 0], engine.node_kind(), 1e-3
+    p = grid.positions
+    eps = 1e-4
+    affine = np.array([2e-6, -1e-6]) + p @ np.array([[eps, 0.7 * eps], [-0.2 * eps, -0.3 * eps]]).T
+
+    class Held:
+        """The engine's static system with the held values of the affine field."""
+
+        @staticmethod
+        def static_system():
+            ptr, idx, val, rhs = engine.static_system()
+            for dof in range(len(rhs)):
+                row = slice(int(ptr[dof]), int(ptr[dof + 1]))
+                if ptr[dof + 1] - ptr[dof] == 1 and idx[row][0] == dof and val[row][0] == 1.0:
+                    rhs[dof] = affine.ravel()[dof]  # an identity row: a held dof
+            return ptr, idx, val, rhs
+
+    u, _ = solve_static(Held)
+    x, kind, h = p[:, 0], engine.node_kind(), 1e-3
+    held = np.isin(np.arange(len(p)), np.concatenate([grid.edge_rows(e, 3) for e in ("top", "bottom")]))
     # Interfaces at x = 20 and 40 mm: PD rows at 20, 21 (a, b) and 40, 39; FPM rows 19, 18 (c, d) and 41, 42.
     layers = {"a": [0.020, 0.040], "b": [0.021, 0.039], "c": [0.019, 0.041], "d": [0.018, 0.042]}
+    scale = eps * np.abs(p).max()
     for name, xs in layers.items():
-        sel = np.isin(np.round(x / h), np.round(np.array(xs) / h))
+        sel = np.isin(np.round(x / h), np.round(np.array(xs) / h)) & ~held
+        assert sel.sum() == 2 * 35, name
         assert (kind[sel] == (0 if name in "ab" else 1)).all(), name
-        err = np.linalg.norm(u[sel] - 1.0) / math.sqrt(sel.sum())
-        print(f"layer {name}: |u - (1, 1)| = {err:.1e}")
-        assert err < 1e-12, (name, err)
+        err = np.abs(u[sel] - affine[sel]).max() / scale
+        print(f"layer {name}: max |u - (u0 + F x)| = {err:.1e} of the largest displacement")
+        assert err < 1e-10, (name, err)
+    assert np.abs(u - affine).max() / scale < 1e-10
 
 
 def test_longitudinal_wave_passes_the_interface_without_reflection():
     """A Gaussian pulse in u_x (u_y = 0 everywhere: uniaxial strain) runs from the PD half into
-    the FPM half of a strip; the wave reflected at the interface stays below 5 %."""
+    the FPM half of a strip; the wave reflected at the interface stays below 2 % of the
+    incident amplitude (measured 1.2 %). An impedance step reflects (Z2 - Z1) / (Z2 + Z1), about
+    a quarter of the relative modulus step: the PD modulus of a 3-spacing horizon is 3.3 % above
+    the continuum one the FPM side has (partial volumes, uniaxial strain), which accounts for
+    0.8 %, and PD dispersion behind the pulse for the rest. An FPM modulus 5 % off (nu = 1/4
+    instead of 1/3) would add 1.3 %, and a ghost force at the interface reflects on its own."""
     text = """
 [model]
 kind = "coupled"
@@ -151,8 +183,8 @@ displacement = 0.0
     print(
         f"transmitted {transmitted / incident:.3f}, reflected {reflected / incident:.4f} of the incident pulse"
     )
-    assert transmitted > 0.8 * incident  # the pulse went through (its peak spreads a little)
-    assert reflected < 0.05 * incident
+    assert transmitted > 0.85 * incident  # went through: 0.90 measured, the peak spreads by dispersion
+    assert reflected < 0.02 * incident
 
 
 @pytest.fixture(scope="module")
@@ -169,11 +201,19 @@ def test_model1_reproduces_the_all_pd_crack(model1_and_pd):
     assert (
         abs(m1["pd_fraction_initial"] - 0.59) < 0.01 and m1["pd_fraction_final"] == m1["pd_fraction_initial"]
     )
-    assert abs(m1["branching_x_m"] - pd["branching_x_m"]) <= 0.003
-    assert abs(m1["branching_time_s"] - pd["branching_time_s"]) <= 3e-6
+    # The crack of all-PD on the same grid (Shojaei et al.: the coupled models reproduce it):
+    # the branching point and the final tips within one spacing, the branching time within 1 us.
+    # Crack positions are node positions, so one spacing is the resolution of the comparison.
+    spacing = 1e-3
+    print(
+        f"Model I: branching {m1['branching_x_m'] * 1e3:.1f} mm at {m1['branching_time_s'] * 1e6:.1f} us, "
+        f"all-PD {pd['branching_x_m'] * 1e3:.1f} mm at {pd['branching_time_s'] * 1e6:.1f} us"
+    )
+    assert abs(m1["branching_x_m"] - pd["branching_x_m"]) <= spacing + 1e-9
+    assert abs(m1["branching_time_s"] - pd["branching_time_s"]) <= 1e-6 + 1e-12
     assert len(m1["tips_final"]) == len(pd["tips_final"]) == 2
     for a, b in zip(sorted(m1["tips_final"]), sorted(pd["tips_final"])):
-        assert math.dist(a, b) <= 0.003
+        assert math.dist(a, b) <= spacing + 1e-9
     with open(out / "pd_fraction.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) > 10 and all(

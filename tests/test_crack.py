@@ -1,7 +1,5 @@
 """Crack-path analysis on synthetic damage fields (no solver involved)."""
 
-import time
-
 import numpy as np
 import pytest
 
@@ -190,17 +188,16 @@ def test_vertical_notch_grows_along_y():
     assert all(state.tips[i][1] >= state.tips[i + 1][1] for i in range(len(state.tips) - 1))
 
 
-def test_large_field_is_fast():
-    # 64,000 nodes, ~5,000 crack nodes (a wide damage zone): the budget is well under 0.1 s a call.
+def test_a_wide_damage_zone_on_the_main_job_grid_gives_two_tips():
+    """64,000 nodes, ~5,000 crack nodes (a damage zone 16 spacings wide): still one trunk and two
+    branch tips at the painted ends. (Its time per call is a figure of benches/bench_crack.py.)"""
     dx = DX / 2
     pts = grid(nx=400, ny=160, dx=dx)
     damage = np.zeros(len(pts))
     for end in branch_ends():
         paint(pts, damage, TIP, FORK, half_width=8 * dx)
         paint(pts, damage, FORK, end, half_width=8 * dx)
-    analyse(pts, damage, THRESHOLD, dx, [NOTCH], MIN_BRANCH)  # warm-up
-    start = time.perf_counter()
     state = analyse(pts, damage, THRESHOLD, dx, [NOTCH], MIN_BRANCH)
-    elapsed = time.perf_counter() - start
     assert len(state.crack_nodes) > 4000 and len(state.tips) == 2
-    assert elapsed < 0.25  # loose bound so a busy CI machine does not flake
+    for tip, end in zip(state.tips, branch_ends()):  # upper first; within the band's half-width
+        assert np.linalg.norm(np.subtract(tip, end)) <= 8 * dx + dx, (tip, end)

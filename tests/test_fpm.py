@@ -1,6 +1,7 @@
 """The Finite Point Method body: exactness, static convergence, explicit dynamics, a cracked
 plate, and its bad inputs (SPEC 2)."""
 
+import itertools
 import json
 import math
 import subprocess
@@ -102,21 +103,88 @@ def sim_stress(sim, u):
     return sim.stresses()
 
 
+# The verification table printed by `python benches/bench_fpm_convergence.py` (and quoted in the
+# README): L2 displacement error of the Timoshenko cantilever at 8, 16 and 32 cells through the
+# depth, and the K_I error from the crack-opening profile at 2.5, 4.5 and 8.5 spacings per
+# crack half-length.
+CANTILEVER_TABLE = {8: 5.5e-2, 16: 1.3e-2, 32: 3.2e-3}
+CENTRE_CRACK_TABLE = {2: 0.218, 4: 0.142, 8: 0.093}
+
+
 def test_cantilever_converges_at_second_order():
-    """Timoshenko cantilever: the L2 displacement error falls at an observed order >= 1.2
-    (about 2 is seen; the full table is printed by benches/bench_fpm_convergence.py)."""
-    errors = [verification.timoshenko_cantilever(k)["error_l2"] for k in (4, 8, 16)]
-    orders = [math.log2(errors[i] / errors[i + 1]) for i in range(2)]
-    assert errors[-1] < 0.02
-    assert min(orders) >= 1.2, (errors, orders)
+    """Timoshenko cantilever: the L2 displacement error of the quadratic-basis collocation
+    falls as h^2 (observed 2.03-2.05). An order of at least 1.8 between each pair of
+    refinements rules out a first-order scheme, which would halve the error per refinement
+    instead of quartering it; each error within 20 % of the table catches a change of the
+    scheme's constant (a wrong boundary row or weight) that keeps the order."""
+    errors = {k: verification.timoshenko_cantilever(k)["error_l2"] for k in CANTILEVER_TABLE}
+    sizes = sorted(errors)
+    orders = [math.log2(errors[a] / errors[b]) for a, b in itertools.pairwise(sizes)]
+    print(f"cantilever L2 errors {errors}, observed orders {orders}")
+    assert min(orders) >= 1.8, (errors, orders)
+    for k, ref in CANTILEVER_TABLE.items():
+        assert abs(errors[k] / ref - 1) < 0.2, (k, errors[k], ref)
 
 
 def test_centre_crack_stress_intensity_from_the_opening():
+    """K_I of a centre crack from the crack-opening profile: the FPM tip region is too
+    compliant (the visibility rule cuts the clouds there), so K is overestimated and the error
+    falls as the tip region shrinks with the spacing. Asserted: the error is positive at every
+    size, falls with each refinement, and stays within 20 % of the table; the crack faces are
+    traction free to round-off (they are collocation rows: a residual above 1e-10 of the applied
+    stress means a face row is not imposed)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        r = verification.centre_crack_plate(12)
-    assert r["face_traction_residual"] < 0.01
-    assert abs(r["K_error"]) < 0.10, r
+        results = {c: verification.centre_crack_plate(c) for c in CENTRE_CRACK_TABLE}
+    errors = [results[c]["K_error"] for c in sorted(results)]
+    print(f"K_I errors {errors}")
+    assert all(e > 0 for e in errors), errors
+    assert all(b < a for a, b in itertools.pairwise(errors)), errors
+    for c, ref in CENTRE_CRACK_TABLE.items():
+        assert abs(results[c]["K_error"] / ref - 1) < 0.2, (c, results[c]["K_error"], ref)
+        assert results[c]["face_traction_residual"] < 1e-10, results[c]
+
+
+def _explicit_operator(engine, n):
+    """Dense M^-1 K of an FPM body over the dofs with mass: the columns of the force operator
+    (internal_force of unit displacements), with the massless boundary dofs eliminated through
+    their traction rows (static_system), u_B = -A_BB^-1 A_BI u_I, as the time loop does."""
+    import scipy.sparse
+
+    dofs = 2 * n
+    k = np.zeros((dofs, dofs))
+    for j in range(dofs):
+        u = np.zeros((n, 2))
+        u[j // 2, j % 2] = 1.0
+        k[:, j] = engine.internal_force(u).ravel()
+    ptr, idx, val, _ = engine.static_system()
+    a = scipy.sparse.csr_matrix((val, idx.astype(np.int64), ptr.astype(np.int64)), shape=(dofs, dofs))
+    a = a.toarray()
+    massless = np.flatnonzero(~k.any(axis=1))  # rows without an equation of motion
+    free = np.setdiff1d(np.arange(dofs), massless)
+    follow = -np.linalg.solve(a[np.ix_(massless, massless)], a[np.ix_(massless, free)])
+    return (k[np.ix_(free, free)] + k[np.ix_(free, massless)] @ follow) / 2235.0, len(massless)
+
+
+@pytest.mark.parametrize("nodes", [[21, 9], [31, 13]])
+def test_stable_step_is_that_of_the_dense_eigenvalues(nodes):
+    """The engine's stable step 2 / sqrt(|lambda|_max) comes from a power iteration; here the
+    eigenvalues of the same explicit operator come from a dense solve (LAPACK). Power iteration
+    can only under-estimate |lambda|_max, so it can only over-estimate the step: it must agree
+    to 1e-3 (the 0.8 safety factor leaves 25 %). The spectrum has no growing mode (no
+    eigenvalue with a positive real part beyond round-off) and is real to 1e-3 of its radius,
+    so Verlet's bound for real eigenvalues applies."""
+    case = load_case(EXAMPLES / "fpm_plate_dynamic.toml", **{"discretization.nodes": nodes})
+    engine, grid, d = peripoint.build_engine(case)
+    op, massless = _explicit_operator(engine, len(grid.positions))
+    assert massless == 2 * (2 * nodes[0] + 2 * nodes[1] - 4)  # every edge node is massless
+    lam = np.linalg.eigvals(op)
+    radius = np.abs(lam).max()
+    dense = 2.0 / math.sqrt(radius)
+    print(f"{nodes}: dt_stable {d['dt_stable_fpm_s'] * 1e9:.3f} ns, dense eigen-solve {dense * 1e9:.3f} ns")
+    assert lam.real.max() < 1e-12 * radius
+    assert np.abs(lam.imag).max() < 1e-3 * radius
+    assert 0 <= d["dt_stable_fpm_s"] / dense - 1 < 1e-3
 
 
 @pytest.fixture(scope="module")
@@ -135,28 +203,47 @@ def test_explicit_plate_is_stable_for_10000_steps(plate):
         f"energy balance error: max {np.abs(balance).max():.2%} of the work, last fifth "
         f"{np.abs(balance[-fifth:]).max():.2%}, second fifth {np.abs(balance[fifth : 2 * fifth]).max():.2%}"
     )
-    # The energy error of the (non-symmetric) collocation scheme does not grow.
+    # The energy error of the (non-symmetric) collocation scheme does not grow: it is 2.4 % of
+    # the work within the first 2,000 steps and stays there.
     assert np.abs(balance[-fifth:]).max() <= np.abs(balance[fifth : 2 * fifth]).max() + 1e-3
-    assert np.abs(balance).max() < 0.05
+    assert np.abs(balance).max() < 0.03
 
 
-def test_wave_arrives_at_the_plane_stress_speed_and_damping_gives_the_static_stress(plate):
-    case = load_case(EXAMPLES / "fpm_plate_dynamic.toml", **{"time.damping": 2e5, "time.end": 200e-6})
-    engine, grid, d = peripoint.build_engine(case)
-    centre = np.argmin(np.linalg.norm(grid.positions - [0.05, 0.02], axis=1))
-    times, syy = [], []
-    while engine.time < 6e-6:
+def test_wave_runs_at_the_plane_stress_speed_and_damping_gives_the_static_stress(plate):
+    """The step front from the bottom edge passes four stations on the centre line, 4 mm apart:
+    the slope of their half-amplitude (6 MPa) crossing times is the front speed, whatever the
+    boundary delays it by at the start. Plane stress with nu = 1/3 gives
+    c_d = sqrt(E / (rho (1 - nu^2))) = 5720 m/s; measured -1.5 %: the dispersive lattice
+    spreads the front as it runs, so its half-amplitude point falls a little further behind at
+    each station. The 2.5 % window excludes plane strain (+15 %) and nu = 1/4 in plane stress
+    (-2.6 %, -4 % in all with the lattice's own lag). Damped, the plate settles at the static
+    solution, a uniform sigma_yy = 12 MPa that the quadratic basis represents exactly: the
+    transient decays by about 300 per 50 us, to 4e-9 at 200 us."""
+    engine, grid, _ = peripoint.build_engine(plate)
+    p = grid.positions
+    stations = [int(np.argmin(np.linalg.norm(p - [0.05, y], axis=1))) for y in (0.004, 0.008, 0.012, 0.016)]
+    times, syy = [0.0], [np.zeros(len(stations))]
+    while engine.time < 4.2e-6:  # the front from the top edge reaches y = 16 mm at 4.2 us
         engine.run(1)
         times.append(engine.time)
-        syy.append(engine.stresses()[centre, 1])
-    # The fronts from both edges meet at the centre: sigma_yy passes half of its 24 MPa peak.
-    arrival = times[int(np.argmax(np.array(syy) > 12e6))]
-    expected = 0.02 / math.sqrt(65e9 / (2235 * (1 - 1 / 9)))
-    print(f"arrival {arrival * 1e6:.3f} us, plane-stress prediction {expected * 1e6:.3f} us")
-    assert abs(arrival / expected - 1) < 0.05, (arrival, expected)
-    engine.run(d["steps"] - len(times))
-    print(f"damped sigma_yy at the centre: {engine.stresses()[centre, 1] / 1e6:.4f} MPa")
-    assert abs(engine.stresses()[centre, 1] / 12e6 - 1) < 0.005
+        syy.append(engine.stresses()[stations, 1])
+    times, syy = np.array(times), np.array(syy)
+    crossings = []
+    for k in range(len(stations)):
+        j = int(np.argmax(syy[:, k] > 6e6))
+        f = (6e6 - syy[j - 1, k]) / (syy[j, k] - syy[j - 1, k])
+        crossings.append(times[j - 1] + f * (times[j] - times[j - 1]))
+    speed = np.polyfit(crossings, p[stations, 1], 1)[0]
+    cd = math.sqrt(65e9 / (2235 * (1 - 1 / 9)))
+    print(f"front speed {speed:.0f} m/s, plane-stress c_d {cd:.0f} m/s ({speed / cd - 1:+.2%})")
+    assert abs(speed / cd - 1) < 0.025, (speed, cd)
+    case = load_case(EXAMPLES / "fpm_plate_dynamic.toml", **{"time.damping": 2e5, "time.end": 200e-6})
+    engine, _, d = peripoint.build_engine(case)
+    engine.run(d["steps"])
+    s = engine.stresses()
+    print(f"damped: max |sigma_yy / 12 MPa - 1| = {np.abs(s[:, 1] / 12e6 - 1).max():.1e}")
+    assert np.abs(s[:, 1] / 12e6 - 1).max() < 1e-6
+    assert np.abs(s[:, [0, 2]]).max() < 1e-6 * 12e6
 
 
 def test_fic_boundary_rows_grow_without_damping(plate):
@@ -218,7 +305,10 @@ def test_fpm_examples_run_from_the_cli(example, files, tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["model"] == "fpm" and s["nodes"] > 1000
     if "dynamic" in example:
-        assert s["dt_stable_fpm_s"] > 1e-7
+        # Fourier analysis of the interior operator of 13-node clouds (q = 1.1, beta = 0.25) on a
+        # 1 mm grid gives a stable step of 163 ns, quoted to 3 digits (+-0.3 %); the boundary
+        # rows of the plate do not lower it.
+        assert abs(s["dt_stable_fpm_s"] / 163e-9 - 1) < 4e-3
     else:  # Clapeyron: strain energy = half the work of the full loads, to the discretisation error
         assert abs(s["elastic_energy_J"] / s["load_work_half_J"] - 1) < 0.05
         assert (tmp_path / "energy.csv").exists()

@@ -28,53 +28,93 @@ def coarse_run(tmp_path_factory):
     return out, summary
 
 
+# The independent reference PD run of this setup (constant micromodulus, linear partial
+# volumes, cell-centred nodes, b = sigma / dx on the no-fail edge rows, velocity Verlet; delta =
+# 3 mm, m = 3, dt = 50 ns), notch tip at x = 50 mm: branching 20-21 mm past the tip at 26-28 us,
+# the upper branch tip at (93.5, 34.5) mm at 46 us, mean tip speed 1393 m/s from initiation +
+# 2 us to branching. Crack positions are node positions, so one spacing is the resolution of a
+# comparison, and tips are sampled every 0.5 us.
+SPACING = 1e-3
+
+
 def test_coarse_benchmark_branches_like_the_reference(coarse_run):
     _, s = coarse_run
-    # SPEC 4.4 (d3m3, notch tip at x = 50 mm): branching 20-21 mm right of the tip at 26-28 us;
-    # branch tips at 46 us at x = 43.5 +- 3 mm right of the centre, |y| = 14.5 +- 3 mm.
-    assert 7e-6 <= s["initiation_time_s"] <= 14e-6
-    assert abs(s["branching_x_m"] - 0.070) <= 0.004
-    assert abs(s["branching_y_m"] - 0.020) <= 0.001
-    assert abs(s["branching_time_s"] - 26e-6) <= 3e-6
+    print(
+        f"initiation {s['initiation_time_s'] * 1e6:.1f} us, branching ({s['branching_x_m'] * 1e3:.1f}, "
+        f"{s['branching_y_m'] * 1e3:.1f}) mm at {s['branching_time_s'] * 1e6:.1f} us, tips {s['tips_final']}"
+    )
+    # The first crack node one spacing past the notch breaks at 10 us (the stress wave from the
+    # edges reaches the tip at 20 mm / c_d = 3.5 us and the tip field then builds up); the tip
+    # is two spacings past the notch at 11.5 us, where the reference run reports initiation.
+    assert abs(s["initiation_time_s"] - 10e-6) <= 0.5e-6 + 1e-12
+    assert 0.070 - SPACING - 1e-9 <= s["branching_x_m"] <= 0.071 + SPACING + 1e-9
+    assert abs(s["branching_y_m"] - 0.020) <= SPACING / 2 + 1e-9
+    assert 26e-6 - 1e-6 - 1e-12 <= s["branching_time_s"] <= 28e-6 + 1e-6 + 1e-12
     tips = sorted(s["tips_final"], key=lambda t: -t[1])
     assert len(tips) == 2
-    for x, y in tips:
-        assert abs(x - 0.0935) <= 0.003
-        assert abs(abs(y - 0.02) - 0.0145) <= 0.003
+    for (x, y), ref in zip(tips, [(0.0935, 0.0345), (0.0935, 0.0055)]):
+        assert math.dist((x, y), ref) <= SPACING + 1e-9, ((x, y), ref)
     # symmetric about the notch line within one spacing
-    assert abs((tips[0][1] - 0.02) + (tips[1][1] - 0.02)) <= 1e-3 + 1e-12
-    assert abs(tips[0][0] - tips[1][0]) <= 1e-3 + 1e-12
+    assert abs((tips[0][1] - 0.02) + (tips[1][1] - 0.02)) <= SPACING + 1e-12
+    assert abs(tips[0][0] - tips[1][0]) <= SPACING + 1e-12
+
+
+def _tips_from_frames(out, name, notch_tip_x=0.05):
+    """(time, x) of the crack tip in every VTU frame, found here from the damage field alone:
+    the farthest node along x with damage above the threshold that lies more than one spacing
+    past the notch tip (NaN before the crack starts)."""
+    times, xs = [], []
+    for d in ET.parse(out / f"{name}.pvd").getroot().findall(".//DataSet"):
+        m = meshio.read(out / d.get("file"))
+        p, damage = m.points[:, :2], np.asarray(m.point_data["damage"]).ravel()
+        crack = (damage > 0.35) & (p[:, 0] > notch_tip_x + SPACING)
+        times.append(float(d.get("timestep")))
+        xs.append(p[crack, 0].max() if crack.any() else np.nan)
+    return np.array(times), np.array(xs)
 
 
 def test_tip_speed_stays_below_the_rayleigh_speed(coarse_run):
+    """The tip positions of crack_tip.csv against tips found in the test from the damage of
+    each VTU frame (1 us apart), and the mean speed before branching from the latter: a least-
+    squares line through x(t) from initiation + 2 us to branching. Reference: 1393 m/s (the
+    reference run), well under 0.6 c_R; the window of +-200 m/s is 3 spacings over the 14 us of
+    the fit, the quantisation of two tip positions a spacing apart at each end."""
     out, s = coarse_run
+    times, xs = _tips_from_frames(out, s["case"])
     rows = _rows(out / "crack_tip.csv")
-    t = np.array([float(r["time_s"]) for r in rows if r["tip"] == "0"])
-    x = np.array([float(r["x_m"]) for r in rows if r["tip"] == "0"])
-    before = t < s["branching_time_s"]
-    # mean speed from initiation + 2 us to branching (SPEC: 1400 +- 200 m/s, < 0.6 c_R)
-    a = np.searchsorted(t, s["initiation_time_s"] + 2e-6)
-    b = np.nonzero(before)[0][-1]
-    speed = (x[b] - x[a]) / (t[b] - t[a])
-    assert 1000 < speed < 0.6 * 3036, speed
+    csv_tip = {round(float(r["time_s"]) * 1e7): float(r["x_m"]) for r in rows if r["tip"] == "0"}
+    before = (times < s["branching_time_s"]) & np.isfinite(xs)
+    assert before.sum() > 10
+    for t, x in zip(times[before], xs[before]):
+        assert abs(csv_tip[round(t * 1e7)] - x) <= SPACING + 1e-9, (t, x)
+    assert not np.isfinite(xs[times < s["initiation_time_s"] - 1e-12]).any()
+    fit = before & (times >= s["initiation_time_s"] + 2e-6 - 1e-12)
+    speed = np.polyfit(times[fit], xs[fit], 1)[0]
+    print(f"mean tip speed before branching {speed:.0f} m/s (reference run 1393 m/s)")
+    assert abs(speed - 1393) < 200 and speed < 0.6 * 3036, speed
 
 
 def test_energy_balance_closes_with_the_fracture_energy(coarse_run):
-    """kinetic + elastic + dissipated = work of the loads (to the Verlet error), and the energy
-    dissipated by broken bonds is of the order of G0 times the crack area (the PD damage band
-    is a few bonds wide, so somewhat more)."""
+    """kinetic + elastic + dissipated = work of the loads, to the Verlet error: below 0.4 % of
+    the work at every sample (measured 0.35 %; the energy of a bond is booked as dissipated at
+    the step it breaks, so breaking adds no error of its own). The energy dissipated by broken
+    bonds is at least G0 times the crack area: every bond across the crack path breaks, and
+    those of a unit area hold G0 at the critical stretch (s0 is defined so). It is 1.38 times
+    that here (bonds beside the path break too, in a band about one bond row wide, and the
+    straight segments from the branching point to the tips measure the path short). A critical
+    stretch 10 % off changes the energy each broken bond holds by 20 %, out of [1.0, 1.6]."""
     out, s = coarse_run
     rows = _rows(out / "energy.csv")
     work = max(float(r["external_work_J"]) for r in rows)
     worst = max(abs(float(r["balance_error_J"])) for r in rows) / work
     print(f"energy balance error: {worst:.2%} of the work")
-    assert worst < 0.01
+    assert worst < 0.004
     (bx, by), tips = (s["branching_x_m"], s["branching_y_m"]), s["tips_final"]
     length = (bx - 0.05) + sum(math.dist((bx, by), t) for t in tips)
     fracture = 204.0 * 1e-3 * length  # G0 * thickness * crack length
     ratio = float(rows[-1]["dissipated_J"]) / fracture
     print(f"dissipated {float(rows[-1]['dissipated_J']):.4f} J = {ratio:.2f} x G0 x crack area")
-    assert 0.8 < ratio < 2.5, ratio
+    assert 1.0 < ratio < 1.6, ratio
 
 
 def test_outputs_are_complete_and_readable(coarse_run):
@@ -130,11 +170,13 @@ def test_outputs_are_complete_and_readable(coarse_run):
     ],
     ids=["mixed-slices", "stencil-slices"],
 )
-def test_same_damage_on_one_and_two_threads_and_from_run_to_run(grid):
-    """Determinism: the damage and displacement fields are bit-identical on 1 and 2 threads and
-    between two runs on 2 threads (the kernel sums each node's bonds in a fixed order)."""
+def test_same_damage_on_one_to_four_threads_and_from_run_to_run(grid):
+    """Determinism: the damage and displacement fields are bit-identical on 1, 2, 3 and 4
+    threads and between two runs on 2 threads (the kernel sums each node's bonds in a fixed
+    order, whichever thread runs the slice). 3 and 4 threads oversubscribe a 2-core machine,
+    which changes the interleaving but must not change a bit."""
     runs = []
-    for threads in (1, 2, 2):
+    for threads in (1, 2, 2, 3, 4):
         settings = {
             "run.threads": threads,
             "time.end": 30e-6,
@@ -149,6 +191,34 @@ def test_same_damage_on_one_and_two_threads_and_from_run_to_run(grid):
         assert np.array_equal(runs[0][0], damage)
         assert np.array_equal(runs[0][1], displacement)
     assert runs[0][0].max() > 0.5
+
+
+def test_an_adaptive_run_is_the_same_on_one_to_four_threads():
+    """Model II (adaptive switching, the traction solve of the massless FPM edge nodes, bonds
+    breaking): node kinds, switch counts, damage, displacement and velocity bit for bit on 1,
+    3 and 4 threads (1 against 2 is in test_switching)."""
+    runs = []
+    for threads in (1, 3, 4):
+        settings = {"run.threads": threads, "time.end": 30e-6, "output.vtu": False}
+        engine, _grid, d = peripoint.build_engine(
+            load_case(EXAMPLES / "ha_bobaru_2010_model2.toml", **settings)
+        )
+        engine.run(d["steps"])
+        assert engine.threads == threads
+        runs.append(
+            (
+                engine.switch_counts(),
+                engine.node_kind(),
+                engine.damage(),
+                engine.displacement(),
+                engine.velocity(),
+            )
+        )
+    for other in runs[1:]:
+        assert other[0] == runs[0][0]
+        for a, b in zip(runs[0][1:], other[1:]):
+            assert np.array_equal(a, b)
+    assert runs[0][0][0] > 100 and runs[0][2].max() > 0.3
 
 
 def test_a_run_in_pieces_gives_the_bits_of_one_run():
@@ -175,15 +245,23 @@ def test_a_run_in_pieces_gives_the_bits_of_one_run():
 
 @pytest.mark.slow
 def test_full_benchmark_reproduces_the_reference_pattern(tmp_path):
-    """The 64,000-node Ha & Bobaru run (about 12 s): SPEC 4.4 d1m4 and the LAMMPS run."""
+    """The 64,000-node Ha & Bobaru run (about 12 s) against the independent reference run at the
+    same resolution (delta = 1 mm, m = 4, dt = 25 ns): branching 18 mm past the notch tip (quoted
+    to 1 mm) at 22-24 us, the upper branch tip at (93.9, 35.6) mm at 46 us. Tolerances: one
+    spacing (0.25 mm) beyond the precision of the reference figures, 1 us beyond its range."""
     s = peripoint.run(load_case(EXAMPLES / "ha_bobaru_2010.toml"), tmp_path, progress=False)
-    assert 7e-6 <= s["initiation_time_s"] <= 11e-6
-    assert abs(s["branching_x_m"] - 0.068) <= 0.003
-    assert abs(s["branching_time_s"] - 23e-6) <= 3e-6
-    assert len(s["tips_final"]) == 2
-    for x, y in s["tips_final"]:
-        assert abs(x - 0.094) <= 0.003
-        assert abs(abs(y - 0.02) - 0.015) <= 0.003
+    dx = 0.25e-3
+    print(
+        f"initiation {s['initiation_time_s'] * 1e6:.1f} us, branching {s['branching_x_m'] * 1e3:.2f} mm at "
+        f"{s['branching_time_s'] * 1e6:.1f} us, tips {s['tips_final']}"
+    )
+    assert abs(s["initiation_time_s"] - 8e-6) <= 0.5e-6 + 1e-12  # the README's figure, sampled every 0.5 us
+    assert abs(s["branching_x_m"] - 0.068) <= 0.5e-3 + dx + 1e-9
+    assert 22e-6 - 1e-6 - 1e-12 <= s["branching_time_s"] <= 24e-6 + 1e-6 + 1e-12
+    tips = sorted(s["tips_final"], key=lambda t: -t[1])
+    assert len(tips) == 2
+    for tip, ref in zip(tips, [(0.0939, 0.0356), (0.0939, 0.0044)]):
+        assert math.dist(tip, ref) <= dx + 0.05e-3 + 1e-9, (tip, ref)
 
 
 def test_the_largest_von_mises_stress_does_not_overflow_for_absurd_stresses():
