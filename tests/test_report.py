@@ -45,6 +45,44 @@ def _assert_picture(path):
     assert len(np.unique((rgb * 255).astype(np.uint8), axis=0)) > 20, path
 
 
+def _table(md: str) -> dict[str, str]:
+    """The summary table of report.md as {quantity: value text}."""
+    rows = {}
+    for line in md.split("## Summary", 1)[1].split("\n## ", 1)[0].splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 2 and cells[0] not in ("quantity", "---"):
+            rows[cells[0]] = cells[1]
+    return rows
+
+
+def _shown_as(text: str, value: float, digits: int = 3):
+    """`text` is `value` to `digits` significant digits (thousands separators allowed)."""
+    got = float(text.replace(",", ""))
+    half_unit = 0.5 * 10 ** (math.floor(math.log10(abs(value))) - digits + 1)
+    assert abs(got - value) <= half_unit * (1 + 1e-9), (text, value)
+
+
+def _tip_columns(rows):
+    """crack_tip.csv as {tip number: (time, x, y) arrays}, read here with the csv module."""
+    out = {}
+    for k in sorted({r["tip"] for r in rows}):
+        sel = [r for r in rows if r["tip"] == k]
+        out[k] = tuple(np.array([float(r[c]) for r in sel]) for c in ("time_s", "x_m", "y_m"))
+    return out
+
+
+def _windowed_speeds(t, x, y, window=3e-6):
+    """The report's tip-speed definition, written again here: at each sample, the hypot of the
+    slopes of least-squares lines (np.polyfit) through x(t) and y(t) over the samples within half
+    a window; none with fewer than 3 samples or a span under two thirds of the window."""
+    v = np.full(len(t), np.nan)
+    for i, ti in enumerate(t):
+        m = np.abs(t - ti) <= window / 2 + 1e-15
+        if m.sum() >= 3 and np.ptp(t[m]) >= 2 / 3 * window - 1e-15:
+            v[i] = math.hypot(np.polyfit(t[m], x[m], 1)[0], np.polyfit(t[m], y[m], 1)[0])
+    return v
+
+
 @pytest.fixture(scope="module")
 def coarse(tmp_path_factory):
     """The coarse benchmark, run once, and its report written by the command line."""
@@ -101,6 +139,25 @@ def test_report_writes_every_picture_and_document(coarse):
     # the numbers of summary.json
     assert f"{s['branching_x_m'] * 1e3:.1f}, {s['branching_y_m'] * 1e3:.1f}" in md
     assert "| Rayleigh speed c_R [m/s] | 3,036 |" in md
+    # The table's figures from the raw CSVs of the run, recomputed here.
+    table = _table(md)
+    energy = _rows(out / "energy.csv")
+    work = max(abs(float(r["external_work_J"])) for r in energy)
+    worst = max(abs(float(r["balance_error_J"])) for r in energy) / work
+    _shown_as(table["largest energy balance error [% of the work]"], 100 * worst, digits=2)
+    last = energy[-1]
+    shown = table["energy at the end: kinetic / elastic / work / dissipated [mJ]"].split(" / ")
+    for text, key in zip(shown, ("kinetic_J", "elastic_J", "external_work_J", "dissipated_J")):
+        _shown_as(text, 1e3 * float(last[key]))
+    tips = _tip_columns(_rows(out / "crack_tip.csv"))
+    t0, x0, _ = tips["0"]
+    _shown_as(table["crack initiation [µs]"], 1e6 * t0[0])
+    fit = (t0 >= t0[0] + 2e-6 - 1e-9) & (t0 < s["branching_time_s"] - 1e-9)
+    _shown_as(
+        table["mean tip speed, initiation + 2 µs to branching [m/s]"], np.polyfit(t0[fit], x0[fit], 1)[0]
+    )
+    peak = max(np.nanmax(_windowed_speeds(*tips[k])) for k in tips)
+    _shown_as(table["peak tip speed, 3 µs window [m/s]"], peak)
     page = (rep / "report.html").read_text()
     assert page.count("data:image/png;base64,") == len(pictures) and "<table>" in page
     assert 'src="damage' not in page  # every image inline
@@ -117,12 +174,20 @@ def test_tip_speed_stays_below_the_dilatational_speed(coarse):
     # one track per branch after branching: the main crack turns into one, the other starts
     labels = sorted({r["label"] for r in rows})
     assert labels == ["lower branch", "main crack, then upper branch"], labels
-    run = Run(out, case=COARSE)
-    assert [round(float(np.nanmax(tr.speed)), 1) for tr in run.tracks()] == [
-        round(max(float(r["speed_m_per_s"]) for r in rows if r["track"] == k and r["speed_m_per_s"]), 1)
-        for k in ("0", "1")
-    ]
-    assert abs(run.mean_speed_before_branching() - 1400) < 200
+    # Each track's speeds against the same definition computed here from crack_tip.csv (the
+    # upper tip, number 0, continues the main crack; CSV values are rounded to 0.1 m/s).
+    tips = _tip_columns(_rows(out / "crack_tip.csv"))
+    for k in ("0", "1"):
+        t, x, y = tips[k]
+        track = [r for r in rows if r["track"] == k]
+        assert np.array_equal([float(r["time_s"]) for r in track], t)
+        shown = np.array([float(r["speed_m_per_s"]) if r["speed_m_per_s"] else np.nan for r in track])
+        mine = _windowed_speeds(t, x, y)
+        assert np.array_equal(np.isnan(shown), np.isnan(mine))
+        assert np.nanmax(np.abs(shown - mine)) <= 0.05 + 1e-9
+    # The reference run's 1393 m/s, a difference of two tip positions quantised to a spacing
+    # (+-1 mm at each end over 14 us: +-140 m/s); the least-squares line here carries +-15 m/s.
+    assert abs(Run(out, case=COARSE).mean_speed_before_branching() - 1393) < 150
 
 
 def test_compare_table_gives_the_speed_up_from_the_summaries(pd_and_model1):

@@ -77,8 +77,9 @@ def test_tip_speed_stays_below_the_rayleigh_speed(coarse_run):
     """The tip positions of crack_tip.csv against tips found in the test from the damage of
     each VTU frame (1 us apart), and the mean speed before branching from the latter: a least-
     squares line through x(t) from initiation + 2 us to branching. Reference: 1393 m/s (the
-    reference run), well under 0.6 c_R; the window of +-200 m/s is 3 spacings over the 14 us of
-    the fit, the quantisation of two tip positions a spacing apart at each end."""
+    reference run), well under 0.6 c_R. That figure is a difference of two tip positions
+    quantised to a spacing (+-1 mm at each end over 14 us: +-140 m/s); the line through 15
+    frames here carries +-20 m/s."""
     out, s = coarse_run
     times, xs = _tips_from_frames(out, s["case"])
     rows = _rows(out / "crack_tip.csv")
@@ -91,7 +92,7 @@ def test_tip_speed_stays_below_the_rayleigh_speed(coarse_run):
     fit = before & (times >= s["initiation_time_s"] + 2e-6 - 1e-12)
     speed = np.polyfit(times[fit], xs[fit], 1)[0]
     print(f"mean tip speed before branching {speed:.0f} m/s (reference run 1393 m/s)")
-    assert abs(speed - 1393) < 200 and speed < 0.6 * 3036, speed
+    assert abs(speed - 1393) < 150 and speed < 0.6 * 3036, speed
 
 
 def test_energy_balance_closes_with_the_fracture_energy(coarse_run):

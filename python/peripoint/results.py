@@ -341,19 +341,20 @@ class Run:
 
     def mean_speed_before_branching(self, delay: float = 2e-6) -> float | None:
         """Mean speed of the main tip along x from initiation + ``delay`` to the branching time
-        [m/s], the measure of SPEC 4.4 (1400 +- 200 m/s on the coarse benchmark)."""
+        [m/s]: the slope of a least-squares line through its x(t) samples in that interval
+        (the branching sample excluded). Tip positions sit on nodes; a line through all samples
+        averages that quantisation out, where the two end samples alone would carry it whole
+        (a spacing at each end). Times compare to within 1 ns: the CSV holds them rounded."""
         t0, tb = self.summary.get("initiation_time_s"), self.branching_time
         samples = [(t, tips[0][0]) for t, tips in self.tip_samples if tips]
         if t0 is None or tb is None or not samples:
             return None
         t = np.array([s[0] for s in samples])
         x = np.array([s[1] for s in samples])
-        a = int(np.searchsorted(t, t0 + delay))
-        before = np.flatnonzero(t < tb)
-        if a >= len(t) or not len(before) or before[-1] <= a:
+        fit = (t >= t0 + delay - 1e-9) & (t < tb - 1e-9)
+        if fit.sum() < 2:
             return None
-        b = before[-1]
-        return float((x[b] - x[a]) / (t[b] - t[a]))
+        return float(np.polyfit(t[fit], x[fit], 1)[0])
 
     # frames -------------------------------------------------------------------------------
     @cached_property
