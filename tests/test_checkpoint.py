@@ -40,10 +40,13 @@ TIMINGS = {
     "restarts",
 }
 
-# (example, overrides, total steps, step of the restart): PD with crack branching, adaptive
-# switching (coupled PD-FPM, nodes switch both before and after the restart), FPM alone.
+# (example, overrides, total steps, step of the restart): PD with crack branching, a fixed
+# PD-FPM partition (Model I: the crack runs in the PD zone, the traction solve of the massless
+# FPM edge nodes), adaptive switching (nodes switch both before and after the restart), FPM
+# alone.
 CASES = {
     "pd": ("ha_bobaru_2010_coarse.toml", {"time.dt": 5e-8}, 600, 337),
+    "model1": ("ha_bobaru_2010_model1.toml", {"time.dt": 5e-8}, 600, 291),
     "switching": ("ha_bobaru_2010_model2.toml", {"time.dt": 5e-8}, 600, 413),
     "fpm": ("fpm_plate_dynamic.toml", {"time.dt": 1.5e-7}, 120, 51),
 }
@@ -126,10 +129,42 @@ def test_a_restart_gives_the_results_of_the_uninterrupted_run(name, tmp_path, mo
         assert (split / f).read_bytes() == (straight / f).read_bytes(), f
     assert _physics(s_split) == _physics(s_straight)
     if name != "fpm":
-        assert s_straight["broken_bonds"] > (1000 if name == "pd" else 100)
+        assert s_straight["broken_bonds"] > (100 if name == "switching" else 1000)
     if name == "switching":
         assert s_straight["switching"]["switched_nodes"] > 50
         assert 0 < first["switching"]["switched_nodes"] < s_straight["switching"]["switched_nodes"]
+
+
+def _same_results(a, b, name):
+    """The output files of two runs and the physics of their summaries, bit for bit."""
+    for f in ("energy.csv", "crack_tip.csv", "pd_fraction.csv"):
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
+    frames = _frames(a, name)
+    assert [f for _, f in _frames(b, name)] == [f for _, f in frames]
+    for _, f in frames:
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
+    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
+    assert {**_physics(sa), "threads": None} == {**_physics(sb), "threads": None}
+
+
+@pytest.mark.parametrize("name, first_steps", [("pd", 300), ("switching", 500)])
+def test_a_run_extended_on_other_threads_gives_the_straight_run(name, first_steps, tmp_path):
+    """A complete run of 300 (500) steps on one thread, extended to 600 steps from its last
+    checkpoint with run.threads = 3 and a later time.end: the files and the summary's physics of
+    600 steps straight on two threads. The thread count changes nothing (each node's bonds are
+    summed in a fixed order), and the end of a run is not part of its state."""
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    s = peripoint.run(_case(name, 600, **{"run.threads": 2}), straight, progress=False)
+    first = peripoint.run(_case(name, first_steps, **{"run.threads": 1}), split, progress=False)
+    assert first["status"] == "complete" and first["steps_done"] == first_steps and first["threads"] == 1
+    again = peripoint.run(
+        _case(name, 600, **{"run.threads": 3}), split, progress=False, restart=split / "checkpoint.npz"
+    )
+    assert again["restarts"][0]["step"] == first_steps and again["threads"] == 3
+    assert again["steps_done"] == 600
+    _same_results(straight, split, s["case"])
+    if name == "switching":
+        assert 0 < first["switching"]["switched_nodes"] < s["switching"]["switched_nodes"]
 
 
 def test_a_restart_into_another_folder_continues_the_series(tmp_path):
