@@ -1,6 +1,6 @@
 //! Adaptive switching FPM -> PD (Shojaei et al.; SPEC 3.3): an FPM node turns into a PD node
-//! when, for a neighbour j within its horizon, the pair measure reaches chi * s0, so the PD
-//! zone moves just ahead of the crack.
+//! when, for a partner j of its PD family (the horizon and its partial-volume band), the pair
+//! measure reaches chi * s0, so the PD zone moves just ahead of the crack.
 //!
 //! Measures of a pair (xi = x_j - x_i, eta = u_j - u_i):
 //! - `Stretch` (default): (|xi + eta| - |xi|) / |xi|, the bond stretch, invariant under rigid
@@ -12,14 +12,16 @@
 //! Only the front is checked each step: the switchable FPM nodes with a PD node in their
 //! family. A crack grows out of the PD zone, so the strain that announces it reaches the front
 //! first; a scan of every bond of every node each step would cost as much as an all-PD run.
-//! On a trigger both ends of the pair switch, plus every FPM node within `buffer` of a new PD
-//! node. If a PD-FPM bond breaks before its FPM end switched (chi too high for the loading),
-//! that end switches at once and the event is counted as late.
+//! On a trigger both ends of the pair switch, plus every FPM node within `buffer` of those ends
+//! (the nodes the buffer adds bring no buffer of their own: the zone would otherwise sweep the
+//! plate in one step). If a PD-FPM bond breaks before its FPM end switched (chi too high for
+//! the loading), that end switches at once, with its buffer, and the event is counted as late.
 //!
 //! A massless boundary node (traction collocation) switches too: it leaves the traction solve
 //! and carries its faces' traction as the PD body force t / h_f, as the PD edge rows of an
 //! all-PD body do (`Simulation::apply_switches`). Boundary nodes with a held component or FIC
-//! rows keep their FPM rows; a trigger that names one is counted as blocked.
+//! rows keep their FPM rows; each naming of one, by a trigger pair or a buffer, is counted as
+//! blocked.
 
 use crate::bonds::{BondStore, LANES};
 use crate::error::{PeriError, Result};
@@ -36,8 +38,8 @@ pub enum Measure {
 pub struct SwitchingSetup {
     /// Fraction of the critical stretch that triggers a switch, 0 <= chi <= 1.
     pub chi: f64,
-    /// FPM nodes within this distance [m] of a new PD node switch with it (0: none); at most
-    /// the horizon.
+    /// FPM nodes within this distance [m] of a trigger pair's end or a late-switched node
+    /// switch with it (0: none); at most the horizon.
     pub buffer: f64,
     pub measure: Measure,
     /// The front is checked every this many steps (1: every step). Bonds that break towards
@@ -52,7 +54,8 @@ pub struct SwitchCounts {
     pub switched: u64,
     /// Of those, nodes switched because a bond to them broke first (chi too high).
     pub late: u64,
-    /// Triggers that named a node that may not switch (on an FPM boundary face).
+    /// Namings, by a trigger pair or a buffer, of a node that may not switch (on an FPM
+    /// boundary face): a node named at several steps counts at each.
     pub blocked: u64,
 }
 
