@@ -8,9 +8,8 @@
 //! The team's threads live as long as the body: the caller of `Team::run` is thread 0, and
 //! the others wait for the next job spinning for a couple of milliseconds before they park.
 //! Between two `run` calls the Python driver spends a millisecond or two on crack tips; a
-//! rayon worker would be asleep by then, and waking a parked thread on this kind of virtual
-//! machine cost up to a millisecond per call (measured: 92 calls of 10 steps spent 130 us
-//! per step waiting, against 4 us when the threads stay warm).
+//! rayon worker would be asleep by then, and waking a parked thread can cost more than the
+//! steps of a short call.
 //!
 //! Work inside a phase is either a fixed node range per thread (element-wise loops) or chunks
 //! claimed from a shared counter (the force loop, whose cost per node varies). Every node's
@@ -97,8 +96,7 @@ impl SpinBarrier {
 ///
 /// A claim takes a share of what is left (guided self-scheduling): many small chunks even the
 /// threads out at the end of a phase, while a thread claims only a few times per phase. Every
-/// claim moves the counter's cache line between the cores (about 0.1 us on the 2-core machine
-/// measured), which one claim per chunk paid 30 times a step.
+/// claim moves the counter's cache line between the cores, so claims should be few.
 pub struct TwoEndedCounter(AtomicU64);
 
 impl TwoEndedCounter {
@@ -168,6 +166,8 @@ struct Slot {
     wake: Condvar,
     /// The CPU each thread last started a job on (`NO_CPU` if unknown): see `placement`.
     cpus: Box<[AtomicUsize]>,
+    /// Workers blocked on `wake` (between jobs, after `IDLE_POLL`).
+    parked: AtomicUsize,
 }
 // SAFETY: `job` is written by the caller only while no worker reads it (between jobs, before
 // the generation is bumped with Release) and read by workers after they saw the new generation
@@ -193,6 +193,7 @@ impl Team {
             lock: Mutex::new(()),
             wake: Condvar::new(),
             cpus: (0..size.max(1)).map(|_| AtomicUsize::new(NO_CPU)).collect(),
+            parked: AtomicUsize::new(0),
         });
         let mut workers = Vec::new();
         for index in 1..size.max(1) {
@@ -266,9 +267,11 @@ fn worker(slot: &Slot, index: usize) {
                 std::thread::yield_now();
             } else {
                 let mut g = slot.lock.lock().unwrap_or_else(|e| e.into_inner());
+                slot.parked.fetch_add(1, Ordering::Relaxed);
                 while slot.generation.load(Ordering::Acquire) == seen {
                     g = slot.wake.wait(g).unwrap_or_else(|e| e.into_inner());
                 }
+                slot.parked.fetch_sub(1, Ordering::Relaxed);
                 break;
             }
         }
@@ -290,12 +293,18 @@ fn worker(slot: &Slot, index: usize) {
 /// one (see `placement`; thread 0, the caller, never moves). An entry of the last job may be
 /// stale: the worst that does is one needless move.
 fn keep_apart(cpus: &[AtomicUsize], index: usize) {
-    let Some(mut cpu) = crate::placement::current_cpu() else {
-        return;
-    };
+    if let Some(cpu) = crate::placement::current_cpu() {
+        keep_apart_from(cpus, index, cpu);
+    }
+}
+
+/// `keep_apart` for a worker found on `cpu`: it records the CPU it ran on while its mask
+/// excluded the other threads' CPUs, or `cpu` where it had no need or no way to move.
+fn keep_apart_from(cpus: &[AtomicUsize], index: usize, cpu: usize) {
     let shared = cpus[..index]
         .iter()
         .any(|c| c.load(Ordering::Relaxed) == cpu);
+    let mut now = cpu;
     if shared {
         let taken: Vec<usize> = cpus
             .iter()
@@ -304,11 +313,11 @@ fn keep_apart(cpus: &[AtomicUsize], index: usize) {
             .map(|(_, c)| c.load(Ordering::Relaxed))
             .filter(|&c| c != NO_CPU)
             .collect();
-        if crate::placement::move_off(&taken) {
-            cpu = crate::placement::current_cpu().unwrap_or(NO_CPU);
+        if let Some(elsewhere) = crate::placement::move_off(&taken) {
+            now = elsewhere;
         }
     }
-    cpus[index].store(cpu, Ordering::Relaxed);
+    cpus[index].store(now, Ordering::Relaxed);
 }
 
 impl Drop for Team {
@@ -414,7 +423,9 @@ mod tests {
         let barrier = SpinBarrier::new(2);
         std::thread::scope(|s| {
             s.spawn(|| assert!(!barrier.wait()));
-            std::thread::sleep(std::time::Duration::from_millis(20));
+            // Poison only once the other thread has arrived: it is then waiting (or about to
+            // read the flag), and the barrier can only open through the poison.
+            wait_until(|| barrier.arrived.load(Ordering::Acquire) == 1);
             barrier.poison();
         });
         assert!(barrier.is_poisoned());
@@ -430,7 +441,8 @@ mod tests {
             }));
             assert!(hits.iter().all(|h| h.load(Ordering::Relaxed) == 1));
             if round == 100 {
-                std::thread::sleep(IDLE_POLL * 2); // the workers park and must wake again
+                // Every worker parks after IDLE_POLL without a job and must wake again.
+                wait_until(|| team.slot.parked.load(Ordering::Relaxed) == 2);
             }
         }
         assert!(!team.run(&|t| assert!(t != 1, "worker 1 fails")));
@@ -440,26 +452,28 @@ mod tests {
     #[cfg(target_os = "linux")]
     #[test]
     fn a_worker_on_a_lower_threads_cpu_moves_off_it() {
-        let cpus_allowed = unsafe {
-            let mut m: libc::cpu_set_t = std::mem::zeroed();
-            assert_eq!(
-                libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut m),
-                0
-            );
-            libc::CPU_COUNT(&m)
-        };
-        std::thread::spawn(move || {
-            // Thread 0 is said to run where worker 1 runs: worker 1 moves and records where
-            // it went. The scheduler may move a thread at any time (other tests run beside
-            // this one), so a few tries may be needed to see the move itself.
-            let moved = (0..5).any(|_| {
-                let here = crate::placement::current_cpu().unwrap();
-                let cpus = [AtomicUsize::new(here), AtomicUsize::new(NO_CPU)];
-                keep_apart(&cpus, 1);
-                let recorded = cpus[1].load(Ordering::Relaxed);
-                recorded != NO_CPU && recorded != here
-            });
-            assert_eq!(moved, cpus_allowed > 1);
+        std::thread::spawn(|| {
+            let before = crate::placement::affinity();
+            let count = unsafe { libc::CPU_COUNT(&before) };
+            let permitted = crate::placement::may_set_affinity();
+            let here = crate::placement::current_cpu().expect("Linux reports the CPU");
+            // Thread 0 is said to run where worker 1 is found: worker 1 moves and records the
+            // CPU it ran on while its mask excluded thread 0's.
+            let cpus = [AtomicUsize::new(here), AtomicUsize::new(NO_CPU)];
+            keep_apart_from(&cpus, 1, here);
+            let recorded = cpus[1].load(Ordering::Relaxed);
+            if permitted && count > 1 {
+                assert_ne!(recorded, here);
+                assert!(unsafe { libc::CPU_ISSET(recorded, &before) });
+            } else {
+                // Nowhere to go, or not allowed to: it stays where it was found.
+                assert_eq!(recorded, here);
+            }
+            assert!(unsafe { libc::CPU_EQUAL(&before, &crate::placement::affinity()) });
+            // Found on a CPU no lower-numbered thread uses: recorded there, without a move.
+            let cpus = [AtomicUsize::new(NO_CPU), AtomicUsize::new(NO_CPU)];
+            keep_apart_from(&cpus, 1, here);
+            assert_eq!(cpus[1].load(Ordering::Relaxed), here);
         })
         .join()
         .unwrap();
