@@ -85,7 +85,7 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
         "buffer": (
             "float",
             None,
-            "m, FPM nodes within this distance of a new PD node switch too (default: 1 grid spacing; 0 to the horizon)",
+            "m, FPM nodes within this distance of a trigger pair's end (or a late-switched node) switch with it (default: 1 grid spacing; 0 to the horizon)",
         ),
         "check_every": (
             "int",
@@ -96,7 +96,7 @@ SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
     "time": {
         "dt": ("float", None, "s, time step (default: safety_factor x stable step)"),
         "safety_factor": ("float", 0.8, "fraction of the stable step used when dt is not given"),
-        "end": ("float", None, "s, end time (give this or steps)"),
+        "end": ("float", None, "s, end time, at least one time step (give this or steps)"),
         "steps": ("int", None, "number of steps (give this or end)"),
         "damping": ("float", 0.0, "1/s, mass-proportional damping a -= damping v (0: none)"),
     },
@@ -179,8 +179,9 @@ ARRAYS: dict[str, dict[str, tuple[Any, Any, str]]] = {
 
 
 def _shown(key: str) -> str:
-    """A key as the message shows it: quoted when it holds a line break or other control."""
-    return key if key.isprintable() else repr(key)
+    """A key as the message shows it: quoted when empty or when it holds a line break or other
+    control."""
+    return key if key and key.isprintable() else repr(key)
 
 
 def _fmt_allowed(keys) -> str:
@@ -295,11 +296,13 @@ def validate(raw: dict, source: Path | None = None) -> Case:
     if unknown:
         k = sorted(unknown)[0]
         raise CaseError(f"{_shown(k)}: unknown section; allowed sections are {_fmt_allowed(allowed)}")
-    static = isinstance(raw.get("run"), dict) and raw["run"].get("kind") == "static"
+    # [run] first: whether [time] is required depends on run.kind, and a mistyped kind must be
+    # named as such, not reported as a missing [time].
+    data: dict[str, Any] = {"run": _fill("run", SECTIONS["run"], raw.get("run", {}))}
+    static = data["run"]["kind"] == "static"
     for required in ("geometry", "discretization", "material") + (() if static else ("time",)):
         if required not in raw:
             raise CaseError(f"{required}: missing section [{required}]")
-    data: dict[str, Any] = {}
     for sec, schema in SECTIONS.items():
         data[sec] = _fill(sec, schema, raw.get(sec, {}))
     for sec, schema in ARRAYS.items():
@@ -447,28 +450,50 @@ def _check_region(key: str, r: dict):
 
 def _set_dotted(raw: dict, key: str, value):
     """Apply one override: 'section.key' or, for [[array]] sections, 'section.N.key'."""
+    shown = _shown(key)
     parts = key.replace("__", ".").split(".")
+    if not all(parts):
+        raise CaseError(
+            f"{shown}: a dotted key with an empty part; give section.key or array.N.key, "
+            "e.g. time.dt or traction.0.value"
+        )
     d = raw
-    for i, p in enumerate(parts[:-1]):
-        if isinstance(d, list):
-            if not p.isdigit() or int(p) >= len(d):
-                raise CaseError(f"{key}: no entry {p} in [[{parts[i - 1]}]] (it has {len(d)})")
-            d = d[int(p)]
-        elif isinstance(d, dict):
-            d = d.setdefault(p, {})
+    for i, p in enumerate(parts):
+        last = i == len(parts) - 1
+        above = _shown(parts[i - 1]) if i else ""
+        # An [[array]] of tables (or an empty array) is indexed by entry number; any other list
+        # is a value such as [x, y], which is replaced whole.
+        if isinstance(d, list) and all(isinstance(e, dict) for e in d):
+            if not last and p.isdigit() and int(p) < len(d):
+                d = d[int(p)]
+            elif not last:
+                raise CaseError(f"{shown}: no entry {_shown(p)} in [[{above}]] (it has {len(d)})")
+            elif p.isdigit():
+                example = next(iter(ARRAYS.get(parts[i - 1], {"key": None})))
+                raise CaseError(
+                    f"{shown}: an entry of [[{above}]] is a table; set one of its keys, e.g. {shown}.{example}"
+                )
+            else:
+                raise CaseError(f"{shown}: name the entry, e.g. {_shown('.'.join([*parts[:-1], '0', p]))}")
+        elif not isinstance(d, dict):
+            raise CaseError(
+                f"{shown}: {parts[i - 1]!r} is a value, not a table; set {_shown('.'.join(parts[:i]))} whole"
+            )
+        elif last:
+            d[p] = value
         else:
-            raise CaseError(f"{key}: '{parts[i - 1]}' is a value, not a table")
-    if isinstance(d, list):
-        raise CaseError(f"{key}: name the entry, e.g. {'.'.join(parts[:-1])}.0.{parts[-1]}")
-    d[parts[-1]] = value
+            # An absent [[array]] has no entries: "notch.0.start" is then no entry, not a table.
+            d = d.setdefault(p, [] if d is raw and p in ARRAYS else {})
 
 
 def parse_value(text: str):
     """A --set value: TOML syntax (numbers, true/false, [a, b], "strings"); bare words are strings."""
     try:
-        return tomllib.loads(f"v = {text}")["v"]
+        parsed = tomllib.loads(f"v = {text}")
     except tomllib.TOMLDecodeError:
         return text
+    # More than the one value ("3\nx = 1") is no value either: the rest would be dropped.
+    return parsed["v"] if len(parsed) == 1 else text
 
 
 def load_case(path: str | Path, **overrides) -> Case:
@@ -476,13 +501,25 @@ def load_case(path: str | Path, **overrides) -> Case:
     ``load_case("hb.toml", **{"time.dt": 2e-8})`` or ``load_case("hb.toml", time__dt=2e-8)``."""
     path = Path(path)
     try:
-        text = path.read_text()
+        data = path.read_bytes()
     except OSError as e:
-        raise CaseError(f"case file: cannot read {path}: {e.strerror}") from None
+        raise CaseError(f"case file: cannot read {_shown(str(path))}: {e.strerror}") from None
+    try:
+        # TOML is UTF-8 whatever the locale; a UTF-8 byte-order mark (some Windows editors write
+        # one) is dropped, as tomllib would read it as a stray character.
+        text = data.decode("utf-8").removeprefix("\ufeff")
+    except UnicodeDecodeError as e:
+        start = data.rfind(b"\n", 0, e.start) + 1
+        line = data.count(b"\n", 0, e.start) + 1
+        column = len(data[start : e.start].decode("utf-8")) + 1
+        raise CaseError(
+            f"case file: {_shown(str(path))} is not UTF-8 text (byte 0x{data[e.start]:02x} at line {line}, "
+            f"column {column}); save it as UTF-8"
+        ) from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise CaseError(f"case file: {path} is not valid TOML: {e}") from None
+        raise CaseError(f"case file: {_shown(str(path))} is not valid TOML: {e}") from None
     raw = copy.deepcopy(raw)
     for key, value in overrides.items():
         _set_dotted(raw, key, value)

@@ -12,16 +12,16 @@ import shlex
 import sys
 from pathlib import Path
 
-from .case import load_case, parse_value
+from .case import _shown, load_case, parse_value
 from .errors import CaseError, PeripointError
 
 
 def _parse_sets(items):
     overrides = {}
     for item in items or []:
-        if "=" not in item:
-            raise CaseError(f"--set {item}: expected key=value, e.g. --set time.dt=2e-8")
-        k, v = item.split("=", 1)
+        k, eq, v = item.partition("=")
+        if not eq or not k.strip():
+            raise CaseError(f"--set {_shown(item)}: expected key=value, e.g. --set time.dt=2e-8")
         overrides[k.strip()] = parse_value(v.strip())
     return overrides
 

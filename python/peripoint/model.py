@@ -410,6 +410,13 @@ def build_engine(case: Case, grid: Grid | None = None):
         steps = t["steps"]
     else:
         n = t["end"] / engine.dt
+        if n < 1 - 1e-9:
+            # Less than one step: rounded down the run computes nothing, rounded up it ends
+            # later than asked by more than its own length.
+            raise CaseError(
+                f"time.end: {t['end']:.4g} s is shorter than one time step ({engine.dt:.4g} s); give "
+                f"time.end of at least {engine.dt:.4g} s, or time.steps"
+            )
         steps = math.ceil(n - 1e-9) if n < MAX_STEPS else MAX_STEPS + 1
     if steps > MAX_STEPS:
         key = "time.steps" if t["steps"] is not None else "time.end"
