@@ -240,6 +240,7 @@ def test_the_base_cases_run():
 
 @settings(
     max_examples=300,
+    derandomize=True,  # the same examples on every CI run
     deadline=None,
     suppress_health_check=[
         HealthCheck.too_slow,
@@ -253,7 +254,12 @@ def test_mutated_cases_run_or_fail_with_a_message_naming_the_key(raw):
     event("ran" if outcome == "ran" else "refused: " + outcome.split(":")[0].split("[")[0])
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=60,
+    derandomize=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 @given(st.data())
 def test_damaged_toml_text_is_a_case_error(tmp_path_factory, data):
     """Characters deleted, doubled or replaced in a case file's text: valid TOML runs like any

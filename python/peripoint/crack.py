@@ -46,8 +46,11 @@ def segment_distance(points: np.ndarray, seg: Sequence[float]) -> np.ndarray:
     a = np.array(seg[:2], dtype=float)
     ab = np.array(seg[2:4], dtype=float) - a
     ap = points - a
-    length2 = float(ab @ ab)
-    t = np.clip(ap @ ab / length2, 0.0, 1.0) if length2 > 0.0 else np.zeros(len(points))
+    # In units of the segment's length, so that the squares cannot overflow on any plate size.
+    scale = float(np.hypot(*ab))
+    if not scale > 0.0:
+        return np.hypot(*ap.T)
+    t = np.clip(ap @ (ab / scale) / scale, 0.0, 1.0)
     return np.hypot(*(ap - t[:, None] * ab).T)
 
 
