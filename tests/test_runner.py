@@ -43,9 +43,10 @@ def test_coarse_benchmark_branches_like_the_reference(coarse_run):
         f"initiation {s['initiation_time_s'] * 1e6:.1f} us, branching ({s['branching_x_m'] * 1e3:.1f}, "
         f"{s['branching_y_m'] * 1e3:.1f}) mm at {s['branching_time_s'] * 1e6:.1f} us, tips {s['tips_final']}"
     )
-    # The first crack node one spacing past the notch breaks at 10 us (the stress wave from the
-    # edges reaches the tip at 20 mm / c_d = 3.5 us and the tip field then builds up); the tip
-    # is two spacings past the notch at 11.5 us, where the reference run reports initiation.
+    # Initiation: the first tip sample (every 0.5 us) with a crack node past one spacing beyond
+    # the notch, at 10 us (the stress wave from the edges reaches the tip at 20 mm / c_d =
+    # 3.5 us, and the tip field then builds up). The reference run gives 12 us by a criterion of
+    # its own; here the tip stands two spacings past the notch at 11.5 us and three at 13 us.
     assert abs(s["initiation_time_s"] - 10e-6) <= 0.5e-6 + 1e-12
     assert 0.070 - SPACING - 1e-9 <= s["branching_x_m"] <= 0.071 + SPACING + 1e-9
     assert abs(s["branching_y_m"] - 0.020) <= SPACING / 2 + 1e-9
