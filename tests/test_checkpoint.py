@@ -101,6 +101,20 @@ def _interrupt_at(monkeypatch, step: int):
     monkeypatch.setattr(peripoint.runner, "CHUNK_SECONDS", 1e-12)
 
 
+def _same_results(a, b, name, ignore=()):
+    """The output files of two runs (the CSV files, the series and every frame) and the physics
+    of their summaries, bit for bit; `ignore`: summary keys that may differ."""
+    for f in ("energy.csv", "crack_tip.csv", "pd_fraction.csv"):
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
+    frames = _frames(a, name)
+    assert _frames(b, name) == frames
+    for _, f in frames:
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
+    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
+    skip = dict.fromkeys(ignore)
+    assert {**_physics(sa), **skip} == {**_physics(sb), **skip}
+
+
 @pytest.mark.parametrize("name", CASES)
 def test_a_restart_gives_the_results_of_the_uninterrupted_run(name, tmp_path, monkeypatch):
     """Interrupted at step k (no output event there), restarted from the checkpoint written
@@ -120,31 +134,14 @@ def test_a_restart_gives_the_results_of_the_uninterrupted_run(name, tmp_path, mo
     s_split = peripoint.run(_case(name, steps), split, progress=False, restart=split / "checkpoint.npz")
     assert s_split["restarts"][0]["step"] == k and s_split["status"] == "complete"
 
-    for f in ("energy.csv", "crack_tip.csv", "pd_fraction.csv"):
-        assert (split / f).read_bytes() == (straight / f).read_bytes(), f
-    case_name = s_straight["case"]
-    frames = _frames(straight, case_name)
-    assert _frames(split, case_name) == frames and len(frames) == steps // 20 + 1
-    for _, f in frames:
-        assert (split / f).read_bytes() == (straight / f).read_bytes(), f
+    _same_results(straight, split, s_straight["case"])
+    assert len(_frames(straight, s_straight["case"])) == steps // 20 + 1
     assert _physics(s_split) == _physics(s_straight)
     if name != "fpm":
         assert s_straight["broken_bonds"] > (100 if name == "switching" else 1000)
     if name == "switching":
         assert s_straight["switching"]["switched_nodes"] > 50
         assert 0 < first["switching"]["switched_nodes"] < s_straight["switching"]["switched_nodes"]
-
-
-def _same_results(a, b, name):
-    """The output files of two runs and the physics of their summaries, bit for bit."""
-    for f in ("energy.csv", "crack_tip.csv", "pd_fraction.csv"):
-        assert (a / f).read_bytes() == (b / f).read_bytes(), f
-    frames = _frames(a, name)
-    assert [f for _, f in _frames(b, name)] == [f for _, f in frames]
-    for _, f in frames:
-        assert (a / f).read_bytes() == (b / f).read_bytes(), f
-    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
-    assert {**_physics(sa), "threads": None} == {**_physics(sb), "threads": None}
 
 
 @pytest.mark.parametrize("name, first_steps", [("pd", 300), ("switching", 500)])
@@ -162,7 +159,7 @@ def test_a_run_extended_on_other_threads_gives_the_straight_run(name, first_step
     )
     assert again["restarts"][0]["step"] == first_steps and again["threads"] == 3
     assert again["steps_done"] == 600
-    _same_results(straight, split, s["case"])
+    _same_results(straight, split, s["case"], ignore=("threads",))
     if name == "switching":
         assert 0 < first["switching"]["switched_nodes"] < s["switching"]["switched_nodes"]
 
