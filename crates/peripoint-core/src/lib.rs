@@ -1,5 +1,6 @@
-//! Peripoint engine: bond-based peridynamics for dynamic fracture (the FPM and the coupling
-//! follow). SI units throughout. Modules, one concept each:
+//! Peripoint engine: dynamic fracture with bond-based peridynamics (PD) and the Finite Point
+//! Method (FPM) on one node cloud, coupled without ghost forces, with adaptive switching of FPM
+//! nodes to PD ahead of a crack. SI units throughout. Modules, one concept each:
 //! - `geometry`: node clouds, regular grids, crack surfaces (pre-notches);
 //! - `neighbours`: cell-list neighbour search (CSR families);
 //! - `material`: bond-based material constants and bond energy (PMB);
@@ -8,11 +9,11 @@
 //! - `pd`: the bond force kernel;
 //! - `simd`: the 8 lanes of a slice as one vector value (AVX-512, AVX2 or portable);
 //! - `loads`: body forces, amplitudes, prescribed motion;
-//! - `integrate`: velocity Verlet node loops;
-//! - `simulation`: a body (PD, FPM or both) and its time loop;
-//! - `switching`: adaptive switching of FPM nodes to PD (the front, the measures);
-//! - `placement`: keeping the team's threads on distinct CPUs;
-//! - `team`: the barrier and work counter of the threads that run the time loop together.
+//! - `fpm`: the FPM operator (clouds, weighted least squares, row slices, traction solve);
+//! - `simulation`: a body (PD, FPM or both), its setup and state;
+//! - `step`: the stages of a time step (velocity Verlet) and the reference executor;
+//! - `runtime`: the team of threads that runs the same stages over chunks (no physics);
+//! - `switching`: adaptive switching of FPM nodes to PD (the front, the measures).
 
 // Index loops over lanes and dimensions are the form LLVM vectorises in the kernels; and
 // `!(a > b)` on floats is deliberate: it also rejects NaN.
@@ -22,17 +23,16 @@ pub mod bonds;
 pub mod error;
 pub mod fpm;
 pub mod geometry;
-pub mod integrate;
 pub mod loads;
 pub mod material;
 pub mod neighbours;
 pub mod pd;
-pub mod placement;
+pub mod runtime;
 pub mod simd;
 pub mod simulation;
 pub mod stencil;
+pub mod step;
 pub mod switching;
-pub mod team;
 
 pub use error::{PeriError, Result};
 pub use simulation::{BodySetup, EnergySample, FpmModel, PdModel, Simulation};

@@ -1,5 +1,6 @@
-//! A PD body and its time loop: the one place that ties cloud, bonds, material, loads and the
-//! integrator together. The loop itself is `step`, readable on one screen.
+//! A body (PD, FPM or both on one cloud) and its state: the one place that ties cloud, bonds,
+//! material, loads and the integrator together. The time step's stages are in `crate::step`,
+//! their scheduling on threads in `crate::runtime`.
 
 use crate::bonds::LANES;
 use crate::bonds::{BondSpec, BondStore};
@@ -7,15 +8,14 @@ use crate::error::{PeriError, Result};
 use crate::fpm::{BoundaryMode, Face, FpmOperator, WeightParams};
 use crate::geometry::Segment;
 use crate::geometry::{CrackSurface, NodeCloud};
-use crate::integrate;
 use crate::loads::{self, BodyLoad, Motion, Prescribed};
 use crate::material::{Elasticity, Pmb};
 use crate::neighbours::find_families;
 use crate::pd::{bond_forces, KernelMode};
+use crate::step::verlet;
 use crate::switching::{SwitchCounts, Switching, SwitchingSetup};
 
 mod state;
-mod team_loop;
 
 pub use state::EngineState;
 
@@ -86,7 +86,7 @@ pub struct EnergySample {
 }
 
 /// The bond state of the freshly built body (`Simulation::keep_fresh_bonds`).
-struct FreshBonds {
+pub(crate) struct FreshBonds {
     weight: Vec<f64>,
     break_length2: Vec<f64>,
     /// The stencils' intact bytes (kept for every slice) and the slices' active lanes: a bond
@@ -96,75 +96,75 @@ struct FreshBonds {
 }
 
 pub struct Simulation<const D: usize> {
-    n: usize,
-    x: [Vec<f64>; D],
+    pub(crate) n: usize,
+    pub(crate) x: [Vec<f64>; D],
     /// Node volume; at FPM boundary nodes halved per face, the control volume the boundary
     /// equation implies (SPEC 2.6), so that masses, energies and edge forces add up.
-    volume: Vec<f64>,
-    density: f64,
-    pd: Option<(BondStore, Pmb)>,
-    fpm: Option<FpmOperator>,
+    pub(crate) volume: Vec<f64>,
+    pub(crate) density: f64,
+    pub(crate) pd: Option<(BondStore, Pmb)>,
+    pub(crate) fpm: Option<FpmOperator>,
     /// Nodes without mass (FPM boundary nodes under traction collocation).
-    massless: Vec<bool>,
+    pub(crate) massless: Vec<bool>,
     /// Node kind: FPM (true) or PD.
-    is_fpm: Vec<bool>,
+    pub(crate) is_fpm: Vec<bool>,
     /// Scratch of the traction solve: massless displacements at the step start, right-hand side,
     /// and each FPM face's position among the massless nodes (no allocation in the loop).
-    massless_old: Vec<[f64; 2]>,
-    traction_rhs: Vec<f64>,
-    traction_work: Vec<f64>,
+    pub(crate) massless_old: Vec<[f64; 2]>,
+    pub(crate) traction_rhs: Vec<f64>,
+    pub(crate) traction_work: Vec<f64>,
     /// FPM forces and energies of a coupled body, computed beside the bond loop.
-    force_scratch: ([Vec<f64>; D], Vec<f64>),
+    pub(crate) force_scratch: ([Vec<f64>; D], Vec<f64>),
     /// The loaded faces on massless nodes: (face, position among the massless nodes).
-    loaded_faces: Vec<(u32, u32)>,
-    damping: f64,
-    dt_stable_pd: f64,
-    dt_stable_fpm: f64,
-    u: [Vec<f64>; D],
-    v: [Vec<f64>; D],
-    a: [Vec<f64>; D],
-    f: [Vec<f64>; D],
-    node_energy: Vec<f64>,
-    loads: Vec<BodyLoad<D>>,
-    prescribed: Vec<Prescribed>,
+    pub(crate) loaded_faces: Vec<(u32, u32)>,
+    pub(crate) damping: f64,
+    pub(crate) dt_stable_pd: f64,
+    pub(crate) dt_stable_fpm: f64,
+    pub(crate) u: [Vec<f64>; D],
+    pub(crate) v: [Vec<f64>; D],
+    pub(crate) a: [Vec<f64>; D],
+    pub(crate) f: [Vec<f64>; D],
+    pub(crate) node_energy: Vec<f64>,
+    pub(crate) loads: Vec<BodyLoad<D>>,
+    pub(crate) prescribed: Vec<Prescribed>,
     /// Reaction (force density) at each prescribed dof at this and the previous step, and the
     /// prescribed displacements at the step start, for the work of the reactions (buffers kept
     /// so that the time loop allocates nothing).
-    reaction: Vec<Vec<f64>>,
-    reaction_old: Vec<Vec<f64>>,
-    presc_old: Vec<Vec<f64>>,
-    dt: f64,
-    dt_stable: f64,
-    step: u64,
-    time: f64,
-    energy_every: u64,
-    external_work: f64,
+    pub(crate) reaction: Vec<Vec<f64>>,
+    pub(crate) reaction_old: Vec<Vec<f64>>,
+    pub(crate) presc_old: Vec<Vec<f64>>,
+    pub(crate) dt: f64,
+    pub(crate) dt_stable: f64,
+    pub(crate) step: u64,
+    pub(crate) time: f64,
+    pub(crate) energy_every: u64,
+    pub(crate) external_work: f64,
     /// Energy at t = 0 plus the work put in; the runaway check compares against it.
-    initial_energy: f64,
-    history: Vec<EnergySample>,
-    pool: std::sync::Arc<rayon::ThreadPool>,
+    pub(crate) initial_energy: f64,
+    pub(crate) history: Vec<EnergySample>,
+    pub(crate) pool: std::sync::Arc<rayon::ThreadPool>,
     /// The force chunks of the time loop (built at the first run, rebuilt when kinds change).
-    plan: Option<team_loop::ForcePlan>,
+    pub(crate) plan: Option<crate::runtime::plan::ForcePlan>,
     /// The displacements of the next step, written by the force items of this one (team_loop).
-    u_next: [Vec<f64>; D],
+    pub(crate) u_next: [Vec<f64>; D],
     /// The node from which thread 0 drifts (team_loop), kept from one run of steps to the next.
-    drift_split: usize,
+    pub(crate) drift_split: usize,
     /// The bond arrays (weights, breaking lengths) as they were when `keep_fresh_bonds` was
     /// called: checkpoints store only the entries that changed since (`bond_changes`).
-    fresh_bonds: Option<FreshBonds>,
+    pub(crate) fresh_bonds: Option<FreshBonds>,
     /// Work of the body loads over the current step, and whether it samples the energy.
-    step_work: f64,
-    energy_now: bool,
-    switching: Option<Switching>,
+    pub(crate) step_work: f64,
+    pub(crate) energy_now: bool,
+    pub(crate) switching: Option<Switching>,
     /// Per node, its star in the FPM operator (u32::MAX for none).
-    star_of: Vec<u32>,
-    /// Seconds thread 0 spent in each phase of the time loop (`team_loop::PHASE_NAMES`).
-    phase_seconds: [f64; team_loop::PHASES],
+    pub(crate) star_of: Vec<u32>,
+    /// Seconds thread 0 spent in each phase of the time loop (`crate::runtime::clock::PHASE_NAMES`).
+    pub(crate) phase_seconds: [f64; crate::runtime::clock::PHASES],
     /// Node volumes before the FPM halved them at boundary faces (a boundary node that switches
     /// to PD takes its full cell again).
-    full_volume: Vec<f64>,
+    pub(crate) full_volume: Vec<f64>,
     /// The threads of the time loop (started at the first run).
-    team: Option<std::sync::Arc<crate::team::Team>>,
+    pub(crate) team: Option<std::sync::Arc<crate::runtime::team::Team>>,
 }
 
 fn zeros<const D: usize>(n: usize) -> [Vec<f64>; D] {
@@ -461,7 +461,7 @@ impl<const D: usize> Simulation<D> {
             energy_now: false,
             switching: None,
             star_of: Vec::new(),
-            phase_seconds: [0.0; team_loop::PHASES],
+            phase_seconds: [0.0; crate::runtime::clock::PHASES],
             team: None,
             full_volume: setup.cloud.volumes.clone(),
         };
@@ -493,7 +493,7 @@ impl<const D: usize> Simulation<D> {
     }
 
     /// Prescribed dofs at the current time: position and velocity set, acceleration zero.
-    fn apply_prescribed(&mut self) {
+    pub(crate) fn apply_prescribed(&mut self) {
         for p in &self.prescribed {
             let (u, v) = (&mut self.u[p.component], &mut self.v[p.component]);
             for &i in &p.nodes {
@@ -530,7 +530,7 @@ impl<const D: usize> Simulation<D> {
         let inv_rho = 1.0 / self.density;
         let (a, f, v, n, zeta) = (&mut self.a, &self.f, &self.v, self.n, self.damping);
         self.pool
-            .install(|| integrate::acceleration(a, f, v, inv_rho, zeta, n));
+            .install(|| verlet::accelerations(a, f, v, inv_rho, zeta, n));
         for l in &self.loads {
             let amp = l.amplitude.at(self.time) * inv_rho;
             for &i in &l.nodes {
@@ -548,19 +548,14 @@ impl<const D: usize> Simulation<D> {
         }
     }
 
-    /// One velocity-Verlet step (SPEC 1.5).
-    pub fn step(&mut self) -> Result<()> {
-        self.run(1)
-    }
-
-    /// Advance `steps` steps: every thread of the pool runs the loop (see `team_loop`); the
-    /// loop allocates nothing beyond the energy history.
+    /// Advance `steps` steps with the team executor (`crate::runtime`), which runs the stages
+    /// of `step` on every thread of the pool; it allocates nothing beyond the energy history.
     pub fn run(&mut self, steps: u64) -> Result<()> {
         self.run_team(steps)
     }
 
     /// Energies now; the strain energy is the one of the last force pass that computed it.
-    fn sample(&self) -> EnergySample {
+    pub(crate) fn sample(&self) -> EnergySample {
         // The three sums in one pass: each is a chain of additions in node order (the same
         // bits on any thread count), and three chains side by side take the time of one.
         let dissipated = self.pd.as_ref().map(|(b, _)| &b.dissipated[..self.n]);
@@ -646,7 +641,7 @@ impl<const D: usize> Simulation<D> {
         Ok(self.evaluate(u, true)?.1)
     }
 
-    fn padded(&self) -> usize {
+    pub(crate) fn padded(&self) -> usize {
         self.pd.as_ref().map_or(self.n, |(b, _)| b.padded_nodes())
     }
 
@@ -877,7 +872,7 @@ impl<const D: usize> Simulation<D> {
     }
     /// Where the time loop's time went so far: (phase, seconds of thread 0).
     pub fn phase_seconds(&self) -> Vec<(&'static str, f64)> {
-        team_loop::PHASE_NAMES
+        crate::runtime::clock::PHASE_NAMES
             .iter()
             .copied()
             .zip(self.phase_seconds)

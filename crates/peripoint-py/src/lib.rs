@@ -384,6 +384,13 @@ impl Simulation2D {
         py.allow_threads(|| guarded(|| sim.run(steps)))
     }
 
+    /// Advance `steps` time steps with the reference executor: the stages of a step one after
+    /// the other on one thread (the same bits as `run`, slower; for tests and for reading).
+    fn step_reference(&mut self, py: Python<'_>, steps: u64) -> PyResult<()> {
+        let sim = &mut self.sim;
+        py.allow_threads(|| guarded(|| (0..steps).try_for_each(|_| sim.step())))
+    }
+
     /// Displacement (N, 2) [m].
     fn displacement<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         to_array2(py, self.sim.displacement())

@@ -1,9 +1,37 @@
-//! Velocity Verlet (explicit, second order, symplectic; SPEC 1.5):
+//! Velocity Verlet (explicit, second order, symplectic; Verlet 1967, in the velocity form of
+//! Swope et al. 1982), the time integrator of both PD and FPM nodes:
 //!   v^{n+1/2} = v^n + dt/2 a^n,  u^{n+1} = u^n + dt v^{n+1/2},
-//!   [break bonds, compute f^{n+1}],  v^{n+1} = v^{n+1/2} + dt/2 a^{n+1}.
-//! The node loops are element-wise, so their results do not depend on the thread count. Each
-//! loop handles every component in one parallel pass over node chunks: on small bodies the cost
-//! of a parallel region, not the arithmetic, is what a step pays for.
+//!   [break bonds, compute f^{n+1}],  a^{n+1} = f^{n+1} / rho - damping v^{n+1/2},
+//!   v^{n+1} = v^{n+1/2} + dt/2 a^{n+1}.
+//! The three formulas are `half_kick`, `drift` and `acceleration`, written once and used by
+//! every node loop, scalar or vector, so that every executor gets the same bits. The node
+//! loops are element-wise, so their results do not depend on the thread count.
+
+use std::ops::{Add, Mul, Sub};
+
+/// v + dt/2 a, with `half_dt` = 0.5 dt.
+#[inline(always)]
+pub fn half_kick<T: Copy + Add<Output = T> + Mul<Output = T>>(v: T, a: T, half_dt: T) -> T {
+    v + half_dt * a
+}
+
+/// u + dt v (v the half-step velocity).
+#[inline(always)]
+pub fn drift<T: Copy + Add<Output = T> + Mul<Output = T>>(u: T, v_half: T, dt: T) -> T {
+    u + dt * v_half
+}
+
+/// a = f / rho - damping v: mass-proportional damping on the half-step velocity, which keeps
+/// the scheme explicit (body forces are added by the caller on their few nodes).
+#[inline(always)]
+pub fn acceleration<T: Copy + Mul<Output = T> + Sub<Output = T>>(
+    f: T,
+    v: T,
+    inv_rho: T,
+    damping: T,
+) -> T {
+    f * inv_rho - damping * v
+}
 
 use rayon::prelude::*;
 
@@ -33,9 +61,8 @@ fn for_chunks(n: usize, body: impl Fn(std::ops::Range<usize>) + Sync) {
     }
 }
 
-/// a = f / rho - damping v (body forces are added by the caller on their few nodes). The
-/// damping uses the half-step velocity, which keeps the scheme explicit.
-pub fn acceleration<const D: usize>(
+/// `acceleration` of nodes 0..n, on the current rayon pool.
+pub fn accelerations<const D: usize>(
     a: &mut [Vec<f64>; D],
     f: &[Vec<f64>; D],
     v: &[Vec<f64>; D],
@@ -49,7 +76,7 @@ pub fn acceleration<const D: usize>(
             // SAFETY: each chunk owns nodes r of every component.
             let a = unsafe { aa.range(d, &r) };
             for ((a, f), v) in a.iter_mut().zip(&f[d][r.clone()]).zip(&v[d][r.clone()]) {
-                *a = f * inv_rho - damping * v;
+                *a = acceleration(*f, *v, inv_rho, damping);
             }
         }
     });
@@ -77,8 +104,8 @@ impl<const D: usize> RangeViews<D> {
             let v = std::slice::from_raw_parts_mut(self.v[d].add(r.start), r.len());
             let a = std::slice::from_raw_parts(self.a[d].add(r.start), r.len());
             for ((u, v), a) in u.iter_mut().zip(v.iter_mut()).zip(a) {
-                *v += 0.5 * dt * a;
-                *u += dt * *v;
+                *v = half_kick(*v, *a, 0.5 * dt);
+                *u = drift(*u, *v, dt);
             }
         }
     }
@@ -114,14 +141,14 @@ impl<const D: usize> RangeViews<D> {
             if !half {
                 std::ptr::copy_nonoverlapping(self.a[d].add(first), a.as_mut_ptr(), L);
                 for l in 0..L {
-                    v[l] += 0.5 * dt * a[l];
+                    v[l] = half_kick(v[l], a[l], 0.5 * dt);
                 }
             }
             let mut un = [0.0f64; L];
             for l in 0..L {
-                a[l] = f[l] * inv_rho - damping * v[l];
-                v[l] += 0.5 * dt * a[l];
-                un[l] = u[l] + dt * (v[l] + 0.5 * dt * a[l]);
+                a[l] = acceleration(f[l], v[l], inv_rho, damping);
+                v[l] = half_kick(v[l], a[l], 0.5 * dt);
+                un[l] = drift(u[l], half_kick(v[l], a[l], 0.5 * dt), dt);
             }
             ok &= v.iter().fold(true, |k, x| k & x.is_finite());
             std::ptr::copy_nonoverlapping(a.as_ptr(), self.a[d].add(first), L);
@@ -177,11 +204,11 @@ impl<const D: usize> RangeViews<D> {
             let u = load(self.u[d].add(first));
             let mut v = v_old;
             if !half {
-                v = v + half_dt * a_old.expect("loaded when !half");
+                v = half_kick(v, a_old.expect("loaded when !half"), half_dt);
             }
-            let a = f * inv_rho - damping * v;
-            v = v + half_dt * a;
-            let un = u + dt_v * (v + half_dt * a);
+            let a = acceleration(f, v, inv_rho, damping);
+            v = half_kick(v, a, half_dt);
+            let un = drift(u, half_kick(v, a, half_dt), dt_v);
             let lanes = v.to_array();
             ok &= (0..L).all(|l| live & (1 << l) == 0 || lanes[l].is_finite());
             store(a, a_old.filter(|_| BLEND), self.a[d].add(first));
@@ -209,14 +236,51 @@ impl<const D: usize> RangeViews<D> {
             for i in nodes.clone() {
                 let (v, a) = (self.v[d].add(i), self.a[d].add(i));
                 if !half {
-                    *v += 0.5 * dt * *a;
+                    *v = half_kick(*v, *a, 0.5 * dt);
                 }
-                *a = *self.f[d].add(i) * inv_rho - damping * *v;
-                *v += 0.5 * dt * *a;
+                *a = acceleration(*self.f[d].add(i), *v, inv_rho, damping);
+                *v = half_kick(*v, *a, 0.5 * dt);
                 ok &= (*v).is_finite();
-                *next[d].add(i) = *self.u[d].add(i) + dt * (*v + 0.5 * dt * *a);
+                *next[d].add(i) = drift(*self.u[d].add(i), half_kick(*v, *a, 0.5 * dt), dt);
             }
         }
         ok
     }
+}
+
+/// The next step's first half kick and drift of `nodes` into `next`, from u, v, a as they are
+/// (the operations of `RangeViews::kick_drift`, without writing v).
+pub fn drift_into_next<const D: usize>(
+    next: &mut [Vec<f64>; D],
+    u: &[Vec<f64>; D],
+    v: &[Vec<f64>; D],
+    a: &[Vec<f64>; D],
+    dt: f64,
+    nodes: impl Iterator<Item = usize> + Clone,
+) {
+    for d in 0..D {
+        for i in nodes.clone() {
+            next[d][i] = drift(u[d][i], half_kick(v[d][i], a[d][i], 0.5 * dt), dt);
+        }
+    }
+}
+
+/// The second half kick of `nodes` from their force density f: a = f / rho - damping v,
+/// v += dt/2 a (in place); false if a velocity is not finite.
+pub fn second_half_kick<const D: usize>(
+    a: &mut [Vec<f64>; D],
+    v: &mut [Vec<f64>; D],
+    f: &[Vec<f64>; D],
+    [inv_rho, damping, dt]: [f64; 3],
+    nodes: impl Iterator<Item = usize> + Clone,
+) -> bool {
+    let mut finite = true;
+    for d in 0..D {
+        for i in nodes.clone() {
+            a[d][i] = acceleration(f[d][i], v[d][i], inv_rho, damping);
+            v[d][i] = half_kick(v[d][i], a[d][i], 0.5 * dt);
+            finite &= v[d][i].is_finite();
+        }
+    }
+    finite
 }

@@ -234,7 +234,7 @@ impl Team {
         }
         slot.finished.store(0, Ordering::Relaxed);
         slot.cpus[0].store(
-            crate::placement::current_cpu().unwrap_or(NO_CPU),
+            super::placement::current_cpu().unwrap_or(NO_CPU),
             Ordering::Relaxed,
         );
         {
@@ -293,7 +293,7 @@ fn worker(slot: &Slot, index: usize) {
 /// one (see `placement`; thread 0, the caller, never moves). An entry of the last job may be
 /// stale: the worst that does is one needless move.
 fn keep_apart(cpus: &[AtomicUsize], index: usize) {
-    if let Some(cpu) = crate::placement::current_cpu() {
+    if let Some(cpu) = super::placement::current_cpu() {
         keep_apart_from(cpus, index, cpu);
     }
 }
@@ -313,7 +313,7 @@ fn keep_apart_from(cpus: &[AtomicUsize], index: usize, cpu: usize) {
             .map(|(_, c)| c.load(Ordering::Relaxed))
             .filter(|&c| c != NO_CPU)
             .collect();
-        if let Some(elsewhere) = crate::placement::move_off(&taken) {
+        if let Some(elsewhere) = super::placement::move_off(&taken) {
             now = elsewhere;
         }
     }
@@ -453,10 +453,10 @@ mod tests {
     #[test]
     fn a_worker_on_a_lower_threads_cpu_moves_off_it() {
         std::thread::spawn(|| {
-            let before = crate::placement::affinity();
+            let before = crate::runtime::placement::affinity();
             let count = unsafe { libc::CPU_COUNT(&before) };
-            let permitted = crate::placement::may_set_affinity();
-            let here = crate::placement::current_cpu().expect("Linux reports the CPU");
+            let permitted = crate::runtime::placement::may_set_affinity();
+            let here = crate::runtime::placement::current_cpu().expect("Linux reports the CPU");
             // Thread 0 is said to run where worker 1 is found: worker 1 moves and records the
             // CPU it ran on while its mask excluded thread 0's.
             let cpus = [AtomicUsize::new(here), AtomicUsize::new(NO_CPU)];
@@ -469,7 +469,7 @@ mod tests {
                 // Nowhere to go, or not allowed to: it stays where it was found.
                 assert_eq!(recorded, here);
             }
-            assert!(unsafe { libc::CPU_EQUAL(&before, &crate::placement::affinity()) });
+            assert!(unsafe { libc::CPU_EQUAL(&before, &crate::runtime::placement::affinity()) });
             // Found on a CPU no lower-numbered thread uses: recorded there, without a move.
             let cpus = [AtomicUsize::new(NO_CPU), AtomicUsize::new(NO_CPU)];
             keep_apart_from(&cpus, 1, here);

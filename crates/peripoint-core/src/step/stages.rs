@@ -1,0 +1,361 @@
+//! The stages of a time step other than the force loops (`crate::step` lists them all): the
+//! bookkeeping at the step's start, the prescribed motion and the traction solve, the switch,
+//! and the bookkeeping at its end. Each executor calls them (`Simulation::step`, the team's
+//! `run_team`).
+
+use super::verlet::{self, RangeViews};
+use crate::error::{PeriError, Result};
+use crate::loads::{BodyLoad, Motion};
+use crate::simulation::Simulation;
+
+/// Velocities v = (u - u_old) / dt and drifts u + dt v of the massless nodes after a traction
+/// solve, in the order of `FpmOperator::massless`. Nothing reads them during a step (a
+/// massless node has no kinetic energy, and the next solve replaces the drift), so they may
+/// stay packed: v and `u_next` need them only when a massless node switches to PD or the run
+/// returns, which spares the time loop stores to the boundary nodes' scattered cache lines.
+#[derive(Default)]
+pub(crate) struct MasslessMotion {
+    pub(crate) v: Vec<[f64; 2]>,
+    pub(crate) drift: Vec<[f64; 2]>,
+}
+
+impl MasslessMotion {
+    pub(crate) fn clear(&mut self) {
+        self.v.clear();
+        self.drift.clear();
+    }
+}
+
+/// Where the traction solve leaves what it found besides the massless displacements.
+pub(crate) struct Solved<'a> {
+    /// Strain-energy densities (written on energy-sampling steps).
+    pub(crate) energy: *mut f64,
+    /// The massless displacements solved for.
+    pub(crate) massless: &'a mut Vec<[f64; 2]>,
+    /// Their velocities and drifts.
+    pub(crate) motion: &'a mut MasslessMotion,
+}
+
+impl<const D: usize> Simulation<D> {
+    /// Stage "switch": switch the nodes the front check and the bond loop asked for, and cut
+    /// the force plan anew when the kinds changed. `motion`: the massless nodes' motion of
+    /// this step, which v and the next step's displacements get before a massless node
+    /// switches.
+    pub(crate) fn commit_switches(&mut self, motion: &mut MasslessMotion) -> Result<()> {
+        let (Some(sw), Some((store, _))) = (&mut self.switching, &mut self.pd) else {
+            return Ok(());
+        };
+        let new = sw.commit(store, &self.x, &self.u)?;
+        if !new.is_empty() {
+            if new.iter().any(|&i| self.massless[i]) {
+                self.write_massless_motion(motion, true);
+            }
+            self.apply_switches(&new)?;
+        }
+        Ok(())
+    }
+
+    /// Write the packed motion of the massless nodes (`MasslessMotion`) to v and, with
+    /// `drift`, to the next step's displacements (phase 3, before the buffers swap), and
+    /// empty it: the massless set must not have changed since the solve that computed it.
+    pub(crate) fn write_massless_motion(&mut self, motion: &mut MasslessMotion, drift: bool) {
+        let Some(op) = &self.fpm else { return };
+        if motion.v.is_empty() {
+            return;
+        }
+        debug_assert_eq!(motion.v.len(), op.massless.len());
+        for ((&i, v), d) in op.massless.iter().zip(&motion.v).zip(&motion.drift) {
+            let i = i as usize;
+            for c in 0..2 {
+                self.v[c][i] = v[c];
+                if drift {
+                    self.u_next[c][i] = d[c];
+                }
+            }
+        }
+        motion.v.clear();
+        motion.drift.clear();
+    }
+
+    /// What turning the FPM nodes `new` into PD nodes means outside the bond store: their
+    /// rows are dropped, and boundary nodes leave the traction solve for the PD loading (their
+    /// faces' tractions become the PD body force t / h_f on them, the traction of a surface layer one
+    /// spacing thick; they get the mass
+    /// of their full cell; their work counts with the body loads from now on). The force
+    /// chunks are cut anew when the PD zone has grown by a tenth.
+    pub(crate) fn apply_switches(&mut self, new: &[usize]) -> Result<()> {
+        let op = self.fpm.as_mut().expect("switching needs an FPM operator");
+        for &i in new {
+            self.is_fpm[i] = false;
+            op.drop_row(self.star_of[i] as usize);
+        }
+        let released: Vec<u32> = new
+            .iter()
+            .filter(|&&i| self.massless[i])
+            .map(|&i| i as u32)
+            .collect();
+        if !released.is_empty() {
+            op.release_massless(self.n, &released)?;
+            for &i in &released {
+                let i = i as usize;
+                self.massless[i] = false;
+                self.volume[i] = self.full_volume[i];
+                for f in op
+                    .faces
+                    .iter()
+                    .filter(|f| f.node as usize == i && f.traction != [0.0, 0.0])
+                {
+                    self.loads.push(BodyLoad {
+                        nodes: vec![i as u32],
+                        value: std::array::from_fn(|d| {
+                            if d < 2 {
+                                f.traction[d] / f.spacing
+                            } else {
+                                0.0
+                            }
+                        }),
+                        amplitude: f.amplitude,
+                    });
+                }
+            }
+            self.loaded_faces = op.loaded_massless_faces();
+            self.massless_old.resize(op.massless.len(), [0.0; 2]);
+            // Fewer massless dofs now: an item that read one of them may no longer need to
+            // wait for the traction solve, but waiting stays correct and spares recomputing
+            // the dependencies (every bond) at each release. A released node drifts with its
+            // bond slice's item from now on; one without a bond lane drifts in phase 3.
+            let store = &self.pd.as_ref().expect("switching needs a bond store").0;
+            if let Some(plan) = self.plan.as_mut() {
+                plan.uncovered.extend(
+                    released
+                        .iter()
+                        .filter(|&&i| store.lane_of[i as usize] == u32::MAX),
+                );
+            }
+        }
+        // Every bond slice that may get a PD lane is in the plan already (dormant), and a row
+        // slice whose last row died is skipped: the chunks are cut anew only when the PD zone
+        // has grown enough to unbalance them.
+        if let Some(mut plan) = self.plan.take() {
+            if plan.outgrown(new.len()) {
+                plan.cut(self, self.pool.current_num_threads());
+            }
+            self.plan = Some(plan);
+        }
+        Ok(())
+    }
+
+    /// Stage "bookkeeping at the start": what needs the state at the step's start: the work of
+    /// the body loads over the step (trapezoidal in the amplitude, exact for a step load), the
+    /// prescribed and massless displacements, and whether the step samples the energy.
+    /// `solved`: the massless displacements after the last traction solve, if the executor
+    /// kept them; they are the ones at this step's start unless nodes left the massless set
+    /// since.
+    pub(crate) fn begin_step(&mut self, solved: Option<&mut Vec<[f64; 2]>>) {
+        // A massless node has no acceleration; nothing else writes it (no force item owns the
+        // node, no body load acts on it).
+        if let Some(op) = &self.fpm {
+            for &i in &op.massless {
+                for d in 0..D {
+                    self.a[d][i as usize] = 0.0;
+                }
+            }
+        }
+        let (dt, t0) = (self.dt, self.time);
+        let mut work = 0.0;
+        for l in &self.loads {
+            let amp = 0.5 * (l.amplitude.at(t0) + l.amplitude.at(t0 + dt));
+            for &i in &l.nodes {
+                let i = i as usize;
+                let du: f64 = (0..D)
+                    .map(|d| l.value[d] * dt * (self.v[d][i] + 0.5 * dt * self.a[d][i]))
+                    .sum();
+                work += amp * du * self.volume[i];
+            }
+        }
+        self.step_work = work;
+        for (p, old) in self.prescribed.iter().zip(self.presc_old.iter_mut()) {
+            for (o, &i) in old.iter_mut().zip(&p.nodes) {
+                *o = self.u[p.component][i as usize];
+            }
+        }
+        if let Some(op) = &self.fpm {
+            match solved {
+                Some(new) if new.len() == op.massless.len() && !new.is_empty() => {
+                    std::mem::swap(&mut self.massless_old, new);
+                }
+                _ => {
+                    for (k, &i) in op.massless.iter().enumerate() {
+                        self.massless_old[k] = [self.u[0][i as usize], self.u[1 % D][i as usize]];
+                    }
+                }
+            }
+        }
+        self.energy_now = (self.step + 1).is_multiple_of(self.energy_every);
+    }
+
+    /// Stage "prescribed motion": the prescribed dofs at the new time (u and v set).
+    ///
+    /// # Safety
+    /// Writes u and v of the prescribed nodes through `views`; nobody may read or write those
+    /// entries meanwhile (the force items that read them wait for the traction stage).
+    pub(crate) unsafe fn prescribe(&self, views: &RangeViews<D>) {
+        for p in &self.prescribed {
+            for &i in &p.nodes {
+                let i = i as usize;
+                match p.motion {
+                    Motion::Displacement(val) => {
+                        *views.u[p.component].add(i) = val;
+                        *views.v[p.component].add(i) = 0.0;
+                    }
+                    Motion::Velocity(val) => *views.v[p.component].add(i) = val,
+                }
+            }
+        }
+    }
+
+    /// Whether the step solves the traction conditions of massless FPM boundary nodes.
+    pub(crate) fn solves_tractions(&self) -> bool {
+        self.fpm
+            .as_ref()
+            .is_some_and(|op| !op.massless.is_empty() && op.traction_groups() > 0)
+    }
+
+    /// Stage "traction solve": the massless FPM boundary dofs from the traction conditions
+    /// (Oñate et al. 2001: the boundary rows D S u . n = t at the nodes without mass), given
+    /// the right-hand side `rhs` of every row (`FpmOperator::traction_rhs` at the new time);
+    /// returns the work of the tractions over the step, t . du over each face's area 2 V / h_f.
+    /// The massless nodes' velocities v = (u - u_old) / dt and next drifts (a = 0: they move at
+    /// the velocity of the step) go to `out.motion`, the displacements solved for to
+    /// `out.massless`, and on an energy-sampling step their strain energy to `out.energy`.
+    ///
+    /// # Safety
+    /// Writes u of the massless nodes through `views`; no force item that reads them may run
+    /// before this returns (the plan's dependent items wait for it).
+    pub(crate) unsafe fn solve_tractions(
+        &self,
+        views: &RangeViews<D>,
+        rhs: &[f64],
+        scratch: &mut Vec<f64>,
+        out: Solved,
+    ) -> f64 {
+        let op = self
+            .fpm
+            .as_ref()
+            .expect("a traction solve needs an FPM operator");
+        let (t0, dt) = (self.time, self.dt);
+        op.solve_traction_rhs_into(rhs, scratch, |dof, val| {
+            *views.u[dof & 1].add(dof >> 1) = val;
+        });
+        // Over packed arrays (the divisions vectorise), kept there (`MasslessMotion`).
+        let old = &self.massless_old;
+        let solved = out.massless;
+        solved.clear();
+        solved.extend(
+            op.massless
+                .iter()
+                .map(|&i| [*views.u[0].add(i as usize), *views.u[1].add(i as usize)]),
+        );
+        let MasslessMotion { v, drift } = out.motion;
+        v.clear();
+        v.extend(
+            solved
+                .iter()
+                .zip(old)
+                .map(|(u, o)| [(u[0] - o[0]) / dt, (u[1] - o[1]) / dt]),
+        );
+        drift.clear();
+        drift.extend(solved.iter().zip(v.iter()).map(|(u, v)| {
+            std::array::from_fn::<f64, 2, _>(|c| {
+                verlet::drift(u[c], verlet::half_kick(v[c], 0.0, 0.5 * dt), dt)
+            })
+        }));
+        if self.energy_now {
+            op.massless_energy(&self.u, out.energy);
+        }
+        let mut work = 0.0;
+        for &(fi, k) in &self.loaded_faces {
+            let f = &op.faces[fi as usize];
+            let amp = 0.5 * (f.amplitude.at(t0) + f.amplitude.at(t0 + dt));
+            let area = 2.0 * self.volume[f.node as usize] / f.spacing;
+            let (u, o) = (solved[k as usize], old[k as usize]);
+            for c in 0..2 {
+                work += amp * f.traction[c] * (u[c] - o[c]) * area;
+            }
+        }
+        work
+    }
+
+    /// Stage "bookkeeping at the end": body loads and prescribed dofs on top of the
+    /// element-wise kick, the work of the step, and the checks of an energy-sampling step (a
+    /// crack that reached an FPM node, runaway energy); `finite`: whether the kick found every
+    /// velocity finite.
+    pub(crate) fn end_step(&mut self, finite: bool, traction_work: f64) -> Result<()> {
+        let dt = self.dt;
+        self.time += dt;
+        self.step += 1;
+        let inv_rho = 1.0 / self.density;
+        for l in &self.loads {
+            let amp = l.amplitude.at(self.time) * inv_rho;
+            for &i in &l.nodes {
+                for d in 0..D {
+                    let da = amp * l.value[d];
+                    self.a[d][i as usize] += da;
+                    let v = &mut self.v[d][i as usize];
+                    *v = verlet::half_kick(*v, da, 0.5 * dt);
+                }
+            }
+        }
+        // Prescribed dofs: reaction -(f + b), zero acceleration; the work of the reactions is
+        // trapezoidal over the step.
+        std::mem::swap(&mut self.reaction, &mut self.reaction_old);
+        let mut work = self.step_work + traction_work;
+        for (k, p) in self.prescribed.iter().enumerate() {
+            for (m, &i) in p.nodes.iter().enumerate() {
+                let i = i as usize;
+                self.reaction[k][m] = -self.a[p.component][i] * self.density;
+                self.a[p.component][i] = 0.0;
+                let du = self.u[p.component][i] - self.presc_old[k][m];
+                work += 0.5 * (self.reaction_old[k][m] + self.reaction[k][m]) * du * self.volume[i];
+            }
+        }
+        self.external_work += work;
+        self.apply_prescribed();
+        if !finite {
+            return Err(PeriError::Diverged {
+                step: self.step,
+                time: self.time,
+                what: "a velocity became NaN or infinite".into(),
+            });
+        }
+        if self.energy_now {
+            // Only a raised flag can leave a count (switching lowers it with the counts).
+            if let Some((bonds, _)) = self.pd.as_ref().filter(|(b, _)| b.any_broke_to_fpm.get()) {
+                if let Some(i) = bonds.broken_to_fpm[..self.n].iter().position(|&c| c > 0) {
+                    return Err(PeriError::CrackReachedFpm {
+                        step: self.step,
+                        time: self.time,
+                        position: (0..D).map(|d| self.x[d][i]).collect(),
+                    });
+                }
+            }
+            let s = self.sample();
+            self.history.push(s);
+            let budget = self.initial_energy + self.external_work.abs();
+            if s.kinetic + s.elastic > 10.0 * budget + 1e-300
+                || !(s.kinetic + s.elastic).is_finite()
+            {
+                return Err(PeriError::Diverged {
+                    step: self.step,
+                    time: self.time,
+                    what: format!(
+                        "kinetic + elastic energy {:.3e} J exceeds ten times the energy put in ({:.3e} J)",
+                        s.kinetic + s.elastic,
+                        budget
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+}
