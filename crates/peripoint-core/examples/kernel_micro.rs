@@ -24,8 +24,7 @@ fn main() {
     let families = find_families(&cloud, delta + 0.5 * dx);
     let no_fail = vec![false; n];
     let spec = BondSpec {
-        micromodulus: pmb.micromodulus,
-        critical_stretch: pmb.critical_stretch,
+        law: pmb.into(),
         horizon: delta,
         spacing: dx,
         cuts: &[],
@@ -38,7 +37,7 @@ fn main() {
     let (mut store, x) = BondStore::build(&cloud, &families, &spec).unwrap();
     let build_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let _ = peripoint_core::stencil::Stencils::find(&mut store.clone(), &x);
+    let _ = peripoint_core::stencil::Stencils::find(&mut store.clone(), &x, true);
     println!(
         "store build {build_s:.3} s, of which finding stencils about {:.3} s",
         t.elapsed().as_secs_f64()

@@ -33,7 +33,7 @@ fn main() {
         cloud,
         density: 2235.0,
         pd: Some(PdModel {
-            material: Pmb::plane_stress(65e9, 204.0, 1.0, delta).unwrap(),
+            material: Pmb::plane_stress(65e9, 204.0, 1.0, delta).unwrap().into(),
             horizon: delta,
             spacing: dx,
             cuts,

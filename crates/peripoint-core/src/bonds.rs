@@ -15,6 +15,7 @@
 
 use crate::error::{PeriError, Result};
 use crate::geometry::{CrackSurface, NodeCloud};
+use crate::material::PdMaterial;
 use crate::neighbours::Families;
 use crate::stencil::{break_length2, Stencils};
 
@@ -36,8 +37,9 @@ pub fn partial_volume(length: f64, horizon: f64, spacing: f64) -> f64 {
 
 /// What the bond store needs to know besides the geometry.
 pub struct BondSpec<'a, const D: usize> {
-    pub micromodulus: f64,
-    pub critical_stretch: f64,
+    /// The bond law: its micromodulus sets the weights, its threshold the first threshold
+    /// lengths.
+    pub law: PdMaterial,
     pub horizon: f64,
     /// Grid spacing used by the partial-volume rule [m].
     pub spacing: f64,
@@ -119,9 +121,9 @@ pub struct BondStore {
     /// Per slice, bit l set when lane l is a PD node: the kernel writes forces, energies and
     /// broken counts of those lanes only (the FPM rows own the others).
     pub lane_active: Vec<u8>,
-    /// What activating a node needs: the critical stretch, whether bonds may break, and the
-    /// nodes whose bonds never break.
-    pub critical_stretch: f64,
+    /// What activating a node needs: the bond law (its first threshold), whether bonds may
+    /// break, and the nodes whose bonds never break.
+    pub law: PdMaterial,
     pub breaking: bool,
     pub no_fail: Vec<bool>,
     /// The compact form of the slices of regular grid rows (`stencil`).
@@ -309,7 +311,7 @@ impl BondStore {
                     ));
                 }
                 let beta = partial_volume(len, spec.horizon, spec.spacing);
-                let w = spec.micromodulus * beta * cloud.volumes[ju];
+                let w = spec.law.micromodulus() * beta * cloud.volumes[ju];
                 let e = slice_start[s] + k * LANES + l;
                 partner[e] = j;
                 inv_length[e] = 1.0 / len;
@@ -323,7 +325,8 @@ impl BondStore {
                 weight[e] = w;
                 // An FPM node's bonds cannot break until it switches (`activate`).
                 if is_pd(i) && spec.breaking && !spec.no_fail[i] && !spec.no_fail[ju] {
-                    break_length2[e] = self::break_length2(spec.critical_stretch, inv_length[e]);
+                    break_length2[e] =
+                        self::break_length2(spec.law.threshold_stretch(), inv_length[e]);
                 }
             }
         }
@@ -361,13 +364,14 @@ impl BondStore {
                 .collect(),
             lane_node,
             lane_of,
-            critical_stretch: spec.critical_stretch,
+            law: spec.law,
             breaking: spec.breaking,
             no_fail: spec.no_fail.to_vec(),
             stencils: Stencils::default(),
             in_family: Vec::new(),
         };
-        store.stencils = Stencils::find(&mut store, &coords);
+        store.stencils =
+            Stencils::find(&mut store, &coords, spec.law.weights_change_only_to_zero());
         // After `find`, which may move a stencil slice's entries to their slots.
         let dummy = n as u32;
         store.in_family = store
@@ -537,7 +541,7 @@ impl BondStore {
                 self.break_length2[e] = f64::INFINITY;
                 self.broken[i] += 1;
             } else if self.breaking && !self.no_fail[i] && !self.no_fail[j] {
-                self.break_length2[e] = break_length2(self.critical_stretch, il);
+                self.break_length2[e] = break_length2(self.law.threshold_stretch(), il);
             }
         }
         true

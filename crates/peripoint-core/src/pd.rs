@@ -1,14 +1,16 @@
-//! The bond-based PD force kernel (PMB), over the SELL-C bond store.
+//! The bond-based PD force kernels, over the SELL-C bond store.
 //!
-//! Discrete equation of motion (Silling & Askari 2005; SPEC 1.1):
-//!   rho u_i'' = sum_j c s_ij mu_ij beta_ij V_j e_ij + b_i,  e_ij = (xi+eta)/|xi+eta|.
-//! With w = c beta V_j mu and s = r/|xi| - 1 the bond term is w (1/|xi| - 1/r) (xi+eta): one
-//! reciprocal square root per bond (`F64x8::inv_sqrt`). Stencil slices (`crate::stencil`) take the
-//! contiguous-load kernel; the others gather their partners. Bond energy (`Pmb::bond_energy`):
-//! the node's strain-energy density is W_i = 1/2 sum_j (c s^2 |xi| / 2) beta V_j
-//! = 1/4 sum_j w s^2 |xi|.
+//! Discrete equation of motion (Silling & Askari 2005):
+//!   rho u_i'' = sum_j w_ij s_ij e_ij + b_i,  e_ij = (xi+eta)/|xi+eta|,
+//! with the bond's weight w = c beta V_j (times 1 - d for a softened bond) in the secant form
+//! of the bond laws (`crate::material`). With s = r/|xi| - 1 the bond term is
+//! w (1/|xi| - 1/r) (xi+eta): one reciprocal square root per bond (`F64x8::inv_sqrt`). Stencil
+//! slices (`crate::stencil`) take the contiguous-load kernel; the others gather their partners.
+//! The node's strain-energy density is W_i = 1/4 sum_j w s^2 |xi|. A bond whose |xi + eta|^2
+//! passes its threshold goes to its law (`BondLaw::cross`): it breaks or softens.
 
 use crate::bonds::{BondStore, LANES};
+use crate::material::BondLaw;
 use crate::simd::{F64x8, Lanes};
 use crate::stencil::GENERAL;
 use rayon::prelude::*;
@@ -135,10 +137,14 @@ impl<const D: usize> SliceKernel<D> {
             let active = *store.lane_active.get_unchecked(s);
             self.stencil::<BREAK, ENERGY, false>(u, s, stencil, 0.0, active);
         } else if *store.slice_contiguous.get_unchecked(s) {
-            slice_kernel::<D, BREAK, ENERGY>(store, x, u, &self.writes, s, |l| first + l)
+            crate::with_law!(store.law, law => {
+                slice_kernel::<D, BREAK, ENERGY, _>(law, store, x, u, &self.writes, s, |l| first + l)
+            })
         } else {
-            slice_kernel::<D, BREAK, ENERGY>(store, x, u, &self.writes, s, |l| {
-                *store.lane_node.get_unchecked(s * LANES + l) as usize
+            crate::with_law!(store.law, law => {
+                slice_kernel::<D, BREAK, ENERGY, _>(law, store, x, u, &self.writes, s, |l| {
+                    *store.lane_node.get_unchecked(s * LANES + l) as usize
+                })
             })
         }
     }
@@ -206,12 +212,17 @@ impl<const D: usize> SliceKernel<D> {
         let store = &*self.store;
         let first = *store.lane_node.get_unchecked(s * LANES) as usize;
         let w = &self.writes;
-        if let Some(off) = crate::simd::half_of(needed) {
-            return stencil_kernel::<D, BREAK, ENERGY, CHECK, crate::simd::F64x4>(
-                store, u, w, s, first, stencil, limit, off,
-            );
-        }
-        stencil_kernel::<D, BREAK, ENERGY, CHECK, F64x8>(store, u, w, s, first, stencil, limit, 0)
+        // Only laws whose weights change only to zero have stencil slices (`Stencils::find`).
+        crate::with_law!(store.law, law => {
+            if let Some(off) = crate::simd::half_of(needed) {
+                return stencil_kernel::<D, BREAK, ENERGY, CHECK, crate::simd::F64x4, _>(
+                    law, store, u, w, s, first, stencil, limit, off,
+                );
+            }
+            stencil_kernel::<D, BREAK, ENERGY, CHECK, F64x8, _>(
+                law, store, u, w, s, first, stencil, limit, 0,
+            )
+        })
     }
 }
 
@@ -239,7 +250,8 @@ pub(crate) unsafe fn lane_positions<const D: usize>(
 /// One slice: `node(l)` is the node of lane l (first + l for the usual contiguous slice, which
 /// keeps the own-node loads and force stores contiguous).
 #[inline(always)]
-unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
+unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool, L: BondLaw>(
+    law: L,
     store: &BondStore,
     x: &[Vec<f64>; D],
     u: &[Vec<f64>; D],
@@ -285,19 +297,19 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool>(
             if any {
                 for l in 0..LANES {
                     if r2[l] > *brk2.add(o + l) {
-                        // The bond's share of the node's strain-energy density is lost with it.
                         let il = *inv_len.add(o + l);
-                        let st = r2[l].sqrt() * il - 1.0;
-                        *w_out.dissipated.add(nodes[l]) += 0.25 * w[l] * st * st / il;
-                        *weight.add(o + l) = 0.0;
-                        *brk2.add(o + l) = f64::INFINITY;
-                        *w_out.intact.add((start + o) / LANES) &= !(1u8 << l);
-                        w[l] = 0.0;
-                        newly[l] += 1;
-                        if *store.fpm_node.get_unchecked(*partner.add(o + l) as usize) {
-                            *w_out.broken_to_fpm.add(nodes[l]) += 1;
-                            *w_out.slice_broke_to_fpm.add(s) = 1;
-                            (*w_out.any_broke_to_fpm).raise();
+                        let c =
+                            law.cross(&mut *weight.add(o + l), &mut *brk2.add(o + l), r2[l], il);
+                        *w_out.dissipated.add(nodes[l]) += c.dissipated;
+                        w[l] = *weight.add(o + l);
+                        if c.broke {
+                            *w_out.intact.add((start + o) / LANES) &= !(1u8 << l);
+                            newly[l] += 1;
+                            if *store.fpm_node.get_unchecked(*partner.add(o + l) as usize) {
+                                *w_out.broken_to_fpm.add(nodes[l]) += 1;
+                                *w_out.slice_broke_to_fpm.add(s) = 1;
+                                (*w_out.any_broke_to_fpm).raise();
+                            }
                         }
                     }
                 }
@@ -380,7 +392,9 @@ unsafe fn stencil_kernel<
     const ENERGY: bool,
     const CHECK: bool,
     V: Lanes,
+    L: BondLaw,
 >(
+    law: L,
     store: &BondStore,
     u: &[Vec<f64>; D],
     w_out: &Writes<D>,
@@ -438,10 +452,13 @@ unsafe fn stencil_kernel<
                 for l in (0..V::N).filter(|l| over & (1 << l) != 0) {
                     let lane = off + l;
                     let e = start + k * LANES + lane;
-                    let stretch = r2_lanes[l].sqrt() * il - 1.0;
-                    *w_out.dissipated.add(first + lane) += 0.25 * wk * stretch * stretch / il;
-                    *w_out.weight.add(e) = 0.0;
-                    *w_out.break_length2.add(e) = f64::INFINITY;
+                    // The slot's shared weight is the bond's (`Stencils::canonicalise`).
+                    let (mut w, mut t2) = (wk, *w_out.break_length2.add(e));
+                    let c = law.cross(&mut w, &mut t2, r2_lanes[l], il);
+                    debug_assert!(c.broke, "a stencil slice's bond law only breaks bonds");
+                    *w_out.dissipated.add(first + lane) += c.dissipated;
+                    *w_out.weight.add(e) = w;
+                    *w_out.break_length2.add(e) = t2;
                     newly[lane] += 1;
                     if *store.fpm_node.get_unchecked(j0 + lane) {
                         *w_out.broken_to_fpm.add(first + lane) += 1;

@@ -9,7 +9,7 @@ use crate::fpm::{BoundaryMode, Face, FpmOperator, WeightParams};
 use crate::geometry::Segment;
 use crate::geometry::{CrackSurface, NodeCloud};
 use crate::loads::{self, BodyLoad, Motion, Prescribed};
-use crate::material::{Elasticity, Pmb};
+use crate::material::{Elasticity, PdMaterial};
 use crate::neighbours::find_families;
 use crate::pd::{bond_forces, KernelMode};
 use crate::step::verlet;
@@ -19,9 +19,10 @@ mod state;
 
 pub use state::EngineState;
 
-/// The peridynamic part of a body (bond-based PMB).
+/// The peridynamic part of a body (bond-based).
 pub struct PdModel<const D: usize> {
-    pub material: Pmb,
+    /// The bond law (`Pmb`, `Bilinear`: `.into()`).
+    pub material: PdMaterial,
     pub horizon: f64,
     /// Grid spacing for the partial-volume rule [m].
     pub spacing: f64,
@@ -102,7 +103,7 @@ pub struct Simulation<const D: usize> {
     /// equation implies (SPEC 2.6), so that masses, energies and edge forces add up.
     pub(crate) volume: Vec<f64>,
     pub(crate) density: f64,
-    pub(crate) pd: Option<(BondStore, Pmb)>,
+    pub(crate) pd: Option<(BondStore, PdMaterial)>,
     pub(crate) fpm: Option<FpmOperator>,
     /// Nodes without mass (FPM boundary nodes under traction collocation).
     pub(crate) massless: Vec<bool>,
@@ -850,7 +851,7 @@ impl<const D: usize> Simulation<D> {
     pub fn threads(&self) -> usize {
         self.pool.current_num_threads()
     }
-    pub fn material(&self) -> Option<Pmb> {
+    pub fn material(&self) -> Option<PdMaterial> {
         self.pd.as_ref().map(|(_, m)| *m)
     }
     pub fn bonds(&self) -> Option<&BondStore> {
@@ -892,7 +893,7 @@ fn build_pd<const D: usize>(
     pd: PdModel<D>,
     pd_nodes: Option<&[bool]>,
     active: Option<&[bool]>,
-) -> Result<(BondStore, Pmb, [Vec<f64>; D])> {
+) -> Result<(BondStore, PdMaterial, [Vec<f64>; D])> {
     if !(pd.horizon.is_finite() && pd.horizon > 0.0) {
         return Err(PeriError::input(
             "discretization.horizon",
@@ -909,8 +910,7 @@ fn build_pd<const D: usize>(
         ));
     }
     let spec = BondSpec {
-        micromodulus: pd.material.micromodulus,
-        critical_stretch: pd.material.critical_stretch,
+        law: pd.material,
         horizon: pd.horizon,
         spacing: pd.spacing,
         cuts: &pd.cuts,
@@ -928,7 +928,7 @@ fn build_pd<const D: usize>(
 #[allow(clippy::too_many_arguments)]
 fn internal_forces<const D: usize>(
     pool: &rayon::ThreadPool,
-    pd: &mut Option<(BondStore, Pmb)>,
+    pd: &mut Option<(BondStore, PdMaterial)>,
     fpm: &Option<FpmOperator>,
     x: &[Vec<f64>; D],
     u: &[Vec<f64>; D],
@@ -990,7 +990,9 @@ mod tests {
             cloud,
             density: 2235.0,
             pd: Some(PdModel {
-                material: Pmb::plane_stress(65e9, 204.0, 1e-3, 3e-3).unwrap(),
+                material: crate::material::Pmb::plane_stress(65e9, 204.0, 1e-3, 3e-3)
+                    .unwrap()
+                    .into(),
                 horizon: 3e-3,
                 spacing: h[0],
                 cuts: vec![],

@@ -59,8 +59,9 @@ pub fn break_length2(critical_stretch: f64, inv_length: f64) -> f64 {
 impl Stencils {
     /// Find the stencil slices of a freshly built store (every bond intact except notch-cut
     /// ones), and make the store's per-bond data of those slices equal across lanes. Identical
-    /// slot tables are stored once.
-    pub fn find(store: &mut BondStore, coords: &[Vec<f64>]) -> Stencils {
+    /// slot tables are stored once. Without `shared_weights` (a bond law whose weights soften,
+    /// `BondLaw::WEIGHTS_CHANGE_ONLY_TO_ZERO`) every slice stays general.
+    pub fn find(store: &mut BondStore, coords: &[Vec<f64>], shared_weights: bool) -> Stencils {
         let n = store.nodes;
         let mut st = Stencils {
             of_slice: vec![GENERAL; store.slices()],
@@ -73,7 +74,7 @@ impl Stencils {
         // SAME) takes that table, so a whole grid needs a few dozen tables (cache-resident).
         let mut by_offsets: HashMap<Vec<isize>, Vec<u32>> = HashMap::new();
         let aligned: Vec<bool> = (0..store.slices())
-            .map(|s| align_lanes(store, s, n))
+            .map(|s| shared_weights && align_lanes(store, s, n))
             .collect();
         // The slices' tables are independent of each other: built in parallel.
         let shared: &BondStore = store;
@@ -311,7 +312,7 @@ fn slot_table(store: &BondStore, coords: &[Vec<f64>], s: usize, n: usize) -> Opt
             // What the store gives (or gives on activation) this bond as breaking length.
             let i = first + l;
             let b = if store.breaking && !store.no_fail[i] && !store.no_fail[j] {
-                break_length2(store.critical_stretch, il)
+                break_length2(store.law.threshold_stretch(), il)
             } else {
                 f64::INFINITY
             };

@@ -239,7 +239,7 @@ impl Switching {
         let n = store.nodes;
         let mut s = Switching {
             setup,
-            threshold: setup.chi * store.critical_stretch,
+            threshold: setup.chi * store.law.damage_onset_stretch(),
             switchable,
             in_front: vec![false; n],
             any_hit: AtomicBool::new(false),

@@ -26,7 +26,7 @@ fn setup(cloud: NodeCloud<2>, dx: f64, delta: f64) -> BodySetup<2> {
         cloud,
         density: RHO,
         pd: Some(PdModel {
-            material: Pmb::plane_stress(E, G0, 1e-3, delta).unwrap(),
+            material: Pmb::plane_stress(E, G0, 1e-3, delta).unwrap().into(),
             horizon: delta,
             spacing: dx,
             cuts: Vec::<Box<dyn CrackSurface<2>>>::new(),
@@ -204,7 +204,7 @@ fn uniform_strain_stores_plane_stress_energy() {
             pd.spacing = spacing;
         }
         let mut sim = Simulation::new(s).unwrap();
-        let cv = sim.material().unwrap().micromodulus * sim.volumes()[0];
+        let cv = sim.material().unwrap().micromodulus() * sim.volumes()[0];
         // Complete families: every lattice point within the family radius (< 4.5 dx) exists,
         // i.e. the node lies at least 4 dx + dx/2 from the edge (the first node sits dx/2 in).
         let edge = |v: f64| v.min(0.01 - v);

@@ -32,8 +32,7 @@ fn store(breaking: bool, active: Option<&[bool]>) -> (BondStore, [Vec<f64>; 2]) 
     let pmb = Pmb::plane_stress(65e9, 204.0, 1.0, delta).unwrap();
     let families = find_families(&cloud, delta + 0.5 * dx);
     let spec = BondSpec {
-        micromodulus: pmb.micromodulus,
-        critical_stretch: pmb.critical_stretch,
+        law: pmb.into(),
         horizon: delta,
         spacing: dx,
         cuts: &cuts,
@@ -228,7 +227,7 @@ fn fused_check(active: Option<&[bool]>) {
     let (mut st, x) = store(true, active);
     let u = opening(&x, 6e-7);
     // Some bonds past the limit, most below: a squared stretch ratio (1 + 0.6 s0)^2.
-    let limit = (1.0f64 + 0.6 * st.critical_stretch).powi(2);
+    let limit = (1.0f64 + 0.6 * st.law.damage_onset_stretch()).powi(2);
     let expected: Vec<Option<u8>> = (0..st.slices())
         .map(|s| {
             if st.stencils.of_slice[s] == GENERAL {

@@ -311,7 +311,8 @@ impl Simulation2D {
                     material: Pmb {
                         micromodulus: c,
                         critical_stretch: s0,
-                    },
+                    }
+                    .into(),
                     horizon,
                     spacing,
                     cuts: notches

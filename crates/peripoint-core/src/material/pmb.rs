@@ -1,7 +1,8 @@
-//! Bond-based material models. One struct per model gives both the bond force constant and the
-//! bond energy, so the two cannot drift apart (as CabanaPD's force models do).
+//! The prototype microelastic brittle (PMB) bond (Silling & Askari 2005): linear in the
+//! stretch up to the critical stretch s0, where the bond breaks for good.
 
-use crate::error::{PeriError, Result};
+use super::{positive, BondLaw, Crossing};
+use crate::error::Result;
 use std::f64::consts::PI;
 
 /// Prototype microelastic brittle (PMB) material, constant micromodulus (Silling & Askari 2005).
@@ -16,23 +17,10 @@ pub struct Pmb {
     pub critical_stretch: f64,
 }
 
-/// Poisson ratio that bond-based PD imposes in 2D plane stress.
-pub const PLANE_STRESS_POISSON: f64 = 1.0 / 3.0;
-
-fn positive(field: &str, value: f64, unit: &str) -> Result<f64> {
-    if value.is_finite() && value > 0.0 {
-        Ok(value)
-    } else {
-        Err(PeriError::input(
-            field,
-            format!("must be a positive number in {unit}, got {value}"),
-        ))
-    }
-}
-
 impl Pmb {
-    /// Plane-stress constants from E and the fracture energy G0 (SPEC 1.2):
-    /// c = 9E/(pi h delta^3), s0 = sqrt(4 pi G0 / (9 E delta)).
+    /// Plane-stress constants from E and the fracture energy G0 (Ha & Bobaru 2010, eqs. 5-6):
+    /// c = 9E/(pi h delta^3), and s0 = sqrt(4 pi G0 / (9 E delta)) such that breaking every
+    /// bond across a unit length of crack takes G0 h (Silling & Askari 2005).
     pub fn plane_stress(
         youngs: f64,
         fracture_energy: f64,
@@ -66,7 +54,8 @@ impl Pmb {
         })
     }
 
-    /// Fracture energy implied by (c, s0) in 2D: G0 = c h s0^2 delta^4 / 4 (SPEC 1.2).
+    /// Fracture energy implied by (c, s0) in 2D: G0 = c h s0^2 delta^4 / 4, the work of breaking
+    /// the bonds across a unit crack length, each taking c s0^2 |xi| / 2 (Ha & Bobaru 2010).
     pub fn fracture_energy_2d(&self, thickness: f64, horizon: f64) -> f64 {
         self.micromodulus * thickness * self.critical_stretch.powi(2) * horizon.powi(4) / 4.0
     }
@@ -78,13 +67,43 @@ impl Pmb {
     }
 }
 
+impl BondLaw for Pmb {
+    fn micromodulus(&self) -> f64 {
+        self.micromodulus
+    }
+
+    fn threshold_stretch(&self) -> f64 {
+        self.critical_stretch
+    }
+
+    fn damage_onset_stretch(&self) -> f64 {
+        self.critical_stretch
+    }
+
+    const WEIGHTS_CHANGE_ONLY_TO_ZERO: bool = true;
+
+    /// Past s0 the bond breaks: the energy it held, w s^2 |xi| / 4 per end, is dissipated.
+    #[inline(always)]
+    fn cross(&self, weight: &mut f64, threshold2: &mut f64, r2: f64, inv_length: f64) -> Crossing {
+        let stretch = r2.sqrt() * inv_length - 1.0;
+        let dissipated = 0.25 * *weight * stretch * stretch / inv_length;
+        *weight = 0.0;
+        *threshold2 = f64::INFINITY;
+        Crossing {
+            dissipated,
+            broke: true,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn duran50_constants_match_spec_table() {
-        // SPEC 1.2 table, delta = 3 mm and 1 mm (c*h and s0).
+        // Duran 50 glass (E = 65 GPa, G0 = 204 J/m^2; Ha & Bobaru 2010), delta = 3 mm and
+        // 1 mm: c h and s0 from the closed forms, evaluated independently.
         let m = Pmb::plane_stress(65e9, 204.0, 1.0, 3e-3).unwrap();
         assert!((m.micromodulus / 6.897e18 - 1.0).abs() < 1e-3);
         assert!((m.critical_stretch / 1.2086e-3 - 1.0).abs() < 1e-4);
@@ -101,61 +120,5 @@ mod tests {
         assert!(e.to_string().starts_with("material.E"));
         let e = Pmb::plane_stress(65e9, f64::NAN, 1.0, 1e-3).unwrap_err();
         assert!(e.to_string().starts_with("material.G0"));
-    }
-}
-
-/// 2D assumption for classical (local) elasticity.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Plane {
-    Stress,
-    Strain,
-}
-
-/// Isotropic linear elasticity in 2D, as the stiffness entries of D in
-/// sigma = D eps with eps = (u_x,x, u_y,y, u_x,y + u_y,x) (SPEC 2.4).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Elasticity {
-    pub c11: f64,
-    pub c12: f64,
-    pub c66: f64,
-}
-
-impl Elasticity {
-    pub fn isotropic_2d(youngs: f64, poisson: f64, plane: Plane) -> Result<Self> {
-        let e = positive("material.E", youngs, "Pa")?;
-        if !(poisson.is_finite() && poisson > -1.0 && poisson < 0.5) {
-            return Err(PeriError::input(
-                "material.nu",
-                format!("must lie in (-1, 0.5), got {poisson}"),
-            ));
-        }
-        let nu = poisson;
-        let c66 = e / (2.0 * (1.0 + nu));
-        let (c11, c12) = match plane {
-            Plane::Stress => (e / (1.0 - nu * nu), nu * e / (1.0 - nu * nu)),
-            Plane::Strain => {
-                let f = e / ((1.0 + nu) * (1.0 - 2.0 * nu));
-                (f * (1.0 - nu), f * nu)
-            }
-        };
-        Ok(Elasticity { c11, c12, c66 })
-    }
-
-    /// sigma = (s_xx, s_yy, s_xy) from the displacement gradient (u_x,x, u_x,y, u_y,x, u_y,y).
-    #[inline]
-    pub fn stress(&self, grad: [f64; 4]) -> [f64; 3] {
-        let [uxx, uxy, uyx, uyy] = grad;
-        [
-            self.c11 * uxx + self.c12 * uyy,
-            self.c12 * uxx + self.c11 * uyy,
-            self.c66 * (uxy + uyx),
-        ]
-    }
-
-    /// Strain-energy density 1/2 eps : sigma [J/m^3].
-    #[inline]
-    pub fn energy_density(&self, grad: [f64; 4]) -> f64 {
-        let s = self.stress(grad);
-        0.5 * (s[0] * grad[0] + s[1] * grad[3] + s[2] * (grad[1] + grad[2]))
     }
 }

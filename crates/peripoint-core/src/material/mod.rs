@@ -1,0 +1,109 @@
+//! Material laws: the bond laws of the PD nodes, one file each (`pmb`, `bilinear`), and the
+//! linear elasticity of the FPM nodes (`elasticity`).
+//!
+//! Every bond law here has the secant form f = w s e: the force density a bond adds to its
+//! node is its current weight w (c beta V_j at first, c the micromodulus, beta the partial
+//! volume) times the stretch s = (|xi + eta| - |xi|) / |xi| along the deformed bond direction
+//! e, and its share of the node's strain-energy density is w s^2 |xi| / 4 (Silling & Askari
+//! 2005). The kernels (`crate::pd`) evaluate that form for every intact bond; a law says what
+//! happens when a bond's stretch first passes its threshold (`BondLaw::cross`): the bond breaks
+//! (PMB), or softens and raises its threshold (bilinear). A law is one type implementing
+//! `BondLaw` and one variant of `PdMaterial`.
+
+mod bilinear;
+mod elasticity;
+mod pmb;
+
+pub use bilinear::Bilinear;
+pub use elasticity::{Elasticity, Plane};
+pub use pmb::Pmb;
+
+use crate::error::{PeriError, Result};
+
+/// What a bond's crossing of its threshold did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Crossing {
+    /// Energy dissipated, in the units of the bond's share of the strain-energy density of its
+    /// node (J/m^3): the node's dissipated energy density grows by it.
+    pub dissipated: f64,
+    /// Whether the bond broke (carries no force from now on).
+    pub broke: bool,
+}
+
+/// One bond law: its constants, and the update of one bond whose stretch passed its threshold.
+pub trait BondLaw: Copy {
+    /// Micromodulus c [N/m^6]: the weight of a bond is c beta V_j while it is undamaged.
+    fn micromodulus(&self) -> f64;
+    /// The stretch at which an undamaged bond first calls `cross`.
+    fn threshold_stretch(&self) -> f64;
+    /// The stretch at which the bond starts to lose stiffness or breaks: adaptive switching
+    /// turns FPM nodes into PD before their bonds get there (chi times it).
+    fn damage_onset_stretch(&self) -> f64;
+    /// True when a bond's weight only ever changes to zero (it breaks, it never softens): the
+    /// bonds of a regular grid's slice may then share one weight per slot (`crate::stencil`).
+    const WEIGHTS_CHANGE_ONLY_TO_ZERO: bool;
+    /// The bond (weight `weight`, squared threshold length `threshold2`, 1/|xi| = `inv_length`)
+    /// is at |xi + eta|^2 = `r2` > `threshold2`: update both and say what it cost.
+    fn cross(&self, weight: &mut f64, threshold2: &mut f64, r2: f64, inv_length: f64) -> Crossing;
+}
+
+/// The bond law of a PD body (`material.model`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PdMaterial {
+    Pmb(Pmb),
+    Bilinear(Bilinear),
+}
+
+/// Evaluate `$body` with `$law` bound to the concrete law of the `PdMaterial` `$material`, so
+/// that generic code is compiled for each law (a new law adds its arm here).
+#[macro_export]
+macro_rules! with_law {
+    ($material:expr, $law:ident => $body:expr) => {
+        match $material {
+            $crate::material::PdMaterial::Pmb($law) => $body,
+            $crate::material::PdMaterial::Bilinear($law) => $body,
+        }
+    };
+}
+
+impl PdMaterial {
+    pub fn micromodulus(&self) -> f64 {
+        with_law!(self, law => law.micromodulus())
+    }
+    pub fn threshold_stretch(&self) -> f64 {
+        with_law!(self, law => law.threshold_stretch())
+    }
+    pub fn damage_onset_stretch(&self) -> f64 {
+        with_law!(self, law => law.damage_onset_stretch())
+    }
+    /// `BondLaw::WEIGHTS_CHANGE_ONLY_TO_ZERO` of the law.
+    pub fn weights_change_only_to_zero(&self) -> bool {
+        fn of<L: BondLaw>(_: &L) -> bool {
+            L::WEIGHTS_CHANGE_ONLY_TO_ZERO
+        }
+        with_law!(self, law => of(law))
+    }
+}
+
+impl From<Pmb> for PdMaterial {
+    fn from(law: Pmb) -> Self {
+        PdMaterial::Pmb(law)
+    }
+}
+
+impl From<Bilinear> for PdMaterial {
+    fn from(law: Bilinear) -> Self {
+        PdMaterial::Bilinear(law)
+    }
+}
+
+fn positive(field: &str, value: f64, unit: &str) -> Result<f64> {
+    if value.is_finite() && value > 0.0 {
+        Ok(value)
+    } else {
+        Err(PeriError::input(
+            field,
+            format!("must be a positive number in {unit}, got {value}"),
+        ))
+    }
+}
