@@ -1,4 +1,4 @@
-"""Coupled PD-FPM bodies with a fixed partition (SPEC 3): ghost forces, the seed's static
+"""Coupled PD-FPM bodies with a fixed partition (Shojaei et al. 2016): ghost forces, the seed's static
 test, a wave through the interface, and Model I of the benchmark against all-PD."""
 
 import csv

@@ -1,5 +1,5 @@
 """The Finite Point Method body: exactness, static convergence, explicit dynamics, a cracked
-plate, and its bad inputs (SPEC 2)."""
+plate, and its bad inputs (Oñate, Perazzo & Miquel 2001)."""
 
 import itertools
 import json
@@ -247,7 +247,7 @@ def test_wave_runs_at_the_plane_stress_speed_and_damping_gives_the_static_stress
 
 
 def test_fic_boundary_rows_grow_without_damping(plate):
-    """Why collocation is the default: the FIC boundary equation of motion (SPEC 2.6) has
+    """Why collocation is the default: the FIC boundary equation of motion (Oñate, Perazzo & Miquel 2001) has
     complex eigenvalue pairs, and an undamped run of the same plate runs away."""
     case = load_case(EXAMPLES / "fpm_plate_dynamic.toml", **{"fpm.boundary": "fic"})
     engine, _, _ = peripoint.build_engine(case)

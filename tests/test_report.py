@@ -22,7 +22,9 @@ from peripoint.report import write_report
 from peripoint.results import Run, link_tips, wave_speeds, windowed_speed
 
 COARSE = EXAMPLES / "ha_bobaru_2010_coarse.toml"
-C_D, C_S, C_R = 5720.0, 3302.0, 3036.0  # Duran 50, PD plane stress (SPEC 4.2)
+# Duran 50 (E = 65 GPa, rho = 2235 kg/m^3) in PD plane stress (nu = 1/3):
+# c_d = sqrt(E / (rho (1 - nu^2))), c_s = sqrt(E / (2 rho (1 + nu))), c_R from the Rayleigh equation.
+C_D, C_S, C_R = 5720.0, 3302.0, 3036.0
 
 
 def _rows(path):
@@ -170,7 +172,8 @@ def test_tip_speed_stays_below_the_dilatational_speed(coarse):
     print(f"tip speed: max {speeds.max():.0f} m/s, c_d = {C_D:.0f} m/s, c_R = {C_R:.0f} m/s")
     assert len(speeds) > 50
     assert speeds.max() <= C_D
-    assert 1000 < np.median(speeds) < 0.6 * C_R  # SPEC 4.4: 1400 +- 200 m/s before branching
+    # The pure-PD reference run on this grid: 1400 +- 200 m/s before branching.
+    assert 1000 < np.median(speeds) < 0.6 * C_R
     # one track per branch after branching: the main crack turns into one, the other starts
     labels = sorted({r["label"] for r in rows})
     assert labels == ["lower branch", "main crack, then upper branch"], labels
@@ -287,7 +290,8 @@ def test_wave_speeds_of_duran_50():
     assert (ws.dilatational, ws.shear, ws.rayleigh) == pytest.approx((C_D, C_S, C_R), abs=1)
     xi, k2 = ws.rayleigh / ws.shear, (ws.shear / ws.dilatational) ** 2  # the Rayleigh equation holds
     assert (2 - xi**2) ** 2 == pytest.approx(4 * math.sqrt(1 - xi**2) * math.sqrt(1 - k2 * xi**2), abs=1e-12)
-    # SPEC 4.2: real nu = 0.2 in plane stress; soda-lime with the 3D (plane-strain) c_d gives 3102
+    # Glass's real nu = 0.2 in plane stress; soda-lime (E = 72 GPa, rho = 2440 kg/m^3) with the 3D
+    # (plane-strain) c_d gives the often-quoted 3102 m/s
     assert wave_speeds(65e9, 0.2, 2235.0).rayleigh == pytest.approx(3151, abs=1)
     assert wave_speeds(72e9, 1 / 3, 2440.0, "strain").rayleigh == pytest.approx(3102, abs=1)
 

@@ -1,5 +1,5 @@
 """End-to-end runs: the coarse Ha & Bobaru benchmark reproduces the reference crack pattern
-(SPEC 4.4, run d3m3) and writes every output."""
+(the independent pure-PD run at delta = 3 mm, m = 3) and writes every output."""
 
 import csv
 import json
@@ -175,8 +175,8 @@ def test_outputs_are_complete_and_readable(coarse_run):
 def test_same_damage_on_one_to_four_threads_and_from_run_to_run(grid):
     """Determinism: the damage and displacement fields are bit-identical on 1, 2, 3 and 4
     threads and between two runs on 2 threads (the kernel sums each node's bonds in a fixed
-    order, whichever thread runs the slice). 3 and 4 threads oversubscribe a 2-core machine,
-    which changes the interleaving but must not change a bit."""
+    order, whichever thread runs the slice). 3 and 4 threads may oversubscribe the cores, which
+    changes the interleaving but must not change a bit."""
     runs = []
     for threads in (1, 2, 2, 3, 4):
         settings = {
@@ -247,7 +247,7 @@ def test_a_run_in_pieces_gives_the_bits_of_one_run():
 
 @pytest.mark.slow
 def test_full_benchmark_reproduces_the_reference_pattern(tmp_path):
-    """The 64,000-node Ha & Bobaru run (about 12 s) against the independent reference run at the
+    """The 64,000-node Ha & Bobaru run (hence slow) against the independent reference run at the
     same resolution (delta = 1 mm, m = 4, dt = 25 ns): branching 18 mm past the notch tip (quoted
     to 1 mm) at 22-24 us, the upper branch tip at (93.9, 35.6) mm at 46 us. Tolerances: one
     spacing (0.25 mm) beyond the precision of the reference figures, 1 us beyond its range."""

@@ -1,4 +1,4 @@
-"""Adaptive switching FPM -> PD (issue 5; SPEC 3.3): the switching rule step by step against a
+"""Adaptive switching FPM -> PD (issue 5; Shojaei et al. 2016): the switching rule step by step against a
 prediction from the displacements, the buffer, blocked triggers, energy through switches,
 determinism, the case-file keys, the late-switch warning, and Models II and III of the seed
 against the all-PD run on the 4242-node grid."""
@@ -553,9 +553,9 @@ def test_adaptive_models_switch_ahead_of_the_crack(seed_models, model):
 
 def test_a_bond_breaking_towards_an_fpm_node_switches_it_at_once(seed_models):
     """chi = 1: a pair reaches s0 in the same step as it breaks, so FPM ends of broken bonds
-    switch late (SPEC 3.4). Every such switch is counted, the run warns once on stderr with the
-    count (nothing with quiet=True), the crack branches at the all-PD point, and 1 and 2 threads
-    agree."""
+    switch late (the pair is at s0 already; it switches all the same). Every such switch is
+    counted, the run warns once on stderr with the count (nothing with quiet=True), the crack
+    branches at the all-PD point, and 1 and 2 threads agree."""
     ref = seed_models["pd4242"][0]
     (one, err, _), (two, quiet_err, _) = seed_models["chi1"], seed_models["chi1_quiet"]
     late = one["switching"]["late_switches"]

@@ -130,13 +130,14 @@ class Reference:
 class StateMemory:
     """Keeps the memory of `engine.state()` between checkpoints (glibc only; elsewhere a no-op).
 
-    `state()` hands over 73 MB of new arrays on the 64,000-node body. glibc serves each array
-    above 32 MB with a fresh mmap, and the kernel faults in and zeroes every page of it: 25 of
-    the 60 ms a checkpoint took there. While a run writes checkpoints, `state()` is called with
-    mmap off (the arrays come from the heap), and freed heap memory is kept up to 1 GiB, so each
-    checkpoint reuses the pages of the one before (35 ms per checkpoint). The settings go back
-    to glibc's defaults when the run ends, and the memory kept is returned. The engine's own
-    allocations are left alone. Results do not depend on any of this."""
+    `state()` hands over tens of MB of new arrays on a large body (73 MB on the 64,000-node
+    one). glibc serves each array above 32 MB with a fresh mmap, and the kernel faults in and
+    zeroes every page of it, a large part of what a checkpoint costs. While a run writes
+    checkpoints, `state()` is called with mmap off (the arrays come from the heap), and freed
+    heap memory is kept up to 1 GiB, so each checkpoint reuses the pages of the one before
+    instead of faulting in fresh ones. The settings go back to glibc's defaults when the run
+    ends, and the memory kept is returned. The engine's own allocations are left alone. Results
+    do not depend on any of this."""
 
     M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4
     DEFAULT_TRIM_THRESHOLD, DEFAULT_MMAP_MAX = 128 * 1024, 65536

@@ -614,7 +614,7 @@ class _Dynamic:
                 file=sys.stderr,
             )
         if o["damage_png"]:
-            # matplotlib: imported only when a picture is drawn (a third of a second).
+            # matplotlib: imported only when a picture is drawn (its import is slow).
             from .plot import save_damage_png, save_stress_png
         if o["damage_png"] and self.has_pd:
             title = f"{case.name}: damage at t = {engine.time * 1e6:.1f} µs"

@@ -1,5 +1,6 @@
 //! Engine errors. Every variant says which input is wrong and how to fix it, so the Python layer
-//! can show it as a one-line message instead of a traceback (DEVELOPERS.md, "Bad input").
+//! can show it as a one-line message instead of a traceback: a bad case file is the user's to
+//! fix, and a traceback would point into the engine instead of at the key.
 
 use thiserror::Error;
 

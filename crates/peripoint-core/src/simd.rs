@@ -213,8 +213,9 @@ mod imp {
     pub fn ge(a: Inner, b: Inner) -> u8 {
         cmp::<_CMP_GE_OQ>(a, b)
     }
-    /// 1/sqrt(x) as a square root and a division: on the AVX2 machine measured (AMD EPYC),
-    /// the single-precision estimate `vrsqrtps` with two or three Newton steps was slower.
+    /// 1/sqrt(x) as a square root and a division: AVX2 has no double-precision estimate, and
+    /// the single-precision `vrsqrtps` needs conversions and two or three Newton steps to reach
+    /// double precision, which together cost no less than the exact square root and division.
     #[inline(always)]
     pub fn inv_sqrt(x: Inner) -> Inner {
         unsafe {
@@ -664,9 +665,10 @@ impl F64x8 {
     }
     /// 1/sqrt(self). With AVX-512: the 14-bit estimate of `vrsqrt14pd` and two Newton steps
     /// y <- y (3/2 - x y^2 / 2), which square the relative error each (2^-14 -> 2^-28 -> below
-    /// 2^-52, then a few ulp of round-off), about a quarter of the cost of a square root and a
-    /// division. A PD bond force w (1/|xi| - 1/r) then carries a relative error of a few ulp / s,
-    /// about 1e-12 at the smallest stretches that matter, far below the discretisation error.
+    /// 2^-52, then a few ulp of round-off), a fraction of the cost of a square root and a
+    /// division (neither is fully pipelined). A PD bond force w (1/|xi| - 1/r) then carries a
+    /// relative error of a few ulp / s, about 1e-12 at the smallest stretches that matter, far
+    /// below the discretisation error.
     /// Elsewhere: the square root and a division.
     #[inline(always)]
     pub fn inv_sqrt(self) -> Self {

@@ -6,8 +6,9 @@
 //! the kernel needs per slot one offset and these numbers, shared by the 8 lanes, plus a byte
 //! holding which of the 8 bonds are still intact. It forms xi + (u_j - u_i) with contiguous
 //! vector loads of the partners' displacements instead of gathers of positions and
-//! displacements, and streams about 1/8 of the per-bond data. The equations (SPEC 1.1) are
-//! unchanged; the forces agree with the general path's to round-off (tested).
+//! displacements, and streams about 1/8 of the per-bond data. The equations (the PMB bond
+//! force of Silling 2000 and Silling & Askari 2005) are unchanged; the forces agree with the
+//! general path's to round-off (tested).
 //!
 //! Node coordinates of a grid carry round-off, so the lengths of equal bonds differ in their
 //! last bits from node to node, and the partial-volume factor of bonds at the horizon's edge

@@ -1,4 +1,5 @@
-//! FPM clouds: each star node with its nearest nodes that it can "see" (SPEC 2.3).
+//! FPM clouds: each star node with its nearest nodes that it can "see". A quadratic fit needs
+//! at least 6; near boundaries the clouds are one-sided (Oñate, Perazzo & Miquel 2001).
 
 use crate::error::{PeriError, Result};
 use crate::geometry::{CrackSurface, NodeCloud, Segment};
@@ -26,9 +27,10 @@ impl Clouds {
 /// the last one (so that clouds on regular grids stay symmetric). Near boundaries the clouds are
 /// one-sided by construction. A node is visible when the segment to it crosses no crack
 /// surface, so clouds never reach across a notch (the visibility rule); lines through a notch
-/// tip count as crossing (`Segment::cuts`). Diffraction around the tip (Organ et al. 1996) was
-/// tried and made the tip region too stiff or, with stronger path penalties, distorted the
-/// weights of whole clouds; the stress-intensity verification passes with plain visibility.
+/// tip count as crossing (`Segment::cuts`). Plain visibility, not diffraction around the tip
+/// (Organ et al. 1996): diffraction stiffens the tip region or, with stronger path penalties,
+/// distorts the weights of whole clouds, and plain visibility passes the stress-intensity
+/// verification.
 pub fn build_clouds(
     cloud: &NodeCloud<2>,
     stars: &[u32],

@@ -1,4 +1,4 @@
-//! The Finite Point Method (Oñate, Perazzo & Miquel 2001; SPEC 2): strong-form collocation of
+//! The Finite Point Method (Oñate, Perazzo & Miquel 2001): strong-form collocation of
 //! linear elasticity with fixed weighted least squares on clouds of nearby nodes.
 //! - `clouds`: which nodes each star node fits over (nearest visible nodes);
 //! - `wls`: the quadratic least-squares fit and its derivative rows at the star;

@@ -1,12 +1,14 @@
 //! The assembled FPM operator. Every FPM node away from a traction boundary collocates
-//!   rho u_tt = S^T D S u + b                                      (Navier, SPEC 2.4).
+//!   rho u_tt = S^T D S u + b              (Navier, plane stress; Oñate, Perazzo & Miquel 2001).
 //! Nodes on a traction boundary face (outward normal n, nodal spacing h_f) take one of two
 //! boundary treatments:
 //! - `Collocation` (default): the traction condition itself, (D S u) n = t, with the boundary
-//!   node massless (at a corner each component from the face most normal to it), so its displacement follows from the interior at every
-//!   step (SPEC 2.6, "Alternative"). The explicit scheme is then stable: the eigenvalues of the
-//!   reduced operator are real (to 1e-9 relative on the 101 x 41 plate, 13-node clouds).
-//! - `Fic`: the finite-calculus stabilised boundary equation of motion (Oñate 2001; SPEC 2.6)
+//!   node massless (at a corner each component from the face most normal to it), so its
+//!   displacement follows from the interior at every step (a banded solve of the boundary
+//!   block, `BandedLu`). The explicit scheme is then stable: the eigenvalues of the reduced
+//!   operator are real (to 1e-9 relative on the 101 x 41 plate, 13-node clouds).
+//! - `Fic`: the finite-calculus stabilised boundary equation of motion (Oñate, Perazzo & Miquel
+//!   2001; stabilisation at the Neumann boundary only, as in Boroomand et al. 2005)
 //!   rho u_tt = S^T D S u + b + sum_faces (2/h_f)(t - (D S u) n). Consistent in statics, but
 //!   its non-symmetric rows give complex eigenvalue pairs, so undamped explicit runs grow
 //!   slowly (e-folding ~25 us on that plate); kept for comparison and for damped runs.

@@ -12,7 +12,7 @@
 //! one block per member (a table shared by all slices of that shape) and loads the members'
 //! displacements contiguously instead of gathering them. Blocks that agree to 1e-9 of the
 //! row's largest are made equal; every table is one real star's operator, so consistency
-//! (rigid motions, linear fields) holds to round-off as before.
+//! (rigid motions, linear fields) holds to round-off, as for the rows as assembled.
 
 use crate::bonds::LANES;
 use crate::simd::F64x8;
@@ -67,8 +67,8 @@ impl RowSlices {
     ///
     /// Slice s holds the nodes 8s..8s+8, as the bond slices do, whatever their kind: lanes of
     /// nodes without a row (PD nodes, massless ones) are not live. A row of the grid cut by
-    /// such nodes then still gives stencil slices; with slices of 8 consecutive stars, every
-    /// slice that skipped a node (each grid row's ends, the PD zone's edge) gathered.
+    /// such nodes then still gives stencil slices, whereas with slices of 8 consecutive stars
+    /// every slice that skips a node (each grid row's ends, the PD zone's edge) would gather.
     pub fn build<'a>(
         nodes: &[u32],
         n: usize,
@@ -398,7 +398,7 @@ impl RowSlices {
         let first = *self.lane_node.get_unchecked(s * LANES) as usize;
         // Eight consecutive live rows: vector stores, which the kick's vector loads of f right
         // after can take from the store buffer (eight scalar stores cannot be forwarded to one
-        // vector load: it waited for them to reach the cache).
+        // vector load: it would wait for them to reach the cache).
         if live == u8::MAX
             && *self.lane_node.get_unchecked(s * LANES + LANES - 1) as usize == first + LANES - 1
         {

@@ -1,4 +1,4 @@
-//! Fixed weighted least squares on a cloud (SPEC 2.1-2.2): a quadratic
+//! Fixed weighted least squares on a cloud (Oñate, Perazzo & Miquel 2001): a quadratic
 //! p = (1, x, y, x^2, xy, y^2) in coordinates scaled by the spacing, fitted with the normalised
 //! Gaussian weight. The weight is fixed per cloud (FLS, not MLS), so derivatives act on p only
 //! and the rows at the star are exact for every quadratic field.
@@ -17,8 +17,10 @@ pub struct WeightParams {
 }
 
 impl Default for WeightParams {
-    /// q = 1.1, beta = 0.25: the "concentrated" weight, explicit-stable for 9- and 13-node
-    /// clouds (SPEC 2.2 Fourier analysis).
+    /// q = 1.1, beta = 0.25: the "concentrated" weight. A Fourier (symbol) analysis of the
+    /// assembled interior Navier operator on a uniform grid gives real eigenvalues of the right
+    /// sign for 9- and 13-node clouds, so the explicit scheme is stable; flatter weights
+    /// (q = 2, beta = 0.5) give wrong-sign modes.
     fn default() -> Self {
         WeightParams { q: 1.1, beta: 0.25 }
     }
@@ -37,7 +39,8 @@ pub struct DerivativeRows {
 /// Largest cond(A) accepted; beyond it the fit loses more than ~6 of 16 digits.
 pub const MAX_CONDITION: f64 = 1e10;
 
-/// Normalised Gaussian weight (SPEC 2.2).
+/// Normalised Gaussian weight of Oñate, Perazzo & Miquel (2001):
+/// w(d) = [exp(-(d/c)^2) - exp(-(r/c)^2)] / [1 - exp(-(r/c)^2)] for d <= r, 0 beyond.
 #[inline]
 pub fn weight(d: f64, r: f64, c: f64) -> f64 {
     if d > r {
@@ -82,7 +85,8 @@ pub fn derivative_rows(
                     [(p[0] - xs[0]) / h, (p[1] - xs[1]) / h]
                 })
                 .collect();
-            // Weight distances (diffracted around crack tips), scaled like the coordinates.
+            // Weight distances (straight lines to the visible members), scaled like the
+            // coordinates.
             let dist: Vec<f64> = clouds.distance[clouds.offsets[k]..clouds.offsets[k + 1]].iter().map(|d| d / h).collect();
             let dmax = dist.iter().copied().fold(0.0, f64::max);
             let r = params.q * dmax;
