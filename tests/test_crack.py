@@ -2,8 +2,11 @@
 
 import numpy as np
 import pytest
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
-from peripoint.crack import CrackState, analyse, branching_time, crack_nodes
+from peripoint.crack import CrackState, _largest_component, analyse, branching_time, crack_nodes
 
 DX = 0.5e-3
 NOTCH = (0.0, 0.02, 0.05, 0.02)
@@ -201,3 +204,38 @@ def test_a_wide_damage_zone_on_the_main_job_grid_gives_two_tips():
     assert len(state.crack_nodes) > 4000 and len(state.tips) == 2
     for tip, end in zip(state.tips, branch_ends()):  # upper first; within the band's half-width
         assert np.linalg.norm(np.subtract(tip, end)) <= 8 * dx + dx, (tip, end)
+
+
+def scipy_largest_component(points, radius):
+    """What crack._largest_component computes, with scipy: links of length <= radius (and the
+    same round-off slack), connected components, the largest; of equally large ones, the one
+    holding the lowest index."""
+    n = len(points)
+    if n <= 1:
+        return np.arange(n)
+    pairs = cKDTree(points).query_pairs(radius * (1.0 + 5e-10), output_type="ndarray")
+    links = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, label = connected_components(links, directed=False)
+    size = np.bincount(label)
+    return np.flatnonzero(label == label[np.argmax(size[label])])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_largest_component_is_the_one_scipy_finds(seed):
+    """The hand-written components (kept: scipy.spatial and scipy.sparse.csgraph would add their
+    import time to every run, see benches/bench_commodity.py) against scipy's, on scattered
+    points, on grid nodes with holes (links of exactly one and two spacings), and with ties."""
+    rng = np.random.default_rng(seed)
+    radius = 1.5 * np.sqrt(2.0) * DX
+    scattered = rng.uniform(0.0, 40 * DX, size=(400, 2))
+    nodes = grid(nx=30, ny=20)
+    holes = nodes[rng.random(len(nodes)) < 0.45]
+    for pts in (scattered, holes, holes[::-1]):
+        assert np.array_equal(_largest_component(pts, radius), scipy_largest_component(pts, radius))
+    # Two equally large clusters: the one holding the lowest index wins, in either order.
+    a, b = grid(nx=3, ny=3), grid(nx=3, ny=3) + 0.01
+    for first, second in ((a, b), (b, a)):
+        pts = np.vstack([first, second])[rng.permutation(18)]
+        got = _largest_component(pts, radius)
+        assert np.array_equal(got, scipy_largest_component(pts, radius))
+        assert 0 in got and len(got) == 9

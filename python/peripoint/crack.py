@@ -79,7 +79,15 @@ def crack_nodes(positions, damage, threshold: float, spacing: float, notches, cl
 
 
 def _largest_component(points: np.ndarray, radius: float) -> np.ndarray:
-    """Local indices of the largest set of points connected by links of length <= radius."""
+    """Local indices of the largest set of points connected by links of length <= radius; of
+    equally large sets, the one holding the lowest index.
+
+    What scipy's cKDTree.query_pairs and csgraph.connected_components do (tests/test_crack.py
+    holds the two to the same nodes), in numpy: scipy is about twice as fast per call, but
+    importing those two modules takes a quarter of a second, several times what that saves over
+    the 185 calls of the main job's run (benches/bench_commodity.py), and no run imports scipy
+    otherwise.
+    """
     n = len(points)
     if n <= 1:
         return np.arange(n)

@@ -1,96 +1,72 @@
 """Where a result came from: `case.resolved.toml` (the case with every default and derived
 value filled in) and `run.log` (version, git commit, host, threads, command line, timings) in
-every output folder, and the TOML writer they need (the standard library only reads TOML)."""
+every output folder."""
 
 from __future__ import annotations
 
 import contextlib
 import datetime
 import functools
-import json
-import math
 import os
 import platform
-import re
 import shlex
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 
 from .case import ARRAYS, Case
 
 RESOLVED_NAME = "case.resolved.toml"
 LOG_NAME = "run.log"
-_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
 
-# --- a small TOML writer for the value types of a case: str, int, float, bool, lists, tables ---
-def _key(k) -> str:
-    k = str(k)
-    return k if _BARE_KEY.fullmatch(k) else _string(k)
+def _toml_ready(value):
+    """`value` as the plain Python that tomli-w writes: numpy scalars and arrays become Python
+    numbers and lists, and None is left out of tables and lists (TOML has no null; an absent key
+    reads back as the schema default None)."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    elif isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, dict):
+        return {str(k): _toml_ready(v) for k, v in value.items() if v is not None}
+    if isinstance(value, (list, tuple)):
+        return [_toml_ready(v) for v in value if v is not None]
+    return value
 
 
-def _string(s: str) -> str:
-    # A JSON string is a TOML basic string, but for DEL, which TOML wants escaped.
-    return json.dumps(s, ensure_ascii=False).replace("\x7f", "\\u007f")
+def _is_table_array(value) -> bool:
+    return isinstance(value, list) and bool(value) and all(isinstance(v, dict) for v in value)
 
 
-def _value(v) -> str:
-    if isinstance(v, np.generic):
-        v = v.item()
-    if isinstance(v, np.ndarray):
-        v = v.tolist()
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        return repr(v)  # shortest exact repr: reads back to the same float; 'inf' is TOML too
-    if isinstance(v, str):
-        return _string(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_value(x) for x in v if x is not None) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items() if x is not None) + "}"
-    raise TypeError(f"no TOML form for {type(v).__name__}: {v!r}")
-
-
-def _is_table_array(v) -> bool:
-    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
-
-
-def _table(lines: list[str], path: list[str], d: dict):
-    """Keys of `d` first, then its sub-tables and arrays of tables; None values are left out
-    (TOML has no null; an absent key reads back as the schema default None)."""
-    subs = []
-    for k, v in d.items():
-        if v is None:
-            continue
-        if isinstance(v, dict) or _is_table_array(v):
-            subs.append((k, v))
-        else:
-            lines.append(f"{_key(k)} = {_value(v)}")
-    for k, v in subs:
-        name = ".".join(_key(p) for p in [*path, k])
-        if isinstance(v, dict):
-            lines.extend(["", f"[{name}]"])
-            _table(lines, [*path, k], v)
-        else:
-            for item in v:
-                lines.extend(["", f"[[{name}]]"])
-                _table(lines, [*path, k], item)
+def _table_array_entry(key: str, entry: dict) -> str:
+    """One `[[key]]` section. tomli-w writes an array of short tables inline (`key = [{...}]`),
+    which at the top level of a file comes before every section header, where a table header
+    added above it (by a person editing the file) would take it in."""
+    header = tomli_w.dumps({key: {}})  # "[key]\n", the key quoted as TOML needs it
+    text = tomli_w.dumps({key: entry})
+    # The entry's own header, when it has plain keys; its sub-tables [key.sub] belong to it.
+    body = text[len(header) :] if text.startswith(header) else "\n" + text
+    return "[" + header.rstrip("\n") + "]\n" + body
 
 
 def dumps_toml(data: dict) -> str:
     """TOML text of a dict of str, int, float (inf and nan included), bool, lists, tables and
-    lists of tables; `tomllib.loads` gives the dict back (less its None values)."""
-    lines: list[str] = []
-    _table(lines, [], data)
-    return "\n".join(lines).lstrip("\n") + "\n"
+    lists of tables; `tomllib.loads` gives the dict back (less its None values). Laid out as the
+    example case files are: plain keys first, then the tables and the `[[...]]` sections in the
+    dict's order."""
+    data = _toml_ready(data)
+    plain = {k: v for k, v in data.items() if not (isinstance(v, dict) or _is_table_array(v))}
+    sections = [tomli_w.dumps(plain)] if plain else []
+    for key, value in data.items():
+        if isinstance(value, dict):
+            sections.append(tomli_w.dumps({key: value}))
+        elif _is_table_array(value):
+            sections.extend(_table_array_entry(key, entry) for entry in value)
+    return "\n".join(sections)
 
 
 def case_toml(case: Case) -> str:

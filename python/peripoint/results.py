@@ -59,20 +59,20 @@ def wave_speeds(E: float, nu: float, density: float, plane: str = "stress") -> W
     cs = math.sqrt(E / (2 * density * (1 + nu)))
     k2 = (cs / cd) ** 2
 
-    def f(xi):
-        x2 = xi * xi
-        return (2 - x2) ** 2 - 4 * math.sqrt(1 - x2) * math.sqrt(1 - k2 * x2)
+    # Squared (both sides are >= 0 for xi < 1) and divided by its trivial root xi = 0, the
+    # Rayleigh equation is the cubic g(eta) = 0 in eta = xi^2 below. g(0) = -16 (1 - k2) < 0 and
+    # g(1) = 1, so (0, 1) brackets its one root for every solid, auxetic ones in plane stress
+    # included (there k2 -> 1 and c_R / c_s -> 0 as nu -> -1). xtol 1e-16 and brentq's default
+    # rtol (4 eps) pin eta to a few ulps: c_R to ~1e-11 m/s.
+    def g(eta):
+        return eta**3 - 8 * eta**2 + (24 - 16 * k2) * eta - 16 * (1 - k2)
 
-    # f < 0 just above the trivial root xi = 0 and f(1) = 1 > 0; the root lies in (0.69, 0.96)
-    # for every nu in (-1, 0.5), so bisection on (0.5, 1) finds it.
-    lo, hi = 0.5, 1.0
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if f(mid) < 0:
-            lo = mid
-        else:
-            hi = mid
-    return WaveSpeeds(cd, cs, 0.5 * (lo + hi) * cs)
+    # scipy.optimize is imported here, not at the top: plot imports this module in every run,
+    # and that import would add a third of a second to each.
+    from scipy.optimize import brentq
+
+    xi = math.sqrt(brentq(g, 0.0, 1.0, xtol=1e-16))
+    return WaveSpeeds(cd, cs, xi * cs)
 
 
 # --- Crack-tip tracks --------------------------------------------------------------------------
@@ -148,9 +148,8 @@ def windowed_speed(time, x, y, window: float) -> np.ndarray:
         m = np.abs(t - ti) <= 0.5 * window + eps
         if m.sum() < 3 or np.ptp(t[m]) < _MIN_SPAN * window - eps:
             continue
-        tm = t[m] - t[m].mean()
-        den = float(tm @ tm)
-        v[i] = math.hypot(float(tm @ x[m]) / den, float(tm @ y[m]) / den)
+        slope_x, slope_y = np.polyfit(t[m], np.column_stack((x[m], y[m])), 1)[0]
+        v[i] = math.hypot(slope_x, slope_y)
     return v
 
 

@@ -169,7 +169,9 @@ def centre_crack_plate(
     x = pos[upper, 0]
     mid = x <= 0.6 * a
     shape = np.sqrt(a * a - x[mid] ** 2)
-    k0 = youngs / 4.0 * math.sqrt(math.pi * a) * float(cod[mid] @ shape / (shape @ shape))
+    # COD = amplitude * shape, amplitude = 4 K / (E sqrt(pi a)).
+    amplitude = np.linalg.lstsq(shape[:, None], cod[mid], rcond=None)[0][0]
+    k0 = youngs / 4.0 * math.sqrt(math.pi * a) * float(amplitude)
     k_ref = stress * math.sqrt(math.pi * a) * math.sqrt(1 / math.cos(math.pi * a / width))
     return {
         "cells_per_a": cells_per_a,
