@@ -22,7 +22,8 @@ use crate::stencil::{break_length2, Stencils};
 /// Vector width of the kernel (8 doubles = one AVX-512 register, two AVX2 registers).
 pub const LANES: usize = 8;
 
-/// Linear partial-volume factor (SPEC 1.3; Bobaru & Ha, EMUNE `fac`).
+/// Linear partial-volume factor (the rule of Ha & Bobaru 2010): beta = 1 up to delta - dx/2,
+/// then falling linearly to 0 at delta + dx/2.
 #[inline]
 pub fn partial_volume(length: f64, horizon: f64, spacing: f64) -> f64 {
     let half = 0.5 * spacing;
@@ -52,7 +53,7 @@ pub struct BondSpec<'a, const D: usize> {
     /// Nodes that carry PD bonds; None: every node. The others (FPM nodes of a coupled body)
     /// get no family of their own but stay partners of the PD nodes around them.
     pub pd_nodes: Option<&'a [bool]>,
-    /// Adaptive switching (SPEC 3.3): every node gets its family (pd_nodes is then ignored), but
+    /// Adaptive switching: every node gets its family (pd_nodes is then ignored), but
     /// only these start as PD; the others are FPM nodes whose lanes stay silent until
     /// `activate` turns them into PD nodes. None: every node with a family is PD.
     pub active: Option<&'a [bool]>,
@@ -166,7 +167,7 @@ impl BondStore {
         let tables = self.stencils.offset.len() * 8 * (4 + self.stencils.dims);
         (slices + tables) as f64 / self.directed_bonds.max(1) as f64
     }
-    /// Damage phi_i = broken / initial bonds (EMUNE's definition, SPEC 1.1).
+    /// Damage phi_i = broken / initial bonds (Ha & Bobaru 2010).
     pub fn damage(&self) -> Vec<f64> {
         (0..self.nodes)
             .map(|i| {
@@ -477,7 +478,7 @@ impl BondStore {
     /// breaking length): in the SELL layout each of a node's entries sits in a line of its own,
     /// and switching reads a few nodes' entries while the bond loop has not touched them for a
     /// long time (FPM nodes). Requested together, the misses overlap instead of coming one by
-    /// one (a switched node took about 1.5 us in `activate`).
+    /// one.
     pub fn prefetch_entries(&self, i: usize) {
         #[cfg(target_arch = "x86_64")]
         {
@@ -513,7 +514,7 @@ impl BondStore {
         real.clone().any(|l| self.lane_active[s] & (1 << l) != 0)
     }
 
-    /// Turn FPM node i into a PD node (adaptive switching, SPEC 3.3): its lane starts writing,
+    /// Turn FPM node i into a PD node (adaptive switching): its lane starts writing,
     /// its bonds may break from now on, and a bond whose partner already broke the reverse
     /// bond starts broken, so the crack a PD neighbour saw stays a crack. Notch-cut bonds stay
     /// cut. Returns false if i has no family or is PD already.

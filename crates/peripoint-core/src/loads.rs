@@ -23,7 +23,7 @@ impl Amplitude {
 }
 
 /// A body force density b [N/m^3] on a set of nodes. An edge traction t becomes b = t/dy on the
-/// outermost node row (PDMATLAB2D, CabanaPD; SPEC 4.1).
+/// outermost node row (the usual PD loading of an edge, a layer one spacing thick).
 #[derive(Debug, Clone, PartialEq)]
 pub struct BodyLoad<const D: usize> {
     pub nodes: Vec<u32>,

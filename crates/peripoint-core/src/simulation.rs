@@ -31,7 +31,7 @@ pub struct PdModel<const D: usize> {
     pub breaking: bool,
 }
 
-/// The Finite Point Method part of a body (2D linear elasticity, SPEC 2).
+/// The Finite Point Method part of a body (2D linear elasticity; Oñate, Perazzo & Miquel 2001).
 pub struct FpmModel {
     pub elastic: Elasticity,
     pub cloud_size: usize,
@@ -46,7 +46,7 @@ pub struct FpmModel {
 }
 
 /// Everything needed to set up a body: a PD model, an FPM model, or both on one cloud
-/// (Shojaei et al. 2016; SPEC 3.1): then `fpm_nodes` are FPM and every other node is PD. A PD
+/// (Shojaei et al. 2016): then `fpm_nodes` are FPM and every other node is PD. A PD
 /// node keeps bonds to every node in its horizon whatever its kind; an FPM node's cloud may hold
 /// PD nodes and uses their displacements. No overlap, no blending.
 pub struct BodySetup<const D: usize> {
@@ -100,7 +100,7 @@ pub struct Simulation<const D: usize> {
     pub(crate) n: usize,
     pub(crate) x: [Vec<f64>; D],
     /// Node volume; at FPM boundary nodes halved per face, the control volume the boundary
-    /// equation implies (SPEC 2.6), so that masses, energies and edge forces add up.
+    /// equation implies (a node on a face owns half a cell), so that masses, energies and edge forces add up.
     pub(crate) volume: Vec<f64>,
     pub(crate) density: f64,
     pub(crate) pd: Option<(BondStore, PdMaterial)>,

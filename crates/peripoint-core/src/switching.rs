@@ -1,4 +1,4 @@
-//! Adaptive switching FPM -> PD (Shojaei et al.; SPEC 3.3): an FPM node turns into a PD node
+//! Adaptive switching FPM -> PD (Shojaei et al. 2016): an FPM node turns into a PD node
 //! when, for a partner j of its PD family (the horizon and its partial-volume band), the pair
 //! measure reaches chi * s0, so the PD zone moves just ahead of the crack.
 //!
@@ -7,7 +7,7 @@
 //!   rotation;
 //! - `RelativeDisplacement`: |eta| / |xi|, the seed's literal s'_ij. A rigid rotation by w gives
 //!   s' ~ w, and the plate halves of the benchmark rotate by about s0 as the crack opens, so
-//!   this measure switches most of the plate (SPEC 3.3).
+//!   this measure switches most of the plate.
 //!
 //! Only the front is checked each step: the switchable FPM nodes with a PD node in their
 //! family. A crack grows out of the PD zone, so the strain that announces it reaches the front

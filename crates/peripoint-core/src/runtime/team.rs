@@ -21,8 +21,8 @@ use std::sync::{Arc, Condvar, Mutex};
 
 /// How long a waiting thread busy-waits before it starts yielding its core: longer than the
 /// usual wait inside a step, short enough that a thread sharing its core with the one it waits
-/// for (an oversubscribed or busy machine) hands the core over quickly. A `pause` costs about
-/// 140 cycles on recent Intel cores, so the budget is in time, not in rounds.
+/// for (an oversubscribed or busy machine) hands the core over quickly. The cost of a `pause`
+/// differs between processors by an order of magnitude, so the budget is in time, not in rounds.
 const SPIN_TIME: std::time::Duration = std::time::Duration::from_micros(30);
 
 /// Wait until `done()` holds: spin first, then yield.

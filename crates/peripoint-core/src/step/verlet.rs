@@ -164,7 +164,7 @@ impl<const D: usize> RangeViews<D> {
     /// the other lanes' entries are neither read nor written (other items own them). With
     /// BLEND, whole-vector loads and stores that write the other lanes' entries back unchanged,
     /// which costs about what the full kick does, where the masked stores of AVX2
-    /// (`vmaskmovpd`) cost several times that on AMD Zen.
+    /// (`vmaskmovpd`) are slow on some processors.
     ///
     /// # Safety
     /// As for `kick_and_drift_lanes`, for the live lanes; with BLEND, no other thread may write
