@@ -73,10 +73,11 @@ impl TractionRhs<'_> {
     /// Groups before `split` go to thread 1 (none with one thread, or where prescribed
     /// displacements, set by thread 0 in phase 2, could be among the rows' known dofs).
     fn set_split<const D: usize>(&self, sim: &Simulation<D>, threads: usize, drift_split: usize) {
-        let split = match &sim.fpm {
+        let split = match &sim.body.fpm {
             Some(op)
                 if threads > 1
                     && sim
+                        .body
                         .prescribed
                         .iter()
                         .all(|p| matches!(p.motion, Motion::Velocity(_))) =>
@@ -151,15 +152,16 @@ impl TractionRhs<'_> {
     /// As for `fill`.
     unsafe fn fill_back_and_wait<const D: usize>(&self, sim: &Simulation<D>) -> Option<&[f64]> {
         let op = sim
+            .body
             .fpm
             .as_ref()
             .expect("a traction solve needs an FPM operator");
-        let t = sim.time + sim.dt;
+        let t = sim.state.time + sim.body.dt;
         let (split, groups) = (self.split.load(Ordering::Relaxed), op.traction_groups());
         let back = op.traction_rows(split..groups);
         let rows = std::slice::from_raw_parts_mut(self.rows.0.add(back.start), back.len());
-        op.traction_rhs(&sim.u, t, split..groups, rows);
-        if !self.front_rows_in(op, &sim.u, t) {
+        op.traction_rhs(&sim.state.u, t, split..groups, rows);
+        if !self.front_rows_in(op, &sim.state.u, t) {
             return None;
         }
         Some(std::slice::from_raw_parts(self.rows.0, back.end))
@@ -176,27 +178,28 @@ impl<const D: usize> Simulation<D> {
         if steps == 0 {
             return Ok(());
         }
-        if self.plan.is_none() {
-            self.plan = Some(ForcePlan::build(self, self.pool.current_num_threads()));
+        if self.exec.plan.is_none() {
+            self.exec.plan = Some(ForcePlan::build(self, self.exec.pool.current_num_threads()));
         }
-        self.history
-            .reserve((steps / self.energy_every + 1) as usize);
-        if self.team.is_none() {
-            let team = Team::new(self.pool.current_num_threads()).map_err(|e| {
+        self.ledger
+            .history
+            .reserve((steps / self.ledger.energy_every + 1) as usize);
+        if self.exec.team.is_none() {
+            let team = Team::new(self.exec.pool.current_num_threads()).map_err(|e| {
                 PeriError::input(
                     "run.threads",
                     format!("cannot start the time-loop threads: {e}"),
                 )
             })?;
-            self.team = Some(std::sync::Arc::new(team));
+            self.exec.team = Some(std::sync::Arc::new(team));
         }
-        let team = self.team.clone().expect("team started above");
+        let team = self.exec.team.clone().expect("team started above");
         let threads = team.size();
         let barrier = SpinBarrier::new(threads);
-        let counter = TwoEndedCounter::new(self.plan.as_ref().map_or(0, |p| p.chunks()));
+        let counter = TwoEndedCounter::new(self.exec.plan.as_ref().map_or(0, |p| p.chunks()));
         // Where thread 0's drift starts (all of it on one thread).
         let drift_split = AtomicUsize::new(if threads > 1 {
-            self.drift_split.min(self.n)
+            self.exec.drift_split.min(self.body.n)
         } else {
             0
         });
@@ -205,15 +208,18 @@ impl<const D: usize> Simulation<D> {
         let stop = AtomicBool::new(false);
         let error: Mutex<Option<PeriError>> = Mutex::new(None);
         let phase2 = Mutex::new(Phase2 {
-            scratch: std::mem::take(&mut self.traction_work),
+            scratch: std::mem::take(&mut self.exec.traction_work),
             traction_work: 0.0,
             massless_new: Vec::new(),
             motion: MasslessMotion::default(),
         });
         // Sized once: massless nodes only leave the traction solve during a run.
-        let mut rhs_rows = std::mem::take(&mut self.traction_rhs);
+        let mut rhs_rows = std::mem::take(&mut self.exec.traction_rhs);
         rhs_rows.resize(
-            self.fpm.as_ref().map_or(0, |op| op.massless_dofs().count()),
+            self.body
+                .fpm
+                .as_ref()
+                .map_or(0, |op| op.massless_dofs().count()),
             0.0,
         );
         let traction_rhs = TractionRhs {
@@ -224,17 +230,18 @@ impl<const D: usize> Simulation<D> {
         };
         traction_rhs.set_split(self, threads, drift_split.load(Ordering::Relaxed));
         let kernel = self
+            .body
             .pd
             .as_mut()
-            .map(|(b, _)| SliceKernel::new(b, &mut self.f, &mut self.node_energy));
+            .map(|(b, _)| SliceKernel::new(b, &mut self.state.f, &mut self.state.node_energy));
         // The next step's displacements go to a second buffer while this step's are read
         // (module doc); the padding dummies keep their (fixed) displacement in both.
         for d in 0..D {
-            if self.u_next[d].len() != self.u[d].len() {
-                self.u_next[d] = self.u[d].clone();
+            if self.exec.u_next[d].len() != self.state.u[d].len() {
+                self.exec.u_next[d] = self.state.u[d].clone();
             } else {
-                let n = self.n;
-                let (cur, next) = (&self.u[d], &mut self.u_next[d]);
+                let n = self.body.n;
+                let (cur, next) = (&self.state.u[d], &mut self.exec.u_next[d]);
                 next[n..].copy_from_slice(&cur[n..]);
             }
         }
@@ -243,14 +250,20 @@ impl<const D: usize> Simulation<D> {
         let buffers = [
             views,
             RangeViews {
-                u: std::array::from_fn(|d| self.u_next[d].as_mut_ptr()),
+                u: std::array::from_fn(|d| self.exec.u_next[d].as_mut_ptr()),
                 ..views
             },
         ];
         let buffers = &buffers;
-        let force_out: [Shared<f64>; D] = std::array::from_fn(|d| Shared(self.f[d].as_mut_ptr()));
-        let energy_out = Shared(self.node_energy.as_mut_ptr());
-        let (n, dt, inv_rho, damping) = (self.n, self.dt, 1.0 / self.density, self.damping);
+        let force_out: [Shared<f64>; D] =
+            std::array::from_fn(|d| Shared(self.state.f[d].as_mut_ptr()));
+        let energy_out = Shared(self.state.node_energy.as_mut_ptr());
+        let (n, dt, inv_rho, damping) = (
+            self.body.n,
+            self.body.dt,
+            1.0 / self.body.density,
+            self.body.damping,
+        );
         self.begin_step(None);
         let sim = Shared(self as *mut Self);
         // Closures capture the wrappers, not their raw fields (which are not Sync).
@@ -315,15 +328,19 @@ impl<const D: usize> Simulation<D> {
                         ready.store(true, Ordering::Release);
                         clock.lap(TRACTIONS);
                     } else if t == 1 {
-                        if let Some(op) = &s.fpm {
+                        if let Some(op) = &s.body.fpm {
                             // SAFETY: see `TractionRhs::fill_front`.
-                            unsafe { traction_rhs.fill_front(op, &s.u, s.time + dt) };
+                            unsafe { traction_rhs.fill_front(op, &s.state.u, s.state.time + dt) };
                         }
                     }
-                    let plan = s.plan.as_ref().expect("force plan built before the run");
+                    let plan = s
+                        .exec
+                        .plan
+                        .as_ref()
+                        .expect("force plan built before the run");
                     let mode = KernelMode {
                         break_bonds: true,
-                        energy: s.energy_now,
+                        energy: s.ledger.energy_now,
                     };
                     // On checking steps, a bond slice's item also checks its front nodes for
                     // switching, at the displacements of the new time (the forces' own): its
@@ -372,7 +389,7 @@ impl<const D: usize> Simulation<D> {
                         let item = plan.items[e];
                         let sl = (item & !FPM_ITEM) as usize;
                         if item & FPM_ITEM == 0 {
-                            let b = &s.pd.as_ref().expect("PD items need a bond store").0;
+                            let b = &s.body.pd.as_ref().expect("PD items need a bond store").0;
                             let k = kernel.as_ref().expect("PD items need a bond store");
                             let real = plan.item_real[e];
                             if !s.pd_slice_forces(k, sl, real, mode, front, true) {
@@ -385,6 +402,7 @@ impl<const D: usize> Simulation<D> {
                                 return true;
                             }
                             let rs = &s
+                                .body
                                 .fpm
                                 .as_ref()
                                 .expect("FPM items need an operator")
@@ -450,9 +468,20 @@ impl<const D: usize> Simulation<D> {
                     let more = step + 1 < steps;
                     if more {
                         // Nodes no item kicks drift as they are.
-                        let plan = s.plan.as_ref().expect("force plan built before the run");
+                        let plan = s
+                            .exec
+                            .plan
+                            .as_ref()
+                            .expect("force plan built before the run");
                         let nodes = plan.uncovered.iter().map(|&i| i as usize);
-                        drift_into_next(&mut s.u_next, &s.u, &s.v, &s.a, s.dt, nodes);
+                        drift_into_next(
+                            &mut s.exec.u_next,
+                            &s.state.u,
+                            &s.state.v,
+                            &s.state.a,
+                            s.body.dt,
+                            nodes,
+                        );
                     }
                     let switched = s.commit_switches(&mut phase2.lock().unwrap().motion);
                     match switched
@@ -465,7 +494,7 @@ impl<const D: usize> Simulation<D> {
                             }
                             s.begin_step(Some(&mut phase2.lock().unwrap().massless_new));
                             if more {
-                                std::mem::swap(&mut s.u, &mut s.u_next);
+                                std::mem::swap(&mut s.state.u, &mut s.exec.u_next);
                             }
                         }
                         Err(e) => {
@@ -473,7 +502,7 @@ impl<const D: usize> Simulation<D> {
                             stop.store(true, Ordering::Relaxed);
                         }
                     }
-                    counter.reset(s.plan.as_ref().map_or(0, |p| p.chunks()));
+                    counter.reset(s.exec.plan.as_ref().map_or(0, |p| p.chunks()));
                     traction_rhs.set_split(s, threads, drift_split.load(Ordering::Relaxed));
                     ready.store(false, Ordering::Relaxed);
                 }
@@ -496,6 +525,7 @@ impl<const D: usize> Simulation<D> {
             }
         });
         for (total, t) in self
+            .exec
             .phase_seconds
             .iter_mut()
             .zip(phase_times.into_inner().unwrap_or_default())
@@ -503,16 +533,16 @@ impl<const D: usize> Simulation<D> {
             *total += t;
         }
         if threads > 1 {
-            self.drift_split = drift_split.load(Ordering::Relaxed);
+            self.exec.drift_split = drift_split.load(Ordering::Relaxed);
         }
         let mut p = phase2.into_inner().unwrap_or_default();
         self.write_massless_motion(&mut p.motion, false);
-        self.traction_rhs = rhs_rows;
-        self.traction_work = p.scratch;
+        self.exec.traction_rhs = rhs_rows;
+        self.exec.traction_work = p.scratch;
         if !ok || barrier.is_poisoned() {
             return Err(PeriError::Diverged {
-                step: self.step,
-                time: self.time,
+                step: self.state.step,
+                time: self.state.time,
                 what: "an engine thread failed (internal error; please report it)".into(),
             });
         }
@@ -526,11 +556,19 @@ impl<const D: usize> Simulation<D> {
     /// at the end of the step changed (body loads, prescribed dofs).
     fn drift_corrected_into_next(&mut self) {
         let nodes = self
+            .body
             .loads
             .iter()
             .flat_map(|l| l.nodes.iter())
-            .chain(self.prescribed.iter().flat_map(|p| p.nodes.iter()))
+            .chain(self.body.prescribed.iter().flat_map(|p| p.nodes.iter()))
             .map(|&i| i as usize);
-        drift_into_next(&mut self.u_next, &self.u, &self.v, &self.a, self.dt, nodes);
+        drift_into_next(
+            &mut self.exec.u_next,
+            &self.state.u,
+            &self.state.v,
+            &self.state.a,
+            self.body.dt,
+            nodes,
+        );
     }
 }

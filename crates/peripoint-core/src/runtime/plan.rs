@@ -71,10 +71,10 @@ impl ForcePlan {
         let (slice_dependent, star_dependent) = Self::dependencies(sim);
         // (first node, item, dependent). With switching, the bond slices still without a PD
         // lane are items too, skipped while they stay so: a switch then needs no new plan.
-        let dormant_too = sim.switching.is_some();
+        let dormant_too = sim.body.switching.is_some();
         let mut pd = Vec::new();
         let mut item_real = Vec::new();
-        if let Some((b, _)) = &sim.pd {
+        if let Some((b, _)) = &sim.body.pd {
             for s in 0..b.slices() {
                 let real = (0..LANES)
                     .filter(|&l| (b.lane_node[s * LANES + l] as usize) < b.nodes)
@@ -89,7 +89,7 @@ impl ForcePlan {
             }
         }
         let mut fpm = Vec::new();
-        if let Some(op) = &sim.fpm {
+        if let Some(op) = &sim.body.fpm {
             let rs = &op.row_slices;
             for s in (0..rs.slices()).filter(|&s| rs.slice_live(s)) {
                 let first = rs.lane_node[s * LANES];
@@ -114,19 +114,25 @@ impl ForcePlan {
         if !keyed.is_sorted_by_key(|&(node, item, ..)| (node, item)) {
             keyed.sort_unstable_by_key(|&(node, item, ..)| (node, item));
         }
-        let mut real_of = vec![0u8; sim.pd.as_ref().map_or(0, |(b, _)| b.slices())];
+        let mut real_of = vec![0u8; sim.body.pd.as_ref().map_or(0, |(b, _)| b.slices())];
         for (sl, real) in item_real {
             real_of[sl as usize] = real;
         }
-        let mut covered = vec![false; sim.n];
+        let mut covered = vec![false; sim.body.n];
         let mut groups_aligned = true;
         for &(first, item, ..) in &keyed {
             let sl = (item & !FPM_ITEM) as usize;
             let (lane_node, live) = if item & FPM_ITEM == 0 {
-                let b = &sim.pd.as_ref().expect("bond items need a bond store").0;
+                let b = &sim
+                    .body
+                    .pd
+                    .as_ref()
+                    .expect("bond items need a bond store")
+                    .0;
                 (&b.lane_node, b.lane_active[sl] & real_of[sl])
             } else {
                 let rs = &sim
+                    .body
                     .fpm
                     .as_ref()
                     .expect("row items need an operator")
@@ -142,12 +148,12 @@ impl ForcePlan {
             groups_aligned &= (first as usize).is_multiple_of(LANES)
                 && lane_node[sl * LANES..(sl + 1) * LANES]
                     .iter()
-                    .all(|&i| i as usize >= sim.n || i / LANES as u32 == first / LANES as u32);
+                    .all(|&i| i as usize >= sim.body.n || i / LANES as u32 == first / LANES as u32);
         }
         let mut plan = ForcePlan {
             // The massless nodes drift with the traction solve (`after_drift`).
-            uncovered: (0..sim.n as u32)
-                .filter(|&i| !covered[i as usize] && !sim.massless[i as usize])
+            uncovered: (0..sim.body.n as u32)
+                .filter(|&i| !covered[i as usize] && !sim.body.massless[i as usize])
                 .collect(),
             item_real: keyed
                 .iter()
@@ -181,7 +187,12 @@ impl ForcePlan {
             .map(|e| {
                 let sl = (self.items[e] & !FPM_ITEM) as usize;
                 if self.items[e] & FPM_ITEM == 0 {
-                    let b = &sim.pd.as_ref().expect("bond items need a bond store").0;
+                    let b = &sim
+                        .body
+                        .pd
+                        .as_ref()
+                        .expect("bond items need a bond store")
+                        .0;
                     let active = b.lane_active[sl] & self.item_real[e];
                     if active == 0 {
                         return 1;
@@ -195,7 +206,7 @@ impl ForcePlan {
                             None => slots,
                         }
                 } else {
-                    let op = sim.fpm.as_ref().expect("row items need an operator");
+                    let op = sim.body.fpm.as_ref().expect("row items need an operator");
                     let rs = &op.row_slices;
                     if rs.lane_live[sl] != 0 {
                         ITEM_WORK + rs.slice_width[sl] as usize
@@ -228,7 +239,10 @@ impl ForcePlan {
             chunk_start.push(self.items.len());
         }
         self.chunk_start = chunk_start;
-        self.pd_nodes = sim.is_fpm[..sim.n].iter().filter(|&&f| !f).count();
+        self.pd_nodes = sim.body.is_fpm[..sim.body.n]
+            .iter()
+            .filter(|&&f| !f)
+            .count();
         self.switched_since = 0;
     }
 
@@ -251,14 +265,14 @@ impl ForcePlan {
 
     /// Which slices and FPM rows read a massless or prescribed dof (fixed for the run).
     fn dependencies<const D: usize>(sim: &Simulation<D>) -> (Vec<bool>, Vec<bool>) {
-        let mut touched = sim.massless.clone();
-        for p in &sim.prescribed {
+        let mut touched = sim.body.massless.clone();
+        for p in &sim.body.prescribed {
             for &i in &p.nodes {
                 touched[i as usize] = true;
             }
         }
         touched.resize(sim.padded(), false);
-        let slices = sim.pd.as_ref().map_or_else(Vec::new, |(b, _)| {
+        let slices = sim.body.pd.as_ref().map_or_else(Vec::new, |(b, _)| {
             (0..b.slices())
                 .map(|s| {
                     let lanes = &b.lane_node[s * LANES..(s + 1) * LANES];
@@ -267,7 +281,7 @@ impl ForcePlan {
                 })
                 .collect()
         });
-        let stars = sim.fpm.as_ref().map_or_else(Vec::new, |op| {
+        let stars = sim.body.fpm.as_ref().map_or_else(Vec::new, |op| {
             let rs = &op.row_slices;
             (0..rs.slices())
                 .map(|s| {

@@ -11,24 +11,29 @@ impl<const D: usize> Simulation<D> {
     /// Raw views of u, v, a and f for the node loops of a step.
     pub(crate) fn views(&mut self) -> RangeViews<D> {
         RangeViews {
-            u: std::array::from_fn(|d| self.u[d].as_mut_ptr()),
-            v: std::array::from_fn(|d| self.v[d].as_mut_ptr()),
-            a: std::array::from_fn(|d| self.a[d].as_mut_ptr()),
-            f: std::array::from_fn(|d| self.f[d].as_ptr()),
+            u: std::array::from_fn(|d| self.state.u[d].as_mut_ptr()),
+            v: std::array::from_fn(|d| self.state.v[d].as_mut_ptr()),
+            a: std::array::from_fn(|d| self.state.a[d].as_mut_ptr()),
+            f: std::array::from_fn(|d| self.state.f[d].as_ptr()),
         }
     }
 
     /// The switching front to check in this step's bond loop: on checking steps only, and
     /// only while it holds nodes.
     pub(crate) fn switching_front(&self) -> Option<&Switching> {
-        self.switching
-            .as_ref()
-            .filter(|sw| (self.step + 1).is_multiple_of(sw.setup.check_every) && sw.front_len() > 0)
+        self.body.switching.as_ref().filter(|sw| {
+            (self.state.step + 1).is_multiple_of(sw.setup.check_every) && sw.front_len() > 0
+        })
     }
 
     /// The lanes of bond slice s that hold real nodes (not padding).
     pub(crate) fn real_lanes(&self, s: usize) -> u8 {
-        let b = &self.pd.as_ref().expect("bond slices need a bond store").0;
+        let b = &self
+            .body
+            .pd
+            .as_ref()
+            .expect("bond slices need a bond store")
+            .0;
         (0..LANES)
             .filter(|&l| (b.lane_node[s * LANES + l] as usize) < b.nodes)
             .fold(0u8, |m, l| m | (1 << l))
@@ -52,21 +57,28 @@ impl<const D: usize> Simulation<D> {
         front: Option<&Switching>,
         fuse_check: bool,
     ) -> bool {
-        let b = &self.pd.as_ref().expect("PD forces need a bond store").0;
+        let b = &self
+            .body
+            .pd
+            .as_ref()
+            .expect("PD forces need a bond store")
+            .0;
         let active = b.lane_active[sl] & real != 0;
         if let Some(sw) = front.filter(|_| active && fuse_check) {
             if let Some((limit, lanes)) = sw.fused_check(sl) {
-                if let Some(hits) = kernel.stencil_slice_checked(&self.u, sl, mode, limit, lanes) {
+                if let Some(hits) =
+                    kernel.stencil_slice_checked(&self.state.u, sl, mode, limit, lanes)
+                {
                     sw.record_hits(sl, hits);
                     return true;
                 }
             }
         }
         if let Some(sw) = front {
-            sw.check_slice(b, &self.x, &self.u, sl);
+            sw.check_slice(b, &self.body.x, &self.state.u, sl);
         }
         if active {
-            kernel.slice_in_mode(&self.x, &self.u, sl, mode);
+            kernel.slice_in_mode(&self.body.x, &self.state.u, sl, mode);
         }
         active
     }
@@ -85,14 +97,14 @@ impl<const D: usize> Simulation<D> {
         energy_out: *mut f64,
         energy: bool,
     ) -> bool {
-        let op = self.fpm.as_ref().expect("FPM forces need an operator");
+        let op = self.body.fpm.as_ref().expect("FPM forces need an operator");
         let rs = &op.row_slices;
         if rs.lane_live[sl] == 0 {
             return false;
         }
-        rs.apply_slice(&self.u, force[0], force[1 % D], sl);
+        rs.apply_slice(&self.state.u, force[0], force[1 % D], sl);
         if energy {
-            op.energy_slice(&self.u, energy_out, sl);
+            op.energy_slice(&self.state.u, energy_out, sl);
         }
         true
     }
@@ -102,10 +114,10 @@ impl<const D: usize> Simulation<D> {
     /// # Safety
     /// The caller holds the body exclusively.
     pub(crate) unsafe fn pd_forces(&mut self, mode: KernelMode) {
-        let Some((store, _)) = self.pd.as_mut() else {
+        let Some((store, _)) = self.body.pd.as_mut() else {
             return;
         };
-        let kernel = SliceKernel::new(store, &mut self.f, &mut self.node_energy);
+        let kernel = SliceKernel::new(store, &mut self.state.f, &mut self.state.node_energy);
         for sl in 0..kernel.slices() {
             let real = self.real_lanes(sl);
             if real != 0 {
@@ -119,11 +131,11 @@ impl<const D: usize> Simulation<D> {
     /// # Safety
     /// The caller holds the body exclusively.
     pub(crate) unsafe fn fpm_forces(&mut self, energy: bool) {
-        let Some(slices) = self.fpm.as_ref().map(|op| op.row_slices.slices()) else {
+        let Some(slices) = self.body.fpm.as_ref().map(|op| op.row_slices.slices()) else {
             return;
         };
-        let force: [*mut f64; D] = std::array::from_fn(|d| self.f[d].as_mut_ptr());
-        let energy_out = self.node_energy.as_mut_ptr();
+        let force: [*mut f64; D] = std::array::from_fn(|d| self.state.f[d].as_mut_ptr());
+        let energy_out = self.state.node_energy.as_mut_ptr();
         for sl in 0..slices {
             self.fpm_slice_forces(sl, &force, energy_out, energy);
         }
@@ -136,17 +148,17 @@ impl<const D: usize> Simulation<D> {
         let mut add = |lane_node: &[u32], live: u8, s: usize| {
             for l in (0..LANES).filter(|&l| live & (1 << l) != 0) {
                 let i = lane_node[s * LANES + l] as usize;
-                if i < self.n {
+                if i < self.body.n {
                     nodes.push(i);
                 }
             }
         };
-        if let Some((b, _)) = &self.pd {
+        if let Some((b, _)) = &self.body.pd {
             for s in 0..b.slices() {
                 add(&b.lane_node, b.lane_active[s] & self.real_lanes(s), s);
             }
         }
-        if let Some(op) = &self.fpm {
+        if let Some(op) = &self.body.fpm {
             let rs = &op.row_slices;
             for s in 0..rs.slices() {
                 add(&rs.lane_node, rs.lane_live[s], s);
@@ -159,14 +171,21 @@ impl<const D: usize> Simulation<D> {
     /// executor); false if a velocity is not finite.
     pub(crate) fn second_half_kick(&mut self) -> bool {
         let nodes = self.kicked_nodes();
-        let k = [1.0 / self.density, self.damping, self.dt];
-        verlet::second_half_kick(&mut self.a, &mut self.v, &self.f, k, nodes.into_iter())
+        let k = [1.0 / self.body.density, self.body.damping, self.body.dt];
+        verlet::second_half_kick(
+            &mut self.state.a,
+            &mut self.state.v,
+            &self.state.f,
+            k,
+            nodes.into_iter(),
+        )
     }
 
     /// The right-hand side of every traction condition at the new time (the reference
     /// executor; the team fills it in two parts at once).
     pub(crate) fn traction_rhs_at_new_time(&self) -> Vec<f64> {
         let op = self
+            .body
             .fpm
             .as_ref()
             .expect("a traction solve needs an FPM operator");
@@ -174,8 +193,8 @@ impl<const D: usize> Simulation<D> {
         let rows = op.traction_rows(0..groups);
         let mut rhs = vec![0.0; op.massless_dofs().count()];
         op.traction_rhs(
-            &self.u,
-            self.time + self.dt,
+            &self.state.u,
+            self.state.time + self.body.dt,
             0..groups,
             &mut rhs[rows.clone()],
         );

@@ -36,13 +36,13 @@ impl<const D: usize> Simulation<D> {
         self.begin_step(None);
         let views = self.views();
         // SAFETY: one thread, and the views' arrays are neither moved nor resized in the step.
-        unsafe { views.kick_drift(self.dt, 0..self.n) };
+        unsafe { views.kick_drift(self.body.dt, 0..self.body.n) };
         let (mut motion, mut solved) = (MasslessMotion::default(), Vec::new());
         let mut traction_work = 0.0;
         unsafe { self.prescribe(&views) };
         if self.solves_tractions() {
             let rhs = self.traction_rhs_at_new_time();
-            let energy = self.node_energy.as_mut_ptr();
+            let energy = self.state.node_energy.as_mut_ptr();
             let out = Solved {
                 energy,
                 massless: &mut solved,
@@ -54,7 +54,7 @@ impl<const D: usize> Simulation<D> {
         }
         let mode = KernelMode {
             break_bonds: true,
-            energy: self.energy_now,
+            energy: self.ledger.energy_now,
         };
         unsafe { self.pd_forces(mode) };
         unsafe { self.fpm_forces(mode.energy) };

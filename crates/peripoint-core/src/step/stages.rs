@@ -42,12 +42,12 @@ impl<const D: usize> Simulation<D> {
     /// this step, which v and the next step's displacements get before a massless node
     /// switches.
     pub(crate) fn commit_switches(&mut self, motion: &mut MasslessMotion) -> Result<()> {
-        let (Some(sw), Some((store, _))) = (&mut self.switching, &mut self.pd) else {
+        let (Some(sw), Some((store, _))) = (&mut self.body.switching, &mut self.body.pd) else {
             return Ok(());
         };
-        let new = sw.commit(store, &self.x, &self.u)?;
+        let new = sw.commit(store, &self.body.x, &self.state.u)?;
         if !new.is_empty() {
-            if new.iter().any(|&i| self.massless[i]) {
+            if new.iter().any(|&i| self.body.massless[i]) {
                 self.write_massless_motion(motion, true);
             }
             self.apply_switches(&new)?;
@@ -59,7 +59,7 @@ impl<const D: usize> Simulation<D> {
     /// `drift`, to the next step's displacements (phase 3, before the buffers swap), and
     /// empty it: the massless set must not have changed since the solve that computed it.
     pub(crate) fn write_massless_motion(&mut self, motion: &mut MasslessMotion, drift: bool) {
-        let Some(op) = &self.fpm else { return };
+        let Some(op) = &self.body.fpm else { return };
         if motion.v.is_empty() {
             return;
         }
@@ -67,9 +67,9 @@ impl<const D: usize> Simulation<D> {
         for ((&i, v), d) in op.massless.iter().zip(&motion.v).zip(&motion.drift) {
             let i = i as usize;
             for c in 0..2 {
-                self.v[c][i] = v[c];
+                self.state.v[c][i] = v[c];
                 if drift {
-                    self.u_next[c][i] = d[c];
+                    self.exec.u_next[c][i] = d[c];
                 }
             }
         }
@@ -84,28 +84,32 @@ impl<const D: usize> Simulation<D> {
     /// of their full cell; their work counts with the body loads from now on). The force
     /// chunks are cut anew when the PD zone has grown by a tenth.
     pub(crate) fn apply_switches(&mut self, new: &[usize]) -> Result<()> {
-        let op = self.fpm.as_mut().expect("switching needs an FPM operator");
+        let op = self
+            .body
+            .fpm
+            .as_mut()
+            .expect("switching needs an FPM operator");
         for &i in new {
-            self.is_fpm[i] = false;
-            op.drop_row(self.star_of[i] as usize);
+            self.body.is_fpm[i] = false;
+            op.drop_row(self.body.star_of[i] as usize);
         }
         let released: Vec<u32> = new
             .iter()
-            .filter(|&&i| self.massless[i])
+            .filter(|&&i| self.body.massless[i])
             .map(|&i| i as u32)
             .collect();
         if !released.is_empty() {
-            op.release_massless(self.n, &released)?;
+            op.release_massless(self.body.n, &released)?;
             for &i in &released {
                 let i = i as usize;
-                self.massless[i] = false;
-                self.volume[i] = self.full_volume[i];
+                self.body.massless[i] = false;
+                self.body.volume[i] = self.body.full_volume[i];
                 for f in op
                     .faces
                     .iter()
                     .filter(|f| f.node as usize == i && f.traction != [0.0, 0.0])
                 {
-                    self.loads.push(BodyLoad {
+                    self.body.loads.push(BodyLoad {
                         nodes: vec![i as u32],
                         value: std::array::from_fn(|d| {
                             if d < 2 {
@@ -118,14 +122,19 @@ impl<const D: usize> Simulation<D> {
                     });
                 }
             }
-            self.loaded_faces = op.loaded_massless_faces();
-            self.massless_old.resize(op.massless.len(), [0.0; 2]);
+            self.body.loaded_faces = op.loaded_massless_faces();
+            self.state.massless_old.resize(op.massless.len(), [0.0; 2]);
             // Fewer massless dofs now: an item that read one of them may no longer need to
             // wait for the traction solve, but waiting stays correct and spares recomputing
             // the dependencies (every bond) at each release. A released node drifts with its
             // bond slice's item from now on; one without a bond lane drifts in phase 3.
-            let store = &self.pd.as_ref().expect("switching needs a bond store").0;
-            if let Some(plan) = self.plan.as_mut() {
+            let store = &self
+                .body
+                .pd
+                .as_ref()
+                .expect("switching needs a bond store")
+                .0;
+            if let Some(plan) = self.exec.plan.as_mut() {
                 plan.uncovered.extend(
                     released
                         .iter()
@@ -136,11 +145,11 @@ impl<const D: usize> Simulation<D> {
         // Every bond slice that may get a PD lane is in the plan already (dormant), and a row
         // slice whose last row died is skipped: the chunks are cut anew only when the PD zone
         // has grown enough to unbalance them.
-        if let Some(mut plan) = self.plan.take() {
+        if let Some(mut plan) = self.exec.plan.take() {
             if plan.outgrown(new.len()) {
-                plan.cut(self, self.pool.current_num_threads());
+                plan.cut(self, self.exec.pool.current_num_threads());
             }
-            self.plan = Some(plan);
+            self.exec.plan = Some(plan);
         }
         Ok(())
     }
@@ -154,44 +163,50 @@ impl<const D: usize> Simulation<D> {
     pub(crate) fn begin_step(&mut self, solved: Option<&mut Vec<[f64; 2]>>) {
         // A massless node has no acceleration; nothing else writes it (no force item owns the
         // node, no body load acts on it).
-        if let Some(op) = &self.fpm {
+        if let Some(op) = &self.body.fpm {
             for &i in &op.massless {
                 for d in 0..D {
-                    self.a[d][i as usize] = 0.0;
+                    self.state.a[d][i as usize] = 0.0;
                 }
             }
         }
-        let (dt, t0) = (self.dt, self.time);
+        let (dt, t0) = (self.body.dt, self.state.time);
         let mut work = 0.0;
-        for l in &self.loads {
+        for l in &self.body.loads {
             let amp = 0.5 * (l.amplitude.at(t0) + l.amplitude.at(t0 + dt));
             for &i in &l.nodes {
                 let i = i as usize;
                 let du: f64 = (0..D)
-                    .map(|d| l.value[d] * dt * (self.v[d][i] + 0.5 * dt * self.a[d][i]))
+                    .map(|d| l.value[d] * dt * (self.state.v[d][i] + 0.5 * dt * self.state.a[d][i]))
                     .sum();
-                work += amp * du * self.volume[i];
+                work += amp * du * self.body.volume[i];
             }
         }
-        self.step_work = work;
-        for (p, old) in self.prescribed.iter().zip(self.presc_old.iter_mut()) {
+        self.ledger.step_work = work;
+        for (p, old) in self
+            .body
+            .prescribed
+            .iter()
+            .zip(self.ledger.presc_old.iter_mut())
+        {
             for (o, &i) in old.iter_mut().zip(&p.nodes) {
-                *o = self.u[p.component][i as usize];
+                *o = self.state.u[p.component][i as usize];
             }
         }
-        if let Some(op) = &self.fpm {
+        if let Some(op) = &self.body.fpm {
             match solved {
                 Some(new) if new.len() == op.massless.len() && !new.is_empty() => {
-                    std::mem::swap(&mut self.massless_old, new);
+                    std::mem::swap(&mut self.state.massless_old, new);
                 }
                 _ => {
                     for (k, &i) in op.massless.iter().enumerate() {
-                        self.massless_old[k] = [self.u[0][i as usize], self.u[1 % D][i as usize]];
+                        self.state.massless_old[k] =
+                            [self.state.u[0][i as usize], self.state.u[1 % D][i as usize]];
                     }
                 }
             }
         }
-        self.energy_now = (self.step + 1).is_multiple_of(self.energy_every);
+        self.ledger.energy_now = (self.state.step + 1).is_multiple_of(self.ledger.energy_every);
     }
 
     /// Stage "prescribed motion": the prescribed dofs at the new time (u and v set).
@@ -200,7 +215,7 @@ impl<const D: usize> Simulation<D> {
     /// Writes u and v of the prescribed nodes through `views`; nobody may read or write those
     /// entries meanwhile (the force items that read them wait for the traction stage).
     pub(crate) unsafe fn prescribe(&self, views: &RangeViews<D>) {
-        for p in &self.prescribed {
+        for p in &self.body.prescribed {
             for &i in &p.nodes {
                 let i = i as usize;
                 match p.motion {
@@ -216,7 +231,8 @@ impl<const D: usize> Simulation<D> {
 
     /// Whether the step solves the traction conditions of massless FPM boundary nodes.
     pub(crate) fn solves_tractions(&self) -> bool {
-        self.fpm
+        self.body
+            .fpm
             .as_ref()
             .is_some_and(|op| !op.massless.is_empty() && op.traction_groups() > 0)
     }
@@ -240,15 +256,16 @@ impl<const D: usize> Simulation<D> {
         out: Solved,
     ) -> f64 {
         let op = self
+            .body
             .fpm
             .as_ref()
             .expect("a traction solve needs an FPM operator");
-        let (t0, dt) = (self.time, self.dt);
+        let (t0, dt) = (self.state.time, self.body.dt);
         op.solve_traction_rhs_into(rhs, scratch, |dof, val| {
             *views.u[dof & 1].add(dof >> 1) = val;
         });
         // Over packed arrays (the divisions vectorise), kept there (`MasslessMotion`).
-        let old = &self.massless_old;
+        let old = &self.state.massless_old;
         let solved = out.massless;
         solved.clear();
         solved.extend(
@@ -270,14 +287,14 @@ impl<const D: usize> Simulation<D> {
                 verlet::drift(u[c], verlet::half_kick(v[c], 0.0, 0.5 * dt), dt)
             })
         }));
-        if self.energy_now {
-            op.massless_energy(&self.u, out.energy);
+        if self.ledger.energy_now {
+            op.massless_energy(&self.state.u, out.energy);
         }
         let mut work = 0.0;
-        for &(fi, k) in &self.loaded_faces {
+        for &(fi, k) in &self.body.loaded_faces {
             let f = &op.faces[fi as usize];
             let amp = 0.5 * (f.amplitude.at(t0) + f.amplitude.at(t0 + dt));
-            let area = 2.0 * self.volume[f.node as usize] / f.spacing;
+            let area = 2.0 * self.body.volume[f.node as usize] / f.spacing;
             let (u, o) = (solved[k as usize], old[k as usize]);
             for c in 0..2 {
                 work += amp * f.traction[c] * (u[c] - o[c]) * area;
@@ -291,70 +308,48 @@ impl<const D: usize> Simulation<D> {
     /// crack that reached an FPM node, runaway energy); `finite`: whether the kick found every
     /// velocity finite.
     pub(crate) fn end_step(&mut self, finite: bool, traction_work: f64) -> Result<()> {
-        let dt = self.dt;
-        self.time += dt;
-        self.step += 1;
-        let inv_rho = 1.0 / self.density;
-        for l in &self.loads {
-            let amp = l.amplitude.at(self.time) * inv_rho;
+        let dt = self.body.dt;
+        self.state.time += dt;
+        self.state.step += 1;
+        let inv_rho = 1.0 / self.body.density;
+        for l in &self.body.loads {
+            let amp = l.amplitude.at(self.state.time) * inv_rho;
             for &i in &l.nodes {
                 for d in 0..D {
                     let da = amp * l.value[d];
-                    self.a[d][i as usize] += da;
-                    let v = &mut self.v[d][i as usize];
+                    self.state.a[d][i as usize] += da;
+                    let v = &mut self.state.v[d][i as usize];
                     *v = verlet::half_kick(*v, da, 0.5 * dt);
                 }
             }
         }
         // Prescribed dofs: reaction -(f + b), zero acceleration; the work of the reactions is
         // trapezoidal over the step.
-        std::mem::swap(&mut self.reaction, &mut self.reaction_old);
-        let mut work = self.step_work + traction_work;
-        for (k, p) in self.prescribed.iter().enumerate() {
+        std::mem::swap(&mut self.ledger.reaction, &mut self.ledger.reaction_old);
+        let mut work = self.ledger.step_work + traction_work;
+        for (k, p) in self.body.prescribed.iter().enumerate() {
             for (m, &i) in p.nodes.iter().enumerate() {
                 let i = i as usize;
-                self.reaction[k][m] = -self.a[p.component][i] * self.density;
-                self.a[p.component][i] = 0.0;
-                let du = self.u[p.component][i] - self.presc_old[k][m];
-                work += 0.5 * (self.reaction_old[k][m] + self.reaction[k][m]) * du * self.volume[i];
+                self.ledger.reaction[k][m] = -self.state.a[p.component][i] * self.body.density;
+                self.state.a[p.component][i] = 0.0;
+                let du = self.state.u[p.component][i] - self.ledger.presc_old[k][m];
+                work += 0.5
+                    * (self.ledger.reaction_old[k][m] + self.ledger.reaction[k][m])
+                    * du
+                    * self.body.volume[i];
             }
         }
-        self.external_work += work;
+        self.ledger.external_work += work;
         self.apply_prescribed();
         if !finite {
             return Err(PeriError::Diverged {
-                step: self.step,
-                time: self.time,
+                step: self.state.step,
+                time: self.state.time,
                 what: "a velocity became NaN or infinite".into(),
             });
         }
-        if self.energy_now {
-            // Only a raised flag can leave a count (switching lowers it with the counts).
-            if let Some((bonds, _)) = self.pd.as_ref().filter(|(b, _)| b.any_broke_to_fpm.get()) {
-                if let Some(i) = bonds.broken_to_fpm[..self.n].iter().position(|&c| c > 0) {
-                    return Err(PeriError::CrackReachedFpm {
-                        step: self.step,
-                        time: self.time,
-                        position: (0..D).map(|d| self.x[d][i]).collect(),
-                    });
-                }
-            }
-            let s = self.sample();
-            self.history.push(s);
-            let budget = self.initial_energy + self.external_work.abs();
-            if s.kinetic + s.elastic > 10.0 * budget + 1e-300
-                || !(s.kinetic + s.elastic).is_finite()
-            {
-                return Err(PeriError::Diverged {
-                    step: self.step,
-                    time: self.time,
-                    what: format!(
-                        "kinetic + elastic energy {:.3e} J exceeds ten times the energy put in ({:.3e} J)",
-                        s.kinetic + s.elastic,
-                        budget
-                    ),
-                });
-            }
+        if self.ledger.energy_now {
+            self.record_energy_sample()?;
         }
         Ok(())
     }

@@ -1,0 +1,457 @@
+//! Setting a body up from a `BodySetup`: the thread pool, the node kinds, the bonds, the FPM
+//! operator, the time step, the initial fields, then the forces and energy at t = 0. One
+//! function per part; `Simulation::new` runs them in order.
+//!
+//! The case schema (python/peripoint/case.py) validates what a user writes; the checks here are
+//! those only the engine can make (the machine's cores, the stable step of this discretisation,
+//! node indices against this cloud) and the preconditions of a `BodySetup` built in Rust.
+
+use super::body::Body;
+use super::diagnostics::EnergyLedger;
+use super::state::State;
+use super::{zeros, BodySetup, FpmModel, PdModel, Simulation};
+use crate::bonds::{BondSpec, BondStore};
+use crate::error::{PeriError, Result};
+use crate::fpm::{BoundaryMode, FpmOperator};
+use crate::geometry::NodeCloud;
+use crate::loads::{self, BodyLoad};
+use crate::material::PdMaterial;
+use crate::neighbours::find_families;
+use crate::runtime::Executor;
+use crate::switching::Switching;
+
+impl<const D: usize> Simulation<D> {
+    pub fn new(setup: BodySetup<D>) -> Result<Self> {
+        let n = setup.cloud.len();
+        check_setup(&setup)?;
+        let pool = thread_pool(setup.threads)?;
+        let fixed = fixed_dofs(&setup);
+        let mut is_fpm = node_kinds(&setup)?;
+        let pd_mask: Vec<bool> = is_fpm.iter().map(|f| !f).collect();
+        let horizon = setup.pd.as_ref().map_or(0.0, |p| p.horizon);
+        let (coupled, adaptive) = (setup.fpm.is_some(), setup.switching.is_some());
+        let mut padded_x = None;
+        let pd = match setup.pd {
+            Some(model) => {
+                let fixed_zone = (coupled && !adaptive).then_some(&pd_mask[..]);
+                let active = adaptive.then_some(&pd_mask[..]);
+                let (bonds, material, x) =
+                    pool.install(|| build_pd(&setup.cloud, model, fixed_zone, active))?;
+                padded_x = Some(x);
+                Some((bonds, material))
+            }
+            None => None,
+        };
+        let mut volume = setup.cloud.volumes.clone();
+        let mut loads = setup.loads;
+        let fpm = match setup.fpm {
+            Some(model) => {
+                let op = pool.install(|| build_fpm(&setup.cloud, &is_fpm, &model, &fixed))?;
+                // The control volume of a node on k faces is 2^-k of its cell.
+                for (k, &s) in op.stars().iter().enumerate() {
+                    volume[s as usize] *= 0.5f64.powi(op.face_count[k] as i32);
+                }
+                if model.boundary == BoundaryMode::Fic {
+                    loads.extend(fic_traction_loads(&model));
+                }
+                Some(op)
+            }
+            None => None,
+        };
+        is_fpm.truncate(n);
+        let padded = pd.as_ref().map_or(n, |(b, _)| b.padded_nodes());
+        let x: [Vec<f64>; D] = padded_x.unwrap_or_else(|| setup.cloud.coords.clone());
+        let (dt_stable_pd, dt_stable_fpm) =
+            stable_steps(&pool, &pd, &fpm, setup.density, n, &fixed);
+        let dt_stable = dt_stable_pd.min(dt_stable_fpm);
+        let dt = time_step(setup.dt, setup.safety_factor, dt_stable)?;
+        volume.resize(padded, 0.0);
+        let mut massless = vec![false; n];
+        if let Some(op) = &fpm {
+            for &i in &op.massless {
+                massless[i as usize] = true;
+            }
+        }
+        let reaction: Vec<Vec<f64>> = setup
+            .prescribed
+            .iter()
+            .map(|p| vec![0.0; p.nodes.len()])
+            .collect();
+        let body = Body {
+            n,
+            x,
+            volume,
+            full_volume: setup.cloud.volumes.clone(),
+            density: setup.density,
+            damping: setup.damping,
+            massless,
+            is_fpm,
+            star_of: Vec::new(),
+            loaded_faces: fpm
+                .as_ref()
+                .map_or_else(Vec::new, |op| op.loaded_massless_faces()),
+            loads,
+            prescribed: setup.prescribed,
+            switching: None,
+            dt,
+            dt_stable,
+            dt_stable_pd,
+            dt_stable_fpm,
+            pd,
+            fpm,
+        };
+        let state = State {
+            u: initial_field(
+                setup.initial_displacement,
+                n,
+                padded,
+                "initial displacement",
+            )?,
+            v: initial_field(setup.initial_velocity, n, padded, "initial velocity")?,
+            a: zeros::<D>(padded),
+            f: zeros::<D>(padded),
+            node_energy: vec![0.0; padded],
+            step: 0,
+            time: 0.0,
+            massless_old: vec![[0.0; 2]; body.fpm.as_ref().map_or(0, |op| op.massless.len())],
+        };
+        let ledger = EnergyLedger {
+            energy_every: setup.energy_every,
+            energy_now: false,
+            step_work: 0.0,
+            external_work: 0.0,
+            initial_energy: 0.0,
+            history: Vec::new(),
+            reaction_old: reaction.clone(),
+            presc_old: reaction.clone(),
+            reaction,
+        };
+        let exec = Executor {
+            pool,
+            team: None,
+            plan: None,
+            u_next: std::array::from_fn(|_| Vec::new()),
+            drift_split: n / 2,
+            phase_seconds: [0.0; crate::runtime::clock::PHASES],
+            traction_rhs: Vec::new(),
+            traction_work: Vec::new(),
+            force_scratch: (std::array::from_fn(|_| Vec::new()), Vec::new()),
+        };
+        let mut sim = Simulation {
+            body,
+            state,
+            ledger,
+            exec,
+            fresh_bonds: None,
+        };
+        if let Some(sw) = setup.switching {
+            sim.start_switching(sw, horizon)?;
+        }
+        sim.start();
+        Ok(sim)
+    }
+
+    /// The switching front of a coupled body, with the nodes that may switch: a massless
+    /// boundary node switches with its traction turned into a PD body force; other boundary
+    /// nodes (partly held, or FIC rows) keep their FPM rows.
+    fn start_switching(
+        &mut self,
+        setup: crate::switching::SwitchingSetup,
+        horizon: f64,
+    ) -> Result<()> {
+        let body = &mut self.body;
+        let (Some((bonds, _)), Some(op)) = (&body.pd, &body.fpm) else {
+            return Ok(());
+        };
+        let mut switchable = body.is_fpm.clone();
+        body.star_of = vec![u32::MAX; body.n];
+        for (k, &star) in op.stars().iter().enumerate() {
+            body.star_of[star as usize] = k as u32;
+            switchable[star as usize] &= op.face_count[k] == 0 || body.massless[star as usize];
+        }
+        body.switching = Some(Switching::new(setup, bonds, switchable, horizon)?);
+        Ok(())
+    }
+
+    /// The state at t = 0: prescribed motion, the tractions of the massless boundary nodes, the
+    /// forces and the first energy sample (the runaway check's reference).
+    fn start(&mut self) {
+        self.apply_prescribed();
+        if let Some(op) = &self.body.fpm {
+            let (rhs, work) = (&mut self.exec.traction_rhs, &mut self.exec.traction_work);
+            op.enforce_tractions(&mut self.state.u, 0.0, rhs, work);
+        }
+        self.update_forces(true);
+        let e0 = self.sample();
+        self.ledger.initial_energy = e0.kinetic + e0.elastic;
+        self.ledger.history.push(e0);
+    }
+}
+
+/// Preconditions of a setup that no later part checks.
+fn check_setup<const D: usize>(setup: &BodySetup<D>) -> Result<()> {
+    let n = setup.cloud.len();
+    if n == 0 {
+        return Err(PeriError::input("geometry", "the body has no nodes"));
+    }
+    if !(setup.density.is_finite() && setup.density > 0.0) {
+        return Err(PeriError::input(
+            "material.density",
+            "must be a positive number in kg/m^3",
+        ));
+    }
+    if !(setup.safety_factor > 0.0 && setup.safety_factor <= 1.0) {
+        return Err(PeriError::input("time.safety_factor", "must lie in (0, 1]"));
+    }
+    if setup.energy_every == 0 {
+        return Err(PeriError::input(
+            "output.energy_every",
+            "must be at least 1 step",
+        ));
+    }
+    if !(setup.damping.is_finite() && setup.damping >= 0.0) {
+        return Err(PeriError::input("time.damping", "must be >= 0 (1/s)"));
+    }
+    if setup.switching.is_some() && !(setup.pd.is_some() && setup.fpm.is_some()) {
+        return Err(PeriError::input(
+            "switching.enabled",
+            "switching needs a coupled body (model.kind = \"coupled\")",
+        ));
+    }
+    if setup.fpm.is_some() && D != 2 {
+        return Err(PeriError::input(
+            "model",
+            "the FPM is implemented in 2D only",
+        ));
+    }
+    loads::validate(&setup.loads, &setup.prescribed, n)
+}
+
+/// The pool of `threads` workers (0: one per core).
+fn thread_pool(threads: usize) -> Result<std::sync::Arc<rayon::ThreadPool>> {
+    let cores = std::thread::available_parallelism().map_or(1, |t| t.get());
+    let threads = if threads == 0 { cores } else { threads };
+    // The time loop's threads spin while they wait for each other: far more threads than
+    // cores only slows a run down (and thousands exhaust the machine).
+    if threads > 4 * cores {
+        return Err(PeriError::input(
+            "run.threads",
+            format!(
+                "{threads} is more than 4 x the {cores} cores of this machine; use 0 for all cores"
+            ),
+        ));
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| PeriError::input("run.threads", e.to_string()))?;
+    Ok(std::sync::Arc::new(pool))
+}
+
+/// Per node, which in-plane components are prescribed (the FPM's Dirichlet rows).
+fn fixed_dofs<const D: usize>(setup: &BodySetup<D>) -> Vec<[bool; 2]> {
+    let mut fixed = vec![[false; 2]; setup.cloud.len()];
+    for p in &setup.prescribed {
+        for &i in &p.nodes {
+            if p.component < 2 {
+                fixed[i as usize][p.component] = true;
+            }
+        }
+    }
+    fixed
+}
+
+/// Node kind, FPM (true) or PD: all PD, all FPM, or on one cloud `fpm_nodes` FPM and every
+/// other node PD (Shojaei et al. 2016).
+fn node_kinds<const D: usize>(setup: &BodySetup<D>) -> Result<Vec<bool>> {
+    let n = setup.cloud.len();
+    match (&setup.pd, &setup.fpm) {
+        (Some(_), None) => Ok(vec![false; n]),
+        (None, Some(_)) => Ok(vec![true; n]),
+        (Some(_), Some(_)) => {
+            let mut is_fpm = vec![false; n];
+            for &i in &setup.fpm_nodes {
+                *is_fpm
+                    .get_mut(i as usize)
+                    .ok_or_else(|| PeriError::input("model", "FPM node index out of range"))? =
+                    true;
+            }
+            if is_fpm.iter().all(|&f| f) || !is_fpm.iter().any(|&f| f) {
+                return Err(PeriError::input(
+                    "pd_zone",
+                    "a coupled body needs both PD and FPM nodes; the PD zones select none or every node",
+                ));
+            }
+            Ok(is_fpm)
+        }
+        (None, None) => Err(PeriError::input(
+            "model",
+            "give a PD model, an FPM model or both",
+        )),
+    }
+}
+
+/// The PD bond store and the positions padded to its slices. `pd_nodes`: the PD nodes of a
+/// fixed partition (the others get no family); `active`: those of an adaptive one (every node
+/// gets its family, the FPM ones inactive until they switch).
+fn build_pd<const D: usize>(
+    cloud: &NodeCloud<D>,
+    pd: PdModel<D>,
+    pd_nodes: Option<&[bool]>,
+    active: Option<&[bool]>,
+) -> Result<(BondStore, PdMaterial, [Vec<f64>; D])> {
+    if !(pd.horizon.is_finite() && pd.horizon > 0.0) {
+        return Err(PeriError::input(
+            "discretization.horizon",
+            "must be a positive length in m",
+        ));
+    }
+    if !(pd.spacing.is_finite() && pd.spacing > 0.0 && pd.spacing < pd.horizon) {
+        return Err(PeriError::input(
+            "discretization.horizon",
+            format!(
+                "must exceed the grid spacing {:.4e} m (use 3 to 4 spacings)",
+                pd.spacing
+            ),
+        ));
+    }
+    let spec = BondSpec {
+        law: pd.material,
+        horizon: pd.horizon,
+        spacing: pd.spacing,
+        cuts: &pd.cuts,
+        no_fail: &pd.no_fail,
+        breaking: pd.breaking,
+        pd_nodes,
+        active,
+    };
+    let families = find_families(cloud, pd.horizon + 0.5 * pd.spacing);
+    let (bonds, x) = BondStore::build(cloud, &families, &spec)?;
+    Ok((bonds, pd.material, x))
+}
+
+/// The FPM operator over the FPM nodes (`is_fpm`) of the cloud.
+fn build_fpm<const D: usize>(
+    cloud: &NodeCloud<D>,
+    is_fpm: &[bool],
+    fpm: &FpmModel,
+    fixed: &[[bool; 2]],
+) -> Result<FpmOperator> {
+    let cloud2 = NodeCloud::<2> {
+        coords: [cloud.coords[0].clone(), cloud.coords[1].clone()],
+        volumes: cloud.volumes.clone(),
+    };
+    let stars: Vec<u32> = (0..cloud.len() as u32)
+        .filter(|&i| is_fpm[i as usize])
+        .collect();
+    FpmOperator::build(
+        &cloud2,
+        &stars,
+        fpm.cloud_size,
+        fpm.weight,
+        fpm.spacing,
+        &fpm.cuts,
+        &fpm.faces,
+        fpm.elastic,
+        fpm.boundary,
+        fixed,
+    )
+}
+
+/// Under FIC boundary rows, the known part (2/h_f) t of the stabilised boundary equation is a
+/// load on the face's node (Oñate et al. 2001).
+fn fic_traction_loads<const D: usize>(fpm: &FpmModel) -> Vec<BodyLoad<D>> {
+    fpm.faces
+        .iter()
+        .filter(|f| f.traction != [0.0, 0.0])
+        .map(|f| {
+            let k = 2.0 / f.spacing;
+            BodyLoad {
+                nodes: vec![f.node],
+                value: std::array::from_fn(|d| if d < 2 { k * f.traction[d] } else { 0.0 }),
+                amplitude: f.amplitude,
+            }
+        })
+        .collect()
+}
+
+/// The stable steps of the PD part (Silling & Askari 2005: dt_crit = min_i sqrt(2 rho /
+/// sum_j c beta V_j / |xi|)) and of the FPM part (Verlet is stable for dt <= 2 / sqrt(rho(M^-1
+/// K)), the spectral radius by power iteration); infinite for a part that is absent.
+fn stable_steps(
+    pool: &rayon::ThreadPool,
+    pd: &Option<(BondStore, PdMaterial)>,
+    fpm: &Option<FpmOperator>,
+    density: f64,
+    n: usize,
+    fixed: &[[bool; 2]],
+) -> (f64, f64) {
+    let dt_pd = pd.as_ref().map_or(f64::INFINITY, |(b, _)| {
+        b.stiffness_sum[..n]
+            .iter()
+            .filter(|&&k| k > 0.0)
+            .map(|&k| (2.0 * density / k).sqrt())
+            .fold(f64::INFINITY, f64::min)
+    });
+    let dt_fpm = fpm.as_ref().map_or(f64::INFINITY, |op| {
+        let lambda = pool.install(|| op.spectral_radius(density, n, fixed));
+        if lambda > 0.0 {
+            2.0 / lambda.sqrt()
+        } else {
+            f64::INFINITY
+        }
+    });
+    (dt_pd, dt_fpm)
+}
+
+/// The time step: the one asked for if it is stable, else `safety_factor` times the stable one.
+fn time_step(asked: Option<f64>, safety_factor: f64, dt_stable: f64) -> Result<f64> {
+    if !dt_stable.is_finite() {
+        return Err(PeriError::input(
+            "discretization.horizon",
+            "no node has any bond; the horizon is too small",
+        ));
+    }
+    let dt = match asked {
+        Some(dt) if !(dt.is_finite() && dt > 0.0) => {
+            return Err(PeriError::input(
+                "time.dt",
+                format!("must be a positive time in s, got {dt}"),
+            ))
+        }
+        Some(dt) if dt > dt_stable => return Err(PeriError::UnstableTimeStep { dt, dt_stable }),
+        Some(dt) => dt,
+        None => safety_factor * dt_stable,
+    };
+    if !(dt > 0.0) {
+        return Err(PeriError::input(
+            "time.dt",
+            format!(
+                "the stable time step is {dt_stable:.3e} s, too small to step with; check material.E, material.density and the spacing"
+            ),
+        ));
+    }
+    Ok(dt)
+}
+
+/// An initial displacement or velocity field (zero if not given), padded.
+fn initial_field<const D: usize>(
+    given: Option<[Vec<f64>; D]>,
+    n: usize,
+    padded: usize,
+    key: &str,
+) -> Result<[Vec<f64>; D]> {
+    let mut field = zeros::<D>(padded);
+    if let Some(init) = given {
+        for d in 0..D {
+            if init[d].len() != n || init[d].iter().any(|c| !c.is_finite()) {
+                return Err(PeriError::input(
+                    key,
+                    format!("needs {n} finite values per component"),
+                ));
+            }
+            field[d][..n].copy_from_slice(&init[d]);
+        }
+    }
+    Ok(field)
+}
