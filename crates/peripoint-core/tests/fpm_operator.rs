@@ -1,0 +1,725 @@
+//! The FPM operator (`fpm::FpmOperator`; SPEC 2) against linear elasticity:
+//! - affine fields (patch test): every Navier row gives zero force, to round-off;
+//! - quadratic fields: every row gives the constant body force of Navier's equation
+//!   f = (lambda + mu) grad div u + mu lap u, with lambda = E nu / (1 - nu^2) in plane stress
+//!   and E nu / ((1 + nu)(1 - 2 nu)) in plane strain (mu = E / (2 (1 + nu)));
+//! - stresses are sigma = D eps of the field at the star (exact for quadratic fields);
+//! - boundary rows: the FIC rows add -(2/h) sigma n per face; the collocated traction
+//!   conditions reproduce the affine field that satisfies them;
+//! - the spectral radius that sets the stable step bounds the interior operator's Fourier
+//!   symbol from below and reaches it, and a run at 0.99 of that step stays bounded;
+//! - a coupled body passes the ghost-force test of SPEC 3.2.
+//!
+//! Round-off bound (per star k, `Bound`): the rows come from a QR least-squares fit, so the
+//! weights carry a relative error ~ eps sqrt(cond(A)), and a row's sum over its N members
+//! another N eps; both act on sum_m |B_m| |u_m| (B_m the member's 2x2 block, u_m its
+//! displacement). The bound is eps (N + 16 sqrt(cond_max)) sum_m |B_m| |u_m|: ~1e-12 of that
+//! sum here, while the forces of the quadratic fields are ~1e-3 of it and a wrong modulus
+//! changes them by tens of percent. Run with `cargo test --release`.
+
+// Index loops over nodes and components, as the equations are written.
+#![allow(clippy::needless_range_loop)]
+
+use peripoint_core::fpm::{BoundaryMode, Face, FpmOperator, WeightParams};
+use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, NodeCloud};
+use peripoint_core::loads::{Amplitude, Motion, Prescribed};
+use peripoint_core::material::{Elasticity, Plane, Pmb};
+use peripoint_core::{BodySetup, FpmModel, PdModel, Simulation};
+
+const E: f64 = 65e9;
+const NU: f64 = 1.0 / 3.0;
+const RHO: f64 = 2235.0;
+const EPS: f64 = f64::EPSILON;
+
+/// Lamé constants of the 2D model, written from the textbook (not from `Elasticity`).
+fn lame(plane: Plane) -> (f64, f64) {
+    let mu = E / (2.0 * (1.0 + NU));
+    let lambda = match plane {
+        Plane::Stress => E * NU / (1.0 - NU * NU),
+        Plane::Strain => E * NU / ((1.0 + NU) * (1.0 - 2.0 * NU)),
+    };
+    (lambda, mu)
+}
+
+/// sigma = (s_xx, s_yy, s_xy) = lambda tr(eps) I + 2 mu eps, grad = (u_x,x, u_x,y, u_y,x, u_y,y).
+fn stress(plane: Plane, g: [f64; 4]) -> [f64; 3] {
+    let (l, m) = lame(plane);
+    let tr = g[0] + g[3];
+    [
+        l * tr + 2.0 * m * g[0],
+        l * tr + 2.0 * m * g[3],
+        m * (g[1] + g[2]),
+    ]
+}
+
+struct Rng(u64);
+
+impl Rng {
+    fn sym(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+    }
+}
+
+const H: f64 = 1e-3;
+const NX: usize = 21;
+const NY: usize = 17;
+
+/// A 21 x 17 vertex grid, h = 1 mm (its edges are nodes, so faces sit on them); `perturb`
+/// moves the nodes off the grid by up to that many spacings (the edges stay straight).
+fn cloud(perturb: f64) -> NodeCloud<2> {
+    let (mut c, _) = regular_grid_2d(
+        [0.0, 0.0],
+        [(NX - 1) as f64 * H, (NY - 1) as f64 * H],
+        [NX, NY],
+        Centring::Vertex,
+        1e-3,
+    )
+    .unwrap();
+    let mut rng = Rng(17);
+    for i in 0..c.len() {
+        let (col, row) = (i % NX, i / NX);
+        let (dx, dy) = (perturb * H * rng.sym(), perturb * H * rng.sym());
+        if col != 0 && col != NX - 1 {
+            c.coords[0][i] += dx;
+        }
+        if row != 0 && row != NY - 1 {
+            c.coords[1][i] += dy;
+        }
+    }
+    c
+}
+
+/// The four edges as traction-free faces (corners get two), outward normals, h_f = h.
+fn faces(c: &NodeCloud<2>) -> Vec<Face> {
+    let mut f = Vec::new();
+    for i in 0..c.len() {
+        let (col, row) = (i % NX, i / NX);
+        let mut add = |normal: [f64; 2]| {
+            f.push(Face {
+                node: i as u32,
+                normal,
+                spacing: H,
+                traction: [0.0, 0.0],
+                amplitude: Amplitude::Step,
+            })
+        };
+        if col == 0 {
+            add([-1.0, 0.0]);
+        }
+        if col == NX - 1 {
+            add([1.0, 0.0]);
+        }
+        if row == 0 {
+            add([0.0, -1.0]);
+        }
+        if row == NY - 1 {
+            add([0.0, 1.0]);
+        }
+    }
+    f
+}
+
+fn operator(
+    c: &NodeCloud<2>,
+    size: usize,
+    faces: &[Face],
+    mode: BoundaryMode,
+    plane: Plane,
+    fixed: &[[bool; 2]],
+) -> FpmOperator {
+    let stars: Vec<u32> = (0..c.len() as u32).collect();
+    FpmOperator::build(
+        c,
+        &stars,
+        size,
+        WeightParams::default(),
+        H,
+        &[],
+        faces,
+        Elasticity::isotropic_2d(E, NU, plane).unwrap(),
+        mode,
+        fixed,
+    )
+    .unwrap()
+}
+
+/// Round-off bounds per star (see the module doc).
+struct Bound {
+    force: Vec<f64>,
+    gradient: Vec<f64>,
+}
+
+impl Bound {
+    fn new(op: &FpmOperator, u: &[Vec<f64>]) -> Self {
+        let e = op.elastic;
+        let block = e.c11.abs() + e.c12.abs() + 2.0 * e.c66.abs();
+        let k = 16.0 * op.rows.worst_condition.sqrt();
+        let mut force = Vec::new();
+        let mut gradient = Vec::new();
+        for s in 0..op.stars().len() {
+            let (a, b) = (op.clouds.offsets[s], op.clouds.offsets[s + 1]);
+            let (mut f, mut g) = (0.0, 0.0);
+            for (m, w) in op.clouds.members[a..b].iter().zip(&op.rows.weights[a..b]) {
+                let um = u[0][*m as usize].abs().max(u[1][*m as usize].abs());
+                f += block * (w[2].abs() + w[3].abs() + w[4].abs()) * um;
+                g += (w[0].abs() + w[1].abs()) * um;
+            }
+            let scale = EPS * ((b - a) as f64 + k);
+            force.push(scale * f);
+            gradient.push(scale * g);
+        }
+        Bound { force, gradient }
+    }
+}
+
+/// u = u0 + G x.
+fn affine(c: &NodeCloud<2>, u0: [f64; 2], g: [f64; 4]) -> [Vec<f64>; 2] {
+    let (x, y) = (&c.coords[0], &c.coords[1]);
+    [
+        (0..c.len())
+            .map(|i| u0[0] + g[0] * x[i] + g[1] * y[i])
+            .collect(),
+        (0..c.len())
+            .map(|i| u0[1] + g[2] * x[i] + g[3] * y[i])
+            .collect(),
+    ]
+}
+
+/// A quadratic field about (xc, yc): u_x = a0 X^2 + a1 X Y + a2 Y^2 + G0 X + G1 Y + c,
+/// u_y = b0 X^2 + b1 X Y + b2 Y^2 + G2 X + G3 Y + c' (X = x - xc, Y = y - yc); returns the
+/// field, its gradient at each node and its Navier force (constant).
+#[allow(clippy::type_complexity)]
+fn quadratic(
+    c: &NodeCloud<2>,
+    a: [f64; 3],
+    b: [f64; 3],
+    plane: Plane,
+) -> ([Vec<f64>; 2], Vec<[f64; 4]>, [f64; 2]) {
+    let (xc, yc) = (0.5 * (NX - 1) as f64 * H, 0.5 * (NY - 1) as f64 * H);
+    let g = [3e-4, -1e-4, 2e-4, -5e-4];
+    let n = c.len();
+    let mut u = [vec![0.0; n], vec![0.0; n]];
+    let mut grad = vec![[0.0; 4]; n];
+    for i in 0..n {
+        let (x, y) = (c.coords[0][i] - xc, c.coords[1][i] - yc);
+        u[0][i] = a[0] * x * x + a[1] * x * y + a[2] * y * y + g[0] * x + g[1] * y + 2e-6;
+        u[1][i] = b[0] * x * x + b[1] * x * y + b[2] * y * y + g[2] * x + g[3] * y - 1e-6;
+        grad[i] = [
+            2.0 * a[0] * x + a[1] * y + g[0],
+            a[1] * x + 2.0 * a[2] * y + g[1],
+            2.0 * b[0] * x + b[1] * y + g[2],
+            b[1] * x + 2.0 * b[2] * y + g[3],
+        ];
+    }
+    // grad div u = (u_x,xx + u_y,xy, u_x,xy + u_y,yy), lap u = (u_x,xx + u_x,yy, ...).
+    let (l, m) = lame(plane);
+    let div_grad = [2.0 * a[0] + b[1], a[1] + 2.0 * b[2]];
+    let lap = [2.0 * a[0] + 2.0 * a[2], 2.0 * b[0] + 2.0 * b[2]];
+    let f = [
+        (l + m) * div_grad[0] + m * lap[0],
+        (l + m) * div_grad[1] + m * lap[1],
+    ];
+    (u, grad, f)
+}
+
+fn apply(op: &FpmOperator, u: &[Vec<f64>; 2]) -> [Vec<f64>; 2] {
+    let n = u[0].len();
+    let mut f = [vec![f64::NAN; n], vec![f64::NAN; n]];
+    op.apply(u, &mut f);
+    f
+}
+
+#[test]
+fn affine_fields_give_zero_force_in_every_navier_row() {
+    let none = vec![[false; 2]; NX * NY];
+    for perturb in [0.0, 0.25] {
+        let c = cloud(perturb);
+        for size in [9, 13] {
+            for plane in [Plane::Stress, Plane::Strain] {
+                // No faces: every node, edges included, takes a (one-sided) Navier row.
+                let op = operator(&c, size, &[], BoundaryMode::Collocation, plane, &none);
+                for (u0, g) in [
+                    ([1e-5, -2e-5], [1e-3, 0.0, 0.0, 0.0]),
+                    ([0.0, 0.0], [0.0, 5e-4, 5e-4, 0.0]),
+                    ([3e-6, 4e-6], [2e-4, -7e-4, 3e-4, -1e-3]),
+                ] {
+                    let u = affine(&c, u0, g);
+                    let f = apply(&op, &u);
+                    let bound = Bound::new(&op, &u);
+                    // The bound is far below a single member's share E |G| / h: 2e-9 of it on
+                    // the grid, 1e-7 on the perturbed cloud (cond(A) 2e6 for 9 nodes); the
+                    // errors themselves are below 1e-12 of it.
+                    let term = E * g.iter().fold(0.0f64, |m, v| m.max(v.abs())) / H;
+                    for i in 0..c.len() {
+                        assert!(bound.force[i] < 1e-6 * term);
+                        for d in 0..2 {
+                            assert!(
+                                f[d][i].abs() <= bound.force[i],
+                                "perturb {perturb} size {size} node {i}: f{d} = {:e} > {:e}",
+                                f[d][i],
+                                bound.force[i]
+                            );
+                        }
+                    }
+                    // Stresses: D eps of the field at every star.
+                    let sigma = op.stresses(&u);
+                    let want = stress(plane, g);
+                    for (i, s) in sigma.iter().enumerate() {
+                        for q in 0..3 {
+                            let tol = (E / (1.0 - 2.0 * NU)) * 4.0 * bound.gradient[i];
+                            assert!(
+                                (s[q] - want[q]).abs() <= tol,
+                                "node {i} sigma{q}: {:e} vs {:e}",
+                                s[q],
+                                want[q]
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn quadratic_fields_give_the_navier_body_force() {
+    let none = vec![[false; 2]; NX * NY];
+    for perturb in [0.0, 0.25] {
+        let c = cloud(perturb);
+        for size in [9, 13] {
+            for plane in [Plane::Stress, Plane::Strain] {
+                let op = operator(&c, size, &[], BoundaryMode::Collocation, plane, &none);
+                for (a, b) in [
+                    ([1.0, 0.0, 0.0], [0.0, 0.0, 0.0]),
+                    ([0.0, 0.0, 0.0], [0.0, 1.0, 0.0]),
+                    ([0.3, -0.7, 0.2], [-0.4, 0.5, 0.9]),
+                ] {
+                    let (u, grad, want) = quadratic(&c, a, b, plane);
+                    let f = apply(&op, &u);
+                    let bound = Bound::new(&op, &u);
+                    let size_of = want[0].abs().max(want[1].abs());
+                    for i in 0..c.len() {
+                        // The bound leaves the force meaningful: below 1e-6 of it.
+                        assert!(bound.force[i] < 1e-6 * size_of, "{}", bound.force[i]);
+                        for d in 0..2 {
+                            assert!(
+                                (f[d][i] - want[d]).abs() <= bound.force[i],
+                                "perturb {perturb} size {size} {plane:?} node {i}: f{d} = {:e}, \
+                                 Navier {:e}, bound {:e}",
+                                f[d][i],
+                                want[d],
+                                bound.force[i]
+                            );
+                        }
+                    }
+                    // Stresses at each star: D eps(x_star), the gradient rows exact for quadratics.
+                    for (i, s) in op.stresses(&u).iter().enumerate() {
+                        let w = stress(plane, grad[i]);
+                        let tol = (E / (1.0 - 2.0 * NU)) * 4.0 * bound.gradient[i];
+                        for q in 0..3 {
+                            assert!((s[q] - w[q]).abs() <= tol, "node {i} sigma{q}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn the_plane_stress_operator_is_not_the_plane_strain_one() {
+    // The comparison above tells wrong operators apart: the plane-stress operator misses the
+    // plane-strain Navier force (lambda smaller by (1 - 2 nu)/(1 - nu) = 1/2) by far more than
+    // the bound, and a factor 2 or a lost grad div coupling would miss by as much.
+    let c = cloud(0.0);
+    let none = vec![[false; 2]; NX * NY];
+    let op = operator(&c, 13, &[], BoundaryMode::Collocation, Plane::Stress, &none);
+    let (a, b) = ([0.3, -0.7, 0.2], [-0.4, 0.5, 0.9]);
+    let (u, _, strain) = quadratic(&c, a, b, Plane::Strain);
+    let (_, _, stress_force) = quadratic(&c, a, b, Plane::Stress);
+    let f = apply(&op, &u);
+    let bound = Bound::new(&op, &u);
+    let centre = (NY / 2) * NX + NX / 2;
+    let miss = |want: [f64; 2]| {
+        (0..2)
+            .map(|d| (f[d][centre] - want[d]).abs())
+            .fold(0.0, f64::max)
+    };
+    assert!(miss(stress_force) <= bound.force[centre]);
+    assert!(miss(strain) > 1e6 * bound.force[centre]);
+    assert!(miss([2.0 * stress_force[0], 2.0 * stress_force[1]]) > 1e6 * bound.force[centre]);
+    // Without the grad div coupling (lambda + mu -> mu).
+    let (l, m) = lame(Plane::Stress);
+    let k = m / (l + m);
+    let uncoupled = [
+        stress_force[0] - (1.0 - k) * (l + m) * (2.0 * a[0] + b[1]),
+        stress_force[1] - (1.0 - k) * (l + m) * (a[1] + 2.0 * b[2]),
+    ];
+    assert!(miss(uncoupled) > 1e6 * bound.force[centre]);
+}
+
+#[test]
+fn boundary_rows_are_the_traction_terms_of_an_affine_field() {
+    let c = cloud(0.0);
+    let n = c.len();
+    let none = vec![[false; 2]; n];
+    let fs = faces(&c);
+    let g = [2e-4, -7e-4, 3e-4, -1e-3];
+    let u = affine(&c, [3e-6, 4e-6], g);
+    let sigma = stress(Plane::Stress, g);
+    // FIC: rho u_tt = S^T D S u + b + sum_f (2 / h_f)(t - (D S u) n_f); the operator holds all
+    // but t. For an affine field S^T D S u = 0, so a boundary row is -sum_f (2/h) sigma n_f.
+    let op = operator(&c, 13, &fs, BoundaryMode::Fic, Plane::Stress, &none);
+    let f = apply(&op, &u);
+    let bound = Bound::new(&op, &u);
+    for i in 0..n {
+        let mut want = [0.0; 2];
+        for face in fs.iter().filter(|f| f.node as usize == i) {
+            let [nx, ny] = face.normal;
+            want[0] -= 2.0 / face.spacing * (sigma[0] * nx + sigma[2] * ny);
+            want[1] -= 2.0 / face.spacing * (sigma[2] * nx + sigma[1] * ny);
+        }
+        // The traction rows are first derivatives times 2 / h: bound them like the gradients.
+        let tol = bound.force[i] + 4.0 * (2.0 / H) * (E / (1.0 - 2.0 * NU)) * bound.gradient[i];
+        for d in 0..2 {
+            assert!(
+                (f[d][i] - want[d]).abs() <= tol,
+                "node {i}: f{d} = {:e}, want {:e}",
+                f[d][i],
+                want[d]
+            );
+        }
+    }
+    // Collocation: the boundary nodes are massless (no row, force 0), and the traction
+    // conditions (D S u) n = t with t = sigma n give back the affine field's boundary values
+    // from the interior ones, whatever the boundary held before.
+    let mut fs_t = fs.clone();
+    for face in fs_t.iter_mut() {
+        let [nx, ny] = face.normal;
+        face.traction = [sigma[0] * nx + sigma[2] * ny, sigma[2] * nx + sigma[1] * ny];
+    }
+    let op = operator(
+        &c,
+        13,
+        &fs_t,
+        BoundaryMode::Collocation,
+        Plane::Stress,
+        &none,
+    );
+    assert_eq!(op.massless.len(), 2 * (NX + NY) - 4);
+    let f = apply(&op, &u);
+    for &i in &op.massless {
+        assert_eq!([f[0][i as usize], f[1][i as usize]], [0.0, 0.0]);
+    }
+    let mut v = u.clone();
+    for &i in &op.massless {
+        v[0][i as usize] = 1.0;
+        v[1][i as usize] = -1.0;
+    }
+    let (mut rhs, mut work) = (Vec::new(), Vec::new());
+    op.enforce_tractions(&mut v, 0.0, &mut rhs, &mut work);
+    let scale = g.iter().fold(0.0f64, |m, x| m.max(x.abs())) * H;
+    for &i in &op.massless {
+        for d in 0..2 {
+            // Round-off of the solve: eps |u| cond(boundary block), |u| ~ 25 |G| h here, so
+            // 1e-9 |G| h allows a condition up to 2e5 (the errors are ~1e-14 |G| h).
+            let err = (v[d][i as usize] - u[d][i as usize]).abs();
+            assert!(err <= 1e-9 * scale, "node {i}: {err:e}");
+        }
+    }
+}
+
+/// The largest |eigenvalue| / rho of the interior Navier operator over its Fourier symbol:
+/// K(k) = sum_m B_m exp(i k . xi_m) for the 2x2 blocks B_m (SPEC 2.4) of star k's members at
+/// xi_m = x_m - x_star, k over [0, pi/h]^2 (the symbol of a grid operator is periodic, and
+/// the stencil's mirror symmetry makes the quarter enough).
+fn symbol_radius(op: &FpmOperator, c: &NodeCloud<2>, star: usize) -> f64 {
+    let e = op.elastic;
+    let (a, b) = (op.clouds.offsets[star], op.clouds.offsets[star + 1]);
+    let xs = c.point(op.stars()[star] as usize);
+    let members: Vec<([f64; 2], [f64; 4])> = (a..b)
+        .map(|m| {
+            let w = op.rows.weights[m];
+            let xm = c.point(op.clouds.members[m] as usize);
+            // The Navier block for the member's weights (d2/dx2, d2/dxdy, d2/dy2).
+            let block = [
+                e.c11 * w[2] + e.c66 * w[4],
+                (e.c12 + e.c66) * w[3],
+                (e.c12 + e.c66) * w[3],
+                e.c66 * w[2] + e.c11 * w[4],
+            ];
+            ([xm[0] - xs[0], xm[1] - xs[1]], block)
+        })
+        .collect();
+    let steps = 200;
+    let mut best = 0.0f64;
+    for p in 0..=steps {
+        for q in 0..=steps {
+            let k = [
+                std::f64::consts::PI / H * p as f64 / steps as f64,
+                std::f64::consts::PI / H * q as f64 / steps as f64,
+            ];
+            let mut re = [0.0; 4];
+            let mut im = [0.0; 4];
+            for (xi, bl) in &members {
+                let ph = k[0] * xi[0] + k[1] * xi[1];
+                for r in 0..4 {
+                    re[r] += bl[r] * ph.cos();
+                    im[r] += bl[r] * ph.sin();
+                }
+            }
+            // The symmetric cloud's odd part cancels: the symbol is real.
+            let size = re.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(im.iter().all(|v| v.abs() <= 1e-9 * size.max(1.0)));
+            // Eigenvalues of the real symmetric 2x2 matrix [[a, b], [b, d]].
+            let (ra, rb, rd) = (re[0], 0.5 * (re[1] + re[2]), re[3]);
+            let mean = 0.5 * (ra + rd);
+            let rad = (0.25 * (ra - rd).powi(2) + rb * rb).sqrt();
+            best = best.max((mean - rad).abs()).max((mean + rad).abs());
+        }
+    }
+    best / RHO
+}
+
+#[test]
+fn the_stable_step_comes_from_the_operator_spectrum() {
+    // A square 31 x 31 grid, h = 1 mm, 3 x 3 clouds (q = 1.1, beta = 0.25), the outer ring held
+    // in both components: every free node has the interior cloud, and the operator on the free
+    // dofs is the symmetric restriction of the grid operator, whose eigenvalues lie within the
+    // range of its Fourier symbol and approach the symbol's extreme as the grid grows
+    // (Rayleigh quotients of a compression of a self-adjoint operator).
+    let m = 31;
+    let (c, _) = regular_grid_2d(
+        [0.0, 0.0],
+        [(m - 1) as f64 * H, (m - 1) as f64 * H],
+        [m, m],
+        Centring::Vertex,
+        1e-3,
+    )
+    .unwrap();
+    let n = c.len();
+    let held: Vec<bool> = (0..n)
+        .map(|i| i % m == 0 || i % m == m - 1 || i / m == 0 || i / m == m - 1)
+        .collect();
+    let fixed: Vec<[bool; 2]> = held.iter().map(|&h| [h, h]).collect();
+    let stars: Vec<u32> = (0..n as u32).collect();
+    let op = FpmOperator::build(
+        &c,
+        &stars,
+        9,
+        WeightParams::default(),
+        H,
+        &[],
+        &[],
+        Elasticity::isotropic_2d(E, NU, Plane::Stress).unwrap(),
+        BoundaryMode::Collocation,
+        &fixed,
+    )
+    .unwrap();
+    let lambda = op.spectral_radius(RHO, n, &fixed);
+    assert!(lambda > 0.0);
+    // The symbol of the star at the centre (stars are the nodes in order).
+    let sym = symbol_radius(&op, &c, (m / 2) * m + m / 2);
+    // Upper: the Rayleigh bound (power iteration only approaches lambda_max from below).
+    assert!(lambda <= sym * (1.0 + 1e-9), "{lambda:e} > symbol {sym:e}");
+    // Lower: the highest Dirichlet modes of 29 free nodes per axis sit within (pi / 30)^2 ~ 1 %
+    // of the symbol's extreme (its curvature there is O(1) in k h); 2 % allows for the power
+    // iteration's last digits.
+    assert!(lambda >= 0.98 * sym, "{lambda:e} < 0.98 x symbol {sym:e}");
+    let dt_sym = 2.0 / sym.sqrt();
+    println!(
+        "spectral radius {lambda:.6e}, symbol {sym:.6e}, dt = {:.2} ns (symbol: {:.2} ns)",
+        2e9 / lambda.sqrt(),
+        dt_sym * 1e9
+    );
+    // SPEC 2.2 (Fourier analysis of the same interior operator, h = 1 mm, 9-node cloud,
+    // q = 1.1, beta = 0.25): dt_crit 152 ns.
+    assert!((dt_sym * 1e9 - 152.0).abs() < 1.0, "{} ns", dt_sym * 1e9);
+
+    // The simulation of that body takes dt_fpm = 2 / sqrt(lambda), and Verlet at 0.99 of it
+    // never grows the displacement: with v0 = 0 each mode evolves as u0 cos(n theta),
+    // cos(theta) = 1 - (omega dt)^2 / 2, so ||u_n||_2 <= ||u_0||_2 while omega dt <= 2 (the
+    // modes are orthogonal: the free-dof operator is symmetric). Beyond the stable step the
+    // fastest mode grows by ~1.15 per step.
+    let mut rng = Rng(3);
+    let u0: [Vec<f64>; 2] = std::array::from_fn(|_| {
+        (0..n)
+            .map(|i| if held[i] { 0.0 } else { 1e-9 * rng.sym() })
+            .collect()
+    });
+    let edge: Vec<u32> = (0..n as u32).filter(|&i| held[i as usize]).collect();
+    let mut sim = Simulation::new(BodySetup {
+        cloud: c,
+        density: RHO,
+        pd: None,
+        fpm: Some(FpmModel {
+            elastic: Elasticity::isotropic_2d(E, NU, Plane::Stress).unwrap(),
+            cloud_size: 9,
+            weight: WeightParams::default(),
+            spacing: H,
+            cuts: vec![],
+            faces: vec![],
+            boundary: BoundaryMode::Collocation,
+        }),
+        fpm_nodes: vec![],
+        loads: vec![],
+        prescribed: (0..2)
+            .map(|component| Prescribed {
+                nodes: edge.clone(),
+                component,
+                motion: Motion::Displacement(0.0),
+            })
+            .collect(),
+        initial_displacement: Some(u0.clone()),
+        initial_velocity: None,
+        dt: None,
+        safety_factor: 0.99,
+        damping: 0.0,
+        threads: 1,
+        energy_every: 1000,
+        switching: None,
+    })
+    .unwrap();
+    assert!((sim.dt_stable_fpm() * lambda.sqrt() / 2.0 - 1.0).abs() < 1e-12);
+    assert_eq!(sim.dt_stable(), sim.dt_stable_fpm());
+    assert!((sim.dt() / sim.dt_stable() - 0.99).abs() < 1e-15);
+    let norm = |u: [&[f64]; 2]| {
+        u.iter()
+            .flat_map(|c| c.iter())
+            .map(|v| v * v)
+            .sum::<f64>()
+            .sqrt()
+    };
+    let start = norm([&u0[0], &u0[1]]);
+    for _ in 0..200 {
+        sim.run(10).unwrap();
+        let now = norm(sim.displacement());
+        assert!(
+            now <= start * (1.0 + 1e-6),
+            "{now:e} > {start:e} at step {}",
+            sim.steps_done()
+        );
+    }
+}
+
+#[test]
+fn a_coupled_body_has_no_ghost_forces() {
+    // SPEC 3.2: a PD block (columns 8..16, rows 5..12) inside an FPM plate (no faces), an
+    // affine field with stretch, shear and rotation parts: every node's internal force vanishes
+    // to round-off, the PD nodes next to the FPM zone included (their horizons are complete,
+    // whatever the partners' kind), and so do the FPM nodes whose clouds hold PD nodes.
+    let c = cloud(0.0);
+    let n = c.len();
+    let delta = 3.0 * H;
+    let in_block = |i: usize| (8..16).contains(&(i % NX)) && (5..12).contains(&(i / NX));
+    let pmb = Pmb::plane_stress(E, 204.0, 1e-3, delta).unwrap();
+    let mut sim = Simulation::new(BodySetup {
+        cloud: c.clone(),
+        density: RHO,
+        pd: Some(PdModel {
+            material: pmb,
+            horizon: delta,
+            spacing: H,
+            cuts: Vec::<Box<dyn CrackSurface<2>>>::new(),
+            no_fail: vec![false; n],
+            breaking: false,
+        }),
+        fpm: Some(FpmModel {
+            elastic: Elasticity::isotropic_2d(E, NU, Plane::Stress).unwrap(),
+            cloud_size: 13,
+            weight: WeightParams::default(),
+            spacing: H,
+            cuts: vec![],
+            faces: vec![],
+            boundary: BoundaryMode::Collocation,
+        }),
+        fpm_nodes: (0..n as u32).filter(|&i| !in_block(i as usize)).collect(),
+        loads: vec![],
+        prescribed: vec![],
+        initial_displacement: None,
+        initial_velocity: None,
+        dt: None,
+        safety_factor: 0.8,
+        damping: 0.0,
+        threads: 2,
+        energy_every: 10,
+        switching: None,
+    })
+    .unwrap();
+    let g = [2e-4, -7e-4, 3e-4, -1e-3];
+    let u = affine(&c, [3e-6, 4e-6], g);
+    let f = sim.internal_force(&u).unwrap();
+    // PD rows: pairs +-xi cancel exactly in exact arithmetic; round-off as in tests/kernels.rs,
+    // eps (16 X / L_min + 16 + N) sum_j c V_j; FPM rows: the bound of the module doc.
+    let fpm_stars: Vec<u32> = (0..n as u32).filter(|&i| !in_block(i as usize)).collect();
+    let fpm_op = FpmOperator::build(
+        &c,
+        &fpm_stars,
+        13,
+        WeightParams::default(),
+        H,
+        &[],
+        &[],
+        Elasticity::isotropic_2d(E, NU, Plane::Stress).unwrap(),
+        BoundaryMode::Collocation,
+        &vec![[false; 2]; n],
+    )
+    .unwrap();
+    let bound = Bound::new(&fpm_op, &u);
+    let store = sim.bonds().unwrap();
+    let x_max = 20.0 * H;
+    let cv = pmb.micromodulus * H * H * 1e-3;
+    let pd_tol = |i: usize| {
+        let bonds = store.family_size[i] as f64;
+        EPS * (16.0 * x_max / H + 16.0 + bonds) * bonds * cv
+    };
+    let term = E * 1e-3 / H;
+    let mut k = 0;
+    for i in 0..n {
+        let tol = if in_block(i) {
+            assert!(pd_tol(i) < 1e-9 * term);
+            pd_tol(i)
+        } else {
+            k += 1;
+            bound.force[k - 1]
+        };
+        for d in 0..2 {
+            assert!(
+                f[d][i].abs() <= tol,
+                "node {i}: f{d} = {:e} > {tol:e}",
+                f[d][i]
+            );
+        }
+    }
+    // The same body under a quadratic field: the FPM rows give the Navier force exactly (the
+    // PD rows approximate it to a few percent, SPEC 3.2, not checked here).
+    let (uq, _, want) = quadratic(&c, [0.3, -0.7, 0.2], [-0.4, 0.5, 0.9], Plane::Stress);
+    let f = sim.internal_force(&uq).unwrap();
+    let bound = Bound::new(&fpm_op, &uq);
+    for (k, &i) in fpm_stars.iter().enumerate() {
+        for d in 0..2 {
+            assert!((f[d][i as usize] - want[d]).abs() <= bound.force[k]);
+        }
+    }
+    // Stresses come from the FPM stars only.
+    sim.set_displacement(&u).unwrap();
+    let s = sim.stresses();
+    let want = stress(Plane::Stress, g);
+    let bound = Bound::new(&fpm_op, &u);
+    let mut k = 0;
+    for i in 0..n {
+        if in_block(i) {
+            assert_eq!(s[i], [0.0; 3]);
+        } else {
+            let tol = (E / (1.0 - 2.0 * NU)) * 4.0 * bound.gradient[k];
+            k += 1;
+            for q in 0..3 {
+                assert!((s[i][q] - want[q]).abs() <= tol, "node {i}");
+            }
+        }
+    }
+}
