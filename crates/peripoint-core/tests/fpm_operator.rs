@@ -621,7 +621,7 @@ fn a_coupled_body_has_no_ghost_forces() {
         cloud: c.clone(),
         density: RHO,
         pd: Some(PdModel {
-            material: pmb,
+            material: pmb.into(),
             horizon: delta,
             spacing: H,
             cuts: Vec::<Box<dyn CrackSurface<2>>>::new(),

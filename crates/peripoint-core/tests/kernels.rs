@@ -307,8 +307,11 @@ struct Engine<const D: usize> {
 fn engine<const D: usize>(spec: &Spec<D>) -> Engine<D> {
     let families = find_families(spec.cloud, spec.horizon + 0.5 * spec.dx);
     let bs = BondSpec {
-        micromodulus: spec.c,
-        critical_stretch: spec.s0,
+        law: Pmb {
+            micromodulus: spec.c,
+            critical_stretch: spec.s0,
+        }
+        .into(),
         horizon: spec.horizon,
         spacing: spec.dx,
         cuts: spec.cuts,

@@ -7,8 +7,8 @@
 //! claimer, a worker panicking, move_off from the current CPU and from all CPUs), which these
 //! do not repeat. Run with `cargo test --release`.
 
-use peripoint_core::placement::{current_cpu, move_off};
-use peripoint_core::team::{SpinBarrier, Team, TwoEndedCounter};
+use peripoint_core::runtime::placement::{current_cpu, move_off};
+use peripoint_core::runtime::team::{SpinBarrier, Team, TwoEndedCounter};
 
 use peripoint_core::fpm::{BoundaryMode, WeightParams};
 use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, Segment};
@@ -383,7 +383,9 @@ fn breaking_plate(threads: usize) -> Simulation<2> {
         cloud,
         density: 2235.0,
         pd: Some(PdModel {
-            material: Pmb::plane_stress(65e9, 204.0, 1e-3, 3.0 * dx).unwrap(),
+            material: Pmb::plane_stress(65e9, 204.0, 1e-3, 3.0 * dx)
+                .unwrap()
+                .into(),
             horizon: 3.0 * dx,
             spacing: dx,
             cuts: vec![Box::new(Segment {
@@ -442,7 +444,7 @@ fn switching_plate(threads: usize) -> Simulation<2> {
         cloud,
         density: 2235.0,
         pd: Some(PdModel {
-            material: pmb,
+            material: pmb.into(),
             horizon: 3.0 * dx,
             spacing: dx,
             cuts: vec![],

@@ -161,8 +161,7 @@ fn store(cloud: &NodeCloud<2>, cuts: &[Box<dyn CrackSurface<2>>]) -> (BondStore,
     let active: Vec<bool> = (0..n).map(block).collect();
     let no_fail = vec![false; n];
     let spec = BondSpec {
-        micromodulus: pmb.micromodulus,
-        critical_stretch: pmb.critical_stretch,
+        law: pmb.into(),
         horizon: HORIZON,
         spacing: DX,
         cuts,
@@ -627,7 +626,7 @@ fn coupled(strain: f64, check_every: u64, buffer: f64, threads: usize) -> Simula
         cloud,
         density: 2235.0,
         pd: Some(PdModel {
-            material: material(),
+            material: material().into(),
             horizon: HORIZON,
             spacing: DX,
             cuts: vec![],
