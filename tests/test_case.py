@@ -1,13 +1,17 @@
 """Case-file validation: every malformed file gives a one-line error naming the key."""
 
+import copy
 import subprocess
 import sys
+from typing import get_args
 
+import pydantic
 import pytest
 
 import peripoint
-from conftest import EXAMPLES
-from peripoint.case import load_case
+from conftest import EXAMPLES, ROOT
+from peripoint.case import ARRAYS, SECTIONS, Case, case_reference, load_case, validate
+from peripoint.cli import main
 
 # (what is wrong, edit of the coarse example, words the message must contain)
 BAD = [
@@ -100,3 +104,119 @@ def test_override_of_a_missing_array_entry_is_an_error():
 def test_examples_are_valid():
     for p in EXAMPLES.glob("*.toml"):
         load_case(p)
+
+
+# A small PD case as tomllib reads it; the edits below break one key each.
+SMALL = {
+    "geometry": {"x": [0.0, 0.02], "y": [0.0, 0.01]},
+    "discretization": {"spacing": 1e-3, "horizon": 3e-3},
+    "material": {"E": 65e9, "density": 2235.0, "G0": 204.0},
+    "notch": [{"start": [0.0, 0.005], "end": [0.01, 0.005]}],
+    "time": {"dt": 5e-8, "steps": 3},
+}
+# (edit of SMALL, the whole message)
+MESSAGES = [
+    (("time", "dt", "5e-8"), "time.dt: expected a finite number, got '5e-8'"),
+    (("time", "steps", 3.0), "time.steps: expected an integer, got 3.0"),
+    (("run", "breaking", 1), "run.breaking: expected true or false, got 1"),
+    (("run", "kind", "statc"), "run.kind: 'statc' is not one of 'dynamic', 'static'"),
+    (
+        ("time", "safety_factor", 1.5),
+        "time.safety_factor: must lie in (0, 1] as a fraction of the stable step, got 1.5",
+    ),
+    (("fpm", "cloud_size", 5), "fpm.cloud_size: must be >= 6 for a quadratic fit, got 5"),
+    (("geometry", "thickness", -1e-3), "geometry.thickness: must be positive (m), got -0.001"),
+    (
+        ("geometry", "x", [0.02, 0.0]),
+        "geometry.x: the range [0.02, 0.0] is empty; give [low, high] with high > low",
+    ),
+    (("geometry", "y", [0.0, "1 cm"]), "geometry.y: expected two numbers [a, b], got [0.0, '1 cm']"),
+    (("material", "E", None), "material.E: missing (Young's modulus, in Pa)"),
+    (("material", "s0", 1e-3), "material.G0: give either G0 or s0, not both"),
+    (
+        ("material", "nu", 0.25),
+        "material.nu: bond-based PD in plane stress has nu = 1/3, got 0.25; remove the key or set nu = 0.3333333333333333",
+    ),
+    (("time", None, {"dt": 5e-8}), "time.end: missing; give end or steps"),
+    (
+        ("switching", "enabled", True),
+        "switching.enabled: needs model.kind = 'coupled' (an initial [[pd_zone]] and FPM elsewhere)",
+    ),
+    (
+        ("notch", 0, {"start": [0.03, 0.005], "end": [0.01, 0.005]}),
+        "notch[0].start: point [0.03, 0.005] lies outside the plate x in [0.0, 0.02], y in [0.0, 0.01]; move it inside",
+    ),
+    (("notch", 0, {"start": [0.0, 0.005]}), "notch[0].end: missing (second end, at the crack tip, in m)"),
+    (("notch", 0, 3), "notch[0]: expected a table, got 3"),
+    (("notch", None, "x"), "notch: expected one or more [[notch]] tables"),
+    (("time", None, 3), "time: expected a table, got 3"),
+    (
+        ("solver", None, {}),
+        "solver: unknown section; allowed sections are body_force, case, constraint, discretization, fpm, geometry, initial_velocity, material, model, no_fail, notch, output, pd_zone, run, switching, time, traction",
+    ),
+]
+
+
+def _edited(section, key, value) -> dict:
+    raw = copy.deepcopy(SMALL)
+    if key is None:
+        raw[section] = value
+    elif value is None:
+        del raw[section][key]
+    else:
+        raw.setdefault(section, {})[key] = value
+    return raw
+
+
+@pytest.mark.parametrize(
+    "edit,message", MESSAGES, ids=[m[1].split(":")[0] + " " + str(m[0][-1]) for m in MESSAGES]
+)
+def test_a_bad_value_is_one_line_naming_the_key_and_the_fix(edit, message):
+    with pytest.raises(peripoint.CaseError) as err:
+        validate(_edited(*edit))
+    assert str(err.value) == message
+
+
+def test_a_misspelt_key_is_named_rather_than_the_key_it_hides():
+    raw = copy.deepcopy(SMALL)
+    raw["material"]["Young"] = raw["material"].pop("E")
+    with pytest.raises(peripoint.CaseError, match=r"^material\.Young: unknown key; allowed keys are E, G0, "):
+        validate(raw)
+
+
+def test_the_case_is_typed_and_validated_once():
+    case = validate(copy.deepcopy(SMALL))
+    assert case.time.dt == case["time"]["dt"] == 5e-8
+    assert case.notch[0].end == case["notch"][0]["end"] == [0.01, 0.005]
+    assert isinstance(case.geometry.x[1], float) and case.output.frames == 50
+    with pytest.raises(pydantic.ValidationError):  # frozen: no change after validation
+        case.time.dt = 1e-9
+    assert validate(case.data).data == case.data
+
+
+def test_every_key_has_a_type_default_unit_and_help():
+    for name, field in Case.model_fields.items():
+        assert field.description, name
+        table = get_args(field.annotation)[0] if name in ARRAYS else field.annotation
+        for key, info in table.model_fields.items():
+            assert info.description and "unit" in info.json_schema_extra, f"{name}.{key}"
+    for section, keys in {**SECTIONS, **ARRAYS}.items():
+        for key, spec in keys.items():
+            assert spec.written and spec.help, f"{section}.{key}"
+
+
+def test_the_case_reference_is_written_from_the_schema(capsys):
+    """docs/case-reference.md is the output of `peripoint case-reference`; after a change of the
+    schema, write it again with `peripoint case-reference > docs/case-reference.md`."""
+    assert main(["case-reference"]) == 0
+    written = capsys.readouterr().out
+    assert written == case_reference()
+    on_disk = (ROOT / "docs" / "case-reference.md").read_text(encoding="utf-8")
+    assert on_disk == written, (
+        "docs/case-reference.md is stale: run peripoint case-reference > docs/case-reference.md"
+    )
+    for section, keys in {**SECTIONS, **ARRAYS}.items():
+        header = f"## [[{section}]]\n" if section in ARRAYS else f"## [{section}]\n"
+        block = written.split(header, 1)[1].split("\n## ", 1)[0]
+        for key, spec in keys.items():
+            assert f"| `{key}` | {spec.written} |" in block and spec.help in block, f"{section}.{key}"

@@ -15,6 +15,7 @@ import peripoint
 from conftest import EXAMPLES
 from peripoint import _core, verification
 from peripoint.case import load_case
+from peripoint.model import FpmInput
 
 E, NU = 65e9, 0.25
 
@@ -56,7 +57,18 @@ def test_quadratic_fields_give_exact_forces_everywhere(perturbation, cloud, boun
         1.0,
         [],
         [],
-        fpm=(E, NU, "stress", cloud, 1.1, 0.25, h, [], faces, boundary),
+        fpm=FpmInput(
+            youngs_modulus=E,
+            poisson_ratio=NU,
+            plane="stress",
+            cloud_size=cloud,
+            q=1.1,
+            beta=0.25,
+            spacing=h,
+            cuts=[],
+            faces=faces,
+            boundary=boundary,
+        ),
     )
     c11 = E / (1 - NU**2)
     c12, c66 = NU * c11, E / (2 * (1 + NU))

@@ -1,11 +1,16 @@
 """The body built from a case: loads, notch, rigid motion and momentum, seen from Python."""
 
+from dataclasses import replace
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from conftest import EXAMPLES
+from peripoint import _core
 from peripoint.case import load_case
-from peripoint.model import Grid, build_engine
+from peripoint.errors import PeripointError
+from peripoint.model import ConstraintInput, Grid, LoadInput, PdInput, SwitchingInput, build_engine
 
 
 @pytest.fixture
@@ -69,3 +74,35 @@ def test_stable_step_is_reported(coarse):
     _engine, _, d = build_engine(coarse, None)
     assert abs(d["dt_stable_s"] / 208.7e-9 - 1) < 2e-3
     assert d["dt_s"] == 50e-9 and d["steps"] == 920
+
+
+def test_the_engine_takes_named_setups_and_names_a_value_it_cannot_use(coarse):
+    """The bindings read each setup by field name; a value they cannot use is an error naming
+    it, a missing field an AttributeError naming it, never a panic."""
+    grid = Grid(coarse)
+    top = grid.edge_rows("top", 1).astype(np.uint32)
+    pd = PdInput(
+        micromodulus=1e20,
+        critical_stretch=1e-3,
+        horizon=3e-3,
+        spacing=1e-3,
+        notches=[],
+        no_fail=np.zeros(grid.nodes, dtype=bool),
+        breaking=True,
+    )
+
+    def body(**setups):
+        return _core.Simulation2D(grid.positions, grid.volumes, 2235.0, pd=pd, **setups)
+
+    load = LoadInput(nodes=top, value=[0.0, 1e9], amplitude="step", rise_time=0.0)
+    assert body(loads=[load], constraints=[]).nodes == grid.nodes
+    with pytest.raises(PeripointError, match=r"^loads\.amplitude: 'sudden' is not one of 'step', 'ramp'$"):
+        body(loads=[replace(load, amplitude="sudden")], constraints=[])
+    held = ConstraintInput(nodes=top, component=1, motion="held", value=0.0)
+    with pytest.raises(PeripointError, match=r"^constraints\.motion: 'held' is not one of"):
+        body(loads=[], constraints=[held])
+    switching = SwitchingInput(chi=0.6, buffer=1e-3, measure="strain", check_every=1)
+    with pytest.raises(PeripointError, match=r"^switching\.measure: 'strain' is not one of"):
+        body(loads=[], constraints=[], switching=switching)
+    with pytest.raises(AttributeError, match="rise_time"):
+        body(loads=[SimpleNamespace(nodes=top, value=[0.0, 1.0], amplitude="step")], constraints=[])

@@ -1,453 +1,847 @@
 """Case files: TOML in, a validated `Case` out, every default filled in.
 
-The schema below is the single source of truth for keys, types, units and defaults; the
-README's case-file reference is written from it. Unknown keys, wrong types, out-of-range values
-and empty regions raise `CaseError` naming the key.
+The pydantic models below are the case schema, declared once: each key's type, default, unit
+(SI) and help text, and the rules that tie keys together. `peripoint case-reference` writes
+docs/case-reference.md from them. Invalid input raises `CaseError`: one line that names the
+dotted key (`time.dt`, `notch[0].start`) and the fix.
 """
 
 from __future__ import annotations
 
 import copy
-import math
-from dataclasses import dataclass, field
+import json
+import types
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal, NamedTuple, TypeVar, Union, get_args, get_origin
 
+import annotated_types
 import tomllib
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    FiniteFloat,
+    PrivateAttr,
+    ValidationError,
+    WrapValidator,
+    field_validator,
+    model_validator,
+)
+from pydantic.fields import FieldInfo
+from pydantic_core import PydanticCustomError, PydanticUndefined
 
 from .errors import CaseError
 
-# --- schema -----------------------------------------------------------------------------------
-# key: (type, default, unit/meaning). REQUIRED marks keys without a default. Types: "float",
-# "int", "bool", "str", "vec2" (two floats), "range" (two increasing floats), or a tuple of
-# allowed strings.
-REQUIRED = object()
+# --- value types --------------------------------------------------------------------------------
+# The pydantic error types of the checks below; their context holds the message.
+RULE = "case_rule"  # a value or a combination of keys that is not allowed
+SHAPE = "case_shape"  # a list value of the wrong form
 
-SECTIONS: dict[str, dict[str, tuple[Any, Any, str]]] = {
-    "case": {
-        "name": ("str", "case", "name used in outputs"),
-        "description": ("str", "", "free text"),
-    },
-    "model": {
-        "kind": (
-            ("pd", "fpm", "coupled"),
-            "pd",
-            "PD everywhere, the Finite Point Method everywhere, or PD in the [[pd_zone]] regions and FPM elsewhere",
-        ),
-    },
-    "geometry": {
-        "x": ("range", REQUIRED, "m, plate extent [x0, x1]"),
-        "y": ("range", REQUIRED, "m, plate extent [y0, y1]"),
-        "thickness": ("float", 1.0e-3, "m, plate thickness h (V = dx dy h)"),
-    },
-    "discretization": {
-        "spacing": ("float", None, "m, grid spacing dx = dy (give this or nodes)"),
-        "nodes": ("ivec2", None, "nodes along x and y (give this or spacing)"),
-        "centring": (("cell", "vertex"), "cell", "nodes at cell centres or on cell vertices"),
-        "horizon": ("float", None, "m, horizon delta (give this or horizon_factor)"),
-        "horizon_factor": ("float", None, "m = delta / dx (give this or horizon)"),
-    },
-    "material": {
-        "model": (("pmb",), "pmb", "bond-based prototype microelastic brittle"),
-        "E": ("float", REQUIRED, "Pa, Young's modulus"),
-        "nu": (
-            "float",
-            1.0 / 3.0,
-            "Poisson ratio; bond-based PD in plane stress fixes it to 1/3, FPM takes any in (-1, 0.5)",
-        ),
-        "density": ("float", REQUIRED, "kg/m^3"),
-        "G0": ("float", None, "J/m^2, fracture energy (PD: give this or s0)"),
-        "s0": ("float", None, "critical stretch (PD: give this or G0)"),
-        "plane": (("stress", "strain"), "stress", "2D assumption (PD: stress only)"),
-    },
-    "fpm": {
-        "cloud_size": ("int", 13, "nodes per FPM cloud (nearest visible nodes, ties kept; 9 to 13 advised)"),
-        "q": ("float", 1.1, "weight support r = q x farthest cloud node (SPEC 2.2)"),
-        "beta": ("float", 0.25, "Gaussian width c = beta x r (SPEC 2.2)"),
-        "boundary": (
-            ("collocation", "fic"),
-            "collocation",
-            "traction boundary rows: massless collocation (stable) or the FIC equation of motion",
-        ),
-    },
-    "switching": {
-        "enabled": (
-            "bool",
-            False,
-            "adaptive switching: FPM nodes turn PD ahead of the crack (model.kind = 'coupled')",
-        ),
-        "chi": ("float", 0.6, "trigger at measure >= chi x s0, 0 <= chi <= 1 (SPEC 3.3)"),
-        "measure": (
-            ("stretch", "relative_displacement"),
-            "stretch",
-            "pair measure: bond stretch (rotation invariant) or the seed's literal relative displacement (SPEC 3.3)",
-        ),
-        "buffer": (
-            "float",
-            None,
-            "m, FPM nodes within this distance of a trigger pair's end (or a late-switched node) switch with it (default: 1 grid spacing; 0 to the horizon)",
-        ),
-        "check_every": (
-            "int",
-            None,
-            "steps between checks of the front (default: the steps a crack at the Rayleigh speed needs for half a grid spacing, at least 1; bonds that break towards FPM nodes are caught every step)",
-        ),
-    },
-    "time": {
-        "dt": ("float", None, "s, time step (default: safety_factor x stable step)"),
-        "safety_factor": ("float", 0.8, "fraction of the stable step used when dt is not given"),
-        "end": ("float", None, "s, end time, at least one time step (give this or steps)"),
-        "steps": ("int", None, "number of steps (give this or end)"),
-        "damping": ("float", 0.0, "1/s, mass-proportional damping a -= damping v (0: none)"),
-    },
-    "output": {
-        "frames": ("int", 50, "VTU frames written over the run (plus t = 0)"),
-        "every": ("int", None, "steps between VTU frames (overrides frames)"),
-        "vtu": ("bool", True, "write the ParaView series"),
-        "damage_png": ("bool", True, "write damage.png"),
-        "energy_every": ("int", 20, "steps between energy samples (energy.csv)"),
-        "tip_every": ("int", 10, "steps between crack-tip samples (crack_tip.csv)"),
-        "damage_threshold": ("float", 0.35, "damage above which a node counts as cracked"),
-        "min_branch_length": ("float", None, "m, shortest branch counted (default 2 x horizon)"),
-        "checkpoint_every": (
-            "int",
-            None,
-            "steps between checkpoints (checkpoint.npz, the complete state to restart from; none by default)",
-        ),
-    },
-    "run": {
-        "kind": (
-            ("dynamic", "static"),
-            "dynamic",
-            "explicit dynamics, or an elastostatic solve (FPM or coupled; PD bonds linearised)",
-        ),
-        "threads": ("int", 0, "worker threads (0: all cores)"),
-        "breaking": ("bool", True, "false: bonds never break (elastic run)"),
-        "progress": ("bool", True, "show a progress bar on a terminal"),
-    },
+
+def _refuse(message: str, *key: str | int, error_type: str = RULE) -> PydanticCustomError:
+    """A failed check. `key` leads from the table being validated to the key to name (none:
+    the table or value itself); the message says what is wrong and how to fix it."""
+    return PydanticCustomError(error_type, "{message}", {"message": message, "key": key})
+
+
+@dataclass(frozen=True)
+class ListShape:
+    """Marks a list value type: its kind (the name tests and overrides use) and how the
+    reference writes it."""
+
+    kind: str
+    shown: str
+
+
+def _as_a_whole(expected: str) -> WrapValidator:
+    """Report a bad list value once, whole ("expected two numbers [a, b], got [1, 'x']"),
+    rather than element by element."""
+
+    def check(value, handler):
+        try:
+            return handler(value)
+        except ValidationError:
+            raise _refuse(f"expected {expected}, got {value!r}", error_type=SHAPE) from None
+
+    return WrapValidator(check)
+
+
+def _increasing(value: list[float]) -> list[float]:
+    if not value[1] > value[0]:
+        raise _refuse(f"the range {value} is empty; give [low, high] with high > low")
+    return value
+
+
+def _not_reversed(value: list[float]) -> list[float]:
+    if not value[1] >= value[0]:
+        raise _refuse(f"the interval {value} is reversed; give [low, high] with high >= low")
+    return value
+
+
+def _two_nodes_per_axis(value: list[int]) -> list[int]:
+    if min(value) < 2:
+        raise _refuse(f"need at least 2 nodes per axis, got {value}")
+    return value
+
+
+Pair = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
+Vec2 = Annotated[Pair, _as_a_whole("two numbers [a, b]"), ListShape("vec2", "[x, y]")]
+Range = Annotated[Vec2, AfterValidator(_increasing), ListShape("range", "[low, high], high > low")]
+Interval = Annotated[Vec2, AfterValidator(_not_reversed), ListShape("interval", "[low, high], high >= low")]
+NodeCounts = Annotated[
+    list[int],
+    Field(min_length=2, max_length=2),
+    _as_a_whole("two integers [a, b]"),
+    AfterValidator(_two_nodes_per_axis),
+    ListShape("ivec2", "[nx, ny], integers >= 2"),
+]
+Vec4 = Annotated[
+    list[FiniteFloat],
+    Field(min_length=4, max_length=4),
+    _as_a_whole("four numbers [x0, y0, x1, y1]"),
+    ListShape("vec4", "[x0, y0, x1, y1]"),
+]
+Polygon = Annotated[
+    list[Pair],
+    Field(min_length=3),
+    _as_a_whole("at least three points [[x, y], ...]"),
+    ListShape("polygon", "[[x, y], ...], 3 points or more"),
+]
+Edge = Literal["top", "bottom", "left", "right"]
+Amplitude = Literal["step", "ramp"]
+
+
+def Key(default: Any, unit: str, description: str, *, why: str = "", **constraints) -> Any:
+    """A key of the case file: its default (... for required), SI unit ("" for a pure number),
+    help text and pydantic constraints (gt, ge, le, ...); `why` explains a bound in messages."""
+    return Field(
+        default, description=description, json_schema_extra={"unit": unit, "why": why}, **constraints
+    )
+
+
+class _Table(BaseModel):
+    """A TOML table: types as written (no "3" for 3, no 1 for true), no unknown keys."""
+
+    model_config = ConfigDict(strict=True, extra="forbid", frozen=True)
+
+
+def _not_both(table: _Table, a: str, b: str):
+    if getattr(table, a) is not None and getattr(table, b) is not None:
+        raise _refuse(f"give either {a} or {b}, not both", a)
+
+
+def _one_of(table: _Table, a: str, b: str, *at: str | int):
+    """Neither key given: an error naming `at`.a (the path from the validated table)."""
+    if getattr(table, a) is None and getattr(table, b) is None:
+        raise _refuse(f"missing; give {a} or {b}", *at, a)
+
+
+# --- sections -----------------------------------------------------------------------------------
+class CaseSection(_Table):
+    """The name is part of every output file's name (and of the default output folder)."""
+
+    name: str = Key("case", "", "name used in outputs: up to 200 printable characters without / or \\")
+    description: str = Key("", "", "free text")
+
+    @field_validator("name")
+    @classmethod
+    def _names_files(cls, name: str) -> str:
+        if (
+            not name
+            or name in (".", "..")
+            or len(name) > 200
+            or any(c in name for c in "/\\")
+            or not name.isprintable()
+        ):
+            raise _refuse(f"{name!r} cannot name files; use up to 200 printable characters without / or \\")
+        return name
+
+
+class ModelSection(_Table):
+    """'pd' and 'coupled' need a horizon and G0 or s0; 'coupled' needs at least one [[pd_zone]]."""
+
+    kind: Literal["pd", "fpm", "coupled"] = Key(
+        "pd",
+        "",
+        "PD everywhere, the Finite Point Method everywhere, or PD in the [[pd_zone]] regions and FPM elsewhere",
+    )
+
+
+class GeometrySection(_Table):
+    """A rectangular plate."""
+
+    x: Range = Key(..., "m", "plate extent [x0, x1] along x")
+    y: Range = Key(..., "m", "plate extent [y0, y1] along y")
+    thickness: FiniteFloat = Key(1.0e-3, "m", "plate thickness h (node volume dx dy h)", gt=0)
+
+
+class DiscretizationSection(_Table):
+    """Give spacing or nodes, not both; with PD, give horizon or horizon_factor, not both."""
+
+    spacing: FiniteFloat | None = Key(None, "m", "grid spacing dx = dy (give this or nodes)", gt=0)
+    nodes: NodeCounts | None = Key(None, "", "nodes along x and y (give this or spacing)")
+    centring: Literal["cell", "vertex"] = Key("cell", "", "nodes at cell centres or on cell vertices")
+    horizon: FiniteFloat | None = Key(None, "m", "horizon delta (give this or horizon_factor)", gt=0)
+    horizon_factor: FiniteFloat | None = Key(
+        None, "", "m = delta / dx, the horizon in grid spacings (give this or horizon)", gt=0
+    )
+
+    @model_validator(mode="after")
+    def _one_grid_and_horizon(self):
+        _not_both(self, "spacing", "nodes")
+        _one_of(self, "spacing", "nodes")
+        _not_both(self, "horizon", "horizon_factor")
+        return self
+
+
+class MaterialSection(_Table):
+    """PD (model.kind 'pd' or 'coupled') needs G0 or s0, not both, plane stress and nu = 1/3."""
+
+    model: Literal["pmb"] = Key("pmb", "", "bond-based prototype microelastic brittle")
+    E: FiniteFloat = Key(..., "Pa", "Young's modulus", gt=0)
+    nu: FiniteFloat = Key(
+        1.0 / 3.0,
+        "",
+        "Poisson ratio; bond-based PD in plane stress fixes it to 1/3, FPM takes any in (-1, 0.5)",
+        gt=-1.0,
+        lt=0.5,
+        why="for a stable elastic solid",
+    )
+    density: FiniteFloat = Key(..., "kg/m^3", "mass density", gt=0)
+    G0: FiniteFloat | None = Key(None, "J/m^2", "fracture energy (PD: give this or s0)", gt=0)
+    s0: FiniteFloat | None = Key(None, "", "critical stretch (PD: give this or G0)", gt=0)
+    plane: Literal["stress", "strain"] = Key("stress", "", "2D assumption (PD: stress only)")
+
+    @model_validator(mode="after")
+    def _one_fracture_parameter(self):
+        _not_both(self, "G0", "s0")
+        return self
+
+
+class FpmSection(_Table):
+    """Finite Point Method clouds and their weight function."""
+
+    cloud_size: int = Key(
+        13,
+        "",
+        "nodes per FPM cloud (nearest visible nodes, ties kept; 9 to 13 advised)",
+        ge=6,
+        why="for a quadratic fit",
+    )
+    q: FiniteFloat = Key(
+        1.1,
+        "",
+        "weight support r = q x the distance of the farthest cloud node",
+        ge=1.0,
+        why="so that the support reaches the farthest cloud node",
+    )
+    beta: FiniteFloat = Key(0.25, "", "Gaussian width c = beta x r", gt=0, why="as a fraction of the support")
+    boundary: Literal["collocation", "fic"] = Key(
+        "collocation",
+        "",
+        "traction boundary rows: massless collocation (stable) or the FIC equation of motion",
+    )
+
+
+class SwitchingSection(_Table):
+    """Adaptive switching needs model.kind = 'coupled'."""
+
+    enabled: bool = Key(
+        False, "", "adaptive switching: FPM nodes turn PD ahead of the crack (model.kind = 'coupled')"
+    )
+    chi: FiniteFloat = Key(
+        0.6,
+        "",
+        "trigger at measure >= chi x s0",
+        ge=0.0,
+        le=1.0,
+        why="as a fraction of the critical stretch",
+    )
+    measure: Literal["stretch", "relative_displacement"] = Key(
+        "stretch",
+        "",
+        "pair measure: bond stretch (rotation invariant) or the literal relative displacement",
+    )
+    buffer: FiniteFloat | None = Key(
+        None,
+        "m",
+        "FPM nodes within this distance of a trigger pair's end (or a late-switched node) switch with it "
+        "(default: 1 grid spacing; 0 to the horizon)",
+        ge=0.0,
+    )
+    check_every: int | None = Key(
+        None,
+        "",
+        "steps between checks of the front (default: the steps a crack at the Rayleigh speed needs for "
+        "half a grid spacing, at least 1; bonds that break towards FPM nodes are caught every step)",
+        ge=1,
+    )
+
+
+class TimeSection(_Table):
+    """Needed for dynamic runs, with end or steps (not both)."""
+
+    dt: FiniteFloat | None = Key(None, "s", "time step (default: safety_factor x stable step)", gt=0)
+    safety_factor: FiniteFloat = Key(
+        0.8,
+        "",
+        "fraction of the stable step used when dt is not given",
+        gt=0.0,
+        le=1.0,
+        why="as a fraction of the stable step",
+    )
+    end: FiniteFloat | None = Key(None, "s", "end time, at least one time step (give this or steps)", gt=0)
+    steps: int | None = Key(None, "", "number of steps (give this or end)", gt=0)
+    damping: FiniteFloat = Key(0.0, "1/s", "mass-proportional damping a -= damping v (0: none)", ge=0.0)
+
+    @model_validator(mode="after")
+    def _one_duration(self):
+        _not_both(self, "end", "steps")
+        return self
+
+
+class OutputSection(_Table):
+    """What a run writes, and how the crack is measured."""
+
+    frames: int = Key(50, "", "VTU frames written over the run (plus t = 0)", gt=0)
+    every: int | None = Key(None, "", "steps between VTU frames (overrides frames)", gt=0)
+    vtu: bool = Key(True, "", "write the ParaView series")
+    damage_png: bool = Key(True, "", "write damage.png")
+    energy_every: int = Key(20, "", "steps between energy samples (energy.csv)", gt=0)
+    tip_every: int = Key(10, "", "steps between crack-tip samples (crack_tip.csv)", gt=0)
+    damage_threshold: FiniteFloat = Key(
+        0.35,
+        "",
+        "damage above which a node counts as cracked",
+        gt=0.0,
+        lt=1.0,
+        why="as a fraction of broken bonds",
+    )
+    min_branch_length: FiniteFloat | None = Key(
+        None, "m", "shortest branch counted (default 2 x horizon)", gt=0
+    )
+    checkpoint_every: int | None = Key(
+        None,
+        "",
+        "steps between checkpoints (checkpoint.npz, the complete state to restart from; none by default)",
+        gt=0,
+    )
+
+
+class RunSection(_Table):
+    """A static solve needs model.kind 'fpm' or 'coupled' and takes displacements only."""
+
+    kind: Literal["dynamic", "static"] = Key(
+        "dynamic", "", "explicit dynamics, or an elastostatic solve (FPM or coupled; PD bonds linearised)"
+    )
+    threads: int = Key(0, "", "worker threads (0: all cores)", ge=0, why="(0 uses every core)")
+    breaking: bool = Key(True, "", "false: bonds never break (elastic run)")
+    progress: bool = Key(True, "", "show a progress bar on a terminal")
+
+
+# --- [[array]] entries --------------------------------------------------------------------------
+class Notch(_Table):
+    """A segment with a length, inside the plate; bonds across it start broken."""
+
+    start: Vec2 = Key(..., "m", "first end of the segment")
+    end: Vec2 = Key(..., "m", "second end, at the crack tip")
+
+    @model_validator(mode="after")
+    def _has_length(self):
+        if self.start == self.end:
+            raise _refuse("start and end coincide; a notch needs a length")
+        return self
+
+
+class Region(_Table):
+    """A region: a rectangle x, y (either may be left out) or the rows at an edge, not both.
+    It must select at least one node."""
+
+    x: Interval | None = Key(None, "m", "[x0, x1] of a rectangle (inclusive; x0 = x1 selects a line)")
+    y: Interval | None = Key(None, "m", "[y0, y1] of a rectangle (inclusive; y0 = y1 selects a line)")
+    edge: Edge | None = Key(None, "", "nodes of the outermost rows at that edge")
+    rows: int = Key(1, "", "how many rows from the edge", ge=1)
+
+    @model_validator(mode="after")
+    def _one_region(self):
+        rectangle = self.x is not None or self.y is not None
+        if rectangle and self.edge is not None:
+            raise _refuse("give either a rectangle (x, y) or an edge, not both")
+        if not rectangle and self.edge is None:
+            raise _refuse("needs a region: x = [x0, x1] and/or y = [y0, y1], or edge = 'top' ...")
+        return self
+
+
+class _Ramped(_Table):
+    """A load with `amplitude` and `rise_time` keys (declared by each load): a ramp needs its
+    rise time."""
+
+    @model_validator(mode="after")
+    def _ramp_has_rise_time(self):
+        if self.amplitude == "ramp" and self.rise_time is None:
+            raise _refuse("needed with amplitude = 'ramp' (in s)", "rise_time")
+        return self
+
+
+class Traction(_Ramped):
+    """A traction acts on boundary nodes: an edge, or a rectangle of nodes on one edge. A ramp
+    needs its rise time."""
+
+    edge: Edge | None = Key(None, "", "loaded edge (or give a rectangle of boundary nodes)")
+    x: Interval | None = Key(None, "m", "limits the loaded nodes to x0 <= x <= x1")
+    y: Interval | None = Key(None, "m", "limits the loaded nodes to y0 <= y <= y1")
+    value: Vec2 = Key(..., "Pa", "traction vector; applied as b = t/dy on the outer row")
+    amplitude: Amplitude = Key("step", "", "time history")
+    rise_time: FiniteFloat | None = Key(None, "s", "ramp duration (amplitude = 'ramp')", gt=0)
+
+    @model_validator(mode="after")
+    def _has_nodes(self):
+        if self.edge is None and self.x is None and self.y is None:
+            raise _refuse("needs edge = 'top' ... or a rectangle x, y of boundary nodes")
+        return self
+
+
+class BodyForce(Region, _Ramped):
+    """A body force on a region (a rectangle or the rows at an edge). A ramp needs its rise time."""
+
+    value: Vec2 = Key(..., "N/m^3", "body force density")
+    amplitude: Amplitude = Key("step", "", "time history")
+    rise_time: FiniteFloat | None = Key(None, "s", "ramp duration (amplitude = 'ramp')", gt=0)
+
+
+class Constraint(Region):
+    """Prescribed motion of a region: a displacement or a velocity (not both; a static solve
+    takes displacements only)."""
+
+    component: Literal["x", "y", "both"] = Key("both", "", "which displacement components")
+    displacement: FiniteFloat | None = Key(None, "m", "held displacement (give this or velocity)")
+    velocity: FiniteFloat | None = Key(None, "m/s", "prescribed velocity (give this or displacement)")
+
+    @model_validator(mode="after")
+    def _one_motion(self):
+        _not_both(self, "displacement", "velocity")
+        _one_of(self, "displacement", "velocity")
+        return self
+
+
+class PdZone(_Table):
+    """Exactly one of: a rectangle (x, y; either may be left out), a polygon, or a segment with
+    a distance. Used with model.kind = 'coupled' only."""
+
+    x: Interval | None = Key(None, "m", "[x0, x1] of a rectangle (inclusive)")
+    y: Interval | None = Key(None, "m", "[y0, y1] of a rectangle (inclusive)")
+    polygon: Polygon | None = Key(None, "m", "[[x, y], ...] vertices of a polygon (nodes inside it)")
+    segment: Vec4 | None = Key(None, "m", "[x0, y0, x1, y1]: nodes within `distance` of this segment")
+    distance: FiniteFloat | None = Key(None, "m", "half-width of the band around `segment`", gt=0)
+
+    @model_validator(mode="after")
+    def _one_shape(self):
+        rectangle = self.x is not None or self.y is not None
+        if [rectangle, self.polygon is not None, self.segment is not None].count(True) != 1:
+            raise _refuse("give exactly one of a rectangle (x, y), a polygon, or a segment with a distance")
+        if self.segment is not None and self.distance is None:
+            raise _refuse("needed with segment, a positive length in m", "distance")
+        return self
+
+
+class InitialVelocity(Region):
+    """The velocity of a region's nodes at t = 0."""
+
+    value: Vec2 = Key(..., "m/s", "initial velocity")
+
+
+def _one_or_more(value):
+    # A single [notch] table is one entry of [[notch]].
+    return [value] if isinstance(value, dict) else value
+
+
+def Section(model: type[_Table], description: str, required: bool = False) -> Any:
+    """A [section] of the case: required, or all defaults when left out."""
+    if required:
+        return Field(..., description=description)
+    return Field(default_factory=model, description=description)
+
+
+def Entries(description: str) -> Any:
+    """An [[array]] of the case: none by default."""
+    return Field(default_factory=list, description=description)
+
+
+Entry = TypeVar("Entry", bound=_Table)
+OneOrMore = Annotated[list[Entry], BeforeValidator(_one_or_more)]
+
+
+# --- the case -----------------------------------------------------------------------------------
+class Case(_Table):
+    """A validated case, every default filled in (SI units). Typed access: `case.time.dt`;
+    `case["time"]["dt"]` and `case.data` read the same values as plain dicts and lists."""
+
+    case: CaseSection = Section(CaseSection, "the case's name and description")
+    model: ModelSection = Section(ModelSection, "which method models the body")
+    geometry: GeometrySection = Section(GeometrySection, "the plate", required=True)
+    discretization: DiscretizationSection = Section(
+        DiscretizationSection, "the node grid and the PD horizon", required=True
+    )
+    material: MaterialSection = Section(MaterialSection, "the elastic and fracture properties", required=True)
+    fpm: FpmSection = Section(FpmSection, "Finite Point Method parameters (model.kind 'fpm' or 'coupled')")
+    switching: SwitchingSection = Section(SwitchingSection, "adaptive switching FPM -> PD (coupled bodies)")
+    time: TimeSection = Section(TimeSection, "time stepping")
+    output: OutputSection = Section(OutputSection, "output files and crack measurement")
+    run: RunSection = Section(RunSection, "analysis kind and run options")
+    notch: OneOrMore[Notch] = Entries("pre-notches: segments across which bonds start broken")
+    no_fail: OneOrMore[Region] = Entries("regions whose bonds never break (e.g. the loaded rows)")
+    traction: OneOrMore[Traction] = Entries("tractions on boundary nodes")
+    body_force: OneOrMore[BodyForce] = Entries("body forces on regions")
+    constraint: OneOrMore[Constraint] = Entries("prescribed displacements or velocities")
+    pd_zone: OneOrMore[PdZone] = Entries("where a coupled body is PD (model.kind = 'coupled')")
+    initial_velocity: OneOrMore[InitialVelocity] = Entries("initial velocities of regions")
+
+    _source: Path | None = PrivateAttr(None)
+    _data: dict = PrivateAttr()
+
+    def model_post_init(self, context: Any):
+        self._data = self.model_dump()
+        self._source = (context or {}).get("source")
+
+    @property
+    def data(self) -> dict:
+        """Every section as plain dicts and lists (what provenance writes and checkpoints compare)."""
+        return self._data
+
+    @property
+    def source(self) -> Path | None:
+        return self._source
+
+    @property
+    def name(self) -> str:
+        return self.case.name
+
+    def __getitem__(self, section: str):
+        return self._data[section]
+
+    @model_validator(mode="after")
+    def _time_given(self):
+        static = self.run.kind == "static"
+        if not static and "time" not in self.model_fields_set:
+            raise _refuse("missing section [time]", "time")
+        if not static:
+            _one_of(self.time, "end", "steps", "time")
+        return self
+
+    @model_validator(mode="after")
+    def _pd_needs(self):
+        if self.model.kind == "fpm":
+            return self
+        m = self.material
+        _one_of(self.discretization, "horizon", "horizon_factor", "discretization")
+        _one_of(m, "G0", "s0", "material")
+        if abs(m.nu - 1.0 / 3.0) > 1e-6:
+            raise _refuse(
+                f"bond-based PD in plane stress has nu = 1/3, got {m.nu}; "
+                "remove the key or set nu = 0.3333333333333333",
+                "material",
+                "nu",
+            )
+        if m.plane != "stress":
+            raise _refuse(
+                "bond-based PD is implemented for plane stress only; set plane = 'stress'",
+                "material",
+                "plane",
+            )
+        if self.model.kind == "pd" and self.run.kind == "static":
+            raise _refuse(
+                "static solves need model.kind = 'fpm' or 'coupled' (PD alone runs dynamic)", "run", "kind"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _zones_fit_the_model(self):
+        coupled = self.model.kind == "coupled"
+        if coupled and not self.pd_zone:
+            raise _refuse(
+                "a coupled body needs at least one [[pd_zone]] region where nodes are PD", "pd_zone"
+            )
+        if self.switching.enabled and not coupled:
+            raise _refuse(
+                "needs model.kind = 'coupled' (an initial [[pd_zone]] and FPM elsewhere)",
+                "switching",
+                "enabled",
+            )
+        if not coupled and self.pd_zone:
+            raise _refuse(
+                "only used with model.kind = 'coupled'; remove it or set kind = 'coupled'", "pd_zone"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _notches_inside_the_plate(self):
+        (x0, x1), (y0, y1) = self.geometry.x, self.geometry.y
+        for k, notch in enumerate(self.notch):
+            for end in ("start", "end"):
+                x, y = getattr(notch, end)
+                if not (x0 <= x <= x1 and y0 <= y <= y1):
+                    raise _refuse(
+                        f"point {[x, y]} lies outside the plate x in {self.geometry.x}, y in "
+                        f"{self.geometry.y}; move it inside",
+                        "notch",
+                        k,
+                        end,
+                    )
+        return self
+
+    @model_validator(mode="after")
+    def _static_takes_displacements(self):
+        if self.run.kind == "static":
+            for k, c in enumerate(self.constraint):
+                if c.velocity is not None:
+                    raise _refuse("a static solve takes displacements only", "constraint", k, "velocity")
+        return self
+
+
+# --- the schema read back: keys, kinds, defaults -------------------------------------------------
+REQUIRED = object()  # the default of a key that has none
+
+
+class KeySpec(NamedTuple):
+    """One key as the overrides, the messages and the tests read it."""
+
+    kind: Any  # "float", "int", "bool", "str", a ListShape kind ("vec2", ...) or a tuple of choices
+    default: Any  # REQUIRED where the key has none
+    help: str
+    unit: str
+    bounds: str  # "> 0", ">= 6", "(0, 1]", or ""
+    written: str  # the type as the reference writes it: "number", "[x, y]", ...
+
+
+def _value_type(info: FieldInfo) -> tuple[Any, list]:
+    """A field's type without `| None` and Annotated, and the metadata on it."""
+    annotation, metadata = info.annotation, list(info.metadata)
+    if get_origin(annotation) in (Union, types.UnionType):
+        annotation = next(a for a in get_args(annotation) if a is not type(None))
+    if get_origin(annotation) is Annotated:
+        annotation, *inner = get_args(annotation)
+        metadata = inner + metadata
+    return annotation, metadata
+
+
+def _table_of(info: FieldInfo) -> type[_Table] | None:
+    """The model of a section field, or of an [[array]] field's entries; None for a value."""
+    annotation, _ = _value_type(info)
+    if get_origin(annotation) is list:
+        annotation = get_args(annotation)[0]
+    return annotation if isinstance(annotation, type) and issubclass(annotation, _Table) else None
+
+
+_TYPE_NAMES = {"float": "number", "int": "integer", "bool": "true or false", "str": "string"}
+
+
+def _kind(info: FieldInfo) -> tuple[Any, str]:
+    """What a field holds: its kind (see KeySpec) and the reference's name for it."""
+    annotation, metadata = _value_type(info)
+    shapes = [m for m in metadata if isinstance(m, ListShape)]
+    if shapes:
+        return shapes[-1].kind, shapes[-1].shown
+    if get_origin(annotation) is Literal:
+        return get_args(annotation), "string"
+    return annotation.__name__, _TYPE_NAMES[annotation.__name__]
+
+
+_LIMITS = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+
+
+def _bounds(info: FieldInfo) -> str:
+    """A field's numeric constraints as the reference writes them: "> 0", ">= 6", "(0, 1]"."""
+    limits = {
+        name: getattr(m, name)
+        for m in _value_type(info)[1]
+        for name in _LIMITS
+        if isinstance(m, getattr(annotated_types, name.title()))
+    }
+    low = next((n for n in ("gt", "ge") if n in limits), None)
+    high = next((n for n in ("lt", "le") if n in limits), None)
+    if low and high:
+        return f"{'(' if low == 'gt' else '['}{limits[low]:g}, {limits[high]:g}{')' if high == 'lt' else ']'}"
+    return " ".join(f"{_LIMITS[n]} {limits[n]:g}" for n in (low, high) if n)
+
+
+def _must(bounds: str) -> str:
+    """Bounds as a message says them: "be positive", "be >= 6", "lie in (0, 1]"."""
+    if bounds == "> 0":
+        return "be positive"
+    return f"lie in {bounds}" if bounds[0] in "([" else f"be {bounds}"
+
+
+def _spec(info: FieldInfo) -> KeySpec:
+    extra = info.json_schema_extra or {}
+    default = REQUIRED if info.default is PydanticUndefined else info.default
+    kind, written = _kind(info)
+    return KeySpec(kind, default, info.description or "", extra.get("unit", ""), _bounds(info), written)
+
+
+def _keys(table: type[_Table]) -> dict[str, KeySpec]:
+    return {name: _spec(info) for name, info in table.model_fields.items()}
+
+
+SECTIONS = {
+    n: _keys(_table_of(f)) for n, f in Case.model_fields.items() if get_origin(f.annotation) is not list
 }
-
-REGION_KEYS = {
-    "x": ("interval", None, "m, [x0, x1] of a rectangle (inclusive; x0 = x1 selects a line)"),
-    "y": ("interval", None, "m, [y0, y1] of a rectangle (inclusive; y0 = y1 selects a line)"),
-    "edge": (("top", "bottom", "left", "right"), None, "nodes of the outermost rows at that edge"),
-    "rows": ("int", 1, "how many rows from the edge"),
-}
-
-ARRAYS: dict[str, dict[str, tuple[Any, Any, str]]] = {
-    "notch": {
-        "start": ("vec2", REQUIRED, "m, first end of the segment"),
-        "end": ("vec2", REQUIRED, "m, second end (the crack tip)"),
-    },
-    "no_fail": dict(REGION_KEYS),
-    "traction": {
-        "edge": (
-            ("top", "bottom", "left", "right"),
-            None,
-            "loaded edge (or give a rectangle of boundary nodes)",
-        ),
-        "x": ("interval", None, "m, limits the loaded nodes to x0 <= x <= x1"),
-        "y": ("interval", None, "m, limits the loaded nodes to y0 <= y <= y1"),
-        "value": ("vec2", REQUIRED, "Pa, traction vector; applied as b = t/dy on the outer row"),
-        "amplitude": (("step", "ramp"), "step", "time history"),
-        "rise_time": ("float", None, "s, ramp duration (amplitude = 'ramp')"),
-    },
-    "body_force": {
-        **REGION_KEYS,
-        "value": ("vec2", REQUIRED, "N/m^3, body force density"),
-        "amplitude": (("step", "ramp"), "step", "time history"),
-        "rise_time": ("float", None, "s, ramp duration (amplitude = 'ramp')"),
-    },
-    "constraint": {
-        **REGION_KEYS,
-        "component": (("x", "y", "both"), "both", "which displacement components"),
-        "displacement": ("float", None, "m, held displacement (give this or velocity)"),
-        "velocity": ("float", None, "m/s, prescribed velocity (give this or displacement)"),
-    },
-    "pd_zone": {
-        "x": ("interval", None, "m, [x0, x1] of a rectangle (inclusive)"),
-        "y": ("interval", None, "m, [y0, y1] of a rectangle (inclusive)"),
-        "polygon": ("polygon", None, "m, [[x, y], ...] vertices of a polygon (nodes inside it)"),
-        "segment": ("vec4", None, "m, [x0, y0, x1, y1]: nodes within `distance` of this segment"),
-        "distance": ("float", None, "m, half-width of the band around `segment`"),
-    },
-    "initial_velocity": {
-        **REGION_KEYS,
-        "value": ("vec2", REQUIRED, "m/s"),
-    },
-}
+ARRAYS = {n: _keys(_table_of(f)) for n, f in Case.model_fields.items() if get_origin(f.annotation) is list}
 
 
+# --- pydantic's errors as one line naming the key -----------------------------------------------
 def _shown(key: str) -> str:
     """A key as the message shows it: quoted when empty or when it holds a line break or other
     control."""
     return key if key and key.isprintable() else repr(key)
 
 
-def _fmt_allowed(keys) -> str:
-    return ", ".join(sorted(keys))
+def _dotted(loc) -> str:
+    """("notch", 0, "start") -> "notch[0].start"."""
+    text = ""
+    for part in loc:
+        text += f"[{part}]" if isinstance(part, int) else ("." if text else "") + _shown(str(part))
+    return text
 
 
-def _check_type(key: str, kind, value):
-    def num(v):
-        return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-    if isinstance(kind, tuple):
-        if value not in kind:
-            raise CaseError(f"{key}: {value!r} is not one of {', '.join(repr(k) for k in kind)}")
-        return value
-    if kind == "float":
-        if not num(value) or not math.isfinite(value):
-            raise CaseError(f"{key}: expected a finite number, got {value!r}")
-        return float(value)
-    if kind == "int":
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise CaseError(f"{key}: expected an integer, got {value!r}")
-        return value
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise CaseError(f"{key}: expected true or false, got {value!r}")
-        return value
-    if kind == "str":
-        if not isinstance(value, str):
-            raise CaseError(f"{key}: expected a string, got {value!r}")
-        return value
-    if kind == "vec4":
-        if not (
-            isinstance(value, list) and len(value) == 4 and all(num(v) and math.isfinite(v) for v in value)
-        ):
-            raise CaseError(f"{key}: expected four numbers [x0, y0, x1, y1], got {value!r}")
-        return [float(v) for v in value]
-    if kind == "polygon":
-        ok = isinstance(value, list) and len(value) >= 3
-        ok = ok and all(
-            isinstance(p, list) and len(p) == 2 and all(num(v) and math.isfinite(v) for v in p) for p in value
-        )
-        if not ok:
-            raise CaseError(f"{key}: expected at least three points [[x, y], ...], got {value!r}")
-        return [[float(v) for v in p] for p in value]
-    if kind in ("vec2", "range", "interval", "ivec2"):
-        ok = isinstance(value, list) and len(value) == 2
-        ok = ok and all(
-            (isinstance(v, int) and not isinstance(v, bool)) if kind == "ivec2" else num(v) for v in value
-        )
-        if not ok or not all(math.isfinite(v) for v in value):
-            what = "two integers" if kind == "ivec2" else "two numbers"
-            raise CaseError(f"{key}: expected {what} [a, b], got {value!r}")
-        if kind == "range" and not value[1] > value[0]:
-            raise CaseError(f"{key}: the range {value} is empty; give [low, high] with high > low")
-        if kind == "interval" and not value[1] >= value[0]:
-            raise CaseError(f"{key}: the interval {value} is reversed; give [low, high] with high >= low")
-        return [float(v) for v in value] if kind != "ivec2" else list(value)
-    raise AssertionError(kind)
+def _field_at(loc) -> tuple[FieldInfo | None, type[_Table] | None]:
+    """The field a location leads to (None at the top) and the table holding its keys."""
+    info, table = None, Case
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        if table is None or part not in table.model_fields:
+            return None, None
+        info = table.model_fields[part]
+        table = _table_of(info)
+    return info, table
 
 
-def _fill(prefix: str, schema, given: dict) -> dict:
-    if not isinstance(given, dict):
-        raise CaseError(f"{prefix}: expected a table, got {given!r}")
-    unknown = set(given) - set(schema)
-    if unknown:
-        k = sorted(unknown)[0]
-        raise CaseError(f"{prefix}.{_shown(k)}: unknown key; allowed keys are {_fmt_allowed(schema)}")
-    out = {}
-    for key, (kind, default, _) in schema.items():
-        if key in given:
-            out[key] = _check_type(f"{prefix}.{key}", kind, given[key])
-        elif default is REQUIRED:
-            raise CaseError(f"{prefix}.{key}: missing; {schema[key][2]}")
-        else:
-            out[key] = default
-    return out
+_EXPECTED = {
+    "float_type": "a finite number",
+    "finite_number": "a finite number",
+    "int_type": "an integer",
+    "int_from_float": "an integer",
+    "bool_type": "true or false",
+    "string_type": "a string",
+}
 
 
-def _positive(key: str, value, unit: str):
-    if value is not None and not value > 0:
-        raise CaseError(f"{key}: must be positive ({unit}), got {value}")
+def _message(error) -> str:
+    """One validation error as `key: what is wrong; the fix`."""
+    loc, error_type, given = tuple(error["loc"]), error["type"], error.get("input")
+    info, table = _field_at(loc)
+    if error_type in (RULE, SHAPE):
+        return f"{_dotted(loc + tuple(error['ctx']['key']))}: {error['ctx']['message']}"
+    if error_type == "extra_forbidden":
+        holder = _field_at(loc[:-1])[1]
+        what = "section" if len(loc) == 1 else "key"
+        return f"{_dotted(loc)}: unknown {what}; allowed {what}s are {', '.join(sorted(holder.model_fields))}"
+    if not loc:
+        return "case: expected a TOML table at the top level"
+    name = _dotted(loc)
+    if error_type == "missing":
+        if table is not None:
+            return f"{name}: missing section [{name}]"
+        spec = _spec(info)
+        return f"{name}: missing ({spec.help}" + (f", in {spec.unit})" if spec.unit else ")")
+    if error_type in ("model_type", "dict_type"):
+        return f"{name}: expected a table, got {given!r}"
+    if error_type == "list_type" and len(loc) == 1 and loc[0] in ARRAYS:
+        return f"{name}: expected one or more [[{name}]] tables"
+    if error_type in _EXPECTED:
+        return f"{name}: expected {_EXPECTED[error_type]}, got {given!r}"
+    if error_type == "literal_error":
+        choices = ", ".join(repr(c) for c in _spec(info).kind)
+        return f"{name}: {given!r} is not one of {choices}"
+    if error_type in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        spec = _spec(info)
+        why = (info.json_schema_extra or {}).get("why") or (f"({spec.unit})" if spec.unit else "")
+        return f"{name}: must {_must(spec.bounds)}" + (f" {why}" if why else "") + f", got {given!r}"
+    return f"{name}: {error['msg']}"
 
 
-def _exactly_one(section: str, a: str, b: str, d: dict, required=True):
-    if d[a] is not None and d[b] is not None:
-        raise CaseError(f"{section}.{a}: give either {a} or {b}, not both")
-    if required and d[a] is None and d[b] is None:
-        raise CaseError(f"{section}.{a}: missing; give {a} or {b}")
+_FORM_ERRORS = {"missing", "model_type", "dict_type", "list_type", "literal_error", SHAPE, *_EXPECTED}
 
 
-@dataclass
-class Case:
-    """A validated case: `data` holds every section with defaults filled in (SI units)."""
+def _first_error(e: ValidationError) -> str:
+    """The error to report of several: an unknown key first (most likely a misspelt one, whose
+    "missing" twin follows from it), then a value of the wrong form, then a value out of range;
+    in the order of the schema within each."""
 
-    data: dict
-    source: Path | None = None
-    derived: dict = field(default_factory=dict)
+    def rank(error) -> int:
+        return 0 if error["type"] == "extra_forbidden" else 1 if error["type"] in _FORM_ERRORS else 2
 
-    def __getitem__(self, key: str):
-        return self.data[key]
-
-    @property
-    def name(self) -> str:
-        return self.data["case"]["name"]
+    return _message(min(e.errors(include_url=False), key=rank))
 
 
 def validate(raw: dict, source: Path | None = None) -> Case:
-    if not isinstance(raw, dict):
-        raise CaseError("case: expected a TOML table at the top level")
-    allowed = set(SECTIONS) | set(ARRAYS)
-    unknown = set(raw) - allowed
-    if unknown:
-        k = sorted(unknown)[0]
-        raise CaseError(f"{_shown(k)}: unknown section; allowed sections are {_fmt_allowed(allowed)}")
-    # [run] first: whether [time] is required depends on run.kind, and a mistyped kind must be
-    # named as such, not reported as a missing [time].
-    data: dict[str, Any] = {"run": _fill("run", SECTIONS["run"], raw.get("run", {}))}
-    static = data["run"]["kind"] == "static"
-    for required in ("geometry", "discretization", "material") + (() if static else ("time",)):
-        if required not in raw:
-            raise CaseError(f"{required}: missing section [{required}]")
-    for sec, schema in SECTIONS.items():
-        data[sec] = _fill(sec, schema, raw.get(sec, {}))
-    for sec, schema in ARRAYS.items():
-        items = raw.get(sec, [])
-        if isinstance(items, dict):
-            items = [items]
-        if not isinstance(items, list):
-            raise CaseError(f"{sec}: expected one or more [[{sec}]] tables")
-        data[sec] = [_fill(f"{sec}[{k}]", schema, it) for k, it in enumerate(items)]
-
-    name = data["case"]["name"]
-    if (
-        not name
-        or name in (".", "..")
-        or len(name) > 200
-        or any(c in name for c in "/\\")
-        or not name.isprintable()
-    ):
-        # The name is part of every output file's name (and of the default output folder).
-        raise CaseError(
-            f"case.name: {name!r} cannot name files; use up to 200 printable characters without / or \\"
-        )
-    g, dz, m, t, o = data["geometry"], data["discretization"], data["material"], data["time"], data["output"]
-    pd = data["model"]["kind"] in ("pd", "coupled")
-    static = data["run"]["kind"] == "static"
-    _positive("geometry.thickness", g["thickness"], "m")
-    _exactly_one("discretization", "spacing", "nodes", dz)
-    _exactly_one("discretization", "horizon", "horizon_factor", dz, required=pd)
-    _positive("discretization.spacing", dz["spacing"], "m")
-    _positive("discretization.horizon", dz["horizon"], "m")
-    _positive("discretization.horizon_factor", dz["horizon_factor"], "horizon / spacing")
-    if dz["nodes"] is not None and min(dz["nodes"]) < 2:
-        raise CaseError(f"discretization.nodes: need at least 2 nodes per axis, got {dz['nodes']}")
-    _positive("material.E", m["E"], "Pa")
-    _positive("material.density", m["density"], "kg/m^3")
-    _exactly_one("material", "G0", "s0", m, required=pd)
-    _positive("material.G0", m["G0"], "J/m^2")
-    _positive("material.s0", m["s0"], "dimensionless")
-    if pd and abs(m["nu"] - 1.0 / 3.0) > 1e-6:
-        raise CaseError(
-            f"material.nu: bond-based PD in plane stress has nu = 1/3, got {m['nu']}; "
-            "remove the key or set nu = 0.3333333333333333"
-        )
-    if pd and m["plane"] != "stress":
-        raise CaseError(
-            "material.plane: bond-based PD is implemented for plane stress only; set plane = 'stress'"
-        )
-    if not -1.0 < m["nu"] < 0.5:
-        raise CaseError(f"material.nu: must lie in (-1, 0.5) for a stable elastic solid, got {m['nu']}")
-    if data["model"]["kind"] == "pd" and static:
-        raise CaseError(
-            "run.kind: static solves need model.kind = 'fpm' or 'coupled' (PD alone runs dynamic)"
-        )
-    if data["model"]["kind"] == "coupled" and not data["pd_zone"]:
-        raise CaseError("pd_zone: a coupled body needs at least one [[pd_zone]] region where nodes are PD")
-    if data["switching"]["enabled"] and data["model"]["kind"] != "coupled":
-        raise CaseError(
-            "switching.enabled: needs model.kind = 'coupled' (an initial [[pd_zone]] and FPM elsewhere)"
-        )
-    if not 0.0 <= data["switching"]["chi"] <= 1.0:
-        raise CaseError(
-            f"switching.chi: must lie in [0, 1] (a fraction of the critical stretch), got {data['switching']['chi']}"
-        )
-    if data["switching"]["check_every"] is not None and data["switching"]["check_every"] < 1:
-        raise CaseError(
-            f"switching.check_every: must be at least 1 step, got {data['switching']['check_every']}"
-        )
-    if data["switching"]["buffer"] is not None and data["switching"]["buffer"] < 0.0:
-        raise CaseError(f"switching.buffer: must be >= 0 (m), got {data['switching']['buffer']}")
-    if data["model"]["kind"] != "coupled" and data["pd_zone"]:
-        raise CaseError("pd_zone: only used with model.kind = 'coupled'; remove it or set kind = 'coupled'")
-    for k, z in enumerate(data["pd_zone"]):
-        given = [n for n in ("x", "polygon", "segment") if z[n] is not None] + (
-            ["y"] if z["y"] is not None and z["x"] is None else []
-        )
-        if len(given) != 1:
-            raise CaseError(
-                f"pd_zone[{k}]: give exactly one of a rectangle (x, y), a polygon, or a segment with a distance"
-            )
-        if z["segment"] is not None and not (z["distance"] or 0) > 0:
-            raise CaseError(f"pd_zone[{k}].distance: needed with segment, a positive length in m")
-    f = data["fpm"]
-    if f["cloud_size"] < 6:
-        raise CaseError(f"fpm.cloud_size: a quadratic fit needs at least 6 nodes, got {f['cloud_size']}")
-    if f["q"] < 1.0:
-        raise CaseError(f"fpm.q: must be >= 1 (the support reaches the farthest cloud node), got {f['q']}")
-    _positive("fpm.beta", f["beta"], "fraction of the support")
-    _positive("time.damping", t["damping"] if t["damping"] != 0 else None, "1/s")
-    _positive("time.dt", t["dt"], "s")
-    _exactly_one("time", "end", "steps", t, required=not static)
-    _positive("time.end", t["end"], "s")
-    _positive("time.steps", t["steps"], "steps")
-    if not 0 < t["safety_factor"] <= 1:
-        raise CaseError(f"time.safety_factor: must lie in (0, 1], got {t['safety_factor']}")
-    for key in ("frames", "energy_every", "tip_every"):
-        _positive(f"output.{key}", o[key], "count")
-    _positive("output.every", o["every"], "steps")
-    _positive("output.checkpoint_every", o["checkpoint_every"], "steps")
-    _positive("output.min_branch_length", o["min_branch_length"], "m")
-    if not 0 < o["damage_threshold"] < 1:
-        raise CaseError(f"output.damage_threshold: must lie in (0, 1), got {o['damage_threshold']}")
-    if data["run"]["threads"] < 0:
-        raise CaseError("run.threads: must be >= 0 (0 uses every core)")
-
-    box = (g["x"], g["y"])
-    for k, n in enumerate(data["notch"]):
-        for end in ("start", "end"):
-            p = n[end]
-            if not (box[0][0] <= p[0] <= box[0][1] and box[1][0] <= p[1] <= box[1][1]):
-                raise CaseError(
-                    f"notch[{k}].{end}: point {p} lies outside the plate "
-                    f"x in {box[0]}, y in {box[1]}; move it inside"
-                )
-        if n["start"] == n["end"]:
-            raise CaseError(f"notch[{k}]: start and end coincide; a notch needs a length")
-    for sec in ("no_fail", "body_force", "constraint", "initial_velocity"):
-        for k, r in enumerate(data[sec]):
-            _check_region(f"{sec}[{k}]", r)
-    for k, tr in enumerate(data["traction"]):
-        if tr["edge"] is None and tr["x"] is None and tr["y"] is None:
-            raise CaseError(f"traction[{k}]: needs edge = 'top' ... or a rectangle x, y of boundary nodes")
-    for k, c in enumerate(data["constraint"]):
-        if static and c["velocity"] is not None:
-            raise CaseError(f"constraint[{k}].velocity: a static solve takes displacements only")
-    for sec in ("traction", "body_force"):
-        for k, ld in enumerate(data[sec]):
-            if ld["amplitude"] == "ramp":
-                if ld["rise_time"] is None:
-                    raise CaseError(f"{sec}[{k}].rise_time: needed with amplitude = 'ramp' (in s)")
-                _positive(f"{sec}[{k}].rise_time", ld["rise_time"], "s")
-    for k, c in enumerate(data["constraint"]):
-        _exactly_one(f"constraint[{k}]", "displacement", "velocity", c)
-    return Case(data=data, source=source)
+    """The case of a TOML table (as tomllib reads it); `CaseError` names the first bad key."""
+    try:
+        return Case.model_validate(raw, context={"source": source})
+    except ValidationError as e:
+        raise CaseError(_first_error(e)) from None
 
 
-def _check_region(key: str, r: dict):
-    has_rect = r["x"] is not None or r["y"] is not None
-    if has_rect and r["edge"] is not None:
-        raise CaseError(f"{key}: give either a rectangle (x, y) or an edge, not both")
-    if not has_rect and r["edge"] is None:
-        raise CaseError(f"{key}: needs a region: x = [x0, x1] and/or y = [y0, y1], or edge = 'top' ...")
-    if r["rows"] < 1:
-        raise CaseError(f"{key}.rows: must be at least 1")
+# --- the reference ------------------------------------------------------------------------------
+REFERENCE_COMMAND = "peripoint case-reference > docs/case-reference.md"
 
 
+def _toml(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
+    return repr(value)
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def _reference_rows(table: type[_Table]) -> list[str]:
+    rows = ["| key | type | default | unit | allowed | description |", "|---|---|---|---|---|---|"]
+    for name, spec in _keys(table).items():
+        if isinstance(spec.kind, tuple):
+            allowed = ", ".join(f"`{_toml(c)}`" for c in spec.kind)
+        else:
+            allowed = spec.bounds or "-"
+        if spec.default is REQUIRED:
+            default = "required"
+        else:
+            default = "-" if spec.default is None else f"`{_toml(spec.default)}`"
+        cells = [f"`{name}`", spec.written, default, spec.unit or "-", allowed, spec.help]
+        rows.append("| " + " | ".join(_cell(c) for c in cells) + " |")
+    return rows
+
+
+def case_reference() -> str:
+    """docs/case-reference.md: every section and key of the schema, as Markdown."""
+    lines = [
+        f"<!-- Generated from the schema in python/peripoint/case.py by `{REFERENCE_COMMAND}`;",
+        "     edit the schema and run that command, not this file. -->",
+        "",
+        "# Case-file reference",
+        "",
+        "A case file is TOML (UTF-8 text). Units are SI (m, s, Pa, kg/m^3, J/m^2); '-' in the unit",
+        "column marks a pure number. Sections marked [[name]] are arrays of tables: give one table",
+        "per entry. Any key may be overridden on the command line with `--set section.key=value`",
+        "(`--set array.N.key=value` for entry N of an array).",
+    ]
+    for name, info in Case.model_fields.items():
+        table = _table_of(info)
+        header = f"[[{name}]]" if name in ARRAYS else f"[{name}]"
+        need = " Required." if info.is_required() else ""
+        intro = f"{info.description[0].upper()}{info.description[1:]}.{need}"
+        lines += ["", f"## {header}", "", intro, ""]
+        lines += [" ".join(table.__doc__.split()), ""]
+        lines += _reference_rows(table)
+    return "\n".join(lines) + "\n"
+
+
+# --- reading a case file ------------------------------------------------------------------------
 def _set_dotted(raw: dict, key: str, value):
     """Apply one override: 'section.key' or, for [[array]] sections, 'section.N.key'."""
     shown = _shown(key)

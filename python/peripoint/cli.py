@@ -1,5 +1,6 @@
 """Command line: `peripoint run CASE.toml [--out DIR] [--set key=value ...] [--restart CHECKPOINT]
-[--overwrite]` and `peripoint report OUT_DIR [--compare OTHER_OUT ...]`.
+[--overwrite]`, `peripoint report OUT_DIR [--compare OTHER_OUT ...]` and `peripoint case-reference`
+(the case-file reference, Markdown, on stdout).
 
 Exit status: 0 done, 2 a bad case file, checkpoint or output folder, 74 an output that could
 not be written (full disk, no permission), 130 / 143 stopped by SIGINT / SIGTERM (a checkpoint
@@ -12,7 +13,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from .case import _shown, load_case, parse_value
+from .case import _shown, case_reference, load_case, parse_value
 from .errors import CaseError, PeripointError
 
 
@@ -48,9 +49,18 @@ def main(argv=None) -> int:
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--quiet", action="store_true", help="print nothing but errors")
     _report_parser(sub)
+    sub.add_parser(
+        "case-reference",
+        help="print the case-file reference (Markdown) written from the schema",
+        description="Print every section and key of a case file (type, default, unit, allowed values, "
+        "help) as Markdown; docs/case-reference.md is this output.",
+    )
     args = p.parse_args(argv)
     if args.command == "report":
         return _report(args)
+    if args.command == "case-reference":
+        sys.stdout.write(case_reference())
+        return 0
     return _run(args)
 
 

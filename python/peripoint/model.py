@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 
 import numpy as np
 
 from . import _core
-from .case import Case
+from .case import Case, PdZone, Region, Traction
 from .crack import segment_distance
 from .errors import CaseError, PeripointError
 
@@ -20,6 +21,66 @@ EDGE_AXIS = {"left": (0, -1), "right": (0, 1), "bottom": (1, -1), "top": (1, 1)}
 NODE_BYTES, BOND_BYTES, CLOUD_BYTES = 512, 64, 256
 MAX_CELL_RATIO = 1000
 MAX_STEPS = 10**10
+
+
+# --- what `_core.Simulation2D` takes: it reads these fields by name (crates/peripoint-py) -------
+@dataclass(frozen=True)
+class LoadInput:
+    """A body-load density on a node set."""
+
+    nodes: np.ndarray  # uint32 node indices
+    value: list[float]  # [N/m^3]
+    amplitude: str  # 'step' | 'ramp'
+    rise_time: float  # [s], of a ramp
+
+
+@dataclass(frozen=True)
+class ConstraintInput:
+    """One displacement component of a node set, held or moved at a constant velocity."""
+
+    nodes: np.ndarray  # uint32 node indices
+    component: int  # 0: x, 1: y
+    motion: str  # 'displacement' | 'velocity'
+    value: float  # [m] or [m/s]
+
+
+@dataclass(frozen=True)
+class PdInput:
+    """The PD part of a body."""
+
+    micromodulus: float  # c [N/m^6]
+    critical_stretch: float  # s0
+    horizon: float  # delta [m]
+    spacing: float  # grid spacing for the partial-volume rule [m]
+    notches: list[tuple]  # segments (x0, y0, x1, y1) [m]; bonds across them start broken
+    no_fail: np.ndarray  # bool per node: its bonds never break
+    breaking: bool  # False: no bond ever breaks
+
+
+@dataclass(frozen=True)
+class FpmInput:
+    """The Finite Point Method part of a body."""
+
+    youngs_modulus: float  # E [Pa]
+    poisson_ratio: float  # nu
+    plane: str  # 'stress' | 'strain'
+    cloud_size: int
+    q: float
+    beta: float
+    spacing: float  # scaling length of the local coordinates [m]
+    cuts: list[tuple]  # segments (x0, y0, x1, y1) [m] clouds may not reach across
+    faces: np.ndarray  # (K, 7): node, n_x, n_y, h_f, t_x, t_y, ramp rise time (0: a step)
+    boundary: str  # 'collocation' | 'fic'
+
+
+@dataclass(frozen=True)
+class SwitchingInput:
+    """Adaptive switching FPM -> PD of a coupled body."""
+
+    chi: float
+    buffer: float  # [m]
+    measure: str  # 'stretch' | 'relative_displacement'
+    check_every: int  # steps
 
 
 def memory_budget() -> int:
@@ -50,21 +111,21 @@ class Grid:
     """Node positions, volumes and spacing of the case's regular grid."""
 
     def __init__(self, case: Case):
-        g, dz = case["geometry"], case["discretization"]
-        lo = [g["x"][0], g["y"][0]]
-        hi = [g["x"][1], g["y"][1]]
-        if dz["nodes"] is not None:
-            counts = dz["nodes"]
+        g, dz = case.geometry, case.discretization
+        lo = [g.x[0], g.y[0]]
+        hi = [g.x[1], g.y[1]]
+        if dz.nodes is not None:
+            counts = dz.nodes
             key = "discretization.nodes"
         else:
-            h = dz["spacing"]
-            extra = 1 if dz["centring"] == "vertex" else 0
+            h = dz.spacing
+            extra = 1 if dz.centring == "vertex" else 0
             key = "discretization.spacing"
             cells = [(hi[d] - lo[d]) / h for d in range(2)]
             if not all(math.isfinite(c) and c < 2**32 for c in cells):
                 raise CaseError(
                     f"{key}: {h} m gives {cells[0]:.3g} x {cells[1]:.3g} cells on the plate "
-                    f"x = {g['x']}, y = {g['y']} m; use a coarser spacing or a smaller plate"
+                    f"x = {g.x}, y = {g.y} m; use a coarser spacing or a smaller plate"
                 )
             counts = [round(c) + extra for c in cells]
             for d, axis in enumerate("xy"):
@@ -76,7 +137,7 @@ class Grid:
                     )
         check_size(key, counts)
         try:
-            pos, vol, spacing = _core.grid_2d(lo, hi, counts, dz["centring"], g["thickness"])
+            pos, vol, spacing = _core.grid_2d(lo, hi, counts, dz.centring, g.thickness)
         except PeripointError as e:
             raise CaseError(str(e)) from None
         if max(spacing) > MAX_CELL_RATIO * min(spacing):
@@ -104,15 +165,14 @@ class Grid:
             return np.nonzero(c >= c.max() - (rows - 0.5) * h)[0]
         return np.nonzero(c <= c.min() + (rows - 0.5) * h)[0]
 
-    def select(self, key: str, region: dict) -> np.ndarray:
+    def select(self, key: str, region: Region) -> np.ndarray:
         """Node indices of a region (rectangle or edge rows); empty is an error naming `key`."""
-        if region.get("edge") is not None:
-            idx = self.edge_rows(region["edge"], region.get("rows", 1))
+        if region.edge is not None:
+            idx = self.edge_rows(region.edge, region.rows)
         else:
             tol = 1e-9 * min(self.spacing)
             mask = np.ones(self.nodes, dtype=bool)
-            for axis, name in enumerate("xy"):
-                r = region.get(name)
+            for axis, r in enumerate((region.x, region.y)):
                 if r is not None:
                     c = self.positions[:, axis]
                     mask &= (c >= r[0] - tol) & (c <= r[1] + tol)
@@ -127,12 +187,12 @@ OUTWARD = {"left": (-1.0, 0.0), "right": (1.0, 0.0), "bottom": (0.0, -1.0), "top
 
 def material_constants(case: Case, horizon: float) -> tuple[float, float]:
     """PMB plane-stress micromodulus c [N/m^6] and critical stretch s0 (SPEC 1.2)."""
-    m, h = case["material"], case["geometry"]["thickness"]
-    if m["s0"] is not None:
+    m, h = case.material, case.geometry.thickness
+    if m.s0 is not None:
         denominator = math.pi * h * horizon * horizon * horizon
-        c, s0 = (9.0 * m["E"] / denominator if denominator > 0 else math.inf), m["s0"]
+        c, s0 = (9.0 * m.E / denominator if denominator > 0 else math.inf), m.s0
     else:
-        c, s0 = _core.pmb_plane_stress(m["E"], m["G0"], h, horizon)
+        c, s0 = _core.pmb_plane_stress(m.E, m.G0, h, horizon)
     if not (0 < c < math.inf and 0 < s0 < math.inf):
         # Extreme moduli, horizons or thicknesses over- or underflow the constants.
         raise CaseError(
@@ -145,26 +205,25 @@ def material_constants(case: Case, horizon: float) -> tuple[float, float]:
 
 
 def horizon_of(case: Case, grid: Grid) -> float:
-    dz = case["discretization"]
-    if dz["horizon"] is not None:
-        return dz["horizon"]
-    return dz["horizon_factor"] * max(grid.spacing)
+    dz = case.discretization
+    if dz.horizon is not None:
+        return dz.horizon
+    return dz.horizon_factor * max(grid.spacing)
 
 
-def traction_nodes(grid: Grid, key: str, t: dict) -> tuple[np.ndarray, str]:
+def traction_nodes(grid: Grid, key: str, t: Traction) -> tuple[np.ndarray, str]:
     """The boundary nodes a traction acts on, and their edge. A rectangle that reaches off the
     boundary is an error: a traction is a boundary condition."""
     tol = 1e-9 * min(grid.spacing)
-    idx = grid.edge_rows(t["edge"], 1) if t["edge"] else np.arange(grid.nodes)
-    for axis, name in enumerate("xy"):
-        r = t.get(name)
+    idx = grid.edge_rows(t.edge, 1) if t.edge else np.arange(grid.nodes)
+    for axis, r in enumerate((t.x, t.y)):
         if r is not None:
             c = grid.positions[idx, axis]
             idx = idx[(c >= r[0] - tol) & (c <= r[1] + tol)]
     if idx.size == 0:
         raise CaseError(f"{key}: the region selects no node; enlarge it or check its coordinates (m)")
-    if t["edge"]:
-        return idx, t["edge"]
+    if t.edge:
+        return idx, t.edge
     for edge in EDGE_AXIS:
         if np.isin(idx, grid.edge_rows(edge, 1)).all():
             return idx, edge
@@ -206,27 +265,13 @@ def boundary_faces(grid: Grid, notches: list) -> tuple[np.ndarray, list[str]]:
 
 def pd_mask(case: Case, grid: Grid) -> np.ndarray:
     """Which nodes are PD: all (kind 'pd'), none ('fpm'), or those in any [[pd_zone]]."""
-    kind = case["model"]["kind"]
+    kind = case.model.kind
     if kind != "coupled":
         return np.full(grid.nodes, kind == "pd")
-    from matplotlib.path import Path as PolygonPath
-
     tol = 1e-9 * min(grid.spacing)
-    p = grid.positions
     mask = np.zeros(grid.nodes, dtype=bool)
-    for k, z in enumerate(case["pd_zone"]):
-        if z["polygon"] is not None:
-            inside = PolygonPath(z["polygon"]).contains_points(p, radius=tol) | PolygonPath(
-                z["polygon"]
-            ).contains_points(p, radius=-tol)
-        elif z["segment"] is not None:
-            inside = segment_distance(p, z["segment"]) <= z["distance"] + tol
-        else:
-            inside = np.ones(grid.nodes, dtype=bool)
-            for axis, name in enumerate("xy"):
-                r = z[name]
-                if r is not None:
-                    inside &= (p[:, axis] >= r[0] - tol) & (p[:, axis] <= r[1] + tol)
+    for k, zone in enumerate(case.pd_zone):
+        inside = _zone_nodes(zone, grid.positions, tol)
         if not inside.any():
             raise CaseError(
                 f"pd_zone[{k}]: the region selects no node; enlarge it or check its coordinates (m)"
@@ -237,15 +282,31 @@ def pd_mask(case: Case, grid: Grid) -> np.ndarray:
     return mask
 
 
+def _zone_nodes(zone: PdZone, p: np.ndarray, tol: float) -> np.ndarray:
+    """Which of the positions `p` lie in a PD zone (its polygon, band or rectangle), to `tol`."""
+    from matplotlib.path import Path as PolygonPath
+
+    if zone.polygon is not None:
+        polygon = PolygonPath(zone.polygon)
+        return polygon.contains_points(p, radius=tol) | polygon.contains_points(p, radius=-tol)
+    if zone.segment is not None:
+        return segment_distance(p, zone.segment) <= zone.distance + tol
+    inside = np.ones(len(p), dtype=bool)
+    for axis, r in enumerate((zone.x, zone.y)):
+        if r is not None:
+            inside &= (p[:, axis] >= r[0] - tol) & (p[:, axis] <= r[1] + tol)
+    return inside
+
+
 def _switch_check_interval(case: Case, spacing: float) -> int:
     """Steps between switching checks: a crack runs at most at the Rayleigh speed, so checking
     every time it could have advanced half a grid spacing keeps the PD zone ahead of it.
     Rayleigh speed from the shear speed by Viktorov's fit c_R = c_s (0.862 + 1.14 nu)/(1 + nu)."""
-    m, dt = case["material"], case["time"]["dt"]
+    m, dt = case.material, case.time.dt
     if dt is None:
         return 1
-    c_s = math.sqrt(m["E"] / (2.0 * (1.0 + m["nu"]) * m["density"]))
-    c_r = c_s * (0.862 + 1.14 * m["nu"]) / (1.0 + m["nu"])
+    c_s = math.sqrt(m.E / (2.0 * (1.0 + m.nu) * m.density))
+    c_r = c_s * (0.862 + 1.14 * m.nu) / (1.0 + m.nu)
     if not 0 < c_r * dt < math.inf:
         return 1
     return int(max(1.0, min(0.5 * spacing / (c_r * dt), 2.0**32)))
@@ -254,175 +315,87 @@ def _switch_check_interval(case: Case, spacing: float) -> int:
 def build_engine(case: Case, grid: Grid | None = None):
     """Construct the engine body; returns (engine, grid, derived constants)."""
     grid = grid or Grid(case)
-    n = grid.nodes
-    kind = case["model"]["kind"]
+    kind = case.model.kind
     pd_nodes = pd_mask(case, grid)
     has_pd, has_fpm = kind in ("pd", "coupled"), kind in ("fpm", "coupled")
     spacing = math.sqrt(grid.spacing[0] * grid.spacing[1])
-    if has_pd:
-        # Families hold every node within delta + dx/2: at most (2m + 2)^2 with m = delta/dx.
-        m = horizon_of(case, grid) / min(grid.spacing)
-        family = int(min(grid.counts[0], 2 * m + 2) * min(grid.counts[1], 2 * m + 2))
-        dz = case["discretization"]
-        key = "discretization.horizon" if dz["horizon"] is not None else "discretization.horizon_factor"
-        check_size(key, grid.counts, family, case["fpm"]["cloud_size"] if has_fpm else 0)
-    elif has_fpm:
-        check_size("fpm.cloud_size", grid.counts, 0, case["fpm"]["cloud_size"])
+    _check_body_size(case, grid, has_pd, has_fpm)
+    notches = _notch_segments(case, grid, spacing)
 
-    notches = []
-    for k, nt in enumerate(case["notch"]):
-        seg = (*nt["start"], *nt["end"])
-        d = segment_distance(grid.positions, seg)
-        if d.min() < 1e-6 * spacing:
-            raise CaseError(
-                f"notch[{k}]: passes through node(s) at {grid.positions[np.argmin(d)].tolist()}; "
-                "shift it between node rows (by half a spacing)"
-            )
-        notches.append(seg)
-
-    loads = []
     faces, labels = None, None
     if has_fpm:
         # Faces belong to FPM nodes only; the PD-FPM interface is no boundary.
         faces, labels = boundary_faces(grid, notches)
         keep = ~pd_nodes[faces[:, 0].astype(int)]
         faces, labels = faces[keep], [lb for lb, k in zip(labels, keep) if k]
-    for k, t in enumerate(case["traction"]):
-        idx, edge = traction_nodes(grid, f"traction[{k}]", t)
-        rise = t["rise_time"] or 0.0 if t["amplitude"] == "ramp" else 0.0
-        # The traction acts on whichever node kind sits on the edge. PD: a body force on the
-        # outermost row, b = t/h (SPEC 4.1). FPM: the traction of that edge's faces (SPEC 2.6).
-        on_pd = idx[pd_nodes[idx]]
-        if on_pd.size:
-            h = grid.spacing[EDGE_AXIS[edge][0]]
-            b = [v / h for v in t["value"]]
-            if not all(math.isfinite(v) for v in b):
-                raise CaseError(
-                    f"traction[{k}].value: {t['value']} Pa over the row spacing {h:.4g} m is a body "
-                    "force beyond floating point; give a traction in Pa of a physical size"
-                )
-            loads.append((on_pd.astype(np.uint32), b, t["amplitude"], rise))
-        if has_fpm:
-            on = np.array([lb == edge for lb in labels], dtype=bool) & np.isin(faces[:, 0].astype(int), idx)
-            faces[on, 4:6] += t["value"]
-            faces[on, 6] = rise
-    for k, bf in enumerate(case["body_force"]):
-        idx = grid.select(f"body_force[{k}]", bf)
-        loads.append((idx.astype(np.uint32), list(bf["value"]), bf["amplitude"], bf["rise_time"] or 0.0))
+    loads = _tractions(case, grid, pd_nodes, faces, labels) + [
+        LoadInput(
+            grid.select(f"body_force[{k}]", bf).astype(np.uint32),
+            list(bf.value),
+            bf.amplitude,
+            _rise_time(bf),
+        )
+        for k, bf in enumerate(case.body_force)
+    ]
 
-    constraints = []
-    for k, cs in enumerate(case["constraint"]):
-        idx = grid.select(f"constraint[{k}]", cs).astype(np.uint32)
-        comps = {"x": [0], "y": [1], "both": [0, 1]}[cs["component"]]
-        if cs["displacement"] is not None:
-            motion, value = "displacement", cs["displacement"]
-        else:
-            motion, value = "velocity", cs["velocity"]
-        for comp in comps:
-            constraints.append((idx, comp, motion, value))
-
-    v0 = None
-    if case["initial_velocity"]:
-        v0 = np.zeros((n, 2))
-        for k, iv in enumerate(case["initial_velocity"]):
-            v0[grid.select(f"initial_velocity[{k}]", iv)] = iv["value"]
-
-    m = case["material"]
     derived: dict = {}
-    pd_args = fpm_args = None
+    pd = fpm = switching = None
     if has_pd:
-        delta = horizon_of(case, grid)
-        if not delta > spacing:
-            raise CaseError(
-                f"discretization.horizon: {delta} m is not larger than the grid spacing {spacing:.4g} m; "
-                "use 3 to 4 spacings"
-            )
-        c, s0 = material_constants(case, delta)
-        no_fail = np.zeros(n, dtype=bool)
-        for k, r in enumerate(case["no_fail"]):
-            no_fail[grid.select(f"no_fail[{k}]", r)] = True
-        pd_args = (c, s0, delta, spacing, notches, no_fail, case["run"]["breaking"])
+        pd = _pd_input(case, grid, spacing, notches)
         derived.update(
-            micromodulus_N_per_m6=c, critical_stretch=s0, horizon_m=delta, no_fail_nodes=int(no_fail.sum())
+            micromodulus_N_per_m6=pd.micromodulus,
+            critical_stretch=pd.critical_stretch,
+            horizon_m=pd.horizon,
+            no_fail_nodes=int(pd.no_fail.sum()),
         )
     if has_fpm:
-        f = case["fpm"]
-        fpm_args = (
-            m["E"],
-            m["nu"],
-            m["plane"],
-            f["cloud_size"],
-            f["q"],
-            f["beta"],
-            spacing,
-            notches,
-            faces,
-            f["boundary"],
+        m, f = case.material, case.fpm
+        fpm = FpmInput(
+            youngs_modulus=m.E,
+            poisson_ratio=m.nu,
+            plane=m.plane,
+            cloud_size=f.cloud_size,
+            q=f.q,
+            beta=f.beta,
+            spacing=spacing,
+            cuts=notches,
+            faces=faces,
+            boundary=f.boundary,
         )
+        derived.update(fpm_cloud_size=f.cloud_size, fpm_q=f.q, fpm_beta=f.beta, boundary_faces=len(faces))
+    if case.switching.enabled:
+        switching = _switching_input(case, spacing)
         derived.update(
-            fpm_cloud_size=f["cloud_size"], fpm_q=f["q"], fpm_beta=f["beta"], boundary_faces=len(faces)
+            switching_chi=switching.chi,
+            switching_buffer_m=switching.buffer,
+            switching_measure=switching.measure,
+            switching_check_every=switching.check_every,
         )
 
-    sw = case["switching"]
-    switching = None
-    if sw["enabled"]:
-        buffer = spacing if sw["buffer"] is None else sw["buffer"]
-        check_every = sw["check_every"] or _switch_check_interval(case, spacing)
-        switching = (sw["chi"], buffer, sw["measure"], check_every)
-        derived.update(
-            switching_chi=sw["chi"],
-            switching_buffer_m=buffer,
-            switching_measure=sw["measure"],
-            switching_check_every=check_every,
-        )
-
-    t = case["time"]
+    t = case.time
     try:
         engine = _core.Simulation2D(
             grid.positions,
             grid.volumes,
-            m["density"],
+            case.material.density,
             loads,
-            constraints,
-            pd=pd_args,
-            fpm=fpm_args,
+            _constraints(case, grid),
+            pd=pd,
+            fpm=fpm,
             fpm_nodes=np.nonzero(~pd_nodes)[0].astype(np.uint32) if kind == "coupled" else None,
-            initial_velocity=v0,
-            dt=t["dt"],
-            safety_factor=t["safety_factor"],
-            damping=t["damping"],
-            threads=case["run"]["threads"],
-            energy_every=case["output"]["energy_every"],
+            initial_velocity=_initial_velocity(case, grid),
+            dt=t.dt,
+            safety_factor=t.safety_factor,
+            damping=t.damping,
+            threads=case.run.threads,
+            energy_every=case.output.energy_every,
             switching=switching,
         )
     except _core.DivergenceError:
         raise
     except PeripointError as e:
         raise CaseError(str(e)) from None
-    if not 0 < engine.dt < math.inf and case["run"]["kind"] != "static":
-        raise CaseError(
-            f"time.dt: the time step is {engine.dt:.4g} s (stable step {engine.dt_stable:.4g} s); "
-            "check material.E, material.density and the spacing"
-        )
-    if case["run"]["kind"] == "static":
-        steps = 0
-    elif t["steps"] is not None:
-        steps = t["steps"]
-    else:
-        n = t["end"] / engine.dt
-        if n < 1 - 1e-9:
-            # Less than one step: rounded down the run computes nothing, rounded up it ends
-            # later than asked by more than its own length.
-            raise CaseError(
-                f"time.end: {t['end']:.4g} s is shorter than one time step ({engine.dt:.4g} s); give "
-                f"time.end of at least {engine.dt:.4g} s, or time.steps"
-            )
-        steps = math.ceil(n - 1e-9) if n < MAX_STEPS else MAX_STEPS + 1
-    if steps > MAX_STEPS:
-        key = "time.steps" if t["steps"] is not None else "time.end"
-        raise CaseError(
-            f"{key}: more than {MAX_STEPS:.0e} steps of {engine.dt:.4g} s; shorten the run or check time.dt"
-        )
+    steps = _step_count(case, engine)
     derived.update(
         spacing_m=list(grid.spacing),
         grid_nodes=list(grid.counts),
@@ -441,3 +414,141 @@ def build_engine(case: Case, grid: Grid | None = None):
         cond, node = engine.fpm_condition
         derived.update(fpm_worst_condition=cond, fpm_worst_condition_at_m=grid.positions[node].tolist())
     return engine, grid, derived
+
+
+def _check_body_size(case: Case, grid: Grid, has_pd: bool, has_fpm: bool):
+    if has_pd:
+        # Families hold every node within delta + dx/2: at most (2m + 2)^2 with m = delta/dx.
+        m = horizon_of(case, grid) / min(grid.spacing)
+        family = int(min(grid.counts[0], 2 * m + 2) * min(grid.counts[1], 2 * m + 2))
+        given = "horizon" if case.discretization.horizon is not None else "horizon_factor"
+        check_size(f"discretization.{given}", grid.counts, family, case.fpm.cloud_size if has_fpm else 0)
+    elif has_fpm:
+        check_size("fpm.cloud_size", grid.counts, 0, case.fpm.cloud_size)
+
+
+def _notch_segments(case: Case, grid: Grid, spacing: float) -> list[tuple]:
+    """The notches as segments (x0, y0, x1, y1); one through a node is an error, as which side
+    that node lies on is undefined."""
+    notches = []
+    for k, nt in enumerate(case.notch):
+        seg = (*nt.start, *nt.end)
+        d = segment_distance(grid.positions, seg)
+        if d.min() < 1e-6 * spacing:
+            raise CaseError(
+                f"notch[{k}]: passes through node(s) at {grid.positions[np.argmin(d)].tolist()}; "
+                "shift it between node rows (by half a spacing)"
+            )
+        notches.append(seg)
+    return notches
+
+
+def _rise_time(load) -> float:
+    return load.rise_time if load.amplitude == "ramp" else 0.0
+
+
+def _tractions(case: Case, grid: Grid, pd_nodes, faces, labels) -> list[LoadInput]:
+    """The tractions: body loads on their PD nodes, returned; on FPM faces, added to `faces`."""
+    loads = []
+    for k, t in enumerate(case.traction):
+        idx, edge = traction_nodes(grid, f"traction[{k}]", t)
+        rise = _rise_time(t)
+        # The traction acts on whichever node kind sits on the edge. PD: a body force on the
+        # outermost row, b = t/h (SPEC 4.1). FPM: the traction of that edge's faces (SPEC 2.6).
+        on_pd = idx[pd_nodes[idx]]
+        if on_pd.size:
+            h = grid.spacing[EDGE_AXIS[edge][0]]
+            b = [v / h for v in t.value]
+            if not all(math.isfinite(v) for v in b):
+                raise CaseError(
+                    f"traction[{k}].value: {t.value} Pa over the row spacing {h:.4g} m is a body "
+                    "force beyond floating point; give a traction in Pa of a physical size"
+                )
+            loads.append(LoadInput(on_pd.astype(np.uint32), b, t.amplitude, rise))
+        if faces is not None:
+            on = np.array([lb == edge for lb in labels], dtype=bool) & np.isin(faces[:, 0].astype(int), idx)
+            faces[on, 4:6] += t.value
+            faces[on, 6] = rise
+    return loads
+
+
+def _constraints(case: Case, grid: Grid) -> list[ConstraintInput]:
+    constraints = []
+    for k, cs in enumerate(case.constraint):
+        idx = grid.select(f"constraint[{k}]", cs).astype(np.uint32)
+        if cs.displacement is not None:
+            motion, value = "displacement", cs.displacement
+        else:
+            motion, value = "velocity", cs.velocity
+        for component in {"x": [0], "y": [1], "both": [0, 1]}[cs.component]:
+            constraints.append(ConstraintInput(idx, component, motion, value))
+    return constraints
+
+
+def _initial_velocity(case: Case, grid: Grid) -> np.ndarray | None:
+    if not case.initial_velocity:
+        return None
+    v0 = np.zeros((grid.nodes, 2))
+    for k, iv in enumerate(case.initial_velocity):
+        v0[grid.select(f"initial_velocity[{k}]", iv)] = iv.value
+    return v0
+
+
+def _pd_input(case: Case, grid: Grid, spacing: float, notches: list[tuple]) -> PdInput:
+    delta = horizon_of(case, grid)
+    if not delta > spacing:
+        raise CaseError(
+            f"discretization.horizon: {delta} m is not larger than the grid spacing {spacing:.4g} m; "
+            "use 3 to 4 spacings"
+        )
+    c, s0 = material_constants(case, delta)
+    no_fail = np.zeros(grid.nodes, dtype=bool)
+    for k, r in enumerate(case.no_fail):
+        no_fail[grid.select(f"no_fail[{k}]", r)] = True
+    return PdInput(
+        micromodulus=c,
+        critical_stretch=s0,
+        horizon=delta,
+        spacing=spacing,
+        notches=notches,
+        no_fail=no_fail,
+        breaking=case.run.breaking,
+    )
+
+
+def _switching_input(case: Case, spacing: float) -> SwitchingInput:
+    sw = case.switching
+    buffer = spacing if sw.buffer is None else sw.buffer
+    check_every = sw.check_every or _switch_check_interval(case, spacing)
+    return SwitchingInput(sw.chi, buffer, sw.measure, check_every)
+
+
+def _step_count(case: Case, engine) -> int:
+    """The steps of the run: time.steps, or time.end in whole time steps (0 for a static solve).
+    Refused: a time step that is not positive and finite, and runs beyond MAX_STEPS."""
+    t, static = case.time, case.run.kind == "static"
+    if not 0 < engine.dt < math.inf and not static:
+        raise CaseError(
+            f"time.dt: the time step is {engine.dt:.4g} s (stable step {engine.dt_stable:.4g} s); "
+            "check material.E, material.density and the spacing"
+        )
+    if static:
+        steps = 0
+    elif t.steps is not None:
+        steps = t.steps
+    else:
+        n = t.end / engine.dt
+        if n < 1 - 1e-9:
+            # Less than one step: rounded down the run computes nothing, rounded up it ends
+            # later than asked by more than its own length.
+            raise CaseError(
+                f"time.end: {t.end:.4g} s is shorter than one time step ({engine.dt:.4g} s); give "
+                f"time.end of at least {engine.dt:.4g} s, or time.steps"
+            )
+        steps = math.ceil(n - 1e-9) if n < MAX_STEPS else MAX_STEPS + 1
+    if steps > MAX_STEPS:
+        key = "time.steps" if t.steps is not None else "time.end"
+        raise CaseError(
+            f"{key}: more than {MAX_STEPS:.0e} steps of {engine.dt:.4g} s; shorten the run or check time.dt"
+        )
+    return steps

@@ -16,6 +16,7 @@ import math
 import numpy as np
 
 from . import _core
+from .model import ConstraintInput, FpmInput
 from .runner import solve_static
 
 
@@ -46,7 +47,7 @@ def _edge_faces(pos, h, tol, traction=None):
 def fpm_static(positions, spacing, faces, fixed, youngs, poisson, cloud_size=13, q=1.1, beta=0.25, cuts=()):
     """Solve an FPM elastostatic problem given explicit faces and fixed dofs {(node, comp): value}."""
     groups = [
-        (np.array([node], dtype=np.uint32), comp, "displacement", float(v))
+        ConstraintInput(np.array([node], dtype=np.uint32), comp, "displacement", float(v))
         for (node, comp), v in fixed.items()
     ]
     eng = _core.Simulation2D(
@@ -55,17 +56,17 @@ def fpm_static(positions, spacing, faces, fixed, youngs, poisson, cloud_size=13,
         1.0,
         [],
         groups,
-        fpm=(
-            youngs,
-            poisson,
-            "stress",
-            cloud_size,
-            q,
-            beta,
-            spacing,
-            list(cuts),
-            np.array(faces, dtype=float).reshape(-1, 7),
-            "collocation",
+        fpm=FpmInput(
+            youngs_modulus=youngs,
+            poisson_ratio=poisson,
+            plane="stress",
+            cloud_size=cloud_size,
+            q=q,
+            beta=beta,
+            spacing=spacing,
+            cuts=list(cuts),
+            faces=np.array(faces, dtype=float).reshape(-1, 7),
+            boundary="collocation",
         ),
     )
     u, residual = solve_static(eng)

@@ -95,6 +95,21 @@ fn pmb_plane_stress(
     })
 }
 
+/// The variant named `value` among `choices`, or an error naming the case-file `key`.
+fn choice<T: Copy>(key: &str, value: &str, choices: &[(&str, T)]) -> PyResult<T> {
+    choices
+        .iter()
+        .find(|(name, _)| *name == value)
+        .map(|&(_, variant)| variant)
+        .ok_or_else(|| {
+            let names: Vec<String> = choices.iter().map(|(n, _)| format!("'{n}'")).collect();
+            PeripointError::new_err(format!(
+                "{key}: '{value}' is not one of {}",
+                names.join(", ")
+            ))
+        })
+}
+
 /// Regular 2D grid: returns (positions (N, 2), volumes (N,), spacing (dx, dy)).
 #[pyfunction]
 #[allow(clippy::type_complexity)]
@@ -110,50 +125,236 @@ fn grid_2d<'py>(
     Bound<'py, PyArray1<f64>>,
     (f64, f64),
 )> {
-    let c = match centring {
-        "cell" => Centring::Cell,
-        "vertex" => Centring::Vertex,
-        other => {
-            return Err(PeripointError::new_err(format!(
-                "discretization.centring: '{other}' is not one of 'cell', 'vertex'"
-            )))
-        }
-    };
+    let c = choice(
+        "discretization.centring",
+        centring,
+        &[("cell", Centring::Cell), ("vertex", Centring::Vertex)],
+    )?;
     let (cloud, h) = guarded(|| regular_grid_2d(lo, hi, counts, c, thickness))?;
     let pos = to_array2(py, [&cloud.coords[0], &cloud.coords[1]]);
     Ok((pos, PyArray1::from_vec(py, cloud.volumes), (h[0], h[1])))
 }
 
-type PdArgs<'py> = (
-    f64,
-    f64,
-    f64,
-    f64,
-    Vec<[f64; 4]>,
-    PyReadonlyArray1<'py, bool>,
-    bool,
-);
-type FpmArgs<'py> = (
-    f64,
-    f64,
-    String,
-    usize,
-    f64,
-    f64,
-    f64,
-    Vec<[f64; 4]>,
-    PyReadonlyArray2<'py, f64>,
-    String,
-);
+// The setups below are read by attribute name from the Python objects that
+// `peripoint.model` builds (its dataclasses of the same names and fields).
+
+/// The PD part of a body.
+#[derive(FromPyObject)]
+struct PdInput<'py> {
+    /// c [N/m^6]
+    micromodulus: f64,
+    /// s0 [-]
+    critical_stretch: f64,
+    /// delta [m]
+    horizon: f64,
+    /// Grid spacing for the partial-volume rule [m].
+    spacing: f64,
+    /// Segments (x0, y0, x1, y1) [m]; bonds across them start broken.
+    notches: Vec<[f64; 4]>,
+    /// Per node: its bonds never break.
+    no_fail: PyReadonlyArray1<'py, bool>,
+    /// False: no bond ever breaks.
+    breaking: bool,
+}
+
+impl PdInput<'_> {
+    fn to_model(&self) -> PdModel<2> {
+        PdModel {
+            material: Pmb {
+                micromodulus: self.micromodulus,
+                critical_stretch: self.critical_stretch,
+            },
+            horizon: self.horizon,
+            spacing: self.spacing,
+            cuts: self
+                .notches
+                .iter()
+                .map(|&s| Box::new(segment(s)) as Box<dyn CrackSurface<2>>)
+                .collect(),
+            no_fail: self.no_fail.as_array().to_vec(),
+            breaking: self.breaking,
+        }
+    }
+}
+
+/// The Finite Point Method part of a body.
+#[derive(FromPyObject)]
+struct FpmInput<'py> {
+    /// E [Pa]
+    youngs_modulus: f64,
+    /// nu [-]
+    poisson_ratio: f64,
+    /// 'stress' | 'strain'
+    plane: String,
+    cloud_size: usize,
+    q: f64,
+    beta: f64,
+    /// Scaling length of the local coordinates [m].
+    spacing: f64,
+    /// Segments (x0, y0, x1, y1) [m] clouds may not reach across.
+    cuts: Vec<[f64; 4]>,
+    /// (K, 7): node, n_x, n_y, h_f, t_x, t_y, ramp rise time (0 for a step).
+    faces: PyReadonlyArray2<'py, f64>,
+    /// 'collocation' | 'fic'
+    boundary: String,
+}
+
+impl FpmInput<'_> {
+    fn to_model(&self) -> PyResult<FpmModel> {
+        let plane = choice(
+            "material.plane",
+            &self.plane,
+            &[("stress", Plane::Stress), ("strain", Plane::Strain)],
+        )?;
+        let boundary = choice(
+            "fpm.boundary",
+            &self.boundary,
+            &[
+                ("collocation", BoundaryMode::Collocation),
+                ("fic", BoundaryMode::Fic),
+            ],
+        )?;
+        let f = self.faces.as_array();
+        if f.ncols() != 7 && f.nrows() > 0 {
+            return Err(PeripointError::new_err(
+                "faces: expected an array of shape (K, 7)",
+            ));
+        }
+        let faces = f
+            .rows()
+            .into_iter()
+            .map(|r| Face {
+                node: r[0] as u32,
+                normal: [r[1], r[2]],
+                spacing: r[3],
+                traction: [r[4], r[5]],
+                amplitude: if r[6] > 0.0 {
+                    Amplitude::Ramp { rise_time: r[6] }
+                } else {
+                    Amplitude::Step
+                },
+            })
+            .collect();
+        let (e, nu) = (self.youngs_modulus, self.poisson_ratio);
+        Ok(FpmModel {
+            elastic: guarded(|| Elasticity::isotropic_2d(e, nu, plane))?,
+            cloud_size: self.cloud_size,
+            weight: WeightParams {
+                q: self.q,
+                beta: self.beta,
+            },
+            spacing: self.spacing,
+            cuts: self.cuts.iter().map(|&s| segment(s)).collect(),
+            faces,
+            boundary,
+        })
+    }
+}
+
+fn segment(s: [f64; 4]) -> Segment {
+    Segment {
+        p: [s[0], s[1]],
+        q: [s[2], s[3]],
+    }
+}
+
+/// A body load density on a node set.
+#[derive(FromPyObject)]
+struct LoadInput<'py> {
+    nodes: PyReadonlyArray1<'py, u32>,
+    /// [N/m^3]
+    value: [f64; 2],
+    /// 'step' | 'ramp'
+    amplitude: String,
+    /// [s], for a ramp
+    rise_time: f64,
+}
+
+impl LoadInput<'_> {
+    fn to_load(&self) -> PyResult<BodyLoad<2>> {
+        let amplitude = match self.amplitude.as_str() {
+            "step" => Amplitude::Step,
+            "ramp" => Amplitude::Ramp {
+                rise_time: self.rise_time,
+            },
+            other => {
+                return Err(PeripointError::new_err(format!(
+                    "loads.amplitude: '{other}' is not one of 'step', 'ramp'"
+                )))
+            }
+        };
+        Ok(BodyLoad {
+            nodes: self.nodes.as_array().to_vec(),
+            value: self.value,
+            amplitude,
+        })
+    }
+}
+
+/// One displacement component of a node set, held or moved at a constant velocity.
+#[derive(FromPyObject)]
+struct ConstraintInput<'py> {
+    nodes: PyReadonlyArray1<'py, u32>,
+    /// 0: x, 1: y
+    component: usize,
+    /// 'displacement' | 'velocity'
+    motion: String,
+    /// [m] or [m/s]
+    value: f64,
+}
+
+impl ConstraintInput<'_> {
+    fn to_prescribed(&self) -> PyResult<Prescribed> {
+        let motion = match self.motion.as_str() {
+            "displacement" => Motion::Displacement(self.value),
+            "velocity" => Motion::Velocity(self.value),
+            other => {
+                return Err(PeripointError::new_err(format!(
+                    "constraints.motion: '{other}' is not one of 'displacement', 'velocity'"
+                )))
+            }
+        };
+        Ok(Prescribed {
+            nodes: self.nodes.as_array().to_vec(),
+            component: self.component,
+            motion,
+        })
+    }
+}
+
+/// Adaptive switching FPM -> PD of a coupled body.
+#[derive(FromPyObject)]
+struct SwitchingInput {
+    chi: f64,
+    /// [m]
+    buffer: f64,
+    /// 'stretch' | 'relative_displacement'
+    measure: String,
+    check_every: u64,
+}
+
+impl SwitchingInput {
+    fn to_setup(&self) -> PyResult<SwitchingSetup> {
+        Ok(SwitchingSetup {
+            chi: self.chi,
+            buffer: self.buffer,
+            check_every: self.check_every,
+            measure: choice(
+                "switching.measure",
+                &self.measure,
+                &[
+                    ("stretch", Measure::Stretch),
+                    ("relative_displacement", Measure::RelativeDisplacement),
+                ],
+            )?,
+        })
+    }
+}
 
 /// A 2D body (PD, FPM, or both coupled: then `fpm_nodes` lists the FPM nodes) with its
-/// explicit time loop.
-///
-/// pd  = (micromodulus c, critical stretch s0, horizon, spacing, notches [(x0,y0,x1,y1)],
-///        no_fail mask, breaking)
-/// fpm = (E, nu, plane 'stress'|'strain', cloud_size, q, beta, spacing, cuts [(x0,y0,x1,y1)],
-///        faces array (K, 7) of (node, n_x, n_y, h_f, t_x, t_y, ramp rise time or 0 for a step),
-///        boundary 'collocation'|'fic')
+/// explicit time loop. `loads`, `constraints`, `pd`, `fpm` and `switching` are objects with
+/// the named fields of `LoadInput`, `ConstraintInput`, `PdInput`, `FpmInput` and
+/// `SwitchingInput` (peripoint.model builds them).
 #[pyclass(module = "peripoint._core")]
 struct Simulation2D {
     sim: Simulation<2>,
@@ -170,10 +371,10 @@ impl Simulation2D {
         positions: PyReadonlyArray2<'_, f64>,
         volumes: PyReadonlyArray1<'_, f64>,
         density: f64,
-        loads: Vec<(PyReadonlyArray1<'_, u32>, [f64; 2], String, f64)>,
-        constraints: Vec<(PyReadonlyArray1<'_, u32>, usize, String, f64)>,
-        pd: Option<PdArgs<'_>>,
-        fpm: Option<FpmArgs<'_>>,
+        loads: Vec<LoadInput<'_>>,
+        constraints: Vec<ConstraintInput<'_>>,
+        pd: Option<PdInput<'_>>,
+        fpm: Option<FpmInput<'_>>,
         fpm_nodes: Option<PyReadonlyArray1<'_, u32>>,
         initial_displacement: Option<PyReadonlyArray2<'_, f64>>,
         initial_velocity: Option<PyReadonlyArray2<'_, f64>>,
@@ -182,63 +383,21 @@ impl Simulation2D {
         damping: f64,
         threads: usize,
         energy_every: u64,
-        switching: Option<(f64, f64, String, u64)>,
+        switching: Option<SwitchingInput>,
     ) -> PyResult<Self> {
-        let switching = match switching {
-            None => None,
-            Some((chi, buffer, measure, check_every)) => Some(SwitchingSetup {
-                chi,
-                buffer,
-                check_every,
-                measure: match measure.as_str() {
-                    "stretch" => Measure::Stretch,
-                    "relative_displacement" => Measure::RelativeDisplacement,
-                    other => {
-                        return Err(PeripointError::new_err(format!(
-                            "switching.measure: '{other}' is not one of 'stretch', 'relative_displacement'"
-                        )))
-                    }
-                },
-            }),
-        };
+        let switching = switching.map(|s| s.to_setup()).transpose()?;
         let [xs, ys] = columns(&positions, "positions", None)?;
         let n = xs.len();
         let points: Vec<[f64; 2]> = xs.iter().zip(&ys).map(|(&x, &y)| [x, y]).collect();
         let volumes = volumes.as_array().to_vec();
-        let mut body_loads = Vec::new();
-        for (nodes, value, amp, rise) in loads {
-            let amplitude = match amp.as_str() {
-                "step" => Amplitude::Step,
-                "ramp" => Amplitude::Ramp { rise_time: rise },
-                other => {
-                    return Err(PeripointError::new_err(format!(
-                        "loads.amplitude: '{other}' is not one of 'step', 'ramp'"
-                    )))
-                }
-            };
-            body_loads.push(BodyLoad {
-                nodes: nodes.as_array().to_vec(),
-                value,
-                amplitude,
-            });
-        }
-        let mut prescribed = Vec::new();
-        for (nodes, component, kind, value) in constraints {
-            let motion = match kind.as_str() {
-                "displacement" => Motion::Displacement(value),
-                "velocity" => Motion::Velocity(value),
-                other => {
-                    return Err(PeripointError::new_err(format!(
-                        "constraints.kind: '{other}' is not one of 'displacement', 'velocity'"
-                    )))
-                }
-            };
-            prescribed.push(Prescribed {
-                nodes: nodes.as_array().to_vec(),
-                component,
-                motion,
-            });
-        }
+        let body_loads = loads
+            .iter()
+            .map(LoadInput::to_load)
+            .collect::<PyResult<Vec<_>>>()?;
+        let prescribed = constraints
+            .iter()
+            .map(ConstraintInput::to_prescribed)
+            .collect::<PyResult<Vec<_>>>()?;
         let u0 = initial_displacement
             .map(|a| columns(&a, "initial_displacement", Some(n)))
             .transpose()?;
@@ -246,109 +405,11 @@ impl Simulation2D {
         let v0 = initial_velocity
             .map(|a| columns(&a, "initial_velocity", Some(n)))
             .transpose()?;
-        let pd = pd.map(|(c, s0, horizon, spacing, notches, no_fail, breaking)| {
-            (
-                c,
-                s0,
-                horizon,
-                spacing,
-                notches,
-                no_fail.as_array().to_vec(),
-                breaking,
-            )
-        });
-        let fpm = match fpm {
-            None => None,
-            Some((e, nu, plane, cloud_size, q, beta, spacing, cuts, faces, boundary)) => {
-                let boundary = match boundary.as_str() {
-                    "collocation" => BoundaryMode::Collocation,
-                    "fic" => BoundaryMode::Fic,
-                    other => {
-                        return Err(PeripointError::new_err(format!(
-                            "fpm.boundary: '{other}' is not one of 'collocation', 'fic'"
-                        )))
-                    }
-                };
-                let plane = match plane.as_str() {
-                    "stress" => Plane::Stress,
-                    "strain" => Plane::Strain,
-                    other => {
-                        return Err(PeripointError::new_err(format!(
-                            "material.plane: '{other}' is not one of 'stress', 'strain'"
-                        )))
-                    }
-                };
-                let f = faces.as_array();
-                if f.ncols() != 7 && f.nrows() > 0 {
-                    return Err(PeripointError::new_err(
-                        "faces: expected an array of shape (K, 7)",
-                    ));
-                }
-                let faces: Vec<Face> = f
-                    .rows()
-                    .into_iter()
-                    .map(|r| Face {
-                        node: r[0] as u32,
-                        normal: [r[1], r[2]],
-                        spacing: r[3],
-                        traction: [r[4], r[5]],
-                        amplitude: if r[6] > 0.0 {
-                            Amplitude::Ramp { rise_time: r[6] }
-                        } else {
-                            Amplitude::Step
-                        },
-                    })
-                    .collect();
-                Some((
-                    e, nu, plane, cloud_size, q, beta, spacing, cuts, faces, boundary,
-                ))
-            }
-        };
+        let pd = pd.map(|p| p.to_model());
+        let fpm = fpm.map(|f| f.to_model()).transpose()?;
         let sim = guarded(move || {
-            let cloud = NodeCloud::from_points(&points, volumes)?;
-            let pd = pd.map(
-                |(c, s0, horizon, spacing, notches, no_fail, breaking)| PdModel {
-                    material: Pmb {
-                        micromodulus: c,
-                        critical_stretch: s0,
-                    },
-                    horizon,
-                    spacing,
-                    cuts: notches
-                        .iter()
-                        .map(|s| {
-                            Box::new(Segment {
-                                p: [s[0], s[1]],
-                                q: [s[2], s[3]],
-                            }) as Box<dyn CrackSurface<2>>
-                        })
-                        .collect(),
-                    no_fail,
-                    breaking,
-                },
-            );
-            let fpm = match fpm {
-                None => None,
-                Some((e, nu, plane, cloud_size, q, beta, spacing, cuts, faces, boundary)) => {
-                    Some(FpmModel {
-                        elastic: Elasticity::isotropic_2d(e, nu, plane)?,
-                        cloud_size,
-                        weight: WeightParams { q, beta },
-                        spacing,
-                        cuts: cuts
-                            .iter()
-                            .map(|s| Segment {
-                                p: [s[0], s[1]],
-                                q: [s[2], s[3]],
-                            })
-                            .collect(),
-                        faces,
-                        boundary,
-                    })
-                }
-            };
             Simulation::new(BodySetup {
-                cloud,
+                cloud: NodeCloud::from_points(&points, volumes)?,
                 density,
                 pd,
                 fpm,
