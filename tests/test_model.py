@@ -1,11 +1,16 @@
 """The body built from a case: loads, notch, rigid motion and momentum, seen from Python."""
 
+from dataclasses import replace
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from conftest import EXAMPLES
+from peripoint import _core
 from peripoint.case import load_case
-from peripoint.model import Grid, build_engine
+from peripoint.errors import PeripointError
+from peripoint.model import ConstraintInput, Grid, LoadInput, PdInput, SwitchingInput, build_engine
 
 
 @pytest.fixture
@@ -69,3 +74,74 @@ def test_stable_step_is_reported(coarse):
     _engine, _, d = build_engine(coarse, None)
     assert abs(d["dt_stable_s"] / 208.7e-9 - 1) < 2e-3
     assert d["dt_s"] == 50e-9 and d["steps"] == 920
+
+
+def test_the_engine_takes_named_setups_and_names_a_value_it_cannot_use(coarse):
+    """The bindings read each setup by field name; a value they cannot use is an error naming
+    it, a missing field an AttributeError naming it, never a panic."""
+    grid = Grid(coarse)
+    top = grid.edge_rows("top", 1).astype(np.uint32)
+    pd = PdInput(
+        law="pmb",
+        micromodulus=1e20,
+        critical_stretch=1e-3,
+        softening_ratio=1.0,
+        horizon=3e-3,
+        spacing=1e-3,
+        notches=[],
+        no_fail=np.zeros(grid.nodes, dtype=bool),
+        breaking=True,
+    )
+
+    def body(**setups):
+        return _core.Simulation2D(grid.positions, grid.volumes, 2235.0, pd=pd, **setups)
+
+    load = LoadInput(nodes=top, value=[0.0, 1e9], amplitude="step", rise_time=0.0)
+    assert body(loads=[load], constraints=[]).nodes == grid.nodes
+    with pytest.raises(PeripointError, match=r"^loads\.amplitude: 'sudden' is not one of 'step', 'ramp'$"):
+        body(loads=[replace(load, amplitude="sudden")], constraints=[])
+    held = ConstraintInput(nodes=top, component=1, motion="held", value=0.0)
+    with pytest.raises(PeripointError, match=r"^constraints\.motion: 'held' is not one of"):
+        body(loads=[], constraints=[held])
+    switching = SwitchingInput(chi=0.6, buffer=1e-3, measure="strain", check_every=1)
+    with pytest.raises(PeripointError, match=r"^switching\.measure: 'strain' is not one of"):
+        body(loads=[], constraints=[], switching=switching)
+    with pytest.raises(PeripointError, match=r"^material\.model: 'elastic' is not one of 'pmb', 'bilinear'$"):
+        _core.Simulation2D(
+            grid.positions, grid.volumes, 2235.0, pd=replace(pd, law="elastic"), loads=[], constraints=[]
+        )
+    with pytest.raises(AttributeError, match="rise_time"):
+        body(loads=[SimpleNamespace(nodes=top, value=[0.0, 1.0], amplitude="step")], constraints=[])
+
+
+def _branching(material, out):
+    """Where and when the coarse benchmark's crack branches with the given material keys."""
+    from peripoint.runner import run
+
+    settings = {f"material.{k}": v for k, v in material.items()}
+    settings.update({"output.vtu": False, "output.damage_png": False})
+    case = load_case(EXAMPLES / "ha_bobaru_2010_coarse.toml", **settings)
+    s = run(case, out, progress=False)
+    return s["branching_x_m"], s["branching_time_s"], case
+
+
+def test_the_bilinear_bond_with_ratio_one_cracks_as_the_pmb_bond(tmp_path):
+    """material.model = "bilinear" with softening_ratio = 1 is the PMB bond (s_e = s0, the
+    same c and G0): the coarse benchmark branches at the same place, within one spacing, and the
+    same time, within one crack-tip sample (1 us). The two runs take different kernels (the
+    bilinear bond has no shared stencil weights), so they agree to round-off, not bit for bit,
+    and a crack path is sensitive to round-off only over many steps."""
+    x_pmb, t_pmb, _ = _branching({}, tmp_path / "pmb")
+    x_bl, t_bl, case = _branching({"model": "bilinear", "softening_ratio": 1.0}, tmp_path / "bl")
+    print(
+        f"PMB branches at {x_pmb * 1e3:.1f} mm, {t_pmb * 1e6:.1f} us; bilinear k = 1 at {x_bl * 1e3:.1f} mm, {t_bl * 1e6:.1f} us"
+    )
+    assert abs(x_bl - x_pmb) <= 1e-3 + 1e-9 and abs(t_bl - t_pmb) <= 1e-6 + 1e-12
+    assert case.material.model == "bilinear" and x_pmb is not None
+
+
+def test_a_softening_ratio_below_one_is_refused_naming_the_key():
+    from peripoint.errors import CaseError
+
+    with pytest.raises(CaseError, match=r"^material\.softening_ratio: "):
+        load_case(EXAMPLES / "ha_bobaru_2010_coarse.toml", **{"material.softening_ratio": 0.5})
