@@ -56,9 +56,14 @@ pub struct FpmModel {
 }
 
 /// Everything needed to set up a body: a PD model, an FPM model, or both on one cloud
-/// (Shojaei et al. 2016): then `fpm_nodes` are FPM and every other node is PD. A PD
-/// node keeps bonds to every node in its horizon whatever its kind; an FPM node's cloud may hold
-/// PD nodes and uses their displacements. No overlap, no blending.
+/// (Shojaei et al. 2016): then `fpm_nodes` are FPM and every other node is PD. A PD node keeps
+/// bonds to every node in its horizon whatever its kind; an FPM node's cloud may hold PD nodes
+/// and uses their displacements. No overlap, no blending.
+///
+/// The case schema (python/peripoint/case.py) validates each value once: density > 0,
+/// 0 < safety_factor <= 1, damping >= 0, energy_every >= 1, switching chi in [0, 1] and
+/// check_every >= 1. The engine checks what depends on the body (node indices, the stable
+/// step, the threads of this machine).
 pub struct BodySetup<const D: usize> {
     pub cloud: NodeCloud<D>,
     pub density: f64,

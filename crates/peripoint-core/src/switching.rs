@@ -212,21 +212,9 @@ impl Switching {
         switchable: Vec<bool>,
         horizon: f64,
     ) -> Result<Self> {
-        if !(setup.chi >= 0.0 && setup.chi <= 1.0) {
-            return Err(PeriError::input(
-                "switching.chi",
-                format!(
-                    "must lie in [0, 1] (a fraction of the critical stretch), got {}",
-                    setup.chi
-                ),
-            ));
-        }
-        if setup.check_every == 0 {
-            return Err(PeriError::input(
-                "switching.check_every",
-                "must be at least 1 step",
-            ));
-        }
+        // chi in [0, 1] and check_every >= 1 are the case schema's; the buffer's bound is the
+        // horizon, which only the body knows.
+        debug_assert!((0.0..=1.0).contains(&setup.chi) && setup.check_every >= 1);
         if !(setup.buffer >= 0.0 && setup.buffer <= horizon * (1.0 + 1e-12)) {
             return Err(PeriError::input(
                 "switching.buffer",

@@ -569,26 +569,17 @@ fn the_check_in_the_bond_loop_finds_what_the_separate_check_finds() {
     }
 }
 
+/// The case schema validates chi and check_every; the engine checks what only it knows, the
+/// buffer against the horizon it was built with.
 #[test]
-fn switching_settings_out_of_range_are_refused() {
+fn a_buffer_past_the_horizon_is_refused() {
     let cloud = grid();
     let (st, _) = store(&cloud, &[]);
     let n = cloud.len();
-    let bad = [
-        (setup(1.5, 0.0, Measure::Stretch), "switching.chi"),
-        (setup(-0.1, 0.0, Measure::Stretch), "switching.chi"),
-        (
-            setup(0.6, 2.0 * HORIZON, Measure::Stretch),
-            "switching.buffer",
-        ),
-        (
-            SwitchingSetup {
-                check_every: 0,
-                ..setup(0.6, 0.0, Measure::Stretch)
-            },
-            "switching.check_every",
-        ),
-    ];
+    let bad = [(
+        setup(0.6, 2.0 * HORIZON, Measure::Stretch),
+        "switching.buffer",
+    )];
     for (cfg, field) in bad {
         let e = Switching::new(cfg, &st, vec![true; n], HORIZON)
             .err()

@@ -182,7 +182,11 @@ impl PdInput<'_> {
         let (c, s0) = (self.micromodulus, self.critical_stretch);
         let law = choice("material.model", &self.law, &[("pmb", 0), ("bilinear", 1)])?;
         let material: PdMaterial = if law == 0 {
-            Pmb { micromodulus: c, critical_stretch: s0 }.into()
+            Pmb {
+                micromodulus: c,
+                critical_stretch: s0,
+            }
+            .into()
         } else {
             Bilinear {
                 micromodulus: c,

@@ -46,7 +46,7 @@ impl Bilinear {
     ) -> Result<Self> {
         let e = positive("material.E", youngs, "Pa")?;
         let g0 = positive("material.G0", fracture_energy, "J/m^2")?;
-        let h = positive("material.thickness", thickness, "m")?;
+        let h = positive("geometry.thickness", thickness, "m")?;
         let d = positive("discretization.horizon", horizon, "m")?;
         if !(softening_ratio.is_finite() && softening_ratio >= 1.0) {
             return Err(PeriError::input(

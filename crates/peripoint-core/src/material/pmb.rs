@@ -29,7 +29,7 @@ impl Pmb {
     ) -> Result<Self> {
         let e = positive("material.E", youngs, "Pa")?;
         let g0 = positive("material.G0", fracture_energy, "J/m^2")?;
-        let h = positive("material.thickness", thickness, "m")?;
+        let h = positive("geometry.thickness", thickness, "m")?;
         let d = positive("discretization.horizon", horizon, "m")?;
         Ok(Pmb {
             micromodulus: 9.0 * e / (PI * h * d.powi(3)),
@@ -46,7 +46,7 @@ impl Pmb {
     ) -> Result<Self> {
         let e = positive("material.E", youngs, "Pa")?;
         let s0 = positive("material.s0", critical_stretch, "(dimensionless)")?;
-        let h = positive("material.thickness", thickness, "m")?;
+        let h = positive("geometry.thickness", thickness, "m")?;
         let d = positive("discretization.horizon", horizon, "m")?;
         Ok(Pmb {
             micromodulus: 9.0 * e / (PI * h * d.powi(3)),
