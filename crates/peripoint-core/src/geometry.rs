@@ -93,7 +93,7 @@ pub fn regular_grid_2d(
     }
     if !(thickness.is_finite() && thickness > 0.0) {
         return Err(PeriError::input(
-            "material.thickness",
+            "geometry.thickness",
             "must be a positive length in m",
         ));
     }
