@@ -144,7 +144,7 @@ class Grid:
             raise CaseError(str(e)) from None
         if max(spacing) > MAX_CELL_RATIO * min(spacing):
             # Families and clouds assume cells of similar sides; the neighbour search also slows
-            # with the ratio (43 s for 85 nodes at 1e18).
+            # steeply as the ratio grows (tens of seconds for a hundred nodes at 1e18).
             raise CaseError(
                 f"{key}: the cells are {spacing[0]:.4g} m by {spacing[1]:.4g} m, sides more than "
                 f"{MAX_CELL_RATIO} times apart; give node counts in proportion to the plate's sides"
@@ -246,7 +246,8 @@ def boundary_faces(grid: Grid, notches: list) -> tuple[np.ndarray, list[str]]:
     """FPM traction faces as rows (node, n_x, n_y, h_f, t_x, t_y, rise time) with t = 0, and
     the edge each belongs to: every node of the outermost rows of each edge (corners get two
     faces), and the nodes next to each notch face, with the normal pointing out of the material
-    into the notch (SPEC 2.6; the notch faces are traction free)."""
+    into the notch (the finite-calculus traction boundary of Oñate, Perazzo & Miquel 2001; the
+    notch faces are traction free)."""
     rows, labels = [], []
     for edge, normal in OUTWARD.items():
         axis = EDGE_AXIS[edge][0]
@@ -460,7 +461,8 @@ def _tractions(case: Case, grid: Grid, pd_nodes, faces, labels) -> list[LoadInpu
         idx, edge = traction_nodes(grid, f"traction[{k}]", t)
         rise = _rise_time(t)
         # The traction acts on whichever node kind sits on the edge. PD: a body force on the
-        # outermost row, b = t/h (SPEC 4.1). FPM: the traction of that edge's faces (SPEC 2.6).
+        # outermost row, b = t/h (the traction spread over the depth h of that row's cells).
+        # FPM: the traction of that edge's faces (the finite-calculus boundary of Oñate et al. 2001).
         on_pd = idx[pd_nodes[idx]]
         if on_pd.size:
             h = grid.spacing[EDGE_AXIS[edge][0]]

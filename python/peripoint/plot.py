@@ -301,8 +301,9 @@ def damage(out, t: float | None = None, *, kinds: bool | None = None, tips: bool
 
 def snapshots(out, times=(0.0, 32.2e-6, None), *, kinds: bool | None = None, tips: bool = True, case=None):
     """Damage maps of several frames in one figure, one row per time [s] (None: the last frame),
-    with the node kind in a second column for coupled runs: the figure of the seed talk
-    (t = 0, 32.2 µs and the end)."""
+    with the node kind in a second column for coupled runs: the layout of the damage snapshots
+    in Shojaei's 2016 Padova talk on the adaptive coupling of Shojaei et al. 2016 (t = 0,
+    32.2 µs and the end)."""
     run = Run.of(out, case=case)
     kinds = run.is_coupled if kinds is None else kinds
     idx = [run.frame_index(t) for t in times]

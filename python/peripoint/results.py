@@ -49,8 +49,9 @@ def wave_speeds(E: float, nu: float, density: float, plane: str = "stress") -> W
     c_d = sqrt(E (1 - nu) / (rho (1 + nu)(1 - 2 nu))); both c_s = sqrt(E / (2 rho (1 + nu))).
     c_R is the root in (0, c_s) of the Rayleigh equation
     (2 - xi^2)^2 = 4 sqrt(1 - xi^2) sqrt(1 - (c_s/c_d)^2 xi^2), xi = c / c_s
-    (Graff, Wave Motion in Elastic Solids, 1975, sec. 6.3). For Duran 50 in plane stress
-    (E = 65 GPa, nu = 1/3, rho = 2235 kg/m^3) this gives 5720, 3302 and 3036 m/s (SPEC 4.2).
+    (Graff, Wave Motion in Elastic Solids, 1975, sec. 6.3). For Duran 50 in plane stress, the
+    glass of the Ha & Bobaru (2010) benchmark with the bond-based nu (E = 65 GPa, nu = 1/3,
+    rho = 2235 kg/m^3), this gives 5720, 3302 and 3036 m/s.
     """
     if plane == "strain":
         cd = math.sqrt(E * (1 - nu) / (density * (1 + nu) * (1 - 2 * nu)))
@@ -136,9 +137,9 @@ def windowed_speed(time, x, y, window: float) -> np.ndarray:
     squares to x(t) and y(t) over the samples within ``window / 2`` of it, combined as
     hypot(dx/dt, dy/dt). Tip positions sit on nodes, so the raw differences between samples
     jump by a spacing per sample interval (2 km/s for 1 mm in 0.5 µs); a window of a few
-    microseconds averages that out, like the 3-µs mean speeds of SPEC 4.4. NaN where the
-    window holds fewer than 3 samples or spans less than two thirds of its width: the first and
-    last samples of a track, where only half a window exists and one grid step weighs double."""
+    microseconds (3 µs, say) averages that out. NaN where the window holds fewer than 3 samples
+    or spans less than two thirds of its width: the first and last samples of a track, where
+    only half a window exists and one grid step weighs double."""
     t = np.asarray(time, dtype=float)
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)

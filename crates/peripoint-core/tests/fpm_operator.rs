@@ -1,4 +1,5 @@
-//! The FPM operator (`fpm::FpmOperator`; SPEC 2) against linear elasticity:
+//! The FPM operator (`fpm::FpmOperator`; Oñate, Perazzo & Miquel 2001) against linear
+//! elasticity:
 //! - affine fields (patch test): every Navier row gives zero force, to round-off;
 //! - quadratic fields: every row gives the constant body force of Navier's equation
 //!   f = (lambda + mu) grad div u + mu lap u, with lambda = E nu / (1 - nu^2) in plane stress
@@ -8,7 +9,8 @@
 //!   conditions reproduce the affine field that satisfies them;
 //! - the spectral radius that sets the stable step bounds the interior operator's Fourier
 //!   symbol from below and reaches it, and a run at 0.99 of that step stays bounded;
-//! - a coupled body passes the ghost-force test of SPEC 3.2.
+//! - a coupled body passes the ghost-force (patch) test of the FPM-PD coupling (Shojaei et
+//!   al. 2016): an affine field leaves no force on any node, next to the interface included.
 //!
 //! Round-off bound (per star k, `Bound`): the rows come from a QR least-squares fit, so the
 //! weights carry a relative error ~ eps sqrt(cond(A)), and a row's sum over its N members
@@ -434,9 +436,9 @@ fn boundary_rows_are_the_traction_terms_of_an_affine_field() {
 }
 
 /// The largest |eigenvalue| / rho of the interior Navier operator over its Fourier symbol:
-/// K(k) = sum_m B_m exp(i k . xi_m) for the 2x2 blocks B_m (SPEC 2.4) of star k's members at
-/// xi_m = x_m - x_star, k over [0, pi/h]^2 (the symbol of a grid operator is periodic, and
-/// the stencil's mirror symmetry makes the quarter enough).
+/// K(k) = sum_m B_m exp(i k . xi_m) for the 2x2 blocks B_m of the plane Navier operator
+/// S^T D S of star k's members at xi_m = x_m - x_star, k over [0, pi/h]^2 (the symbol of a grid
+/// operator is periodic, and the stencil's mirror symmetry makes the quarter enough).
 fn symbol_radius(op: &FpmOperator, c: &NodeCloud<2>, star: usize) -> f64 {
     let e = op.elastic;
     let (a, b) = (op.clouds.offsets[star], op.clouds.offsets[star + 1]);
@@ -536,8 +538,8 @@ fn the_stable_step_comes_from_the_operator_spectrum() {
         2e9 / lambda.sqrt(),
         dt_sym * 1e9
     );
-    // SPEC 2.2 (Fourier analysis of the same interior operator, h = 1 mm, 9-node cloud,
-    // q = 1.1, beta = 0.25): dt_crit 152 ns.
+    // The stable step of this 9-node cloud (h = 1 mm, q = 1.1, beta = 0.25) from a Fourier
+    // analysis of the interior operator, done apart from the engine, is 152 ns.
     assert!((dt_sym * 1e9 - 152.0).abs() < 1.0, "{} ns", dt_sym * 1e9);
 
     // The simulation of that body takes dt_fpm = 2 / sqrt(lambda), and Verlet at 0.99 of it
@@ -608,10 +610,11 @@ fn the_stable_step_comes_from_the_operator_spectrum() {
 
 #[test]
 fn a_coupled_body_has_no_ghost_forces() {
-    // SPEC 3.2: a PD block (columns 8..16, rows 5..12) inside an FPM plate (no faces), an
-    // affine field with stretch, shear and rotation parts: every node's internal force vanishes
-    // to round-off, the PD nodes next to the FPM zone included (their horizons are complete,
-    // whatever the partners' kind), and so do the FPM nodes whose clouds hold PD nodes.
+    // The ghost-force (patch) test of the coupling (Shojaei et al. 2016): a PD block (columns
+    // 8..16, rows 5..12) inside an FPM plate (no faces), an affine field with stretch, shear
+    // and rotation parts: every node's internal force vanishes to round-off, the PD nodes next
+    // to the FPM zone included (their horizons are complete, whatever the partners' kind), and
+    // so do the FPM nodes whose clouds hold PD nodes.
     let c = cloud(0.0);
     let n = c.len();
     let delta = 3.0 * H;
@@ -696,7 +699,8 @@ fn a_coupled_body_has_no_ghost_forces() {
         }
     }
     // The same body under a quadratic field: the FPM rows give the Navier force exactly (the
-    // PD rows approximate it to a few percent, SPEC 3.2, not checked here).
+    // PD rows approximate it only to their own discretization error, a few percent, not
+    // checked here).
     let (uq, _, want) = quadratic(&c, [0.3, -0.7, 0.2], [-0.4, 0.5, 0.9], Plane::Stress);
     let f = sim.internal_force(&uq).unwrap();
     let bound = Bound::new(&fpm_op, &uq);

@@ -2,10 +2,10 @@
 //! reference written from the equations, not from the engine:
 //!
 //!   f_i = sum_j c s_ij mu_ij beta_ij V_j e_ij,  s = (|xi + eta| - |xi|) / |xi|,
-//!   e_ij = (xi + eta) / |xi + eta|,                        (Silling & Askari 2005; SPEC 1.1)
+//!   e_ij = (xi + eta) / |xi + eta|,                      (Silling 2000; Silling & Askari 2005)
 //!   W_i = 1/2 sum_j (c s_ij^2 |xi| / 2) mu_ij beta_ij V_j,  (micropotential w = c s^2 |xi| / 2)
 //!
-//! with the linear partial-volume factor beta of SPEC 1.3 (Bobaru & Ha), the family of every
+//! with the linear partial-volume factor beta of Ha & Bobaru 2010, the family of every
 //! node within delta + dx/2, and mu_ij = 0 for good once s > s0 (bonds cut by a notch start
 //! broken, bonds touching a no-fail node never break, bonds of FPM nodes never break). A bond
 //! that breaks in a pass carries no force and no energy in that pass, and the node loses the
@@ -56,7 +56,7 @@ impl Rng {
     }
 }
 
-/// Linear partial-volume factor, SPEC 1.3 (written here from the formula).
+/// Linear partial-volume factor of Ha & Bobaru 2010 (written here from the formula).
 fn beta(len: f64, horizon: f64, dx: f64) -> f64 {
     if len <= horizon - 0.5 * dx {
         1.0
@@ -525,7 +525,8 @@ fn compare_bonds<const D: usize>(r: &Reference<D>, store: &BondStore, tol: &Tole
 }
 
 /// The store's families are the reference's (the neighbour cut-off delta + dx/2), with the
-/// weight c beta V_j of SPEC 1.3 on every intact bond (to the stencils' 1e-9 canonicalisation).
+/// weight c beta V_j (beta: the linear partial-volume rule of Ha & Bobaru 2010) on every intact
+/// bond (to the stencils' 1e-9 canonicalisation).
 fn compare_families<const D: usize>(r: &Reference<D>, store: &BondStore) {
     for i in (0..r.x.len()).filter(|&i| r.family[i]) {
         let mut got: Vec<(usize, usize)> = store.family(i).map(|(e, j, _)| (j, e)).collect();
@@ -830,7 +831,7 @@ fn a_three_dimensional_body_follows_the_pmb_law() {
         cloud: &cloud,
         horizon,
         dx,
-        // 3D PMB: c = 18 K / (pi delta^4) (SPEC 1.2), K = 40 GPa; s0 chosen directly.
+        // 3D PMB: c = 18 K / (pi delta^4) (Silling & Askari 2005), K = 40 GPa; s0 chosen directly.
         c: 18.0 * 40e9 / (std::f64::consts::PI * horizon.powi(4)),
         s0: 2e-3,
         cuts: &cuts,

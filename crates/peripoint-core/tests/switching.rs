@@ -1,5 +1,5 @@
-//! Adaptive switching FPM -> PD (SPEC 3.3; `switching`), against a prediction written here from
-//! the documented rule:
+//! Adaptive switching FPM -> PD (after Shojaei et al. 2016; `switching`), against a prediction
+//! written here from the documented rule:
 //! - the front: the switchable FPM nodes with a PD node in their family (every node within
 //!   delta + dx/2);
 //! - a front node with an intact bond whose measure reaches chi s0 triggers (measure: the bond
@@ -204,12 +204,13 @@ fn check_and_commit(
     sw.commit(st, x, u).unwrap()
 }
 
-/// The PMB force of node i (SPEC 1.1) over its intact bonds, f_i = sum_j w_ij s_ij e_ij with
-/// the store's weights w = c beta V_j (tests/kernels.rs checks those) and |xi| from the
-/// positions, and the bound of its round-off: sum_j w_ij (1e-9 |s_j| + 1e-12). The kernels
-/// agree with this law to eps (16 X / L_min + 16 + N) < 1.2e-13 of sum_j w_ij here
-/// (tests/kernels.rs: X / L_min = 32, N < 30): 1e-12 is that with a margin; 1e-9 |s| is the
-/// stencils' canonical bond data (lengths equal to 1e-9 by construction).
+/// The PMB force of node i (Silling & Askari 2005) over its intact bonds,
+/// f_i = sum_j w_ij s_ij e_ij with the store's weights w = c beta V_j (tests/kernels.rs checks
+/// those) and |xi| from the positions, and the bound of its round-off:
+/// sum_j w_ij (1e-9 |s_j| + 1e-12). The kernels agree with this law to
+/// eps (16 X / L_min + 16 + N) < 1.2e-13 of sum_j w_ij here (tests/kernels.rs: X / L_min = 32,
+/// N < 30): 1e-12 is that with a margin; 1e-9 |s| is the stencils' canonical bond data (lengths
+/// equal to 1e-9 by construction).
 fn pmb_force(st: &BondStore, x: &[[f64; 2]], u: &[[f64; 2]], i: usize) -> ([f64; 2], f64) {
     let mut f = [0.0; 2];
     let mut tol = 0.0;
