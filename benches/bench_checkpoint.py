@@ -11,18 +11,19 @@ Runs the case as it is (its VTU frames, crack-tip samples and damage.png) with
 bytes (the sum of `nbytes` of the arrays of `engine.state()` at the last step), the size of a
 checkpoint with the bond arrays stored whole, the seconds per write, the write cost (seconds
 spent writing checkpoints over the wall time of the same run, and over its loop time) and the
-wall time of both runs; --json writes the figures.
+wall time of both runs, and writes them to benches/results/bench_checkpoint.json (`_results`: at
+full size, or with --results DIR).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
+import _results
 import numpy as np
 
 import peripoint
@@ -81,7 +82,7 @@ def main() -> int:
     p.add_argument("--repeat", type=int, default=None, help="runs of each kind (default 2, --small 1)")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--no-output", action="store_true", help="no VTU frames and no picture")
-    p.add_argument("--json", default=None)
+    _results.add_arguments(p)
     a = p.parse_args()
     case = EX / ("ha_bobaru_2010_coarse.toml" if a.small else "ha_bobaru_2010.toml")
     repeat = a.repeat or (1 if a.small else 2)
@@ -143,8 +144,9 @@ def main() -> int:
         f"run with checkpoints {wall_with:.2f} s, without {wall_without:.2f} s "
         f"({100 * (wall_with / wall_without - 1):+.1f} %, includes the run-to-run noise)"
     )
-    if a.json:
-        Path(a.json).write_text(json.dumps(fig, indent=2) + "\n")
+    size = f"{fig['nodes']:,} nodes, {fig['steps']:,} steps, checkpoints every {a.every}, median of {repeat}"
+    full = not a.small and a.every == 200 and not a.no_output
+    _results.write(a, _results.header("bench_checkpoint", fig["threads"], size, full), fig)
     return 0
 
 

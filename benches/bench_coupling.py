@@ -1,22 +1,23 @@
 #!/usr/bin/env python3
-"""All-PD against the coupled Model I (PD for x >= 41 mm, FPM elsewhere) on the seed's
-4242-node grid and on the 64,000-node grid (dx = 0.25 mm, delta = 1 mm, same partition):
+"""All-PD against the coupled Model I (PD for x >= 41 mm, FPM elsewhere) on the 4242-node
+grid of Shojaei et al. (2016) and on the 64,000-node grid (dx = 0.25 mm, delta = 1 mm, same partition):
 
     python benches/bench_coupling.py            # both grids (about a minute)
     python benches/bench_coupling.py --small    # the 4242-node grid only
 
 Prints the PD fraction at t = 0 and at the end, steps, loop seconds, the speed-up of Model I
-over all-PD and the crack figures of both, and writes them as JSON (--json).
+over all-PD and the crack figures of both, and writes them to benches/results/bench_coupling.json
+(`_results`: at full size, or with --results DIR).
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
-import json
 import tempfile
 from pathlib import Path
 
+import _results
 import tomllib
 
 import peripoint
@@ -50,7 +51,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--small", action="store_true")
     p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--json", default=None)
+    _results.add_arguments(p)
     a = p.parse_args()
     grids = [
         (
@@ -101,8 +102,9 @@ def main() -> int:
                     },
                 }
             )
-    if a.json:
-        Path(a.json).write_text(json.dumps(rows, indent=2) + "\n")
+    size = "; ".join(f"{name}, one run each" for name, *_ in grids)
+    threads = rows[0]["threads"] if rows else a.threads
+    _results.write(a, _results.header("bench_coupling", threads, size, not a.small), rows)
     return 0
 
 

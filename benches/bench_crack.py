@@ -8,21 +8,23 @@ the main job, which the run driver calls at every crack-tip sample (every 10 ste
 The field is synthetic: a cell-centred 400 x 160 grid (0.25 mm), a notch from the left edge to
 the plate centre, and a trunk that forks at x = 68 mm into two branches at +-27 degrees, each
 painted 16 spacings wide (about 5,000 crack nodes, a wider damage zone than a real run has).
-Prints the seconds per call; --json writes them.
+Prints the seconds per call and writes them to benches/results/bench_crack.json (`_results`: at
+the default 20 calls, or with --results DIR).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 
+import _results
 import numpy as np
 
 from peripoint.crack import analyse
 
 DX = 0.25e-3
+DEFAULT_REPEAT = 20
 NOTCH = (0.0, 0.02, 0.05, 0.02)
 
 
@@ -41,8 +43,8 @@ def field():
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--repeat", type=int, default=20)
-    p.add_argument("--json", default=None)
+    p.add_argument("--repeat", type=int, default=DEFAULT_REPEAT)
+    _results.add_arguments(p)
     a = p.parse_args()
     pts, damage = field()
     state = analyse(pts, damage, 0.6, DX, [NOTCH], 2e-3)  # warm-up
@@ -64,9 +66,9 @@ def main() -> int:
         f"median {1e3 * fig['median_s']:.1f} ms, fastest {1e3 * fig['fastest_s']:.1f} ms per call "
         f"over {a.repeat} calls"
     )
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(fig, f, indent=2)
+    size = f"{fig['nodes']:,} nodes, {a.repeat} calls"
+    # The analysis is numpy and scipy on one thread.
+    _results.write(a, _results.header("bench_crack", 1, size, a.repeat >= DEFAULT_REPEAT), fig)
     return 0
 
 

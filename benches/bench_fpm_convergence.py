@@ -8,15 +8,20 @@
    observed order between refinements.
 2. Centre crack in a plate under remote tension: K_I from the crack-opening profile and from
    near-tip displacement extrapolation, against K = sigma sqrt(pi a) sqrt(sec(pi a / W)).
+
+Writes the tables to benches/results/bench_fpm_convergence.json (`_results`: at full size, or
+with --results DIR).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
+import os
 import time
 import warnings
+
+import _results
 
 from peripoint import verification
 
@@ -24,7 +29,7 @@ from peripoint import verification
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--json", default=None)
+    _results.add_arguments(p)
     a = p.parse_args()
     warnings.simplefilter("ignore")
     cant = (8, 16, 32) if a.quick else (4, 8, 16, 32, 64)
@@ -56,9 +61,11 @@ def main() -> int:
             f"{c + 0.5:>15} {r['nodes']:>7} {r['K_error']:>+15.1%} {r['K_near_tip_error']:>+13.1%} "
             f"{r['face_traction_residual']:>14.1e} {r['seconds']:>8.2f}"
         )
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(out, f, indent=2, default=float)
+    size = (
+        f"cantilever {', '.join(map(str, cant))} cells in depth; "
+        f"centre crack {', '.join(str(c + 0.5) for c in crack)} spacings per half-length"
+    )
+    _results.write(a, _results.header("bench_fpm_convergence", os.cpu_count(), size, not a.quick), out)
     return 0
 
 

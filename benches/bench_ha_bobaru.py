@@ -5,14 +5,15 @@
     python benches/bench_ha_bobaru.py --case examples/ha_bobaru_2010_coarse.toml --repeat 1
 
 Prints nodes, bonds, steps, loop and whole-process wall seconds, bond updates per second,
-bytes of bond storage per bond and peak memory, and writes them as JSON (--json).
+bytes of bond storage per bond, peak memory and the crack (branching point and time, tips), and
+writes them to benches/results/bench_ha_bobaru.json (`_results`: on the default case, or with
+--results DIR).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
 import statistics
 import subprocess
@@ -21,9 +22,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from peripoint import provenance
+import _results
 
 ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CASE = ROOT / "examples" / "ha_bobaru_2010.toml"
 
 
 def one_run(case: Path, threads: int | None) -> dict:
@@ -44,10 +46,10 @@ def one_run(case: Path, threads: int | None) -> dict:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--case", type=Path, default=ROOT / "examples" / "ha_bobaru_2010.toml")
+    p.add_argument("--case", type=Path, default=DEFAULT_CASE, help="case file (default: the main job)")
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--threads", type=int, default=None, help="run.threads (default: all cores)")
-    p.add_argument("--json", type=Path, default=None, help="write the figures here")
+    _results.add_arguments(p)
     a = p.parse_args()
 
     runs = [one_run(a.case, a.threads) for _ in range(a.repeat)]
@@ -58,8 +60,7 @@ def main() -> int:
     s = runs[0]
     fig = {
         "case": s["case"],
-        "machine": provenance.cpu_model(),
-        "cpus": os.cpu_count(),
+        "case_file": shown(a.case),
         "threads": s["threads"],
         "repeats": a.repeat,
         "nodes": s["nodes"],
@@ -74,10 +75,12 @@ def main() -> int:
         "bytes_per_bond": s["bytes_per_bond"],
         "kernel_bytes_per_bond": s.get("kernel_bytes_per_bond"),
         "peak_memory_MiB": max(r["peak_memory_MiB_process"] for r in runs),
+        "initiation_time_s": s["initiation_time_s"],
         "branching_x_m": s["branching_x_m"],
+        "branching_y_m": s["branching_y_m"],
         "branching_time_s": s["branching_time_s"],
+        "tips_final_m": s["tips_final"],
     }
-    print(f"machine            {fig['machine']} ({fig['cpus']} cpus, {fig['threads']} threads)")
     print(
         f"case               {fig['case']}: {fig['nodes']} nodes, {fig['bonds']} bonds, {fig['steps']} steps"
     )
@@ -93,9 +96,27 @@ def main() -> int:
             f"bond data read     {fig['kernel_bytes_per_bond']:.2f} bytes per directed bond and step (kernel)"
         )
     print(f"peak memory        {fig['peak_memory_MiB']:.0f} MiB")
-    if a.json:
-        a.json.write_text(json.dumps(fig, indent=2) + "\n")
+    print(f"crack              {crack_text(fig)}")
+    full = a.case.resolve() == DEFAULT_CASE.resolve()
+    size = f"{fig['nodes']:,} nodes, {fig['steps']:,} steps, median of {a.repeat}"
+    _results.write(a, _results.header("bench_ha_bobaru", fig["threads"], size, full), fig)
     return 0
+
+
+def shown(path: Path) -> str:
+    """A path inside the repository relative to its root (the same on every checkout)."""
+    path = path.resolve()
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
+def crack_text(fig: dict) -> str:
+    if fig["branching_x_m"] is None:
+        return "no branching"
+    tips = " ".join(f"({1e3 * x:.1f}, {1e3 * y:.1f})" for x, y in fig["tips_final_m"] or [])
+    return (
+        f"branching at x = {1e3 * fig['branching_x_m']:.1f} mm, t = {1e6 * fig['branching_time_s']:.1f} us; "
+        f"tips {tips} mm"
+    )
 
 
 if __name__ == "__main__":

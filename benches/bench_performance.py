@@ -15,7 +15,8 @@ table, each run as its own `peripoint run` process (so that peak memory is the r
    --scaling-steps steps each with dt scaled with dx: loop seconds per step, seconds per step
    per million bonds (flat when the cost is linear in bonds) and peak memory.
 
-Writes the figures as JSON (--json).
+Writes the figures to benches/results/bench_performance.json (`_results`: at full size, or with
+--results DIR).
 """
 
 from __future__ import annotations
@@ -30,9 +31,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+import _results
 import tomllib
 
-from peripoint import provenance
 from peripoint.provenance import dumps_toml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -129,11 +130,10 @@ def main() -> int:
     p.add_argument("--small", action="store_true", help="16,000 nodes and a few steps only (CI)")
     p.add_argument("--repeat", type=int, default=3, help="runs of each all-cores row (median)")
     p.add_argument("--scaling-steps", type=int, default=200)
-    p.add_argument("--json", type=Path, default=None)
+    _results.add_arguments(p)
     a = p.parse_args()
     cores = os.cpu_count() or 1
-    result: dict = {"machine": provenance.cpu_model(), "cpus": cores, "benchmark": [], "scaling": []}
-    print(f"machine  {result['machine']} ({cores} cpus)")
+    result: dict = {"cpus": cores, "benchmark": [], "scaling": []}
 
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -191,8 +191,14 @@ def main() -> int:
                 f"{r['dx_mm']:>7g} {r['nodes']:>9} {r['directed_bonds']:>13} {r['setup_s']:>8.2f} "
                 f"{1e3 * r['loop_s_per_step']:>8.2f} {1e3 * r['s_per_step_per_Mbond']:>13.3f} {r['peak_memory_MiB']:>9.0f}"
             )
-    if a.json:
-        a.json.write_text(json.dumps(result, indent=1))
+    if a.small:
+        size = f"all-PD 16,000 nodes, 40 steps; scaling 16,000 nodes, {steps} steps"
+    else:
+        size = (
+            f"64,000 nodes, 1,840 steps, all-PD and Model II, median of {repeat} on {cores} threads, 1 run on 1; "
+            f"scaling 16,000 to 1,024,000 nodes, {steps} steps"
+        )
+    _results.write(a, _results.header("bench_performance", cores, size, not a.small), result)
     return 0
 
 

@@ -1,39 +1,37 @@
 #!/usr/bin/env python3
-"""The seed's table of models for the Ha & Bobaru benchmark, with the all-PD row added:
+"""The table of models of Shojaei et al. (2016) for the Ha & Bobaru benchmark, with all-PD added:
 
     python benches/bench_switching.py            # 4242-node and 64,000-node grids (about 10 minutes)
     python benches/bench_switching.py --small    # the 4242-node grid only
+    python benches/bench_switching.py --fine     # the 64,000-node grid only
     python benches/bench_switching.py --repeat 9 # 9 rounds of runs on each grid
 
 Models: all-PD; Model I (static partition, PD for x >= 41 mm); Models II and III (adaptive
 switching, chi = 0.6 and 0.8, from 9 % PD around the notch tip), with the default bond-stretch
-measure and, for comparison, the seed's literal relative-displacement measure
-|u_j - u_i| / |x_j - x_i| (SPEC 3.3). Prints PD % at t = 0 and at the end, steps, loop seconds
+measure and, for comparison, Shojaei et al.'s literal relative-displacement measure
+|u_j - u_i| / |x_j - x_i|. Prints PD % at t = 0 and at the end, steps, loop seconds
 (summary.json loop_time_s of the median run), speed-up over all-PD, branching point and time,
-and where each run's time goes (thread 0, the run of median loop time); writes the rows as
-JSON with --json.
+and where each run's time goes (thread 0, the run of median loop time), and writes the rows to
+benches/results/bench_switching.json (`_results`: at full size, or with --results DIR).
 
 The rows of a grid run in rounds, each round running every row once, and a row's speed-up is
-the median over the rounds of the all-PD loop time of the round over the row's. A 4242-node
-loop takes a few hundredths of a second, and on a shared virtual machine the speed drifts by
-tens of percent from minute to minute: rows run one after the other would compare different
-machines. Even runs a second apart can see different machines, so the table also gives each
-row's fastest run ("best s") and the all-PD row's fastest over it ("best x"): slowdowns from
-a busy host only add time, and the fastest of several runs is the least disturbed (the
-estimate `timeit` uses). Without --repeat, the 4242-node grid runs 15 rounds and the
-64,000-node grid 5: a 4242-node round takes about two seconds, and at 7 rounds Model II's
-median speed-up moved from 1.87 to 2.23 over ten bench runs within an hour.
+the median over the rounds of the all-PD loop time of the round over the row's: on a shared
+virtual machine the speed drifts from minute to minute, and rows run one after the other would
+compare different machines. The table also gives each row's fastest run ("best s") and the
+all-PD row's fastest over it ("best x"): slowdowns from a busy host only add time, so the
+fastest of several runs is the least disturbed (the estimate `timeit` uses). Without --repeat,
+the 4242-node grid runs 15 rounds and the 64,000-node grid 5.
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
-import json
 import statistics
 import tempfile
 from pathlib import Path
 
+import _results
 import tomllib
 
 import peripoint
@@ -113,7 +111,9 @@ def fmt(v, scale, spec):
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--small", action="store_true", help="the 4242-node grid only")
+    grid = p.add_mutually_exclusive_group()
+    grid.add_argument("--small", action="store_true", help="the 4242-node grid only")
+    grid.add_argument("--fine", action="store_true", help="the 64,000-node grid only")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument(
         "--repeat",
@@ -122,9 +122,11 @@ def main() -> int:
         help="rounds of runs on each grid (default 15 on the 4242-node grid, 5 on the 64,000-node one); "
         "each row shows its median run",
     )
-    p.add_argument("--json", default=None)
+    _results.add_arguments(p)
     a = p.parse_args()
-    grids = [("4242-node grid", None, 15)]
+    grids = []
+    if not a.fine:
+        grids.append(("4242-node grid", None, 15))
     if not a.small:
         grids.append(("64,000-node grid", tomllib.loads((EX / "ha_bobaru_2010.toml").read_text()), 5))
     head = (
@@ -134,9 +136,11 @@ def main() -> int:
     )
     print(head)
     out = []
+    sizes = []
     for grid, fine, default_rounds in grids:
         rows = models(fine)
         repeat = max(1, a.repeat if a.repeat is not None else default_rounds)
+        sizes.append(f"{grid}, {repeat} round{'s' if repeat > 1 else ''}")
         for (label, _), s in zip(rows, rounds(rows, a.threads, repeat)):
             sw = s.get("switching", {})
             print(
@@ -147,15 +151,16 @@ def main() -> int:
                 f"{sw.get('switched_nodes', 0):>8} {sw.get('late_switches', 0):>5}",
                 flush=True,
             )
-            out.append({**s, "grid": grid, "label": label})
+            out.append({**s, "grid": grid, "label": label, "rounds": repeat})
     print("\nwhere the loop time goes (thread 0, seconds):")
     names = ("integrate", "tractions", "forces", "bookkeeping", "waiting")
     print(f"{'grid':<17} {'model':<22} " + " ".join(f"{n:>12}" for n in names))
     for r in out:
         ph = r.get("loop_phases_s", {})
         print(f"{r['grid']:<17} {r['label']:<22} " + " ".join(f"{ph.get(n, 0.0):>12.3f}" for n in names))
-    if a.json:
-        Path(a.json).write_text(json.dumps(out, indent=2, default=str) + "\n")
+    full = not (a.small or a.fine)
+    threads = out[0]["threads"] if out else a.threads
+    _results.write(a, _results.header("bench_switching", threads, "; ".join(sizes), full), out)
     return 0
 
 

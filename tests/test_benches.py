@@ -1,117 +1,163 @@
-"""Benchmarks are run by hand; CI checks that they still run (on the coarse case) and that the
-figures they print are the quantities they say, computed from the runs' own counts (never a
-wall-clock bound: the machine's speed is not a property of the code)."""
+"""Benchmarks are run by hand; CI checks that they still run (at reduced sizes), that the results
+file each writes has the shared header (commit, CPU, threads, command, date, size) and figures
+that agree with what the run printed and computed from its own counts (never a wall-clock bound:
+the machine's speed is not a property of the code), that a reduced run leaves the committed
+results files alone, and that the README's headline table is the one benches/headline.py
+renders from those files."""
 
+from __future__ import annotations
+
+import datetime
 import json
 import math
+import os
+import re
+import shlex
 import subprocess
 import sys
 
 import pytest
 
 from conftest import EXAMPLES, ROOT
+from peripoint import provenance
+
+BENCHES = ROOT / "benches"
+RESULTS = BENCHES / "results"
+HEADER = (
+    "bench",
+    "command",
+    "commit",
+    "dirty",
+    "cpu",
+    "cpus",
+    "threads",
+    "date",
+    "size",
+    "full_size",
+    "figures",
+)
+sys.path.insert(0, str(BENCHES))
+import headline  # noqa: E402  (benches/ is not a package)
 
 
-def test_bench_script_runs_and_prints_its_figures(tmp_path):
-    out = tmp_path / "bench.json"
+def committed(name: str):
+    """The committed results file's bytes and modification time (None when there is none)."""
+    path = RESULTS / f"{name}.json"
+    return (path.read_bytes(), path.stat().st_mtime_ns) if path.exists() else None
+
+
+def run_bench(name: str, args: list[str], tmp_path) -> tuple[str, dict]:
+    """Run benches/NAME.py with `args` and --results tmp_path; check the results file's header
+    against this run and return the printed text and the document."""
+    before = committed(name)
+    argv = [*args, "--results", str(tmp_path)]
     r = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "benches" / "bench_ha_bobaru.py"),
-            "--case",
-            str(EXAMPLES / "ha_bobaru_2010_coarse.toml"),
-            "--repeat",
-            "1",
-            "--json",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
+        [sys.executable, str(BENCHES / f"{name}.py"), *argv], capture_output=True, text=True, check=False
     )
     assert r.returncode == 0, r.stderr
-    for word in ("nodes", "loop", "whole process", "bond updates", "bytes per", "peak memory"):
-        assert word in r.stdout
-    fig = json.loads(out.read_text())
-    assert fig["nodes"] == 4000 and fig["steps"] == 920
+    # A reduced run writes where it is told, and never over the committed full-size results.
+    assert committed(name) == before
+    doc = json.loads((tmp_path / f"{name}.json").read_text())
+    assert set(HEADER) <= doc.keys()
+    assert doc["bench"] == name and doc["full_size"] is False
+    assert doc["command"] == shlex.join(["python", f"benches/{name}.py", *argv])
+    commit = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True, check=False
+    ).stdout.strip()
+    if commit:
+        assert doc["commit"] == commit and isinstance(doc["dirty"], bool)
+    assert doc["cpu"] == provenance.cpu_model() and doc["cpus"] == os.cpu_count()
+    when = datetime.datetime.fromisoformat(doc["date"])
+    assert abs(datetime.datetime.now(datetime.timezone.utc) - when) < datetime.timedelta(hours=1)
+    assert len(doc["load_average"]) == 3 and min(doc["load_average"]) >= 0
+    # The header is printed as it is written.
+    out = r.stdout
+    assert f"command  {doc['command']}" in out
+    assert f"machine  {doc['cpu']} ({doc['cpus']} cpus), {doc['threads']} threads" in out
+    assert f"size     {doc['size']} (reduced)" in out
+    assert f"results  {tmp_path / (name + '.json')}" in out
+    return out, doc
+
+
+def printed(out: str, pattern: str) -> str:
+    m = re.search(pattern, out)
+    assert m, f"{pattern!r} not in the bench's output:\n{out}"
+    return m.group(1)
+
+
+def test_ha_bobaru_bench(tmp_path):
+    case = EXAMPLES / "ha_bobaru_2010_coarse.toml"
+    out, doc = run_bench("bench_ha_bobaru", ["--case", str(case), "--repeat", "1"], tmp_path)
+    fig = doc["figures"]
+    assert (
+        fig["nodes"] == 4000
+        and fig["steps"] == 920
+        and fig["case_file"] == "examples/ha_bobaru_2010_coarse.toml"
+    )
+    assert doc["threads"] == fig["threads"] == os.cpu_count()
+    assert doc["size"] == "4,000 nodes, 920 steps, median of 1"
     # "directed bonds x steps / loop": each bond is updated from both ends every step.
     assert fig["bond_updates_per_s"] == pytest.approx(2 * fig["bonds"] * fig["steps"] / fig["loop_s_median"])
-    assert fig["branching_x_m"] == pytest.approx(0.0695)  # the run the bench times is the benchmark
+    assert fig["process_wall_s_all"] == [round(fig["process_wall_s_median"], 3)]
+    assert float(printed(out, r"loop +([\d.]+) s")) == round(fig["loop_s_median"], 2)
+    assert float(printed(out, r"bond updates +(\d+) M/s")) == round(fig["bond_updates_per_s"] / 1e6)
+    # The run the bench times is the benchmark: its crack is the coarse case's.
+    assert fig["branching_x_m"] == pytest.approx(0.0695) and len(fig["tips_final_m"]) == 2
+    assert "branching at x = 69.5 mm" in out
 
 
-def test_fpm_convergence_bench_runs(tmp_path):
-    out = tmp_path / "fpm.json"
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "benches" / "bench_fpm_convergence.py"), "--quick", "--json", str(out)],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert r.returncode == 0, r.stderr
-    assert "Timoshenko" in r.stdout and "Centre crack" in r.stdout
-    fig = json.loads(out.read_text())
+def test_fpm_convergence_bench(tmp_path):
+    out, doc = run_bench("bench_fpm_convergence", ["--quick"], tmp_path)
+    assert "Timoshenko" in out and "Centre crack" in out
+    fig = doc["figures"]
     assert [r["cells_y"] for r in fig["cantilever"]] == [8, 16, 32]
     assert [r["cells_per_a"] for r in fig["centre_crack"]] == [2, 4, 8]
-    # The order column is log2 of the ratio of successive errors.
+    # The order column is log2 of the ratio of successive errors (none for the first row).
     e = [r["error_l2"] for r in fig["cantilever"]]
+    assert fig["cantilever"][0]["order"] is None
     assert [r["order"] for r in fig["cantilever"][1:]] == pytest.approx(
         [math.log2(e[0] / e[1]), math.log2(e[1] / e[2])]
     )
+    assert doc["size"].startswith("cantilever 8, 16, 32 cells in depth")
 
 
-def test_coupling_bench_runs(tmp_path):
-    out = tmp_path / "coupling.json"
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "benches" / "bench_coupling.py"), "--small", "--json", str(out)],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert r.returncode == 0, r.stderr
-    rows = json.loads(out.read_text())
+def test_coupling_bench(tmp_path):
+    out, doc = run_bench("bench_coupling", ["--small"], tmp_path)
+    rows = doc["figures"]
     assert [r["model"] for r in rows] == ["all-PD", "Model I"] and rows[1]["pd_fraction_initial"] < 0.6
+    assert rows[0]["speedup"] == 1.0
+    assert rows[1]["speedup"] == pytest.approx(rows[0]["loop_time_s"] / rows[1]["loop_time_s"])
+    assert all(r["nodes"] == 4242 for r in rows) and doc["size"] == "4242-node grid, one run each"
+    m1 = next(line for line in out.splitlines() if "Model I" in line).split()
+    assert float(m1[-3]) == round(rows[1]["speedup"], 2)  # the printed speed-up column
 
 
-def test_switching_bench_runs(tmp_path):
-    out = tmp_path / "switching.json"
-    r = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "benches" / "bench_switching.py"),
-            "--small",
-            "--repeat",
-            "1",
-            "--json",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert r.returncode == 0, r.stderr
-    assert "where the loop time goes" in r.stdout
-    rows = json.loads(out.read_text())
+def test_switching_bench(tmp_path):
+    out, doc = run_bench("bench_switching", ["--small", "--repeat", "1"], tmp_path)
+    assert "where the loop time goes" in out
+    rows = doc["figures"]
     assert [r["label"] for r in rows][:4] == ["all-PD", "Model I", "Model II", "Model III"]
+    assert doc["size"] == "4242-node grid, 1 round"
     # The speed-up is all-PD's loop time over the row's (one run each here).
     for r in rows:
         assert r["speedup"] == pytest.approx(rows[0]["loop_time_s"] / r["loop_time_s"])
-        assert "loop_phases_s" in r and r["loop_times_s"] == [r["loop_time_s"]]
+        assert "loop_phases_s" in r and r["loop_times_s"] == [r["loop_time_s"]] and r["rounds"] == 1
     assert all(r["best_loop_time_s"] == r["loop_time_s"] and r["speedup_best"] == r["speedup"] for r in rows)
-    # The literal relative-displacement measure switches far more of the plate (SPEC 3.3).
+    # The adaptive models start from 9 % PD and grow; the literal relative-displacement measure
+    # switches far more of the plate (it sees the rigid rotation of the plate halves).
+    assert rows[2]["pd_fraction_initial"] == pytest.approx(0.09, abs=0.01)
+    assert rows[2]["pd_fraction_final"] > rows[2]["pd_fraction_initial"]
     assert rows[4]["pd_fraction_final"] > rows[2]["pd_fraction_final"] + 0.2
 
 
-def test_checkpoint_bench_runs(tmp_path):
-    out = tmp_path / "checkpoint.json"
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "benches" / "bench_checkpoint.py"), "--small", "--json", str(out)],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert r.returncode == 0, r.stderr
-    assert "raw state" in r.stdout and "write cost" in r.stdout
-    fig = json.loads(out.read_text())
+def test_checkpoint_bench(tmp_path):
+    out, doc = run_bench("bench_checkpoint", ["--small"], tmp_path)
+    assert "raw state" in out and "write cost" in out
+    fig = doc["figures"]
     assert fig["nodes"] == 4000 and fig["checkpoints_written"] == 5
+    # The ratios are those of the byte counts, and the bench printed them.
+    assert fig["size_ratio"] == pytest.approx(fig["checkpoint_bytes"] / fig["state_bytes"])
+    assert f"= {fig['size_ratio']:.3f} x the raw state" in out
     # The bond arrays are most of the raw state, and a checkpoint stores only their entries that
     # changed: 0.20 of the raw state on this grid (0.10 on the 64,000-node one, whose node arrays
     # weigh less beside its bonds). Stored whole, they alone would make it 0.9 or more.
@@ -119,61 +165,130 @@ def test_checkpoint_bench_runs(tmp_path):
     assert fig["full_size_ratio"] > 0.9
 
 
-def test_lammps_side_by_side_bench_runs(tmp_path):
-    # LAMMPS is not installed in CI (the script then runs the Peripoint side only); where it
-    # is, the 4,000-particle variant takes a few seconds.
-    out = tmp_path / "lammps.json"
-    r = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "benches" / "bench_lammps.py"),
-            "--dx",
-            "1.0",
-            "--no-install",
-            "--json",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert r.returncode == 0, r.stderr
-    fig = json.loads(out.read_text())
-    assert fig["peripoint"]["nodes"] == 4000 and fig["peripoint_matched"]["wall_s"] > 0
+def test_lammps_side_by_side_bench(tmp_path):
+    # Where LAMMPS is not installed the script runs the Peripoint side only; where it is, the
+    # 4,000-particle variant takes a few seconds.
+    out, doc = run_bench("bench_lammps", ["--dx", "1.0", "--no-install"], tmp_path)
+    fig = doc["figures"]
+    assert fig["peripoint"]["nodes"] == 4000 and fig["peripoint_matched"]["nodes"] == 4000
+    assert fig["peripoint"]["walls_s"] == [round(fig["peripoint"]["wall_s"], 2)]
     if "lammps" in fig:
         assert fig["lammps"]["particles"] == 4000
         assert fig["ratio"] == pytest.approx(fig["lammps"]["wall_s"] / fig["peripoint"]["wall_s"])
+        assert f"Peripoint is {fig['ratio']:.1f}x faster" in out
     else:
-        assert "LAMMPS             not available" in r.stdout
+        assert "LAMMPS             not available" in out and "ratio" not in fig
 
 
-def test_performance_bench_runs(tmp_path):
-    out = tmp_path / "perf.json"
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "benches" / "bench_performance.py"), "--small", "--json", str(out)],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert r.returncode == 0, r.stderr
-    assert "Scaling" in r.stdout and "G bond upd/s" in r.stdout
-    fig = json.loads(out.read_text())
+def test_performance_bench(tmp_path):
+    out, doc = run_bench("bench_performance", ["--small"], tmp_path)
+    assert "Scaling" in out and "G bond upd/s" in out
+    fig = doc["figures"]
     rows = fig["benchmark"]
-    assert [r["threads"] for r in rows] == [fig["cpus"], 1]
+    assert [r["threads"] for r in rows] == [fig["cpus"], 1] and doc["threads"] == fig["cpus"]
     for r in rows:
         assert r["bond_updates_per_s"] == pytest.approx(r["directed_bonds"] * r["steps"] / r["loop_s"])
-    assert fig["scaling"][0]["nodes"] == 16000 and fig["scaling"][0]["peak_memory_MiB"] > 0
+    s = fig["scaling"][0]
+    assert s["nodes"] == 16000 and s["peak_memory_MiB"] > 0
+    assert s["s_per_step_per_Mbond"] == pytest.approx(s["loop_s_per_step"] / (s["directed_bonds"] / 1e6))
 
 
-def test_crack_analysis_bench_runs(tmp_path):
-    out = tmp_path / "crack.json"
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "benches" / "bench_crack.py"), "--repeat", "3", "--json", str(out)],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert r.returncode == 0, r.stderr
-    fig = json.loads(out.read_text())
+def test_crack_analysis_bench(tmp_path):
+    out, doc = run_bench("bench_crack", ["--repeat", "3"], tmp_path)
+    fig = doc["figures"]
     assert fig["nodes"] == 64000 and fig["tips"] == 2 and fig["calls"] == 3
-    assert "ms per call" in r.stdout and fig["fastest_s"] <= fig["median_s"]
+    assert "ms per call" in out and fig["fastest_s"] <= fig["median_s"]
+    assert f"median {1e3 * fig['median_s']:.1f} ms" in out
+
+
+def test_readme_headline_table_is_the_one_rendered_from_the_results_files():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert headline.START in text and headline.END in text
+    assert headline.current(text) == headline.render(RESULTS), (
+        "README.md's headline table differs from benches/results/*.json: run python benches/headline.py"
+    )
+
+
+def _doc(bench: str, figures, size: str = "s", full: bool = True) -> dict:
+    return {
+        "bench": bench,
+        "command": f"python benches/{bench}.py",
+        "commit": "0123456789abcdef",
+        "dirty": False,
+        "cpu": "Test CPU",
+        "cpus": 2,
+        "threads": 2,
+        "date": "2026-01-02T03:04:05+00:00",
+        "load_average": [2.5, 1.0, 0.5],
+        "size": size,
+        "full_size": full,
+        "figures": figures,
+    }
+
+
+def test_headline_renders_the_figures_of_the_files(tmp_path):
+    """Each row's figures and command come from its results file, and a reduced size is said."""
+    hb = {
+        "nodes": 64000,
+        "loop_s_median": 6.29,
+        "process_wall_s_median": 8.25,
+        "branching_x_m": 0.0684,
+        "branching_time_s": 24.0e-6,
+    }
+    row = {"grid": "64,000-node grid", "nodes": 64000, "branching_x_m": 0.0689, "branching_time_s": 24.3e-6}
+    sw = [
+        {
+            **row,
+            "label": "all-PD",
+            "pd_fraction_initial": 1.0,
+            "pd_fraction_final": 1.0,
+            "loop_time_s": 8.52,
+            "speedup": 1.0,
+        },
+        {
+            **row,
+            "label": "Model II",
+            "pd_fraction_initial": 0.09,
+            "pd_fraction_final": 0.14,
+            "loop_time_s": 1.8,
+            "speedup": 4.24,
+        },
+    ]
+    pp = {"wall_s": 4.17, "nodes": 64000}
+    lm = {
+        "cores": 2,
+        "lammps_ranks": 2,
+        "peripoint": pp,
+        "peripoint_matched": {"wall_s": 3.05, "nodes": 64000},
+        "lammps": {"wall_s": 41.64, "particles": 64000, "branching_x_mm": 66.9},
+        "ratio": 41.64 / 4.17,
+        "ratio_matched_output": 41.64 / 3.05,
+    }
+    for name, figures, size, full in (
+        ("bench_ha_bobaru", hb, "64,000 nodes", True),
+        ("bench_switching", sw, "64,000-node grid, 3 rounds", False),
+        ("bench_lammps", lm, "64,000 nodes", True),
+    ):
+        (tmp_path / f"{name}.json").write_text(json.dumps(_doc(name, figures, size, full)))
+    table = headline.render(tmp_path)
+    lines = table.splitlines()
+    main = next(line for line in lines if line.startswith("| all-PD, as the main job"))
+    assert "6.29 s | 8.25 s" in main and "x = 68.4 mm, t = 24.0 µs" in main
+    assert main.endswith("`python benches/bench_ha_bobaru.py` |")
+    m2 = next(line for line in lines if line.startswith("| Model II"))
+    assert "9 → 14" in m2 and "1.8 s" in m2 and "4.24x faster than all-PD" in m2
+    ref = next(line for line in lines if line.startswith("| all-PD, the reference"))
+    assert "8.52 s" in ref and "the reference" in ref
+    assert "x = 68.9 mm, t = 24.3 µs" in m2 and m2.endswith("`python benches/bench_switching.py` |")
+    assert not any(line.startswith("| Model I:") or line.startswith("| Model III") for line in lines)
+    lam = next(line for line in lines if line.startswith("| LAMMPS"))
+    assert "41.6 s" in lam and "Peripoint 10.0x faster (4.17 s" in lam and "13.7x, 3.05 s" in lam
+    assert (
+        "- `bench_switching.json`: 64,000-node grid, 3 rounds, a reduced size; Test CPU, 2 threads" in table
+    )
+    assert "2 threads, load average 1.0 on 2 CPUs, commit 0123456789, 2026-01-02." in table
+    # Rewriting a README replaces only what lies between the markers.
+    readme = f"intro\n{headline.START}\nold table\n{headline.END}\nrest\n"
+    new = headline.replaced(readme, table)
+    assert new == f"intro\n{headline.START}\n{table}\n{headline.END}\nrest\n"
+    assert headline.current(new) == table
