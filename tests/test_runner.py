@@ -225,7 +225,7 @@ def test_an_adaptive_run_is_the_same_on_one_to_four_threads():
 
 def test_a_run_in_pieces_gives_the_bits_of_one_run():
     """After the first step of a call, the force items also drift their nodes for the next step
-    into a second buffer (team_loop); the first step of every call drifts in a phase of its own.
+    into a second buffer (crate::runtime::executor); the first step of every call drifts in a phase of its own.
     An adaptive run with tractions, body loads, breaking and switches, done in one call and in
     pieces of 1, 7 and 50 steps, must agree bit for bit."""
     settings = {"time.end": 20e-6, "output.vtu": False, "output.damage_png": False}

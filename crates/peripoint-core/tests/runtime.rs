@@ -1,5 +1,5 @@
 //! The runtime under the time loop: `team::SpinBarrier`, `team::TwoEndedCounter`,
-//! `team::Team`, `placement`, and the invariants the time loop (`simulation::team_loop`) builds
+//! `team::Team`, `placement`, and the invariants the team executor (`runtime::executor`) builds
 //! on them: results independent of the thread count and of how the steps are split into
 //! calls. No sleeps and no clocks: every wait is on a condition, so the tests are
 //! deterministic on a loaded machine (the 2-core CI runner runs more threads than cores).

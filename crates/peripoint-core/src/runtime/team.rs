@@ -1,9 +1,9 @@
 //! A team of threads that runs the time loop together (SPMD), as OpenMP codes do: every thread
-//! of the rayon pool enters the loop once per `Simulation::run` call (`ThreadPool::broadcast`)
-//! and the phases of a step are separated by a spinning barrier. On a small body a step takes
-//! a few tens of microseconds, less than the time a parked rayon worker needs to wake up, so
-//! handing out one parallel region per loop would leave the second core mostly asleep; the
-//! team instead keeps every thread hot through the whole run.
+//! of the team enters the loop once per `Simulation::run` call (`Team::run`) and the phases of a
+//! step are separated by a spinning barrier. On a small body a step takes a few tens of
+//! microseconds, less than the time a parked thread needs to wake up, so handing out one
+//! parallel region per phase would leave the second core mostly asleep; the team instead keeps
+//! every thread hot through the whole run.
 //!
 //! The team's threads live as long as the body: the caller of `Team::run` is thread 0, and
 //! the others wait for the next job spinning for a couple of milliseconds before they park.
