@@ -15,10 +15,10 @@ from __future__ import annotations
 import argparse
 import copy
 import tempfile
+import tomllib
 from pathlib import Path
 
 import _results
-import tomllib
 
 import peripoint
 from peripoint.case import validate

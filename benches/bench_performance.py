@@ -29,10 +29,10 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import tomllib
 from pathlib import Path
 
 import _results
-import tomllib
 
 from peripoint.provenance import dumps_toml
 

@@ -29,10 +29,10 @@ import argparse
 import copy
 import statistics
 import tempfile
+import tomllib
 from pathlib import Path
 
 import _results
-import tomllib
 
 import peripoint
 from peripoint.case import validate

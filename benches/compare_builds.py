@@ -45,10 +45,10 @@ import subprocess
 import sys
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
-import tomllib
 
 REPO = Path(__file__).resolve().parent.parent
 

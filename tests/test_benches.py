@@ -68,7 +68,7 @@ def run_bench(name: str, args: list[str], tmp_path) -> tuple[str, dict]:
         assert doc["commit"] == commit and isinstance(doc["dirty"], bool)
     assert doc["cpu"] == provenance.cpu_model() and doc["cpus"] == os.cpu_count()
     when = datetime.datetime.fromisoformat(doc["date"])
-    assert abs(datetime.datetime.now(datetime.timezone.utc) - when) < datetime.timedelta(hours=1)
+    assert abs(datetime.datetime.now(datetime.UTC) - when) < datetime.timedelta(hours=1)
     assert len(doc["load_average"]) == 3 and min(doc["load_average"]) >= 0
     # The header is printed as it is written.
     out = r.stdout

@@ -10,13 +10,13 @@ import os
 import signal
 import subprocess
 import sys
+import tomllib
 import xml.etree.ElementTree as ET
 import zipfile
 
 import meshio
 import numpy as np
 import pytest
-import tomllib
 
 import peripoint
 from conftest import EXAMPLES

@@ -21,12 +21,12 @@ import json
 import math
 import re
 import tempfile
+import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 from unittest import mock
 
 import pytest
-import tomllib
 
 hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, example, given, settings  # noqa: E402

@@ -4,10 +4,10 @@ test, a wave through the interface, and Model I of the benchmark against all-PD.
 import csv
 import json
 import math
+import tomllib
 
 import numpy as np
 import pytest
-import tomllib
 
 import peripoint
 from conftest import EXAMPLES

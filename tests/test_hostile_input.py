@@ -9,9 +9,9 @@ import copy
 import math
 import re
 import tempfile
+import tomllib
 
 import pytest
-import tomllib
 
 hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, event, given, settings  # noqa: E402

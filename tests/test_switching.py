@@ -12,11 +12,11 @@ import itertools
 import json
 import math
 import re
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
-import tomllib
 from scipy.spatial import cKDTree
 
 import peripoint

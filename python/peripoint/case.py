@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import copy
 import json
+import tomllib
 import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal, NamedTuple, TypeVar, Union, get_args, get_origin
 
 import annotated_types
-import tomllib
 from pydantic import (
     AfterValidator,
     BaseModel,

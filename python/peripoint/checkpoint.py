@@ -40,13 +40,13 @@ import signal
 import sys
 import threading
 import time
+import tomllib
 import zipfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import tomllib
 
 from .case import SECTIONS, Case, validate
 from .errors import CaseError, PeripointError

@@ -132,7 +132,7 @@ def git_commit() -> str | None:
 
 
 def now() -> str:
-    return datetime.datetime.now(datetime.timezone.utc).astimezone().isoformat(timespec="seconds")
+    return datetime.datetime.now(datetime.UTC).astimezone().isoformat(timespec="seconds")
 
 
 class RunLog:

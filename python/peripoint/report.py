@@ -22,7 +22,7 @@ import csv
 import html
 import math
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -305,7 +305,7 @@ def write_report(
         (
             "p",
             f"Run folder {run.dir} (run made with peripoint {version or 'unknown'}); report written "
-            f"{datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}.",
+            f"{datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')}.",
         ),
         ("h2", "Summary"),
         ("table", ("quantity", "value"), summary_rows(run, window)),

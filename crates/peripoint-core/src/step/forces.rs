@@ -2,6 +2,7 @@
 //! and their whole-body form with the second half kick, for the reference executor.
 
 use super::verlet::{self, RangeViews};
+use super::{MasslessMotion, Solved};
 use crate::bonds::LANES;
 use crate::pd::{KernelMode, SliceKernel};
 use crate::simulation::Simulation;
@@ -179,6 +180,28 @@ impl<const D: usize> Simulation<D> {
             k,
             nodes.into_iter(),
         )
+    }
+
+    /// The traction stage on the calling thread (the reference executor): the solve, with the
+    /// massless nodes' velocities written to v at once; the work of the tractions.
+    ///
+    /// # Safety
+    /// As for `solve_tractions`.
+    pub(crate) unsafe fn tractions_on_this_thread(&mut self, views: &RangeViews<D>) -> f64 {
+        if !self.solves_tractions() {
+            return 0.0;
+        }
+        let rhs = self.traction_rhs_at_new_time();
+        let (mut motion, mut solved, mut scratch) =
+            (MasslessMotion::default(), Vec::new(), Vec::new());
+        let out = Solved {
+            energy: self.state.node_energy.as_mut_ptr(),
+            massless: &mut solved,
+            motion: &mut motion,
+        };
+        let work = self.solve_tractions(views, &rhs, &mut scratch, out);
+        self.write_massless_motion(&mut motion, false);
+        work
     }
 
     /// The right-hand side of every traction condition at the new time (the reference

@@ -35,23 +35,11 @@ impl<const D: usize> Simulation<D> {
     pub fn step(&mut self) -> Result<()> {
         self.begin_step(None);
         let views = self.views();
-        // SAFETY: one thread, and the views' arrays are neither moved nor resized in the step.
+        // SAFETY (the three stages on raw views): one thread, and the views' arrays are neither
+        // moved nor resized in the step.
         unsafe { views.kick_drift(self.body.dt, 0..self.body.n) };
-        let (mut motion, mut solved) = (MasslessMotion::default(), Vec::new());
-        let mut traction_work = 0.0;
         unsafe { self.prescribe(&views) };
-        if self.solves_tractions() {
-            let rhs = self.traction_rhs_at_new_time();
-            let energy = self.state.node_energy.as_mut_ptr();
-            let out = Solved {
-                energy,
-                massless: &mut solved,
-                motion: &mut motion,
-            };
-            let mut scratch = Vec::new();
-            traction_work = unsafe { self.solve_tractions(&views, &rhs, &mut scratch, out) };
-            self.write_massless_motion(&mut motion, false);
-        }
+        let traction_work = unsafe { self.tractions_on_this_thread(&views) };
         let mode = KernelMode {
             break_bonds: true,
             energy: self.ledger.energy_now,
@@ -59,7 +47,7 @@ impl<const D: usize> Simulation<D> {
         unsafe { self.pd_forces(mode) };
         unsafe { self.fpm_forces(mode.energy) };
         let finite = self.second_half_kick();
-        self.commit_switches(&mut motion)?;
+        self.commit_switches(&mut MasslessMotion::default())?;
         self.end_step(finite, traction_work)
     }
 }
