@@ -318,13 +318,13 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool, L:
         let inv_r = F64x8::from_array(r2).inv_sqrt().to_array();
         for l in 0..LANES {
             let il = *inv_len.add(o + l);
-            let fs = w[l] * (il - inv_r[l]);
+            let fs = law.force_factor(w[l], il, inv_r[l]);
             for d in 0..D {
                 acc[d][l] += fs * y[d][l];
             }
             if ENERGY {
                 let st = r2[l] * inv_r[l] * il - 1.0;
-                energy[l] += 0.25 * w[l] * st * st / il;
+                energy[l] += law.energy_density(w[l], st, il);
             }
         }
     }
@@ -472,14 +472,14 @@ unsafe fn stencil_kernel<
         }
         // Broken and cut bonds: the mask zeroes their force whatever the lane computed.
         let inv_r = r2.inv_sqrt();
-        let fs = V::splat(wk).maskz_mul(bits, V::splat(il) - inv_r);
+        let fs = law.force_factor_lanes(bits, wk, il, inv_r);
         for d in 0..D {
             acc[d] = fs.mul_add(y[d], acc[d]);
         }
         if ENERGY {
             // W_i += w s^2 |xi| / 4 with s = r/|xi| - 1 (module doc).
             let stretch = (r2 * inv_r).mul_add(V::splat(il), V::splat(-1.0));
-            energy = energy + (stretch * stretch).maskz_mul(bits, V::splat(0.25 * wk / il));
+            energy = energy + law.energy_density_lanes(bits, wk, stretch, il);
         }
     }
     // Back to the slice's 8 lanes (the others stay 0: not PD, so not written).

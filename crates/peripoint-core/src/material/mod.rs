@@ -5,9 +5,9 @@
 //! node is its current weight w (c beta V_j at first, c the micromodulus, beta the partial
 //! volume) times the stretch s = (|xi + eta| - |xi|) / |xi| along the deformed bond direction
 //! e, and its share of the node's strain-energy density is w s^2 |xi| / 4 (Silling & Askari
-//! 2005). The kernels (`crate::pd`) evaluate that form for every intact bond; a law says what
-//! happens when a bond's stretch first passes its threshold (`BondLaw::cross`): the bond breaks
-//! (PMB), or softens and raises its threshold (bilinear). A law is one type implementing
+//! 2005): `BondLaw`'s default force and energy methods, which the kernels (`crate::pd`) call for
+//! every intact bond. A law says what happens when a bond's stretch first passes its threshold
+//! (`BondLaw::cross`): the bond breaks (PMB), or softens and raises its threshold (bilinear). A law is one type implementing
 //! `BondLaw` and one variant of `PdMaterial`.
 
 mod bilinear;
@@ -19,6 +19,7 @@ pub use elasticity::{Elasticity, Plane};
 pub use pmb::Pmb;
 
 use crate::error::{PeriError, Result};
+use crate::simd::Lanes;
 
 /// What a bond's crossing of its threshold did.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -30,7 +31,9 @@ pub struct Crossing {
     pub broke: bool,
 }
 
-/// One bond law: its constants, and the update of one bond whose stretch passed its threshold.
+/// One bond law: its constants, the force and energy of one bond (the secant form by default),
+/// and the update of one bond whose stretch passed its threshold. The kernels call each for
+/// every bond; a law that is not of the secant form overrides the force and energy methods.
 pub trait BondLaw: Copy {
     /// Micromodulus c [N/m^6]: the weight of a bond is c beta V_j while it is undamaged.
     fn micromodulus(&self) -> f64;
@@ -45,6 +48,39 @@ pub trait BondLaw: Copy {
     /// The bond (weight `weight`, squared threshold length `threshold2`, 1/|xi| = `inv_length`)
     /// is at |xi + eta|^2 = `r2` > `threshold2`: update both and say what it cost.
     fn cross(&self, weight: &mut f64, threshold2: &mut f64, r2: f64, inv_length: f64) -> Crossing;
+
+    /// The factor of xi + eta in the force density the bond adds to its node, for one lane:
+    /// the secant form f = w s e = w (1/|xi| - 1/r) (xi + eta), r = |xi + eta| (`inv_r` = 1/r).
+    #[inline(always)]
+    fn force_factor(&self, weight: f64, inv_length: f64, inv_r: f64) -> f64 {
+        weight * (inv_length - inv_r)
+    }
+
+    /// The bond's share of its node's strain-energy density at stretch s, for one lane: the
+    /// secant form w s^2 |xi| / 4.
+    #[inline(always)]
+    fn energy_density(&self, weight: f64, stretch: f64, inv_length: f64) -> f64 {
+        0.25 * weight * stretch * stretch / inv_length
+    }
+
+    /// `force_factor` of the lanes in `bits` of a stencil slot (weight and length shared by its
+    /// lanes), zero in the others.
+    #[inline(always)]
+    fn force_factor_lanes<V: Lanes>(&self, bits: u8, weight: f64, inv_length: f64, inv_r: V) -> V {
+        V::splat(weight).maskz_mul(bits, V::splat(inv_length) - inv_r)
+    }
+
+    /// `energy_density` of the lanes in `bits` of a stencil slot, zero in the others.
+    #[inline(always)]
+    fn energy_density_lanes<V: Lanes>(
+        &self,
+        bits: u8,
+        weight: f64,
+        stretch: V,
+        inv_length: f64,
+    ) -> V {
+        (stretch * stretch).maskz_mul(bits, V::splat(0.25 * weight / inv_length))
+    }
 }
 
 /// The bond law of a PD body (`material.model`).

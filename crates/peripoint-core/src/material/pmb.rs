@@ -86,7 +86,7 @@ impl BondLaw for Pmb {
     #[inline(always)]
     fn cross(&self, weight: &mut f64, threshold2: &mut f64, r2: f64, inv_length: f64) -> Crossing {
         let stretch = r2.sqrt() * inv_length - 1.0;
-        let dissipated = 0.25 * *weight * stretch * stretch / inv_length;
+        let dissipated = self.energy_density(*weight, stretch, inv_length);
         *weight = 0.0;
         *threshold2 = f64::INFINITY;
         Crossing {
