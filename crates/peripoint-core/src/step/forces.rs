@@ -49,6 +49,7 @@ impl<const D: usize> Simulation<D> {
     /// # Safety
     /// No other thread may process slice `sl` meanwhile; `kernel` views this body's store and
     /// force arrays.
+    #[inline(always)]
     pub(crate) unsafe fn pd_slice_forces(
         &self,
         kernel: &SliceKernel<D>,
@@ -91,6 +92,7 @@ impl<const D: usize> Simulation<D> {
     /// # Safety
     /// No other thread may process slice `sl` meanwhile; `force` and `energy_out` point to this
     /// body's padded force and energy arrays.
+    #[inline(always)]
     pub(crate) unsafe fn fpm_slice_forces(
         &self,
         sl: usize,
