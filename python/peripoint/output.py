@@ -49,7 +49,7 @@ def previous_run(out: Path) -> str | None:
         return None
     text = ", ".join(found)
     try:
-        s = json.loads((out / "summary.json").read_text())
+        s = json.loads((out / "summary.json").read_text(encoding="utf-8"))
         status = s.get("status", "complete")
         if status != "complete" and s.get("steps_done") is not None:
             status += f" at step {s['steps_done']}"
@@ -228,7 +228,7 @@ class VtuSeries:
             f"  <Collection>\n{rows}\n  </Collection>\n</VTKFile>\n"
         )
         tmp = self.dir / f".{self.name}.pvd.tmp"
-        tmp.write_text(text)
+        tmp.write_text(text, encoding="utf-8")
         tmp.replace(self.dir / f"{self.name}.pvd")
 
 

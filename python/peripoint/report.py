@@ -259,7 +259,7 @@ def _save(fig, path: Path, files: list[Path]) -> str:
 
 
 def _write_tip_csv(path: Path, tracks):
-    with open(path, "w", newline="") as f:
+    with open(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
         w.writerow(["time_s", "track", "label", "x_m", "y_m", "speed_m_per_s"])
         for k, tr in enumerate(tracks):
@@ -375,7 +375,7 @@ def write_report(
         rep.compare_rows = compare_table(runs)
         header = [h for _, h in COMPARE_COLUMNS]
         table = [[r[k] for k, _ in COMPARE_COLUMNS] for r in rep.compare_rows]
-        with open(folder / "compare.csv", "w", newline="") as f:
+        with open(folder / "compare.csv", "w", newline="", encoding="utf-8") as f:
             w = csv.writer(f)
             w.writerow(header)
             w.writerows(table)
@@ -394,8 +394,8 @@ def write_report(
             blocks.append(("img", name, "Comparison: share of PD nodes"))
 
     rep.markdown = folder / "report.md"
-    rep.markdown.write_text(_markdown(blocks))
+    rep.markdown.write_text(_markdown(blocks), encoding="utf-8")
     rep.html = folder / "report.html"
-    rep.html.write_text(_html(blocks, folder, f"Report: {run.label}"))
+    rep.html.write_text(_html(blocks, folder, f"Report: {run.label}"), encoding="utf-8")
     files.extend([rep.markdown, rep.html])
     return rep

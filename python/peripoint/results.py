@@ -180,7 +180,7 @@ def _label_tracks(tracks: list[Track], t_end: float, t_branch: float | None):
 def _read_csv(path: Path) -> dict[str, np.ndarray] | None:
     if not path.exists():
         return None
-    with open(path, newline="") as f:
+    with open(path, newline="", encoding="utf-8") as f:
         rows = list(csv.reader(f))
     if not rows:
         return None
@@ -230,7 +230,7 @@ class Run:
             raise PeripointError(
                 f"report: {path} is missing; is {self.dir} the output folder of a finished run?"
             )
-        self.summary: dict = json.loads(path.read_text())
+        self.summary: dict = json.loads(path.read_text(encoding="utf-8"))
         self._case = case
         self.label = label or self.summary.get("case") or self.dir.name
         self._frames: dict[int, dict[str, np.ndarray]] = {}
@@ -318,7 +318,7 @@ class Run:
         if not path.exists():
             return []
         samples: dict[float, list[tuple[int, float, float]]] = {}
-        with open(path, newline="") as f:
+        with open(path, newline="", encoding="utf-8") as f:
             for r in csv.DictReader(f):
                 samples.setdefault(float(r["time_s"]), []).append(
                     (int(r["tip"]), float(r["x_m"]), float(r["y_m"]))
