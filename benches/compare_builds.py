@@ -76,6 +76,7 @@ def git(*args, cwd=REPO) -> str:
 
 
 def cpu_model() -> str:
+    # peripoint.provenance.cpu_model, repeated: this driver imports neither build's package.
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:

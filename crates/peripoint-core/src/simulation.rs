@@ -173,6 +173,7 @@ impl<const D: usize> Simulation<D> {
                 self.state.a[p.component][i] = 0.0;
             }
         }
+        self.zero_massless_acceleration();
     }
 
     /// Advance `steps` steps with the team executor (`crate::runtime`), which runs the stages

@@ -221,6 +221,7 @@ impl<const D: usize> Simulation<D> {
             self.state.v[d][..n].copy_from_slice(&s.velocity[d]);
             self.state.a[d][..n].copy_from_slice(&s.acceleration[d]);
         }
+        self.zero_massless_acceleration();
         self.ledger.reaction.clone_from(&s.reaction);
         self.ledger.reaction_old.clone_from(&s.reaction_old);
         self.state.step = s.step;

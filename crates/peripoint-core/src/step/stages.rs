@@ -154,15 +154,10 @@ impl<const D: usize> Simulation<D> {
         Ok(())
     }
 
-    /// Stage "bookkeeping at the start": what needs the state at the step's start: the work of
-    /// the body loads over the step (trapezoidal in the amplitude, exact for a step load), the
-    /// prescribed and massless displacements, and whether the step samples the energy.
-    /// `solved`: the massless displacements after the last traction solve, if the executor
-    /// kept them; they are the ones at this step's start unless nodes left the massless set
-    /// since.
-    pub(crate) fn begin_step(&mut self, solved: Option<&mut Vec<[f64; 2]>>) {
-        // A massless node has no acceleration; nothing else writes it (no force item owns the
-        // node, no body load acts on it).
+    /// A massless node has no acceleration. Only the whole-body force pass and a state restore
+    /// write a massless node's a (no force item owns the node, no body load acts on it), so
+    /// they call this and the steps need not.
+    pub(crate) fn zero_massless_acceleration(&mut self) {
         if let Some(op) = &self.body.fpm {
             for &i in &op.massless {
                 for d in 0..D {
@@ -170,6 +165,15 @@ impl<const D: usize> Simulation<D> {
                 }
             }
         }
+    }
+
+    /// Stage "bookkeeping at the start": what needs the state at the step's start: the work of
+    /// the body loads over the step (trapezoidal in the amplitude, exact for a step load), the
+    /// prescribed and massless displacements, and whether the step samples the energy.
+    /// `solved`: the massless displacements after the last traction solve, if the executor
+    /// kept them; they are the ones at this step's start unless nodes left the massless set
+    /// since.
+    pub(crate) fn begin_step(&mut self, solved: Option<&mut Vec<[f64; 2]>>) {
         let (dt, t0) = (self.body.dt, self.state.time);
         let mut work = 0.0;
         for l in &self.body.loads {
