@@ -193,8 +193,7 @@ def material_constants(case: Case, horizon: float) -> tuple[float, float]:
     at s0 = s0_PMB sqrt(k), k the softening ratio (crate material::bilinear)."""
     m, h = case.material, case.geometry.thickness
     if m.s0 is not None:
-        denominator = math.pi * h * horizon * horizon * horizon
-        c, s0 = (9.0 * m.E / denominator if denominator > 0 else math.inf), m.s0
+        c, s0 = _core.pmb_plane_stress_with_s0(m.E, m.s0, h, horizon)
     elif m.model == "bilinear":
         c, s0 = _core.bilinear_plane_stress(m.E, m.G0, h, horizon, m.softening_ratio)
     else:

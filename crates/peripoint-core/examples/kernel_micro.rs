@@ -17,10 +17,9 @@ fn main() {
     let general = args.get(3).is_some_and(|s| s == "general");
     let delta = 4.0 * dx;
     let (nx, ny) = ((0.1 / dx).round() as usize, (0.04 / dx).round() as usize);
-    let (cloud, _) =
-        regular_grid_2d([0.0, 0.0], [0.1, 0.04], [nx, ny], Centring::Cell, 1.0).unwrap();
+    let (cloud, _) = regular_grid_2d([0.0, 0.0], [0.1, 0.04], [nx, ny], Centring::Cell, 1.0);
     let n = cloud.len();
-    let pmb = Pmb::plane_stress(65e9, 204.0, 1.0, delta).unwrap();
+    let pmb = Pmb::plane_stress(65e9, 204.0, 1.0, delta);
     let families = find_families(&cloud, delta + 0.5 * dx);
     let no_fail = vec![false; n];
     let spec = BondSpec {

@@ -15,8 +15,7 @@ fn main() {
     let delta = 4.0 * dx;
     let (nx, ny) = ((0.1 / dx).round() as usize, (0.04 / dx).round() as usize);
     let t0 = Instant::now();
-    let (cloud, h) =
-        regular_grid_2d([0.0, 0.0], [0.1, 0.04], [nx, ny], Centring::Cell, 1.0).unwrap();
+    let (cloud, h) = regular_grid_2d([0.0, 0.0], [0.1, 0.04], [nx, ny], Centring::Cell, 1.0);
     let n = cloud.len();
     let top: Vec<u32> = (0..n as u32).filter(|&i| i as usize >= n - nx).collect();
     let bot: Vec<u32> = (0..nx as u32).collect();
@@ -33,7 +32,7 @@ fn main() {
         cloud,
         density: 2235.0,
         pd: Some(PdModel {
-            material: Pmb::plane_stress(65e9, 204.0, 1.0, delta).unwrap().into(),
+            material: Pmb::plane_stress(65e9, 204.0, 1.0, delta).into(),
             horizon: delta,
             spacing: dx,
             cuts,

@@ -69,34 +69,17 @@ pub fn regular_grid_2d(
     counts: [usize; 2],
     centring: Centring,
     thickness: f64,
-) -> Result<(NodeCloud<2>, [f64; 2])> {
-    let mut spacing = [0.0; 2];
-    for d in 0..2 {
-        let axis = ["x", "y"][d];
-        if !(hi[d] > lo[d]) {
-            return Err(PeriError::input(
-                "geometry",
-                format!("the {axis} extent is empty ({} to {})", lo[d], hi[d]),
-            ));
-        }
-        let min = if centring == Centring::Vertex { 2 } else { 1 };
-        if counts[d] < min {
-            return Err(PeriError::input(
-                "discretization",
-                format!("need at least {min} nodes along {axis}"),
-            ));
-        }
-        spacing[d] = match centring {
-            Centring::Cell => (hi[d] - lo[d]) / counts[d] as f64,
-            Centring::Vertex => (hi[d] - lo[d]) / (counts[d] - 1) as f64,
-        };
-    }
-    if !(thickness.is_finite() && thickness > 0.0) {
-        return Err(PeriError::input(
-            "geometry.thickness",
-            "must be a positive length in m",
-        ));
-    }
+) -> (NodeCloud<2>, [f64; 2]) {
+    // The case schema checks these: `geometry.x` / `geometry.y` are increasing ranges,
+    // `discretization.nodes` at least 2 a side (or a spacing dividing the plate), and
+    // `geometry.thickness` positive.
+    let fewest = if centring == Centring::Vertex { 2 } else { 1 };
+    debug_assert!(hi[0] > lo[0] && hi[1] > lo[1] && counts[0].min(counts[1]) >= fewest);
+    debug_assert!(thickness.is_finite() && thickness > 0.0);
+    let spacing: [f64; 2] = std::array::from_fn(|d| match centring {
+        Centring::Cell => (hi[d] - lo[d]) / counts[d] as f64,
+        Centring::Vertex => (hi[d] - lo[d]) / (counts[d] - 1) as f64,
+    });
     let offset = if centring == Centring::Cell { 0.5 } else { 0.0 };
     let n = counts[0] * counts[1];
     let mut xs = Vec::with_capacity(n);
@@ -108,13 +91,13 @@ pub fn regular_grid_2d(
         }
     }
     let vol = spacing[0] * spacing[1] * thickness;
-    Ok((
+    (
         NodeCloud {
             coords: [xs, ys],
             volumes: vec![vol; n],
         },
         spacing,
-    ))
+    )
 }
 
 /// A surface that bonds may not cross (a pre-notch or a declared crack).
@@ -178,8 +161,7 @@ mod tests {
 
     #[test]
     fn cell_grid_of_the_benchmark() {
-        let (c, h) =
-            regular_grid_2d([0.0, 0.0], [0.1, 0.04], [400, 160], Centring::Cell, 1.0).unwrap();
+        let (c, h) = regular_grid_2d([0.0, 0.0], [0.1, 0.04], [400, 160], Centring::Cell, 1.0);
         assert_eq!(c.len(), 64_000);
         assert!((h[0] - 0.25e-3).abs() < 1e-15 && (h[1] - 0.25e-3).abs() < 1e-15);
         assert!((c.coords[0][0] - 0.125e-3).abs() < 1e-15);
@@ -188,8 +170,7 @@ mod tests {
 
     #[test]
     fn vertex_grid_spans_the_edges() {
-        let (c, h) =
-            regular_grid_2d([0.0, 0.0], [0.1, 0.04], [101, 42], Centring::Vertex, 1.0).unwrap();
+        let (c, h) = regular_grid_2d([0.0, 0.0], [0.1, 0.04], [101, 42], Centring::Vertex, 1.0);
         assert_eq!(c.len(), 4242);
         assert!((h[1] - 0.04 / 41.0).abs() < 1e-15);
         assert!((c.coords[0][100] - 0.1).abs() < 1e-15);

@@ -47,62 +47,37 @@ pub struct Prescribed {
     pub motion: Motion,
 }
 
+/// The checks that guard the engine itself: every load and constraint selects nodes of this
+/// body and a displacement component it has. The values (finite, ramps with a positive rise
+/// time) are the case schema's to check (`loads`, `constraints`).
 pub(crate) fn validate<const D: usize>(
     loads: &[BodyLoad<D>],
     fixed: &[Prescribed],
     nodes: usize,
 ) -> Result<()> {
+    let selects = |key: String, selected: &[u32]| {
+        if selected.is_empty() {
+            Err(PeriError::input(key, "selects no node"))
+        } else if selected.iter().any(|&i| i as usize >= nodes) {
+            Err(PeriError::input(key, "node index out of range"))
+        } else {
+            Ok(())
+        }
+    };
     for (k, l) in loads.iter().enumerate() {
-        if l.nodes.is_empty() {
-            return Err(PeriError::input(format!("loads[{k}]"), "selects no node"));
-        }
-        if l.value.iter().any(|v| !v.is_finite()) {
-            return Err(PeriError::input(
-                format!("loads[{k}]"),
-                "value is not finite",
-            ));
-        }
-        if let Amplitude::Ramp { rise_time } = l.amplitude {
-            if !(rise_time.is_finite() && rise_time > 0.0) {
-                return Err(PeriError::input(
-                    format!("loads[{k}].rise_time"),
-                    "must be > 0 s",
-                ));
-            }
-        }
-        if l.nodes.iter().any(|&i| i as usize >= nodes) {
-            return Err(PeriError::input(
-                format!("loads[{k}]"),
-                "node index out of range",
-            ));
-        }
+        debug_assert!(l.value.iter().all(|v| v.is_finite()));
+        debug_assert!(match l.amplitude {
+            Amplitude::Ramp { rise_time } => rise_time > 0.0,
+            Amplitude::Step => true,
+        });
+        selects(format!("loads[{k}]"), &l.nodes)?;
     }
     for (k, p) in fixed.iter().enumerate() {
-        if p.nodes.is_empty() {
-            return Err(PeriError::input(
-                format!("constraints[{k}]"),
-                "selects no node",
-            ));
-        }
+        selects(format!("constraints[{k}]"), &p.nodes)?;
         if p.component >= D {
             return Err(PeriError::input(
                 format!("constraints[{k}].component"),
                 format!("must be < {D}"),
-            ));
-        }
-        let v = match p.motion {
-            Motion::Displacement(v) | Motion::Velocity(v) => v,
-        };
-        if !v.is_finite() {
-            return Err(PeriError::input(
-                format!("constraints[{k}]"),
-                "value is not finite",
-            ));
-        }
-        if p.nodes.iter().any(|&i| i as usize >= nodes) {
-            return Err(PeriError::input(
-                format!("constraints[{k}]"),
-                "node index out of range",
             ));
         }
     }

@@ -124,8 +124,7 @@ mod tests {
 
     #[test]
     fn matches_brute_force() {
-        let (c, h) =
-            regular_grid_2d([0.0, 0.0], [1.0, 0.5], [23, 11], Centring::Cell, 1.0).unwrap();
+        let (c, h) = regular_grid_2d([0.0, 0.0], [1.0, 0.5], [23, 11], Centring::Cell, 1.0);
         let cut = 3.3 * h[0];
         let f = find_families(&c, cut);
         for i in 0..c.len() {

@@ -430,7 +430,7 @@ unsafe fn stencil_kernel<
         // the arrays, and a masked-off lane of a masked load reads nothing.
         let y: [V; D] = std::array::from_fn(|d| {
             V::splat(*xi.add(D * k + d))
-                + (V::maskz_load(bits, u[d].as_ptr().wrapping_add(j0 + off)) - own_u[d])
+                + (V::maskz_load(bits, u[d].as_ptr().wrapping_add(j0.wrapping_add(off))) - own_u[d])
         });
         let mut r2 = y[0] * y[0];
         for d in 1..D {
@@ -460,7 +460,7 @@ unsafe fn stencil_kernel<
                     *w_out.weight.add(e) = w;
                     *w_out.break_length2.add(e) = t2;
                     newly[lane] += 1;
-                    if *store.fpm_node.get_unchecked(j0 + lane) {
+                    if *store.fpm_node.get_unchecked(j0.wrapping_add(lane)) {
                         *w_out.broken_to_fpm.add(first + lane) += 1;
                         *w_out.slice_broke_to_fpm.add(s) = 1;
                         (*w_out.any_broke_to_fpm).raise();

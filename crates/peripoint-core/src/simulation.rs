@@ -62,8 +62,10 @@ pub struct FpmModel {
 ///
 /// The case schema (python/peripoint/case.py) validates each value once: density > 0,
 /// 0 < safety_factor <= 1, damping >= 0, energy_every >= 1, switching chi in [0, 1] and
-/// check_every >= 1. The engine checks what depends on the body (node indices, the stable
-/// step, the threads of this machine).
+/// check_every >= 1, finite loads and ramps that rise, and the arguments of the material,
+/// grid and FPM-weight constructors (their docs say which); debug builds assert them. The
+/// engine checks what depends on the body (node indices, coincident nodes, singular clouds,
+/// the buffer against the horizon, the stable step, the threads of this machine).
 pub struct BodySetup<const D: usize> {
     pub cloud: NodeCloud<D>,
     pub density: f64,
@@ -535,8 +537,7 @@ mod tests {
 
     #[test]
     fn an_unstable_step_is_stopped_with_the_step_named() {
-        let (cloud, h) =
-            regular_grid_2d([0.0, 0.0], [0.02, 0.01], [20, 10], Centring::Cell, 1e-3).unwrap();
+        let (cloud, h) = regular_grid_2d([0.0, 0.0], [0.02, 0.01], [20, 10], Centring::Cell, 1e-3);
         let n = cloud.len();
         let mut u0 = [vec![0.0; n], vec![0.0; n]];
         u0[0][n / 2] = 1e-9; // a tiny kick that an unstable scheme amplifies
@@ -544,9 +545,7 @@ mod tests {
             cloud,
             density: 2235.0,
             pd: Some(PdModel {
-                material: crate::material::Pmb::plane_stress(65e9, 204.0, 1e-3, 3e-3)
-                    .unwrap()
-                    .into(),
+                material: crate::material::Pmb::plane_stress(65e9, 204.0, 1e-3, 3e-3).into(),
                 horizon: 3e-3,
                 spacing: h[0],
                 cuts: vec![],

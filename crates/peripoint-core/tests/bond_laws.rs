@@ -31,8 +31,7 @@ struct Split {
 fn split(material: PdMaterial) -> Split {
     let (nx, ny, dx) = (200usize, 10usize, 1e-3);
     let (lx, ly) = (nx as f64 * dx, ny as f64 * dx);
-    let (cloud, _) =
-        regular_grid_2d([0.0, 0.0], [lx, ly], [nx, ny], Centring::Cell, THICKNESS).unwrap();
+    let (cloud, _) = regular_grid_2d([0.0, 0.0], [lx, ly], [nx, ny], Centring::Cell, THICKNESS);
     let n = cloud.len();
     let (upper, lower): (Vec<u32>, Vec<u32>) =
         (0..n as u32).partition(|&i| cloud.coords[1][i as usize] > 0.5 * ly);
@@ -102,21 +101,17 @@ fn split(material: PdMaterial) -> Split {
 /// would be off by the factor k or 1/k (4 and 9 here).
 #[test]
 fn a_mode_one_split_dissipates_g0_per_unit_crack_area() {
-    let pmb = Pmb::plane_stress(E, G0, THICKNESS, 3e-3).unwrap();
+    let pmb = Pmb::plane_stress(E, G0, THICKNESS, 3e-3);
     let mut ratios = Vec::new();
     for (name, material) in [
         ("PMB", PdMaterial::from(pmb)),
         (
             "bilinear k = 4",
-            Bilinear::plane_stress(E, G0, THICKNESS, 3e-3, 4.0)
-                .unwrap()
-                .into(),
+            Bilinear::plane_stress(E, G0, THICKNESS, 3e-3, 4.0).into(),
         ),
         (
             "bilinear k = 9",
-            Bilinear::plane_stress(E, G0, THICKNESS, 3e-3, 9.0)
-                .unwrap()
-                .into(),
+            Bilinear::plane_stress(E, G0, THICKNESS, 3e-3, 9.0).into(),
         ),
     ] {
         let s = split(material);

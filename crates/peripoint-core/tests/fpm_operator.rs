@@ -79,8 +79,7 @@ fn cloud(perturb: f64) -> NodeCloud<2> {
         [NX, NY],
         Centring::Vertex,
         1e-3,
-    )
-    .unwrap();
+    );
     let mut rng = Rng(17);
     for i in 0..c.len() {
         let (col, row) = (i % NX, i / NX);
@@ -142,7 +141,7 @@ fn operator(
         H,
         &[],
         faces,
-        Elasticity::isotropic_2d(E, NU, plane).unwrap(),
+        Elasticity::isotropic_2d(E, NU, plane),
         mode,
         fixed,
     )
@@ -501,8 +500,7 @@ fn the_stable_step_comes_from_the_operator_spectrum() {
         [m, m],
         Centring::Vertex,
         1e-3,
-    )
-    .unwrap();
+    );
     let n = c.len();
     let held: Vec<bool> = (0..n)
         .map(|i| i % m == 0 || i % m == m - 1 || i / m == 0 || i / m == m - 1)
@@ -517,7 +515,7 @@ fn the_stable_step_comes_from_the_operator_spectrum() {
         H,
         &[],
         &[],
-        Elasticity::isotropic_2d(E, NU, Plane::Stress).unwrap(),
+        Elasticity::isotropic_2d(E, NU, Plane::Stress),
         BoundaryMode::Collocation,
         &fixed,
     )
@@ -559,7 +557,7 @@ fn the_stable_step_comes_from_the_operator_spectrum() {
         density: RHO,
         pd: None,
         fpm: Some(FpmModel {
-            elastic: Elasticity::isotropic_2d(E, NU, Plane::Stress).unwrap(),
+            elastic: Elasticity::isotropic_2d(E, NU, Plane::Stress),
             cloud_size: 9,
             weight: WeightParams::default(),
             spacing: H,
@@ -619,7 +617,7 @@ fn a_coupled_body_has_no_ghost_forces() {
     let n = c.len();
     let delta = 3.0 * H;
     let in_block = |i: usize| (8..16).contains(&(i % NX)) && (5..12).contains(&(i / NX));
-    let pmb = Pmb::plane_stress(E, 204.0, 1e-3, delta).unwrap();
+    let pmb = Pmb::plane_stress(E, 204.0, 1e-3, delta);
     let mut sim = Simulation::new(BodySetup {
         cloud: c.clone(),
         density: RHO,
@@ -632,7 +630,7 @@ fn a_coupled_body_has_no_ghost_forces() {
             breaking: false,
         }),
         fpm: Some(FpmModel {
-            elastic: Elasticity::isotropic_2d(E, NU, Plane::Stress).unwrap(),
+            elastic: Elasticity::isotropic_2d(E, NU, Plane::Stress),
             cloud_size: 13,
             weight: WeightParams::default(),
             spacing: H,
@@ -667,7 +665,7 @@ fn a_coupled_body_has_no_ghost_forces() {
         H,
         &[],
         &[],
-        Elasticity::isotropic_2d(E, NU, Plane::Stress).unwrap(),
+        Elasticity::isotropic_2d(E, NU, Plane::Stress),
         BoundaryMode::Collocation,
         &vec![[false; 2]; n],
     )

@@ -642,8 +642,7 @@ fn plate(nx: usize, ny: usize, notch: f64) -> Plate {
         [nx, ny],
         Centring::Cell,
         1e-3,
-    )
-    .unwrap();
+    );
     let n = cloud.len();
     let y = (ny / 2) as f64 * dx;
     let cuts: Vec<Box<dyn CrackSurface<2>>> = vec![Box::new(Segment {
@@ -654,7 +653,7 @@ fn plate(nx: usize, ny: usize, notch: f64) -> Plate {
         cloud,
         nx,
         dx,
-        pmb: Pmb::plane_stress(65e9, 204.0, 1e-3, 4.0 * dx).unwrap(),
+        pmb: Pmb::plane_stress(65e9, 204.0, 1e-3, 4.0 * dx),
         cuts,
         no_fail: (0..n).map(|i| i < nx || i >= n - nx).collect(),
     }

@@ -15,7 +15,7 @@ const G0: f64 = 204.0;
 
 fn plate(lx: f64, ly: f64, dx: f64, delta: f64) -> (NodeCloud<2>, usize, usize) {
     let (nx, ny) = ((lx / dx).round() as usize, (ly / dx).round() as usize);
-    let (c, _) = regular_grid_2d([0.0, 0.0], [lx, ly], [nx, ny], Centring::Cell, 1e-3).unwrap();
+    let (c, _) = regular_grid_2d([0.0, 0.0], [lx, ly], [nx, ny], Centring::Cell, 1e-3);
     let _ = delta;
     (c, nx, ny)
 }
@@ -26,7 +26,7 @@ fn setup(cloud: NodeCloud<2>, dx: f64, delta: f64) -> BodySetup<2> {
         cloud,
         density: RHO,
         pd: Some(PdModel {
-            material: Pmb::plane_stress(E, G0, 1e-3, delta).unwrap().into(),
+            material: Pmb::plane_stress(E, G0, 1e-3, delta).into(),
             horizon: delta,
             spacing: dx,
             cuts: Vec::<Box<dyn CrackSurface<2>>>::new(),

@@ -368,8 +368,7 @@ fn breaking_plate(threads: usize) -> Simulation<2> {
         [nx, ny],
         Centring::Cell,
         1e-3,
-    )
-    .unwrap();
+    );
     let n = cloud.len();
     let yc = 0.5 * ny as f64 * dx;
     let v = [
@@ -383,9 +382,7 @@ fn breaking_plate(threads: usize) -> Simulation<2> {
         cloud,
         density: 2235.0,
         pd: Some(PdModel {
-            material: Pmb::plane_stress(65e9, 204.0, 1e-3, 3.0 * dx)
-                .unwrap()
-                .into(),
+            material: Pmb::plane_stress(65e9, 204.0, 1e-3, 3.0 * dx).into(),
             horizon: 3.0 * dx,
             spacing: dx,
             cuts: vec![Box::new(Segment {
@@ -423,10 +420,9 @@ fn switching_plate(threads: usize) -> Simulation<2> {
         [nx, ny],
         Centring::Cell,
         1e-3,
-    )
-    .unwrap();
+    );
     let n = cloud.len();
-    let pmb = Pmb::plane_stress(65e9, 204.0, 1e-3, 3.0 * dx).unwrap();
+    let pmb = Pmb::plane_stress(65e9, 204.0, 1e-3, 3.0 * dx);
     let strain = 1.05 * 0.6 * pmb.critical_stretch;
     let in_block = |i: usize| (16..24).contains(&(i % nx)) && (8..16).contains(&(i / nx));
     let u0 = [
@@ -452,7 +448,7 @@ fn switching_plate(threads: usize) -> Simulation<2> {
             breaking: true,
         }),
         fpm: Some(FpmModel {
-            elastic: Elasticity::isotropic_2d(65e9, 1.0 / 3.0, Plane::Stress).unwrap(),
+            elastic: Elasticity::isotropic_2d(65e9, 1.0 / 3.0, Plane::Stress),
             cloud_size: 9,
             weight: WeightParams::default(),
             spacing: dx,

@@ -21,15 +21,14 @@ fn store(breaking: bool, active: Option<&[bool]>) -> (BondStore, [Vec<f64>; 2]) 
         [nx, ny],
         Centring::Cell,
         1.0,
-    )
-    .unwrap();
+    );
     let n = cloud.len();
     let no_fail: Vec<bool> = (0..n).map(|i| i < nx || i >= n - nx).collect();
     let cuts: Vec<Box<dyn CrackSurface<2>>> = vec![Box::new(Segment {
         p: [0.0, 12.0 * dx],
         q: [30.0 * dx, 12.0 * dx],
     })];
-    let pmb = Pmb::plane_stress(65e9, 204.0, 1.0, delta).unwrap();
+    let pmb = Pmb::plane_stress(65e9, 204.0, 1.0, delta);
     let families = find_families(&cloud, delta + 0.5 * dx);
     let spec = BondSpec {
         law: pmb.into(),

@@ -29,7 +29,7 @@ const NX: usize = 32;
 const NY: usize = 24;
 
 fn material() -> Pmb {
-    Pmb::plane_stress(65e9, 204.0, 1e-3, HORIZON).unwrap()
+    Pmb::plane_stress(65e9, 204.0, 1e-3, HORIZON)
 }
 
 /// 32 x 24 cell grid, dx = 0.5 mm, delta = 3 dx; PD block columns 12..20, rows 8..16.
@@ -41,7 +41,6 @@ fn grid() -> NodeCloud<2> {
         Centring::Cell,
         1e-3,
     )
-    .unwrap()
     .0
 }
 
@@ -603,8 +602,7 @@ fn coupled(strain: f64, check_every: u64, buffer: f64, threads: usize) -> Simula
         [nx, ny],
         Centring::Cell,
         1e-3,
-    )
-    .unwrap();
+    );
     let n = cloud.len();
     let in_block = |i: usize| (16..24).contains(&(i % nx)) && (8..16).contains(&(i / nx));
     let u0 = [
@@ -626,7 +624,7 @@ fn coupled(strain: f64, check_every: u64, buffer: f64, threads: usize) -> Simula
             breaking: true,
         }),
         fpm: Some(FpmModel {
-            elastic: Elasticity::isotropic_2d(65e9, 1.0 / 3.0, Plane::Stress).unwrap(),
+            elastic: Elasticity::isotropic_2d(65e9, 1.0 / 3.0, Plane::Stress),
             cloud_size: 9,
             weight: WeightParams::default(),
             spacing: DX,
@@ -671,8 +669,7 @@ fn a_coupled_body_switches_on_the_steps_the_check_runs() {
             [40, 24],
             Centring::Cell,
             1e-3,
-        )
-        .unwrap();
+        );
         let body = Body::new(&cloud, &[]);
         let cfg = SwitchingSetup {
             chi: 0.6,

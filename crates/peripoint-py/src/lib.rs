@@ -81,18 +81,23 @@ fn to_array2<'py>(py: Python<'py>, cols: [&[f64]; 2]) -> Bound<'py, PyArray2<f64
 }
 
 /// Plane-stress PMB constants (c [N/m^6], s0 [-]) from E [Pa], G0 [J/m^2], thickness h [m],
-/// horizon delta [m] (Ha & Bobaru 2010).
+/// horizon delta [m] (Ha & Bobaru 2010); the case schema has checked each to be positive.
 #[pyfunction]
-fn pmb_plane_stress(
+fn pmb_plane_stress(youngs: f64, fracture_energy: f64, thickness: f64, horizon: f64) -> (f64, f64) {
+    let m = Pmb::plane_stress(youngs, fracture_energy, thickness, horizon);
+    (m.micromodulus, m.critical_stretch)
+}
+
+/// Plane-stress PMB constants (c [N/m^6], s0 [-]) for a critical stretch s0 given directly.
+#[pyfunction]
+fn pmb_plane_stress_with_s0(
     youngs: f64,
-    fracture_energy: f64,
+    critical_stretch: f64,
     thickness: f64,
     horizon: f64,
-) -> PyResult<(f64, f64)> {
-    guarded(|| {
-        Pmb::plane_stress(youngs, fracture_energy, thickness, horizon)
-            .map(|m| (m.micromodulus, m.critical_stretch))
-    })
+) -> (f64, f64) {
+    let m = Pmb::plane_stress_with_s0(youngs, critical_stretch, thickness, horizon);
+    (m.micromodulus, m.critical_stretch)
 }
 
 /// Plane-stress constants (c [N/m^6], s0 [-]) of the bilinear softening bond of fracture energy
@@ -104,11 +109,9 @@ fn bilinear_plane_stress(
     thickness: f64,
     horizon: f64,
     softening_ratio: f64,
-) -> PyResult<(f64, f64)> {
-    guarded(|| {
-        Bilinear::plane_stress(youngs, fracture_energy, thickness, horizon, softening_ratio)
-            .map(|m| (m.micromodulus, m.critical_stretch))
-    })
+) -> (f64, f64) {
+    let m = Bilinear::plane_stress(youngs, fracture_energy, thickness, horizon, softening_ratio);
+    (m.micromodulus, m.critical_stretch)
 }
 
 /// The variant named `value` among `choices`, or an error naming the case-file `key`.
@@ -146,7 +149,7 @@ fn grid_2d<'py>(
         centring,
         &[("cell", Centring::Cell), ("vertex", Centring::Vertex)],
     )?;
-    let (cloud, h) = guarded(|| regular_grid_2d(lo, hi, counts, c, thickness))?;
+    let (cloud, h) = regular_grid_2d(lo, hi, counts, c, thickness);
     let pos = to_array2(py, [&cloud.coords[0], &cloud.coords[1]]);
     Ok((pos, PyArray1::from_vec(py, cloud.volumes), (h[0], h[1])))
 }
@@ -270,7 +273,7 @@ impl FpmInput<'_> {
             .collect();
         let (e, nu) = (self.youngs_modulus, self.poisson_ratio);
         Ok(FpmModel {
-            elastic: guarded(|| Elasticity::isotropic_2d(e, nu, plane))?,
+            elastic: Elasticity::isotropic_2d(e, nu, plane),
             cloud_size: self.cloud_size,
             weight: WeightParams {
                 q: self.q,
@@ -796,6 +799,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("PeripointError", m.py().get_type::<PeripointError>())?;
     m.add("DivergenceError", m.py().get_type::<DivergenceError>())?;
     m.add_function(wrap_pyfunction!(pmb_plane_stress, m)?)?;
+    m.add_function(wrap_pyfunction!(pmb_plane_stress_with_s0, m)?)?;
     m.add_function(wrap_pyfunction!(bilinear_plane_stress, m)?)?;
     m.add_function(wrap_pyfunction!(grid_2d, m)?)?;
     m.add_class::<Simulation2D>()?;

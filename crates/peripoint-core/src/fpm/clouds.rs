@@ -38,12 +38,7 @@ pub fn build_clouds(
     spacing: f64,
     cuts: &[Segment],
 ) -> Result<Clouds> {
-    if size < 6 {
-        return Err(PeriError::input(
-            "fpm.cloud_size",
-            format!("a quadratic fit needs at least 6 nodes, got {size}"),
-        ));
-    }
+    debug_assert!(size >= 6, "fpm.cloud_size >= 6 is the schema's to check");
     if size > cloud.len() {
         return Err(PeriError::input(
             "fpm.cloud_size",
@@ -140,8 +135,7 @@ mod tests {
 
     #[test]
     fn regular_grid_clouds_are_the_expected_stencils() {
-        let (c, h) =
-            regular_grid_2d([0.0, 0.0], [0.01, 0.01], [11, 11], Centring::Vertex, 1.0).unwrap();
+        let (c, h) = regular_grid_2d([0.0, 0.0], [0.01, 0.01], [11, 11], Centring::Vertex, 1.0);
         let stars: Vec<u32> = (0..c.len() as u32).collect();
         let cl = build_clouds(&c, &stars, 9, h[0], &[]).unwrap();
         assert_eq!(cl.of(60).len(), 9); // interior: the 3x3 block
@@ -152,8 +146,7 @@ mod tests {
 
     #[test]
     fn clouds_do_not_reach_across_a_notch() {
-        let (c, h) =
-            regular_grid_2d([0.0, 0.0], [0.01, 0.01], [10, 10], Centring::Cell, 1.0).unwrap();
+        let (c, h) = regular_grid_2d([0.0, 0.0], [0.01, 0.01], [10, 10], Centring::Cell, 1.0);
         let notch = Segment {
             p: [0.0, 0.005],
             q: [0.006, 0.005],
@@ -173,10 +166,10 @@ mod tests {
     }
 
     #[test]
-    fn too_small_a_cloud_is_refused() {
-        let (c, h) =
-            regular_grid_2d([0.0, 0.0], [0.01, 0.01], [5, 5], Centring::Vertex, 1.0).unwrap();
-        let e = build_clouds(&c, &[0], 5, h[0], &[]).unwrap_err();
-        assert!(e.to_string().starts_with("fpm.cloud_size"));
+    fn a_cloud_larger_than_the_body_is_refused() {
+        let (c, h) = regular_grid_2d([0.0, 0.0], [0.01, 0.01], [5, 5], Centring::Vertex, 1.0);
+        let e = build_clouds(&c, &[0], 26, h[0], &[]).unwrap_err();
+        assert!(e.to_string().starts_with("fpm.cloud_size"), "{e}");
+        assert!(e.to_string().contains("the 25 nodes"), "{e}");
     }
 }

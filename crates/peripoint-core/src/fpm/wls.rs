@@ -56,21 +56,8 @@ pub fn derivative_rows(
     params: WeightParams,
     spacing: f64,
 ) -> Result<DerivativeRows> {
-    if !(params.q >= 1.0 && params.q.is_finite()) {
-        return Err(PeriError::input(
-            "fpm.q",
-            format!(
-                "must be >= 1 (support just beyond the cloud), got {}",
-                params.q
-            ),
-        ));
-    }
-    if !(params.beta > 0.0 && params.beta.is_finite()) {
-        return Err(PeriError::input(
-            "fpm.beta",
-            format!("must be > 0, got {}", params.beta),
-        ));
-    }
+    // `fpm.q` >= 1 and `fpm.beta` > 0: the case schema checks them.
+    debug_assert!(params.q >= 1.0 && params.beta > 0.0);
     let h = spacing;
     let per_star: Vec<Result<(Vec<[f64; 5]>, f64)>> = (0..clouds.stars.len())
         .into_par_iter()
@@ -152,8 +139,7 @@ mod tests {
 
     #[test]
     fn rows_are_exact_for_quadratics_on_a_perturbed_grid() {
-        let (mut c, h) =
-            regular_grid_2d([0.0, 0.0], [0.01, 0.01], [11, 11], Centring::Vertex, 1.0).unwrap();
+        let (mut c, h) = regular_grid_2d([0.0, 0.0], [0.01, 0.01], [11, 11], Centring::Vertex, 1.0);
         // Deterministic pseudo-random perturbation up to 0.3 spacings.
         let mut s: u64 = 12345;
         let mut rnd = || {
@@ -207,8 +193,7 @@ mod tests {
     #[test]
     fn collinear_cloud_is_an_error_naming_the_node() {
         // One row of nodes: y-derivatives are undetermined.
-        let (c, h) =
-            regular_grid_2d([0.0, 0.0], [0.02, 0.001], [20, 1], Centring::Cell, 1.0).unwrap();
+        let (c, h) = regular_grid_2d([0.0, 0.0], [0.02, 0.001], [20, 1], Centring::Cell, 1.0);
         let stars: Vec<u32> = (0..c.len() as u32).collect();
         let cl = build_clouds(&c, &stars, 9, h[0], &[]).unwrap();
         let e = derivative_rows(&c, &cl, WeightParams::default(), h[0])

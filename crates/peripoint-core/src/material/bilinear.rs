@@ -19,9 +19,7 @@
 //!   dissipated  D(s_m) = |xi| s_e (s_m - g(s_m)) / 4   (the triangle (0,0), (s_e, s_e),
 //!   (s_m, g(s_m)) between the loading curve and the secant), D(s0) = |xi| s_e s0 / 4.
 
-use super::{positive, BondLaw, Crossing};
-use crate::error::{PeriError, Result};
-use std::f64::consts::PI;
+use super::{BondLaw, Crossing, Pmb};
 
 /// Bilinear softening bond (module doc).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -37,32 +35,25 @@ pub struct Bilinear {
 impl Bilinear {
     /// Plane-stress constants from E, G0 and the softening ratio k = s0 / s_e: c = 9E/(pi h
     /// delta^3) as for PMB, and s_e s0 = 4 pi G0 / (9 E delta) (module doc).
+    ///
+    /// E, G0, thickness and horizon are positive and finite, and k >= 1: the case schema
+    /// (`material.E`, `material.G0`, `geometry.thickness`, `discretization.horizon`,
+    /// `material.softening_ratio`) has checked them.
     pub fn plane_stress(
         youngs: f64,
         fracture_energy: f64,
         thickness: f64,
         horizon: f64,
         softening_ratio: f64,
-    ) -> Result<Self> {
-        let e = positive("material.E", youngs, "Pa")?;
-        let g0 = positive("material.G0", fracture_energy, "J/m^2")?;
-        let h = positive("geometry.thickness", thickness, "m")?;
-        let d = positive("discretization.horizon", horizon, "m")?;
-        if !(softening_ratio.is_finite() && softening_ratio >= 1.0) {
-            return Err(PeriError::input(
-                "material.softening_ratio",
-                format!(
-                    "must be a number >= 1 (s0 / s_e; 1 is the PMB bond), got {softening_ratio}"
-                ),
-            ));
-        }
-        let pmb_stretch = (4.0 * PI * g0 / (9.0 * e * d)).sqrt();
+    ) -> Self {
+        debug_assert!(softening_ratio.is_finite() && softening_ratio >= 1.0);
+        let pmb = Pmb::plane_stress(youngs, fracture_energy, thickness, horizon);
         let k = softening_ratio.sqrt();
-        Ok(Bilinear {
-            micromodulus: 9.0 * e / (PI * h * d.powi(3)),
-            elastic_limit: pmb_stretch / k,
-            critical_stretch: pmb_stretch * k,
-        })
+        Bilinear {
+            micromodulus: pmb.micromodulus,
+            elastic_limit: pmb.critical_stretch / k,
+            critical_stretch: pmb.critical_stretch * k,
+        }
     }
 
     /// g(s) = f(s) / c on the loading curve.
@@ -139,12 +130,12 @@ mod tests {
     use super::*;
 
     fn law(k: f64) -> Bilinear {
-        Bilinear::plane_stress(30e9, 100.0, 1.0, 3e-3, k).unwrap()
+        Bilinear::plane_stress(30e9, 100.0, 1.0, 3e-3, k)
     }
 
     #[test]
     fn the_area_under_the_bond_curve_is_that_of_the_pmb_bond_of_the_same_g0() {
-        let pmb = crate::material::Pmb::plane_stress(30e9, 100.0, 1.0, 3e-3).unwrap();
+        let pmb = crate::material::Pmb::plane_stress(30e9, 100.0, 1.0, 3e-3);
         for k in [1.0, 2.0, 5.0] {
             let b = law(k);
             assert!((b.micromodulus / pmb.micromodulus - 1.0).abs() < 1e-15);
@@ -200,11 +191,5 @@ mod tests {
         assert!((t2.sqrt() * il - 1.0 - s_m).abs() < 1e-12);
         assert!((w - b.envelope(s_m) / s_m).abs() < 1e-12);
         assert!(w < 1.0 && w > 0.0);
-    }
-
-    #[test]
-    fn a_ratio_below_one_is_refused_with_its_key() {
-        let e = Bilinear::plane_stress(30e9, 100.0, 1.0, 3e-3, 0.5).unwrap_err();
-        assert!(e.to_string().starts_with("material.softening_ratio"), "{e}");
     }
 }

@@ -1,8 +1,5 @@
 //! Isotropic linear elasticity in 2D, the constitutive law of the FPM nodes.
 
-use super::positive;
-use crate::error::{PeriError, Result};
-
 /// 2D assumption for classical (local) elasticity.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Plane {
@@ -20,15 +17,10 @@ pub struct Elasticity {
 }
 
 impl Elasticity {
-    pub fn isotropic_2d(youngs: f64, poisson: f64, plane: Plane) -> Result<Self> {
-        let e = positive("material.E", youngs, "Pa")?;
-        if !(poisson.is_finite() && poisson > -1.0 && poisson < 0.5) {
-            return Err(PeriError::input(
-                "material.nu",
-                format!("must lie in (-1, 0.5), got {poisson}"),
-            ));
-        }
-        let nu = poisson;
+    /// E > 0 and -1 < nu < 0.5 (`material.E`, `material.nu`; the case schema checks them).
+    pub fn isotropic_2d(youngs: f64, poisson: f64, plane: Plane) -> Self {
+        debug_assert!(youngs.is_finite() && youngs > 0.0 && poisson > -1.0 && poisson < 0.5);
+        let (e, nu) = (youngs, poisson);
         let c66 = e / (2.0 * (1.0 + nu));
         let (c11, c12) = match plane {
             Plane::Stress => (e / (1.0 - nu * nu), nu * e / (1.0 - nu * nu)),
@@ -37,7 +29,7 @@ impl Elasticity {
                 (f * (1.0 - nu), f * nu)
             }
         };
-        Ok(Elasticity { c11, c12, c66 })
+        Elasticity { c11, c12, c66 }
     }
 
     /// sigma = (s_xx, s_yy, s_xy) from the displacement gradient (u_x,x, u_x,y, u_y,x, u_y,y).

@@ -18,7 +18,6 @@ pub use bilinear::Bilinear;
 pub use elasticity::{Elasticity, Plane};
 pub use pmb::Pmb;
 
-use crate::error::{PeriError, Result};
 use crate::simd::Lanes;
 
 /// What a bond's crossing of its threshold did.
@@ -130,16 +129,5 @@ impl From<Pmb> for PdMaterial {
 impl From<Bilinear> for PdMaterial {
     fn from(law: Bilinear) -> Self {
         PdMaterial::Bilinear(law)
-    }
-}
-
-fn positive(field: &str, value: f64, unit: &str) -> Result<f64> {
-    if value.is_finite() && value > 0.0 {
-        Ok(value)
-    } else {
-        Err(PeriError::input(
-            field,
-            format!("must be a positive number in {unit}, got {value}"),
-        ))
     }
 }

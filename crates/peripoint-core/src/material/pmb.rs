@@ -1,8 +1,7 @@
 //! The prototype microelastic brittle (PMB) bond (Silling & Askari 2005): linear in the
 //! stretch up to the critical stretch s0, where the bond breaks for good.
 
-use super::{positive, BondLaw, Crossing};
-use crate::error::Result;
+use super::{BondLaw, Crossing};
 use std::f64::consts::PI;
 
 /// Prototype microelastic brittle (PMB) material, constant micromodulus (Silling & Askari 2005).
@@ -21,37 +20,32 @@ impl Pmb {
     /// Plane-stress constants from E and the fracture energy G0 (Ha & Bobaru 2010, eqs. 5-6):
     /// c = 9E/(pi h delta^3), and s0 = sqrt(4 pi G0 / (9 E delta)) such that breaking every
     /// bond across a unit length of crack takes G0 h (Silling & Askari 2005).
-    pub fn plane_stress(
-        youngs: f64,
-        fracture_energy: f64,
-        thickness: f64,
-        horizon: f64,
-    ) -> Result<Self> {
-        let e = positive("material.E", youngs, "Pa")?;
-        let g0 = positive("material.G0", fracture_energy, "J/m^2")?;
-        let h = positive("geometry.thickness", thickness, "m")?;
-        let d = positive("discretization.horizon", horizon, "m")?;
-        Ok(Pmb {
-            micromodulus: 9.0 * e / (PI * h * d.powi(3)),
-            critical_stretch: (4.0 * PI * g0 / (9.0 * e * d)).sqrt(),
-        })
+    ///
+    /// Every argument is a positive, finite number: the case schema (`material.E`,
+    /// `material.G0`, `geometry.thickness`, `discretization.horizon`) has checked them.
+    pub fn plane_stress(youngs: f64, fracture_energy: f64, thickness: f64, horizon: f64) -> Self {
+        let s0 = (4.0 * PI * fracture_energy / (9.0 * youngs * horizon)).sqrt();
+        Self::plane_stress_with_s0(youngs, s0, thickness, horizon)
     }
 
-    /// Plane-stress micromodulus with a critical stretch given directly.
+    /// Plane-stress micromodulus with a critical stretch given directly (`material.s0`);
+    /// the arguments are positive and finite, as for [`Pmb::plane_stress`].
     pub fn plane_stress_with_s0(
         youngs: f64,
         critical_stretch: f64,
         thickness: f64,
         horizon: f64,
-    ) -> Result<Self> {
-        let e = positive("material.E", youngs, "Pa")?;
-        let s0 = positive("material.s0", critical_stretch, "(dimensionless)")?;
-        let h = positive("geometry.thickness", thickness, "m")?;
-        let d = positive("discretization.horizon", horizon, "m")?;
-        Ok(Pmb {
-            micromodulus: 9.0 * e / (PI * h * d.powi(3)),
-            critical_stretch: s0,
-        })
+    ) -> Self {
+        debug_assert!(
+            [youngs, critical_stretch, thickness, horizon]
+                .iter()
+                .all(|x| x.is_finite() && *x > 0.0),
+            "PMB constants from non-positive inputs"
+        );
+        Pmb {
+            micromodulus: 9.0 * youngs / (PI * thickness * horizon.powi(3)),
+            critical_stretch,
+        }
     }
 
     /// Fracture energy implied by (c, s0) in 2D: G0 = c h s0^2 delta^4 / 4, the work of breaking
@@ -104,21 +98,13 @@ mod tests {
     fn duran50_constants_match_spec_table() {
         // Duran 50 glass (E = 65 GPa, G0 = 204 J/m^2; Ha & Bobaru 2010), delta = 3 mm and
         // 1 mm: c h and s0 from the closed forms, evaluated independently.
-        let m = Pmb::plane_stress(65e9, 204.0, 1.0, 3e-3).unwrap();
+        let m = Pmb::plane_stress(65e9, 204.0, 1.0, 3e-3);
         assert!((m.micromodulus / 6.897e18 - 1.0).abs() < 1e-3);
         assert!((m.critical_stretch / 1.2086e-3 - 1.0).abs() < 1e-4);
-        let m = Pmb::plane_stress(65e9, 204.0, 1.0, 1e-3).unwrap();
+        let m = Pmb::plane_stress(65e9, 204.0, 1.0, 1e-3);
         assert!((m.micromodulus / 1.862e20 - 1.0).abs() < 1e-3);
         assert!((m.critical_stretch / 2.0934e-3 - 1.0).abs() < 1e-4);
         // The fracture-energy identity recovers G0.
         assert!((m.fracture_energy_2d(1.0, 1e-3) / 204.0 - 1.0).abs() < 1e-12);
-    }
-
-    #[test]
-    fn rejects_nonpositive_moduli() {
-        let e = Pmb::plane_stress(-1.0, 204.0, 1.0, 1e-3).unwrap_err();
-        assert!(e.to_string().starts_with("material.E"));
-        let e = Pmb::plane_stress(65e9, f64::NAN, 1.0, 1e-3).unwrap_err();
-        assert!(e.to_string().starts_with("material.G0"));
     }
 }

@@ -188,30 +188,20 @@ impl<const D: usize> Simulation<D> {
     }
 }
 
-/// Preconditions of a setup that no later part checks.
+/// The setup fits this engine: a body with nodes, switching only on a coupled body, the FPM only
+/// in 2D, loads and constraints on nodes of the body.
 fn check_setup<const D: usize>(setup: &BodySetup<D>) -> Result<()> {
     let n = setup.cloud.len();
     if n == 0 {
         return Err(PeriError::input("geometry", "the body has no nodes"));
     }
-    if !(setup.density.is_finite() && setup.density > 0.0) {
-        return Err(PeriError::input(
-            "material.density",
-            "must be a positive number in kg/m^3",
-        ));
-    }
-    if !(setup.safety_factor > 0.0 && setup.safety_factor <= 1.0) {
-        return Err(PeriError::input("time.safety_factor", "must lie in (0, 1]"));
-    }
-    if setup.energy_every == 0 {
-        return Err(PeriError::input(
-            "output.energy_every",
-            "must be at least 1 step",
-        ));
-    }
-    if !(setup.damping.is_finite() && setup.damping >= 0.0) {
-        return Err(PeriError::input("time.damping", "must be >= 0 (1/s)"));
-    }
+    // The case schema has checked these (`material.density` > 0, `time.safety_factor` in
+    // (0, 1], `output.energy_every` >= 1, `time.damping` >= 0); no later part of the engine
+    // checks them again.
+    debug_assert!(setup.density.is_finite() && setup.density > 0.0);
+    debug_assert!(setup.safety_factor > 0.0 && setup.safety_factor <= 1.0);
+    debug_assert!(setup.energy_every >= 1);
+    debug_assert!(setup.damping.is_finite() && setup.damping >= 0.0);
     if setup.switching.is_some() && !(setup.pd.is_some() && setup.fpm.is_some()) {
         return Err(PeriError::input(
             "switching.enabled",
