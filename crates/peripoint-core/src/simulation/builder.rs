@@ -290,21 +290,9 @@ fn build_pd<const D: usize>(
     pd_nodes: Option<&[bool]>,
     active: Option<&[bool]>,
 ) -> Result<(BondStore, PdMaterial, [Vec<f64>; D])> {
-    if !(pd.horizon.is_finite() && pd.horizon > 0.0) {
-        return Err(PeriError::input(
-            "discretization.horizon",
-            "must be a positive length in m",
-        ));
-    }
-    if !(pd.spacing.is_finite() && pd.spacing > 0.0 && pd.spacing < pd.horizon) {
-        return Err(PeriError::input(
-            "discretization.horizon",
-            format!(
-                "must exceed the grid spacing {:.4e} m (use 3 to 4 spacings)",
-                pd.spacing
-            ),
-        ));
-    }
+    // A horizon longer than the spacing: the case schema and the engine builder in Python
+    // (`discretization.horizon`) have checked it.
+    debug_assert!(pd.spacing > 0.0 && pd.spacing < pd.horizon && pd.horizon.is_finite());
     let spec = BondSpec {
         law: pd.material,
         horizon: pd.horizon,
@@ -394,7 +382,8 @@ fn stable_steps(
     (dt_pd, dt_fpm)
 }
 
-/// The time step: the one asked for if it is stable, else `safety_factor` times the stable one.
+/// The time step: the one asked for (positive, `time.dt` in the schema) if it is stable, else
+/// `safety_factor` times the stable one.
 fn time_step(asked: Option<f64>, safety_factor: f64, dt_stable: f64) -> Result<f64> {
     if !dt_stable.is_finite() {
         return Err(PeriError::input(
@@ -403,12 +392,6 @@ fn time_step(asked: Option<f64>, safety_factor: f64, dt_stable: f64) -> Result<f
         ));
     }
     let dt = match asked {
-        Some(dt) if !(dt.is_finite() && dt > 0.0) => {
-            return Err(PeriError::input(
-                "time.dt",
-                format!("must be a positive time in s, got {dt}"),
-            ))
-        }
         Some(dt) if dt > dt_stable => return Err(PeriError::UnstableTimeStep { dt, dt_stable }),
         Some(dt) => dt,
         None => safety_factor * dt_stable,
