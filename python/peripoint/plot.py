@@ -2,8 +2,8 @@
 
 Two layers:
 
-- array functions used by the runner while it writes a run (`damage_figure`, `field_figure`,
-  `save_damage_png`, `save_stress_png`);
+- array functions (`damage_figure`, `field_figure`, and `save_stress_png`, which the runner
+  calls; the damage.png of a run is drawn without matplotlib, by :mod:`peripoint.picture`);
 - figures of a finished run, read from its output folder (a path or a
   :class:`peripoint.results.Run`): `damage` (one frame, with node kinds for coupled runs),
   `snapshots` (several frames), `tip_position`, `tip_speed`, `energy`, `pd_fraction`, and
@@ -96,12 +96,6 @@ def damage_figure(positions, damage, spacing, title="", tips=(), branch_point=No
         ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     return fig
-
-
-def save_damage_png(path, *args, **kwargs):
-    fig = damage_figure(*args, **kwargs)
-    fig.savefig(path)
-    plt.close(fig)
 
 
 def field_figure(

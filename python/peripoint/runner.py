@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import checkpoint, crack, provenance
+from . import checkpoint, crack, picture, provenance
 from .case import Case
 from .checkpoint import CheckpointError, RunInterrupted
 from .errors import CaseError, PeripointError
@@ -613,12 +613,9 @@ class _Dynamic:
                 f"{case['switching']['chi']} is too high for this loading, lower it",
                 file=sys.stderr,
             )
-        if o["damage_png"]:
-            # matplotlib: imported only when a picture is drawn (its import is slow).
-            from .plot import save_damage_png, save_stress_png
         if o["damage_png"] and self.has_pd:
             title = f"{case.name}: damage at t = {engine.time * 1e6:.1f} µs"
-            save_damage_png(
+            picture.save_damage_png(
                 out / "damage.png",
                 grid.positions,
                 damage,
@@ -628,6 +625,8 @@ class _Dynamic:
                 final.branch_point,
             )
         elif o["damage_png"]:
+            from .plot import save_stress_png  # matplotlib: imported only when a picture is drawn
+
             title = f"{case.name}: t = {engine.time * 1e6:.1f} µs"
             save_stress_png(
                 out / "stress.png",
