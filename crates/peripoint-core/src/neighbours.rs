@@ -27,6 +27,17 @@ impl Families {
 /// All pairs with |x_j - x_i| < cutoff (j != i). Cells of size `cutoff` so that every partner
 /// lies in the 3^D block of cells around a node's own cell.
 pub fn find_families<const D: usize>(cloud: &NodeCloud<D>, cutoff: f64) -> Families {
+    let every: Vec<u32> = (0..cloud.len() as u32).collect();
+    find_neighbours_of(cloud, &every, cutoff)
+}
+
+/// The nodes closer than `cutoff` to each of `centres` (itself left out): row k of the result
+/// belongs to `centres[k]`, sorted by index as in [`find_families`].
+pub fn find_neighbours_of<const D: usize>(
+    cloud: &NodeCloud<D>,
+    centres: &[u32],
+    cutoff: f64,
+) -> Families {
     let n = cloud.len();
     let mut lo = [f64::INFINITY; D];
     let mut hi = [f64::NEG_INFINITY; D];
@@ -66,9 +77,10 @@ pub fn find_families<const D: usize>(cloud: &NodeCloud<D>, cutoff: f64) -> Famil
         fill[c] += 1;
     }
     let cut2 = cutoff * cutoff;
-    let lists: Vec<Vec<u32>> = (0..n)
-        .into_par_iter()
-        .map(|i| {
+    let lists: Vec<Vec<u32>> = centres
+        .par_iter()
+        .map(|&centre| {
+            let i = centre as usize;
             let home = cell_coord(i);
             let xi = cloud.point(i);
             let mut out = Vec::new();
@@ -105,7 +117,7 @@ pub fn find_families<const D: usize>(cloud: &NodeCloud<D>, cutoff: f64) -> Famil
             out
         })
         .collect();
-    let mut offsets = Vec::with_capacity(n + 1);
+    let mut offsets = Vec::with_capacity(centres.len() + 1);
     offsets.push(0);
     for l in &lists {
         offsets.push(offsets.last().unwrap() + l.len());

@@ -3,7 +3,7 @@
 
 use crate::error::{PeriError, Result};
 use crate::geometry::{CrackSurface, NodeCloud, Segment};
-use crate::neighbours::find_families;
+use crate::neighbours::find_neighbours_of;
 use rayon::prelude::*;
 
 /// Clouds in CSR form; the star node is the first member of its cloud; `distance` holds each
@@ -81,24 +81,24 @@ pub fn build_clouds(
         }
         (members, dist)
     };
-    // Search radius that holds `size` nodes on a grid even at a corner, with margin.
-    let radius = spacing * (2.0 * (size as f64 / std::f64::consts::PI).sqrt() + 2.0);
-    let fam = find_families(cloud, radius);
+    // A search radius that holds `size` nodes at a grid's corner (a quarter disc), plus one
+    // spacing. A cloud found within it is the cloud of a search over every node when its last
+    // distance, ties included, stays inside the radius; otherwise (behind a notch tip, on tiny
+    // or irregular bodies) the star searches every node.
+    let radius = spacing * (2.0 * (size as f64 / std::f64::consts::PI).sqrt() + 1.0);
+    let near = find_neighbours_of(cloud, stars, radius);
     let lists: Vec<(Vec<u32>, Vec<f64>)> = stars
         .par_iter()
-        .map(|&s| {
+        .enumerate()
+        .map(|(k, &s)| {
             let i = s as usize;
-            let mut out = pick(i, fam.of(i).to_vec());
-            if out.0.len() < size {
-                // Rare (behind a notch tip, tiny bodies): widen to every node.
-                out = pick(
-                    i,
-                    (0..cloud.len() as u32)
-                        .filter(|&j| j as usize != i)
-                        .collect(),
-                );
+            let out = pick(i, near.of(k).to_vec());
+            let reach = out.1.last().map_or(f64::INFINITY, |d| d * (1.0 + 1e-9));
+            if out.0.len() >= size && reach < radius {
+                return out;
             }
-            out
+            let every = (0..cloud.len() as u32).filter(|&j| j as usize != i);
+            pick(i, every.collect())
         })
         .collect();
     let mut offsets = vec![0usize];
