@@ -58,6 +58,7 @@ TIMING_FIELDS = {
     "solve_time_s",
     "loop_time_s",
     "loop_phases_s",
+    "setup_phases_s",
     "output_time_s",
     "checkpoint_time_s",
     "wall_time_s",

@@ -30,6 +30,7 @@ TIMINGS = {
     "setup_time_s",
     "loop_time_s",
     "loop_phases_s",
+    "setup_phases_s",
     "output_time_s",
     "checkpoint_time_s",
     "wall_time_s",

@@ -202,6 +202,8 @@ def _common_summary(case: Case, engine, derived: dict) -> dict:
         "nodes": engine.nodes,
         "bonds": engine.bonds,
         **{k: derived[k] for k in keys if k in derived},
+        # The engine's share of setup_time_s, part by part (bonds, fpm_operator, stable_step, ...).
+        "setup_phases_s": dict(engine.setup_seconds()),
     }
 
 

@@ -471,6 +471,10 @@ impl<const D: usize> Simulation<D> {
             .zip(self.exec.phase_seconds)
             .collect()
     }
+    /// Where the setup's time went: (part, seconds), in the order `Simulation::new` ran them.
+    pub fn setup_seconds(&self) -> &[(&'static str, f64)] {
+        &self.exec.setup_seconds
+    }
     /// Switch events so far (all zero without switching).
     pub fn switch_counts(&self) -> SwitchCounts {
         self.body

@@ -469,6 +469,11 @@ impl Simulation2D {
     fn phase_seconds(&self) -> std::collections::HashMap<&'static str, f64> {
         self.sim.phase_seconds().into_iter().collect()
     }
+
+    /// Seconds per part of the engine's setup, in the order it ran them: (part, seconds).
+    fn setup_seconds(&self) -> Vec<(&'static str, f64)> {
+        self.sim.setup_seconds().to_vec()
+    }
     /// Switch events so far: (nodes switched, of them late, blocked triggers).
     fn switch_counts(&self) -> (u64, u64, u64) {
         let c = self.sim.switch_counts();

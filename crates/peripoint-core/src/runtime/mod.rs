@@ -27,6 +27,8 @@ pub(crate) struct Executor<const D: usize> {
     pub(crate) drift_split: usize,
     /// Seconds thread 0 spent in each phase of the time loop (`clock::PHASE_NAMES`).
     pub(crate) phase_seconds: [f64; clock::PHASES],
+    /// Seconds each part of the setup took (`Simulation::new`): (part, seconds).
+    pub(crate) setup_seconds: Vec<(&'static str, f64)>,
     /// The traction solve's right-hand side and work array, kept between runs (no allocation in
     /// the loop).
     pub(crate) traction_rhs: Vec<f64>,

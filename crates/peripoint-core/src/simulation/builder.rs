@@ -24,6 +24,7 @@ impl<const D: usize> Simulation<D> {
     pub fn new(setup: BodySetup<D>) -> Result<Self> {
         let n = setup.cloud.len();
         check_setup(&setup)?;
+        let mut clock = SetupClock::start();
         let pool = thread_pool(setup.threads)?;
         let fixed = fixed_dofs(&setup);
         let mut is_fpm = node_kinds(&setup)?;
@@ -38,6 +39,7 @@ impl<const D: usize> Simulation<D> {
                 let (bonds, material, x) =
                     pool.install(|| build_pd(&setup.cloud, model, fixed_zone, active))?;
                 padded_x = Some(x);
+                clock.lap("bonds");
                 Some((bonds, material))
             }
             None => None,
@@ -47,6 +49,7 @@ impl<const D: usize> Simulation<D> {
         let fpm = match setup.fpm {
             Some(model) => {
                 let op = pool.install(|| build_fpm(&setup.cloud, &is_fpm, &model, &fixed))?;
+                clock.lap("fpm_operator");
                 // The control volume of a node on k faces is 2^-k of its cell.
                 for (k, &s) in op.stars().iter().enumerate() {
                     volume[s as usize] *= 0.5f64.powi(op.face_count[k] as i32);
@@ -64,6 +67,7 @@ impl<const D: usize> Simulation<D> {
         let (dt_stable_pd, dt_stable_fpm) =
             stable_steps(&pool, &pd, &fpm, setup.density, n, &fixed);
         let dt_stable = dt_stable_pd.min(dt_stable_fpm);
+        clock.lap("stable_step");
         let dt = time_step(setup.dt, setup.safety_factor, dt_stable)?;
         volume.resize(padded, 0.0);
         let mut massless = vec![false; n];
@@ -133,6 +137,7 @@ impl<const D: usize> Simulation<D> {
             u_next: std::array::from_fn(|_| Vec::new()),
             drift_split: n / 2,
             phase_seconds: [0.0; crate::runtime::clock::PHASES],
+            setup_seconds: Vec::new(),
             traction_rhs: Vec::new(),
             traction_work: Vec::new(),
             force_scratch: (std::array::from_fn(|_| Vec::new()), Vec::new()),
@@ -148,6 +153,8 @@ impl<const D: usize> Simulation<D> {
             sim.start_switching(sw, horizon)?;
         }
         sim.start();
+        clock.lap("first_forces");
+        sim.exec.setup_seconds = clock.laps;
         Ok(sim)
     }
 
@@ -185,6 +192,27 @@ impl<const D: usize> Simulation<D> {
         let e0 = self.sample();
         self.ledger.initial_energy = e0.kinetic + e0.elastic;
         self.ledger.history.push(e0);
+    }
+}
+
+/// Seconds per part of the setup: each lap is the time since the previous one.
+struct SetupClock {
+    last: std::time::Instant,
+    laps: Vec<(&'static str, f64)>,
+}
+
+impl SetupClock {
+    fn start() -> Self {
+        SetupClock {
+            last: std::time::Instant::now(),
+            laps: Vec::new(),
+        }
+    }
+
+    fn lap(&mut self, part: &'static str) {
+        let now = std::time::Instant::now();
+        self.laps.push((part, (now - self.last).as_secs_f64()));
+        self.last = now;
     }
 }
 
