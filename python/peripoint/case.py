@@ -125,7 +125,7 @@ def Key(default: Any, unit: str, description: str, *, why: str = "", **constrain
 class _Table(BaseModel):
     """A TOML table: types as written (no "3" for 3, no 1 for true), no unknown keys."""
 
-    model_config = ConfigDict(strict=True, extra="forbid", frozen=True)
+    model_config = ConfigDict(strict=True, extra="forbid", frozen=True, defer_build=True)
 
 
 def _not_both(table: _Table, a: str, b: str):

@@ -290,9 +290,10 @@ def pd_mask(case: Case, grid: Grid) -> np.ndarray:
 
 def _zone_nodes(zone: PdZone, p: np.ndarray, tol: float) -> np.ndarray:
     """Which of the positions `p` lie in a PD zone (its polygon, band or rectangle), to `tol`."""
-    from matplotlib.path import Path as PolygonPath
-
     if zone.polygon is not None:
+        # matplotlib's point-in-polygon test; imported here, as the other shapes need none of it.
+        from matplotlib.path import Path as PolygonPath
+
         polygon = PolygonPath(zone.polygon)
         return polygon.contains_points(p, radius=tol) | polygon.contains_points(p, radius=-tol)
     if zone.segment is not None:

@@ -10,7 +10,7 @@ import math
 import os
 import re
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
+from html import escape
 
 import numpy as np
 
@@ -220,7 +220,7 @@ class VtuSeries:
 
     def _write_pvd(self):
         rows = "\n".join(
-            f'    <DataSet timestep="{t:.9e}" group="" part="0" file={quoteattr(f)}/>' for t, f in self.frames
+            f'    <DataSet timestep="{t:.9e}" group="" part="0" file="{escape(f)}"/>' for t, f in self.frames
         )
         text = (
             '<?xml version="1.0"?>\n'
