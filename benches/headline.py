@@ -8,7 +8,8 @@ The table sits between the marker comments ``<!-- headline:start -->`` and
 ``<!-- headline:end -->`` of README.md, and every figure in it comes from
 ``benches/results/*.json`` (written by the benches, see `_results`): the Ha & Bobaru benchmark
 as the main job runs it (bench_ha_bobaru), Models I to III against all-PD (bench_switching) and
-LAMMPS peri/pmb beside Peripoint (bench_lammps). Each row names the command that produced it,
+LAMMPS peri/pmb beside Peripoint (bench_lammps); then the time a user waits for each run, from
+the shell prompt to the prompt, and where it goes (bench_whole_process). Each row names the command that produced it,
 and the lines under the table say where, when, at which size and on how busy a machine (the
 5-minute load average when the bench ended) each file was measured.
 Nothing here is typed by hand: rerun a bench, then this script.
@@ -26,7 +27,7 @@ RESULTS = ROOT / "benches" / "results"
 README = ROOT / "README.md"
 START = "<!-- headline:start -->"
 END = "<!-- headline:end -->"
-SOURCES = ("bench_ha_bobaru", "bench_switching", "bench_lammps")
+SOURCES = ("bench_ha_bobaru", "bench_switching", "bench_lammps", "bench_whole_process")
 MODELS = (
     ("all-PD", "all-PD, the reference of Models I–III (no outputs)"),
     ("Model I", "Model I: PD zone fixed at x ≥ 41 mm, FPM elsewhere"),
@@ -140,6 +141,29 @@ def rows(docs: dict[str, dict]) -> list[list[str]]:
     return out
 
 
+def waits(docs: dict[str, dict]) -> list[str]:
+    """The whole-process table: wall, setup, loop and output seconds per run."""
+    wp = docs.get("bench_whole_process")
+    if not wp:
+        return []
+    lines = [
+        "",
+        f"The time a user waits, `peripoint run CASE` with its default outputs from the prompt to the "
+        f"prompt (interpreter start and imports included), and where it goes ({command(wp)}):",
+        "",
+        "| run | whole process | setup | loop | output | against all-PD on its grid | branching |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in wp["figures"]["runs"]:
+        ratio = r.get("faster_than_all_pd")
+        against = "–" if ratio is None else f"{ratio:.2f}x faster"
+        lines.append(
+            f"| {r['run']} | {seconds(r['wall_s'])} | {seconds(r['setup_s'])} | {seconds(r['loop_s'])} "
+            f"| {seconds(r['output_s'])} | {against} | {branching(r['branching_x_m'], r['branching_time_s'])} |"
+        )
+    return lines
+
+
 def provenance_line(name: str, doc: dict) -> str:
     commit = (doc["commit"] or "unknown")[:10] + (" (modified)" if doc["dirty"] else "")
     size = doc["size"] + ("" if doc["full_size"] else ", a reduced size")
@@ -161,7 +185,7 @@ def render(results: Path = RESULTS) -> str:
     table = ["| " + " | ".join(r) + " |" for r in rows(docs)]
     if not table:
         table = ["| no results files yet | | | | | | | `python benches/bench_ha_bobaru.py` |"]
-    notes = ["", "Measured (`benches/results/`):"]
+    notes = waits(docs) + ["", "Measured (`benches/results/`):"]
     notes += [provenance_line(n, docs[n]) for n in SOURCES if n in docs]
     notes += [f"- `{n}.json`: not measured yet." for n in SOURCES if n not in docs]
     return "\n".join(head + table + notes)

@@ -226,6 +226,27 @@ def _doc(bench: str, figures, size: str = "s", full: bool = True) -> dict:
     }
 
 
+def test_whole_process_bench(tmp_path):
+    out, doc = run_bench("bench_whole_process", ["--small"], tmp_path)
+    runs = doc["figures"]["runs"]
+    assert [r["run"] for r in runs] == [
+        "all-PD, 4242 nodes",
+        "Model I, 4242 nodes",
+        "Model II, 4242 nodes",
+        "Model III, 4242 nodes",
+    ]
+    assert doc["size"] == "4 runs with their default outputs, median of 1 interleaved rounds"
+    for r in runs:
+        # The process holds the run's own setup, loop and outputs, and starts and ends around them.
+        assert r["wall_s"] > r["setup_s"] + r["loop_s"] + r["output_s"] > 0
+        assert r["nodes"] == 4242 and r["rounds"] == 1
+        expected = None if r["run"].startswith("all-PD") else runs[0]["wall_s"] / r["wall_s"]
+        assert r["faster_than_all_pd"] == (None if expected is None else pytest.approx(expected))
+        assert f"| {r['run']} | {r['wall_s']:.2f} s |" in out
+    # The seed's models branch near x = 70 mm (Ha & Bobaru's grid, 4242 nodes).
+    assert all(abs(r["branching_x_m"] - 0.070) < 0.003 for r in runs)
+
+
 def test_headline_renders_the_figures_of_the_files(tmp_path):
     """Each row's figures and command come from its results file, and a reduced size is said."""
     hb = {
@@ -264,10 +285,26 @@ def test_headline_renders_the_figures_of_the_files(tmp_path):
         "ratio": 41.64 / 4.17,
         "ratio_matched_output": 41.64 / 3.05,
     }
+    wait = {"nodes": 64000, "branching_x_m": 0.0689, "branching_time_s": 24.3e-6, "rounds": 5}
+    wp = {
+        "runs": [
+            {**wait, "run": "main job", "wall_s": 7.4, "setup_s": 0.39, "loop_s": 5.3, "output_s": 1.25},
+            {
+                **wait,
+                "run": "Model II",
+                "wall_s": 4.0,
+                "setup_s": 1.28,
+                "loop_s": 1.24,
+                "output_s": 1.17,
+                "faster_than_all_pd": 1.85,
+            },
+        ]
+    }
     for name, figures, size, full in (
         ("bench_ha_bobaru", hb, "64,000 nodes", True),
         ("bench_switching", sw, "64,000-node grid, 3 rounds", False),
         ("bench_lammps", lm, "64,000 nodes", True),
+        ("bench_whole_process", wp, "7 runs", True),
     ):
         (tmp_path / f"{name}.json").write_text(json.dumps(_doc(name, figures, size, full)))
     table = headline.render(tmp_path)
@@ -287,6 +324,9 @@ def test_headline_renders_the_figures_of_the_files(tmp_path):
         "- `bench_switching.json`: 64,000-node grid, 3 rounds, a reduced size; Test CPU, 2 threads" in table
     )
     assert "2 threads, load average 1.0 on 2 CPUs, commit 0123456789, 2026-01-02." in table
+    waits = next(line for line in lines if line.startswith("| Model II | "))
+    assert waits == "| Model II | 4 s | 1.28 s | 1.24 s | 1.17 s | 1.85x faster | x = 68.9 mm, t = 24.3 µs |"
+    assert "| main job | 7.4 s | 0.39 s | 5.3 s | 1.25 s | – |" in table
     # Rewriting a README replaces only what lies between the markers.
     readme = f"intro\n{headline.START}\nold table\n{headline.END}\nrest\n"
     new = headline.replaced(readme, table)
