@@ -185,7 +185,7 @@ def render(results: Path = RESULTS) -> str:
     table = ["| " + " | ".join(r) + " |" for r in rows(docs)]
     if not table:
         table = ["| no results files yet | | | | | | | `python benches/bench_ha_bobaru.py` |"]
-    notes = waits(docs) + ["", "Measured (`benches/results/`):"]
+    notes = [*waits(docs), "", "Measured (`benches/results/`):"]
     notes += [provenance_line(n, docs[n]) for n in SOURCES if n in docs]
     notes += [f"- `{n}.json`: not measured yet." for n in SOURCES if n not in docs]
     return "\n".join(head + table + notes)

@@ -180,12 +180,13 @@ def _explicit_operator(engine, n):
 
 @pytest.mark.parametrize("nodes", [[21, 9], [31, 13]])
 def test_stable_step_is_that_of_the_dense_eigenvalues(nodes):
-    """The engine's stable step 2 / sqrt(|lambda|_max) comes from a power iteration; here the
-    eigenvalues of the same explicit operator come from a dense solve (LAPACK). Power iteration
-    can only under-estimate |lambda|_max, so it can only over-estimate the step: it must agree
-    to 1e-3 (the 0.8 safety factor leaves 25 %). The spectrum has no growing mode (no
-    eigenvalue with a positive real part beyond round-off) and is real to 1e-3 of its radius,
-    so Verlet's bound for real eigenvalues applies."""
+    """The engine's stable step 2 / sqrt(|lambda|_max) comes from restarted Arnoldi (crate
+    krylov); here the eigenvalues of the same explicit operator come from a dense solve
+    (LAPACK). On bodies this small the Krylov space holds the top of the spectrum and the
+    estimate converges: the steps agree to 1e-8 (400 power iterations, the method before,
+    missed by up to 1e-6). The spectrum has no growing mode (no eigenvalue with a positive real
+    part beyond round-off) and is real to 1e-3 of its radius, so Verlet's bound for real
+    eigenvalues applies."""
     case = load_case(EXAMPLES / "fpm_plate_dynamic.toml", **{"discretization.nodes": nodes})
     engine, grid, d = peripoint.build_engine(case)
     op, massless = _explicit_operator(engine, len(grid.positions))
@@ -196,7 +197,7 @@ def test_stable_step_is_that_of_the_dense_eigenvalues(nodes):
     print(f"{nodes}: dt_stable {d['dt_stable_fpm_s'] * 1e9:.3f} ns, dense eigen-solve {dense * 1e9:.3f} ns")
     assert lam.real.max() < 1e-12 * radius
     assert np.abs(lam.imag).max() < 1e-3 * radius
-    assert 0 <= d["dt_stable_fpm_s"] / dense - 1 < 1e-3
+    assert abs(d["dt_stable_fpm_s"] / dense - 1) < 1e-8
 
 
 @pytest.fixture(scope="module")

@@ -9,8 +9,8 @@ import json
 import math
 import os
 import re
-from pathlib import Path
 from html import escape
+from pathlib import Path
 
 import numpy as np
 

@@ -23,6 +23,7 @@ pub mod bonds;
 pub mod error;
 pub mod fpm;
 pub mod geometry;
+pub mod krylov;
 pub mod loads;
 pub mod material;
 pub mod neighbours;

@@ -9,6 +9,9 @@
 //!   conditions reproduce the affine field that satisfies them;
 //! - the spectral radius that sets the stable step bounds the interior operator's Fourier
 //!   symbol from below and reaches it, and a run at 0.99 of that step stays bounded;
+//! - the spectral radius (restarted Arnoldi) is the largest |eigenvalue| of the dense matrix of
+//!   the explicit operator to 1e-8 under traction, FIC and Dirichlet boundaries, finds a
+//!   dominant complex pair, and does not depend on the thread count;
 //! - a coupled body passes the ghost-force (patch) test of the FPM-PD coupling (Shojaei et
 //!   al. 2016): an affine field leaves no force on any node, next to the interface included.
 //!
@@ -24,6 +27,7 @@
 
 use peripoint_core::fpm::{BoundaryMode, Face, FpmOperator, WeightParams};
 use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, NodeCloud};
+use peripoint_core::krylov::{largest_eigenvalue, KrylovParams};
 use peripoint_core::loads::{Amplitude, Motion, Prescribed};
 use peripoint_core::material::{Elasticity, Plane, Pmb};
 use peripoint_core::{BodySetup, FpmModel, PdModel, Simulation};
@@ -524,11 +528,12 @@ fn the_stable_step_comes_from_the_operator_spectrum() {
     assert!(lambda > 0.0);
     // The symbol of the star at the centre (stars are the nodes in order).
     let sym = symbol_radius(&op, &c, (m / 2) * m + m / 2);
-    // Upper: the Rayleigh bound (power iteration only approaches lambda_max from below).
+    // Upper: the Rayleigh bound (the Ritz values of a symmetric operator lie within its
+    // spectrum).
     assert!(lambda <= sym * (1.0 + 1e-9), "{lambda:e} > symbol {sym:e}");
     // Lower: the highest Dirichlet modes of 29 free nodes per axis sit within (pi / 30)^2 ~ 1 %
-    // of the symbol's extreme (its curvature there is O(1) in k h); 2 % allows for the power
-    // iteration's last digits.
+    // of the symbol's extreme (its curvature there is O(1) in k h); 2 % allows for the
+    // estimate's last digits.
     assert!(lambda >= 0.98 * sym, "{lambda:e} < 0.98 x symbol {sym:e}");
     let dt_sym = 2.0 / sym.sqrt();
     println!(
@@ -724,4 +729,220 @@ fn a_coupled_body_has_no_ghost_forces() {
             }
         }
     }
+}
+
+/// Faces on the chosen edges [left, right, bottom, top] of an nx x ny vertex grid of spacing H
+/// (corners on two chosen edges get both), traction-free.
+fn edge_faces(nx: usize, ny: usize, edges: [bool; 4], stars: &[u32]) -> Vec<Face> {
+    let mut f = Vec::new();
+    for &i in stars {
+        let (col, row) = (i as usize % nx, i as usize / nx);
+        let on = [col == 0, col == nx - 1, row == 0, row == ny - 1];
+        let normals = [[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]];
+        for e in 0..4 {
+            if edges[e] && on[e] {
+                f.push(Face {
+                    node: i,
+                    normal: normals[e],
+                    spacing: H,
+                    traction: [0.0, 0.0],
+                    amplitude: Amplitude::Step,
+                });
+            }
+        }
+    }
+    f
+}
+
+/// The matrix of the explicit operator M^-1 K on its dofs with mass, column by column from the
+/// unit vectors.
+fn dense_operator(op: &FpmOperator, n: usize, fixed: &[[bool; 2]]) -> nalgebra::DMatrix<f64> {
+    let mut a = op.explicit_operator(RHO, n, fixed);
+    let m = a.dofs().len();
+    let mut matrix = nalgebra::DMatrix::zeros(m, m);
+    let (mut x, mut y) = (vec![0.0; m], vec![0.0; m]);
+    for j in 0..m {
+        x[j] = 1.0;
+        a.apply(&x, &mut y);
+        x[j] = 0.0;
+        matrix.column_mut(j).copy_from_slice(&y);
+    }
+    matrix
+}
+
+/// The former estimate: `iterations` power iterations from the same start vector, |A x| for
+/// the last unit x.
+fn power_iteration(op: &FpmOperator, n: usize, fixed: &[[bool; 2]], iterations: usize) -> f64 {
+    let mut a = op.explicit_operator(RHO, n, fixed);
+    let mut x = a.start_vector();
+    let mut y = vec![0.0; x.len()];
+    let norm = |v: &[f64]| v.iter().map(|a| a * a).sum::<f64>().sqrt();
+    let mut lambda = 0.0;
+    for _ in 0..iterations {
+        let size = norm(&x);
+        x.iter_mut().for_each(|a| *a /= size);
+        a.apply(&x, &mut y);
+        lambda = norm(&y);
+        std::mem::swap(&mut x, &mut y);
+    }
+    lambda
+}
+
+#[test]
+fn the_krylov_spectral_radius_is_the_largest_eigenvalue_modulus() {
+    // On the 21 x 17 plate (perturbed by 0.25 h, 13-node clouds) with four boundary
+    // treatments, the restarted Arnoldi estimate equals the largest |eigenvalue| of the dense
+    // matrix of the explicit operator to 1e-8, and it converges within its restarts.
+    let c = cloud(0.25);
+    let n = c.len();
+    let all: Vec<u32> = (0..n as u32).collect();
+    let free = vec![[false; 2]; n];
+    let on_left: Vec<[bool; 2]> = (0..n).map(|i| [i % NX == 0, false]).collect();
+    let ring: Vec<[bool; 2]> = (0..n)
+        .map(|i| {
+            let h = i % NX == 0 || i % NX == NX - 1 || i / NX == 0 || i / NX == NY - 1;
+            [h, h]
+        })
+        .collect();
+    let cases = [
+        // Traction-free faces on every edge: the boundary nodes massless.
+        (
+            "traction",
+            edge_faces(NX, NY, [true; 4], &all),
+            BoundaryMode::Collocation,
+            free.clone(),
+        ),
+        // A roller on the left edge (u_x held), the other edges traction-free: the left corners
+        // are boundary nodes with one fixed component.
+        (
+            "traction + roller",
+            edge_faces(NX, NY, [false, true, true, true], &all),
+            BoundaryMode::Collocation,
+            on_left,
+        ),
+        // FIC rows on every edge: every node has mass, complex eigenvalue pairs.
+        (
+            "FIC",
+            edge_faces(NX, NY, [true; 4], &all),
+            BoundaryMode::Fic,
+            free,
+        ),
+        // The outer ring held (Dirichlet), no faces.
+        ("Dirichlet", vec![], BoundaryMode::Collocation, ring),
+    ];
+    let mut power_misses = 0;
+    for (name, fs, mode, fixed) in cases {
+        let op = operator(&c, 13, &fs, mode, Plane::Stress, &fixed);
+        let eig = dense_operator(&op, n, &fixed).complex_eigenvalues();
+        let top = eig
+            .iter()
+            .copied()
+            .max_by(|a, b| a.norm().total_cmp(&b.norm()))
+            .unwrap();
+        let dense = top.norm();
+        let estimate = op.spectral_estimate(RHO, n, &fixed, KrylovParams::default());
+        let krylov = op.spectral_radius(RHO, n, &fixed);
+        assert_eq!(krylov, estimate.lambda);
+        let power = power_iteration(&op, n, &fixed, 400);
+        println!(
+            "{name}: {} dofs, dense {dense:.12e} (lambda {top:.6e}), Krylov {krylov:.12e} \
+             ({:.1e}; {} cycles, {} products), power(400) {power:.12e} ({:.1e})",
+            eig.len(),
+            krylov / dense - 1.0,
+            estimate.cycles,
+            estimate.products,
+            power / dense - 1.0
+        );
+        assert!(estimate.converged, "{name}: {estimate:?}");
+        assert!(
+            (krylov - dense).abs() <= 1e-8 * dense,
+            "{name}: Krylov {krylov:e} vs dense {dense:e}"
+        );
+        if (power - dense).abs() > 1e-8 * dense {
+            power_misses += 1;
+        }
+    }
+    // The former 400 power iterations miss the tolerance on some of these bodies.
+    assert!(power_misses > 0);
+}
+
+#[test]
+fn the_spectral_radius_does_not_depend_on_the_thread_count() {
+    // A coupled 121 x 61 plate (a PD strip of 7 rows across the middle, FPM elsewhere,
+    // traction-free faces on the top and bottom edges): ~13,000 dofs, several blocks of the
+    // Krylov vector sums. The estimate is the same to the bit on 1, 2 and 3 threads.
+    let (nx, ny) = (121, 61);
+    let (c, _) = regular_grid_2d(
+        [0.0, 0.0],
+        [(nx - 1) as f64 * H, (ny - 1) as f64 * H],
+        [nx, ny],
+        Centring::Vertex,
+        1e-3,
+    );
+    let n = c.len();
+    let stars: Vec<u32> = (0..n as u32)
+        .filter(|&i| !(27..34).contains(&(i as usize / nx)))
+        .collect();
+    let fs = edge_faces(nx, ny, [false, false, true, true], &stars);
+    let fixed = vec![[false; 2]; n];
+    let op = FpmOperator::build(
+        &c,
+        &stars,
+        13,
+        WeightParams::default(),
+        H,
+        &[],
+        &fs,
+        Elasticity::isotropic_2d(E, NU, Plane::Stress),
+        BoundaryMode::Collocation,
+        &fixed,
+    )
+    .unwrap();
+    let params = KrylovParams::default();
+    let estimates: Vec<_> = [1, 2, 3]
+        .iter()
+        .map(|&k| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(k)
+                .build()
+                .unwrap()
+                .install(|| op.spectral_estimate(RHO, n, &fixed, params))
+        })
+        .collect();
+    assert!(op.explicit_operator(RHO, n, &fixed).dofs().len() > 3 * 4096);
+    for e in &estimates[1..] {
+        assert_eq!(e.lambda.to_bits(), estimates[0].lambda.to_bits());
+        assert_eq!(e, &estimates[0]);
+    }
+}
+
+#[test]
+fn the_krylov_estimate_finds_a_dominant_complex_pair() {
+    // A = S B S^-1 of 200 dofs: B holds the pair 3 (cos 0.05 +- i sin 0.05) (|lambda| = 3,
+    // 0.15 off the real axis) and 198 real eigenvalues in [-2.99, 2.99], S = I + a random part
+    // of norm ~0.3 (A is not normal). The cycles restart from the real part of the pair's Ritz
+    // vector; the estimate is 3 to 1e-8 within the default restarts.
+    let n = 200;
+    let mut rng = Rng(11);
+    let mut b = nalgebra::DMatrix::<f64>::zeros(n, n);
+    let (re, im) = (3.0 * 0.05f64.cos(), 3.0 * 0.05f64.sin());
+    b[(0, 0)] = re;
+    b[(1, 1)] = re;
+    b[(0, 1)] = -im;
+    b[(1, 0)] = im;
+    for k in 2..n {
+        b[(k, k)] = 2.99 * rng.sym();
+    }
+    let s = nalgebra::DMatrix::<f64>::identity(n, n)
+        + nalgebra::DMatrix::from_fn(n, n, |_, _| 0.3 / (n as f64).sqrt() * rng.sym());
+    let a = &s * b * s.clone().try_inverse().unwrap();
+    let start: Vec<f64> = (0..n).map(|_| rng.sym()).collect();
+    let estimate = largest_eigenvalue(
+        |x, y| y.copy_from_slice((&a * nalgebra::DVector::from_column_slice(x)).as_slice()),
+        start,
+        KrylovParams::default(),
+    );
+    println!("{estimate:?}");
+    assert!(estimate.converged);
+    assert!((estimate.lambda - 3.0).abs() <= 1e-8 * 3.0, "{estimate:?}");
 }

@@ -23,6 +23,7 @@ use super::wls::{derivative_rows, DerivativeRows, WeightParams};
 use crate::bonds::LANES;
 use crate::error::{PeriError, Result};
 use crate::geometry::{NodeCloud, Segment};
+use crate::krylov::{largest_eigenvalue, KrylovParams, SpectralEstimate};
 use crate::loads::Amplitude;
 use crate::material::Elasticity;
 use rayon::prelude::*;
@@ -827,59 +828,121 @@ impl FpmOperator {
         (ptr, col, val, rhs)
     }
 
-    /// Largest |eigenvalue| of the explicit operator M^-1 K over the free dofs with mass (massless
-    /// boundary dofs eliminated through the traction solve), by power iteration. Velocity Verlet
-    /// is stable for dt <= 2 / sqrt(|lambda|_max) when the eigenvalues are real.
+    /// Largest |eigenvalue| of the explicit operator M^-1 K over the free dofs with mass
+    /// (`explicit_operator`), by `spectral_estimate` with the default parameters. Velocity
+    /// Verlet is stable for dt <= 2 / sqrt(|lambda|_max) when the eigenvalues are real.
     pub fn spectral_radius(&self, density: f64, nodes: usize, fixed: &[[bool; 2]]) -> f64 {
-        let massless: std::collections::HashSet<u32> = self.massless.iter().copied().collect();
-        let active = |s: u32, c: usize| !fixed[s as usize][c] && !massless.contains(&s);
-        let mut x: Vec<Vec<f64>> = vec![vec![0.0; nodes]; 2];
+        self.spectral_estimate(density, nodes, fixed, KrylovParams::default())
+            .lambda
+    }
+
+    /// The largest-modulus eigenvalue of `explicit_operator` by explicitly restarted Arnoldi
+    /// from its seeded start vector (`largest_eigenvalue`). The result does not depend on the
+    /// number of threads.
+    pub fn spectral_estimate(
+        &self,
+        density: f64,
+        nodes: usize,
+        fixed: &[[bool; 2]],
+        params: KrylovParams,
+    ) -> SpectralEstimate {
+        let mut a = self.explicit_operator(density, nodes, fixed);
+        let start = a.start_vector();
+        largest_eigenvalue(|x, y| a.apply(x, y), start, params)
+    }
+
+    /// The explicit operator M^-1 K of a body of `nodes` nodes of density `density`, over the
+    /// dofs with mass: the components of the stars that are neither fixed nor massless.
+    pub fn explicit_operator(
+        &self,
+        density: f64,
+        nodes: usize,
+        fixed: &[[bool; 2]],
+    ) -> ExplicitOperator<'_> {
+        let mut massless = vec![false; nodes];
+        for &i in &self.massless {
+            massless[i as usize] = true;
+        }
+        let dofs = (self.clouds.stars.iter())
+            .flat_map(|&s| (0..2).map(move |c| (s, c)))
+            .filter(|&(s, c)| !fixed[s as usize][c] && !massless[s as usize])
+            .map(|(s, c)| 2 * s + c as u32)
+            .collect();
+        ExplicitOperator {
+            op: self,
+            density,
+            dofs,
+            u: vec![vec![0.0; nodes]; 2],
+            f: vec![vec![0.0; nodes]; 2],
+            rhs: Vec::new(),
+            work: Vec::new(),
+        }
+    }
+}
+
+/// The explicit operator y = M^-1 K x of the FPM part (`FpmOperator::explicit_operator`) on its
+/// dofs with mass, `dofs` (2 node + component, in star order). Applying it puts x on those dofs
+/// (every other dof 0), sets the massless boundary dofs from the homogeneous traction
+/// conditions (the boundary follows the interior, as in a step), applies K and reads K u / rho
+/// back on `dofs`. The collocated rows make it non-symmetric in general.
+#[derive(Debug)]
+pub struct ExplicitOperator<'a> {
+    op: &'a FpmOperator,
+    density: f64,
+    dofs: Vec<u32>,
+    /// The displacement and force fields over all nodes, zero off `dofs` and the massless dofs.
+    u: Vec<Vec<f64>>,
+    f: Vec<Vec<f64>>,
+    rhs: Vec<f64>,
+    work: Vec<f64>,
+}
+
+impl ExplicitOperator<'_> {
+    pub fn dofs(&self) -> &[u32] {
+        &self.dofs
+    }
+
+    /// y = M^-1 K x, x and y over `dofs`.
+    pub fn apply(&mut self, x: &[f64], y: &mut [f64]) {
+        assert!(x.len() == self.dofs.len() && y.len() == self.dofs.len());
+        let u = &mut self.u;
+        for (&d, &v) in self.dofs.iter().zip(x) {
+            u[(d & 1) as usize][(d >> 1) as usize] = v;
+        }
+        if let Some(ts) = &self.op.traction {
+            for &d in &ts.dofs {
+                u[(d & 1) as usize][(d >> 1) as usize] = 0.0;
+            }
+            self.rhs.clear();
+            self.rhs
+                .extend((0..ts.dofs.len()).map(|r| -ts.rows.dot(r, u)));
+            ts.lu.solve(&mut self.rhs, &mut self.work);
+            for (&d, &v) in ts.dofs.iter().zip(&self.rhs) {
+                u[(d & 1) as usize][(d >> 1) as usize] = v;
+            }
+        }
+        self.op.apply(u, &mut self.f);
+        for (y, &d) in y.iter_mut().zip(&self.dofs) {
+            *y = self.f[(d & 1) as usize][(d >> 1) as usize] / self.density;
+        }
+    }
+
+    /// A start vector for the Krylov iteration: one draw of a fixed linear congruential
+    /// sequence per star component in star order, uniform in [-1/2, 1/2), kept on `dofs`.
+    pub fn start_vector(&self) -> Vec<f64> {
         let mut seed: u64 = 0x9E3779B97F4A7C15;
-        for &s in &self.clouds.stars {
+        let mut dofs = self.dofs.iter().peekable();
+        let mut x = Vec::with_capacity(self.dofs.len());
+        for &s in &self.op.clouds.stars {
             for c in 0..2 {
                 seed = seed
                     .wrapping_mul(6364136223846793005)
                     .wrapping_add(1442695040888963407);
-                if active(s, c) {
-                    x[c][s as usize] = (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+                if dofs.next_if_eq(&&(2 * s + c)).is_some() {
+                    x.push((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5);
                 }
             }
         }
-        let mut y: Vec<Vec<f64>> = vec![vec![0.0; nodes]; 2];
-        let mut lambda = 0.0;
-        let norm = |v: &[Vec<f64>]| v.iter().flatten().map(|a| a * a).sum::<f64>().sqrt();
-        for _ in 0..400 {
-            let nx = norm(&x);
-            if nx == 0.0 {
-                break;
-            }
-            for comp in x.iter_mut() {
-                for a in comp.iter_mut() {
-                    *a /= nx;
-                }
-            }
-            if let Some(ts) = &self.traction {
-                // Homogeneous traction solve: the boundary follows the interior.
-                for &dof in &ts.dofs {
-                    x[(dof & 1) as usize][(dof >> 1) as usize] = 0.0;
-                }
-                let mut rhs: Vec<f64> = (0..ts.dofs.len()).map(|r| -ts.rows.dot(r, &x)).collect();
-                ts.lu.solve(&mut rhs, &mut Vec::new());
-                for (r, &dof) in ts.dofs.iter().enumerate() {
-                    x[(dof & 1) as usize][(dof >> 1) as usize] = rhs[r];
-                }
-            }
-            self.apply(&x, &mut y);
-            for &s in &self.clouds.stars {
-                for c in 0..2 {
-                    if !active(s, c) {
-                        y[c][s as usize] = 0.0;
-                    }
-                }
-            }
-            lambda = norm(&y) / density;
-            std::mem::swap(&mut x, &mut y);
-        }
-        lambda
+        x
     }
 }

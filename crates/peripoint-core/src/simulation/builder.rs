@@ -383,7 +383,7 @@ fn fic_traction_loads<const D: usize>(fpm: &FpmModel) -> Vec<BodyLoad<D>> {
 
 /// The stable steps of the PD part (Silling & Askari 2005: dt_crit = min_i sqrt(2 rho /
 /// sum_j c beta V_j / |xi|)) and of the FPM part (Verlet is stable for dt <= 2 / sqrt(rho(M^-1
-/// K)), the spectral radius by power iteration); infinite for a part that is absent.
+/// K)), the spectral radius by restarted Arnoldi, `crate::krylov`); infinite for a part that is absent.
 fn stable_steps(
     pool: &rayon::ThreadPool,
     pd: &Option<(BondStore, PdMaterial)>,
