@@ -9,9 +9,11 @@ to resume from is written)."""
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 from .case import _shown, case_reference, load_case, parse_value
 from .errors import CaseError, PeripointError
@@ -195,5 +197,16 @@ def _report(args) -> int:
     return 0
 
 
+def entry() -> NoReturn:
+    """The `peripoint` command: `main`, then the process ends without the interpreter's
+    teardown. Every file of a run or report is written and closed when `main` returns; the
+    teardown would only free the engine's arrays and finalise the imported modules, a tenth of
+    a second of every command."""
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
