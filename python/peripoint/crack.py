@@ -142,7 +142,14 @@ def _growth_direction(notches) -> np.ndarray:
 
 
 def analyse(
-    positions, damage, threshold: float, spacing: float, notches, min_branch_length: float, clear=None
+    positions,
+    damage,
+    threshold: float,
+    spacing: float,
+    notches,
+    min_branch_length: float,
+    clear=None,
+    mask=None,
 ) -> CrackState:
     """Read crack tips and the branching point from a damage field.
 
@@ -166,12 +173,15 @@ def analyse(
        >= ``min_branch_length`` beyond it in s, at (mean s, mean n) of that band's nodes.
 
     Assumes the crack advances monotonically along s (branch angles well below 90 degrees).
-    ``clear`` is an optional precomputed :func:`clear_of_notches` mask.
+    ``clear`` is an optional precomputed :func:`clear_of_notches` mask, ``mask`` an optional
+    precomputed :func:`crack_nodes` mask (the result depends on the damage through it alone).
     """
     pts = _xy(positions)
     notches = list(notches)
     direction = _growth_direction(notches)
-    idx = np.flatnonzero(crack_nodes(pts, damage, threshold, spacing, notches, clear))
+    if mask is None:
+        mask = crack_nodes(pts, damage, threshold, spacing, notches, clear)
+    idx = np.flatnonzero(mask)
     idx = idx[_largest_component(pts[idx], _LINK_RADIUS * spacing)]
     state = CrackState([], None, np.sort(idx), [], (float(direction[0]), float(direction[1])))
     if len(idx) == 0:

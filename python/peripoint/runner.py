@@ -319,6 +319,7 @@ class _Dynamic:
         self.history: list[np.ndarray] = []
         self.first_damage_time = np.full(grid.nodes, np.inf)
         self.tip_samples: list[tuple[float, list[tuple[float, float]]]] = []
+        self.last_crack: tuple[np.ndarray, list] | None = None  # crack nodes and tips, last sample
         self.sample_times: list[float] = []
         self.pd_fractions: list[float] = []
         self.initiation_time: float | None = None
@@ -502,10 +503,14 @@ class _Dynamic:
         self.first_damage_time[newly] = t
         if self.initiation_time is None and mask.any():
             self.initiation_time = t
-        state = crack.analyse(
-            pos, dmg, self.threshold, self.spacing, self.notches, self.min_branch, self.clear
-        )
-        self.tip_samples.append((t, state.tips))
+        # The tips depend on the damage only through the crack nodes: while those stay the same
+        # (before the crack starts, while it arrests) the last sample's tips are this one's.
+        if self.last_crack is None or not np.array_equal(mask, self.last_crack[0]):
+            state = crack.analyse(
+                pos, dmg, self.threshold, self.spacing, self.notches, self.min_branch, self.clear, mask
+            )
+            self.last_crack = (mask, state.tips)
+        self.tip_samples.append((t, list(self.last_crack[1])))
 
     def write_frame(self):
         if self.series is not None:
