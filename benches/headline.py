@@ -151,12 +151,12 @@ def waits(docs: dict[str, dict]) -> list[str]:
         f"The time a user waits, `peripoint run CASE` with its default outputs from the prompt to the "
         f"prompt (interpreter start and imports included), and where it goes ({command(wp)}):",
         "",
-        "| run | whole process | setup | loop | output | against all-PD on its grid | branching |",
+        "| run | whole process | setup | loop | output | all-PD's whole process over this one's | branching |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in wp["figures"]["runs"]:
         ratio = r.get("faster_than_all_pd")
-        against = "–" if ratio is None else f"{ratio:.2f}x faster"
+        against = "–" if ratio is None else f"{ratio:.2f}"
         lines.append(
             f"| {r['run']} | {seconds(r['wall_s'])} | {seconds(r['setup_s'])} | {seconds(r['loop_s'])} "
             f"| {seconds(r['output_s'])} | {against} | {branching(r['branching_x_m'], r['branching_time_s'])} |"

@@ -325,7 +325,7 @@ def test_headline_renders_the_figures_of_the_files(tmp_path):
     )
     assert "2 threads, load average 1.0 on 2 CPUs, commit 0123456789, 2026-01-02." in table
     waits = next(line for line in lines if line.startswith("| Model II | "))
-    assert waits == "| Model II | 4 s | 1.28 s | 1.24 s | 1.17 s | 1.85x faster | x = 68.9 mm, t = 24.3 µs |"
+    assert waits == "| Model II | 4 s | 1.28 s | 1.24 s | 1.17 s | 1.85 | x = 68.9 mm, t = 24.3 µs |"
     assert "| main job | 7.4 s | 0.39 s | 5.3 s | 1.25 s | – |" in table
     # Rewriting a README replaces only what lies between the markers.
     readme = f"intro\n{headline.START}\nold table\n{headline.END}\nrest\n"
