@@ -101,6 +101,25 @@ def test_override_of_a_missing_array_entry_is_an_error():
         load_case(EXAMPLES / "ha_bobaru_2010_coarse.toml", **{"traction.5.value": [0, 1]})
 
 
+def test_a_single_table_of_an_array_section_is_entry_0_for_overrides(tmp_path):
+    """[notch] written once as a table is what [[notch]] with one entry is: notch.0.KEY sets it,
+    and another entry number is no entry (not a new key "0" that validation then refuses)."""
+    text = (EXAMPLES / "ha_bobaru_2010_coarse.toml").read_text(encoding="utf-8")
+    single = tmp_path / "single.toml"
+    single.write_text(text.replace("[[notch]]", "[notch]"), encoding="utf-8")
+    case = load_case(single, **{"notch.0.end": [0.04, 0.02]})
+    assert case.notch[0].end == [0.04, 0.02] and len(case.notch) == 1
+    with pytest.raises(
+        peripoint.CaseError, match=r"^notch\.1\.end: no entry 1 in \[notch\] \(a single table is entry 0\)$"
+    ):
+        load_case(single, **{"notch.1.end": [0.04, 0.02]})
+    with pytest.raises(
+        peripoint.CaseError,
+        match=r"^notch\.0: \[notch\] is a table; set one of its keys, e\.g\. notch\.0\.start$",
+    ):
+        load_case(single, **{"notch.0": 1})
+
+
 def test_examples_are_valid():
     for p in EXAMPLES.glob("*.toml"):
         load_case(p)

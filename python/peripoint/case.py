@@ -886,6 +886,15 @@ def _set_dotted(raw: dict, key: str, value):
             raise CaseError(
                 f"{shown}: {parts[i - 1]!r} is a value, not a table; set {_shown('.'.join(parts[:i]))} whole"
             )
+        elif i == 1 and parts[0] in ARRAYS and p.isdigit():
+            # A single [notch] table where [[notch]] entries may stand: it is entry 0.
+            if int(p) != 0:
+                raise CaseError(f"{shown}: no entry {_shown(p)} in [{above}] (a single table is entry 0)")
+            if last:
+                example = next(iter(ARRAYS[parts[0]]))
+                raise CaseError(
+                    f"{shown}: [{above}] is a table; set one of its keys, e.g. {above}.0.{example}"
+                )
         elif last:
             d[p] = value
         else:
