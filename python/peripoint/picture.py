@@ -141,4 +141,5 @@ def save_damage_png(path, positions, damage, spacing, title="", tips=(), branch_
     legend += [("× branch point", BRANCH)] if branch_point is not None else []
     for k, (text, colour) in enumerate(legend):
         draw.text((left + 8, top + 6 + 18 * k), text, fill=colour, font=small)
-    canvas.save(path, optimize=False)
+    # The fastest zlib level: the picture is flat grey, white and black, which compresses well anyway.
+    canvas.save(path, compress_level=1)
