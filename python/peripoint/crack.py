@@ -98,7 +98,9 @@ def _largest_component(points: np.ndarray, radius: float) -> np.ndarray:
     order = np.argsort(key, kind="stable")
     skey = key[order]
     src_parts, dst_parts = [], []
-    for off in (-ny - 1, -ny, -ny + 1, -1, 0, 1, ny - 1, ny, ny + 1):
+    # The own cell and the four "forward" neighbours: of two neighbouring cells exactly one is
+    # forward of the other, so every pair of points is met once (within a cell, once per order).
+    for off in (0, 1, ny - 1, ny, ny + 1):
         lo = np.searchsorted(skey, key + off, "left")
         cnt = np.searchsorted(skey, key + off, "right") - lo
         total = int(cnt.sum())
@@ -107,9 +109,11 @@ def _largest_component(points: np.ndarray, radius: float) -> np.ndarray:
         src = np.repeat(np.arange(n), cnt)
         # Expand each [lo, lo + cnt) range of the sorted order into explicit candidate indices.
         dst = order[np.arange(total) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)]
-        keep = src < dst
-        src_parts.append(src[keep])
-        dst_parts.append(dst[keep])
+        if off == 0:
+            keep = src < dst
+            src, dst = src[keep], dst[keep]
+        src_parts.append(src)
+        dst_parts.append(dst)
     u, v = np.concatenate(src_parts), np.concatenate(dst_parts)
     d = points[u] - points[v]
     close = np.einsum("ij,ij->i", d, d) <= radius * radius * (1.0 + 1e-9)
