@@ -25,12 +25,20 @@ same analysis, ``peripoint.crack``), and writes them to benches/results/bench_la
 (``_results``: at the default spacing, or with --results DIR).
 Installs LAMMPS from Debian (``apt-get install -y lammps``) when ``lmp`` is missing, unless
 ``--no-install``; without LAMMPS it runs the Peripoint side only and says so.
+
+The newest LAMMPS that installs from the package index runs beside them: the ``lammps`` wheel
+with ``mpich`` for its MPI library, in a virtual environment of its own
+(``$PERIPOINT_LAMMPS_VENV``, default ``~/.cache/peripoint/lammps-pip``; created with ``pip
+install lammps mpich`` unless ``--no-install``), on one rank with ``pair_style peri/pmb/omp``
+on ``--np`` OpenMP threads (``-sf omp -pk omp N``), the same deck. The printed ratios are
+LAMMPS' whole process over Peripoint's for each build, and against the faster of the two.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -165,9 +173,38 @@ def find_lammps(install: bool) -> str | None:
     return shutil.which("lmp")
 
 
-def timed(cmd: list[str], cwd: Path | None = None) -> float:
+def find_pip_lammps(install: bool) -> tuple[str, dict] | None:
+    """The `lmp` of the pip `lammps` wheel in its own virtual environment, and the environment
+    it runs with (mpich's libraries on the loader path); None when absent and not installed."""
+    venv = Path(os.environ.get("PERIPOINT_LAMMPS_VENV", Path.home() / ".cache" / "peripoint" / "lammps-pip"))
+    lmp = venv / "bin" / "lmp"
+    if not lmp.is_file() and install:
+        print(f"pip LAMMPS not found: python -m venv {venv} && pip install lammps mpich")
+        try:
+            subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, capture_output=True)
+            subprocess.run(
+                [str(venv / "bin" / "pip"), "install", "-q", "lammps", "mpich"],
+                check=True,
+                capture_output=True,
+            )
+        except (OSError, subprocess.CalledProcessError) as e:
+            print(f"  installing failed: {e}")
+    if not lmp.is_file():
+        return None
+    env = {**os.environ, "LD_LIBRARY_PATH": f"{venv / 'lib'}:{os.environ.get('LD_LIBRARY_PATH', '')}"}
+    return str(lmp), env
+
+
+def lammps_version(lmp: str, env: dict | None = None) -> str:
+    """The version line `lmp -h` prints ("Large-scale Atomic/Molecular ... - 22 Jul 2025")."""
+    r = subprocess.run([lmp, "-h"], capture_output=True, text=True, env=env)
+    line = next((x for x in r.stdout.splitlines() if x.startswith("Large-scale")), "")
+    return line.split(" - ", 1)[-1].strip() or "unknown"
+
+
+def timed(cmd: list[str], cwd: Path | None = None, env: dict | None = None) -> float:
     t0 = time.perf_counter()
-    r = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    r = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0
     if r.returncode != 0:
         raise SystemExit(f"{cmd[0]} failed ({r.returncode}):\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}")
@@ -195,7 +232,18 @@ def read_lammps_dump(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return data[:, 2:4], data[:, 5]
 
 
-def run_lammps(lmp: str, deck: Path | None, work: Path, dx_mm: float, delta_mm: float, ranks: int) -> dict:
+def run_lammps(
+    lmp: str,
+    deck: Path | None,
+    work: Path,
+    dx_mm: float,
+    delta_mm: float,
+    ranks: int,
+    omp_env: dict | None = None,
+    omp_threads: int = 1,
+) -> dict:
+    """One LAMMPS run of the deck: on `ranks` MPI ranks, or with `omp_env` (the pip build) on
+    one rank with the OpenMP pair style on `omp_threads` threads."""
     name = f"hb_dx{dx_mm:g}"
     if deck is None:
         write_deck(work, name, dx_mm, delta_mm)
@@ -209,9 +257,12 @@ def run_lammps(lmp: str, deck: Path | None, work: Path, dx_mm: float, delta_mm: 
             capture_output=True,
         )
     cmd = [lmp, "-in", "in.hb", "-var", "case", name, "-log", "log.lammps", "-screen", "none"]
-    if ranks > 1:
+    if omp_env is not None:
+        cmd += ["-sf", "omp", "-pk", "omp", str(omp_threads)]
+        omp_env = {**omp_env, "OMP_NUM_THREADS": str(omp_threads)}
+    elif ranks > 1:
         cmd = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-np", str(ranks), *cmd]
-    wall = timed(cmd, cwd=work)
+    wall = timed(cmd, cwd=work, env=omp_env)
     pos, dmg = read_lammps_dump(work / f"{name}_final.dump")
     # The particles' final positions: the crack analysis wants reference positions, which
     # differ from them by well under a spacing here (displacements of a few micrometres).
@@ -276,13 +327,19 @@ def main() -> int:
         a_np_lammps = 1
     else:
         a_np_lammps = a.np
-    rows: dict[str, list[dict]] = {"lammps": [], "peripoint": [], "peripoint_matched": []}
+    pip_lammps = find_pip_lammps(not a.no_install)
+    rows: dict[str, list[dict]] = {"lammps": [], "lammps_pip": [], "peripoint": [], "peripoint_matched": []}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(a.repeat):
             if lmp:
                 work = Path(tmp) / f"lammps{r}"
                 work.mkdir()
                 rows["lammps"].append(run_lammps(lmp, a.deck, work, a.dx, a.delta, a_np_lammps))
+            if pip_lammps:
+                work = Path(tmp) / f"lammps_pip{r}"
+                work.mkdir()
+                pip_lmp, env = pip_lammps
+                rows["lammps_pip"].append(run_lammps(pip_lmp, a.deck, work, a.dx, a.delta, 1, env, a.np))
             for side, extra in (("peripoint", []), ("peripoint_matched", MATCHED_OUTPUT)):
                 work = Path(tmp) / f"{side}{r}"
                 work.mkdir()
@@ -332,6 +389,25 @@ def main() -> int:
         )
     else:
         print("LAMMPS             not available (install it: apt-get install -y lammps); no ratio")
+    if pip_lammps:
+        lp = median("lammps_pip")
+        lp["version"] = lammps_version(*pip_lammps)
+        result["lammps_pip"] = lp
+        result["ratio_pip"] = lp["wall_s"] / pp["wall_s"]
+        print(
+            f"LAMMPS (pip)       {lp['wall_s']:.2f} s whole process ({lp['version']}, peri/pmb/omp on "
+            f"{a.np} threads, {lp['particles']} particles; runs {lp['walls_s']})"
+        )
+        print(f"  crack            branching x = {fmt(lp['branching_x_mm'])} mm, tips {lp['tips_mm']}")
+        print(f"ratio (pip)        Peripoint is {result['ratio_pip']:.1f}x faster with its own outputs")
+    else:
+        print("LAMMPS (pip)       not available (pip install lammps mpich in $PERIPOINT_LAMMPS_VENV)")
+    walls = [result[k]["wall_s"] for k in ("lammps", "lammps_pip") if k in result]
+    if walls:
+        result["ratio_fastest_lammps"] = min(walls) / pp["wall_s"]
+        print(
+            f"ratio (fastest)    Peripoint is {result['ratio_fastest_lammps']:.1f}x faster than the faster LAMMPS"
+        )
     full = a.dx == DEFAULT_DX_MM and a.delta == 4.0 * DEFAULT_DX_MM
     size = f"{pp['nodes']:,} nodes, 1,840 steps, median of {a.repeat}"
     _results.write(a, _results.header("bench_lammps", a.np, size, full), result)
