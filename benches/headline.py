@@ -125,7 +125,21 @@ def rows(docs: dict[str, dict]) -> list[list[str]]:
                     command(lm),
                 ]
             )
-        else:
+        if "lammps_pip" in f:
+            lp = f["lammps_pip"]
+            out.append(
+                [
+                    f"LAMMPS {lp['version']} (pip `lammps`), peri/pmb/omp on {f['cores']} OpenMP threads",
+                    f"{lp['particles']:,}",
+                    "100 → 100",
+                    "–",
+                    seconds(lp["wall_s"]),
+                    f"Peripoint {f['ratio_pip']:.1f}x faster ({seconds(pp['wall_s'])} with its outputs)",
+                    branching(None if lp["branching_x_mm"] is None else 1e-3 * lp["branching_x_mm"], None),
+                    command(lm),
+                ]
+            )
+        if "lammps" not in f and "lammps_pip" not in f:
             out.append(
                 [
                     "LAMMPS peri/pmb",

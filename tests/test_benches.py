@@ -178,6 +178,15 @@ def test_lammps_side_by_side_bench(tmp_path):
         assert f"Peripoint is {fig['ratio']:.1f}x faster" in out
     else:
         assert "LAMMPS             not available" in out and "ratio" not in fig
+    # The pip build runs where its virtual environment exists (--no-install never creates it).
+    if "lammps_pip" in fig:
+        assert fig["lammps_pip"]["particles"] == 4000 and fig["lammps_pip"]["version"]
+        assert fig["ratio_pip"] == pytest.approx(fig["lammps_pip"]["wall_s"] / fig["peripoint"]["wall_s"])
+    else:
+        assert "LAMMPS (pip)       not available" in out and "ratio_pip" not in fig
+    walls = [fig[k]["wall_s"] for k in ("lammps", "lammps_pip") if k in fig]
+    if walls:
+        assert fig["ratio_fastest_lammps"] == pytest.approx(min(walls) / fig["peripoint"]["wall_s"])
 
 
 def test_performance_bench(tmp_path):
@@ -282,6 +291,8 @@ def test_headline_renders_the_figures_of_the_files(tmp_path):
         "peripoint": pp,
         "peripoint_matched": {"wall_s": 3.05, "nodes": 64000},
         "lammps": {"wall_s": 41.64, "particles": 64000, "branching_x_mm": 66.9},
+        "lammps_pip": {"wall_s": 33.36, "particles": 64000, "branching_x_mm": 66.9, "version": "22 Jul 2025"},
+        "ratio_pip": 33.36 / 4.17,
         "ratio": 41.64 / 4.17,
         "ratio_matched_output": 41.64 / 3.05,
     }
@@ -320,6 +331,8 @@ def test_headline_renders_the_figures_of_the_files(tmp_path):
     assert not any(line.startswith("| Model I:") or line.startswith("| Model III") for line in lines)
     lam = next(line for line in lines if line.startswith("| LAMMPS"))
     assert "41.6 s" in lam and "Peripoint 10.0x faster (4.17 s" in lam and "13.7x, 3.05 s" in lam
+    pip = next(line for line in lines if line.startswith("| LAMMPS 22 Jul 2025 (pip"))
+    assert "peri/pmb/omp on 2 OpenMP threads" in pip and "33.4 s" in pip and "Peripoint 8.0x faster" in pip
     assert (
         "- `bench_switching.json`: 64,000-node grid, 3 rounds, a reduced size; Test CPU, 2 threads" in table
     )
