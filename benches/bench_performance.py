@@ -54,15 +54,9 @@ def model2_64k() -> dict:
     return raw
 
 
-def run_process(raw: dict, threads: int, work: Path) -> dict:
-    """One `peripoint run` child process; its summary plus wall time and peak memory."""
-    case = work / f"{raw['case']['name']}_t{threads}.toml"
-    raw = copy.deepcopy(raw)
-    raw.setdefault("run", {})["threads"] = threads
-    raw["run"]["progress"] = False
-    case.write_text(dumps_toml(raw))
-    out = work / case.stem
-    cmd = [
+def peripoint_command(case: Path, out: Path) -> list[str]:
+    """`peripoint run CASE` as a child process of this interpreter, quiet, into `out`."""
+    return [
         sys.executable,
         "-m",
         "peripoint.cli",
@@ -73,6 +67,17 @@ def run_process(raw: dict, threads: int, work: Path) -> dict:
         "--quiet",
         "--overwrite",
     ]
+
+
+def run_process(raw: dict, threads: int, work: Path) -> dict:
+    """One `peripoint run` child process; its summary plus wall time and peak memory."""
+    case = work / f"{raw['case']['name']}_t{threads}.toml"
+    raw = copy.deepcopy(raw)
+    raw.setdefault("run", {})["threads"] = threads
+    raw["run"]["progress"] = False
+    case.write_text(dumps_toml(raw))
+    out = work / case.stem
+    cmd = peripoint_command(case, out)
     # ru_maxrss of RUSAGE_CHILDREN is the largest child so far: run each measured child from a
     # fresh grandparent so that the figure is this run's own.
     probe = (

@@ -67,17 +67,7 @@ def run_once(raw: dict, work: Path) -> dict:
     case = work / f"{raw['case']['name']}.toml"
     case.write_text(dumps_toml(raw), encoding="utf-8")
     out = work / case.stem
-    cmd = [
-        sys.executable,
-        "-m",
-        "peripoint.cli",
-        "run",
-        str(case),
-        "--out",
-        str(out),
-        "--overwrite",
-        "--quiet",
-    ]
+    cmd = bench_performance.peripoint_command(case, out)
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True)
     wall = time.perf_counter() - t0
