@@ -34,12 +34,10 @@ fn main() {
     };
     let t = Instant::now();
     let (mut store, x) = BondStore::build(&cloud, &families, &spec).unwrap();
-    let build_s = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    let _ = peripoint_core::stencil::Stencils::find(&mut store.clone(), &x, true);
     println!(
-        "store build {build_s:.3} s, of which finding stencils about {:.3} s",
-        t.elapsed().as_secs_f64()
+        "store build {:.3} s, {:.1} B/bond",
+        t.elapsed().as_secs_f64(),
+        store.bytes_per_bond()
     );
     if std::env::var("SHOW_GENERAL").is_ok() {
         let cols: Vec<usize> = (0..store.slices())
@@ -53,7 +51,7 @@ fn main() {
         println!("general slices by column: {hist:?}");
     }
     if general {
-        store.stencils.of_slice.fill(GENERAL);
+        store.make_general();
     }
     let p = store.padded_nodes();
     // A smooth small strain field: no bond breaks, every bond does the full arithmetic.

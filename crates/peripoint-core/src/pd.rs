@@ -16,10 +16,12 @@ use crate::stencil::GENERAL;
 use rayon::prelude::*;
 
 /// Raw views for the writes of one kernel call. Each slice of the store (and its C nodes) is
-/// owned by exactly one task, so the writes never alias.
+/// owned by exactly one task, so the writes never alias. `weight` and `break_length2` are the
+/// per-entry arrays of the general slices; `intact` and `breakable` the per-slot-row bytes.
 struct Writes<const D: usize> {
     weight: *mut f64,
     break_length2: *mut f64,
+    breakable: *mut u8,
     broken: *mut u32,
     broken_to_fpm: *mut u32,
     slice_broke_to_fpm: *mut u8,
@@ -94,14 +96,15 @@ impl<const D: usize> SliceKernel<D> {
         assert!(energy.len() == padded || energy.is_empty());
         SliceKernel {
             writes: Writes::<D> {
-                weight: store.weight.as_mut_ptr(),
-                break_length2: store.break_length2.as_mut_ptr(),
+                weight: store.state.weight.as_mut_ptr(),
+                break_length2: store.state.break_length2.as_mut_ptr(),
+                breakable: store.state.breakable.as_mut_ptr(),
                 broken: store.broken.as_mut_ptr(),
                 broken_to_fpm: store.broken_to_fpm.as_mut_ptr(),
                 slice_broke_to_fpm: store.slice_broke_to_fpm.as_mut_ptr(),
                 any_broke_to_fpm: &store.any_broke_to_fpm,
                 dissipated: store.dissipated.as_mut_ptr(),
-                intact: store.stencils.intact.as_mut_ptr(),
+                intact: store.state.intact.as_mut_ptr(),
                 force: std::array::from_fn(|d| force[d].as_mut_ptr()),
                 energy: energy.as_mut_ptr(),
             },
@@ -128,7 +131,8 @@ impl<const D: usize> SliceKernel<D> {
     ) {
         debug_assert!(x[0].len() == self.padded && u[0].len() == self.padded);
         let store = &*self.store;
-        // Slice s owns bond entries slice_start[s]..slice_start[s+1] and the distinct nodes
+        // Slice s owns bond entries slice_start[s]..slice_start[s+1] (and, if general, as many
+        // per-entry values from general_start[s]) and the distinct nodes
         // lane_node[s*LANES..(s+1)*LANES]. Partner indices were validated against the padded
         // node count when the store was built.
         let first = *store.lane_node.get_unchecked(s * LANES) as usize;
@@ -266,10 +270,11 @@ unsafe fn slice_kernel<const D: usize, const BREAK: bool, const ENERGY: bool, L:
     let mut acc = [[0.0f64; LANES]; D];
     let mut energy = [0.0f64; LANES];
     let mut newly = [0u32; LANES];
-    let partner = store.partner.as_ptr().add(start);
-    let inv_len = store.inv_length.as_ptr().add(start);
-    let weight = w_out.weight.add(start);
-    let brk2 = w_out.break_length2.add(start);
+    let general = *store.general_start.get_unchecked(s);
+    let partner = store.partner.as_ptr().add(general);
+    let inv_len = store.inv_length.as_ptr().add(general);
+    let weight = w_out.weight.add(general);
+    let brk2 = w_out.break_length2.add(general);
     for k in 0..width {
         let o = k * LANES;
         let mut y = [[0.0f64; LANES]; D];
@@ -374,7 +379,8 @@ unsafe fn write_lanes<const D: usize, const BREAK: bool, const ENERGY: bool>(
 
 /// A stencil slice (`stencil`): lanes are the nodes first..first+8, slot k's partners the nodes
 /// first+offset_k.. (contiguous loads), and slot data shared by the lanes, the reference bond
-/// vector xi among them; the intact byte of the slot says which lanes' bonds still carry force.
+/// vector xi among them; the intact byte of the slot says which lanes' bonds still carry force
+/// (with the slot's weight), the breakable byte which may break (at the slot's length).
 /// The bond is formed as xi + (u_j - u_i), so the partners' positions are never loaded. The
 /// intact byte is the mask of the partner loads, of the breaking test and of the forces. Its
 /// results differ from the general kernel's by round-off only (tested).
@@ -416,6 +422,7 @@ unsafe fn stencil_kernel<
     let mut energy = V::splat(0.0);
     let mut newly = [0u32; LANES];
     let intact = w_out.intact.add(start / LANES);
+    let breakable = w_out.breakable.add(start / LANES);
     let offset = st.offset.as_ptr().add(table);
     let xi = st.bond_vector.as_ptr().add(D * table);
     let inv_length = st.inv_length.as_ptr().add(table);
@@ -449,16 +456,25 @@ unsafe fn stencil_kernel<
             if over != 0 {
                 let mut r2_lanes = [0.0; LANES];
                 r2.write_to(&mut r2_lanes);
+                let may_break = *breakable.add(k) >> off;
                 for l in (0..V::N).filter(|l| over & (1 << l) != 0) {
                     let lane = off + l;
-                    let e = start + k * LANES + lane;
-                    // The slot's shared weight is the bond's (`Stencils::canonicalise`).
-                    let (mut w, mut t2) = (wk, *w_out.break_length2.add(e));
+                    // The slot's shared weight and breaking length are the bond's
+                    // (`Stencils::canonicalise`).
+                    let mut w = wk;
+                    let mut t2 = if may_break & (1 << l) != 0 {
+                        *break_length2.add(k)
+                    } else {
+                        f64::INFINITY
+                    };
                     let c = law.cross(&mut w, &mut t2, r2_lanes[l], il);
-                    debug_assert!(c.broke, "a stencil slice's bond law only breaks bonds");
+                    // The bond's weight is now zero and it never breaks again: its cleared
+                    // intact and breakable bits below say so.
+                    debug_assert!(
+                        c.broke && w == 0.0 && t2 == f64::INFINITY,
+                        "a stencil slice's bond law only breaks bonds"
+                    );
                     *w_out.dissipated.add(first + lane) += c.dissipated;
-                    *w_out.weight.add(e) = w;
-                    *w_out.break_length2.add(e) = t2;
                     newly[lane] += 1;
                     if *store.fpm_node.get_unchecked(j0.wrapping_add(lane)) {
                         *w_out.broken_to_fpm.add(first + lane) += 1;
@@ -468,6 +484,7 @@ unsafe fn stencil_kernel<
                 }
                 bits &= !over;
                 *intact.add(k) &= !(over << off);
+                *breakable.add(k) &= !(over << off);
             }
         }
         // Broken and cut bonds: the mask zeroes their force whatever the lane computed.

@@ -3,12 +3,13 @@
 //! On a regular grid, 8 consecutive nodes of one row have the same family shape: bond slot k
 //! of every lane points the same index offset away (the families are sorted by index), with
 //! the same bond vector xi, 1/|xi|, weight c beta V_j and breaking length. For such a slice
-//! the kernel needs per slot one offset and these numbers, shared by the 8 lanes, plus a byte
-//! holding which of the 8 bonds are still intact. It forms xi + (u_j - u_i) with contiguous
-//! vector loads of the partners' displacements instead of gathers of positions and
-//! displacements, and streams about 1/8 of the per-bond data. The equations (the PMB bond
-//! force of Silling 2000 and Silling & Askari 2005) are unchanged; the forces agree with the
-//! general path's to round-off (tested).
+//! the store keeps per slot one offset and these numbers, shared by the 8 lanes, and per slot
+//! row three bytes, a bit per lane: the bond belongs to the lane's family, it is still intact,
+//! it may break (`BondStore`'s module doc). No per-bond array exists for it. The kernel forms
+//! xi + (u_j - u_i) with contiguous vector loads of the partners' displacements instead of
+//! gathers of positions and displacements, and streams about 1/8 of the per-bond data. The
+//! equations (the PMB bond force of Silling 2000 and Silling & Askari 2005) are unchanged; the
+//! forces agree with the general path's to round-off (tested).
 //!
 //! Node coordinates of a grid carry round-off, so the lengths of equal bonds differ in their
 //! last bits from node to node, and the partial-volume factor of bonds at the horizon's edge
@@ -17,14 +18,14 @@
 //! the stencil's values (a change of the bond data below 1e-9, far below the discretisation
 //! error), so that both paths read the same numbers.
 //!
-//! The per-bond arrays of `BondStore` stay the truth for everything else (damage, switching,
-//! engine state); the stencil kernel writes a bond's break there too. The intact bytes are kept
-//! for every slice, stencil or not: both kernels and `BondStore::activate` clear a bit when
-//! they zero a weight, and a state restore rebuilds them (`refresh_intact`). Checkpoints rely
-//! on that to find the changed bonds (`Simulation::bond_changes`).
+//! Only a bond law whose weights change only to zero (`BondLaw::WEIGHTS_CHANGE_ONLY_TO_ZERO`)
+//! has stencil slices: a bond's weight is then its slot's while intact and zero once broken,
+//! which the intact bit says. Its breaking length is its slot's while it may break (a PD node's
+//! bond that is not of a no-fail node) and infinite otherwise, which the breakable bit says:
+//! the lanes of a slot agree in whether their bonds may break, but an FPM lane's bonds may not
+//! until `BondStore::activate` switches it, and a broken bond never again.
 
-use crate::bonds::{BondStore, LANES};
-use rayon::prelude::*;
+use crate::bonds::{BondStore, SliceEntries, LANES, PADDING_INV_LENGTH};
 use std::collections::HashMap;
 
 /// No stencil: the slice goes through the general (gathering) kernel.
@@ -45,10 +46,8 @@ pub struct Stencils {
     pub inv_length: Vec<f64>,
     /// c beta V_j of an intact bond.
     pub weight: Vec<f64>,
-    /// ((1 + s0)|xi|)^2, infinite where the bond may not break.
+    /// ((1 + s0)|xi|)^2 of a bond that may break, infinite where none of the slot's may.
     pub break_length2: Vec<f64>,
-    /// Per slot row of the store (entry / LANES): bit l set while the bond of lane l is intact.
-    pub intact: Vec<u8>,
 }
 
 /// The squared breaking length of a bond of this length (the one formula of the store).
@@ -57,65 +56,42 @@ pub fn break_length2(critical_stretch: f64, inv_length: f64) -> f64 {
     ((1.0 + critical_stretch) / inv_length).powi(2)
 }
 
+/// The stored stencils by their offsets, while the store is built: a slice whose values agree
+/// with a stored table (to SAME) takes that table, so a whole grid needs a few dozen tables
+/// (cache-resident).
+#[derive(Default)]
+pub(crate) struct TableIndex(HashMap<Vec<isize>, Vec<u32>>);
+
 impl Stencils {
-    /// Find the stencil slices of a freshly built store (every bond intact except notch-cut
-    /// ones), and make the store's per-bond data of those slices equal across lanes. Identical
-    /// slot tables are stored once. Without `shared_weights` (a bond law whose weights soften,
-    /// `BondLaw::WEIGHTS_CHANGE_ONLY_TO_ZERO`) every slice stays general.
-    pub fn find(store: &mut BondStore, coords: &[Vec<f64>], shared_weights: bool) -> Stencils {
-        let n = store.nodes;
-        let mut st = Stencils {
-            of_slice: vec![GENERAL; store.slices()],
+    /// No stencil yet: each of `slices` slices is general.
+    pub fn new(slices: usize, dims: usize) -> Stencils {
+        Stencils {
+            of_slice: vec![GENERAL; slices],
             start: vec![0],
-            intact: vec![0; store.partner.len() / LANES],
-            dims: coords.len(),
+            dims,
             ..Default::default()
-        };
-        // Slot tables by their offsets; a slice whose values agree with a stored table (to
-        // SAME) takes that table, so a whole grid needs a few dozen tables (cache-resident).
-        let mut by_offsets: HashMap<Vec<isize>, Vec<u32>> = HashMap::new();
-        let aligned: Vec<bool> = (0..store.slices())
-            .map(|s| shared_weights && align_lanes(store, s, n))
-            .collect();
-        // The slices' tables are independent of each other: built in parallel.
-        let shared: &BondStore = store;
-        let tables: Vec<Option<SlotTable>> = (0..shared.slices())
-            .into_par_iter()
-            .map(|s| {
-                if aligned[s] {
-                    slot_table(shared, coords, s, n)
-                } else {
-                    None
-                }
-            })
-            .collect();
-        for (s, table) in tables.into_iter().enumerate() {
-            let Some(table) = table else {
-                continue;
-            };
-            let known = match by_offsets.get_mut(&table.offset) {
-                Some(known) => known,
-                None => by_offsets.entry(table.offset.clone()).or_default(),
-            };
-            let t = match known.iter().find(|&&t| st.agrees(t, &table)) {
-                Some(&t) => t,
-                None => {
-                    let t = (st.start.len() - 1) as u32;
-                    st.offset.extend_from_slice(&table.offset);
-                    st.bond_vector.extend_from_slice(&table.bond_vector);
-                    st.inv_length.extend_from_slice(&table.inv_length);
-                    st.weight.extend_from_slice(&table.weight);
-                    st.break_length2.extend_from_slice(&table.break_length2);
-                    st.start.push(st.offset.len());
-                    known.push(t);
-                    t
-                }
-            };
-            st.of_slice[s] = t;
-            st.canonicalise(store, s, t);
         }
-        st.refresh_intact(store);
-        st
+    }
+
+    /// The stored stencil whose table agrees with `table`, or `table` stored as a new one.
+    /// Slices adopt their tables in slice order, so the stored tables never depend on threads.
+    pub(crate) fn adopt(&mut self, index: &mut TableIndex, table: SlotTable) -> u32 {
+        let known = match index.0.get_mut(&table.offset) {
+            Some(known) => known,
+            None => index.0.entry(table.offset.clone()).or_default(),
+        };
+        if let Some(&t) = known.iter().find(|&&t| self.agrees(t, &table)) {
+            return t;
+        }
+        let t = (self.start.len() - 1) as u32;
+        self.offset.extend_from_slice(&table.offset);
+        self.bond_vector.extend_from_slice(&table.bond_vector);
+        self.inv_length.extend_from_slice(&table.inv_length);
+        self.weight.extend_from_slice(&table.weight);
+        self.break_length2.extend_from_slice(&table.break_length2);
+        self.start.push(self.offset.len());
+        known.push(t);
+        t
     }
 
     fn slots(&self, t: u32) -> std::ops::Range<usize> {
@@ -146,40 +122,30 @@ impl Stencils {
             })
     }
 
-    /// Give every lane of slice s the values of table t (see the module doc).
-    fn canonicalise(&mut self, store: &mut BondStore, s: usize, t: u32) {
-        let start = store.slice_start[s];
+    /// Give every lane of a slice's `entries` the values of table t (see the module doc).
+    pub(crate) fn canonicalise(&mut self, t: u32, entries: &mut SliceEntries, dummy: u32) {
         for (k, slot) in self.slots(t).enumerate() {
+            let row = k * LANES..(k + 1) * LANES;
             if self.weight[slot] == 0.0 {
                 // The table's first slice had this slot cut in every lane: take a weight now.
-                self.weight[slot] = (0..LANES)
-                    .map(|l| store.weight[start + k * LANES + l])
+                self.weight[slot] = entries.weight[row.clone()]
+                    .iter()
+                    .copied()
                     .find(|&w| w != 0.0)
                     .unwrap_or(0.0);
             }
-            for l in 0..LANES {
-                let e = start + k * LANES + l;
-                if store.partner[e] as usize == store.nodes {
+            for e in row {
+                if entries.partner[e] == dummy {
                     continue; // padding: this lane has no such bond
                 }
-                store.inv_length[e] = self.inv_length[slot];
-                if store.weight[e] != 0.0 {
-                    store.weight[e] = self.weight[slot];
+                entries.inv_length[e] = self.inv_length[slot];
+                if entries.weight[e] != 0.0 {
+                    entries.weight[e] = self.weight[slot];
                 }
-                if store.break_length2[e].is_finite() {
-                    store.break_length2[e] = self.break_length2[slot];
+                if entries.break_length2[e].is_finite() {
+                    entries.break_length2[e] = self.break_length2[slot];
                 }
             }
-        }
-    }
-
-    /// Rebuild the intact bytes from the store's weights (zero once broken or cut).
-    pub fn refresh_intact(&mut self, store: &BondStore) {
-        for (row, byte) in self.intact.iter_mut().enumerate() {
-            let e = row * LANES;
-            *byte = (0..LANES)
-                .filter(|&l| store.weight[e + l] != 0.0)
-                .fold(0u8, |m, l| m | (1 << l));
         }
     }
 
@@ -189,7 +155,8 @@ impl Stencils {
     }
 }
 
-struct SlotTable {
+/// The numbers a stencil slice's lanes share, slot by slot.
+pub(crate) struct SlotTable {
     offset: Vec<isize>,
     bond_vector: Vec<f64>,
     inv_length: Vec<f64>,
@@ -204,11 +171,12 @@ fn close(a: f64, b: f64) -> bool {
     (a - b).abs() <= SAME * a.abs().max(b.abs())
 }
 
-/// Put the bonds of slice s's lanes in the slots of their offsets when the lanes' families
-/// are parts of one family shape of `width` offsets (the slices at a grid's left and right
-/// edges, where the outer lanes miss bonds): bond slot k of every lane then points offset k
-/// away or holds padding. Returns false (and leaves the slice alone) otherwise.
-fn align_lanes(store: &mut BondStore, s: usize, n: usize) -> bool {
+/// Put the bonds of slice s's lanes (`entries`) in the slots of their offsets when the lanes'
+/// families are parts of one family shape of `width` offsets (the slices at a grid's left and
+/// right edges, where the outer lanes miss bonds): bond slot k of every lane then points
+/// offset k away or holds padding. Returns false (and leaves the entries alone) otherwise.
+pub(crate) fn align_lanes(store: &BondStore, s: usize, entries: &mut SliceEntries) -> bool {
+    let n = store.nodes;
     if !store.slice_contiguous[s] {
         return false;
     }
@@ -216,13 +184,14 @@ fn align_lanes(store: &mut BondStore, s: usize, n: usize) -> bool {
     if first + LANES > n {
         return false; // padding lanes
     }
-    let (start, width) = (store.slice_start[s], store.slice_width[s] as usize);
-    let present = |e: usize| store.partner[e] as usize != n;
-    let offset = |o: usize| store.partner[start + o] as isize - (first + o % LANES) as isize;
+    let width = store.slice_width[s] as usize;
+    let partner = &entries.partner;
+    let present = |o: usize| partner[o] as usize != n;
+    let offset = |o: usize| partner[o] as isize - (first + o % LANES) as isize;
     // Already aligned (every slice of a grid's interior): nothing to move.
     let aligned = (0..width).all(|k| {
         let row = k * LANES;
-        let mut lanes = (row..row + LANES).filter(|&o| present(start + o));
+        let mut lanes = (row..row + LANES).filter(|&o| present(o));
         lanes
             .next()
             .is_none_or(|o0| lanes.all(|o| offset(o) == offset(o0)))
@@ -231,8 +200,8 @@ fn align_lanes(store: &mut BondStore, s: usize, n: usize) -> bool {
         return true;
     }
     let mut union: Vec<isize> = (0..width * LANES)
-        .filter(|&o| present(start + o))
-        .map(|o| store.partner[start + o] as isize - (first + o % LANES) as isize)
+        .filter(|&o| present(o))
+        .map(offset)
         .collect();
     union.sort_unstable();
     union.dedup();
@@ -241,31 +210,36 @@ fn align_lanes(store: &mut BondStore, s: usize, n: usize) -> bool {
     }
     // New slot of every entry (padding entries keep their padding values).
     let mut moved = vec![usize::MAX; width * LANES];
-    for o in (0..width * LANES).filter(|&o| present(start + o)) {
-        let off = store.partner[start + o] as isize - (first + o % LANES) as isize;
-        let k = union.binary_search(&off).expect("offset is in the union");
+    for o in (0..width * LANES).filter(|&o| present(o)) {
+        let k = union
+            .binary_search(&offset(o))
+            .expect("offset is in the union");
         moved[k * LANES + o % LANES] = o;
     }
-    fn permute<T: Copy>(v: &mut [T], start: usize, moved: &[usize], pad: T) {
-        let old: Vec<T> = v[start..start + moved.len()].to_vec();
+    fn permute<T: Copy>(v: &mut [T], moved: &[usize], pad: T) {
+        let old: Vec<T> = v.to_vec();
         for (slot, &o) in moved.iter().enumerate() {
-            v[start + slot] = if o == usize::MAX { pad } else { old[o] };
+            v[slot] = if o == usize::MAX { pad } else { old[o] };
         }
     }
-    let dummy = n as u32;
-    permute(&mut store.partner, start, &moved, dummy);
-    permute(&mut store.inv_length, start, &moved, 1.0);
-    permute(&mut store.weight, start, &moved, 0.0);
-    permute(&mut store.break_length2, start, &moved, f64::INFINITY);
+    permute(&mut entries.partner, &moved, n as u32);
+    permute(&mut entries.inv_length, &moved, PADDING_INV_LENGTH);
+    permute(&mut entries.weight, &moved, 0.0);
+    permute(&mut entries.break_length2, &moved, f64::INFINITY);
     true
 }
 
 /// The shared slot table of slice s (the first present lane's values), or None when its lanes
 /// differ in any slot. Padding entries (lanes without that bond) take no part.
-fn slot_table(store: &BondStore, coords: &[Vec<f64>], s: usize, n: usize) -> Option<SlotTable> {
+pub(crate) fn slot_table(
+    store: &BondStore,
+    coords: &[Vec<f64>],
+    s: usize,
+    entries: &SliceEntries,
+) -> Option<SlotTable> {
+    let n = store.nodes;
     let first = store.lane_node[s * LANES] as usize;
     let width = store.slice_width[s] as usize;
-    let start = store.slice_start[s];
     let mut table = SlotTable {
         offset: Vec::with_capacity(width),
         bond_vector: Vec::with_capacity(width * coords.len()),
@@ -274,12 +248,12 @@ fn slot_table(store: &BondStore, coords: &[Vec<f64>], s: usize, n: usize) -> Opt
         break_length2: Vec::with_capacity(width),
     };
     for k in 0..width {
-        let row = start + k * LANES;
-        let present = |l: &usize| store.partner[row + l] as usize != n;
+        let row = k * LANES;
+        let present = |l: &usize| entries.partner[row + l] as usize != n;
         let l0 = (0..LANES).find(present)?;
-        let j0 = store.partner[row + l0] as usize;
+        let j0 = entries.partner[row + l0] as usize;
         let off = j0 as isize - (first + l0) as isize;
-        let il = store.inv_length[row + l0];
+        let il = entries.inv_length[row + l0];
         let mut xi = [0.0f64; 3];
         for (d, c) in coords.iter().enumerate() {
             xi[d] = c[j0] - c[first + l0];
@@ -289,8 +263,8 @@ fn slot_table(store: &BondStore, coords: &[Vec<f64>], s: usize, n: usize) -> Opt
         let mut brk: Option<f64> = None;
         for l in (0..LANES).filter(present) {
             let e = row + l;
-            let j = store.partner[e] as usize;
-            if j as isize - (first + l) as isize != off || !close(store.inv_length[e], il) {
+            let j = entries.partner[e] as usize;
+            if j as isize - (first + l) as isize != off || !close(entries.inv_length[e], il) {
                 return None;
             }
             // Same length is not enough: the bond vectors must agree too.
@@ -301,7 +275,7 @@ fn slot_table(store: &BondStore, coords: &[Vec<f64>], s: usize, n: usize) -> Opt
             {
                 return None;
             }
-            let we = store.weight[e];
+            let we = entries.weight[e];
             if we != 0.0 {
                 if w != 0.0 && !close(we, w) {
                     return None;
@@ -325,7 +299,7 @@ fn slot_table(store: &BondStore, coords: &[Vec<f64>], s: usize, n: usize) -> Opt
             }
             // An intact PD bond must already carry a breaking length of that kind.
             let active = store.lane_active[s] & (1 << l) != 0;
-            if we != 0.0 && active && store.break_length2[e].is_finite() != b.is_finite() {
+            if we != 0.0 && active && entries.break_length2[e].is_finite() != b.is_finite() {
                 return None;
             }
         }

@@ -129,10 +129,10 @@ unsafe fn slice_hits<const D: usize>(
     let nodes: [usize; LANES] =
         std::array::from_fn(|l| *store.lane_node.get_unchecked(s * LANES + l) as usize);
     let (own_x, own_u) = crate::pd::lane_positions(x, u, &nodes);
-    let start = *store.slice_start.get_unchecked(s);
-    let partner = store.partner.as_ptr().add(start);
-    let inv_len = store.inv_length.as_ptr().add(start);
-    let weight = store.weight.as_ptr().add(start);
+    let general = *store.general_start.get_unchecked(s);
+    let partner = store.partner.as_ptr().add(general);
+    let inv_len = store.inv_length.as_ptr().add(general);
+    let weight = store.state.weight.as_ptr().add(general);
     let mut hit = 0u8;
     for k in 0..*store.slice_width.get_unchecked(s) as usize {
         let o = k * LANES;
@@ -174,7 +174,8 @@ unsafe fn stencil_hits_of<const D: usize, V: Lanes>(
     let st = &store.stencils;
     let table = *st.start.get_unchecked(stencil);
     let first = *store.lane_node.get_unchecked(s * LANES) as usize + off;
-    let intact = st
+    let intact = store
+        .state
         .intact
         .as_ptr()
         .add(*store.slice_start.get_unchecked(s) / LANES);
@@ -443,16 +444,15 @@ impl Switching {
             }
             store.broken_to_fpm[p] = 0;
             let broke: Vec<usize> = store
-                .entries(p)
-                .filter(|&e| store.weight[e] == 0.0)
-                .map(|e| store.partner[e] as usize)
+                .family(p)
+                .filter(|&(e, ..)| store.weight_of(e) == 0.0)
+                .map(|(_, j, _)| j)
                 .filter(|&j| {
                     j < store.nodes
                         && store.fpm_node[j]
                         && store
-                            .entries(j)
-                            .find(|&r| store.partner[r] as usize == p)
-                            .is_some_and(|r| store.weight[r] != 0.0)
+                            .reverse_entry(j, p)
+                            .is_some_and(|r| store.weight_of(r) != 0.0)
                 })
                 .collect();
             for j in broke {

@@ -502,7 +502,7 @@ fn compare_bonds<const D: usize>(r: &Reference<D>, store: &BondStore, tol: &Tole
         }
         let mut engine_broken: Vec<usize> = store
             .family(i)
-            .filter(|&(e, ..)| store.weight[e] == 0.0)
+            .filter(|&(e, ..)| store.weight_of(e) == 0.0)
             .map(|(_, j, _)| j)
             .collect();
         let mut ref_broken: Vec<usize> = r.bonds[i]
@@ -539,17 +539,17 @@ fn compare_families<const D: usize>(r: &Reference<D>, store: &BondStore) {
             "family of node {i}"
         );
         for ((_, e), b) in got.iter().zip(want) {
-            assert!(((store.inv_length[*e] * b.len) - 1.0).abs() < 1e-9);
+            assert!(((store.inv_length_of(*e) * b.len) - 1.0).abs() < 1e-9);
             if b.intact {
                 let w = r.c * b.beta * b.vol;
                 assert!(
-                    (store.weight[*e] - w).abs() <= 1e-9 * w,
+                    (store.weight_of(*e) - w).abs() <= 1e-9 * w,
                     "weight of bond {i}-{}: {:e} vs {w:e}",
                     b.j,
-                    store.weight[*e]
+                    store.weight_of(*e)
                 );
             } else {
-                assert_eq!(store.weight[*e], 0.0);
+                assert_eq!(store.weight_of(*e), 0.0);
             }
         }
     }
@@ -700,7 +700,7 @@ fn the_general_path_on_a_regular_grid_follows_the_pmb_law() {
     // The same body through the gathering kernel only.
     let mut r = Reference::new(&spec);
     let mut eng = engine(&spec);
-    eng.store.stencils.of_slice.fill(GENERAL);
+    eng.store.make_general();
     let n = p.cloud.len();
     let mut rng = Rng(5);
     for (pass, a) in [3e-4, 1.2e-3, 3e-3].into_iter().enumerate() {
@@ -846,7 +846,7 @@ fn a_three_dimensional_body_follows_the_pmb_law() {
         assert!(broken > 500, "{driver:?}: {broken}");
     }
     let mut eng = engine(&spec);
-    eng.store.stencils.of_slice.fill(GENERAL);
+    eng.store.make_general();
     let mut r = Reference::new(&spec);
     let mut rng = Rng(42);
     let u: Vec<[f64; 3]> = (0..n)
@@ -884,7 +884,7 @@ fn a_wrong_law_fails_the_comparison() {
             let mut r = Reference::new(&spec);
             let mut eng = engine(&spec);
             if general {
-                eng.store.stencils.of_slice.fill(GENERAL);
+                eng.store.make_general();
             }
             let tol = Tolerance::new(&r, &u);
             let (f_ref, w_ref) = r.pass(&u, false, law);
@@ -934,7 +934,7 @@ fn forces_do_not_depend_on_how_the_slices_are_shared() {
                 }
                 assert_eq!(x.e[i].to_bits(), y.e[i].to_bits(), "node {i}");
             }
-            assert_eq!(a.store.weight, b.store.weight);
+            assert_eq!(a.store.entry_values(), b.store.entry_values());
             assert_eq!(a.store.broken, b.store.broken);
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&a.store.dissipated), bits(&b.store.dissipated));

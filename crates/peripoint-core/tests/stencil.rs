@@ -84,7 +84,7 @@ fn compare(active: Option<&[bool]>) {
         "only {covered} of {} slices are stencils",
         fast.slices()
     );
-    general.stencils.of_slice.fill(GENERAL);
+    general.make_general();
     let a = run_passes(&mut fast, &x);
     let b = run_passes(&mut general, &x);
     // Round-off only. The stencil kernel forms xi + (u_j - u_i) with one xi per slot, the general
@@ -106,7 +106,7 @@ fn compare(active: Option<&[bool]>) {
     }
     assert!(fast.broken_bonds() > 400, "the passes must break bonds");
     assert_eq!(fast.broken, general.broken);
-    assert_eq!(fast.weight, general.weight);
+    assert_eq!(fast.entry_values(), general.entry_values());
     let worst = fast
         .dissipated
         .iter()
@@ -115,13 +115,11 @@ fn compare(active: Option<&[bool]>) {
             m.max((p - q).abs() / q.abs().max(1e-300))
         });
     assert!(worst < 1e-9, "dissipated energy differs by {worst:e}");
-    // Both kernels keep the intact bytes up to date.
-    let fresh = {
-        let mut g = general.clone();
-        g.refresh_intact();
-        g.stencils.intact
-    };
-    assert!(fast.stencils.intact == fresh && general.stencils.intact == fresh);
+    // Both kernels keep the intact bits with the weights.
+    for st in [&fast, &general] {
+        let (weight, _) = st.entry_values();
+        assert!((0..weight.len()).all(|e| st.is_intact(e) == (weight[e] != 0.0)));
+    }
 }
 
 #[test]
@@ -149,22 +147,27 @@ fn equal_bonds_of_a_stencil_slice_get_equal_data() {
         st.slices(),
         "a regular grid is all stencils"
     );
-    let dummy = st.nodes as u32;
+    // The numbers a general slice would hold per entry, as the kernels' comparison uses them.
+    let mut st = st;
+    st.make_general();
+    let dummy = st.nodes;
     for sl in 0..st.slices() {
         let start = st.slice_start[sl];
-        let first = st.lane_node[sl * 8];
+        let first = st.lane_node[sl * 8] as usize;
         for k in 0..st.slice_width[sl] as usize {
             let row = start + k * 8;
-            let lanes: Vec<usize> = (0..8).filter(|&l| st.partner[row + l] != dummy).collect();
+            let lanes: Vec<usize> = (0..8)
+                .filter(|&l| st.partner_of(row + l) != dummy)
+                .collect();
             let l0 = lanes[0];
             for &l in &lanes {
                 assert_eq!(
-                    st.inv_length[row + l].to_bits(),
-                    st.inv_length[row + l0].to_bits()
+                    st.inv_length_of(row + l).to_bits(),
+                    st.inv_length_of(row + l0).to_bits()
                 );
                 assert_eq!(
-                    st.partner[row + l] as i64 - (first as i64 + l as i64),
-                    st.partner[row + l0] as i64 - (first as i64 + l0 as i64)
+                    st.partner_of(row + l) as i64 - (first + l) as i64,
+                    st.partner_of(row + l0) as i64 - (first + l0) as i64
                 );
             }
         }
@@ -176,36 +179,40 @@ fn equal_bonds_of_a_stencil_slice_get_equal_data() {
 }
 
 /// `family` (slot tables and per-slot-row bytes where a slice is a stencil) reads what the
-/// per-bond arrays hold, and `reverse_entry` finds the bond back, on stencil and general
-/// slices and after bonds broke.
+/// store holds per entry, and `reverse_entry` finds the bond back, on stencil and general
+/// slices and after bonds broke; the stencil store holds the numbers the general one does.
 #[test]
 fn compact_family_reads_match_the_bond_arrays() {
+    let mut families = vec![];
     for stencils in [true, false] {
         let (mut st, x) = store(true, None);
         if !stencils {
-            st.stencils.of_slice.fill(GENERAL);
+            st.make_general();
         }
         run_passes(&mut st, &x);
         assert!(st.broken_bonds() > 400);
         for i in 0..st.nodes {
             let from_arrays: Vec<(usize, usize, u64)> = st
                 .entries(i)
-                .map(|e| (e, st.partner[e] as usize, st.inv_length[e].to_bits()))
+                .map(|e| (e, st.partner_of(e), st.inv_length_of(e).to_bits()))
                 .collect();
             let compact: Vec<(usize, usize, u64)> = st
                 .family(i)
                 .map(|(e, j, il)| (e, j, il.to_bits()))
                 .collect();
             assert_eq!(compact, from_arrays, "node {i}");
-            for (e, j, _) in compact {
-                assert_eq!(st.is_intact(e), st.weight[e] != 0.0, "entry {e}");
-                let reverse = st.entries(j).find(|&r| st.partner[r] as usize == i);
+            for &(e, j, _) in &compact {
+                assert_eq!(st.is_intact(e), st.weight_of(e) != 0.0, "entry {e}");
+                let reverse = st.entries(j).find(|&r| st.partner_of(r) == i);
                 assert_eq!(st.reverse_entry(j, i), reverse, "bond {j} -> {i}");
             }
+            families.push(compact);
         }
         // A node outside j's family has no reverse entry.
         assert_eq!(st.reverse_entry(0, st.nodes - 1), None);
     }
+    let half = families.len() / 2;
+    assert_eq!(families[..half], families[half..]);
 }
 
 /// The switching check that the bond loop of a stencil slice runs itself
@@ -289,4 +296,58 @@ fn fused_check(active: Option<&[bool]>) {
         found.iter().flatten().any(|&h| h == 0),
         "and stay below it elsewhere"
     );
+}
+
+/// A store's bond state written out per entry (`entry_values`, a checkpoint's arrays) and
+/// taken back by a store built from the same case (after the same switches) continues bit for
+/// bit; values a stencil bond cannot have are refused.
+#[test]
+fn entry_values_restore_the_bond_state_exactly() {
+    let n = 64 * 24;
+    let active: Vec<bool> = (0..n)
+        .map(|i| (20..52).contains(&(i % 64)) && (4..20).contains(&(i / 64)))
+        .collect();
+    let switched: Vec<usize> = (0..n).filter(|&i| i % 64 == 19 && !active[i]).collect();
+    let (mut st, x) = store(true, Some(&active));
+    for &i in &switched {
+        assert!(st.activate(i));
+    }
+    run_passes(&mut st, &x);
+    assert!(st.broken_bonds() > 400);
+    let (weight, break_length2) = st.entry_values();
+    let (mut restored, _) = store(true, Some(&active));
+    for &i in &switched {
+        restored.activate(i);
+    }
+    assert_eq!(restored.misfit_entry(&weight, &break_length2), None);
+    restored.set_entry_values(&weight, &break_length2);
+    restored.broken.clone_from(&st.broken);
+    restored.dissipated.clone_from(&st.dissipated);
+    let bits = |(w, b): (Vec<f64>, Vec<f64>)| {
+        let w: Vec<u64> = w.iter().map(|v| v.to_bits()).collect();
+        (w, b.iter().map(|v| v.to_bits()).collect::<Vec<u64>>())
+    };
+    assert_eq!(bits(restored.entry_values()), bits(st.entry_values()));
+    assert!((0..weight.len()).all(|e| restored.is_intact(e) == st.is_intact(e)));
+    let (a, b) = (run_passes(&mut st, &x), run_passes(&mut restored, &x));
+    for (fa, fb) in a.iter().zip(&b) {
+        for d in 0..2 {
+            assert!(fa[d]
+                .iter()
+                .zip(&fb[d])
+                .all(|(p, q)| p.to_bits() == q.to_bits()));
+        }
+    }
+    assert_eq!(bits(restored.entry_values()), bits(st.entry_values()));
+    // An intact stencil bond whose weight is not its slot's.
+    let e = (0..weight.len())
+        .find(|&e| st.stencils.of_slice[slice_of(&st, e)] != GENERAL && st.is_intact(e))
+        .unwrap();
+    let mut wrong = weight.clone();
+    wrong[e] *= 1.0 + 1e-12;
+    assert_eq!(st.misfit_entry(&wrong, &break_length2), Some(e));
+}
+
+fn slice_of(st: &BondStore, e: usize) -> usize {
+    st.slice_start.partition_point(|&start| start <= e) - 1
 }

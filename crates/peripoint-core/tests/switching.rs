@@ -222,9 +222,9 @@ fn pmb_force(st: &BondStore, x: &[[f64; 2]], u: &[[f64; 2]], i: usize) -> ([f64;
         let r = y[0].hypot(y[1]);
         let s = r / xi[0].hypot(xi[1]) - 1.0;
         for d in 0..2 {
-            f[d] += st.weight[e] * s * y[d] / r;
+            f[d] += st.weight_of(e) * s * y[d] / r;
         }
-        tol += st.weight[e] * (1e-9 * s.abs() + 1e-12);
+        tol += st.weight_of(e) * (1e-9 * s.abs() + 1e-12);
     }
     (f, tol)
 }
@@ -257,7 +257,7 @@ fn assert_pd(st: &mut BondStore, x: &[Vec<f64>; 2], u: &[[f64; 2]], nodes: &[usi
         }
         for (e, ..) in st.family(i) {
             assert_eq!(
-                st.break_length2[e].is_finite(),
+                st.break_length2_of(e).is_finite(),
                 st.is_intact(e),
                 "node {i}: an intact bond that cannot break, or a broken one that can"
             );
@@ -512,7 +512,7 @@ fn a_bond_broken_towards_an_fpm_node_switches_it_late() {
         );
         // The crack its PD neighbour saw stays a crack: j's bond back to it starts broken.
         let back = st.reverse_entry(j, left).unwrap();
-        assert!(!st.is_intact(back) && st.weight[back] == 0.0);
+        assert!(!st.is_intact(back) && st.weight_of(back) == 0.0);
         assert_eq!(st.broken[j], 1);
         assert_pd(&mut st, &x, &u, &[j]);
         // Nothing more to switch at the next commit.

@@ -276,8 +276,8 @@ impl ForcePlan {
             (0..b.slices())
                 .map(|s| {
                     let lanes = &b.lane_node[s * LANES..(s + 1) * LANES];
-                    let bonds = &b.partner[b.slice_start[s]..b.slice_start[s + 1]];
-                    lanes.iter().chain(bonds).any(|&j| touched[j as usize])
+                    let lanes = lanes.iter().map(|&j| j as usize);
+                    lanes.chain(b.slice_partners(s)).any(|j| touched[j])
                 })
                 .collect()
         });

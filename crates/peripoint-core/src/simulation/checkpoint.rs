@@ -5,15 +5,15 @@
 //! and the fields agree bit for bit.
 
 use super::*;
+use crate::bonds::BondState;
 
-/// The bond state of the freshly built body (`Simulation::keep_fresh_bonds`).
+/// The bond state of the freshly built body (`Simulation::keep_fresh_bonds`): the store's own
+/// compact form, a few bytes per slot row where the slices are stencils.
 pub(crate) struct FreshBonds {
-    weight: Vec<f64>,
-    break_length2: Vec<f64>,
-    /// The stencils' intact bytes (kept for every slice) and the slices' active lanes: under a
-    /// law whose weights change only to zero, a bond entry can change only where one of them
-    /// changed (a break, a switch).
-    intact: Vec<u8>,
+    /// With the slices' active lanes: under a law whose weights change only to zero, a bond
+    /// entry can change only where its slot row's intact or breakable byte, or its slice's
+    /// active lanes, changed (a break, a switch).
+    bonds: BondState,
     lane_active: Vec<u8>,
 }
 
@@ -34,7 +34,8 @@ pub struct EngineState {
     pub reaction_old: Vec<Vec<f64>>,
     /// Node kind: true for PD (switching turns FPM nodes into PD nodes).
     pub pd_node: Vec<bool>,
-    /// Bond weights (0 once broken) and squared breaking lengths.
+    /// Bond weights (0 once broken) and squared breaking lengths, per bond entry
+    /// (`BondStore::entry_values`).
     pub bond_weight: Vec<f64>,
     pub bond_break_length2: Vec<f64>,
     /// Per node: broken bonds, bonds to FPM nodes broken, energy density dissipated.
@@ -62,12 +63,14 @@ impl<const D: usize> Simulation<D> {
     pub fn state_with(&self, bonds: bool) -> EngineState {
         let n = self.body.n;
         let nodes = |a: &[Vec<f64>; D]| a.iter().map(|c| c[..n].to_vec()).collect();
-        let copy = |v: &Vec<f64>| if bonds { v.clone() } else { Vec::new() };
-        let (bond_weight, bond_break_length2, broken, broken_to_fpm, dissipated) =
+        let ((bond_weight, bond_break_length2), broken, broken_to_fpm, dissipated) =
             match &self.body.pd {
                 Some((b, _)) => (
-                    copy(&b.weight),
-                    copy(&b.break_length2),
+                    if bonds {
+                        b.entry_values()
+                    } else {
+                        Default::default()
+                    },
                     b.broken[..n].to_vec(),
                     b.broken_to_fpm[..n].to_vec(),
                     b.dissipated[..n].to_vec(),
@@ -95,30 +98,30 @@ impl<const D: usize> Simulation<D> {
         }
     }
 
-    /// Keep a copy of the bond arrays as they are now (a freshly built body) for
-    /// `bond_changes`.
+    /// Keep a copy of the bond state as it is now (a freshly built body) for `bond_changes`.
     pub fn keep_fresh_bonds(&mut self) {
         self.fresh_bonds = self.body.pd.as_ref().map(|(b, _)| FreshBonds {
-            weight: b.weight.clone(),
-            break_length2: b.break_length2.clone(),
-            intact: b.stencils.intact.clone(),
+            bonds: b.state.clone(),
             lane_active: b.lane_active.clone(),
         });
     }
 
-    /// For the bond weights and the squared breaking lengths: the entries that differ from
-    /// the copy `keep_fresh_bonds` kept, and their values now (bonds broken or switched since).
-    /// Only the slot rows whose intact byte changed, and the slices whose active lanes changed,
-    /// are compared entry by entry: about a hundredth of the arrays. None before
-    /// `keep_fresh_bonds` or without PD bonds.
+    /// For the bond weights and the squared breaking lengths (`EngineState`'s entry arrays):
+    /// the entries that differ from the state `keep_fresh_bonds` kept, and their values now
+    /// (bonds broken or switched since). Only the slot rows whose intact or breakable byte
+    /// changed, and the slices whose active lanes changed, are compared entry by entry: about
+    /// a hundredth of the store. None before `keep_fresh_bonds` or without PD bonds.
     pub fn bond_changes(&self) -> Option<[(Vec<u64>, Vec<f64>); 2]> {
         let (Some(fresh), Some((b, _))) = (&self.fresh_bonds, &self.body.pd) else {
             return None;
         };
         // A law whose bonds soften changes weights without breaking them: every row may differ.
         let softens = !b.law.weights_change_only_to_zero();
-        let mut rows: Vec<usize> = (0..b.stencils.intact.len())
-            .filter(|&r| softens || b.stencils.intact[r] != fresh.intact[r])
+        let (now, then) = (&b.state, &fresh.bonds);
+        let mut rows: Vec<usize> = (0..now.intact.len())
+            .filter(|&r| {
+                softens || now.intact[r] != then.intact[r] || now.breakable[r] != then.breakable[r]
+            })
             .collect();
         for s in (0..b.slices()).filter(|&s| b.lane_active[s] != fresh.lane_active[s]) {
             let first = b.slice_start[s] / LANES;
@@ -126,20 +129,19 @@ impl<const D: usize> Simulation<D> {
         }
         rows.sort_unstable();
         rows.dedup();
-        let diff = |now: &[f64], then: &[f64]| -> (Vec<u64>, Vec<f64>) {
-            let idx: Vec<u64> = rows
-                .iter()
-                .flat_map(|&r| r * LANES..(r + 1) * LANES)
-                .filter(|&e| now[e] != then[e])
-                .map(|e| e as u64)
-                .collect();
-            let vals = idx.iter().map(|&e| now[e as usize]).collect();
-            (idx, vals)
-        };
-        Some([
-            diff(&b.weight, &fresh.weight),
-            diff(&b.break_length2, &fresh.break_length2),
-        ])
+        let mut changes: [(Vec<u64>, Vec<f64>); 2] = Default::default();
+        for r in rows {
+            let lanes = b.row_values(now, r).into_iter().zip(b.row_values(then, r));
+            for (l, ((w, brk), (w0, brk0))) in lanes.enumerate() {
+                for ((idx, vals), (v, v0)) in changes.iter_mut().zip([(w, w0), (brk, brk0)]) {
+                    if v != v0 {
+                        idx.push((r * LANES + l) as u64);
+                        vals.push(v);
+                    }
+                }
+            }
+        }
+        Some(changes)
     }
 
     /// Continue from a snapshot of a body built from the same case. Nodes that are PD in the
@@ -170,11 +172,22 @@ impl<const D: usize> Simulation<D> {
         if s.pd_node.len() != n {
             return Err(wrong("pd_node", format!("needs {n} values")));
         }
-        let bond_len = self.body.pd.as_ref().map_or(0, |(b, _)| b.weight.len());
+        let bond_len = self.body.pd.as_ref().map_or(0, |(b, _)| b.entry_count());
         if s.bond_weight.len() != bond_len || s.bond_break_length2.len() != bond_len {
             return Err(wrong(
                 "bond state",
                 format!("needs {bond_len} entries per array"),
+            ));
+        }
+        if let Some(e) = self
+            .body
+            .pd
+            .as_ref()
+            .and_then(|(b, _)| b.misfit_entry(&s.bond_weight, &s.bond_break_length2))
+        {
+            return Err(wrong(
+                "bond state",
+                format!("gives entry {e} a weight or breaking length its bond cannot have"),
             ));
         }
         if self.body.pd.is_some()
@@ -201,12 +214,10 @@ impl<const D: usize> Simulation<D> {
             self.apply_switches(&to_switch)?;
         }
         if let Some((b, _)) = &mut self.body.pd {
-            b.weight.copy_from_slice(&s.bond_weight);
-            b.break_length2.copy_from_slice(&s.bond_break_length2);
+            b.set_entry_values(&s.bond_weight, &s.bond_break_length2);
             b.broken[..n].copy_from_slice(&s.broken);
             b.broken_to_fpm[..n].copy_from_slice(&s.broken_to_fpm);
             b.dissipated[..n].copy_from_slice(&s.dissipated);
-            b.refresh_intact();
             b.refresh_broke_to_fpm();
         }
         if let Some(sw) = &mut self.body.switching {
