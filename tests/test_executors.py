@@ -20,12 +20,14 @@ QUIET = {"output.vtu": False, "output.damage_png": False}
 
 # (example, end time [s], what the run must show: bonds broken, nodes switched)
 BODIES = [
-    ("ha_bobaru_2010_coarse.toml", 30e-6, "breaks"),  # all PD
+    ("ha_bobaru_2010_coarse.toml", 30e-6, "breaks"),  # all PD: each bond once (pairs)
     ("fpm_plate_dynamic.toml", None, "fpm"),  # all FPM, massless traction edges
     ("ha_bobaru_2010_model1.toml", 30e-6, "breaks"),  # fixed coupling
     ("ha_bobaru_2010_model2.toml", 30e-6, "switches"),  # adaptive, stretch measure
     ("ha_bobaru_2010_model3.toml", 30e-6, "switches"),  # adaptive, its own settings
 ]
+# The bodies whose bonds are evaluated a pair at a time (crate::pairs): pure PD on a grid.
+PAIRS = {"ha_bobaru_2010_coarse.toml"}
 
 
 def _state(engine):
@@ -48,6 +50,7 @@ def _build(example, end, threads):
 @pytest.mark.parametrize(("example", "end", "shows"), BODIES, ids=[b[0] for b in BODIES])
 def test_the_team_executor_gives_the_bits_of_the_reference_executor(example, end, shows):
     reference, _grid, d = _build(example, end, 1)
+    assert reference.evaluates_pairs == (example in PAIRS)
     steps = d["steps"]
     assert steps >= 300
     reference.step_reference(steps)

@@ -684,6 +684,7 @@ class _Dynamic:
             "bond_updates_per_s": bond_updates / self.loop_time
             if self.loop_time > 0 and bond_updates
             else None,
+            "bond_evaluation": "pairs" if engine.evaluates_pairs else "directed",
             "bytes_per_bond": engine.bytes_per_bond,
             "kernel_bytes_per_bond": engine.kernel_bytes_per_bond,
             "peak_memory_MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,

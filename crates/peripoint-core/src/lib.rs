@@ -27,6 +27,7 @@ pub mod krylov;
 pub mod loads;
 pub mod material;
 pub mod neighbours;
+pub mod pairs;
 pub mod pd;
 pub mod runtime;
 pub mod simd;

@@ -240,6 +240,20 @@ impl<const D: usize> Simulation<D> {
         Ok(self.evaluate(u, true)?.1)
     }
 
+    /// Whether the time loop evaluates each bond once, for both its ends (`crate::pairs`):
+    /// pure-PD bodies on a regular grid.
+    pub fn evaluates_pairs(&self) -> bool {
+        self.body.pairs.is_some()
+    }
+
+    /// Evaluate every bond from each of its ends from now on (the directed loop every body
+    /// can take), to compare the two.
+    pub fn use_directed_bonds(&mut self) {
+        self.body.pairs = None;
+        self.state.f_reaction = std::array::from_fn(|_| Vec::new());
+        self.state.energy_reaction = Vec::new();
+    }
+
     pub(crate) fn padded(&self) -> usize {
         self.body.padded()
     }

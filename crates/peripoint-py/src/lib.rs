@@ -751,6 +751,12 @@ impl Simulation2D {
     fn broken_bonds(&self) -> u64 {
         self.sim.bonds().map_or(0, |b| b.broken_bonds() / 2)
     }
+    /// Whether the time loop evaluates each bond once for both its ends (a pure-PD grid body;
+    /// `peripoint_core::pairs`), or from each end.
+    #[getter]
+    fn evaluates_pairs(&self) -> bool {
+        self.sim.evaluates_pairs()
+    }
     #[getter]
     fn bytes_per_bond(&self) -> f64 {
         self.sim.bonds().map_or(0.0, |b| b.bytes_per_bond())

@@ -234,6 +234,12 @@ impl<const D: usize> Simulation<D> {
             .pd
             .as_mut()
             .map(|(b, _)| SliceKernel::new(b, &mut self.state.f, &mut self.state.node_energy));
+        // A pure-PD grid: the even bands, a barrier, the odd bands (`crate::pairs`).
+        let pairs = self.pair_kernel();
+        let bands = self.body.pairs.as_ref().map_or(0, |p| p.bands());
+        let even_bands = TwoEndedCounter::new(bands.div_ceil(2));
+        let odd_bands = TwoEndedCounter::new(bands / 2);
+        let has_prescribed = !self.body.prescribed.is_empty();
         // The next step's displacements go to a second buffer while this step's are read
         // (module doc); the padding dummies keep their (fixed) displacement in both.
         for d in 0..D {
@@ -268,6 +274,7 @@ impl<const D: usize> Simulation<D> {
         let sim = Shared(self as *mut Self);
         // Closures capture the wrappers, not their raw fields (which are not Sync).
         let (sim, energy_out, traction_rhs) = (&sim, &energy_out, &traction_rhs);
+        let (pairs, even_bands, odd_bands) = (&pairs, &even_bands, &odd_bands);
 
         let phase_times = Mutex::new([0.0f64; PHASES]);
         let body = |t: usize| {
@@ -300,7 +307,63 @@ impl<const D: usize> Simulation<D> {
                     clock.lap(WAIT);
                 }
                 // Phase 2.
-                {
+                if let Some(pk) = pairs {
+                    // SAFETY: shared access only; writes go through raw views to disjoint entries.
+                    let s = unsafe { &*sim.0 };
+                    if t == 0 {
+                        // SAFETY: the other threads wait for `ready` before reading any dof.
+                        unsafe { s.prescribe(&views) };
+                        ready.store(true, Ordering::Release);
+                        clock.lap(TRACTIONS);
+                    } else if has_prescribed {
+                        wait_until(|| ready.load(Ordering::Acquire) || barrier.is_poisoned());
+                    }
+                    let mode = KernelMode {
+                        break_bonds: true,
+                        energy: s.ledger.energy_now,
+                    };
+                    let schedule = s.body.pairs.as_ref().expect("pair kernels have a schedule");
+                    let k = [inv_rho, damping, dt];
+                    let mut kick_ok = true;
+                    // Fold the reactions of band b's nodes in (all in), then the second half
+                    // kick and the next step's drift, in cache.
+                    // SAFETY (for the callers): band b's nodes are this thread's in this round.
+                    let mut kick_band = |b: usize| unsafe {
+                        for sl in schedule.band_slices(b) {
+                            pk.fold(sl, mode.energy);
+                            kick_ok &= views.kick_and_drift_lanes(&next, k, !fused, sl * LANES);
+                        }
+                    };
+                    // SAFETY (both rounds): a claimed band is this thread's alone, and the bands
+                    // of a round write disjoint entries (`crate::pairs`).
+                    while let Some(claimed) = even_bands.claim(t == 0, CLAIM_PARTS * threads) {
+                        for c in claimed {
+                            unsafe { pk.band(&s.state.u, 2 * c, mode) };
+                            if c == 0 {
+                                kick_band(0);
+                            }
+                        }
+                    }
+                    clock.lap(FORCES);
+                    if !barrier.wait() {
+                        return;
+                    }
+                    clock.lap(WAIT);
+                    while let Some(claimed) = odd_bands.claim(t == 0, CLAIM_PARTS * threads) {
+                        for c in claimed {
+                            let b = 2 * c + 1;
+                            unsafe { pk.band(&s.state.u, b, mode) };
+                            kick_band(b);
+                            if b + 1 < bands {
+                                kick_band(b + 1);
+                            }
+                        }
+                    }
+                    if !kick_ok {
+                        finite.store(false, Ordering::Relaxed);
+                    }
+                    clock.lap(FORCES);
+                } else {
                     // SAFETY: shared access only; writes go through raw views to disjoint entries.
                     let s = unsafe { &*sim.0 };
                     if t == 0 {
@@ -503,6 +566,8 @@ impl<const D: usize> Simulation<D> {
                         }
                     }
                     counter.reset(s.exec.plan.as_ref().map_or(0, |p| p.chunks()));
+                    even_bands.reset(bands.div_ceil(2));
+                    odd_bands.reset(bands / 2);
                     traction_rhs.set_split(s, threads, drift_split.load(Ordering::Relaxed));
                     ready.store(false, Ordering::Relaxed);
                 }

@@ -6,6 +6,7 @@ use crate::bonds::BondStore;
 use crate::fpm::FpmOperator;
 use crate::loads::{BodyLoad, Prescribed};
 use crate::material::PdMaterial;
+use crate::pairs::PairSchedule;
 use crate::switching::Switching;
 
 pub(crate) struct Body<const D: usize> {
@@ -26,6 +27,9 @@ pub(crate) struct Body<const D: usize> {
     /// The bonds and their law (PD nodes), and the FPM operator (FPM nodes).
     pub(crate) pd: Option<(BondStore, PdMaterial)>,
     pub(crate) fpm: Option<FpmOperator>,
+    /// The bands and forward slots of the pair kernel, where every bond is evaluated once
+    /// (`crate::pairs`); None: the directed loop.
+    pub(crate) pairs: Option<PairSchedule>,
     /// Nodes without mass (FPM boundary nodes under traction collocation).
     pub(crate) massless: Vec<bool>,
     /// Node kind: FPM (true) or PD.

@@ -17,6 +17,7 @@ use crate::geometry::NodeCloud;
 use crate::loads::{self, BodyLoad};
 use crate::material::PdMaterial;
 use crate::neighbours::find_families;
+use crate::pairs::PairSchedule;
 use crate::runtime::Executor;
 use crate::switching::Switching;
 
@@ -81,6 +82,12 @@ impl<const D: usize> Simulation<D> {
             .iter()
             .map(|p| vec![0.0; p.nodes.len()])
             .collect();
+        // A pure-PD grid body evaluates each bond once (`crate::pairs`).
+        let pairs = match (&pd, &fpm) {
+            (Some((b, _)), None) => PairSchedule::for_store(b),
+            _ => None,
+        };
+        let reaction_len = pairs.as_ref().map_or(0, |p| p.reaction_len(padded));
         let body = Body {
             n,
             x,
@@ -103,6 +110,7 @@ impl<const D: usize> Simulation<D> {
             dt_stable_fpm,
             pd,
             fpm,
+            pairs,
         };
         let state = State {
             u: initial_field(
@@ -115,6 +123,8 @@ impl<const D: usize> Simulation<D> {
             a: zeros::<D>(padded),
             f: zeros::<D>(padded),
             node_energy: vec![0.0; padded],
+            f_reaction: zeros::<D>(reaction_len),
+            energy_reaction: vec![0.0; reaction_len],
             step: 0,
             time: 0.0,
             massless_old: vec![[0.0; 2]; body.fpm.as_ref().map_or(0, |op| op.massless.len())],

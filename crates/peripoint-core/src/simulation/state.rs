@@ -9,6 +9,10 @@ pub(crate) struct State<const D: usize> {
     pub(crate) f: [Vec<f64>; D],
     /// Strain-energy density [J/m^3] of every node at the last force pass that computed it.
     pub(crate) node_energy: Vec<f64>,
+    /// The partners' shares of the force and energy densities while the pair kernel runs
+    /// (`crate::pairs`), zero between steps; empty without pairs.
+    pub(crate) f_reaction: [Vec<f64>; D],
+    pub(crate) energy_reaction: Vec<f64>,
     /// Steps done and the time reached [s].
     pub(crate) step: u64,
     pub(crate) time: f64,

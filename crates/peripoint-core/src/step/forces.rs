@@ -4,6 +4,7 @@
 use super::verlet::{self, RangeViews};
 use super::{MasslessMotion, Solved};
 use crate::bonds::LANES;
+use crate::pairs::PairKernel;
 use crate::pd::{KernelMode, SliceKernel};
 use crate::simulation::Simulation;
 use crate::switching::Switching;
@@ -117,6 +118,17 @@ impl<const D: usize> Simulation<D> {
     /// # Safety
     /// The caller holds the body exclusively.
     pub(crate) unsafe fn pd_forces(&mut self, mode: KernelMode) {
+        if let Some(pairs) = self.pair_kernel() {
+            // The even bands, then the odd ones, then every node's reactions (`crate::pairs`).
+            let bands = self.body.pairs.as_ref().map_or(0, |p| p.bands());
+            for b in (0..bands).step_by(2).chain((1..bands).step_by(2)) {
+                pairs.band(&self.state.u, b, mode);
+            }
+            for s in 0..self.body.pd.as_ref().map_or(0, |(b, _)| b.slices()) {
+                pairs.fold(s, mode.energy);
+            }
+            return;
+        }
         let Some((store, _)) = self.body.pd.as_mut() else {
             return;
         };
@@ -127,6 +139,22 @@ impl<const D: usize> Simulation<D> {
                 self.pd_slice_forces(&kernel, sl, real, mode, self.switching_front(), false);
             }
         }
+    }
+
+    /// The pair kernel over this body's store and force arrays, where the body evaluates each
+    /// bond once (`crate::pairs`). Valid while those arrays are neither moved nor resized.
+    pub(crate) fn pair_kernel(&mut self) -> Option<PairKernel<D>> {
+        let schedule = self.body.pairs.as_ref()?;
+        let (store, _) = self.body.pd.as_mut()?;
+        let s = &mut self.state;
+        Some(PairKernel::new(
+            store,
+            schedule,
+            &mut s.f,
+            &mut s.node_energy,
+            &mut s.f_reaction,
+            &mut s.energy_reaction,
+        ))
     }
 
     /// `fpm_slice_forces` over every row slice, in order (the reference executor).

@@ -1,0 +1,390 @@
+//! Bond forces a pair at a time (Newton's third law): on a body whose every slice is a
+//! stencil slice (a pure-PD regular grid, `crate::stencil`), each bond is evaluated once, from
+//! its end with the lower index, and its force goes to both ends with opposite signs.
+//!
+//! In the bond-based model the pairwise force density of bond ij is f_ij = w s e_ij with
+//! w = c beta V_j (Silling & Askari 2005); with equal volumes and the same partial-volume
+//! factor and breaking rule at both ends, w_ij = w_ji and f_ji = -f_ij exactly. The kernel
+//! forms the bond as the directed kernel does, xi + (u_j - u_i), and adds f to node i and -f to
+//! node j: half the square roots and divisions of the directed loop, which dominate its cost.
+//! A bond that breaks breaks for both ends in the same step (the directed loop breaks both as
+//! well: the two ends see the same |xi + eta|^2).
+//!
+//! The partner's share goes to a reaction array (`State::f_reaction`) that is folded into the
+//! force once every share of a node is in (`PairKernel::fold`). For the same bits whatever the
+//! thread count, every node receives its shares in a fixed order: the slices are cut into
+//! bands at least as long as the largest forward offset, so a band's pairs reach into itself
+//! and the next band only. All even bands run first (in any order, on any threads: they write
+//! disjoint parts of the reaction array), then all odd ones: a node of an even band gets its
+//! own band's shares and then those of the band before; a node of an odd band the other way
+//! round. An odd band's nodes and the next band's are complete once the odd band has run.
+
+use crate::bonds::{BondStore, LANES};
+use crate::material::BondLaw;
+use crate::pd::KernelMode;
+use crate::simd::F64x8;
+use crate::stencil::GENERAL;
+
+/// Relative tolerance to which the data of a bond's two directed entries must agree (the
+/// stencil tables' own, `crate::stencil`): the pair uses the lower end's.
+const SAME: f64 = 1e-9;
+
+/// Which slots of each stencil the pair kernel visits, and the bands it runs in.
+#[derive(Debug, Clone)]
+pub struct PairSchedule {
+    /// Per stencil, the slots (indices into its table) whose partner lies ahead (offset > 0),
+    /// in the order the kernel visits them: by column offset first, so that consecutive slots
+    /// write rows of the reaction array apart from each other (a store and a load of
+    /// overlapping vectors in a row stall the CPU).
+    forward: Vec<Vec<u32>>,
+    /// Band b holds the slices band_start[b]..band_start[b + 1].
+    band_start: Vec<usize>,
+    /// The largest forward offset: the reaction arrays reach this far past the last node.
+    reach: usize,
+}
+
+impl PairSchedule {
+    /// The schedule of a store whose bonds can all be evaluated as pairs: every node in a lane
+    /// of a stencil slice, every lane PD, and the two directed entries of every bond with the
+    /// same data (weight, length, breaking length, intact). None otherwise: the directed loop
+    /// then runs as it does for any body.
+    pub fn for_store(store: &BondStore) -> Option<PairSchedule> {
+        let st = &store.stencils;
+        let n = store.nodes;
+        let slices = store.slices();
+        if slices == 0 || st.dims == 0 {
+            return None;
+        }
+        let all_stencil_pd = (0..slices).all(|s| {
+            st.of_slice[s] != GENERAL
+                && store.lane_active[s] == u8::MAX
+                && store.lane_node[s * LANES] as usize == s * LANES
+                && (s * LANES + LANES) <= n
+        });
+        if !all_stencil_pd || store.fpm_node[..n].iter().any(|&f| f) {
+            return None;
+        }
+        let tables = st.start.len() - 1;
+        let mut forward = Vec::with_capacity(tables);
+        let mut reach = 0usize;
+        for t in 0..tables {
+            let slots = st.start[t]..st.start[t + 1];
+            let mut ks: Vec<u32> = slots
+                .clone()
+                .filter(|&k| st.offset[k] > 0)
+                .map(|k| (k - slots.start) as u32)
+                .collect();
+            // By x component first, then the others (in nanometres: distinct grid offsets).
+            ks.sort_by_key(|&k| {
+                let slot = slots.start + k as usize;
+                st.bond_vector[slot * st.dims..(slot + 1) * st.dims]
+                    .iter()
+                    .map(|&c| (c * 1e9).round() as i64)
+                    .collect::<Vec<i64>>()
+            });
+            if let Some(&o) = slots.clone().map(|k| &st.offset[k]).max() {
+                reach = reach.max(o.max(0) as usize);
+            }
+            forward.push(ks);
+        }
+        if !Self::symmetric(store) {
+            return None;
+        }
+        // Bands of at least `reach` nodes (whole slices), and at least 16 slices.
+        let band = (reach.div_ceil(LANES)).max(16);
+        let mut band_start: Vec<usize> = (0..slices).step_by(band).collect();
+        band_start.push(slices);
+        // A short last band joins the one before (it still spans the reach).
+        if band_start.len() > 2 && slices - band_start[band_start.len() - 2] < band {
+            band_start.remove(band_start.len() - 2);
+        }
+        Some(PairSchedule {
+            forward,
+            band_start,
+            reach,
+        })
+    }
+
+    /// Whether each bond's two directed entries carry the same data (to SAME), so that one
+    /// evaluation serves both ends. Reverse slots are found once per (slot, partner slice).
+    fn symmetric(store: &BondStore) -> bool {
+        let st = &store.stencils;
+        let mut reverse: std::collections::HashMap<(usize, usize), Option<usize>> =
+            std::collections::HashMap::new();
+        let close = |a: f64, b: f64| a == b || (a - b).abs() <= SAME * a.abs().max(b.abs());
+        // Consecutive lanes mostly share the partner slice: the last lookup, kept.
+        let mut last: Option<((usize, usize), Option<usize>)> = None;
+        for s in 0..store.slices() {
+            let t = st.of_slice[s] as usize;
+            let t0 = st.start[t];
+            let start = store.slice_start[s];
+            for k in 0..(st.start[t + 1] - t0) {
+                let o = st.offset[t0 + k];
+                if o <= 0 {
+                    continue;
+                }
+                let row = (start + k * LANES) / LANES;
+                for l in 0..LANES {
+                    if store.in_family[row] & (1 << l) == 0 {
+                        continue;
+                    }
+                    let i = s * LANES + l;
+                    let j = (i as isize + o) as usize;
+                    let sj = j / LANES;
+                    let tj = st.of_slice[sj] as usize;
+                    // The slot of j's stencil with offset -o, the same for every lane of sj.
+                    let kr = match last {
+                        Some((key, kr)) if key == (t0 + k, tj) => kr,
+                        _ => {
+                            let kr = *reverse.entry((t0 + k, tj)).or_insert_with(|| {
+                                let r = st.start[tj]..st.start[tj + 1];
+                                r.clone().position(|q| st.offset[q] == -o)
+                            });
+                            last = Some(((t0 + k, tj), kr));
+                            kr
+                        }
+                    };
+                    let Some(kr) = kr else {
+                        return false;
+                    };
+                    let (a, b) = (t0 + k, st.start[tj] + kr);
+                    let er = store.slice_start[sj] + kr * LANES + j % LANES;
+                    let intact = store.is_intact(start + k * LANES + l);
+                    let same = store.in_family[er / LANES] & (1 << (j % LANES)) != 0
+                        && intact == store.is_intact(er)
+                        && (!intact
+                            || close(st.inv_length[a], st.inv_length[b])
+                                && close(st.weight[a], st.weight[b])
+                                && st.break_length2[a].is_finite()
+                                    == st.break_length2[b].is_finite()
+                                && close(st.break_length2[a], st.break_length2[b]));
+                    if !same {
+                        return false;
+                    }
+                }
+            }
+        }
+        true
+    }
+
+    pub fn bands(&self) -> usize {
+        self.band_start.len() - 1
+    }
+
+    /// The slices of band b.
+    pub fn band_slices(&self, b: usize) -> std::ops::Range<usize> {
+        self.band_start[b]..self.band_start[b + 1]
+    }
+
+    /// The length of a reaction array for `padded` nodes: the partners of the last slices'
+    /// padding lanes lie up to `reach` beyond.
+    pub fn reaction_len(&self, padded: usize) -> usize {
+        padded + self.reach + LANES
+    }
+}
+
+/// Raw views for the pair kernel's writes, valid while the arrays are neither moved nor
+/// resized. A band's writes reach its own nodes and the next band's only (module doc).
+pub struct PairKernel<const D: usize> {
+    store: *const BondStore,
+    schedule: *const PairSchedule,
+    force: [*mut f64; D],
+    energy: *mut f64,
+    reaction: [*mut f64; D],
+    reaction_energy: *mut f64,
+    intact: *mut u8,
+    breakable: *mut u8,
+    broken: *mut u32,
+    dissipated: *mut f64,
+}
+unsafe impl<const D: usize> Sync for PairKernel<D> {}
+unsafe impl<const D: usize> Send for PairKernel<D> {}
+
+impl<const D: usize> PairKernel<D> {
+    pub fn new(
+        store: &mut BondStore,
+        schedule: &PairSchedule,
+        force: &mut [Vec<f64>; D],
+        energy: &mut [f64],
+        reaction: &mut [Vec<f64>; D],
+        reaction_energy: &mut [f64],
+    ) -> Self {
+        let padded = store.padded_nodes();
+        let len = schedule.reaction_len(padded);
+        for d in 0..D {
+            assert!(force[d].len() == padded && reaction[d].len() == len);
+        }
+        assert!(energy.len() == padded || energy.is_empty());
+        assert!(reaction_energy.len() == len || energy.is_empty());
+        PairKernel {
+            store: store as *const BondStore,
+            schedule: schedule as *const PairSchedule,
+            force: std::array::from_fn(|d| force[d].as_mut_ptr()),
+            energy: energy.as_mut_ptr(),
+            reaction: std::array::from_fn(|d| reaction[d].as_mut_ptr()),
+            reaction_energy: reaction_energy.as_mut_ptr(),
+            intact: store.state.intact.as_mut_ptr(),
+            breakable: store.state.breakable.as_mut_ptr(),
+            broken: store.broken.as_mut_ptr(),
+            dissipated: store.dissipated.as_mut_ptr(),
+        }
+    }
+
+    /// The pairs of every slice of band b, in order.
+    ///
+    /// # Safety
+    /// No other thread runs band b, b - 1 or b + 1 meanwhile (the even bands, then the odd
+    /// ones); `u` is padded; with energy, the kernel was built with energy arrays.
+    pub unsafe fn band(&self, u: &[Vec<f64>; D], b: usize, mode: KernelMode) {
+        let store = &*self.store;
+        let schedule = &*self.schedule;
+        for s in schedule.band_slices(b) {
+            crate::with_law!(store.law, law => match (mode.break_bonds, mode.energy) {
+                (true, false) => self.slice::<true, false, _>(law, u, s),
+                (true, true) => self.slice::<true, true, _>(law, u, s),
+                (false, false) => self.slice::<false, false, _>(law, u, s),
+                (false, true) => self.slice::<false, true, _>(law, u, s),
+            })
+        }
+    }
+
+    /// Add the reactions gathered for slice s's nodes to their forces (and energies), and
+    /// clear them for the next step.
+    ///
+    /// # Safety
+    /// Every share of these nodes is in (module doc), and no other thread touches them.
+    #[inline(always)]
+    pub unsafe fn fold(&self, s: usize, energy: bool) {
+        let first = s * LANES;
+        for d in 0..D {
+            let (f, r) = (self.force[d].add(first), self.reaction[d].add(first));
+            (F64x8::load(f) + F64x8::load(r)).store(f);
+            F64x8::zero().store(r);
+        }
+        if energy {
+            let (e, r) = (self.energy.add(first), self.reaction_energy.add(first));
+            (F64x8::load(e) + F64x8::load(r)).store(e);
+            F64x8::zero().store(r);
+        }
+    }
+
+    /// The forward pairs of slice s: their force on its 8 nodes (stored), the reactions on
+    /// the partners (added), and the bonds that break (both ends).
+    #[inline(always)]
+    unsafe fn slice<const BREAK: bool, const ENERGY: bool, L: BondLaw>(
+        &self,
+        law: L,
+        u: &[Vec<f64>; D],
+        s: usize,
+    ) {
+        let store = &*self.store;
+        let st = &store.stencils;
+        let t = *st.of_slice.get_unchecked(s) as usize;
+        let table = *st.start.get_unchecked(t);
+        let start = *store.slice_start.get_unchecked(s);
+        let first = s * LANES;
+        let own_u: [F64x8; D] = std::array::from_fn(|d| F64x8::load(u[d].as_ptr().add(first)));
+        let mut acc = [F64x8::zero(); D];
+        let mut energy = F64x8::zero();
+        let mut newly = [0u32; LANES];
+        let schedule = &*self.schedule;
+        for &k in schedule.forward.get_unchecked(t) {
+            let k = k as usize;
+            let slot = table + k;
+            let j0 = first.wrapping_add(*st.offset.get_unchecked(slot) as usize);
+            let row = start / LANES + k;
+            let mut bits = *self.intact.add(row);
+            // xi + (u_j - u_i), as the directed kernel forms it; only intact bonds load their
+            // partner (at a grid edge a lane without the bond may point outside the arrays).
+            let y: [F64x8; D] = std::array::from_fn(|d| {
+                F64x8::splat(*st.bond_vector.get_unchecked(D * slot + d))
+                    + (F64x8::maskz_load(bits, u[d].as_ptr().wrapping_add(j0)) - own_u[d])
+            });
+            let mut r2 = y[0] * y[0];
+            for d in 1..D {
+                r2 = y[d].mul_add(y[d], r2);
+            }
+            let il = *st.inv_length.get_unchecked(slot);
+            let wk = *st.weight.get_unchecked(slot);
+            if BREAK {
+                let over = r2.gt(F64x8::splat(*st.break_length2.get_unchecked(slot))) & bits;
+                if over != 0 {
+                    self.break_pairs(law, store, s, k, j0, over, r2, il, wk, &mut newly);
+                    bits &= !over;
+                }
+            }
+            let inv_r = r2.inv_sqrt();
+            let fs = law.force_factor_lanes(bits, wk, il, inv_r);
+            for d in 0..D {
+                let f = fs * y[d];
+                acc[d] = acc[d] + f;
+                let r = self.reaction[d].add(j0);
+                (F64x8::load(r) - f).store(r);
+            }
+            if ENERGY {
+                // Both ends hold w s^2 |xi| / 4 of the bond (equal weights).
+                let stretch = (r2 * inv_r).mul_add(F64x8::splat(il), F64x8::splat(-1.0));
+                let e = law.energy_density_lanes(bits, wk, stretch, il);
+                energy = energy + e;
+                let r = self.reaction_energy.add(j0);
+                (F64x8::load(r) + e).store(r);
+            }
+        }
+        for d in 0..D {
+            acc[d].store(self.force[d].add(first));
+        }
+        if ENERGY {
+            energy.store(self.energy.add(first));
+        }
+        if BREAK {
+            for (l, &k) in newly.iter().enumerate() {
+                *self.broken.add(first + l) += k;
+            }
+        }
+    }
+
+    /// Break the bonds of lanes `over` in forward slot k of slice s, at both ends: the bond
+    /// law's crossing (PMB: the bond breaks, dissipating its energy at each end), the intact
+    /// and breakable bits of both directed entries, the broken counts.
+    #[allow(clippy::too_many_arguments)]
+    #[cold]
+    unsafe fn break_pairs<L: BondLaw>(
+        &self,
+        law: L,
+        store: &BondStore,
+        s: usize,
+        k: usize,
+        j0: usize,
+        over: u8,
+        r2: F64x8,
+        il: f64,
+        wk: f64,
+        newly: &mut [u32; LANES],
+    ) {
+        let r2 = r2.to_array();
+        let start = store.slice_start[s];
+        for l in (0..LANES).filter(|&l| over & (1 << l) != 0) {
+            let (i, j) = (s * LANES + l, j0 + l);
+            let (mut w, mut t2) = (wk, f64::INFINITY);
+            let c = law.cross(&mut w, &mut t2, r2[l], il);
+            // The bond's weight is now zero and it never breaks again: the cleared intact and
+            // breakable bits of both entries say so (a stencil bond's data is its slot's).
+            debug_assert!(
+                c.broke && w == 0.0 && t2 == f64::INFINITY,
+                "a stencil slice's bond law only breaks bonds"
+            );
+            let e = start + k * LANES + l;
+            let er = store
+                .reverse_entry(j, i)
+                .expect("pair schedules hold symmetric families (`PairSchedule::symmetric`)");
+            for (entry, node) in [(e, i), (er, j)] {
+                let (row, bit) = (entry / LANES, !(1u8 << (entry % LANES)));
+                *self.intact.add(row) &= bit;
+                *self.breakable.add(row) &= bit;
+                *self.dissipated.add(node) += c.dissipated;
+            }
+            newly[l] += 1;
+            *self.broken.add(j) += 1;
+        }
+    }
+}
