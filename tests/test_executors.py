@@ -20,14 +20,19 @@ QUIET = {"output.vtu": False, "output.damage_png": False}
 
 # (example, end time [s], what the run must show: bonds broken, nodes switched)
 BODIES = [
-    ("ha_bobaru_2010_coarse.toml", 30e-6, "breaks"),  # all PD: each bond once (pairs)
+    ("ha_bobaru_2010_coarse.toml", 30e-6, "breaks"),  # all PD, rows of 100 nodes: directed
+    ("ha_bobaru_2010_coarse.toml@80x32", 30e-6, "breaks"),  # all PD, rows of 80: pairs
     ("fpm_plate_dynamic.toml", None, "fpm"),  # all FPM, massless traction edges
     ("ha_bobaru_2010_model1.toml", 30e-6, "breaks"),  # fixed coupling
     ("ha_bobaru_2010_model2.toml", 30e-6, "switches"),  # adaptive, stretch measure
     ("ha_bobaru_2010_model3.toml", 30e-6, "switches"),  # adaptive, its own settings
 ]
-# The bodies whose bonds are evaluated a pair at a time (crate::pairs): pure PD on a grid.
-PAIRS = {"ha_bobaru_2010_coarse.toml"}
+# Other grids of an example: the coarse plate at dx = 1.25 mm (delta = 3 dx), whose rows of 80
+# nodes make every slice a stencil slice.
+GRIDS = {"80x32": {"discretization.spacing": 1.25e-3, "discretization.horizon": 3.75e-3}}
+# The bodies whose bonds are evaluated a pair at a time (crate::pairs): pure PD on a grid whose
+# rows fill whole slices of 8 nodes.
+PAIRS = {"ha_bobaru_2010_coarse.toml@80x32"}
 
 
 def _state(engine):
@@ -41,10 +46,11 @@ def _state(engine):
 
 
 def _build(example, end, threads):
-    settings = dict(QUIET, **{"run.threads": threads})
+    name, _, grid = example.partition("@")
+    settings = dict(QUIET, **{"run.threads": threads}, **GRIDS.get(grid, {}))
     if end is not None:
         settings["time.end"] = end
-    return build_engine(load_case(EXAMPLES / example, **settings))
+    return build_engine(load_case(EXAMPLES / name, **settings))
 
 
 @pytest.mark.parametrize(("example", "end", "shows"), BODIES, ids=[b[0] for b in BODIES])

@@ -1,5 +1,6 @@
 //! Bond forces a pair at a time (Newton's third law): on a body whose every slice is a
-//! stencil slice (a pure-PD regular grid, `crate::stencil`), each bond is evaluated once, from
+//! stencil slice (a pure-PD regular grid whose rows hold whole slices, `crate::stencil`; a row
+//! of 100 nodes leaves slices across two rows, which are not), each bond is evaluated once, from
 //! its end with the lower index, and its force goes to both ends with opposite signs.
 //!
 //! In the bond-based model the pairwise force density of bond ij is f_ij = w s e_ij with
