@@ -70,30 +70,55 @@ pub fn regular_grid_2d(
     centring: Centring,
     thickness: f64,
 ) -> (NodeCloud<2>, [f64; 2]) {
-    // The case schema checks these: `geometry.x` / `geometry.y` are increasing ranges,
-    // `discretization.nodes` at least 2 a side (or a spacing dividing the plate), and
-    // `geometry.thickness` positive.
-    let fewest = if centring == Centring::Vertex { 2 } else { 1 };
-    debug_assert!(hi[0] > lo[0] && hi[1] > lo[1] && counts[0].min(counts[1]) >= fewest);
+    // The case schema checks `geometry.thickness`: positive.
     debug_assert!(thickness.is_finite() && thickness > 0.0);
-    let spacing: [f64; 2] = std::array::from_fn(|d| match centring {
+    regular_grid(lo, hi, counts, centring, thickness)
+}
+
+/// A regular 3D grid over the box [lo, hi], `counts` nodes per axis, node volume dx*dy*dz.
+/// Node order is x fastest, then y, then z: a row of x is contiguous, as in 2D.
+pub fn regular_grid_3d(
+    lo: [f64; 3],
+    hi: [f64; 3],
+    counts: [usize; 3],
+    centring: Centring,
+) -> (NodeCloud<3>, [f64; 3]) {
+    regular_grid(lo, hi, counts, centring, 1.0)
+}
+
+/// The grid of either dimension: node volume the product of the spacings times `depth` (the
+/// thickness of a 2D plate, 1 in 3D).
+fn regular_grid<const D: usize>(
+    lo: [f64; D],
+    hi: [f64; D],
+    counts: [usize; D],
+    centring: Centring,
+    depth: f64,
+) -> (NodeCloud<D>, [f64; D]) {
+    // The case schema checks these: `geometry.x` / `geometry.y` (/ `geometry.z`) are increasing
+    // ranges, `discretization.nodes` at least 2 a side (or a spacing dividing the body).
+    let fewest = if centring == Centring::Vertex { 2 } else { 1 };
+    debug_assert!((0..D).all(|d| hi[d] > lo[d] && counts[d] >= fewest));
+    let spacing: [f64; D] = std::array::from_fn(|d| match centring {
         Centring::Cell => (hi[d] - lo[d]) / counts[d] as f64,
         Centring::Vertex => (hi[d] - lo[d]) / (counts[d] - 1) as f64,
     });
     let offset = if centring == Centring::Cell { 0.5 } else { 0.0 };
-    let n = counts[0] * counts[1];
-    let mut xs = Vec::with_capacity(n);
-    let mut ys = Vec::with_capacity(n);
-    for j in 0..counts[1] {
-        for i in 0..counts[0] {
-            xs.push(lo[0] + (i as f64 + offset) * spacing[0]);
-            ys.push(lo[1] + (j as f64 + offset) * spacing[1]);
+    let n: usize = counts.iter().product();
+    let mut coords: [Vec<f64>; D] = std::array::from_fn(|_| Vec::with_capacity(n));
+    for k in 0..n {
+        // The grid index of node k along each axis, x fastest.
+        let mut rest = k;
+        for d in 0..D {
+            let i = rest % counts[d];
+            rest /= counts[d];
+            coords[d].push(lo[d] + (i as f64 + offset) * spacing[d]);
         }
     }
-    let vol = spacing[0] * spacing[1] * thickness;
+    let vol = spacing.iter().product::<f64>() * depth;
     (
         NodeCloud {
-            coords: [xs, ys],
+            coords,
             volumes: vec![vol; n],
         },
         spacing,
@@ -155,6 +180,55 @@ impl CrackSurface<2> for Segment {
     }
 }
 
+/// A planar rectangle in 3D: the points corner + s a + t b, 0 <= s, t <= 1, with edges a and b
+/// at right angles (a notch plane: through the thickness, or stopping inside the body).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rectangle {
+    pub corner: [f64; 3],
+    pub edges: [[f64; 3]; 2],
+}
+
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+impl Rectangle {
+    /// The plane's normal a x b (not normalised).
+    fn normal(&self) -> [f64; 3] {
+        let [a, b] = self.edges;
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    }
+}
+
+impl CrackSurface<3> for Rectangle {
+    /// The bond's end points lie strictly on opposite sides of the rectangle's plane and the
+    /// crossing point lies in the closed rectangle, up to a relative tolerance of 1e-9 of each
+    /// edge: the rule of `Segment` (a bond through the rectangle's edge counts as cut, the
+    /// same way for every bond).
+    fn cuts(&self, a: [f64; 3], b: [f64; 3]) -> bool {
+        let n = self.normal();
+        let (da, db) = (dot(n, sub(a, self.corner)), dot(n, sub(b, self.corner)));
+        if !(da * db < 0.0) {
+            return false;
+        }
+        let t = da / (da - db);
+        let x: [f64; 3] = std::array::from_fn(|d| a[d] + t * (b[d] - a[d]));
+        let r = sub(x, self.corner);
+        self.edges.iter().all(|&e| {
+            let s = dot(r, e) / dot(e, e);
+            (-1e-9..=1.0 + 1e-9).contains(&s)
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -175,6 +249,49 @@ mod tests {
         assert!((h[1] - 0.04 / 41.0).abs() < 1e-15);
         assert!((c.coords[0][100] - 0.1).abs() < 1e-15);
         assert!((c.coords[1][4241] - 0.04).abs() < 1e-15);
+    }
+
+    #[test]
+    fn box_grid_of_the_3d_benchmark() {
+        // The coarse 3D plate of Ha & Bobaru: 100 x 40 x 2 mm at dx = 0.5 mm.
+        let (c, h) = regular_grid_3d(
+            [0.0, 0.0, 0.0],
+            [0.1, 0.04, 0.002],
+            [200, 80, 4],
+            Centring::Cell,
+        );
+        assert_eq!(c.len(), 64_000);
+        assert!(h.iter().all(|&s| (s - 0.5e-3).abs() < 1e-15));
+        assert!((c.volumes[0] - 0.125e-9).abs() < 1e-22);
+        // x fastest, then y, then z.
+        assert!((c.coords[0][1] - 0.75e-3).abs() < 1e-15);
+        assert!((c.coords[1][200] - 0.75e-3).abs() < 1e-15);
+        assert!((c.coords[2][200 * 80] - 0.75e-3).abs() < 1e-15);
+        assert!((c.coords[2][63_999] - 1.75e-3).abs() < 1e-15);
+    }
+
+    #[test]
+    fn rectangle_crossing() {
+        // A through-thickness notch plane y = 0.02 for x in [0, 0.05], z in [0, 0.002].
+        let notch = Rectangle {
+            corner: [0.0, 0.02, 0.0],
+            edges: [[0.05, 0.0, 0.0], [0.0, 0.0, 0.002]],
+        };
+        assert!(notch.cuts([0.01, 0.019, 0.001], [0.01, 0.021, 0.001]));
+        assert!(notch.cuts([0.01, 0.021, 0.0015], [0.011, 0.019, 0.0005]));
+        // Past the tip, beside the plane, or not crossing it.
+        assert!(!notch.cuts([0.051, 0.019, 0.001], [0.052, 0.021, 0.001]));
+        assert!(!notch.cuts([0.01, 0.021, 0.001], [0.02, 0.022, 0.001]));
+        // Through the tip line, whichever way round (the closed rectangle).
+        assert!(notch.cuts([0.0499, 0.0199, 0.001], [0.0501, 0.0201, 0.001]));
+        assert!(notch.cuts([0.0501, 0.0201, 0.001], [0.0499, 0.0199, 0.001]));
+        // A notch that stops inside the thickness (z up to 1 mm) lets a bond below it pass.
+        let part = Rectangle {
+            corner: [0.0, 0.02, 0.0],
+            edges: [[0.05, 0.0, 0.0], [0.0, 0.0, 0.001]],
+        };
+        assert!(part.cuts([0.01, 0.019, 0.0005], [0.01, 0.021, 0.0005]));
+        assert!(!part.cuts([0.01, 0.019, 0.0015], [0.01, 0.021, 0.0015]));
     }
 
     #[test]

@@ -48,6 +48,31 @@ impl Pmb {
         }
     }
 
+    /// 3D constants from E and G0 (Silling & Askari 2005), bond-based PD fixing nu = 1/4:
+    /// with the bulk modulus K = E / (3 (1 - 2 nu)) = 2E/3, c = 18K/(pi delta^4) = 12E/(pi
+    /// delta^4) and s0 = sqrt(5 G0 / (9 K delta)) = sqrt(5 G0 / (6 E delta)), such that breaking
+    /// every bond across a unit crack area takes G0 (`fracture_energy_3d`). The case schema
+    /// refuses any other Poisson ratio for PD in 3D.
+    pub fn three_d(youngs: f64, fracture_energy: f64, horizon: f64) -> Self {
+        debug_assert!(
+            [youngs, fracture_energy, horizon]
+                .iter()
+                .all(|x| x.is_finite() && *x > 0.0),
+            "PMB constants from non-positive inputs"
+        );
+        let bulk = 2.0 * youngs / 3.0;
+        Pmb {
+            micromodulus: 18.0 * bulk / (PI * horizon.powi(4)),
+            critical_stretch: (5.0 * fracture_energy / (9.0 * bulk * horizon)).sqrt(),
+        }
+    }
+
+    /// Fracture energy implied by (c, s0) in 3D: G0 = pi c s0^2 delta^5 / 10, the work of
+    /// breaking the bonds across a unit crack area (Silling & Askari 2005).
+    pub fn fracture_energy_3d(&self, horizon: f64) -> f64 {
+        PI * self.micromodulus * self.critical_stretch.powi(2) * horizon.powi(5) / 10.0
+    }
+
     /// Fracture energy implied by (c, s0) in 2D: G0 = c h s0^2 delta^4 / 4, the work of breaking
     /// the bonds across a unit crack length, each taking c s0^2 |xi| / 2 (Ha & Bobaru 2010).
     pub fn fracture_energy_2d(&self, thickness: f64, horizon: f64) -> f64 {
@@ -106,5 +131,15 @@ mod tests {
         assert!((m.critical_stretch / 2.0934e-3 - 1.0).abs() < 1e-4);
         // The fracture-energy identity recovers G0.
         assert!((m.fracture_energy_2d(1.0, 1e-3) / 204.0 - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn three_d_constants_match_the_closed_forms() {
+        // Duran 50 at delta = 1 mm: c = 12E/(pi delta^4) (the 3D row of SPEC 1.2, PeriLab's
+        // table) = 2.4828e23 N/m^6, s0 = sqrt(5 G0/(6 E delta)) = 1.6172e-3, evaluated by hand.
+        let m = Pmb::three_d(65e9, 204.0, 1e-3);
+        assert!((m.micromodulus / 2.4828e23 - 1.0).abs() < 1e-4);
+        assert!((m.critical_stretch / 1.6172e-3 - 1.0).abs() < 1e-4);
+        assert!((m.fracture_energy_3d(1e-3) / 204.0 - 1.0).abs() < 1e-12);
     }
 }
