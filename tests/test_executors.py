@@ -20,19 +20,18 @@ QUIET = {"output.vtu": False, "output.damage_png": False}
 
 # (example, end time [s], what the run must show: bonds broken, nodes switched)
 BODIES = [
-    ("ha_bobaru_2010_coarse.toml", 30e-6, "breaks"),  # all PD, rows of 100 nodes: directed
-    ("ha_bobaru_2010_coarse.toml@80x32", 30e-6, "breaks"),  # all PD, rows of 80: pairs
+    ("ha_bobaru_2010_coarse.toml", 30e-6, "breaks"),  # all PD, pairs, general slices too
+    ("ha_bobaru_2010_coarse.toml@80x32", 30e-6, "breaks"),  # all PD, pairs, stencils only
     ("fpm_plate_dynamic.toml", None, "fpm"),  # all FPM, massless traction edges
     ("ha_bobaru_2010_model1.toml", 30e-6, "breaks"),  # fixed coupling
     ("ha_bobaru_2010_model2.toml", 30e-6, "switches"),  # adaptive, stretch measure
     ("ha_bobaru_2010_model3.toml", 30e-6, "switches"),  # adaptive, its own settings
 ]
 # Other grids of an example: the coarse plate at dx = 1.25 mm (delta = 3 dx), whose rows of 80
-# nodes make every slice a stencil slice.
+# nodes make every slice a stencil slice (rows of 100 leave slices across two rows, general).
 GRIDS = {"80x32": {"discretization.spacing": 1.25e-3, "discretization.horizon": 3.75e-3}}
-# The bodies whose bonds are evaluated a pair at a time (crate::pairs): pure PD on a grid whose
-# rows fill whole slices of 8 nodes.
-PAIRS = {"ha_bobaru_2010_coarse.toml@80x32"}
+# The bodies whose bonds are evaluated a pair at a time (crate::pairs): the pure-PD ones.
+PAIRS = {"ha_bobaru_2010_coarse.toml", "ha_bobaru_2010_coarse.toml@80x32"}
 
 
 def _state(engine):

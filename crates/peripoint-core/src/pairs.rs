@@ -1,7 +1,8 @@
-//! Bond forces a pair at a time (Newton's third law): on a body whose every slice is a
-//! stencil slice (a pure-PD regular grid whose rows hold whole slices, `crate::stencil`; a row
-//! of 100 nodes leaves slices across two rows, which are not), each bond is evaluated once, from
-//! its end with the lower index, and its force goes to both ends with opposite signs.
+//! Bond forces a pair at a time (Newton's third law): on a pure-PD body (every node PD, no FPM,
+//! a bond law that only breaks bonds), each bond is evaluated once, from its end with the lower
+//! index, and its force goes to both ends with opposite signs. Stencil slices (`crate::stencil`)
+//! take their forward slots (offset > 0); general slices, the entries whose partner has the
+//! higher index.
 //!
 //! In the bond-based model the pairwise force density of bond ij is f_ij = w s e_ij with
 //! w = c beta V_j (Silling & Askari 2005); with equal volumes and the same partial-volume
@@ -45,24 +46,23 @@ pub struct PairSchedule {
 }
 
 impl PairSchedule {
-    /// The schedule of a store whose bonds can all be evaluated as pairs: every node in a lane
-    /// of a stencil slice, every lane PD, and the two directed entries of every bond with the
-    /// same data (weight, length, breaking length, intact). None otherwise: the directed loop
-    /// then runs as it does for any body.
+    /// The schedule of a store whose bonds can all be evaluated as pairs: every node PD and in
+    /// the lane of its index (slice s holds the nodes 8s..8s+8), a law whose weights only
+    /// change to zero, and the two directed entries of every bond with the same data (weight,
+    /// length, breaking length, intact). None otherwise: the directed loop then runs as it
+    /// does for any body.
     pub fn for_store(store: &BondStore) -> Option<PairSchedule> {
         let st = &store.stencils;
         let n = store.nodes;
         let slices = store.slices();
-        if slices == 0 || st.dims == 0 {
+        if slices == 0 || !store.law.weights_change_only_to_zero() {
             return None;
         }
-        let all_stencil_pd = (0..slices).all(|s| {
-            st.of_slice[s] != GENERAL
-                && store.lane_active[s] == u8::MAX
-                && store.lane_node[s * LANES] as usize == s * LANES
-                && (s * LANES + LANES) <= n
+        let pd_in_order = (0..slices).all(|s| {
+            store.lane_active[s] == u8::MAX
+                && (0..LANES).all(|l| store.lane_node[s * LANES + l] as usize == s * LANES + l)
         });
-        if !all_stencil_pd || store.fpm_node[..n].iter().any(|&f| f) {
+        if !pd_in_order || store.fpm_node[..n].iter().any(|&f| f) {
             return None;
         }
         let tables = st.start.len() - 1;
@@ -88,7 +88,17 @@ impl PairSchedule {
             }
             forward.push(ks);
         }
-        if !Self::symmetric(store) {
+        // General slices: the entries whose partner lies ahead.
+        for sl in (0..slices).filter(|&sl| st.of_slice[sl] == GENERAL) {
+            let (start, end) = (store.slice_start[sl], store.slice_start[sl + 1]);
+            for e in start..end {
+                let (i, j) = (sl * LANES + (e - start) % LANES, store.partner_of(e));
+                if i < n && j < n && j > i {
+                    reach = reach.max(j - i);
+                }
+            }
+        }
+        if !Self::symmetric(store) || !Self::general_symmetric(store) {
             return None;
         }
         // Bands of at least `reach` nodes (whole slices), and at least 16 slices.
@@ -115,7 +125,7 @@ impl PairSchedule {
         let close = |a: f64, b: f64| a == b || (a - b).abs() <= SAME * a.abs().max(b.abs());
         // Consecutive lanes mostly share the partner slice: the last lookup, kept.
         let mut last: Option<((usize, usize), Option<usize>)> = None;
-        for s in 0..store.slices() {
+        for s in (0..store.slices()).filter(|&s| st.of_slice[s] != GENERAL) {
             let t = st.of_slice[s] as usize;
             let t0 = st.start[t];
             let start = store.slice_start[s];
@@ -132,6 +142,12 @@ impl PairSchedule {
                     let i = s * LANES + l;
                     let j = (i as isize + o) as usize;
                     let sj = j / LANES;
+                    if st.of_slice[sj] == GENERAL {
+                        if !Self::same_data(store, start + k * LANES + l, j, i) {
+                            return false;
+                        }
+                        continue;
+                    }
                     let tj = st.of_slice[sj] as usize;
                     // The slot of j's stencil with offset -o, the same for every lane of sj.
                     let kr = match last {
@@ -168,6 +184,42 @@ impl PairSchedule {
         true
     }
 
+    /// `symmetric` for the forward entries of the general slices (a few per grid row, or most
+    /// slices of a body off the grid): each against its reverse, found in the family of j.
+    fn general_symmetric(store: &BondStore) -> bool {
+        let n = store.nodes;
+        (0..store.slices())
+            .filter(|&s| store.stencils.of_slice[s] == GENERAL)
+            .all(|s| {
+                let (start, end) = (store.slice_start[s], store.slice_start[s + 1]);
+                (start..end).all(|e| {
+                    let (i, j) = (s * LANES + (e - start) % LANES, store.partner_of(e));
+                    !(i < n
+                        && j < n
+                        && j > i
+                        && store.in_family[e / LANES] & (1 << (e % LANES)) != 0)
+                        || Self::same_data(store, e, j, i)
+                })
+            })
+    }
+
+    /// Whether entry e (a bond of node i to j) and the entry of j's family back to i carry the
+    /// same data, to SAME.
+    fn same_data(store: &BondStore, e: usize, j: usize, i: usize) -> bool {
+        let close = |a: f64, b: f64| a == b || (a - b).abs() <= SAME * a.abs().max(b.abs());
+        let Some(r) = store.reverse_entry(j, i) else {
+            return false;
+        };
+        let (intact, back) = (store.is_intact(e), store.is_intact(r));
+        let (b2, r2) = (store.break_length2_of(e), store.break_length2_of(r));
+        intact == back
+            && (!intact
+                || close(store.inv_length_of(e), store.inv_length_of(r))
+                    && close(store.weight_of(e), store.weight_of(r))
+                    && b2.is_finite() == r2.is_finite()
+                    && close(b2, r2))
+    }
+
     pub fn bands(&self) -> usize {
         self.band_start.len() - 1
     }
@@ -197,6 +249,9 @@ pub struct PairKernel<const D: usize> {
     breakable: *mut u8,
     broken: *mut u32,
     dissipated: *mut f64,
+    /// The per-entry weights and breaking lengths of the general slices.
+    weight: *mut f64,
+    break_length2: *mut f64,
 }
 unsafe impl<const D: usize> Sync for PairKernel<D> {}
 unsafe impl<const D: usize> Send for PairKernel<D> {}
@@ -228,6 +283,8 @@ impl<const D: usize> PairKernel<D> {
             breakable: store.state.breakable.as_mut_ptr(),
             broken: store.broken.as_mut_ptr(),
             dissipated: store.dissipated.as_mut_ptr(),
+            weight: store.state.weight.as_mut_ptr(),
+            break_length2: store.state.break_length2.as_mut_ptr(),
         }
     }
 
@@ -236,16 +293,33 @@ impl<const D: usize> PairKernel<D> {
     /// # Safety
     /// No other thread runs band b, b - 1 or b + 1 meanwhile (the even bands, then the odd
     /// ones); `u` is padded; with energy, the kernel was built with energy arrays.
-    pub unsafe fn band(&self, u: &[Vec<f64>; D], b: usize, mode: KernelMode) {
+    pub unsafe fn band(&self, x: &[Vec<f64>; D], u: &[Vec<f64>; D], b: usize, mode: KernelMode) {
         let store = &*self.store;
         let schedule = &*self.schedule;
         for s in schedule.band_slices(b) {
             crate::with_law!(store.law, law => match (mode.break_bonds, mode.energy) {
-                (true, false) => self.slice::<true, false, _>(law, u, s),
-                (true, true) => self.slice::<true, true, _>(law, u, s),
-                (false, false) => self.slice::<false, false, _>(law, u, s),
-                (false, true) => self.slice::<false, true, _>(law, u, s),
+                (true, false) => self.slice::<true, false, _>(law, x, u, s),
+                (true, true) => self.slice::<true, true, _>(law, x, u, s),
+                (false, false) => self.slice::<false, false, _>(law, x, u, s),
+                (false, true) => self.slice::<false, true, _>(law, x, u, s),
             })
+        }
+    }
+
+    /// Slice s by its kind: a stencil slice or a general one.
+    #[inline(always)]
+    unsafe fn slice<const BREAK: bool, const ENERGY: bool, L: BondLaw>(
+        &self,
+        law: L,
+        x: &[Vec<f64>; D],
+        u: &[Vec<f64>; D],
+        s: usize,
+    ) {
+        let store = &*self.store;
+        if *store.stencils.of_slice.get_unchecked(s) == GENERAL {
+            self.general_slice::<BREAK, ENERGY, L>(law, x, u, s)
+        } else {
+            self.stencil_slice::<BREAK, ENERGY, L>(law, u, s)
         }
     }
 
@@ -269,10 +343,10 @@ impl<const D: usize> PairKernel<D> {
         }
     }
 
-    /// The forward pairs of slice s: their force on its 8 nodes (stored), the reactions on
-    /// the partners (added), and the bonds that break (both ends).
+    /// The forward pairs of stencil slice s: their force on its 8 nodes (stored), the
+    /// reactions on the partners (added), and the bonds that break (both ends).
     #[inline(always)]
-    unsafe fn slice<const BREAK: bool, const ENERGY: bool, L: BondLaw>(
+    unsafe fn stencil_slice<const BREAK: bool, const ENERGY: bool, L: BondLaw>(
         &self,
         law: L,
         u: &[Vec<f64>; D],
@@ -287,7 +361,6 @@ impl<const D: usize> PairKernel<D> {
         let own_u: [F64x8; D] = std::array::from_fn(|d| F64x8::load(u[d].as_ptr().add(first)));
         let mut acc = [F64x8::zero(); D];
         let mut energy = F64x8::zero();
-        let mut newly = [0u32; LANES];
         let schedule = &*self.schedule;
         for &k in schedule.forward.get_unchecked(t) {
             let k = k as usize;
@@ -310,7 +383,11 @@ impl<const D: usize> PairKernel<D> {
             if BREAK {
                 let over = r2.gt(F64x8::splat(*st.break_length2.get_unchecked(slot))) & bits;
                 if over != 0 {
-                    self.break_pairs(law, store, s, k, j0, over, r2, il, wk, &mut newly);
+                    let r2 = r2.to_array();
+                    for l in (0..LANES).filter(|&l| over & (1 << l) != 0) {
+                        let e = start + k * LANES + l;
+                        self.break_pair(law, store, first + l, j0 + l, e, r2[l], il, wk);
+                    }
                     bits &= !over;
                 }
             }
@@ -337,55 +414,119 @@ impl<const D: usize> PairKernel<D> {
         if ENERGY {
             energy.store(self.energy.add(first));
         }
-        if BREAK {
-            for (l, &k) in newly.iter().enumerate() {
-                *self.broken.add(first + l) += k;
+    }
+
+    /// `stencil_slice` for a general slice: each entry its own partner (gathered), length,
+    /// weight and breaking length; the pairs are the intact entries whose partner has the
+    /// higher index, and their reactions are added one by one, in entry order.
+    #[inline(always)]
+    unsafe fn general_slice<const BREAK: bool, const ENERGY: bool, L: BondLaw>(
+        &self,
+        law: L,
+        x: &[Vec<f64>; D],
+        u: &[Vec<f64>; D],
+        s: usize,
+    ) {
+        let store = &*self.store;
+        let start = *store.slice_start.get_unchecked(s);
+        let width = *store.slice_width.get_unchecked(s) as usize;
+        let general = *store.general_start.get_unchecked(s);
+        let first = s * LANES;
+        let nodes: [usize; LANES] = std::array::from_fn(|l| first + l);
+        let (own_x, own_u) = crate::pd::lane_positions(x, u, &nodes);
+        let mut acc = [[0.0f64; LANES]; D];
+        let mut energy = [0.0f64; LANES];
+        for k in 0..width {
+            let row = start / LANES + k;
+            let g = general + k * LANES;
+            let mut bits = *self.intact.add(row);
+            for l in 0..LANES {
+                if *store.partner.get_unchecked(g + l) as usize <= first + l {
+                    bits &= !(1u8 << l);
+                }
             }
+            if bits == 0 {
+                continue;
+            }
+            for l in (0..LANES).filter(|&l| bits & (1 << l) != 0) {
+                let j = *store.partner.get_unchecked(g + l) as usize;
+                let mut y = [0.0f64; D];
+                let mut r2 = 0.0;
+                for d in 0..D {
+                    // (x_j - x_i) + (u_j - u_i), as the directed kernel forms it.
+                    y[d] = (x[d].get_unchecked(j) - own_x[d][l])
+                        + (u[d].get_unchecked(j) - own_u[d][l]);
+                    r2 += y[d] * y[d];
+                }
+                let il = *store.inv_length.get_unchecked(g + l);
+                let w = *self.weight.add(g + l);
+                if BREAK && r2 > *self.break_length2.add(g + l) {
+                    self.break_pair(law, store, first + l, j, start + k * LANES + l, r2, il, w);
+                    continue;
+                }
+                let inv_r = 1.0 / r2.sqrt();
+                let fs = law.force_factor(w, il, inv_r);
+                for d in 0..D {
+                    let f = fs * y[d];
+                    acc[d][l] += f;
+                    *self.reaction[d].add(j) -= f;
+                }
+                if ENERGY {
+                    let e = law.energy_density(w, r2 * inv_r * il - 1.0, il);
+                    energy[l] += e;
+                    *self.reaction_energy.add(j) += e;
+                }
+            }
+        }
+        for d in 0..D {
+            F64x8::from_array(acc[d]).store(self.force[d].add(first));
+        }
+        if ENERGY {
+            F64x8::from_array(energy).store(self.energy.add(first));
         }
     }
 
-    /// Break the bonds of lanes `over` in forward slot k of slice s, at both ends: the bond
-    /// law's crossing (PMB: the bond breaks, dissipating its energy at each end), the intact
-    /// and breakable bits of both directed entries, the broken counts.
+    /// Break the bond of entry e (node i to j), at both ends: the bond law's crossing (PMB:
+    /// the bond breaks, dissipating its energy at each end), the intact bits and the data of
+    /// both directed entries, the broken counts.
     #[allow(clippy::too_many_arguments)]
     #[cold]
-    unsafe fn break_pairs<L: BondLaw>(
+    unsafe fn break_pair<L: BondLaw>(
         &self,
         law: L,
         store: &BondStore,
-        s: usize,
-        k: usize,
-        j0: usize,
-        over: u8,
-        r2: F64x8,
-        il: f64,
-        wk: f64,
-        newly: &mut [u32; LANES],
+        i: usize,
+        j: usize,
+        e: usize,
+        r2: f64,
+        inv_length: f64,
+        weight: f64,
     ) {
-        let r2 = r2.to_array();
-        let start = store.slice_start[s];
-        for l in (0..LANES).filter(|&l| over & (1 << l) != 0) {
-            let (i, j) = (s * LANES + l, j0 + l);
-            let (mut w, mut t2) = (wk, f64::INFINITY);
-            let c = law.cross(&mut w, &mut t2, r2[l], il);
-            // The bond's weight is now zero and it never breaks again: the cleared intact and
-            // breakable bits of both entries say so (a stencil bond's data is its slot's).
-            debug_assert!(
-                c.broke && w == 0.0 && t2 == f64::INFINITY,
-                "a stencil slice's bond law only breaks bonds"
-            );
-            let e = start + k * LANES + l;
-            let er = store
-                .reverse_entry(j, i)
-                .expect("pair schedules hold symmetric families (`PairSchedule::symmetric`)");
-            for (entry, node) in [(e, i), (er, j)] {
-                let (row, bit) = (entry / LANES, !(1u8 << (entry % LANES)));
-                *self.intact.add(row) &= bit;
-                *self.breakable.add(row) &= bit;
-                *self.dissipated.add(node) += c.dissipated;
-            }
-            newly[l] += 1;
-            *self.broken.add(j) += 1;
+        let (mut w, mut t2) = (weight, f64::INFINITY);
+        let c = law.cross(&mut w, &mut t2, r2, inv_length);
+        // Pair schedules hold laws that only break bonds: the weight is now zero for good.
+        debug_assert!(c.broke && w == 0.0, "a pair's bond law only breaks bonds");
+        let er = store
+            .reverse_entry(j, i)
+            .expect("pair schedules hold symmetric families (`PairSchedule::symmetric`)");
+        for (entry, node) in [(e, i), (er, j)] {
+            self.clear_entry(store, entry, node / LANES);
+            *self.dissipated.add(node) += c.dissipated;
+            *self.broken.add(node) += 1;
+        }
+    }
+
+    /// Mark entry e of slice s broken: its intact bit, and its breakable bit (stencil slice)
+    /// or its weight and breaking length (general slice).
+    unsafe fn clear_entry(&self, store: &BondStore, e: usize, s: usize) {
+        let (row, bit) = (e / LANES, !(1u8 << (e % LANES)));
+        *self.intact.add(row) &= bit;
+        if store.stencils.of_slice[s] == GENERAL {
+            let g = store.general_start[s] + (e - store.slice_start[s]);
+            *self.weight.add(g) = 0.0;
+            *self.break_length2.add(g) = f64::INFINITY;
+        } else {
+            *self.breakable.add(row) &= bit;
         }
     }
 }

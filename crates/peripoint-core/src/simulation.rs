@@ -241,7 +241,7 @@ impl<const D: usize> Simulation<D> {
     }
 
     /// Whether the time loop evaluates each bond once, for both its ends (`crate::pairs`):
-    /// pure-PD bodies on a regular grid.
+    /// pure-PD bodies with a law that only breaks bonds.
     pub fn evaluates_pairs(&self) -> bool {
         self.body.pairs.is_some()
     }

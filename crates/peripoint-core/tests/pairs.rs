@@ -4,14 +4,19 @@
 
 use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, Segment};
 use peripoint_core::material::Pmb;
+use peripoint_core::stencil::GENERAL;
 use peripoint_core::{BodySetup, PdModel, Simulation};
 
-/// A notched glass plate (48 x 24 nodes, dx = 0.5 mm, delta = 3 dx) whose halves fly apart
+/// The grids of the tests: rows of 48 nodes fill whole slices (every slice a stencil slice);
+/// rows of 45 leave slices across two rows and a last slice with padding lanes, which take
+/// the general (gathering) path.
+const GRIDS: [(usize, usize); 2] = [(48, 24), (45, 23)];
+
+/// A notched glass plate (nx x ny nodes, dx = 0.5 mm, delta = 3 dx) whose halves fly apart
 /// (v_y = +-6 m/s plus a shear wave, so that no symmetry hides a wrong sign): bonds break at
 /// the notch tip within about a hundred steps. No loads: its momentum stays what it was.
-fn flying_plate(threads: usize) -> Simulation<2> {
+fn flying_plate(threads: usize, (nx, ny): (usize, usize)) -> Simulation<2> {
     let dx = 0.5e-3;
-    let (nx, ny) = (48, 24);
     let (cloud, _) = regular_grid_2d(
         [0.0, 0.0],
         [nx as f64 * dx, ny as f64 * dx],
@@ -97,9 +102,26 @@ fn a_pure_pd_grid_evaluates_pairs_and_they_give_the_directed_loops_motion() {
     // relative difference of order one within a step. The sums are taken in another order (a
     // node's own bonds, then its partners'), so the two agree to round-off, grown over the
     // steps (about 1e-13 here): 1e-11 allows a hundred times that.
-    let mut pairs = flying_plate(2);
+    for grid in GRIDS {
+        motion_against_the_directed_loop(grid);
+    }
+}
+
+fn motion_against_the_directed_loop(grid: (usize, usize)) {
+    let mut pairs = flying_plate(2, grid);
     assert!(pairs.evaluates_pairs());
-    let mut directed = flying_plate(2);
+    let general = {
+        let b = pairs.bonds().unwrap();
+        (0..b.slices())
+            .filter(|&s| b.stencils.of_slice[s] == GENERAL)
+            .count()
+    };
+    assert_eq!(
+        general > 0,
+        !grid.0.is_multiple_of(8),
+        "{grid:?}: general slices {general}"
+    );
+    let mut directed = flying_plate(2, grid);
     directed.use_directed_bonds();
     assert!(!directed.evaluates_pairs());
     let cut = pairs.bonds().unwrap().broken_bonds();
@@ -157,18 +179,20 @@ fn pairs_conserve_linear_momentum_to_round_off() {
             .sum();
         (total, scale)
     };
-    let mut sim = flying_plate(2);
-    let cut = sim.bonds().unwrap().broken_bonds();
-    let (before, scale) = momentum(&sim);
-    sim.run(150).unwrap();
-    assert!(sim.bonds().unwrap().broken_bonds() > cut);
-    let (after, _) = momentum(&sim);
-    for d in 0..2 {
-        let drift = (after[d] - before[d]).abs() / scale;
-        assert!(
-            drift < 1e-14,
-            "momentum {d} drifted by {drift:.2e} of its scale"
-        );
+    for grid in GRIDS {
+        let mut sim = flying_plate(2, grid);
+        let cut = sim.bonds().unwrap().broken_bonds();
+        let (before, scale) = momentum(&sim);
+        sim.run(150).unwrap();
+        assert!(sim.bonds().unwrap().broken_bonds() > cut);
+        let (after, _) = momentum(&sim);
+        for d in 0..2 {
+            let drift = (after[d] - before[d]).abs() / scale;
+            assert!(
+                drift < 1e-14,
+                "{grid:?}: momentum {d} drifted by {drift:.2e} of its scale"
+            );
+        }
     }
 }
 
@@ -176,20 +200,21 @@ fn pairs_conserve_linear_momentum_to_round_off() {
 fn pairs_give_the_same_bits_from_both_executors_and_on_any_thread_count() {
     // The reaction of a node is gathered in a fixed order: its band's shares, then the band
     // before's (even bands), or the other way round (odd), whichever thread ran the bands.
-    let mut reference = flying_plate(1);
-    for _ in 0..120 {
-        reference.step().unwrap();
-    }
-    assert!(
-        reference.bonds().unwrap().broken_bonds() > flying_plate(1).bonds().unwrap().broken_bonds()
-    );
-    let expected = bits(&mut reference);
-    for threads in [1, 2, 3] {
-        let mut team = flying_plate(threads);
-        team.run(120).unwrap();
-        assert!(
-            bits(&mut team) == expected,
-            "{threads} threads differ from the reference"
-        );
+    for grid in GRIDS {
+        let mut reference = flying_plate(1, grid);
+        let cut = reference.bonds().unwrap().broken_bonds();
+        for _ in 0..120 {
+            reference.step().unwrap();
+        }
+        assert!(reference.bonds().unwrap().broken_bonds() > cut);
+        let expected = bits(&mut reference);
+        for threads in [1, 2, 3] {
+            let mut team = flying_plate(threads, grid);
+            team.run(120).unwrap();
+            assert!(
+                bits(&mut team) == expected,
+                "{grid:?}: {threads} threads differ"
+            );
+        }
     }
 }

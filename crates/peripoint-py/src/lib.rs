@@ -751,7 +751,7 @@ impl Simulation2D {
     fn broken_bonds(&self) -> u64 {
         self.sim.bonds().map_or(0, |b| b.broken_bonds() / 2)
     }
-    /// Whether the time loop evaluates each bond once for both its ends (a pure-PD grid body;
+    /// Whether the time loop evaluates each bond once for both its ends (a pure-PD body;
     /// `peripoint_core::pairs`), or from each end.
     #[getter]
     fn evaluates_pairs(&self) -> bool {

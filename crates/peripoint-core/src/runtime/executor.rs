@@ -234,7 +234,7 @@ impl<const D: usize> Simulation<D> {
             .pd
             .as_mut()
             .map(|(b, _)| SliceKernel::new(b, &mut self.state.f, &mut self.state.node_energy));
-        // A pure-PD grid: the even bands, a barrier, the odd bands (`crate::pairs`).
+        // A pure-PD body: the even bands, a barrier, the odd bands (`crate::pairs`).
         let pairs = self.pair_kernel();
         let bands = self.body.pairs.as_ref().map_or(0, |p| p.bands());
         let even_bands = TwoEndedCounter::new(bands.div_ceil(2));
@@ -331,14 +331,20 @@ impl<const D: usize> Simulation<D> {
                     let mut kick_band = |b: usize| unsafe {
                         for sl in schedule.band_slices(b) {
                             pk.fold(sl, mode.energy);
-                            kick_ok &= views.kick_and_drift_lanes(&next, k, !fused, sl * LANES);
+                            let first = sl * LANES;
+                            kick_ok &= if first + LANES <= n {
+                                views.kick_and_drift_lanes(&next, k, !fused, first)
+                            } else {
+                                // The last slice's padding lanes are no nodes.
+                                views.kick_and_drift_nodes(&next, k, !fused, first..n)
+                            };
                         }
                     };
                     // SAFETY (both rounds): a claimed band is this thread's alone, and the bands
                     // of a round write disjoint entries (`crate::pairs`).
                     while let Some(claimed) = even_bands.claim(t == 0, CLAIM_PARTS * threads) {
                         for c in claimed {
-                            unsafe { pk.band(&s.state.u, 2 * c, mode) };
+                            unsafe { pk.band(&s.body.x, &s.state.u, 2 * c, mode) };
                             if c == 0 {
                                 kick_band(0);
                             }
@@ -352,7 +358,7 @@ impl<const D: usize> Simulation<D> {
                     while let Some(claimed) = odd_bands.claim(t == 0, CLAIM_PARTS * threads) {
                         for c in claimed {
                             let b = 2 * c + 1;
-                            unsafe { pk.band(&s.state.u, b, mode) };
+                            unsafe { pk.band(&s.body.x, &s.state.u, b, mode) };
                             kick_band(b);
                             if b + 1 < bands {
                                 kick_band(b + 1);

@@ -82,7 +82,7 @@ impl<const D: usize> Simulation<D> {
             .iter()
             .map(|p| vec![0.0; p.nodes.len()])
             .collect();
-        // A pure-PD grid body evaluates each bond once (`crate::pairs`).
+        // A pure-PD body evaluates each bond once (`crate::pairs`).
         let pairs = match (&pd, &fpm) {
             (Some((b, _)), None) => PairSchedule::for_store(b),
             _ => None,

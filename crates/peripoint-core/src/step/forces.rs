@@ -122,7 +122,7 @@ impl<const D: usize> Simulation<D> {
             // The even bands, then the odd ones, then every node's reactions (`crate::pairs`).
             let bands = self.body.pairs.as_ref().map_or(0, |p| p.bands());
             for b in (0..bands).step_by(2).chain((1..bands).step_by(2)) {
-                pairs.band(&self.state.u, b, mode);
+                pairs.band(&self.body.x, &self.state.u, b, mode);
             }
             for s in 0..self.body.pd.as_ref().map_or(0, |(b, _)| b.slices()) {
                 pairs.fold(s, mode.energy);
