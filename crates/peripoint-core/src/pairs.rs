@@ -31,6 +31,11 @@ use crate::stencil::GENERAL;
 /// stencil tables' own, `crate::stencil`): the pair uses the lower end's.
 const SAME: f64 = 1e-9;
 
+/// Whether two values of a bond's data agree to SAME.
+fn close(a: f64, b: f64) -> bool {
+    a == b || (a - b).abs() <= SAME * a.abs().max(b.abs())
+}
+
 /// Which slots of each stencil the pair kernel visits, and the bands it runs in.
 #[derive(Debug, Clone)]
 pub struct PairSchedule {
@@ -122,7 +127,6 @@ impl PairSchedule {
         let st = &store.stencils;
         let mut reverse: std::collections::HashMap<(usize, usize), Option<usize>> =
             std::collections::HashMap::new();
-        let close = |a: f64, b: f64| a == b || (a - b).abs() <= SAME * a.abs().max(b.abs());
         // Consecutive lanes mostly share the partner slice: the last lookup, kept.
         let mut last: Option<((usize, usize), Option<usize>)> = None;
         for s in (0..store.slices()).filter(|&s| st.of_slice[s] != GENERAL) {
@@ -206,7 +210,6 @@ impl PairSchedule {
     /// Whether entry e (a bond of node i to j) and the entry of j's family back to i carry the
     /// same data, to SAME.
     fn same_data(store: &BondStore, e: usize, j: usize, i: usize) -> bool {
-        let close = |a: f64, b: f64| a == b || (a - b).abs() <= SAME * a.abs().max(b.abs());
         let Some(r) = store.reverse_entry(j, i) else {
             return false;
         };
