@@ -1,7 +1,8 @@
 //! Bond-based PD in 3D (the engine over D = 3): the PMB constants of Silling & Askari 2005
 //! (`Pmb::three_d`, nu = 1/4) on a regular box grid store the elastic energy of linear
-//! elasticity up to the discretisation's known factor, rigid translations cost nothing, and
-//! the time loop runs. Each tolerance is derived in a comment. Run with `cargo test --release`.
+//! elasticity up to the discretisation's known factor, the stable step is Silling & Askari's,
+//! rigid translations cost nothing, and the time loop runs. Each tolerance is derived in a
+//! comment. Run with `cargo test --release`.
 
 use peripoint_core::geometry::{regular_grid_3d, Centring, NodeCloud};
 use peripoint_core::material::Pmb;
@@ -96,6 +97,23 @@ fn uniform_strain_stores_the_energy_of_linear_elasticity() {
             );
         }
     }
+}
+
+#[test]
+fn stable_time_step_is_the_silling_askari_bound_in_3d() {
+    // dt_crit = sqrt(2 rho / sum_j V_j c beta_j / |xi_j|) (Silling & Askari 2005), smallest at
+    // a node with a complete family. The lattice sum for dx = 0.5 mm, delta = 3 dx,
+    // c = 12E/(pi delta^4) and linear partial volumes gives 81.8211 ns; the engine evaluates the
+    // same sum, so it must agree to half a unit of the last digit quoted, 5e-5 ns. Wrong models
+    // miss by far more: full volumes give 80.0613 ns, the 2D constant 9E/(pi h delta^3) with
+    // h = dx 54.5474 ns.
+    let (sim, _) = cube(12, 0.5e-3);
+    let dt = sim.dt_stable();
+    assert!(
+        (dt - 81.8211e-9).abs() < 5e-5 * 1e-9,
+        "dt_stable {:.5} ns",
+        dt * 1e9
+    );
 }
 
 #[test]
