@@ -36,6 +36,21 @@ fn close(a: f64, b: f64) -> bool {
     a == b || (a - b).abs() <= SAME * a.abs().max(b.abs())
 }
 
+/// A directed entry as the symmetry check sees it: intact, and (1/|xi|, weight, squared
+/// breaking length).
+type EntryData = (bool, [f64; 3]);
+
+/// Whether a bond's two directed entries can be one pair: both intact or both not, and an
+/// intact bond's length, weight and breaking length (finite or not) the same to SAME.
+fn same_bond((intact, a): EntryData, (back, b): EntryData) -> bool {
+    intact == back
+        && (!intact
+            || close(a[0], b[0])
+                && close(a[1], b[1])
+                && a[2].is_finite() == b[2].is_finite()
+                && close(a[2], b[2]))
+}
+
 /// Which slots of each stencil the pair kernel visits, and the bands it runs in.
 #[derive(Debug, Clone)]
 pub struct PairSchedule {
@@ -170,15 +185,12 @@ impl PairSchedule {
                     };
                     let (a, b) = (t0 + k, st.start[tj] + kr);
                     let er = store.slice_start[sj] + kr * LANES + j % LANES;
-                    let intact = store.is_intact(start + k * LANES + l);
+                    let slot = |q: usize| [st.inv_length[q], st.weight[q], st.break_length2[q]];
                     let same = store.in_family[er / LANES] & (1 << (j % LANES)) != 0
-                        && intact == store.is_intact(er)
-                        && (!intact
-                            || close(st.inv_length[a], st.inv_length[b])
-                                && close(st.weight[a], st.weight[b])
-                                && st.break_length2[a].is_finite()
-                                    == st.break_length2[b].is_finite()
-                                && close(st.break_length2[a], st.break_length2[b]));
+                        && same_bond(
+                            (store.is_intact(start + k * LANES + l), slot(a)),
+                            (store.is_intact(er), slot(b)),
+                        );
                     if !same {
                         return false;
                     }
@@ -213,14 +225,15 @@ impl PairSchedule {
         let Some(r) = store.reverse_entry(j, i) else {
             return false;
         };
-        let (intact, back) = (store.is_intact(e), store.is_intact(r));
-        let (b2, r2) = (store.break_length2_of(e), store.break_length2_of(r));
-        intact == back
-            && (!intact
-                || close(store.inv_length_of(e), store.inv_length_of(r))
-                    && close(store.weight_of(e), store.weight_of(r))
-                    && b2.is_finite() == r2.is_finite()
-                    && close(b2, r2))
+        let entry = |q: usize| {
+            let data = [
+                store.inv_length_of(q),
+                store.weight_of(q),
+                store.break_length2_of(q),
+            ];
+            (store.is_intact(q), data)
+        };
+        same_bond(entry(e), entry(r))
     }
 
     pub fn bands(&self) -> usize {

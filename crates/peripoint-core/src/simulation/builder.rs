@@ -40,11 +40,18 @@ impl<const D: usize> Simulation<D> {
                 let (bonds, material, x) =
                     pool.install(|| build_pd(&setup.cloud, model, fixed_zone, active))?;
                 padded_x = Some(x);
-                clock.lap("bonds");
                 Some((bonds, material))
             }
             None => None,
         };
+        // A pure-PD body evaluates each bond once (`crate::pairs`).
+        let pairs = match &pd {
+            Some((b, _)) if !coupled => PairSchedule::for_store(b),
+            _ => None,
+        };
+        if pd.is_some() {
+            clock.lap("bonds");
+        }
         let mut volume = setup.cloud.volumes.clone();
         let mut loads = setup.loads;
         let fpm = match setup.fpm {
@@ -82,11 +89,6 @@ impl<const D: usize> Simulation<D> {
             .iter()
             .map(|p| vec![0.0; p.nodes.len()])
             .collect();
-        // A pure-PD body evaluates each bond once (`crate::pairs`).
-        let pairs = match (&pd, &fpm) {
-            (Some((b, _)), None) => PairSchedule::for_store(b),
-            _ => None,
-        };
         let reaction_len = pairs.as_ref().map_or(0, |p| p.reaction_len(padded));
         let body = Body {
             n,
