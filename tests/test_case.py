@@ -196,6 +196,115 @@ def test_a_bad_value_is_one_line_naming_the_key_and_the_fix(edit, message):
     assert str(err.value) == message
 
 
+# A small 3D PD case; the edits below break one key each (`_edited_3d`).
+SMALL_3D = {
+    "geometry": {"x": [0.0, 0.02], "y": [0.0, 0.01], "z": [0.0, 0.002]},
+    "discretization": {"spacing": 1e-3, "horizon": 3e-3},
+    "material": {"E": 65e9, "density": 2235.0, "G0": 204.0},
+    "notch": [{"start": [0.0, 0.005], "end": [0.01, 0.005]}],
+    "traction": [{"edge": "top", "value": [0.0, 12e6, 0.0]}],
+    "constraint": [{"edge": "back", "displacement": 0.0}],
+    "time": {"dt": 5e-8, "steps": 3},
+}
+MESSAGES_3D = [
+    (
+        ("material", "nu", 1.0 / 3.0),
+        "material.nu: bond-based PD in 3D has nu = 1/4, got 0.3333333333333333; remove the key or set nu = 0.25",
+    ),
+    (
+        ("geometry", "thickness", 2e-3),
+        "geometry.thickness: a 3D body's thickness is z1 - z0 of geometry.z; remove the key",
+    ),
+    (("material", "plane", "stress"), "material.plane: a 2D assumption; remove the key for a 3D body"),
+    (
+        ("model", "kind", "coupled"),
+        "model.kind: 'coupled' is 2D only so far (the FPM in 3D is not built yet); a 3D body (geometry.z) runs kind = 'pd'",
+    ),
+    (
+        ("discretization", None, {"nodes": [20, 10], "horizon": 3e-3}),
+        "discretization.nodes: a 3D body takes 3 node counts [nx, ny, nz], got [20, 10]",
+    ),
+    (
+        ("traction", 0, {"edge": "top", "value": [0.0, 12e6]}),
+        "traction[0].value: a 3D body takes 3 components [x, y, z], got [0.0, 12000000.0]",
+    ),
+    (
+        ("constraint", 0, {"edge": "back", "component": "both", "displacement": 0.0}),
+        "constraint[0].component: ambiguous in 3D; give 'x', 'y', 'z' or 'all'",
+    ),
+    (
+        ("notch", 0, {"start": [0.0, 0.005], "end": [0.01, 0.005], "z": [0.001, 0.003]}),
+        "notch[0].z: [0.001, 0.003] reaches outside the body z in [0.0, 0.002]; keep it within",
+    ),
+    (
+        ("geometry", "z", [0.002, 0.0]),
+        "geometry.z: the range [0.002, 0.0] is empty; give [low, high] with high > low",
+    ),
+    (
+        ("traction", 0, {"edge": "top", "value": [0.0, 1.0, 2.0, 3.0]}),
+        "traction[0].value: expected two or three numbers [x, y] or [x, y, z], got [0.0, 1.0, 2.0, 3.0]",
+    ),
+]
+MESSAGES_2D_ONLY = [
+    (
+        ("traction", 0, {"edge": "front", "value": [0.0, 12e6]}),
+        "traction[0].edge: 'front' is a face of a 3D body (geometry.z); use 'top', 'bottom', 'left' or 'right'",
+    ),
+    (
+        ("notch", 0, {"start": [0.0, 0.005], "end": [0.01, 0.005], "z": [0.0, 0.001]}),
+        "notch[0].z: a z extent needs a 3D body (geometry.z); remove it",
+    ),
+    (
+        ("traction", 0, {"edge": "top", "value": [0.0, 12e6, 0.0]}),
+        "traction[0].value: a 2D body takes 2 components [x, y], got [0.0, 12000000.0, 0.0]",
+    ),
+    (
+        ("discretization", None, {"nodes": [20, 10, 2], "horizon": 3e-3}),
+        "discretization.nodes: a 2D body takes 2 node counts [nx, ny], got [20, 10, 2]",
+    ),
+]
+
+
+def _edited_3d(section, key, value) -> dict:
+    raw = copy.deepcopy(SMALL_3D)
+    if key is None:
+        raw[section] = value
+    elif isinstance(key, int):
+        raw[section][key] = value
+    else:
+        raw.setdefault(section, {})[key] = value
+    return raw
+
+
+@pytest.mark.parametrize("edit,message", MESSAGES_3D, ids=[m[1].split(":")[0] for m in MESSAGES_3D])
+def test_a_bad_3d_value_is_one_line_naming_the_key_and_the_fix(edit, message):
+    with pytest.raises(peripoint.CaseError) as err:
+        validate(_edited_3d(*edit))
+    assert str(err.value) == message
+
+
+@pytest.mark.parametrize("edit,message", MESSAGES_2D_ONLY, ids=[m[1].split(":")[0] for m in MESSAGES_2D_ONLY])
+def test_a_3d_key_in_a_2d_case_is_one_line_naming_it(edit, message):
+    raw = copy.deepcopy(SMALL)
+    section, key, value = edit
+    if isinstance(key, int):
+        raw[section] = raw.get(section, [value])
+        raw[section][key] = value
+    else:
+        raw[section] = value
+    with pytest.raises(peripoint.CaseError) as err:
+        validate(raw)
+    assert str(err.value) == message
+
+
+def test_a_3d_body_defaults_to_nu_one_quarter_and_constraints_on_every_component():
+    case = validate(copy.deepcopy(SMALL_3D))
+    assert case.geometry.dimension == 3
+    assert case.material.nu == 0.25
+    assert case.constraint[0].component == "all"
+    assert validate(copy.deepcopy(SMALL)).geometry.dimension == 2
+
+
 def test_a_misspelt_key_is_named_rather_than_the_key_it_hides():
     raw = copy.deepcopy(SMALL)
     raw["material"]["Young"] = raw["material"].pop("E")

@@ -188,10 +188,11 @@ def wrong_type(kind, v) -> bool:
             and len(v) >= 3
             and all(isinstance(p, list) and len(p) == 2 and not wrong_type("vec2", p) for p in v)
         )
-    whole = kind == "ivec2"
+    whole = kind == "counts"
+    sizes = (2, 3) if kind in ("counts", "vector") else (size,)
     return not (
         isinstance(v, list)
-        and len(v) == size
+        and len(v) in sizes
         and all((isinstance(x, int) and not isinstance(x, bool)) if whole else _num(x) for x in v)
         and all(math.isfinite(x) for x in v)
     )

@@ -85,7 +85,24 @@ STATIC = {
     "traction": [{"edge": "right", "value": [0.0, -1e6]}],
     "run": {"kind": "static"},
 }
-BASES = [PD, FPM, SWITCHING, COUPLED, STATIC]
+PD_3D = {
+    "case": {"name": "pd3d"},
+    "geometry": {"x": [0.0, 0.01], "y": [0.0, 0.006], "z": [0.0, 0.003]},
+    "discretization": {"spacing": 1e-3, "horizon": 2.5e-3},
+    "material": {"E": 65e9, "density": 2235.0, "G0": 204.0},
+    "notch": [{"start": [0.0, 0.003], "end": [0.005, 0.003], "z": [0.0, 0.002]}],
+    "traction": [{"edge": "top", "value": [0.0, 12e6, 0.0]}, {"edge": "front", "value": [0.0, 0.0, 1e6]}],
+    "body_force": [{"x": [0.0, 0.002], "z": [0.0, 0.001], "value": [1e9, 0.0, 0.0]}],
+    "constraint": [
+        {"edge": "back", "component": "z", "displacement": 0.0},
+        {"edge": "left", "velocity": 0.0},
+    ],
+    "initial_velocity": [{"y": [0.0, 0.001], "value": [0.0, -1.0, 0.0]}],
+    "no_fail": [{"edge": "top"}, {"z": [0.0, 0.001], "x": [0.008, 0.01]}],
+    "time": {"dt": 5e-8, "steps": 3},
+    "output": {"frames": 2, "vtu": False, "damage_png": False, "checkpoint_every": 2},
+}
+BASES = [PD, FPM, SWITCHING, COUPLED, STATIC, PD_3D]
 for _base in BASES:  # pictures cost a quarter of a second each; a mutation may ask for them
     _base.setdefault("output", {}).update(damage_png=False)
 

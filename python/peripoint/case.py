@@ -93,10 +93,16 @@ Range = Annotated[Vec2, AfterValidator(_increasing), ListShape("range", "[low, h
 Interval = Annotated[Vec2, AfterValidator(_not_reversed), ListShape("interval", "[low, high], high >= low")]
 NodeCounts = Annotated[
     list[int],
-    Field(min_length=2, max_length=2),
-    _as_a_whole("two integers [a, b]"),
+    Field(min_length=2, max_length=3),
+    _as_a_whole("two or three integers [nx, ny] or [nx, ny, nz]"),
     AfterValidator(_two_nodes_per_axis),
-    ListShape("ivec2", "[nx, ny], integers >= 2"),
+    ListShape("counts", "[nx, ny] (3D: [nx, ny, nz]), integers >= 2"),
+]
+Vector = Annotated[
+    list[FiniteFloat],
+    Field(min_length=2, max_length=3),
+    _as_a_whole("two or three numbers [x, y] or [x, y, z]"),
+    ListShape("vector", "[x, y] (3D: [x, y, z])"),
 ]
 Vec4 = Annotated[
     list[FiniteFloat],
@@ -110,7 +116,10 @@ Polygon = Annotated[
     _as_a_whole("at least three points [[x, y], ...]"),
     ListShape("polygon", "[[x, y], ...], 3 points or more"),
 ]
-Edge = Literal["top", "bottom", "left", "right"]
+Edge = Literal["top", "bottom", "left", "right", "front", "back"]
+# The faces of a box: (axis, side) of the outward normal. 'front' and 'back' bound a 3D body in z.
+EDGES_2D = ("left", "right", "bottom", "top")
+EDGES_3D = (*EDGES_2D, "back", "front")
 Amplitude = Literal["step", "ramp"]
 
 
@@ -170,19 +179,34 @@ class ModelSection(_Table):
     )
 
 
+PLATE_THICKNESS = 1.0e-3  # m, a 2D plate's thickness when the case gives none
+
+
 class GeometrySection(_Table):
-    """A rectangular plate."""
+    """A rectangular plate (2D), or with z a box (a 3D body: thickness is then z1 - z0)."""
 
     x: Range = Key(..., "m", "plate extent [x0, x1] along x")
     y: Range = Key(..., "m", "plate extent [y0, y1] along y")
-    thickness: FiniteFloat = Key(1.0e-3, "m", "plate thickness h (node volume dx dy h)", gt=0)
+    z: Range | None = Key(
+        None, "m", "box extent [z0, z1] along z: makes the body 3D (leave out for a 2D plate)"
+    )
+    thickness: FiniteFloat | None = Key(
+        None,
+        "m",
+        f"2D plate thickness h (node volume dx dy h; default {PLATE_THICKNESS} m); not with z",
+        gt=0,
+    )
+
+    @property
+    def dimension(self) -> int:
+        return 2 if self.z is None else 3
 
 
 class DiscretizationSection(_Table):
     """Give spacing or nodes, not both; with PD, give horizon or horizon_factor, not both."""
 
-    spacing: FiniteFloat | None = Key(None, "m", "grid spacing dx = dy (give this or nodes)", gt=0)
-    nodes: NodeCounts | None = Key(None, "", "nodes along x and y (give this or spacing)")
+    spacing: FiniteFloat | None = Key(None, "m", "grid spacing dx = dy (= dz) (give this or nodes)", gt=0)
+    nodes: NodeCounts | None = Key(None, "", "nodes along x and y, and z in 3D (give this or spacing)")
     centring: Literal["cell", "vertex"] = Key("cell", "", "nodes at cell centres or on cell vertices")
     horizon: FiniteFloat | None = Key(None, "m", "horizon delta (give this or horizon_factor)", gt=0)
     horizon_factor: FiniteFloat | None = Key(
@@ -198,7 +222,8 @@ class DiscretizationSection(_Table):
 
 
 class MaterialSection(_Table):
-    """PD (model.kind 'pd' or 'coupled') needs G0 or s0, not both, plane stress and nu = 1/3."""
+    """PD (model.kind 'pd' or 'coupled') needs G0 or s0, not both; in 2D plane stress and
+    nu = 1/3, in 3D nu = 1/4 (the default there)."""
 
     model: Literal["pmb", "bilinear"] = Key(
         "pmb",
@@ -218,7 +243,8 @@ class MaterialSection(_Table):
     nu: FiniteFloat = Key(
         1.0 / 3.0,
         "",
-        "Poisson ratio; bond-based PD in plane stress fixes it to 1/3, FPM takes any in (-1, 0.5)",
+        "Poisson ratio; bond-based PD fixes it to 1/3 in plane stress and 1/4 in 3D (the 3D "
+        "default), FPM takes any in (-1, 0.5)",
         gt=-1.0,
         lt=0.5,
         why="for a stable elastic solid",
@@ -226,7 +252,9 @@ class MaterialSection(_Table):
     density: FiniteFloat = Key(..., "kg/m^3", "mass density", gt=0)
     G0: FiniteFloat | None = Key(None, "J/m^2", "fracture energy (PD: give this or s0)", gt=0)
     s0: FiniteFloat | None = Key(None, "", "critical stretch (PD: give this or G0)", gt=0)
-    plane: Literal["stress", "strain"] = Key("stress", "", "2D assumption (PD: stress only)")
+    plane: Literal["stress", "strain"] | None = Key(
+        None, "", "2D assumption (default 'stress'; PD: stress only); not in 3D"
+    )
 
     @model_validator(mode="after")
     def _one_fracture_parameter(self):
@@ -357,10 +385,13 @@ class RunSection(_Table):
 
 # --- [[array]] entries --------------------------------------------------------------------------
 class Notch(_Table):
-    """A segment with a length, inside the plate; bonds across it start broken."""
+    """A segment with a length, inside the plate; bonds across it start broken. In 3D the
+    notch is the planar rectangle over that segment from z0 to z1: through the thickness, or
+    stopping inside the body."""
 
     start: Vec2 = Key(..., "m", "first end of the segment")
     end: Vec2 = Key(..., "m", "second end, at the crack tip")
+    z: Interval | None = Key(None, "m", "3D: the notch's extent [z0, z1] (default: the whole thickness)")
 
     @model_validator(mode="after")
     def _has_length(self):
@@ -370,20 +401,23 @@ class Notch(_Table):
 
 
 class Region(_Table):
-    """A region: a rectangle x, y (either may be left out) or the rows at an edge, not both.
-    It must select at least one node."""
+    """A region: a rectangle x, y (a box x, y, z in 3D; any may be left out) or the rows at an
+    edge (a face in 3D), not both. It must select at least one node."""
 
     x: Interval | None = Key(None, "m", "[x0, x1] of a rectangle (inclusive; x0 = x1 selects a line)")
     y: Interval | None = Key(None, "m", "[y0, y1] of a rectangle (inclusive; y0 = y1 selects a line)")
-    edge: Edge | None = Key(None, "", "nodes of the outermost rows at that edge")
+    z: Interval | None = Key(None, "m", "3D: [z0, z1] of a box (inclusive)")
+    edge: Edge | None = Key(
+        None, "", "nodes of the outermost rows at that edge ('front': z = z1, 'back': z = z0; 3D only)"
+    )
     rows: int = Key(1, "", "how many rows from the edge", ge=1)
 
     @model_validator(mode="after")
     def _one_region(self):
-        rectangle = self.x is not None or self.y is not None
-        if rectangle and self.edge is not None:
+        box = self.x is not None or self.y is not None or self.z is not None
+        if box and self.edge is not None:
             raise _refuse("give either a rectangle (x, y) or an edge, not both")
-        if not rectangle and self.edge is None:
+        if not box and self.edge is None:
             raise _refuse("needs a region: x = [x0, x1] and/or y = [y0, y1], or edge = 'top' ...")
         return self
 
@@ -403,16 +437,19 @@ class Traction(_Ramped):
     """A traction acts on boundary nodes: an edge, or a rectangle of nodes on one edge. A ramp
     needs its rise time."""
 
-    edge: Edge | None = Key(None, "", "loaded edge (or give a rectangle of boundary nodes)")
+    edge: Edge | None = Key(None, "", "loaded edge or face (or give a rectangle of boundary nodes)")
     x: Interval | None = Key(None, "m", "limits the loaded nodes to x0 <= x <= x1")
     y: Interval | None = Key(None, "m", "limits the loaded nodes to y0 <= y <= y1")
-    value: Vec2 = Key(..., "Pa", "traction vector; applied as b = t/dy on the outer row")
+    z: Interval | None = Key(None, "m", "3D: limits the loaded nodes to z0 <= z <= z1")
+    value: Vector = Key(
+        ..., "Pa", "traction vector; applied as b = t/h on the outer row, h its spacing normal to the edge"
+    )
     amplitude: Amplitude = Key("step", "", "time history")
     rise_time: FiniteFloat | None = Key(None, "s", "ramp duration (amplitude = 'ramp')", gt=0)
 
     @model_validator(mode="after")
     def _has_nodes(self):
-        if self.edge is None and self.x is None and self.y is None:
+        if self.edge is None and self.x is None and self.y is None and self.z is None:
             raise _refuse("needs edge = 'top' ... or a rectangle x, y of boundary nodes")
         return self
 
@@ -420,7 +457,7 @@ class Traction(_Ramped):
 class BodyForce(Region, _Ramped):
     """A body force on a region (a rectangle or the rows at an edge). A ramp needs its rise time."""
 
-    value: Vec2 = Key(..., "N/m^3", "body force density")
+    value: Vector = Key(..., "N/m^3", "body force density")
     amplitude: Amplitude = Key("step", "", "time history")
     rise_time: FiniteFloat | None = Key(None, "s", "ramp duration (amplitude = 'ramp')", gt=0)
 
@@ -429,7 +466,9 @@ class Constraint(Region):
     """Prescribed motion of a region: a displacement or a velocity (not both; a static solve
     takes displacements only)."""
 
-    component: Literal["x", "y", "both"] = Key("both", "", "which displacement components")
+    component: Literal["x", "y", "z", "both", "all"] = Key(
+        "both", "", "which displacement components ('both': x and y, 2D; 'all': every one)"
+    )
     displacement: FiniteFloat | None = Key(None, "m", "held displacement (give this or velocity)")
     velocity: FiniteFloat | None = Key(None, "m/s", "prescribed velocity (give this or displacement)")
 
@@ -463,7 +502,30 @@ class PdZone(_Table):
 class InitialVelocity(Region):
     """The velocity of a region's nodes at t = 0."""
 
-    value: Vec2 = Key(..., "m/s", "initial velocity")
+    value: Vector = Key(..., "m/s", "initial velocity")
+
+
+def _fits(entry: _Table, dim: int, table: str, k: int):
+    """One [[table]] entry fits a body of dimension `dim` (`Case._fits_the_dimension`)."""
+    if dim == 2:
+        if getattr(entry, "z", None) is not None:
+            raise _refuse("a z extent needs a 3D body (geometry.z); remove it", table, k, "z")
+        if getattr(entry, "edge", None) in ("front", "back"):
+            raise _refuse(
+                f"'{entry.edge}' is a face of a 3D body (geometry.z); use 'top', 'bottom', 'left' or 'right'",
+                table,
+                k,
+                "edge",
+            )
+    value = getattr(entry, "value", None)
+    if value is not None and len(value) != dim:
+        shown = "[x, y, z]" if dim == 3 else "[x, y]"
+        raise _refuse(f"a {dim}D body takes {dim} components {shown}, got {value}", table, k, "value")
+    component = getattr(entry, "component", None)
+    if dim == 2 and component == "z":
+        raise _refuse("a 2D body has components 'x', 'y', 'both'", table, k, "component")
+    if dim == 3 and component == "both":
+        raise _refuse("ambiguous in 3D; give 'x', 'y', 'z' or 'all'", table, k, "component")
 
 
 def _one_or_more(value):
@@ -535,6 +597,63 @@ class Case(_Table):
     def __getitem__(self, section: str):
         return self._data[section]
 
+    @model_validator(mode="before")
+    @classmethod
+    def _defaults_of_the_dimension(cls, raw):
+        """Defaults that depend on the dimension, filled in before validation so that the
+        resolved case shows them: a 2D plate's thickness; a 3D body's nu = 1/4 (bond-based PD in
+        3D) and constraints on every component."""
+        geometry = raw.get("geometry") if isinstance(raw, dict) else None
+        if not isinstance(geometry, dict):
+            return raw
+        raw = dict(raw)
+        if "z" not in geometry:
+            if "thickness" not in geometry:
+                raw["geometry"] = {**geometry, "thickness": PLATE_THICKNESS}
+            if isinstance(raw.get("material"), dict) and "plane" not in raw["material"]:
+                raw["material"] = {**raw["material"], "plane": "stress"}
+            return raw
+        if isinstance(raw.get("material"), dict) and "nu" not in raw["material"]:
+            raw["material"] = {**raw["material"], "nu": 0.25}
+        constraints = raw.get("constraint")
+        if isinstance(constraints, (dict, list)):
+            entries = [constraints] if isinstance(constraints, dict) else constraints
+            raw["constraint"] = [
+                {**c, "component": "all"} if isinstance(c, dict) and "component" not in c else c
+                for c in entries
+            ]
+        return raw
+
+    @model_validator(mode="after")
+    def _fits_the_dimension(self):
+        """Keys of the other dimension: z keys, 'front'/'back' and 'z' components need a 3D
+        body (geometry.z); a 3D body takes three numbers per vector and no 2D-only key."""
+        dim, g = self.geometry.dimension, self.geometry
+        if dim == 3:
+            if g.thickness is not None:
+                raise _refuse(
+                    "a 3D body's thickness is z1 - z0 of geometry.z; remove the key", "geometry", "thickness"
+                )
+            if self.material.plane is not None:
+                raise _refuse("a 2D assumption; remove the key for a 3D body", "material", "plane")
+            if self.model.kind != "pd":
+                raise _refuse(
+                    f"'{self.model.kind}' is 2D only so far (the FPM in 3D is not built yet); a 3D body "
+                    "(geometry.z) runs kind = 'pd'",
+                    "model",
+                    "kind",
+                )
+        nodes = self.discretization.nodes
+        if nodes is not None and len(nodes) != dim:
+            shown = "[nx, ny, nz]" if dim == 3 else "[nx, ny]"
+            raise _refuse(
+                f"a {dim}D body takes {dim} node counts {shown}, got {nodes}", "discretization", "nodes"
+            )
+        for table in ("notch", "no_fail", "traction", "body_force", "constraint", "initial_velocity"):
+            for k, entry in enumerate(getattr(self, table)):
+                _fits(entry, dim, table, k)
+        return self
+
     @model_validator(mode="after")
     def _time_given(self):
         static = self.run.kind == "static"
@@ -551,14 +670,21 @@ class Case(_Table):
         m = self.material
         _one_of(self.discretization, "horizon", "horizon_factor", "discretization")
         _one_of(m, "G0", "s0", "material")
-        if abs(m.nu - 1.0 / 3.0) > 1e-6:
+        if self.geometry.dimension == 3:
+            if abs(m.nu - 0.25) > 1e-6:
+                raise _refuse(
+                    f"bond-based PD in 3D has nu = 1/4, got {m.nu}; remove the key or set nu = 0.25",
+                    "material",
+                    "nu",
+                )
+        elif abs(m.nu - 1.0 / 3.0) > 1e-6:
             raise _refuse(
                 f"bond-based PD in plane stress has nu = 1/3, got {m.nu}; "
                 "remove the key or set nu = 0.3333333333333333",
                 "material",
                 "nu",
             )
-        if m.plane != "stress":
+        if m.plane != "stress" and self.geometry.dimension == 2:
             raise _refuse(
                 "bond-based PD is implemented for plane stress only; set plane = 'stress'",
                 "material",
@@ -591,18 +717,28 @@ class Case(_Table):
 
     @model_validator(mode="after")
     def _notches_inside_the_plate(self):
-        (x0, x1), (y0, y1) = self.geometry.x, self.geometry.y
+        g = self.geometry
+        (x0, x1), (y0, y1) = g.x, g.y
         for k, notch in enumerate(self.notch):
             for end in ("start", "end"):
                 x, y = getattr(notch, end)
                 if not (x0 <= x <= x1 and y0 <= y <= y1):
                     raise _refuse(
-                        f"point {[x, y]} lies outside the plate x in {self.geometry.x}, y in "
-                        f"{self.geometry.y}; move it inside",
+                        f"point {[x, y]} lies outside the plate x in {g.x}, y in {g.y}; move it inside",
                         "notch",
                         k,
                         end,
                     )
+            if (
+                notch.z is not None
+                and g.z is not None
+                and not (g.z[0] <= notch.z[0] and notch.z[1] <= g.z[1])
+            ):
+                raise _refuse(
+                    f"{notch.z} reaches outside the body z in {g.z}; keep it within", "notch", k, "z"
+                )
+            if notch.z is not None and notch.z[0] == notch.z[1]:
+                raise _refuse(f"{notch.z} has no height; give [z0, z1] with z1 > z0", "notch", k, "z")
         return self
 
     @model_validator(mode="after")

@@ -10,11 +10,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _core
-from .case import Case, PdZone, Region, Traction
+from .case import EDGES_2D, EDGES_3D, Case, PdZone, Region, Traction
 from .crack import segment_distance
 from .errors import CaseError, PeripointError
 
-EDGE_AXIS = {"left": (0, -1), "right": (0, 1), "bottom": (1, -1), "top": (1, 1)}
+# Each edge (a face in 3D) as (axis, side) of its outward normal.
+EDGE_AXIS = {
+    "left": (0, -1),
+    "right": (0, 1),
+    "bottom": (1, -1),
+    "top": (1, 1),
+    "back": (2, -1),
+    "front": (2, 1),
+}
 
 # Rough memory per node, per directed bond and per FPM cloud member during setup and the run
 # (the 64,000-node benchmark peaks at about 2.3 kB per node with 67 directed bonds each).
@@ -54,7 +62,8 @@ class PdInput:
     softening_ratio: float  # bilinear: s0 / s_e
     horizon: float  # delta [m]
     spacing: float  # grid spacing for the partial-volume rule [m]
-    notches: list[tuple]  # segments (x0, y0, x1, y1) [m]; bonds across them start broken
+    notches: list[tuple]  # [m] bonds across them start broken: 2D segments (x0, y0, x1, y1), 3D
+    # rectangles (corner x, y, z, edge a, edge b)
     no_fail: np.ndarray  # bool per node: its bonds never break
     breaking: bool  # False: no bond ever breaks
 
@@ -96,11 +105,13 @@ def memory_budget() -> int:
 def check_size(key: str, counts, family: int = 0, cloud: int = 0):
     """Refuse a body that cannot fit in memory (a mistyped spacing or horizon asks for billions
     of nodes or bonds) before anything is allocated."""
-    nodes = counts[0] * counts[1]
+    nodes = math.prod(counts)
     need = nodes * (NODE_BYTES + BOND_BYTES * family + CLOUD_BYTES * cloud)
     if nodes >= 2**32 or need > memory_budget():
-        what = f"{counts[0]} x {counts[1]} = {nodes:.3g} nodes" + (
-            f" with up to {family} bonds each" if family else ""
+        what = (
+            " x ".join(str(c) for c in counts)
+            + f" = {nodes:.3g} nodes"
+            + (f" with up to {family} bonds each" if family else "")
         )
         raise CaseError(
             f"{key}: the body would have {what}, about {need / 2**30:.3g} GiB, more than the "
@@ -110,12 +121,14 @@ def check_size(key: str, counts, family: int = 0, cloud: int = 0):
 
 
 class Grid:
-    """Node positions, volumes and spacing of the case's regular grid."""
+    """Node positions, volumes and spacing of the case's regular grid (2D, or 3D with
+    geometry.z); nodes in x-fastest order, then y, then z."""
 
     def __init__(self, case: Case):
         g, dz = case.geometry, case.discretization
-        lo = [g.x[0], g.y[0]]
-        hi = [g.x[1], g.y[1]]
+        self.dim = g.dimension
+        lo = [g.x[0], g.y[0], *([g.z[0]] if self.dim == 3 else [])]
+        hi = [g.x[1], g.y[1], *([g.z[1]] if self.dim == 3 else [])]
         if dz.nodes is not None:
             counts = dz.nodes
             key = "discretization.nodes"
@@ -123,37 +136,71 @@ class Grid:
             h = dz.spacing
             extra = 1 if dz.centring == "vertex" else 0
             key = "discretization.spacing"
-            cells = [(hi[d] - lo[d]) / h for d in range(2)]
+            cells = [(hi[d] - lo[d]) / h for d in range(self.dim)]
             if not all(math.isfinite(c) and c < 2**32 for c in cells):
                 raise CaseError(
-                    f"{key}: {h} m gives {cells[0]:.3g} x {cells[1]:.3g} cells on the plate "
-                    f"x = {g.x}, y = {g.y} m; use a coarser spacing or a smaller plate"
+                    f"{key}: {h} m gives {' x '.join(f'{c:.3g}' for c in cells)} cells on the body "
+                    f"x = {g.x}, y = {g.y}{f', z = {g.z}' if g.z else ''} m; use a coarser spacing or a smaller body"
                 )
             counts = [round(c) + extra for c in cells]
-            for d, axis in enumerate("xy"):
+            for d, axis in enumerate("xyz"[: self.dim]):
                 cells = counts[d] - extra
                 if cells < 1 or abs(cells * h - (hi[d] - lo[d])) > 1e-6 * h:
                     raise CaseError(
                         f"discretization.spacing: {h} m does not divide the {axis} extent "
-                        f"{hi[d] - lo[d]} m into whole cells; pick a divisor or give nodes = [nx, ny]"
+                        f"{hi[d] - lo[d]} m into whole cells; pick a divisor or give nodes = "
+                        f"{'[nx, ny, nz]' if self.dim == 3 else '[nx, ny]'}"
                     )
         check_size(key, counts)
         try:
-            pos, vol, spacing = _core.grid_2d(lo, hi, counts, dz.centring, g.thickness)
+            if self.dim == 3:
+                pos, vol, spacing = _core.grid_3d(lo, hi, counts, dz.centring)
+            else:
+                pos, vol, spacing = _core.grid_2d(lo, hi, counts, dz.centring, g.thickness)
         except PeripointError as e:
             raise CaseError(str(e)) from None
         if max(spacing) > MAX_CELL_RATIO * min(spacing):
             # Families and clouds assume cells of similar sides; the neighbour search also slows
             # steeply as the ratio grows (tens of seconds for a hundred nodes at 1e18).
             raise CaseError(
-                f"{key}: the cells are {spacing[0]:.4g} m by {spacing[1]:.4g} m, sides more than "
-                f"{MAX_CELL_RATIO} times apart; give node counts in proportion to the plate's sides"
+                f"{key}: the cells are {' by '.join(f'{h:.4g} m' for h in spacing)}, sides more than "
+                f"{MAX_CELL_RATIO} times apart; give node counts in proportion to the body's sides"
             )
         self.positions = pos
         self.volumes = vol
-        self.spacing = spacing  # (dx, dy)
+        self.spacing = spacing  # (dx, dy) or (dx, dy, dz)
         self.counts = tuple(counts)
         self.lo, self.hi = lo, hi
+
+    @property
+    def mean_spacing(self) -> float:
+        """The spacing of a cell of the same volume: sqrt(dx dy) in 2D, (dx dy dz)^(1/3) in 3D
+        (exactly dx on cubic cells)."""
+        if self.dim == 2:
+            return math.sqrt(self.spacing[0] * self.spacing[1])
+        if len(set(self.spacing)) == 1:
+            return self.spacing[0]
+        return math.cbrt(math.prod(self.spacing))
+
+    @property
+    def edges(self) -> tuple[str, ...]:
+        return EDGES_3D if self.dim == 3 else EDGES_2D
+
+    @property
+    def plane_positions(self) -> np.ndarray:
+        """(x, y) of the columns the crack is measured on: every node in 2D; in 3D the nodes of
+        the first layer (every layer has the same (x, y))."""
+        if self.dim == 2:
+            return self.positions
+        return self.positions[: self.counts[0] * self.counts[1], :2]
+
+    def through_thickness(self, values: np.ndarray) -> np.ndarray:
+        """A per-node field on `plane_positions`: itself in 2D, in 3D the largest value over
+        each column's layers (a crack through part of the thickness counts where it is)."""
+        if self.dim == 2:
+            return values
+        nx, ny, nz = self.counts
+        return np.asarray(values).reshape(nz, ny * nx).max(axis=0)
 
     @property
     def nodes(self) -> int:
@@ -174,7 +221,7 @@ class Grid:
         else:
             tol = 1e-9 * min(self.spacing)
             mask = np.ones(self.nodes, dtype=bool)
-            for axis, r in enumerate((region.x, region.y)):
+            for axis, r in enumerate((region.x, region.y, region.z)[: self.dim]):
                 if r is not None:
                     c = self.positions[:, axis]
                     mask &= (c >= r[0] - tol) & (c <= r[1] + tol)
@@ -192,7 +239,15 @@ def material_constants(case: Case, horizon: float) -> tuple[float, float]:
     bond law (Ha & Bobaru 2010): from G0, or as given. The bilinear bond of the same G0 breaks
     at s0 = s0_PMB sqrt(k), k the softening ratio (crate material::bilinear)."""
     m, h = case.material, case.geometry.thickness
-    if m.s0 is not None:
+    if case.geometry.dimension == 3:
+        # 3D (nu = 1/4): c = 18K/(pi delta^4), s0 = sqrt(5 G0/(9 K delta)) (Silling & Askari 2005).
+        if m.s0 is not None:
+            c, s0 = _core.pmb_3d_with_s0(m.E, m.s0, horizon)
+        elif m.model == "bilinear":
+            c, s0 = _core.bilinear_3d(m.E, m.G0, horizon, m.softening_ratio)
+        else:
+            c, s0 = _core.pmb_3d(m.E, m.G0, horizon)
+    elif m.s0 is not None:
         c, s0 = _core.pmb_plane_stress_with_s0(m.E, m.s0, h, horizon)
     elif m.model == "bilinear":
         c, s0 = _core.bilinear_plane_stress(m.E, m.G0, h, horizon, m.softening_ratio)
@@ -221,7 +276,7 @@ def traction_nodes(grid: Grid, key: str, t: Traction) -> tuple[np.ndarray, str]:
     boundary is an error: a traction is a boundary condition."""
     tol = 1e-9 * min(grid.spacing)
     idx = grid.edge_rows(t.edge, 1) if t.edge else np.arange(grid.nodes)
-    for axis, r in enumerate((t.x, t.y)):
+    for axis, r in enumerate((t.x, t.y, t.z)[: grid.dim]):
         if r is not None:
             c = grid.positions[idx, axis]
             idx = idx[(c >= r[0] - tol) & (c <= r[1] + tol)]
@@ -229,14 +284,15 @@ def traction_nodes(grid: Grid, key: str, t: Traction) -> tuple[np.ndarray, str]:
         raise CaseError(f"{key}: the region selects no node; enlarge it or check its coordinates (m)")
     if t.edge:
         return idx, t.edge
-    for edge in EDGE_AXIS:
+    for edge in grid.edges:
         if np.isin(idx, grid.edge_rows(edge, 1)).all():
             return idx, edge
-    off = idx[~np.isin(idx, np.concatenate([grid.edge_rows(e, 1) for e in EDGE_AXIS]))]
+    off = idx[~np.isin(idx, np.concatenate([grid.edge_rows(e, 1) for e in grid.edges]))]
     p = grid.positions[off[0]] if off.size else grid.positions[idx[0]]
+    at = ", ".join(f"{v:.4g}" for v in p)
     raise CaseError(
         f"{key}: the region holds {max(off.size, 1)} node(s) off a single boundary edge (e.g. at "
-        f"({p[0]:.4g}, {p[1]:.4g}) m); a traction acts on boundary nodes: give edge = 'top' ... "
+        f"({at}) m); a traction acts on boundary nodes: give edge = 'top' ... "
         "or a rectangle on one edge"
     )
 
@@ -325,7 +381,7 @@ def build_engine(case: Case, grid: Grid | None = None):
     kind = case.model.kind
     pd_nodes = pd_mask(case, grid)
     has_pd, has_fpm = kind in ("pd", "coupled"), kind in ("fpm", "coupled")
-    spacing = math.sqrt(grid.spacing[0] * grid.spacing[1])
+    spacing = grid.mean_spacing
     _check_body_size(case, grid, has_pd, has_fpm)
     notches = _notch_segments(case, grid, spacing)
 
@@ -381,7 +437,8 @@ def build_engine(case: Case, grid: Grid | None = None):
 
     t = case.time
     try:
-        engine = _core.Simulation2D(
+        simulation = _core.Simulation3D if grid.dim == 3 else _core.Simulation2D
+        engine = simulation(
             grid.positions,
             grid.volumes,
             case.material.density,
@@ -427,7 +484,7 @@ def _check_body_size(case: Case, grid: Grid, has_pd: bool, has_fpm: bool):
     if has_pd:
         # Families hold every node within delta + dx/2: at most (2m + 2)^2 with m = delta/dx.
         m = horizon_of(case, grid) / min(grid.spacing)
-        family = int(min(grid.counts[0], 2 * m + 2) * min(grid.counts[1], 2 * m + 2))
+        family = int(math.prod(min(n, 2 * m + 2) for n in grid.counts))
         given = "horizon" if case.discretization.horizon is not None else "horizon_factor"
         check_size(f"discretization.{given}", grid.counts, family, case.fpm.cloud_size if has_fpm else 0)
     elif has_fpm:
@@ -435,12 +492,18 @@ def _check_body_size(case: Case, grid: Grid, has_pd: bool, has_fpm: bool):
 
 
 def _notch_segments(case: Case, grid: Grid, spacing: float) -> list[tuple]:
-    """The notches as segments (x0, y0, x1, y1); one through a node is an error, as which side
-    that node lies on is undefined."""
+    """The notches as segments (x0, y0, x1, y1) in the (x, y) plane; one through a node is an
+    error, as which side that node lies on is undefined. In 3D a notch spans its z extent (the
+    whole thickness by default): a node counts as on it when its (x, y) is and its z lies in that
+    extent."""
     notches = []
     for k, nt in enumerate(case.notch):
         seg = (*nt.start, *nt.end)
-        d = segment_distance(grid.positions, seg)
+        d = segment_distance(grid.positions[:, :2], seg)
+        if grid.dim == 3:
+            z0, z1 = _notch_z(case, nt)
+            z = grid.positions[:, 2]
+            d = np.where((z >= z0 - 1e-6 * spacing) & (z <= z1 + 1e-6 * spacing), d, np.inf)
         if d.min() < 1e-6 * spacing:
             raise CaseError(
                 f"notch[{k}]: passes through node(s) at {grid.positions[np.argmin(d)].tolist()}; "
@@ -448,6 +511,22 @@ def _notch_segments(case: Case, grid: Grid, spacing: float) -> list[tuple]:
             )
         notches.append(seg)
     return notches
+
+
+def _notch_z(case: Case, notch) -> tuple[float, float]:
+    return tuple(notch.z) if notch.z is not None else tuple(case.geometry.z)
+
+
+def _crack_surfaces(case: Case, grid: Grid, notches: list[tuple]) -> list[tuple]:
+    """The notches as the engine takes them: 2D segments; 3D rectangles (corner, edge along the
+    segment, edge along z), each over its notch's z extent."""
+    if grid.dim == 2:
+        return notches
+    surfaces = []
+    for (x0, y0, x1, y1), nt in zip(notches, case.notch):
+        z0, z1 = _notch_z(case, nt)
+        surfaces.append((x0, y0, z0, x1 - x0, y1 - y0, 0.0, 0.0, 0.0, z1 - z0))
+    return surfaces
 
 
 def _rise_time(load) -> float:
@@ -488,7 +567,8 @@ def _constraints(case: Case, grid: Grid) -> list[ConstraintInput]:
             motion, value = "displacement", cs.displacement
         else:
             motion, value = "velocity", cs.velocity
-        for component in {"x": [0], "y": [1], "both": [0, 1]}[cs.component]:
+        components = {"x": [0], "y": [1], "z": [2], "both": [0, 1], "all": list(range(grid.dim))}
+        for component in components[cs.component]:
             constraints.append(ConstraintInput(idx, component, motion, value))
     return constraints
 
@@ -496,7 +576,7 @@ def _constraints(case: Case, grid: Grid) -> list[ConstraintInput]:
 def _initial_velocity(case: Case, grid: Grid) -> np.ndarray | None:
     if not case.initial_velocity:
         return None
-    v0 = np.zeros((grid.nodes, 2))
+    v0 = np.zeros((grid.nodes, grid.dim))
     for k, iv in enumerate(case.initial_velocity):
         v0[grid.select(f"initial_velocity[{k}]", iv)] = iv.value
     return v0
@@ -520,7 +600,7 @@ def _pd_input(case: Case, grid: Grid, spacing: float, notches: list[tuple]) -> P
         softening_ratio=case.material.softening_ratio,
         horizon=delta,
         spacing=spacing,
-        notches=notches,
+        notches=_crack_surfaces(case, grid, notches),
         no_fail=no_fail,
         breaking=case.run.breaking,
     )

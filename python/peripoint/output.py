@@ -145,7 +145,7 @@ class VtuSeries:
         self.name = name
         n = len(positions)
         self.n = n
-        points = np.column_stack([positions, np.zeros(n)]).astype(np.float64)
+        points = _three_vectors(positions, np.float64)
         self.static = [
             ("Points", None, points),
             ("Cells", "connectivity", np.arange(n, dtype=np.int32)),
@@ -170,16 +170,11 @@ class VtuSeries:
         if node_kind is not None:
             self.node_kind = np.asarray(node_kind, dtype=np.uint8)
 
-        def pad(a, dtype):  # ParaView wants 3-vectors
-            out = np.zeros((len(a), 3), dtype=dtype)
-            out[:, :2] = a
-            return out
-
         velocity = np.asarray(velocity, dtype=np.float64)
         beyond = np.abs(velocity[np.isfinite(velocity)]) > np.finfo(np.float32).max
         fields = [
-            ("displacement", pad(displacement, np.float64)),
-            ("velocity", pad(velocity, np.float64 if beyond.any() else np.float32)),
+            ("displacement", _three_vectors(displacement, np.float64)),
+            ("velocity", _three_vectors(velocity, np.float64 if beyond.any() else np.float32)),
             ("damage", np.asarray(damage, dtype=np.float32)),
             ("node_kind", self.node_kind),
         ]
@@ -230,6 +225,14 @@ class VtuSeries:
         tmp = self.dir / f".{self.name}.pvd.tmp"
         tmp.write_text(text, encoding="utf-8")
         tmp.replace(self.dir / f"{self.name}.pvd")
+
+
+def _three_vectors(a: np.ndarray, dtype) -> np.ndarray:
+    """(N, 2) or (N, 3) vectors as (N, 3) of `dtype`: ParaView wants 3-vectors (z = 0 in 2D)."""
+    a = np.asarray(a)
+    out = np.zeros((len(a), 3), dtype=dtype)
+    out[:, : a.shape[1]] = a
+    return out
 
 
 def write_energy_csv(path: Path, history: np.ndarray):

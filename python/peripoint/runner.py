@@ -313,11 +313,13 @@ class _Dynamic:
         self.tip_steps = _Every(self.steps, o["tip_every"])
         self.checkpoint_every = o["checkpoint_every"]
         self.checkpoint_steps = _Every(self.steps, self.checkpoint_every)
-        self.clear = crack.clear_of_notches(grid.positions, self.spacing, self.notches)
+        # The crack is measured in the (x, y) plane: in 3D on each column's largest damage
+        # through the thickness (`Grid.through_thickness`).
+        self.clear = crack.clear_of_notches(grid.plane_positions, self.spacing, self.notches)
 
         # What the outputs accumulate (and a checkpoint carries).
         self.history: list[np.ndarray] = []
-        self.first_damage_time = np.full(grid.nodes, np.inf)
+        self.first_damage_time = np.full(len(grid.plane_positions), np.inf)
         self.tip_samples: list[tuple[float, list[tuple[float, float]]]] = []
         self.last_crack: tuple[np.ndarray, list] | None = None  # crack nodes and tips, last sample
         self.sample_times: list[float] = []
@@ -496,8 +498,8 @@ class _Dynamic:
         self.pd_fractions.append(float((kinds == 0).mean()) if kinds is not None else self.pd_fraction)
         if not self.has_pd:
             return
-        dmg = engine.damage()
-        pos = self.grid.positions
+        dmg = self.grid.through_thickness(engine.damage())
+        pos = self.grid.plane_positions
         mask = crack.crack_nodes(pos, dmg, self.threshold, self.spacing, self.notches, self.clear)
         newly = mask & ~np.isfinite(self.first_damage_time)
         self.first_damage_time[newly] = t
@@ -604,11 +606,17 @@ class _Dynamic:
         engine, grid, case, out = self.engine, self.grid, self.case, self.out
         o = case["output"]
         t0 = _time.perf_counter()
-        damage = engine.damage()
+        damage = grid.through_thickness(engine.damage())
         final = crack.analyse(
-            grid.positions, damage, self.threshold, self.spacing, self.notches, self.min_branch, self.clear
+            grid.plane_positions,
+            damage,
+            self.threshold,
+            self.spacing,
+            self.notches,
+            self.min_branch,
+            self.clear,
         )
-        t_branch = crack.branching_time(grid.positions, self.first_damage_time, final, self.spacing)
+        t_branch = crack.branching_time(grid.plane_positions, self.first_damage_time, final, self.spacing)
         history = self.energy_history()
         write_energy_csv(out / "energy.csv", history)
         write_tip_csv(out / "crack_tip.csv", self.tip_samples)
@@ -622,9 +630,11 @@ class _Dynamic:
             )
         if o["damage_png"] and self.has_pd:
             title = f"{case.name}: damage at t = {engine.time * 1e6:.1f} µs"
+            if grid.dim == 3:
+                title += " (largest through the thickness)"
             picture.save_damage_png(
                 out / "damage.png",
-                grid.positions,
+                grid.plane_positions,
                 damage,
                 self.spacing,
                 title,

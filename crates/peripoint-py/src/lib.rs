@@ -3,7 +3,9 @@
 
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
 use peripoint_core::fpm::{BoundaryMode, Face, WeightParams};
-use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, NodeCloud, Segment};
+use peripoint_core::geometry::{
+    regular_grid_2d, regular_grid_3d, Centring, CrackSurface, NodeCloud, Rectangle, Segment,
+};
 use peripoint_core::loads::{Amplitude, BodyLoad, Motion, Prescribed};
 use peripoint_core::material::{Bilinear, Elasticity, PdMaterial, Plane, Pmb};
 use peripoint_core::simulation::EngineState;
@@ -52,32 +54,35 @@ fn guarded<T>(f: impl FnOnce() -> Result<T, PeriError>) -> PyResult<T> {
     }
 }
 
-fn columns(
+/// The D columns of an (N, D) array (N = `rows` when given), or an error naming `name`.
+fn columns<const D: usize>(
     a: &PyReadonlyArray2<'_, f64>,
     name: &str,
     rows: Option<usize>,
-) -> PyResult<[Vec<f64>; 2]> {
+) -> PyResult<[Vec<f64>; D]> {
     let v = a.as_array();
-    if v.ncols() != 2 || rows.is_some_and(|r| v.nrows() != r) {
+    if v.ncols() != D || rows.is_some_and(|r| v.nrows() != r) {
         return Err(PeripointError::new_err(format!(
-            "{name}: expected an array of shape ({}, 2), got {:?}",
+            "{name}: expected an array of shape ({}, {D}), got {:?}",
             rows.map_or("N".to_string(), |r| r.to_string()),
             v.shape()
         )));
     }
-    Ok([v.column(0).to_vec(), v.column(1).to_vec()])
+    Ok(std::array::from_fn(|d| v.column(d).to_vec()))
 }
 
-fn to_array2<'py>(py: Python<'py>, cols: [&[f64]; 2]) -> Bound<'py, PyArray2<f64>> {
+/// An (N, D) array from D columns of N values.
+fn to_array<'py, const D: usize>(py: Python<'py>, cols: [&[f64]; D]) -> Bound<'py, PyArray2<f64>> {
     let n = cols[0].len();
-    let mut flat = Vec::with_capacity(2 * n);
-    for (a, b) in cols[0].iter().zip(cols[1]) {
-        flat.push(*a);
-        flat.push(*b);
-    }
+    let flat: Vec<f64> = (0..n).flat_map(|i| cols.map(|c| c[i])).collect();
     PyArray1::from_vec(py, flat)
-        .reshape([n, 2])
+        .reshape([n, D])
         .expect("reshape of a fresh array")
+}
+
+/// The first D fields of a list of per-component arrays, as column slices.
+fn fields<const D: usize>(a: &[Vec<f64>]) -> [&[f64]; D] {
+    std::array::from_fn(|d| &a[d][..])
 }
 
 /// Plane-stress PMB constants (c [N/m^6], s0 [-]) from E [Pa], G0 [J/m^2], thickness h [m],
@@ -114,6 +119,34 @@ fn bilinear_plane_stress(
     (m.micromodulus, m.critical_stretch)
 }
 
+/// 3D PMB constants (c [N/m^6], s0 [-]) from E [Pa], G0 [J/m^2] and the horizon delta [m]
+/// (nu = 1/4; Silling & Askari 2005); the case schema has checked each to be positive.
+#[pyfunction]
+fn pmb_3d(youngs: f64, fracture_energy: f64, horizon: f64) -> (f64, f64) {
+    let m = Pmb::three_d(youngs, fracture_energy, horizon);
+    (m.micromodulus, m.critical_stretch)
+}
+
+/// 3D PMB constants (c [N/m^6], s0 [-]) for a critical stretch s0 given directly.
+#[pyfunction]
+fn pmb_3d_with_s0(youngs: f64, critical_stretch: f64, horizon: f64) -> (f64, f64) {
+    let m = Pmb::three_d_with_s0(youngs, critical_stretch, horizon);
+    (m.micromodulus, m.critical_stretch)
+}
+
+/// 3D constants (c [N/m^6], s0 [-]) of the bilinear softening bond of fracture energy G0 and
+/// softening ratio k = s0 / s_e.
+#[pyfunction]
+fn bilinear_3d(
+    youngs: f64,
+    fracture_energy: f64,
+    horizon: f64,
+    softening_ratio: f64,
+) -> (f64, f64) {
+    let m = Bilinear::three_d(youngs, fracture_energy, horizon, softening_ratio);
+    (m.micromodulus, m.critical_stretch)
+}
+
 /// The variant named `value` among `choices`, or an error naming the case-file `key`.
 fn choice<T: Copy>(key: &str, value: &str, choices: &[(&str, T)]) -> PyResult<T> {
     choices
@@ -144,14 +177,40 @@ fn grid_2d<'py>(
     Bound<'py, PyArray1<f64>>,
     (f64, f64),
 )> {
-    let c = choice(
+    let (cloud, h) = regular_grid_2d(lo, hi, counts, centring_of(centring)?, thickness);
+    let pos = to_array(py, fields::<2>(&cloud.coords));
+    Ok((pos, PyArray1::from_vec(py, cloud.volumes), (h[0], h[1])))
+}
+
+/// Regular 3D grid: returns (positions (N, 3), volumes (N,), spacing (dx, dy, dz)).
+#[pyfunction]
+#[allow(clippy::type_complexity)]
+fn grid_3d<'py>(
+    py: Python<'py>,
+    lo: [f64; 3],
+    hi: [f64; 3],
+    counts: [usize; 3],
+    centring: &str,
+) -> PyResult<(
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    (f64, f64, f64),
+)> {
+    let (cloud, h) = regular_grid_3d(lo, hi, counts, centring_of(centring)?);
+    let pos = to_array(py, fields::<3>(&cloud.coords));
+    Ok((
+        pos,
+        PyArray1::from_vec(py, cloud.volumes),
+        (h[0], h[1], h[2]),
+    ))
+}
+
+fn centring_of(centring: &str) -> PyResult<Centring> {
+    choice(
         "discretization.centring",
         centring,
         &[("cell", Centring::Cell), ("vertex", Centring::Vertex)],
-    )?;
-    let (cloud, h) = regular_grid_2d(lo, hi, counts, c, thickness);
-    let pos = to_array2(py, [&cloud.coords[0], &cloud.coords[1]]);
-    Ok((pos, PyArray1::from_vec(py, cloud.volumes), (h[0], h[1])))
+    )
 }
 
 // The setups below are read by attribute name from the Python objects that
@@ -172,8 +231,9 @@ struct PdInput<'py> {
     horizon: f64,
     /// Grid spacing for the partial-volume rule [m].
     spacing: f64,
-    /// Segments (x0, y0, x1, y1) [m]; bonds across them start broken.
-    notches: Vec<[f64; 4]>,
+    /// Crack surfaces [m]; bonds across them start broken. 2D: segments (x0, y0, x1, y1); 3D:
+    /// rectangles (corner, edge a, edge b).
+    notches: Vec<Vec<f64>>,
     /// Per node: its bonds never break.
     no_fail: PyReadonlyArray1<'py, bool>,
     /// False: no bond ever breaks.
@@ -181,7 +241,10 @@ struct PdInput<'py> {
 }
 
 impl PdInput<'_> {
-    fn to_model(&self) -> PyResult<PdModel<2>> {
+    fn to_model<const D: usize>(
+        &self,
+        surface: fn(&[f64]) -> PyResult<Box<dyn CrackSurface<D>>>,
+    ) -> PyResult<PdModel<D>> {
         let (c, s0) = (self.micromodulus, self.critical_stretch);
         let law = choice("material.model", &self.law, &[("pmb", 0), ("bilinear", 1)])?;
         let material: PdMaterial = if law == 0 {
@@ -205,8 +268,8 @@ impl PdInput<'_> {
             cuts: self
                 .notches
                 .iter()
-                .map(|&s| Box::new(segment(s)) as Box<dyn CrackSurface<2>>)
-                .collect(),
+                .map(|s| surface(s))
+                .collect::<PyResult<_>>()?,
             no_fail: self.no_fail.as_array().to_vec(),
             breaking: self.breaking,
         })
@@ -294,12 +357,33 @@ fn segment(s: [f64; 4]) -> Segment {
     }
 }
 
+/// `n` numbers of a setup field as an array, or an error naming the field.
+fn numbers<const N: usize>(field: &str, s: &[f64]) -> PyResult<[f64; N]> {
+    s.try_into().map_err(|_| {
+        PeripointError::new_err(format!("{field}: expected {N} numbers, got {}", s.len()))
+    })
+}
+
+/// A 2D notch: the segment (x0, y0, x1, y1).
+fn segment_from(s: &[f64]) -> PyResult<Box<dyn CrackSurface<2>>> {
+    Ok(Box::new(segment(numbers("notches", s)?)))
+}
+
+/// A 3D notch: the rectangle (corner x, y, z, edge a, edge b).
+fn rectangle_from(s: &[f64]) -> PyResult<Box<dyn CrackSurface<3>>> {
+    let [x, y, z, ax, ay, az, bx, by, bz] = numbers("notches", s)?;
+    Ok(Box::new(Rectangle {
+        corner: [x, y, z],
+        edges: [[ax, ay, az], [bx, by, bz]],
+    }))
+}
+
 /// A body load density on a node set.
 #[derive(FromPyObject)]
 struct LoadInput<'py> {
     nodes: PyReadonlyArray1<'py, u32>,
-    /// [N/m^3]
-    value: [f64; 2],
+    /// [N/m^3], one number per axis
+    value: Vec<f64>,
     /// 'step' | 'ramp'
     amplitude: String,
     /// [s], for a ramp
@@ -307,7 +391,7 @@ struct LoadInput<'py> {
 }
 
 impl LoadInput<'_> {
-    fn to_load(&self) -> PyResult<BodyLoad<2>> {
+    fn to_load<const D: usize>(&self) -> PyResult<BodyLoad<D>> {
         let amplitude = match self.amplitude.as_str() {
             "step" => Amplitude::Step,
             "ramp" => Amplitude::Ramp {
@@ -321,7 +405,7 @@ impl LoadInput<'_> {
         };
         Ok(BodyLoad {
             nodes: self.nodes.as_array().to_vec(),
-            value: self.value,
+            value: numbers("loads.value", &self.value)?,
             amplitude,
         })
     }
@@ -331,7 +415,7 @@ impl LoadInput<'_> {
 #[derive(FromPyObject)]
 struct ConstraintInput<'py> {
     nodes: PyReadonlyArray1<'py, u32>,
-    /// 0: x, 1: y
+    /// 0: x, 1: y, 2: z
     component: usize,
     /// 'displacement' | 'velocity'
     motion: String,
@@ -387,17 +471,19 @@ impl SwitchingInput {
     }
 }
 
-/// A 2D body (PD, FPM, or both coupled: then `fpm_nodes` lists the FPM nodes) with its
-/// explicit time loop. `loads`, `constraints`, `pd`, `fpm` and `switching` are objects with
-/// the named fields of `LoadInput`, `ConstraintInput`, `PdInput`, `FpmInput` and
-/// `SwitchingInput` (peripoint.model builds them).
+/// A body class of dimension `$d` over `Simulation<$d>`: `$surface` makes the crack surfaces
+/// of its notches from their numbers. The methods are the same in 2D and 3D; arrays of vectors
+/// have shape (N, D).
+macro_rules! simulation_class {
+    ($name:ident, $d:literal, $surface:path, $doc:literal) => {
+#[doc = $doc]
 #[pyclass(module = "peripoint._core")]
-struct Simulation2D {
-    sim: Simulation<2>,
+struct $name {
+    sim: Simulation<$d>,
 }
 
 #[pymethods]
-impl Simulation2D {
+impl $name {
     #[new]
     #[pyo3(signature = (positions, volumes, density, loads, constraints, pd=None, fpm=None,
         fpm_nodes=None, initial_displacement=None, initial_velocity=None, dt=None, safety_factor=0.8,
@@ -422,26 +508,26 @@ impl Simulation2D {
         switching: Option<SwitchingInput>,
     ) -> PyResult<Self> {
         let switching = switching.map(|s| s.to_setup()).transpose()?;
-        let [xs, ys] = columns(&positions, "positions", None)?;
-        let n = xs.len();
-        let points: Vec<[f64; 2]> = xs.iter().zip(&ys).map(|(&x, &y)| [x, y]).collect();
+        let coords = columns::<$d>(&positions, "positions", None)?;
+        let n = coords[0].len();
+        let points: Vec<[f64; $d]> = (0..n).map(|i| std::array::from_fn(|d| coords[d][i])).collect();
         let volumes = volumes.as_array().to_vec();
         let body_loads = loads
             .iter()
-            .map(LoadInput::to_load)
+            .map(LoadInput::to_load::<$d>)
             .collect::<PyResult<Vec<_>>>()?;
         let prescribed = constraints
             .iter()
             .map(ConstraintInput::to_prescribed)
             .collect::<PyResult<Vec<_>>>()?;
         let u0 = initial_displacement
-            .map(|a| columns(&a, "initial_displacement", Some(n)))
+            .map(|a| columns::<$d>(&a, "initial_displacement", Some(n)))
             .transpose()?;
         let fpm_nodes: Vec<u32> = fpm_nodes.map(|a| a.as_array().to_vec()).unwrap_or_default();
         let v0 = initial_velocity
-            .map(|a| columns(&a, "initial_velocity", Some(n)))
+            .map(|a| columns::<$d>(&a, "initial_velocity", Some(n)))
             .transpose()?;
-        let pd = pd.map(|p| p.to_model()).transpose()?;
+        let pd = pd.map(|p| p.to_model($surface)).transpose()?;
         let fpm = fpm.map(|f| f.to_model()).transpose()?;
         let sim = guarded(move || {
             Simulation::new(BodySetup {
@@ -462,7 +548,7 @@ impl Simulation2D {
                 switching,
             })
         })?;
-        Ok(Simulation2D { sim })
+        Ok($name { sim })
     }
 
     /// Seconds the time loop's thread 0 spent per phase so far: {phase: seconds}.
@@ -493,13 +579,13 @@ impl Simulation2D {
         py.allow_threads(|| guarded(|| (0..steps).try_for_each(|_| sim.step())))
     }
 
-    /// Displacement (N, 2) [m].
+    /// Displacement (N, D) [m].
     fn displacement<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        to_array2(py, self.sim.displacement())
+        to_array(py, self.sim.displacement())
     }
-    /// Velocity (N, 2) [m/s].
+    /// Velocity (N, D) [m/s].
     fn velocity<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        to_array2(py, self.sim.velocity())
+        to_array(py, self.sim.velocity())
     }
     /// Damage phi = broken / initial bonds per node.
     fn damage<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
@@ -526,16 +612,16 @@ impl Simulation2D {
             .reshape([h.len(), 6])
             .expect("reshape")
     }
-    /// Internal force density (N, 2) [N/m^3] for a displacement field (no bond breaks).
+    /// Internal force density (N, D) [N/m^3] for a displacement field (no bond breaks).
     fn internal_force<'py>(
         &mut self,
         py: Python<'py>,
         u: PyReadonlyArray2<'_, f64>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let cols = columns(&u, "u", Some(self.sim.nodes()))?;
+        let cols = columns::<$d>(&u, "u", Some(self.sim.nodes()))?;
         let sim = &mut self.sim;
         let f = guarded(|| sim.internal_force(&cols))?;
-        Ok(to_array2(py, [&f[0], &f[1]]))
+        Ok(to_array(py, fields::<$d>(&f)))
     }
     /// Strain-energy density (N,) [J/m^3] for a displacement field.
     fn strain_energy_density<'py>(
@@ -543,7 +629,7 @@ impl Simulation2D {
         py: Python<'py>,
         u: PyReadonlyArray2<'_, f64>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let cols = columns(&u, "u", Some(self.sim.nodes()))?;
+        let cols = columns::<$d>(&u, "u", Some(self.sim.nodes()))?;
         let sim = &mut self.sim;
         let e = guarded(|| sim.strain_energy_density(&cols))?;
         Ok(PyArray1::from_vec(py, e))
@@ -577,23 +663,23 @@ impl Simulation2D {
             PyArray1::from_vec(py, r),
         ))
     }
-    /// Body-load density (N, 2) [N/m^3] at time t.
+    /// Body-load density (N, D) [N/m^3] at time t.
     fn load_density<'py>(&self, py: Python<'py>, t: f64) -> Bound<'py, PyArray2<f64>> {
         let b = self.sim.load_density(t);
-        to_array2(py, [&b[0], &b[1]])
+        to_array(py, fields::<$d>(&b))
     }
     /// Work of the loads at time t on the current displacement, sum F . u [J].
     fn load_work(&self, t: f64) -> f64 {
         self.sim.load_work(t)
     }
-    /// Overwrite the displacement (N, 2) [m], e.g. with a static solution.
+    /// Overwrite the displacement (N, D) [m], e.g. with a static solution.
     fn set_displacement(&mut self, u: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
-        let cols = columns(&u, "u", Some(self.sim.nodes()))?;
+        let cols = columns::<$d>(&u, "u", Some(self.sim.nodes()))?;
         let sim = &mut self.sim;
         guarded(|| sim.set_displacement(&cols))
     }
     /// The complete evolving state as a dict of numbers and numpy arrays (checkpoints): step,
-    /// time, external_work, initial_energy, displacement / velocity / acceleration (N, 2),
+    /// time, external_work, initial_energy, displacement / velocity / acceleration (N, D),
     /// reaction / reaction_old (lists of arrays), pd_node (N,) bool, bond_weight and
     /// bond_break_length2 (bond entries), broken / broken_to_fpm (N,) uint32, dissipated (N,),
     /// switch_counts (3,) uint64. `bonds=False` leaves the two bond arrays empty (a checkpoint
@@ -606,12 +692,9 @@ impl Simulation2D {
         d.set_item("time", s.time)?;
         d.set_item("external_work", s.external_work)?;
         d.set_item("initial_energy", s.initial_energy)?;
-        fn pair(a: &[Vec<f64>]) -> [&[f64]; 2] {
-            [&a[0][..], &a[1][..]]
-        }
-        d.set_item("displacement", to_array2(py, pair(&s.displacement)))?;
-        d.set_item("velocity", to_array2(py, pair(&s.velocity)))?;
-        d.set_item("acceleration", to_array2(py, pair(&s.acceleration)))?;
+        d.set_item("displacement", to_array(py, fields::<$d>(&s.displacement)))?;
+        d.set_item("velocity", to_array(py, fields::<$d>(&s.velocity)))?;
+        d.set_item("acceleration", to_array(py, fields::<$d>(&s.acceleration)))?;
         let list = |r: Vec<Vec<f64>>| {
             r.into_iter()
                 .map(|v| PyArray1::from_vec(py, v))
@@ -671,7 +754,7 @@ impl Simulation2D {
         let n = self.sim.nodes();
         let field = |key: &str| -> PyResult<Vec<Vec<f64>>> {
             let a: PyReadonlyArray2<'_, f64> = get(state, key)?;
-            Ok(columns(&a, &format!("checkpoint: '{key}'"), Some(n))?.to_vec())
+            Ok(columns::<$d>(&a, &format!("checkpoint: '{key}'"), Some(n))?.to_vec())
         };
         let vec_list = |key: &str| -> PyResult<Vec<Vec<f64>>> {
             let l: Vec<PyReadonlyArray1<'_, f64>> = get(state, key)?;
@@ -719,9 +802,9 @@ impl Simulation2D {
         guarded(|| sim.set_state(&s))
     }
 
-    /// Overwrite the velocity (N, 2) [m/s] (prescribed dofs keep their motion).
+    /// Overwrite the velocity (N, D) [m/s] (prescribed dofs keep their motion).
     fn set_velocity(&mut self, v: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
-        let cols = columns(&v, "v", Some(self.sim.nodes()))?;
+        let cols = columns::<$d>(&v, "v", Some(self.sim.nodes()))?;
         let sim = &mut self.sim;
         guarded(|| sim.set_velocity(&cols))
     }
@@ -804,6 +887,26 @@ impl Simulation2D {
         self.sim.external_work()
     }
 }
+    };
+}
+
+simulation_class!(
+    Simulation2D,
+    2,
+    segment_from,
+    "A 2D body (PD, FPM, or both coupled: then `fpm_nodes` lists the FPM nodes) with its explicit \
+time loop. `loads`, `constraints`, `pd`, `fpm` and `switching` are objects with the named fields \
+of `LoadInput`, `ConstraintInput`, `PdInput`, `FpmInput` and `SwitchingInput` (peripoint.model \
+builds them). Vector arrays have shape (N, 2)."
+);
+simulation_class!(
+    Simulation3D,
+    3,
+    rectangle_from,
+    "A 3D body (PD; the FPM is 2D only so far) with its explicit time loop, built from the same \
+objects as `Simulation2D`; notches are planar rectangles (corner, edge a, edge b: 9 numbers). \
+Vector arrays have shape (N, 3)."
+);
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -813,6 +916,11 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(pmb_plane_stress_with_s0, m)?)?;
     m.add_function(wrap_pyfunction!(bilinear_plane_stress, m)?)?;
     m.add_function(wrap_pyfunction!(grid_2d, m)?)?;
+    m.add_function(wrap_pyfunction!(grid_3d, m)?)?;
+    m.add_function(wrap_pyfunction!(pmb_3d, m)?)?;
+    m.add_function(wrap_pyfunction!(pmb_3d_with_s0, m)?)?;
+    m.add_function(wrap_pyfunction!(bilinear_3d, m)?)?;
     m.add_class::<Simulation2D>()?;
+    m.add_class::<Simulation3D>()?;
     Ok(())
 }

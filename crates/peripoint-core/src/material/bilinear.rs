@@ -46,8 +46,27 @@ impl Bilinear {
         horizon: f64,
         softening_ratio: f64,
     ) -> Self {
+        Self::softening(
+            Pmb::plane_stress(youngs, fracture_energy, thickness, horizon),
+            softening_ratio,
+        )
+    }
+
+    /// 3D constants (nu = 1/4) from E, G0 and the softening ratio k = s0 / s_e: c = 12E/(pi
+    /// delta^4) as for PMB in 3D, and s_e s0 the square of the 3D PMB critical stretch,
+    /// 5 G0 / (6 E delta) (`Pmb::three_d`; module doc). The arguments are checked by the schema.
+    pub fn three_d(youngs: f64, fracture_energy: f64, horizon: f64, softening_ratio: f64) -> Self {
+        Self::softening(
+            Pmb::three_d(youngs, fracture_energy, horizon),
+            softening_ratio,
+        )
+    }
+
+    /// The bilinear bond of the same micromodulus and fracture energy as `pmb`: the work
+    /// c s_e s0 |xi| / 2 of breaking a bond equals the PMB bond's c s0_PMB^2 |xi| / 2 in any
+    /// dimension, so s_e = s0_PMB / sqrt(k) and s0 = s0_PMB sqrt(k).
+    fn softening(pmb: Pmb, softening_ratio: f64) -> Self {
         debug_assert!(softening_ratio.is_finite() && softening_ratio >= 1.0);
-        let pmb = Pmb::plane_stress(youngs, fracture_energy, thickness, horizon);
         let k = softening_ratio.sqrt();
         Bilinear {
             micromodulus: pmb.micromodulus,

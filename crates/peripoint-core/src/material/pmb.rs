@@ -61,9 +61,17 @@ impl Pmb {
             "PMB constants from non-positive inputs"
         );
         let bulk = 2.0 * youngs / 3.0;
+        let s0 = (5.0 * fracture_energy / (9.0 * bulk * horizon)).sqrt();
+        Self::three_d_with_s0(youngs, s0, horizon)
+    }
+
+    /// 3D micromodulus c = 18K/(pi delta^4), K = 2E/3 (nu = 1/4), with a critical stretch given
+    /// directly (`material.s0`); the arguments are positive and finite, as for [`Pmb::three_d`].
+    pub fn three_d_with_s0(youngs: f64, critical_stretch: f64, horizon: f64) -> Self {
+        let bulk = 2.0 * youngs / 3.0;
         Pmb {
             micromodulus: 18.0 * bulk / (PI * horizon.powi(4)),
-            critical_stretch: (5.0 * fracture_energy / (9.0 * bulk * horizon)).sqrt(),
+            critical_stretch,
         }
     }
 
