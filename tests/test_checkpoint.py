@@ -44,12 +44,19 @@ TIMINGS = {
 # (example, overrides, total steps, step of the restart): PD with crack branching, a fixed
 # PD-FPM partition (Model I: the crack runs in the PD zone, the traction solve of the massless
 # FPM edge nodes), adaptive switching (nodes switch both before and after the restart), FPM
-# alone.
+# alone, and a 3D PD body.
 CASES = {
     "pd": ("ha_bobaru_2010_coarse.toml", {"time.dt": 5e-8}, 600, 337),
     "model1": ("ha_bobaru_2010_model1.toml", {"time.dt": 5e-8}, 600, 291),
     "switching": ("ha_bobaru_2010_model2.toml", {"time.dt": 5e-8}, 600, 413),
     "fpm": ("fpm_plate_dynamic.toml", {"time.dt": 1.5e-7}, 120, 51),
+    # The 3D plate at dx = 1 mm, delta = 3 mm (8,000 nodes): PD in 3D with crack growth.
+    "pd3d": (
+        "ha_bobaru_2010_3d_coarse.toml",
+        {"time.dt": 5e-8, "discretization.spacing": 1e-3, "discretization.horizon": 3e-3},
+        600,
+        337,
+    ),
 }
 
 
@@ -145,7 +152,7 @@ def test_a_restart_gives_the_results_of_the_uninterrupted_run(name, tmp_path, mo
         assert 0 < first["switching"]["switched_nodes"] < s_straight["switching"]["switched_nodes"]
 
 
-@pytest.mark.parametrize("name, first_steps", [("pd", 300), ("switching", 500)])
+@pytest.mark.parametrize("name, first_steps", [("pd", 300), ("switching", 500), ("pd3d", 300)])
 def test_a_run_extended_on_other_threads_gives_the_straight_run(name, first_steps, tmp_path):
     """A complete run of 300 (500) steps on one thread, extended to 600 steps from its last
     checkpoint with run.threads = 3 and a later time.end: the files and the summary's physics of

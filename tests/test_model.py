@@ -145,3 +145,106 @@ def test_a_softening_ratio_below_one_is_refused_naming_the_key():
 
     with pytest.raises(CaseError, match=r"^material\.softening_ratio: "):
         load_case(EXAMPLES / "ha_bobaru_2010_coarse.toml", **{"material.softening_ratio": 0.5})
+
+
+# --- 3D bodies ----------------------------------------------------------------------------------
+BOX = {
+    "geometry": {"x": [0.0, 0.01], "y": [0.0, 0.005], "z": [0.0, 0.003]},
+    "discretization": {"spacing": 0.5e-3, "horizon": 1.5e-3},
+    "material": {"E": 65e9, "density": 2235.0, "G0": 204.0},
+    "time": {"dt": 2.5e-8, "steps": 10},
+}
+
+
+def _box(**tables):
+    from peripoint.case import validate
+
+    return validate({**BOX, **tables})
+
+
+def test_a_3d_grid_orders_nodes_x_fastest_and_selects_its_faces():
+    g = Grid(_box())
+    assert g.dim == 3 and g.counts == (20, 10, 6) and g.nodes == 1200
+    assert np.allclose(g.volumes, 0.5e-3**3)
+    k = 1 + 20 * 2 + 200 * 3  # i = 1, j = 2, k = 3
+    assert np.allclose(g.positions[k], [1.5 * 0.5e-3, 2.5 * 0.5e-3, 3.5 * 0.5e-3])
+    front, back = g.edge_rows("front", 1), g.edge_rows("back", 2)
+    assert len(front) == 200 and np.allclose(g.positions[front, 2], 5.5 * 0.5e-3)
+    assert len(back) == 400 and g.positions[back, 2].max() < 2e-3 * 0.5
+    assert np.array_equal(g.plane_positions, g.positions[:200, :2])
+    # The column maximum through the thickness: layer k of column c is node c + 200 k.
+    values = np.arange(g.nodes, dtype=float) % 7
+    assert np.array_equal(g.through_thickness(values), values.reshape(6, 200).max(axis=0))
+
+
+@pytest.mark.parametrize("z", [None, [0.0, 1.0e-3]])
+def test_3d_notch_bonds_start_broken_exactly_where_the_rectangle_cuts_them(z):
+    """A through-thickness notch and one that stops at z = 1 mm inside the 3 mm body: the bonds
+    that start broken are exactly the pairs within the family radius whose segment crosses the
+    plane y = 2.5 mm at x <= 5 mm and z within the notch, counted here pair by pair."""
+    notch = {"start": [0.0, 0.0025], "end": [0.005, 0.0025], **({"z": z} if z else {})}
+    engine, grid, _ = build_engine(_box(notch=[notch]))
+    p = grid.positions
+    i, j = np.triu_indices(len(p), 1)
+    r = np.linalg.norm(p[j] - p[i], axis=1)
+    # Families hold the pairs closer than delta + dx/2 (the partial-volume rule's reach); the
+    # count checks that rule before the cut pairs are counted.
+    keep = r < 1.5e-3 + 0.25e-3
+    assert engine.bonds == int(keep.sum())
+    i, j = i[keep], j[keep]
+    straddle = (p[i, 1] - 0.0025) * (p[j, 1] - 0.0025) < 0
+    t = (0.0025 - p[i, 1]) / np.where(straddle, p[j, 1] - p[i, 1], 1.0)
+    xc = p[i, 0] + t * (p[j, 0] - p[i, 0])
+    zc = p[i, 2] + t * (p[j, 2] - p[i, 2])
+    z0, z1 = z or (0.0, 0.003)
+    # The rectangle holds its edges to 1e-9 of their length (geometry::Rectangle): bonds
+    # through the notch's tip line, crossing at x = 5 mm up to rounding, are cut.
+    tol = 1e-9
+    cut = straddle & (xc <= 0.005 * (1 + tol)) & (zc >= z0 - tol * (z1 - z0)) & (zc <= z1 + tol * (z1 - z0))
+    assert engine.broken_bonds == int(cut.sum()) > 0
+    if z:  # the part beyond the notch's top keeps its bonds
+        d = grid.through_thickness(engine.damage())
+        top_layer = engine.damage()[grid.positions[:, 2] > 2.5e-3]
+        assert top_layer.max() == 0.0 and d.max() > 0.2
+
+
+def test_3d_constants_are_the_closed_forms():
+    _, _, d = build_engine(_box())
+    E, G0, delta = 65e9, 204.0, 1.5e-3
+    assert d["micromodulus_N_per_m6"] == pytest.approx(12 * E / (np.pi * delta**4), rel=1e-14)
+    assert d["critical_stretch"] == pytest.approx(np.sqrt(5 * G0 / (6 * E * delta)), rel=1e-14)
+
+
+def test_3d_rigid_translation_gives_zero_force():
+    engine, grid, _ = build_engine(_box())
+    f = engine.internal_force(np.tile([1e-4, -3e-5, 2e-5], (grid.nodes, 1)))
+    scale = np.abs(engine.internal_force(grid.positions * 1e-3)).max()
+    assert np.abs(f).max() < 1e-10 * scale  # the 2D test's bound, for the same reason
+
+
+@pytest.mark.parametrize(
+    "edge, value, area", [("top", [0.0, 12e6, 0.0], 0.01 * 0.003), ("front", [0.0, 0.0, 5e6], 0.01 * 0.005)]
+)
+def test_a_3d_traction_becomes_the_face_force_and_momentum_is_conserved(edge, value, area):
+    """After n steps from rest the momentum is t A n dt exactly: bond forces are pairwise equal
+    and opposite, so only the face load (b = t/h on the outer layer of cells h deep) adds any."""
+    engine, grid, _ = build_engine(_box(traction=[{"edge": edge, "value": value}]))
+    engine.run(7)
+    p = 2235.0 * (engine.velocity() * grid.volumes[:, None]).sum(axis=0)
+    expected = np.array(value) * area * engine.time
+    axis = int(np.argmax(np.abs(value)))
+    assert abs(p[axis] / expected[axis] - 1) < 1e-9
+    assert np.abs(np.delete(p, axis)).max() < 1e-9 * abs(expected[axis])
+
+
+def test_a_3d_constraint_holds_every_component_by_default():
+    engine, grid, _ = build_engine(
+        _box(
+            constraint=[{"edge": "back", "displacement": 0.0}],
+            initial_velocity=[{"z": [0.0, 0.003], "value": [1.0, 2.0, 3.0]}],
+        )
+    )
+    engine.run(3)
+    held = grid.edge_rows("back", 1)
+    assert np.abs(engine.displacement()[held]).max() == 0.0
+    assert np.abs(engine.displacement()[grid.edge_rows("front", 1)]).min() > 0.0

@@ -34,6 +34,15 @@ def test_meshio_reads_back_every_field(series):
     assert m.cells[0].type == "vertex" and len(m.cells[0].data) == 500
 
 
+def test_a_3d_series_keeps_every_component(tmp_path):
+    rng = np.random.default_rng(2)
+    pos, u, v = rng.random((50, 3)), rng.random((50, 3)), rng.random((50, 3))
+    VtuSeries(tmp_path, "box", pos, np.zeros(50)).write(0.0, u, v, rng.random(50))
+    m = meshio.read(tmp_path / "box_0000.vtu")
+    assert np.array_equal(m.points, pos) and np.array_equal(m.point_data["displacement"], u)
+    assert np.array_equal(m.point_data["velocity"], v.astype(np.float32))
+
+
 def test_a_velocity_beyond_float32_is_written_as_it_is(tmp_path):
     # The last frame of a diverging run: Float64 for that frame's velocity, no overflow to inf.
     import warnings

@@ -327,3 +327,38 @@ def test_report_of_a_missing_folder_is_a_one_line_error(tmp_path):
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "nothing" in r.stderr
     r = _report_cli(tmp_path, "--times", "soon")
     assert r.returncode == 2 and "soon" in r.stderr
+
+
+def test_a_3d_run_is_seen_in_the_plane_with_its_largest_and_mid_plane_damage(tmp_path):
+    """The report of a 3D run: each (x, y) column once, its largest damage through the thickness
+    and the damage of the layer nearest the mid-plane (both read back here from the VTU frame),
+    the bulk wave speeds of the 3D body, and a damage picture with both maps."""
+    import meshio
+
+    case = load_case(
+        EXAMPLES / "ha_bobaru_2010_3d_coarse.toml",
+        **{
+            "discretization.spacing": 1e-3,
+            "discretization.horizon": 3e-3,
+            "time.dt": 5e-8,
+            "time.end": 2e-5,
+            "output.frames": 2,
+        },
+    )
+    out = tmp_path / "run"
+    peripoint.run(case, out, progress=False)
+    run = Run(out)
+    fr = run.frame(run.frame_index(None))
+    m = meshio.read(run.frames[-1].file)
+    d = np.asarray(m.point_data["damage"], dtype=float).reshape(2, 40 * 100)  # 2 layers, x fastest
+    assert fr["points"].shape == (4000, 2) and float(fr["mid_z"]) == pytest.approx(0.5e-3)
+    order = np.lexsort((m.points[:4000, 0], m.points[:4000, 1]))
+    back = np.lexsort((fr["points"][:, 0], fr["points"][:, 1]))
+    assert np.array_equal(fr["damage"][back], d.max(axis=0)[order])
+    assert np.array_equal(fr["damage_mid"][back], d[0][order]) and d.max() > 0.3
+    E, nu, rho = 65e9, 0.25, 2235.0
+    c_d = math.sqrt(E * (1 - nu) / (rho * (1 + nu) * (1 - 2 * nu)))
+    assert run.wave_speeds.dilatational == pytest.approx(c_d, rel=1e-12)
+    fig = plot.damage(run)
+    assert len(fig.axes) == 4  # two maps, two colour bars
+    assert "mid-plane" in fig.axes[2].get_title() or "mid-plane" in fig.axes[1].get_title()

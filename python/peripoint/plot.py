@@ -284,12 +284,20 @@ def damage(out, t: float | None = None, *, kinds: bool | None = None, tips: bool
     run = Run.of(out, case=case)
     i = run.frame_index(t)
     kinds = run.is_coupled if kinds is None else kinds
-    n = 2 if kinds else 1
-    points = run.frame(i)["points"]
-    fig, axes = plt.subplots(n, 1, figsize=(_WIDTH, n * _panel_height(points)), layout="constrained", dpi=150)
+    fr = run.frame(i)
+    three_d = "damage_mid" in fr
+    n = 1 + kinds + three_d
+    fig, axes = plt.subplots(
+        n, 1, figsize=(_WIDTH, n * _panel_height(fr["points"])), layout="constrained", dpi=150
+    )
     axes = np.atleast_1d(axes)
     _draw_frame(axes, run, i, kinds, tips)
-    axes[0].set_title(_frame_title(run, i, t))
+    axes[0].set_title(_frame_title(run, i, t) + (", largest damage through the thickness" if three_d else ""))
+    if three_d:
+        ax = axes[-1]
+        mid = NodeMap(ax, fr["points"], fr["damage_mid"], DAMAGE_CMAP, 0.0, 1.0, run.spacing)
+        fig.colorbar(mid.artist, ax=ax, label="damage φ", shrink=0.9)
+        ax.set_title(f"the layer nearest the mid-plane, z = {float(fr['mid_z']) * 1e3:.3g} mm")
     return fig
 
 

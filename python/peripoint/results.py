@@ -35,7 +35,7 @@ _MIN_SPAN = 2.0 / 3.0
 
 @dataclass(frozen=True)
 class WaveSpeeds:
-    """Elastic wave speeds [m/s] of an isotropic material in 2D."""
+    """Elastic wave speeds [m/s] of an isotropic material (2D, or a 3D body's bulk waves)."""
 
     dilatational: float  # c_d (P wave)
     shear: float  # c_s (S wave)
@@ -43,17 +43,17 @@ class WaveSpeeds:
 
 
 def wave_speeds(E: float, nu: float, density: float, plane: str = "stress") -> WaveSpeeds:
-    """c_d, c_s and c_R for plane stress or plane strain.
+    """c_d, c_s and c_R for plane stress, plane strain or a 3D body (`plane` = "3d").
 
-    Plane stress: c_d = sqrt(E / (rho (1 - nu^2))); plane strain:
-    c_d = sqrt(E (1 - nu) / (rho (1 + nu)(1 - 2 nu))); both c_s = sqrt(E / (2 rho (1 + nu))).
+    Plane stress: c_d = sqrt(E / (rho (1 - nu^2))); plane strain and 3D (the bulk P wave):
+    c_d = sqrt(E (1 - nu) / (rho (1 + nu)(1 - 2 nu))); all c_s = sqrt(E / (2 rho (1 + nu))).
     c_R is the root in (0, c_s) of the Rayleigh equation
     (2 - xi^2)^2 = 4 sqrt(1 - xi^2) sqrt(1 - (c_s/c_d)^2 xi^2), xi = c / c_s
     (Graff, Wave Motion in Elastic Solids, 1975, sec. 6.3). For Duran 50 in plane stress, the
     glass of the Ha & Bobaru (2010) benchmark with the bond-based nu (E = 65 GPa, nu = 1/3,
     rho = 2235 kg/m^3), this gives 5720, 3302 and 3036 m/s.
     """
-    if plane == "strain":
+    if plane in ("strain", "3d"):
         cd = math.sqrt(E * (1 - nu) / (density * (1 + nu) * (1 - 2 * nu)))
     else:
         cd = math.sqrt(E / (density * (1 - nu**2)))
@@ -247,10 +247,10 @@ class Run:
 
     @property
     def spacing(self) -> float:
-        """Grid spacing [m]: sqrt(dx dy) from summary.json, else from the first frame."""
+        """In-plane grid spacing [m]: sqrt(dx dy) from summary.json, else from the first frame."""
         sp = self.summary.get("spacing_m")
         if isinstance(sp, (list, tuple)) and sp:
-            return float(math.sqrt(abs(sp[0] * sp[-1])))
+            return float(math.sqrt(abs(sp[0] * sp[min(1, len(sp) - 1)])))
         if isinstance(sp, (int, float)):
             return float(sp)
         if self.frames:
@@ -294,7 +294,8 @@ class Run:
         m = self.material
         if m is None:
             return None
-        return wave_speeds(float(m["E"]), float(m["nu"]), float(m["density"]), m.get("plane") or "stress")
+        # A 3D body's material has no plane (None): its waves are the bulk ones.
+        return wave_speeds(float(m["E"]), float(m["nu"]), float(m["density"]), m.get("plane") or "3d")
 
     # time series --------------------------------------------------------------------------
     @cached_property
@@ -378,7 +379,9 @@ class Run:
 
     def frame(self, i: int) -> dict[str, np.ndarray]:
         """Frame ``i`` as arrays: points (N, 2) [m], damage (N,), node_kind (N,) (0 = PD,
-        1 = FPM), time [s] (0-d)."""
+        1 = FPM), time [s] (0-d). A 3D body is seen in the (x, y) plane, as its crack is
+        measured: one point per column of nodes, ``damage`` the largest through the thickness,
+        ``damage_mid`` that of the layer nearest the mid-plane, at ``mid_z`` [m]."""
         if i not in self._frames:
             import meshio
 
@@ -386,12 +389,16 @@ class Run:
             m = meshio.read(f.file)
             n = len(m.points)
             pd = m.point_data
-            self._frames[i] = {
+            frame = {
                 "points": np.asarray(m.points[:, :2], dtype=float),
                 "damage": np.asarray(pd.get("damage", np.zeros(n)), dtype=float).reshape(-1),
                 "node_kind": np.asarray(pd.get("node_kind", np.zeros(n)), dtype=int).reshape(-1),
                 "time": np.asarray(f.time),
             }
+            z = np.asarray(m.points[:, 2], dtype=float)
+            if n and np.ptp(z) > 0:
+                frame = _columns(frame, z)
+            self._frames[i] = frame
         return self._frames[i]
 
     def tips_at(self, t: float) -> list[tuple[float, float]]:
@@ -400,6 +407,34 @@ class Run:
             if abs(ts - t) <= 1e-9:
                 return tips
         return []
+
+
+def _columns(frame: dict, z: np.ndarray) -> dict:
+    """A 3D frame in the (x, y) plane: the nodes grouped into columns of equal (x, y) (to a
+    millionth of the spacing); per column the largest damage, the damage of the layer nearest
+    the mid-plane, and the PD kind if any of its nodes is PD."""
+    xy = frame["points"]
+    h = grid_step(xy[:, 0])
+    key = np.round(xy / (1e-6 * h)).astype(np.int64)
+    _, first, column = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    column = column.reshape(-1)
+    layers = np.unique(np.round(z, 12))
+    mid_z = layers[np.argmin(np.abs(layers - 0.5 * (z.min() + z.max())))]
+    largest = np.zeros(len(first))
+    np.maximum.at(largest, column, frame["damage"])
+    mid = np.zeros(len(first))
+    on_mid = np.abs(z - mid_z) <= 1e-9 * h
+    mid[column[on_mid]] = frame["damage"][on_mid]
+    kind = np.ones(len(first), dtype=int)
+    np.minimum.at(kind, column, frame["node_kind"])
+    return {
+        **frame,
+        "points": xy[first],
+        "damage": largest,
+        "damage_mid": mid,
+        "mid_z": np.asarray(mid_z),
+        "node_kind": kind,
+    }
 
 
 def grid_step(values: np.ndarray) -> float:
