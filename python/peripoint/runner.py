@@ -699,6 +699,12 @@ class _Dynamic:
             "kernel_bytes_per_bond": engine.kernel_bytes_per_bond,
             "peak_memory_MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "damage_threshold": self.threshold,
+            # A 3D crack is read in the (x, y) plane (`Grid.through_thickness`).
+            **(
+                {"crack_read_on": "each (x, y) column's largest damage through the thickness"}
+                if grid.dim == 3
+                else {}
+            ),
             "initiation_time_s": self.initiation_time,
             "branching_time_s": t_branch,
             "branching_x_m": final.branch_point[0] if final.branch_point else None,
