@@ -24,9 +24,11 @@ EDGE_AXIS = {
     "front": (2, 1),
 }
 
-# Rough memory per node, per directed bond and per FPM cloud member during setup and the run
-# (the 64,000-node benchmark peaks at about 2.3 kB per node with 67 directed bonds each).
-NODE_BYTES, BOND_BYTES, CLOUD_BYTES = 512, 64, 256
+# Rough memory per node, per directed bond and per FPM cloud member during setup and the run, on
+# the safe side: the 2D benchmark (64,000 nodes, 67 directed bonds each) peaks at 108 MiB and
+# the 3D plate (64,000 nodes, 220 each) at 179 MiB, about 26 and 13 bytes per directed bond
+# with everything else; a bond law with general slices only (bilinear) stores 28.5 bytes.
+NODE_BYTES, BOND_BYTES, CLOUD_BYTES = 512, 32, 256
 MAX_CELL_RATIO = 1000
 MAX_STEPS = 10**10
 
@@ -482,13 +484,25 @@ def build_engine(case: Case, grid: Grid | None = None):
 
 def _check_body_size(case: Case, grid: Grid, has_pd: bool, has_fpm: bool):
     if has_pd:
-        # Families hold every node within delta + dx/2: at most (2m + 2)^2 with m = delta/dx.
-        m = horizon_of(case, grid) / min(grid.spacing)
-        family = int(math.prod(min(n, 2 * m + 2) for n in grid.counts))
+        family = _family_bound(grid, horizon_of(case, grid))
         given = "horizon" if case.discretization.horizon is not None else "horizon_factor"
         check_size(f"discretization.{given}", grid.counts, family, case.fpm.cloud_size if has_fpm else 0)
     elif has_fpm:
         check_size("fpm.cloud_size", grid.counts, 0, case.fpm.cloud_size)
+
+
+def _family_bound(grid: Grid, delta: float) -> int:
+    """The most nodes a family can hold: the grid offsets within delta + dx/2 (the reach of the
+    partial-volume rule) of an interior node, counted, each axis capped by the grid's extent.
+    A spacing or horizon typed wrong asks for far too many: only the count along each axis,
+    at most 2m + 2 with m = delta/dx, is enumerated when that is small enough."""
+    reach = delta + 0.5 * max(grid.spacing)
+    half = [min(n - 1, math.floor(reach / h)) for n, h in zip(grid.counts, grid.spacing)]
+    if math.prod(2 * k + 1 for k in half) > 10**7:
+        return math.prod(2 * k + 1 for k in half)
+    axes = [np.arange(-k, k + 1) * h for k, h in zip(half, grid.spacing)]
+    r2 = sum(a**2 for a in np.meshgrid(*axes, indexing="ij", sparse=True))
+    return int((r2 < reach**2).sum()) - 1
 
 
 def _notch_segments(case: Case, grid: Grid, spacing: float) -> list[tuple]:
