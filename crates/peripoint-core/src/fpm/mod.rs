@@ -11,6 +11,7 @@ pub mod operator;
 pub mod row_slices;
 pub mod wls;
 
+pub use clouds::DEFAULT_CLOUD_SIZE_3D;
 pub use clouds::{build_clouds, Clouds};
 pub use operator::{BoundaryMode, Face, FpmOperator};
-pub use wls::{derivative_rows, DerivativeRows, WeightParams};
+pub use wls::{derivative_rows, Basis, DerivativeRows, Quadratic, Row, WeightParams};
