@@ -53,7 +53,7 @@ fn corner_radius<const D: usize>(size: usize) -> f64 {
     match D {
         2 => 2.0 * (n / std::f64::consts::PI).sqrt(),
         3 => 2.0 * (3.0 * n / (4.0 * std::f64::consts::PI)).cbrt(),
-        _ => n,
+        _ => unreachable!("FPM clouds are 2D or 3D (`Basis<D>`)"),
     }
 }
 
