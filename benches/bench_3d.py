@@ -18,8 +18,8 @@ Runs, each as the shell command `peripoint run CASE` with the case's own outputs
 Prints the 3D/2D ratio of the bond updates per second per thread (at least 1 is the aim: a 3D
 bond costs what a 2D one does) and of the bytes per bond, and whether the 512,000-node run fits
 in 8 GiB. The side-by-side with LAMMPS in 3D is `python benches/bench_lammps.py --3d`; Model II
-in 3D waits for the 3D Finite Point Method. `--small` runs 100 steps of the 3D plate at dx = 1 mm
-(8,000 nodes; delta = 2 mm for the run made once) and of the 2D job at dx = 1 mm, delta = 4 mm.
+in 3D waits for the 3D Finite Point Method. `--small` runs 100 steps of the 3D plate at dx = 1 mm,
+delta = 4 mm (8,000 nodes; delta = 2 mm for the run made once) and of the 2D job at dx = 1 mm, delta = 4 mm.
 
 Writes benches/results/bench_3d.json (`_results`: at full size, or with --results).
 """
@@ -61,7 +61,11 @@ def cases(small: bool) -> tuple[dict[str, dict], dict[str, dict]]:
     """(the interleaved runs, the runs made once), by label."""
     if small:
         reduced = {"time.steps": 100, "time.end": None}
-        three = example("ha_bobaru_2010_3d_coarse", **{"discretization.spacing": 1e-3}, **reduced)
+        three = example(
+            "ha_bobaru_2010_3d_coarse",
+            **{"discretization.spacing": 1e-3, "discretization.horizon": 4e-3},
+            **reduced,
+        )
         two = example(
             "ha_bobaru_2010", **{"discretization.spacing": 1e-3, "discretization.horizon": 4e-3}, **reduced
         )

@@ -189,6 +189,58 @@ def test_lammps_side_by_side_bench(tmp_path):
         assert fig["ratio_fastest_lammps"] == pytest.approx(min(walls) / fig["peripoint"]["wall_s"])
 
 
+def test_lammps_3d_side_by_side_bench(tmp_path):
+    # The 3D plate at 100 x 40 x 2 particles and delta = 2 dx (as many bonds as the 2D test's
+    # 4,000 particles); without LAMMPS the Peripoint side only, and no LAMMPS branching time.
+    # It writes bench_lammps_3d.json, which run_bench (one script, one file) does not know.
+    before = committed("bench_lammps_3d")
+    args = ["--3d", "--dx", "1.0", "--delta", "2.0", "--no-install", "--results", str(tmp_path)]
+    r = subprocess.run(
+        [sys.executable, str(BENCHES / "bench_lammps.py"), *args], capture_output=True, text=True, check=False
+    )
+    assert r.returncode == 0, r.stderr
+    assert committed("bench_lammps_3d") == before
+    doc = json.loads((tmp_path / "bench_lammps_3d.json").read_text())
+    assert set(HEADER) <= doc.keys() and doc["bench"] == "bench_lammps_3d" and doc["full_size"] is False
+    assert doc["command"] == shlex.join(["python", "benches/bench_lammps.py", *args])
+    assert doc["size"] == "8,000 nodes, 1,840 steps, median of 1"
+    out, fig = r.stdout, doc["figures"]
+    assert f"results  {tmp_path / 'bench_lammps_3d.json'}" in out
+    assert fig["grid"] == [100, 40, 2] and fig["thickness_mm"] == 2.0 and fig["damage_every_steps"] == 10
+    pp = fig["peripoint"]
+    assert pp["nodes"] == fig["peripoint_matched"]["nodes"] == 8000
+    assert pp["walls_s"] == [round(pp["wall_s"], 2)] and "branching_time_us" in pp
+    # Peripoint's 2D plane-stress run at the same dx and delta, and what the third dimension changes.
+    two_d = fig["peripoint_2d"]
+    assert two_d["nodes"] == 4000 and "what differs     3D: nu = 1/4" in out
+    if pp["branching_x_mm"] is not None and two_d["branching_x_mm"] is not None:
+        d = pp["branching_x_mm"] - two_d["branching_x_mm"]
+        assert fig["difference_3d_minus_2d"]["branching_x_mm"] == pytest.approx(d)
+    builds = [k for k in ("lammps", "lammps_pip") if k in fig]
+    for k, ratio in (("lammps", "ratio"), ("lammps_pip", "ratio_pip")):
+        if k in fig:
+            assert fig[k]["particles"] == pp["nodes"]
+            assert fig[ratio] == pytest.approx(fig[k]["wall_s"] / pp["wall_s"])
+        else:
+            assert ratio not in fig
+    if not builds:
+        assert "LAMMPS             not available" in out and "LAMMPS + damage    no run" in out
+        assert "acceptance" not in fig and "lammps_damage_history" not in fig
+        return
+    assert fig["ratio_fastest_lammps"] == pytest.approx(min(fig[k]["wall_s"] for k in builds) / pp["wall_s"])
+    # One more run of the faster build dumps the damage history; its dumps' cost is its wall
+    # time over that build's plain run, and the acceptance compares Peripoint with it.
+    h = fig["lammps_damage_history"]
+    assert h["build"] == min(builds, key=lambda k: fig[k]["wall_s"]) and h["every_steps"] == 10
+    assert h["particles"] == pp["nodes"] and "branching_time_us" in h
+    assert h["dump_cost_s"] == pytest.approx(h["wall_s"] - fig[h["build"]]["wall_s"])
+    acc = fig["acceptance"]
+    if h["branching_x_mm"] is not None and pp["branching_x_mm"] is not None:
+        assert acc["branching_x_mm"] == pytest.approx(pp["branching_x_mm"] - h["branching_x_mm"])
+    assert acc["met"] == (acc["x_met"] and acc["time_met"])
+    assert f"issue 22 point 2 {'met' if acc['met'] else 'not met'}" in out
+
+
 def test_performance_bench(tmp_path):
     out, doc = run_bench("bench_performance", ["--small"], tmp_path)
     assert "Scaling" in out and "G bond upd/s" in out
@@ -345,3 +397,24 @@ def test_headline_renders_the_figures_of_the_files(tmp_path):
     new = headline.replaced(readme, table)
     assert new == f"intro\n{headline.START}\n{table}\n{headline.END}\nrest\n"
     assert headline.current(new) == table
+
+
+def test_3d_bench(tmp_path):
+    out, doc = run_bench("bench_3d", ["--small"], tmp_path)
+    f = doc["figures"]
+    three, two, once = f["runs"]
+    assert [r["nodes"] for r in (three, two, once)] == [8000, 4000, 8000]
+    assert all(r["steps"] == 100 and r["bond_evaluation"] == "pairs" for r in f["runs"])
+    # The ratios are those of the runs' figures; each run's figures are summary.json's.
+    assert f["updates_per_thread_3d_over_2d"] == pytest.approx(
+        three["updates_per_s_per_thread"] / two["updates_per_s_per_thread"]
+    )
+    assert f["bytes_per_bond_3d_over_2d"] == pytest.approx(three["bytes_per_bond"] / two["bytes_per_bond"])
+    assert f["fine_peak_memory_GiB"] == pytest.approx(once["peak_memory_MiB"] / 1024)
+    assert f["fine_within_memory_limit"] is (f["fine_peak_memory_GiB"] <= 8.0)
+    for r in f["runs"]:
+        assert r["wall_s"] > r["loop_s"] > 0 and 0 < r["bytes_per_bond"] < 32
+        assert f"| {r['run']} | {r['nodes']:,} | {r['bonds']:,} | {r['wall_s']:.2f} s |" in out
+    # A 3D body of delta = 2 dx holds fewer bonds per node than one of delta = 3 dx.
+    assert once["bonds"] < three["bonds"]
+    assert "Model II in 3D: not run" in out
