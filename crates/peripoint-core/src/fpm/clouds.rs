@@ -50,57 +50,71 @@ pub fn build_clouds(
         ));
     }
     let len = |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
-    // Distance from i to j as the weight sees it; infinite when j is not visible.
-    let seen = |xi: [f64; 2], xj: [f64; 2]| -> f64 {
-        if cuts.iter().any(|c| c.cuts(xi, xj)) {
-            f64::INFINITY
-        } else {
-            len(xi, xj)
-        }
-    };
-    let pick = |i: usize, candidates: Vec<u32>| -> (Vec<u32>, Vec<f64>) {
+    // The visible candidates nearest to star i, in the order of (distance, index). A node is
+    // tested for visibility only when it is near enough to be a member.
+    let pick = |i: usize, candidates: &mut dyn Iterator<Item = u32>| -> (Vec<u32>, Vec<f64>) {
         let xi = cloud.point(i);
         let mut c: Vec<(f64, u32)> = candidates
-            .into_iter()
-            .map(|j| (seen(xi, cloud.point(j as usize)), j))
-            .filter(|(d, _)| d.is_finite())
+            .map(|j| (len(xi, cloud.point(j as usize)), j))
             .collect();
         c.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        let need = size - 1;
-        let tie = c
-            .get(need - 1)
-            .map_or(f64::INFINITY, |x| x.0 * (1.0 + 1e-9));
+        let mut tie = f64::INFINITY;
         let mut members = vec![i as u32];
         let mut dist = vec![0.0];
-        for (k, &(d, j)) in c.iter().enumerate() {
-            if k >= need && d > tie {
+        for &(d, j) in &c {
+            if d > tie {
                 break;
+            }
+            if cuts.iter().any(|s| s.cuts(xi, cloud.point(j as usize))) {
+                continue;
             }
             members.push(j);
             dist.push(d);
+            // Nodes tied in distance with the last one join (symmetric clouds on grids).
+            if members.len() == size {
+                tie = d * (1.0 + 1e-9);
+            }
         }
         (members, dist)
     };
-    // A search radius that holds `size` nodes at a grid's corner (a quarter disc), plus one
-    // spacing. A cloud found within it is the cloud of a search over every node when its last
-    // distance, ties included, stays inside the radius; otherwise (behind a notch tip, on tiny
-    // or irregular bodies) the star searches every node.
-    let radius = spacing * (2.0 * (size as f64 / std::f64::consts::PI).sqrt() + 1.0);
-    let near = find_neighbours_of(cloud, stars, radius);
-    let lists: Vec<(Vec<u32>, Vec<f64>)> = stars
-        .par_iter()
-        .enumerate()
-        .map(|(k, &s)| {
-            let i = s as usize;
-            let out = pick(i, near.of(k).to_vec());
-            let reach = out.1.last().map_or(f64::INFINITY, |d| d * (1.0 + 1e-9));
-            if out.0.len() >= size && reach < radius {
-                return out;
+    // A cloud found within a search radius is the cloud of a search over every node when its
+    // last distance, ties included, stays inside the radius. The radii: one that holds `size`
+    // nodes around an interior star (a disc), then one that holds them at a grid's corner (a
+    // quarter disc), each plus one spacing; stars whose cloud reaches beyond both (behind a
+    // notch tip, on tiny or irregular bodies) search every node.
+    let disc = (size as f64 / std::f64::consts::PI).sqrt();
+    let mut lists: Vec<(Vec<u32>, Vec<f64>)> = vec![Default::default(); stars.len()];
+    let mut open: Vec<usize> = (0..stars.len()).collect();
+    for radius in [disc + 1.0, 2.0 * disc + 1.0].map(|r| r * spacing) {
+        let centres: Vec<u32> = open.iter().map(|&k| stars[k]).collect();
+        let near = find_neighbours_of(cloud, &centres, radius);
+        let found: Vec<Option<(Vec<u32>, Vec<f64>)>> = (0..open.len())
+            .into_par_iter()
+            .map(|q| {
+                let out = pick(centres[q] as usize, &mut near.of(q).iter().copied());
+                let reach = out.1.last().map_or(f64::INFINITY, |d| d * (1.0 + 1e-9));
+                (out.0.len() >= size && reach < radius).then_some(out)
+            })
+            .collect();
+        let mut still = Vec::new();
+        for (&k, out) in open.iter().zip(found) {
+            match out {
+                Some(out) => lists[k] = out,
+                None => still.push(k),
             }
-            let every = (0..cloud.len() as u32).filter(|&j| j as usize != i);
-            pick(i, every.collect())
+        }
+        open = still;
+    }
+    let rest: Vec<(Vec<u32>, Vec<f64>)> = open
+        .par_iter()
+        .map(|&k| {
+            let i = stars[k] as usize;
+            pick(i, &mut (0..cloud.len() as u32).filter(|&j| j as usize != i))
         })
         .collect();
+    for (&k, out) in open.iter().zip(rest) {
+        lists[k] = out;
+    }
     let mut offsets = vec![0usize];
     for (k, (l, _)) in lists.iter().enumerate() {
         if l.len() < 6 {
