@@ -12,6 +12,9 @@
 //! - the spectral radius (restarted Arnoldi) is the largest |eigenvalue| of the dense matrix of
 //!   the explicit operator to 1e-8 under traction, FIC and Dirichlet boundaries, finds a
 //!   dominant complex pair, and does not depend on the thread count;
+//! - the cheap spectral bound (`FpmOperator::spectral_bound`) is at least that largest
+//!   |eigenvalue| and the Arnoldi estimate, on plain and on notched, coupled bodies, without
+//!   being loose enough to be useless, and does not depend on the thread count;
 //! - a coupled body passes the ghost-force (patch) test of the FPM-PD coupling (Shojaei et
 //!   al. 2016): an affine field leaves no force on any node, next to the interface included.
 //!
@@ -26,7 +29,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use peripoint_core::fpm::{BoundaryMode, Face, FpmOperator, WeightParams};
-use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, NodeCloud};
+use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, NodeCloud, Segment};
 use peripoint_core::krylov::{largest_eigenvalue, KrylovParams};
 use peripoint_core::loads::{Amplitude, Motion, Prescribed};
 use peripoint_core::material::{Elasticity, Plane, Pmb};
@@ -945,4 +948,148 @@ fn the_krylov_estimate_finds_a_dominant_complex_pair() {
     println!("{estimate:?}");
     assert!(estimate.converged);
     assert!((estimate.lambda - 3.0).abs() <= 1e-8 * 3.0, "{estimate:?}");
+}
+
+/// A notched, coupled 21 x 17 plate: a notch from the left edge to x = 10.5 h between rows 8
+/// and 9, a PD block (columns 10..14, rows 5..12) around its tip, FPM elsewhere; traction-free
+/// faces on the outer edges and on both notch faces, and a roller (u_x held) on the right edge
+/// unless `FIC` rows are asked for. Returns the operator and the fixed dofs.
+fn notched_coupled(size: usize, mode: BoundaryMode) -> (FpmOperator, Vec<[bool; 2]>) {
+    let c = cloud(0.0);
+    let n = c.len();
+    let notch = Segment {
+        p: [-H, 8.5 * H],
+        q: [10.5 * H, 8.5 * H],
+    };
+    let in_pd = |i: usize| (10..15).contains(&(i % NX)) && (5..13).contains(&(i / NX));
+    let stars: Vec<u32> = (0..n as u32).filter(|&i| !in_pd(i as usize)).collect();
+    let roller = mode == BoundaryMode::Collocation;
+    let mut fs = edge_faces(NX, NY, [true, !roller, true, true], &stars);
+    for &i in &stars {
+        let (col, row) = (i as usize % NX, i as usize / NX);
+        if col <= 10 && (row == 8 || row == 9) {
+            fs.push(Face {
+                node: i,
+                normal: [0.0, if row == 8 { 1.0 } else { -1.0 }],
+                spacing: H,
+                traction: [0.0, 0.0],
+                amplitude: Amplitude::Step,
+            });
+        }
+    }
+    let fixed: Vec<[bool; 2]> = (0..n)
+        .map(|i| [roller && i % NX == NX - 1, false])
+        .collect();
+    let op = FpmOperator::build(
+        &c,
+        &stars,
+        size,
+        WeightParams::default(),
+        H,
+        &[notch],
+        &fs,
+        Elasticity::isotropic_2d(E, NU, Plane::Stress),
+        mode,
+        &fixed,
+    )
+    .unwrap();
+    (op, fixed)
+}
+
+#[test]
+fn the_spectral_bound_bounds_the_spectrum_from_above() {
+    // The bound is an infinity norm of the explicit operator: at least its largest |eigenvalue|
+    // (dense matrix) and the Arnoldi estimate, on regular and perturbed plates with massless
+    // traction-free edges, FIC rows or a held ring, and on the notched, coupled plate with a
+    // roller; on the grids (9-node clouds, as in the examples) at most 2.5 times the largest
+    // |eigenvalue| (a step 1/1.6 of the stable one), so that it can prove their time steps
+    // stable. On perturbed clouds it is looser (the engine then runs the iteration).
+    let c = cloud(0.0);
+    let n = c.len();
+    let all: Vec<u32> = (0..n as u32).collect();
+    let free = vec![[false; 2]; n];
+    let ring: Vec<[bool; 2]> = (0..n)
+        .map(|i| {
+            let h = i % NX == 0 || i % NX == NX - 1 || i / NX == 0 || i / NX == NY - 1;
+            [h, h]
+        })
+        .collect();
+    let plate =
+        |perturb: f64, size: usize, faces: bool, mode: BoundaryMode, fixed: &[[bool; 2]]| {
+            let c = cloud(perturb);
+            let fs = if faces {
+                edge_faces(NX, NY, [true; 4], &all)
+            } else {
+                vec![]
+            };
+            (
+                operator(&c, size, &fs, mode, Plane::Stress, fixed),
+                fixed.to_vec(),
+            )
+        };
+    let cases = [
+        (
+            "traction, 9",
+            plate(0.0, 9, true, BoundaryMode::Collocation, &free),
+        ),
+        (
+            "traction, 13, perturbed",
+            plate(0.25, 13, true, BoundaryMode::Collocation, &free),
+        ),
+        ("FIC, 9", plate(0.0, 9, true, BoundaryMode::Fic, &free)),
+        (
+            "held ring, 9, perturbed",
+            plate(0.25, 9, false, BoundaryMode::Collocation, &ring),
+        ),
+        (
+            "notched coupled, 9",
+            notched_coupled(9, BoundaryMode::Collocation),
+        ),
+        (
+            "notched coupled, 13",
+            notched_coupled(13, BoundaryMode::Collocation),
+        ),
+        (
+            "notched coupled FIC, 9",
+            notched_coupled(9, BoundaryMode::Fic),
+        ),
+    ];
+    for (name, (op, fixed)) in cases {
+        let dense = dense_operator(&op, n, &fixed)
+            .complex_eigenvalues()
+            .iter()
+            .fold(0.0f64, |m, z| m.max(z.norm()));
+        let krylov = op.spectral_radius(RHO, n, &fixed);
+        let bound = op.spectral_bound(RHO, n, &fixed);
+        println!(
+            "{name}: bound / dense {:.4}, Krylov / dense - 1 {:.1e}",
+            bound / dense,
+            krylov / dense - 1.0
+        );
+        assert!(
+            bound >= dense && bound >= krylov,
+            "{name}: {bound:e} vs {dense:e}, {krylov:e}"
+        );
+        if !name.contains("perturbed") {
+            assert!(bound <= 2.5 * dense, "{name}: {bound:e} vs {dense:e}");
+        }
+    }
+}
+
+#[test]
+fn the_spectral_bound_does_not_depend_on_the_thread_count() {
+    // The notched, coupled plate with 13-node clouds: many chunks of the traction columns.
+    let (op, fixed) = notched_coupled(13, BoundaryMode::Collocation);
+    let n = op.nodes;
+    let bounds: Vec<u64> = [1, 2, 3]
+        .iter()
+        .map(|&k| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(k)
+                .build()
+                .unwrap();
+            pool.install(|| op.spectral_bound(RHO, n, &fixed)).to_bits()
+        })
+        .collect();
+    assert!(bounds.iter().all(|&b| b == bounds[0]), "{bounds:?}");
 }

@@ -5,6 +5,7 @@
 //! O(n^2) of a dense LU. The solve runs every time step and is a chain from unknown to unknown:
 //! with bands up to 7 it keeps the unknowns a row updates in registers (`solve_in_window`).
 
+use rayon::prelude::*;
 use std::collections::VecDeque;
 
 /// Unknowns the register window of the solve holds: bands up to 7 either side (the FPM
@@ -42,6 +43,11 @@ pub struct BandedLu {
     lower: Vec<f64>,
     upper: Vec<f64>,
     inv_diag: Vec<f64>,
+    /// The matrix itself, row by row in the solve's order as (column, value), and the widest
+    /// distance of an entry from the diagonal (`solution_magnitudes` checks solutions with it).
+    matrix_ptr: Vec<usize>,
+    matrix: Vec<(usize, f64)>,
+    band: usize,
 }
 
 /// Reverse Cuthill-McKee order of the symmetric pattern of `entries` (n x n).
@@ -99,6 +105,7 @@ impl BandedLu {
                 ku = ku.max(c - r);
             }
         }
+        let (kl0, ku0) = (kl, ku);
         let ur = ku + kl;
         let w = kl + ur + 1;
         // Row r holds columns r - kl ..= r + ur at offsets 0 ..= kl + ur.
@@ -179,8 +186,25 @@ impl BandedLu {
             }
         }
 
+        let mut matrix_ptr = vec![0; n + 1];
+        for &(i, _, _) in entries {
+            matrix_ptr[new_of[i] + 1] += 1;
+        }
+        for r in 0..n {
+            matrix_ptr[r + 1] += matrix_ptr[r];
+        }
+        let mut fill = matrix_ptr.clone();
+        let mut matrix = vec![(0, 0.0); entries.len()];
+        for &(i, j, v) in entries {
+            let r = new_of[i];
+            matrix[fill[r]] = (new_of[j], v);
+            fill[r] += 1;
+        }
         Some(BandedLu {
             n,
+            matrix_ptr,
+            matrix,
+            band: kl0.max(ku0),
             w: window,
             windowed,
             new_of,
@@ -334,6 +358,154 @@ impl BandedLu {
         }
     }
 
+    /// Upper bounds of sum_j |A^-1 c_j| (in the original order) for the sparse columns c_j of
+    /// (index, value) entries: the row sums of |A^-1 C|. Each column's solution decays away
+    /// from the column's entries, so an approximate solution x~_j from the substitutions
+    /// truncated to `reach` positions around them (`truncated_solve`) costs O(reach band)
+    /// instead of O(n band); the exact one is x~_j + A^-1 r_j for its residual r_j = c_j - A
+    /// x~_j, so sum_j |A^-1 c_j| <= sum_j |x~_j| + `magnitude_bound`(sum_j |r_j|) (the bound is
+    /// linear in its argument), with the rounding of each residual added to it (Higham,
+    /// "Accuracy and Stability of Numerical Algorithms", 2nd ed., 2002, sec. 3.1: gamma_m
+    /// |a| |x| for a sum of m products). The columns go in a fixed number of chunks whose sums
+    /// add up in order, so the result does not depend on the number of threads.
+    pub fn solution_magnitudes(&self, columns: &[Vec<(usize, f64)>]) -> Vec<f64> {
+        // Three band widths either side: on the FPM traction systems of grids the bound is
+        // then within 1e-4 of the one from full solves. Where the truncation leaves residuals
+        // that the loose `magnitude_bound` blows up, the solves run over every position.
+        let (solved, tail) = self.magnitudes_within(columns, 3 * self.w);
+        let (solved, tail) = if (0..self.n).any(|p| !(tail[p] <= 1e-3 * solved[p])) {
+            self.magnitudes_within(columns, self.n)
+        } else {
+            (solved, tail)
+        };
+        (0..self.n)
+            .map(|o| solved[self.new_of[o]] + tail[self.new_of[o]])
+            .collect()
+    }
+
+    /// sum_j |x~_j| and `magnitude_bound`(sum_j |r_j|) of `solution_magnitudes` for solves
+    /// truncated to `reach` positions (solve order).
+    fn magnitudes_within(
+        &self,
+        columns: &[Vec<(usize, f64)>],
+        reach: usize,
+    ) -> (Vec<f64>, Vec<f64>) {
+        let n = self.n;
+        let chunk = columns.len().div_ceil(64).max(16);
+        let partial: Vec<[Vec<f64>; 2]> = columns
+            .par_chunks(chunk)
+            .map(|group| {
+                let mut sums = [vec![0.0; n], vec![0.0; n]];
+                let (mut x, mut c) = (vec![0.0; n], vec![0.0; n]);
+                for column in group {
+                    self.truncated_solve(column, reach, &mut x, &mut c, &mut sums);
+                }
+                sums
+            })
+            .collect();
+        let [mut solved, mut residual] = [vec![0.0; n], vec![0.0; n]];
+        for [s, r] in &partial {
+            for p in 0..n {
+                solved[p] += s[p];
+                residual[p] += r[p];
+            }
+        }
+        let tail = self.magnitude_bound(&residual);
+        (solved, tail)
+    }
+
+    /// For one column of `solution_magnitudes`: the substitutions of `solve_in_memory` over the
+    /// positions within `reach` of the column's entries only (the rest of x~ taken as 0); adds
+    /// |x~| to sums[0] and a bound of |c - A x~| to sums[1] (solve order). `x` and `c` are
+    /// zero scratch of n entries, left zero.
+    fn truncated_solve(
+        &self,
+        column: &[(usize, f64)],
+        reach: usize,
+        x: &mut [f64],
+        c: &mut [f64],
+        sums: &mut [Vec<f64>; 2],
+    ) {
+        let (n, w) = (self.n, self.w);
+        for &(i, v) in column {
+            c[self.new_of[i]] += v;
+        }
+        let (first, last) = column.iter().fold((n, 0), |(a, b), &(i, _)| {
+            (a.min(self.new_of[i]), b.max(self.new_of[i]))
+        });
+        // Rows before first - kl hold zeros through the forward sweep: it starts at lo exactly.
+        let (lo, hi) = (first.saturating_sub(reach), (last + reach + 1).min(n));
+        x[lo..hi].copy_from_slice(&c[lo..hi]);
+        for k in lo..hi {
+            let p = self.piv[k];
+            if p >= hi {
+                x[k] = 0.0;
+            } else {
+                x.swap(k, p);
+            }
+            let xk = x[k];
+            for d in 0..w.min(hi - k - 1) {
+                x[k + 1 + d] = fms(x[k + 1 + d], self.lower[k * w + d], xk);
+            }
+        }
+        for i in lo..hi {
+            x[i] *= self.inv_diag[i];
+        }
+        for i in (lo..hi).rev() {
+            let xi = x[i];
+            for d in 0..w.min(i - lo) {
+                x[i - 1 - d] = fms(x[i - 1 - d], self.upper[i * w + d], xi);
+            }
+        }
+        let rows = lo.saturating_sub(self.band)..(hi + self.band).min(n);
+        for p in rows.clone() {
+            let entries = &self.matrix[self.matrix_ptr[p]..self.matrix_ptr[p + 1]];
+            let (mut r, mut size) = (c[p], c[p].abs());
+            for &(q, a) in entries {
+                r -= a * x[q];
+                size += (a * x[q]).abs();
+            }
+            let gamma = (entries.len() + 2) as f64 * f64::EPSILON;
+            sums[1][p] += r.abs() + 2.0 * gamma * size;
+        }
+        for i in lo..hi {
+            sums[0][i] += x[i].abs();
+            x[i] = 0.0;
+        }
+        for p in rows {
+            c[p] = 0.0;
+        }
+    }
+
+    /// A componentwise bound xi (solve order) on the solution of A x = b over every b with
+    /// |b| <= beta (solve order): the substitutions of `solve_in_memory` with every term by its
+    /// modulus, as |a - l y| <= |a| + |l| |y| and a row interchange only moves the bounds (for
+    /// the triangular factors, |T^-1| |b| <= M(T)^-1 |b| with M(T) the comparison matrix;
+    /// Higham 2002, sec. 8.2). Loose (the moduli of a chain of eliminations add up), so it
+    /// only bounds residuals. Positive terms only: the rounding is a relative n eps at most.
+    fn magnitude_bound(&self, beta: &[f64]) -> Vec<f64> {
+        let (n, w, pad) = (self.n, self.w, self.w);
+        let mut x = vec![0.0; self.rows() + 2 * pad];
+        x[pad..pad + n].copy_from_slice(beta);
+        for k in 0..n {
+            x.swap(pad + k, pad + self.piv[k]);
+            let xk = x[pad + k];
+            for d in 0..w {
+                x[pad + k + 1 + d] += self.lower[k * w + d].abs() * xk;
+            }
+        }
+        for (xi, inv) in x[pad..pad + n].iter_mut().zip(&self.inv_diag) {
+            *xi *= inv.abs();
+        }
+        for i in (0..n).rev() {
+            let xi = x[pad + i];
+            for d in 0..w {
+                x[pad + i - 1 - d] += self.upper[i * w + d].abs() * xi;
+            }
+        }
+        x[pad..pad + n].to_vec()
+    }
+
     /// Widths (below, above the diagonal) of the L and U factors as stored.
     pub fn bandwidth(&self) -> (usize, usize) {
         let used = |f: &[f64]| {
@@ -418,6 +590,53 @@ mod tests {
                     "h = {h}, {i}: {} vs {}",
                     x[i],
                     x_dense[i]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn solution_magnitudes_bound_the_dense_ones() {
+        // Row sums of |A^-1 C| for sparse columns C of 1 to 3 entries, against a dense inverse:
+        // never below; equal to 1e-9 where the truncated solves suffice (a long chain with a
+        // strong diagonal, so that its solutions decay). With weak diagonals the solves run over
+        // everything and the loose bound of their rounding residuals may add much.
+        for (n, h, closed, dg, tol) in [
+            (400, 2, false, 10.0, 1e-9),
+            (60, 1, true, 0.1, f64::INFINITY),
+            (60, 9, true, 0.1, f64::INFINITY),
+        ] {
+            let entries = ring(n, h, closed, dg, 7 + h as u64);
+            let mut dense = DMatrix::<f64>::zeros(n, n);
+            for &(i, j, v) in &entries {
+                dense[(i, j)] += v;
+            }
+            let inverse = dense.clone().try_inverse().unwrap();
+            let columns: Vec<Vec<(usize, f64)>> = (0..n)
+                .map(|j| {
+                    (0..1 + j % 3)
+                        .map(|e| ((j * 13 + 5 * e) % n, 1.0 + e as f64 - 0.3 * (j % 5) as f64))
+                        .collect()
+                })
+                .collect();
+            let mut exact = vec![0.0; n];
+            for column in &columns {
+                let mut c = DVector::zeros(n);
+                for &(i, v) in column {
+                    c[i] += v;
+                }
+                for (e, x) in exact.iter_mut().zip((&inverse * c).iter()) {
+                    *e += x.abs();
+                }
+            }
+            let lu = BandedLu::factor(n, &entries).unwrap();
+            let bound = lu.solution_magnitudes(&columns);
+            for i in 0..n {
+                assert!(
+                    bound[i] >= exact[i] && bound[i] <= exact[i] * (1.0 + tol),
+                    "n = {n}, h = {h}, {i}: {} vs {}",
+                    bound[i],
+                    exact[i]
                 );
             }
         }

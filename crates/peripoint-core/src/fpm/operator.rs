@@ -13,8 +13,9 @@
 //!   its non-symmetric rows give complex eigenvalue pairs, so undamped explicit runs grow
 //!   slowly (e-folding ~25 us on that plate); kept for comparison and for damped runs.
 //!
-//! Corner nodes take both faces. Rows are assembled once into sparse matrices over
-//! displacement dofs (dof = 2 node + component).
+//! Corner nodes take both faces. Rows are assembled once: the dynamic rows as a 2x2 block per
+//! cloud member, the traction rows as sparse rows over displacement dofs (dof = 2 node +
+//! component).
 
 use super::banded::BandedLu;
 use super::clouds::{build_clouds, Clouds};
@@ -88,9 +89,6 @@ impl Rows {
             e += 1;
         }
         (s[0] + s[1]) + (s[2] + s[3])
-    }
-    fn len(&self) -> usize {
-        self.ptr.len().saturating_sub(1)
     }
 }
 
@@ -259,6 +257,22 @@ impl TractionSolve {
         }))
     }
 
+    /// The columns of the traction rows at the dofs where `free` is 1 (the free dofs of the
+    /// explicit operator; the unknowns of the traction solve are 0 there), each as its (row,
+    /// value) entries, in dof order.
+    fn free_columns(&self, free: &[f64]) -> Vec<Vec<(usize, f64)>> {
+        let mut entries: Vec<(u32, usize, f64)> = (0..self.dofs.len())
+            .flat_map(|r| (self.rows.ptr[r]..self.rows.ptr[r + 1]).map(move |e| (e, r)))
+            .filter(|&(e, _)| free[self.rows.col[e] as usize] == 1.0 && self.rows.val[e] != 0.0)
+            .map(|(e, r)| (self.rows.col[e], r, self.rows.val[e]))
+            .collect();
+        entries.sort_unstable_by_key(|&(c, r, _)| (c, r));
+        entries
+            .chunk_by(|a, b| a.0 == b.0)
+            .map(|col| col.iter().map(|&(_, r, v)| (r, v)).collect())
+            .collect()
+    }
+
     /// The same without the dofs of `nodes` (they stop being unknowns of the traction
     /// conditions and become known displacements).
     fn without(&self, n: usize, nodes: &[bool], all_faces: &[Face]) -> Result<Option<Self>> {
@@ -294,13 +308,11 @@ pub struct FpmOperator {
     pub massless: Vec<u32>,
     /// The star of each of them.
     massless_star: Vec<u32>,
-    /// Per star: its two dof rows in `dynamic` (Navier, or FIC rows at boundary nodes), or
-    /// usize::MAX for massless stars.
-    dyn_row: Vec<usize>,
-    dynamic: Rows,
-    /// Star k's members are block_node/block_val[block_ptr[k]..] (as many as its cloud).
-    block_ptr: Vec<usize>,
-    block_node: Vec<u32>,
+    /// Per star: whether it has a dynamic row (Navier, or FIC rows at boundary nodes); massless
+    /// stars have none.
+    has_row: Vec<bool>,
+    /// Per cloud member (the layout of `clouds`), its 2x2 block of its star's dynamic row
+    /// (unused at massless stars).
     block_val: Vec<[f64; 4]>,
     traction: Option<TractionSolve>,
     /// Per star: false once the node switched to PD (its row is dropped; its displacement still
@@ -395,29 +407,92 @@ impl FpmOperator {
         let rows = derivative_rows(cloud, &clouds, params, spacing)?;
         let weights = |k: usize| &rows.weights[clouds.offsets[k]..clouds.offsets[k + 1]];
 
-        let mut dynamic = Rows::default();
-        let mut dyn_row = vec![usize::MAX; stars.len()];
-        // The same rows as 2x2 blocks per cloud member, for the explicit product.
-        let mut block_ptr = vec![usize::MAX; stars.len()];
-        let mut block_node: Vec<u32> = Vec::new();
-        let mut block_val: Vec<[f64; 4]> = Vec::new();
+        let (traction, massless_star) = Self::traction_conditions(
+            n,
+            stars,
+            &clouds,
+            &rows,
+            &star_faces,
+            faces,
+            &elastic,
+            mode,
+            fixed,
+        )?;
+        let mut has_row = vec![true; stars.len()];
+        for &k in &massless_star {
+            has_row[k as usize] = false;
+        }
+        // The dynamic rows' 2x2 blocks, star by star in parallel (massless stars' unused).
+        let block_val = (0..stars.len())
+            .into_par_iter()
+            .flat_map_iter(|k| {
+                let star_faces = &star_faces[k];
+                weights(k).iter().map(move |w| {
+                    let mut b = navier_block(&elastic, w);
+                    if mode == BoundaryMode::Fic {
+                        for &fi in star_faces {
+                            let kappa = 2.0 / faces[fi].spacing;
+                            let t = traction_block(&elastic, w, faces[fi].normal);
+                            for q in 0..4 {
+                                b[q] -= kappa * t[q];
+                            }
+                        }
+                    }
+                    b
+                })
+            })
+            .collect();
+        let massless = massless_star.iter().map(|&k| stars[k as usize]).collect();
+        let face_count = star_faces.iter().map(|f| f.len() as u8).collect();
+        Ok(FpmOperator {
+            clouds,
+            rows,
+            elastic,
+            mode,
+            face_count,
+            faces: faces.to_vec(),
+            massless,
+            massless_star,
+            has_row,
+            block_val,
+            traction,
+            star_active: vec![true; stars.len()],
+            row_slices: RowSlices::default(),
+            nodes: n,
+        }
+        .with_row_slices())
+    }
+
+    /// The collocated traction conditions of the boundary stars (Collocation only; module
+    /// doc) and the stars that are massless (both components free), in star order.
+    #[allow(clippy::too_many_arguments)]
+    fn traction_conditions(
+        n: usize,
+        stars: &[u32],
+        clouds: &Clouds,
+        rows: &DerivativeRows,
+        star_faces: &[Vec<usize>],
+        faces: &[Face],
+        elastic: &Elasticity,
+        mode: BoundaryMode,
+        fixed: &[[bool; 2]],
+    ) -> Result<(Option<TractionSolve>, Vec<u32>)> {
         let mut bnd_rows = Rows::default();
         let mut bnd_dofs = Vec::new();
         let mut bnd_faces = Vec::new();
-        let mut massless = Vec::new();
         let mut massless_star = Vec::new();
-        for (k, &s) in stars.iter().enumerate() {
-            let members = clouds.of(k);
-            let g = weights(k);
-            let boundary = !star_faces[k].is_empty();
-            if boundary && mode == BoundaryMode::Collocation {
+        if mode == BoundaryMode::Collocation {
+            for k in (0..stars.len()).filter(|&k| !star_faces[k].is_empty()) {
+                let s = stars[k];
+                let g = &rows.weights[clouds.offsets[k]..clouds.offsets[k + 1]];
                 let free: Vec<usize> = (0..2).filter(|&c| !fixed[s as usize][c]).collect();
+                // A partly fixed boundary node keeps its dynamic row for its fixed component's
+                // bookkeeping; the integrator never uses it (a = 0 there).
                 if free.len() == 2 {
-                    massless.push(s);
                     massless_star.push(k as u32);
                 }
-                // Component c of the traction condition comes from the face whose normal is most
-                // aligned with axis c: at a corner this imposes both normal stresses (e.g.
+                // Component c of the traction condition comes from the face whose normal is
+                // most aligned with axis c: at a corner this imposes both normal stresses (e.g.
                 // s_xx = t_x on a right face, s_yy = t_y on a top face). Summing the two faces'
                 // conditions instead leaves a spurious corner mode (s_xx = -s_xy = s_yy).
                 let face_for = |c: usize| {
@@ -433,8 +508,8 @@ impl FpmOperator {
                 let blocks: Vec<[f64; 4]> = g
                     .iter()
                     .map(|w| {
-                        let tx = traction_block(&elastic, w, faces[face_for(0)].normal);
-                        let ty = traction_block(&elastic, w, faces[face_for(1)].normal);
+                        let tx = traction_block(elastic, w, faces[face_for(0)].normal);
+                        let ty = traction_block(elastic, w, faces[face_for(1)].normal);
                         [tx[0], tx[1], ty[2], ty[3]]
                     })
                     .collect();
@@ -442,71 +517,17 @@ impl FpmOperator {
                     bnd_dofs.push(2 * s + c as u32);
                     bnd_faces.push(face_for(c));
                     bnd_rows.push(
-                        members
+                        clouds
+                            .of(k)
                             .iter()
                             .zip(&blocks)
                             .flat_map(|(&m, b)| [(2 * m, b[2 * c]), (2 * m + 1, b[2 * c + 1])]),
                     );
                 }
-                if massless.last() == Some(&s) {
-                    continue;
-                }
-                // A partly fixed boundary node keeps a Navier row for its fixed component's
-                // bookkeeping; the integrator never uses it (a = 0 there).
-            }
-            let blocks: Vec<[f64; 4]> = g
-                .iter()
-                .map(|w| {
-                    let mut b = navier_block(&elastic, w);
-                    if mode == BoundaryMode::Fic {
-                        for &fi in &star_faces[k] {
-                            let kappa = 2.0 / faces[fi].spacing;
-                            let t = traction_block(&elastic, w, faces[fi].normal);
-                            for q in 0..4 {
-                                b[q] -= kappa * t[q];
-                            }
-                        }
-                    }
-                    b
-                })
-                .collect();
-            dyn_row[k] = dynamic.len();
-            block_ptr[k] = block_node.len();
-            for (&m, b) in members.iter().zip(&blocks) {
-                block_node.push(m);
-                block_val.push(*b);
-            }
-            for c in 0..2 {
-                dynamic.push(
-                    members
-                        .iter()
-                        .zip(&blocks)
-                        .flat_map(|(&m, b)| [(2 * m, b[2 * c]), (2 * m + 1, b[2 * c + 1])]),
-                );
             }
         }
         let traction = TractionSolve::build(n, bnd_dofs, bnd_rows, bnd_faces, faces)?;
-        let face_count = star_faces.iter().map(|f| f.len() as u8).collect();
-        Ok(FpmOperator {
-            clouds,
-            rows,
-            elastic,
-            mode,
-            face_count,
-            faces: faces.to_vec(),
-            massless,
-            massless_star,
-            dyn_row,
-            dynamic,
-            block_ptr,
-            block_node,
-            block_val,
-            traction,
-            star_active: vec![true; stars.len()],
-            row_slices: RowSlices::default(),
-            nodes: n,
-        }
-        .with_row_slices())
+        Ok((traction, massless_star))
     }
 
     fn with_row_slices(mut self) -> Self {
@@ -515,12 +536,11 @@ impl FpmOperator {
             &self.clouds.stars,
             self.nodes,
             |k| {
-                let p = self.block_ptr[k];
-                if p == usize::MAX {
+                if !self.has_row[k] {
                     return empty;
                 }
-                let len = self.clouds.offsets[k + 1] - self.clouds.offsets[k];
-                (&self.block_node[p..p + len], &self.block_val[p..p + len])
+                let (a, b) = (self.clouds.offsets[k], self.clouds.offsets[k + 1]);
+                (&self.clouds.members[a..b], &self.block_val[a..b])
             },
             |k| &self.rows.weights[self.clouds.offsets[k]..self.clouds.offsets[k + 1]],
         );
@@ -554,6 +574,11 @@ impl FpmOperator {
 
     pub fn stars(&self) -> &[u32] {
         &self.clouds.stars
+    }
+
+    /// The 2x2 blocks of star k's dynamic row, one per cloud member.
+    fn blocks(&self, k: usize) -> &[[f64; 4]] {
+        &self.block_val[self.clouds.offsets[k]..self.clouds.offsets[k + 1]]
     }
 
     /// f[c][star] = (K u)_star,c [N/m^3] for every FPM node with mass (massless boundary nodes
@@ -787,15 +812,16 @@ impl FpmOperator {
         let mut rows: Vec<Vec<(u32, f64)>> = vec![Vec::new(); 2 * nodes];
         let mut rhs = vec![0.0; 2 * nodes];
         for (k, &s) in self.clouds.stars.iter().enumerate() {
-            let r = self.dyn_row[k];
-            if r == usize::MAX {
+            if !self.has_row[k] {
                 continue;
             }
+            let (members, blocks) = (self.clouds.of(k), self.blocks(k));
             for c in 0..2 {
                 let dof = 2 * s as usize + c;
-                let row = &self.dynamic;
-                rows[dof] = (row.ptr[r + c]..row.ptr[r + c + 1])
-                    .map(|e| (row.col[e], row.val[e]))
+                rows[dof] = members
+                    .iter()
+                    .zip(blocks)
+                    .flat_map(|(&m, b)| [(2 * m, b[2 * c]), (2 * m + 1, b[2 * c + 1])])
                     .collect();
                 rhs[dof] = -b[c][s as usize];
             }
@@ -849,6 +875,72 @@ impl FpmOperator {
         let mut a = self.explicit_operator(density, nodes, fixed);
         let start = a.start_vector();
         largest_eigenvalue(|x, y| a.apply(x, y), start, params)
+    }
+
+    /// A rigorous upper bound of the largest |eigenvalue| of `explicit_operator` (of the exact
+    /// operator, which the Arnoldi estimate approaches from below): its infinity norm, as
+    /// rho(A) <= ||A|| for every induced norm. With x on the free dofs F (|x| <= 1) the
+    /// massless dofs T follow as u_T = -B_TT^-1 B_TF x, so |u_T| <= xi = |B_TT^-1 B_TF| 1
+    /// (`BandedLu::solution_magnitudes`), and row i of A has sum_j |A_ij| <= (sum_F |K_iF| +
+    /// sum_T |K_iT| xi_T) / rho. It costs a short solve per column of B_TF instead of the
+    /// iteration's products over the whole body; a maximum, so it does not depend on the
+    /// number of threads.
+    pub fn spectral_bound(&self, density: f64, nodes: usize, fixed: &[[bool; 2]]) -> f64 {
+        let reach = self.dof_reach(nodes, fixed);
+        // An overflowing bound says nothing (and 0 inf would hide it as NaN).
+        if reach.iter().any(|r| !r.is_finite()) {
+            return f64::INFINITY;
+        }
+        let row_sum = |k: usize| -> f64 {
+            let s = self.clouds.stars[k] as usize;
+            // Massless stars have no row, nor stars that switched to PD.
+            if !self.has_row[k] || !self.star_active[k] {
+                return 0.0;
+            }
+            let mut sum = [0.0; 2];
+            for (&m, b) in self.clouds.of(k).iter().zip(self.blocks(k)) {
+                let (rx, ry) = (reach[2 * m as usize], reach[2 * m as usize + 1]);
+                for (c, sc) in sum.iter_mut().enumerate() {
+                    *sc += b[2 * c].abs() * rx + b[2 * c + 1].abs() * ry;
+                }
+            }
+            // A fixed component's row is no row of the operator.
+            (0..2)
+                .filter(|&c| !fixed[s][c])
+                .map(|c| sum[c])
+                .fold(0.0, f64::max)
+        };
+        let norm = (0..self.clouds.stars.len())
+            .into_par_iter()
+            .map(row_sum)
+            .reduce(|| 0.0, f64::max);
+        // The sums have positive terms only: their rounding is below a relative 1e-12 for
+        // the cloud sizes and traction systems of any body that fits in memory.
+        norm / density * (1.0 + 1e-9)
+    }
+
+    /// Per dof (2 node + component), the bound on its displacement in `spectral_bound` for a
+    /// displacement of at most 1 on every free dof of the explicit operator: 1 on those, xi on
+    /// the massless (traction) dofs, 0 on the dofs held at zero (fixed, PD, not in a cloud).
+    fn dof_reach(&self, nodes: usize, fixed: &[[bool; 2]]) -> Vec<f64> {
+        let mut reach = vec![0.0; 2 * nodes];
+        for &s in &self.clouds.stars {
+            for c in 0..2 {
+                if !fixed[s as usize][c] {
+                    reach[2 * s as usize + c] = 1.0;
+                }
+            }
+        }
+        if let Some(ts) = &self.traction {
+            for &d in &ts.dofs {
+                reach[d as usize] = 0.0;
+            }
+            let xi = ts.lu.solution_magnitudes(&ts.free_columns(&reach));
+            for (&d, xi) in ts.dofs.iter().zip(xi) {
+                reach[d as usize] = xi;
+            }
+        }
+        reach
     }
 
     /// The explicit operator M^-1 K of a body of `nodes` nodes of density `density`, over the

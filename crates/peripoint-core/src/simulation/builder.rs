@@ -73,7 +73,7 @@ impl<const D: usize> Simulation<D> {
         let padded = pd.as_ref().map_or(n, |(b, _)| b.padded_nodes());
         let x: [Vec<f64>; D] = padded_x.unwrap_or_else(|| setup.cloud.coords.clone());
         let (dt_stable_pd, dt_stable_fpm) =
-            stable_steps(&pool, &pd, &fpm, setup.density, n, &fixed);
+            stable_steps(&pool, &pd, &fpm, setup.density, n, &fixed, setup.dt);
         let dt_stable = dt_stable_pd.min(dt_stable_fpm);
         clock.lap("stable_step");
         let dt = time_step(setup.dt, setup.safety_factor, dt_stable)?;
@@ -395,7 +395,7 @@ fn fic_traction_loads<const D: usize>(fpm: &FpmModel) -> Vec<BodyLoad<D>> {
 
 /// The stable steps of the PD part (Silling & Askari 2005: dt_crit = min_i sqrt(2 rho /
 /// sum_j c beta V_j / |xi|)) and of the FPM part (Verlet is stable for dt <= 2 / sqrt(rho(M^-1
-/// K)), the spectral radius by restarted Arnoldi, `crate::krylov`); infinite for a part that is absent.
+/// K)), `fpm_stable_step`); infinite for a part that is absent.
 fn stable_steps(
     pool: &rayon::ThreadPool,
     pd: &Option<(BondStore, PdMaterial)>,
@@ -403,6 +403,7 @@ fn stable_steps(
     density: f64,
     n: usize,
     fixed: &[[bool; 2]],
+    asked: Option<f64>,
 ) -> (f64, f64) {
     let dt_pd = pd.as_ref().map_or(f64::INFINITY, |(b, _)| {
         b.stiffness_sum[..n]
@@ -412,14 +413,37 @@ fn stable_steps(
             .fold(f64::INFINITY, f64::min)
     });
     let dt_fpm = fpm.as_ref().map_or(f64::INFINITY, |op| {
-        let lambda = pool.install(|| op.spectral_radius(density, n, fixed));
+        pool.install(|| fpm_stable_step(op, density, n, fixed, asked))
+    });
+    (dt_pd, dt_fpm)
+}
+
+/// The FPM stable step 2 / sqrt(lambda). When a step is asked for and the rigorous bound of
+/// lambda (`FpmOperator::spectral_bound`) already shows it stable, lambda is that bound and
+/// the step a lower bound of the stable one; otherwise (no step asked, or the bound
+/// inconclusive) lambda is the restarted Arnoldi estimate (`FpmOperator::spectral_radius`),
+/// and the step an estimate.
+fn fpm_stable_step(
+    op: &FpmOperator,
+    density: f64,
+    n: usize,
+    fixed: &[[bool; 2]],
+    asked: Option<f64>,
+) -> f64 {
+    let step = |lambda: f64| {
         if lambda > 0.0 {
             2.0 / lambda.sqrt()
         } else {
             f64::INFINITY
         }
-    });
-    (dt_pd, dt_fpm)
+    };
+    if let Some(dt) = asked {
+        let bounded = step(op.spectral_bound(density, n, fixed));
+        if dt <= bounded {
+            return bounded;
+        }
+    }
+    step(op.spectral_radius(density, n, fixed))
 }
 
 /// The time step: the one asked for (positive, `time.dt` in the schema) if it is stable, else
