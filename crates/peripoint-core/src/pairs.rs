@@ -51,6 +51,10 @@ fn same_bond((intact, a): EntryData, (back, b): EntryData) -> bool {
                 && close(a[2], b[2]))
 }
 
+/// The fewest bands a pair schedule runs in: two per phase (module doc), so that two threads
+/// share each phase.
+pub const MIN_BANDS: usize = 4;
+
 /// Which slots of each stencil the pair kernel visits, and the bands it runs in.
 #[derive(Debug, Clone)]
 pub struct PairSchedule {
@@ -128,6 +132,12 @@ impl PairSchedule {
         // A short last band joins the one before (it still spans the reach).
         if band_start.len() > 2 && slices - band_start[band_start.len() - 2] < band {
             band_start.remove(band_start.len() - 2);
+        }
+        // With fewer bands the even and the odd phase each leave threads idle (one band when
+        // the partners lie a whole layer ahead): the directed loop, which needs no bands, is
+        // faster then. The rule does not depend on the thread count, so neither do the bits.
+        if band_start.len() - 1 < MIN_BANDS {
+            return None;
         }
         Some(PairSchedule {
             forward,
