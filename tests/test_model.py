@@ -248,3 +248,13 @@ def test_a_3d_constraint_holds_every_component_by_default():
     held = grid.edge_rows("back", 1)
     assert np.abs(engine.displacement()[held]).max() == 0.0
     assert np.abs(engine.displacement()[grid.edge_rows("front", 1)]).min() > 0.0
+
+
+def test_a_body_too_short_for_four_pair_bands_takes_the_directed_loop():
+    """Pairs need bands no shorter than the largest forward offset and at least four of them
+    (crates/peripoint-core/src/pairs.rs, MIN_BANDS): the 3D plate, x fastest, has its partners
+    whole layers ahead and takes the directed loop; the 2D coarse plate has many bands."""
+    engine, _, _ = build_engine(_box())
+    assert not engine.evaluates_pairs
+    engine, _, _ = build_engine(load_case(EXAMPLES / "ha_bobaru_2010_coarse.toml"))
+    assert engine.evaluates_pairs
