@@ -262,13 +262,19 @@ class MaterialSection(_Table):
         return self
 
 
+# Default FPM cloud sizes: 13 nodes in 2D; in 3D the engine's (peripoint_core::fpm
+# DEFAULT_CLOUD_SIZE_3D, whose doc gives the conditioning behind it).
+CLOUD_SIZE_2D, CLOUD_SIZE_3D = 13, 27
+
+
 class FpmSection(_Table):
     """Finite Point Method clouds and their weight function."""
 
-    cloud_size: int = Key(
-        13,
+    cloud_size: int | None = Key(
+        None,
         "",
-        "nodes per FPM cloud (nearest visible nodes, ties kept; 9 to 13 advised)",
+        f"nodes per FPM cloud (nearest visible nodes, ties kept; default {CLOUD_SIZE_2D} in 2D, 9 to 13 "
+        f"advised; {CLOUD_SIZE_3D} in 3D, the 3 x 3 x 3 neighbourhood, at least 10 there)",
         ge=6,
         why="for a quadratic fit",
     )
@@ -485,14 +491,18 @@ class PdZone(_Table):
 
     x: Interval | None = Key(None, "m", "[x0, x1] of a rectangle (inclusive)")
     y: Interval | None = Key(None, "m", "[y0, y1] of a rectangle (inclusive)")
+    z: Interval | None = Key(
+        None, "m", "3D: [z0, z1] of the zone (a box, or a prism over the polygon or band)"
+    )
     polygon: Polygon | None = Key(None, "m", "[[x, y], ...] vertices of a polygon (nodes inside it)")
     segment: Vec4 | None = Key(None, "m", "[x0, y0, x1, y1]: nodes within `distance` of this segment")
     distance: FiniteFloat | None = Key(None, "m", "half-width of the band around `segment`", gt=0)
 
     @model_validator(mode="after")
     def _one_shape(self):
-        rectangle = self.x is not None or self.y is not None
-        if [rectangle, self.polygon is not None, self.segment is not None].count(True) != 1:
+        shapes = self.polygon is not None, self.segment is not None
+        rectangle = self.x is not None or self.y is not None or (self.z is not None and not any(shapes))
+        if [rectangle, *shapes].count(True) != 1:
             raise _refuse("give exactly one of a rectangle (x, y), a polygon, or a segment with a distance")
         if self.segment is not None and self.distance is None:
             raise _refuse("needed with segment, a positive length in m", "distance")
@@ -607,6 +617,9 @@ class Case(_Table):
         if not isinstance(geometry, dict):
             return raw
         raw = dict(raw)
+        fpm = raw.get("fpm", {})
+        if isinstance(fpm, dict) and "cloud_size" not in fpm:
+            raw["fpm"] = {**fpm, "cloud_size": CLOUD_SIZE_3D if "z" in geometry else CLOUD_SIZE_2D}
         if "z" not in geometry:
             if "thickness" not in geometry:
                 raw["geometry"] = {**geometry, "thickness": PLATE_THICKNESS}
@@ -649,7 +662,15 @@ class Case(_Table):
             raise _refuse(
                 f"a {dim}D body takes {dim} node counts {shown}, got {nodes}", "discretization", "nodes"
             )
-        for table in ("notch", "no_fail", "traction", "body_force", "constraint", "initial_velocity"):
+        for table in (
+            "notch",
+            "no_fail",
+            "traction",
+            "body_force",
+            "constraint",
+            "initial_velocity",
+            "pd_zone",
+        ):
             for k, entry in enumerate(getattr(self, table)):
                 _fits(entry, dim, table, k)
         return self

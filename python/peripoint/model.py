@@ -233,9 +233,6 @@ class Grid:
         return idx
 
 
-OUTWARD = {"left": (-1.0, 0.0), "right": (1.0, 0.0), "bottom": (0.0, -1.0), "top": (0.0, 1.0)}
-
-
 def material_constants(case: Case, horizon: float) -> tuple[float, float]:
     """Plane-stress micromodulus c = 9E/(pi h delta^3) [N/m^6] and critical stretch s0 of the
     bond law (Ha & Bobaru 2010): from G0, or as given. The bilinear bond of the same G0 breaks
@@ -299,32 +296,38 @@ def traction_nodes(grid: Grid, key: str, t: Traction) -> tuple[np.ndarray, str]:
     )
 
 
-def boundary_faces(grid: Grid, notches: list) -> tuple[np.ndarray, list[str]]:
-    """FPM traction faces as rows (node, n_x, n_y, h_f, t_x, t_y, rise time) with t = 0, and
-    the edge each belongs to: every node of the outermost rows of each edge (corners get two
-    faces), and the nodes next to each notch face, with the normal pointing out of the material
-    into the notch (the finite-calculus traction boundary of Oñate, Perazzo & Miquel 2001; the
-    notch faces are traction free)."""
+def boundary_faces(grid: Grid, notches: list, notch_z: list | None = None) -> tuple[np.ndarray, list[str]]:
+    """FPM traction faces as rows (node, n (D components), h_f, t (D components), rise time)
+    with t = 0, and the edge (or face) each belongs to: every node of the outermost rows of
+    each edge (corners get two faces; in 3D edges two and corners three), and the nodes next to
+    each notch face, with the normal pointing out of the material into the notch (the
+    finite-calculus traction boundary of Oñate, Perazzo & Miquel 2001; the notch faces are
+    traction free). In 3D a notch spans its z extent (`notch_z`, one [z0, z1] per notch)."""
+    dim = grid.dim
     rows, labels = [], []
-    for edge, normal in OUTWARD.items():
-        axis = EDGE_AXIS[edge][0]
+    for edge in grid.edges:
+        axis, side = EDGE_AXIS[edge]
+        normal = [float(side) if d == axis else 0.0 for d in range(dim)]
         for i in grid.edge_rows(edge, 1):
-            rows.append((i, *normal, grid.spacing[axis], 0.0, 0.0, 0.0))
+            rows.append((i, *normal, grid.spacing[axis], *[0.0] * dim, 0.0))
             labels.append(edge)
     p = grid.positions
-    for seg in notches:
+    for k, seg in enumerate(notches):
         a, b = np.array(seg[:2]), np.array(seg[2:])
         d = (b - a) / np.linalg.norm(b - a)
         nrm = np.array([-d[1], d[0]])
         h = abs(nrm[0]) * grid.spacing[0] + abs(nrm[1]) * grid.spacing[1]
-        t = (p - a) @ d / np.linalg.norm(b - a)
-        side = (p - a) @ nrm
+        t = (p[:, :2] - a) @ d / np.linalg.norm(b - a)
+        side = (p[:, :2] - a) @ nrm
         near = (t >= 0) & (t <= 1) & (np.abs(side) < h)
+        if dim == 3:
+            z0, z1 = notch_z[k]
+            near &= (p[:, 2] >= z0) & (p[:, 2] <= z1)
         for i in np.nonzero(near)[0]:
             n = nrm if side[i] < 0 else -nrm
-            rows.append((i, n[0], n[1], h, 0.0, 0.0, 0.0))
+            rows.append((i, n[0], n[1], *[0.0] * (dim - 2), h, *[0.0] * dim, 0.0))
             labels.append("notch")
-    return np.array(rows, dtype=float).reshape(-1, 7), labels
+    return np.array(rows, dtype=float).reshape(-1, 2 * dim + 3), labels
 
 
 def pd_mask(case: Case, grid: Grid) -> np.ndarray:
@@ -348,15 +351,19 @@ def pd_mask(case: Case, grid: Grid) -> np.ndarray:
 
 def _zone_nodes(zone: PdZone, p: np.ndarray, tol: float) -> np.ndarray:
     """Which of the positions `p` lie in a PD zone (its polygon, band or rectangle), to `tol`."""
+    # In 3D a polygon or a band is a prism over the z extent (the whole thickness by default).
+    inside = np.ones(len(p), dtype=bool)
+    if p.shape[1] == 3 and zone.z is not None:
+        inside &= (p[:, 2] >= zone.z[0] - tol) & (p[:, 2] <= zone.z[1] + tol)
+    xy = p[:, :2]
     if zone.polygon is not None:
         # matplotlib's point-in-polygon test; imported here, as the other shapes need none of it.
         from matplotlib.path import Path as PolygonPath
 
         polygon = PolygonPath(zone.polygon)
-        return polygon.contains_points(p, radius=tol) | polygon.contains_points(p, radius=-tol)
+        return inside & (polygon.contains_points(xy, radius=tol) | polygon.contains_points(xy, radius=-tol))
     if zone.segment is not None:
-        return segment_distance(p, zone.segment) <= zone.distance + tol
-    inside = np.ones(len(p), dtype=bool)
+        return inside & (segment_distance(xy, zone.segment) <= zone.distance + tol)
     for axis, r in enumerate((zone.x, zone.y)):
         if r is not None:
             inside &= (p[:, axis] >= r[0] - tol) & (p[:, axis] <= r[1] + tol)
@@ -390,7 +397,9 @@ def build_engine(case: Case, grid: Grid | None = None):
     faces, labels = None, None
     if has_fpm:
         # Faces belong to FPM nodes only; the PD-FPM interface is no boundary.
-        faces, labels = boundary_faces(grid, notches)
+        faces, labels = boundary_faces(
+            grid, notches, [_notch_z(case, nt) for nt in case.notch] if grid.dim == 3 else None
+        )
         keep = ~pd_nodes[faces[:, 0].astype(int)]
         faces, labels = faces[keep], [lb for lb, k in zip(labels, keep) if k]
     loads = _tractions(case, grid, pd_nodes, faces, labels) + [
@@ -568,8 +577,9 @@ def _tractions(case: Case, grid: Grid, pd_nodes, faces, labels) -> list[LoadInpu
             loads.append(LoadInput(on_pd.astype(np.uint32), b, t.amplitude, rise))
         if faces is not None:
             on = np.array([lb == edge for lb in labels], dtype=bool) & np.isin(faces[:, 0].astype(int), idx)
-            faces[on, 4:6] += t.value
-            faces[on, 6] = rise
+            dim = grid.dim
+            faces[on, 2 + dim : 2 + 2 * dim] += t.value
+            faces[on, 2 + 2 * dim] = rise
     return loads
 
 

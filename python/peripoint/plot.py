@@ -31,7 +31,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import ListedColormap
 
-from .results import Run, Track, grid_step
+from .results import Run, Track, grid_step, von_mises
 
 
 def _raster(x, y, values, spacing):
@@ -119,16 +119,17 @@ def field_figure(
     return fig
 
 
-def von_mises(stress):
-    """Plane von Mises stress from (s_xx, s_yy, s_xy) [Pa]."""
-    sx, sy, txy = stress[:, 0], stress[:, 1], stress[:, 2]
-    return np.sqrt(sx**2 - sx * sy + sy**2 + 3 * txy**2)
-
-
 def save_stress_png(path, positions, stress, displacement, spacing, title=""):
     """Von Mises stress [MPa] on the deformed body (displacements magnified to 2 % of the size).
     The colour scale stops at the 99.5th percentile so that single-node peaks (crack tips,
-    point supports) do not wash out the field."""
+    point supports) do not wash out the field. A 3D body is drawn on its layer of nodes nearest
+    the mid-plane, in (x, y)."""
+    if positions.shape[1] == 3:
+        z = positions[:, 2]
+        layers = np.unique(z)
+        mid = np.abs(z - layers[np.argmin(np.abs(layers - 0.5 * (z.min() + z.max())))]) <= 1e-9 * spacing
+        title += f", z = {z[mid][0] * 1e3:.3g} mm"
+        positions, stress, displacement = positions[mid, :2], stress[mid], displacement[mid, :2]
     umax = np.abs(displacement).max()
     size = np.ptp(positions, axis=0).max()
     with np.errstate(over="ignore"):

@@ -76,6 +76,18 @@ def wave_speeds(E: float, nu: float, density: float, plane: str = "stress") -> W
     return WaveSpeeds(cd, cs, xi * cs)
 
 
+def von_mises(stress):
+    """Von Mises stress [Pa]: plane, from (s_xx, s_yy, s_xy); 3D, from (s_xx, s_yy, s_zz,
+    s_yz, s_xz, s_xy)."""
+    if stress.shape[1] == 6:
+        sx, sy, sz, tyz, txz, txy = stress.T
+        return np.sqrt(
+            0.5 * ((sx - sy) ** 2 + (sy - sz) ** 2 + (sz - sx) ** 2) + 3 * (tyz**2 + txz**2 + txy**2)
+        )
+    sx, sy, txy = stress[:, 0], stress[:, 1], stress[:, 2]
+    return np.sqrt(sx**2 - sx * sy + sy**2 + 3 * txy**2)
+
+
 # --- Crack-tip tracks --------------------------------------------------------------------------
 
 

@@ -37,6 +37,7 @@ from .output import (
     write_pd_fraction_csv,
     write_tip_csv,
 )
+from .results import von_mises
 
 # Longest stretch the engine runs without returning to Python, so that a signal is served soon.
 CHUNK_SECONDS = 0.25
@@ -232,7 +233,7 @@ def solve_static(engine) -> tuple[np.ndarray, float]:
             "constraint: the static system is singular; the constraints must remove every rigid-body "
             "motion (fix both components somewhere and one more component away from it)"
         )
-    return u.reshape(-1, 2), residual
+    return u.reshape(len(engine.volumes()), -1), residual
 
 
 def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
@@ -280,14 +281,13 @@ def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
 
 
 def _max_von_mises(stress: np.ndarray) -> float:
-    """The largest plane von Mises stress sqrt(sxx^2 - sxx syy + syy^2 + 3 sxy^2) [Pa] of the
-    rows (sxx, syy, sxy), scaled by the largest component first: stresses past 1e154 Pa (a
-    case with absurd moduli or loads) would overflow the squares although the result fits."""
+    """The largest von Mises stress [Pa] of the rows (plane: sxx, syy, sxy; 3D: the six
+    components, `results.von_mises`), scaled by the largest component first: stresses past 1e154
+    Pa (a case with absurd moduli or loads) would overflow the squares although the result fits."""
     scale = float(np.abs(stress).max()) if stress.size else 0.0
     if not np.isfinite(scale) or scale == 0.0:
         return scale
-    s = stress / scale
-    return scale * float(np.sqrt(s[:, 0] ** 2 - s[:, 0] * s[:, 1] + s[:, 1] ** 2 + 3 * s[:, 2] ** 2).max())
+    return scale * float(von_mises(stress / scale).max())
 
 
 class _Dynamic:
