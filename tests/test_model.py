@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import EXAMPLES
-from peripoint import _core
+from peripoint import _core, model
 from peripoint.case import load_case
 from peripoint.errors import PeripointError
 from peripoint.model import ConstraintInput, Grid, LoadInput, PdInput, SwitchingInput, build_engine
@@ -248,3 +248,30 @@ def test_a_3d_constraint_holds_every_component_by_default():
     held = grid.edge_rows("back", 1)
     assert np.abs(engine.displacement()[held]).max() == 0.0
     assert np.abs(engine.displacement()[grid.edge_rows("front", 1)]).min() > 0.0
+
+
+def test_3d_boundary_faces_are_the_box_faces_and_the_notch_rectangle():
+    """FPM faces of a 3D box: one row per node of each outer layer, so an edge node has two
+    faces and a corner three, each with its face's outward unit normal and layer depth; a
+    notch's faces only over its z extent, normals across the notch plane."""
+    from peripoint.model import boundary_faces
+
+    case = _box(discretization={"nodes": [6, 5, 4], "horizon": 1.5e-3})
+    g = Grid(case)
+    faces, labels = boundary_faces(g, [])
+    assert faces.shape == (2 * (5 * 4 + 6 * 4 + 6 * 5), 9)
+    nodes, counts = np.unique(faces[:, 0].astype(int), return_counts=True)
+    p = g.positions[nodes]
+    on = sum((np.isclose(p[:, a], p[:, a].min()) | np.isclose(p[:, a], p[:, a].max())) for a in range(3))
+    assert np.array_equal(counts, on)  # faces per node = the box faces it lies on
+    assert (counts == 3).sum() == 8
+    n = faces[:, 1:4]
+    assert np.array_equal(np.abs(n).sum(axis=1), np.ones(len(n)))
+    for edge, (axis, side) in model.EDGE_AXIS.items():
+        rows = faces[[lb == edge for lb in labels]]
+        assert np.all(rows[:, 1 + axis] == side) and np.allclose(rows[:, 4], g.spacing[axis])
+    notch = [(0.0, 0.0025, 0.005, 0.0025)]
+    faces, labels = boundary_faces(g, notch, [(0.0, 0.0015)])
+    at = faces[[lb == "notch" for lb in labels]]
+    z = g.positions[at[:, 0].astype(int), 2]
+    assert len(at) > 0 and z.max() <= 0.0015 and np.all(np.abs(at[:, 2]) == 1.0)
