@@ -117,7 +117,7 @@ def test_seed_static_ghost_force_test():
                     rhs[dof] = affine.ravel()[dof]  # an identity row: a held dof
             return ptr, idx, val, rhs
 
-    u, _ = solve_static(Held)
+    u, _ = solve_static(Held, 2)
     x, kind, h = p[:, 0], engine.node_kind(), 1e-3
     held = np.isin(np.arange(len(p)), np.concatenate([grid.edge_rows(e, 3) for e in ("top", "bottom")]))
     # Interfaces at x = 20 and 40 mm: PD rows at 20, 21 (a, b) and 40, 39; FPM rows 19, 18 (c, d) and 41, 42.

@@ -222,9 +222,9 @@ def attempt(raw) -> str:
     'ran' or the error message (checked to name a key)."""
     try:
         case = validate(raw)
-        engine, _grid, derived = model.build_engine(case)
+        engine, grid, derived = model.build_engine(case)
         if case["run"]["kind"] == "static":
-            solve_static(engine)
+            solve_static(engine, grid.dim)
         else:
             engine.run(min(derived["steps"], 3))
             engine.damage(), engine.displacement(), engine.state()

@@ -69,7 +69,7 @@ def fpm_static(positions, spacing, faces, fixed, youngs, poisson, cloud_size=13,
             boundary="collocation",
         ),
     )
-    u, residual = solve_static(eng)
+    u, residual = solve_static(eng, 2)
     eng.set_displacement(u)
     return eng, u, residual
 
