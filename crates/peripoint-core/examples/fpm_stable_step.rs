@@ -46,7 +46,7 @@ fn main() {
     let stars: Vec<u32> = (0..n as u32)
         .filter(|&i| !pd_rows.contains(&row(i)))
         .collect();
-    let faces: Vec<Face> = stars
+    let faces: Vec<Face<2>> = stars
         .iter()
         .filter(|&&i| row(i) == 0 || row(i) == ny - 1)
         .map(|&i| Face {

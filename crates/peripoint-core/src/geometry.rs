@@ -131,6 +131,13 @@ pub trait CrackSurface<const D: usize>: Send + Sync {
     fn cuts(&self, a: [f64; D], b: [f64; D]) -> bool;
 }
 
+/// A boxed surface (the cuts of a case, of any shape) cuts as the surface does.
+impl<const D: usize, T: CrackSurface<D> + ?Sized> CrackSurface<D> for Box<T> {
+    fn cuts(&self, a: [f64; D], b: [f64; D]) -> bool {
+        (**self).cuts(a, b)
+    }
+}
+
 /// A straight 2D segment from `p` to `q`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Segment {

@@ -6,7 +6,6 @@ use crate::bonds::BondStore;
 use crate::bonds::LANES;
 use crate::error::{PeriError, Result};
 use crate::fpm::{BoundaryMode, Face, FpmOperator, WeightParams};
-use crate::geometry::Segment;
 use crate::geometry::{CrackSurface, NodeCloud};
 use crate::loads::{BodyLoad, Motion, Prescribed};
 use crate::material::{Elasticity, PdMaterial};
@@ -41,17 +40,18 @@ pub struct PdModel<const D: usize> {
     pub breaking: bool,
 }
 
-/// The Finite Point Method part of a body (2D linear elasticity; Oñate, Perazzo & Miquel 2001).
-pub struct FpmModel {
+/// The Finite Point Method part of a body (linear elasticity in D = 2 or 3 dimensions; Oñate,
+/// Perazzo & Miquel 2001).
+pub struct FpmModel<const D: usize> {
     pub elastic: Elasticity,
     pub cloud_size: usize,
     pub weight: WeightParams,
     /// Scaling length of the local coordinates and the default boundary spacing [m].
     pub spacing: f64,
-    /// Segments clouds may not reach across (pre-notches, declared cracks).
-    pub cuts: Vec<Segment>,
-    /// Traction boundary faces (free edges included, with t = 0).
-    pub faces: Vec<Face>,
+    /// Surfaces clouds may not reach across (pre-notches, declared cracks).
+    pub cuts: Vec<Box<dyn CrackSurface<D>>>,
+    /// Traction boundary faces (free edges and faces included, with t = 0).
+    pub faces: Vec<Face<D>>,
     pub boundary: BoundaryMode,
 }
 
@@ -70,7 +70,7 @@ pub struct BodySetup<const D: usize> {
     pub cloud: NodeCloud<D>,
     pub density: f64,
     pub pd: Option<PdModel<D>>,
-    pub fpm: Option<FpmModel>,
+    pub fpm: Option<FpmModel<D>>,
     /// The FPM nodes of a coupled body (ignored unless both models are given).
     pub fpm_nodes: Vec<u32>,
     pub loads: Vec<BodyLoad<D>>,
@@ -282,9 +282,10 @@ impl<const D: usize> Simulation<D> {
         Ok(())
     }
 
-    /// Stress (s_xx, s_yy, s_xy) [Pa] at every node (FPM nodes; zero at PD nodes).
-    pub fn stresses(&self) -> Vec<[f64; 3]> {
-        let mut out = vec![[0.0; 3]; self.body.n];
+    /// Stress tensor [Pa] at every node (FPM nodes; zero at PD nodes); `material::voigt` gives
+    /// its components in the output order.
+    pub fn stresses(&self) -> Vec<[[f64; D]; D]> {
+        let mut out = vec![[[0.0; D]; D]; self.body.n];
         if let Some(op) = &self.body.fpm {
             let s = self.exec.pool.install(|| op.stresses(&self.state.u));
             for (k, &i) in op.stars().iter().enumerate() {
@@ -503,7 +504,7 @@ impl<const D: usize> Simulation<D> {
 fn internal_forces<const D: usize>(
     pool: &rayon::ThreadPool,
     pd: &mut Option<(BondStore, PdMaterial)>,
-    fpm: &Option<FpmOperator>,
+    fpm: &Option<FpmOperator<D>>,
     x: &[Vec<f64>; D],
     u: &[Vec<f64>; D],
     f: &mut [Vec<f64>; D],
@@ -511,7 +512,7 @@ fn internal_forces<const D: usize>(
     mode: KernelMode,
     scratch: &mut ([Vec<f64>; D], Vec<f64>),
 ) {
-    let fpm_part = |op: &FpmOperator, f: &mut [Vec<f64>], e: &mut [f64]| {
+    let fpm_part = |op: &FpmOperator<D>, f: &mut [Vec<f64>], e: &mut [f64]| {
         op.apply(u, f);
         if mode.energy {
             op.energy_density(u, e);

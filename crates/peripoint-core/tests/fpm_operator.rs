@@ -32,7 +32,7 @@ use peripoint_core::fpm::{BoundaryMode, Face, FpmOperator, WeightParams};
 use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, NodeCloud, Segment};
 use peripoint_core::krylov::{largest_eigenvalue, KrylovParams};
 use peripoint_core::loads::{Amplitude, Motion, Prescribed};
-use peripoint_core::material::{Elasticity, Plane, Pmb};
+use peripoint_core::material::{voigt, Elasticity, Plane, Pmb};
 use peripoint_core::{BodySetup, FpmModel, PdModel, Simulation};
 
 const E: f64 = 65e9;
@@ -102,7 +102,7 @@ fn cloud(perturb: f64) -> NodeCloud<2> {
 }
 
 /// The four edges as traction-free faces (corners get two), outward normals, h_f = h.
-fn faces(c: &NodeCloud<2>) -> Vec<Face> {
+fn faces(c: &NodeCloud<2>) -> Vec<Face<2>> {
     let mut f = Vec::new();
     for i in 0..c.len() {
         let (col, row) = (i % NX, i / NX);
@@ -134,11 +134,11 @@ fn faces(c: &NodeCloud<2>) -> Vec<Face> {
 fn operator(
     c: &NodeCloud<2>,
     size: usize,
-    faces: &[Face],
+    faces: &[Face<2>],
     mode: BoundaryMode,
     plane: Plane,
     fixed: &[[bool; 2]],
-) -> FpmOperator {
+) -> FpmOperator<2> {
     let stars: Vec<u32> = (0..c.len() as u32).collect();
     FpmOperator::build(
         c,
@@ -146,7 +146,7 @@ fn operator(
         size,
         WeightParams::default(),
         H,
-        &[],
+        &[] as &[Segment],
         faces,
         Elasticity::isotropic_2d(E, NU, plane),
         mode,
@@ -162,7 +162,7 @@ struct Bound {
 }
 
 impl Bound {
-    fn new(op: &FpmOperator, u: &[Vec<f64>]) -> Self {
+    fn new(op: &FpmOperator<2>, u: &[Vec<f64>]) -> Self {
         let e = op.elastic;
         let block = e.c11.abs() + e.c12.abs() + 2.0 * e.c66.abs();
         let k = 16.0 * op.rows.worst_condition.sqrt();
@@ -171,9 +171,10 @@ impl Bound {
         for s in 0..op.stars().len() {
             let (a, b) = (op.clouds.offsets[s], op.clouds.offsets[s + 1]);
             let (mut f, mut g) = (0.0, 0.0);
-            for (m, w) in op.clouds.members[a..b].iter().zip(&op.rows.weights[a..b]) {
+            let weights = op.rows.grad[a..b].iter().zip(&op.rows.hess[a..b]);
+            for (m, (w, h)) in op.clouds.members[a..b].iter().zip(weights) {
                 let um = u[0][*m as usize].abs().max(u[1][*m as usize].abs());
-                f += block * (w[2].abs() + w[3].abs() + w[4].abs()) * um;
+                f += block * (h[0][0].abs() + h[0][1].abs() + h[1][1].abs()) * um;
                 g += (w[0].abs() + w[1].abs()) * um;
             }
             let scale = EPS * ((b - a) as f64 + k);
@@ -234,7 +235,7 @@ fn quadratic(
     (u, grad, f)
 }
 
-fn apply(op: &FpmOperator, u: &[Vec<f64>; 2]) -> [Vec<f64>; 2] {
+fn apply(op: &FpmOperator<2>, u: &[Vec<f64>; 2]) -> [Vec<f64>; 2] {
     let n = u[0].len();
     let mut f = [vec![f64::NAN; n], vec![f64::NAN; n]];
     op.apply(u, &mut f);
@@ -274,7 +275,7 @@ fn affine_fields_give_zero_force_in_every_navier_row() {
                         }
                     }
                     // Stresses: D eps of the field at every star.
-                    let sigma = op.stresses(&u);
+                    let sigma: Vec<Vec<f64>> = op.stresses(&u).iter().map(voigt).collect();
                     let want = stress(plane, g);
                     for (i, s) in sigma.iter().enumerate() {
                         for q in 0..3 {
@@ -325,7 +326,7 @@ fn quadratic_fields_give_the_navier_body_force() {
                         }
                     }
                     // Stresses at each star: D eps(x_star), the gradient rows exact for quadratics.
-                    for (i, s) in op.stresses(&u).iter().enumerate() {
+                    for (i, s) in op.stresses(&u).iter().map(voigt).enumerate() {
                         let w = stress(plane, grad[i]);
                         let tol = (E / (1.0 - 2.0 * NU)) * 4.0 * bound.gradient[i];
                         for q in 0..3 {
@@ -445,20 +446,20 @@ fn boundary_rows_are_the_traction_terms_of_an_affine_field() {
 /// K(k) = sum_m B_m exp(i k . xi_m) for the 2x2 blocks B_m of the plane Navier operator
 /// S^T D S of star k's members at xi_m = x_m - x_star, k over [0, pi/h]^2 (the symbol of a grid
 /// operator is periodic, and the stencil's mirror symmetry makes the quarter enough).
-fn symbol_radius(op: &FpmOperator, c: &NodeCloud<2>, star: usize) -> f64 {
+fn symbol_radius(op: &FpmOperator<2>, c: &NodeCloud<2>, star: usize) -> f64 {
     let e = op.elastic;
     let (a, b) = (op.clouds.offsets[star], op.clouds.offsets[star + 1]);
     let xs = c.point(op.stars()[star] as usize);
     let members: Vec<([f64; 2], [f64; 4])> = (a..b)
         .map(|m| {
-            let w = op.rows.weights[m];
+            let h = op.rows.hess[m];
             let xm = c.point(op.clouds.members[m] as usize);
             // The Navier block for the member's weights (d2/dx2, d2/dxdy, d2/dy2).
             let block = [
-                e.c11 * w[2] + e.c66 * w[4],
-                (e.c12 + e.c66) * w[3],
-                (e.c12 + e.c66) * w[3],
-                e.c66 * w[2] + e.c11 * w[4],
+                e.c11 * h[0][0] + e.c66 * h[1][1],
+                (e.c12 + e.c66) * h[0][1],
+                (e.c12 + e.c66) * h[0][1],
+                e.c66 * h[0][0] + e.c11 * h[1][1],
             ];
             ([xm[0] - xs[0], xm[1] - xs[1]], block)
         })
@@ -520,7 +521,7 @@ fn the_stable_step_comes_from_the_operator_spectrum() {
         9,
         WeightParams::default(),
         H,
-        &[],
+        &[] as &[Segment],
         &[],
         Elasticity::isotropic_2d(E, NU, Plane::Stress),
         BoundaryMode::Collocation,
@@ -671,7 +672,7 @@ fn a_coupled_body_has_no_ghost_forces() {
         13,
         WeightParams::default(),
         H,
-        &[],
+        &[] as &[Segment],
         &[],
         Elasticity::isotropic_2d(E, NU, Plane::Stress),
         BoundaryMode::Collocation,
@@ -717,7 +718,7 @@ fn a_coupled_body_has_no_ghost_forces() {
     }
     // Stresses come from the FPM stars only.
     sim.set_displacement(&u).unwrap();
-    let s = sim.stresses();
+    let s: Vec<Vec<f64>> = sim.stresses().iter().map(voigt).collect();
     let want = stress(Plane::Stress, g);
     let bound = Bound::new(&fpm_op, &u);
     let mut k = 0;
@@ -736,7 +737,7 @@ fn a_coupled_body_has_no_ghost_forces() {
 
 /// Faces on the chosen edges [left, right, bottom, top] of an nx x ny vertex grid of spacing H
 /// (corners on two chosen edges get both), traction-free.
-fn edge_faces(nx: usize, ny: usize, edges: [bool; 4], stars: &[u32]) -> Vec<Face> {
+fn edge_faces(nx: usize, ny: usize, edges: [bool; 4], stars: &[u32]) -> Vec<Face<2>> {
     let mut f = Vec::new();
     for &i in stars {
         let (col, row) = (i as usize % nx, i as usize / nx);
@@ -759,7 +760,7 @@ fn edge_faces(nx: usize, ny: usize, edges: [bool; 4], stars: &[u32]) -> Vec<Face
 
 /// The matrix of the explicit operator M^-1 K on its dofs with mass, column by column from the
 /// unit vectors.
-fn dense_operator(op: &FpmOperator, n: usize, fixed: &[[bool; 2]]) -> nalgebra::DMatrix<f64> {
+fn dense_operator(op: &FpmOperator<2>, n: usize, fixed: &[[bool; 2]]) -> nalgebra::DMatrix<f64> {
     let mut a = op.explicit_operator(RHO, n, fixed);
     let m = a.dofs().len();
     let mut matrix = nalgebra::DMatrix::zeros(m, m);
@@ -775,7 +776,7 @@ fn dense_operator(op: &FpmOperator, n: usize, fixed: &[[bool; 2]]) -> nalgebra::
 
 /// The former estimate: `iterations` power iterations from the same start vector, |A x| for
 /// the last unit x.
-fn power_iteration(op: &FpmOperator, n: usize, fixed: &[[bool; 2]], iterations: usize) -> f64 {
+fn power_iteration(op: &FpmOperator<2>, n: usize, fixed: &[[bool; 2]], iterations: usize) -> f64 {
     let mut a = op.explicit_operator(RHO, n, fixed);
     let mut x = a.start_vector();
     let mut y = vec![0.0; x.len()];
@@ -894,7 +895,7 @@ fn the_spectral_radius_does_not_depend_on_the_thread_count() {
         13,
         WeightParams::default(),
         H,
-        &[],
+        &[] as &[Segment],
         &fs,
         Elasticity::isotropic_2d(E, NU, Plane::Stress),
         BoundaryMode::Collocation,
@@ -954,7 +955,7 @@ fn the_krylov_estimate_finds_a_dominant_complex_pair() {
 /// and 9, a PD block (columns 10..14, rows 5..12) around its tip, FPM elsewhere; traction-free
 /// faces on the outer edges and on both notch faces, and a roller (u_x held) on the right edge
 /// unless `FIC` rows are asked for. Returns the operator and the fixed dofs.
-fn notched_coupled(size: usize, mode: BoundaryMode) -> (FpmOperator, Vec<[bool; 2]>) {
+fn notched_coupled(size: usize, mode: BoundaryMode) -> (FpmOperator<2>, Vec<[bool; 2]>) {
     let c = cloud(0.0);
     let n = c.len();
     let notch = Segment {

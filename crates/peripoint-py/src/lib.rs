@@ -2,12 +2,12 @@
 //! ever crossing into Python (each call is wrapped in `catch_unwind`).
 
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
-use peripoint_core::fpm::{BoundaryMode, Face, WeightParams};
+use peripoint_core::fpm::{BoundaryMode, Face, WeightParams, DEFAULT_CLOUD_SIZE_3D};
 use peripoint_core::geometry::{
     regular_grid_2d, regular_grid_3d, Centring, CrackSurface, NodeCloud, Rectangle, Segment,
 };
 use peripoint_core::loads::{Amplitude, BodyLoad, Motion, Prescribed};
-use peripoint_core::material::{Bilinear, Elasticity, PdMaterial, Plane, Pmb};
+use peripoint_core::material::{voigt, Bilinear, Elasticity, PdMaterial, Plane, Pmb};
 use peripoint_core::simulation::EngineState;
 use peripoint_core::switching::{Measure, SwitchingSetup};
 use peripoint_core::{BodySetup, FpmModel, PdModel, PeriError, Simulation};
@@ -283,28 +283,39 @@ struct FpmInput<'py> {
     youngs_modulus: f64,
     /// nu [-]
     poisson_ratio: f64,
-    /// 'stress' | 'strain'
+    /// 'stress' | 'strain' (2D; ignored in 3D)
     plane: String,
     cloud_size: usize,
     q: f64,
     beta: f64,
     /// Scaling length of the local coordinates [m].
     spacing: f64,
-    /// Segments (x0, y0, x1, y1) [m] clouds may not reach across.
-    cuts: Vec<[f64; 4]>,
-    /// (K, 7): node, n_x, n_y, h_f, t_x, t_y, ramp rise time (0 for a step).
+    /// Surfaces [m] clouds may not reach across, as the PD notches: 2D segments
+    /// (x0, y0, x1, y1), 3D rectangles (corner, edge a, edge b).
+    cuts: Vec<Vec<f64>>,
+    /// (K, 2D + 3): node, the outward unit normal n (D), h_f, the traction t (D) [Pa], ramp
+    /// rise time (0 for a step); in 2D node, n_x, n_y, h_f, t_x, t_y, rise.
     faces: PyReadonlyArray2<'py, f64>,
     /// 'collocation' | 'fic'
     boundary: String,
 }
 
 impl FpmInput<'_> {
-    fn to_model(&self) -> PyResult<FpmModel> {
-        let plane = choice(
-            "material.plane",
-            &self.plane,
-            &[("stress", Plane::Stress), ("strain", Plane::Strain)],
-        )?;
+    fn to_model<const D: usize>(
+        &self,
+        surface: fn(&[f64]) -> PyResult<Box<dyn CrackSurface<D>>>,
+    ) -> PyResult<FpmModel<D>> {
+        let (e, nu) = (self.youngs_modulus, self.poisson_ratio);
+        let elastic = if D == 2 {
+            let plane = choice(
+                "material.plane",
+                &self.plane,
+                &[("stress", Plane::Stress), ("strain", Plane::Strain)],
+            )?;
+            Elasticity::isotropic_2d(e, nu, plane)
+        } else {
+            Elasticity::isotropic_3d(e, nu)
+        };
         let boundary = choice(
             "fpm.boundary",
             &self.boundary,
@@ -314,36 +325,42 @@ impl FpmInput<'_> {
             ],
         )?;
         let f = self.faces.as_array();
-        if f.ncols() != 7 && f.nrows() > 0 {
-            return Err(PeripointError::new_err(
-                "faces: expected an array of shape (K, 7)",
-            ));
+        let width = 2 * D + 3;
+        if f.ncols() != width && f.nrows() > 0 {
+            return Err(PeripointError::new_err(format!(
+                "fpm.faces: expected an array of shape (K, {width})"
+            )));
         }
         let faces = f
             .rows()
             .into_iter()
             .map(|r| Face {
                 node: r[0] as u32,
-                normal: [r[1], r[2]],
-                spacing: r[3],
-                traction: [r[4], r[5]],
-                amplitude: if r[6] > 0.0 {
-                    Amplitude::Ramp { rise_time: r[6] }
+                normal: std::array::from_fn(|d| r[1 + d]),
+                spacing: r[1 + D],
+                traction: std::array::from_fn(|d| r[2 + D + d]),
+                amplitude: if r[2 + 2 * D] > 0.0 {
+                    Amplitude::Ramp {
+                        rise_time: r[2 + 2 * D],
+                    }
                 } else {
                     Amplitude::Step
                 },
             })
             .collect();
-        let (e, nu) = (self.youngs_modulus, self.poisson_ratio);
         Ok(FpmModel {
-            elastic: Elasticity::isotropic_2d(e, nu, plane),
+            elastic,
             cloud_size: self.cloud_size,
             weight: WeightParams {
                 q: self.q,
                 beta: self.beta,
             },
             spacing: self.spacing,
-            cuts: self.cuts.iter().map(|&s| segment(s)).collect(),
+            cuts: self
+                .cuts
+                .iter()
+                .map(|s| surface(s))
+                .collect::<PyResult<_>>()?,
             faces,
             boundary,
         })
@@ -528,7 +545,7 @@ impl $name {
             .map(|a| columns::<$d>(&a, "initial_velocity", Some(n)))
             .transpose()?;
         let pd = pd.map(|p| p.to_model($surface)).transpose()?;
-        let fpm = fpm.map(|f| f.to_model()).transpose()?;
+        let fpm = fpm.map(|f| f.to_model($surface)).transpose()?;
         let sim = guarded(move || {
             Simulation::new(BodySetup {
                 cloud: NodeCloud::from_points(&points, volumes)?,
@@ -635,12 +652,14 @@ impl $name {
         Ok(PyArray1::from_vec(py, e))
     }
 
-    /// Stress (N, 3) [Pa]: s_xx, s_yy, s_xy at FPM nodes (zero at PD nodes).
+    /// Stress [Pa] at FPM nodes (zero at PD nodes): (N, 3) s_xx, s_yy, s_xy in 2D; (N, 6)
+    /// s_xx, s_yy, s_zz, s_yz, s_xz, s_xy in 3D.
     fn stresses<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         let s = self.sim.stresses();
         let n = s.len();
-        PyArray1::from_vec(py, s.into_iter().flatten().collect())
-            .reshape([n, 3])
+        let parts = $d * ($d + 1) / 2;
+        PyArray1::from_vec(py, s.iter().flat_map(voigt).collect())
+            .reshape([n, parts])
             .expect("reshape")
     }
     /// The elastostatic system of an FPM body over the 2N dofs (dof = 2 node + component):
@@ -920,6 +939,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(pmb_3d, m)?)?;
     m.add_function(wrap_pyfunction!(pmb_3d_with_s0, m)?)?;
     m.add_function(wrap_pyfunction!(bilinear_3d, m)?)?;
+    m.add("DEFAULT_CLOUD_SIZE_3D", DEFAULT_CLOUD_SIZE_3D)?;
     m.add_class::<Simulation2D>()?;
     m.add_class::<Simulation3D>()?;
     Ok(())

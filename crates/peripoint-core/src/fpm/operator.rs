@@ -20,10 +20,10 @@
 use super::banded::BandedLu;
 use super::clouds::{build_clouds, Clouds};
 use super::row_slices::RowSlices;
-use super::wls::{derivative_rows, DerivativeRows, WeightParams};
+use super::wls::{derivative_rows, Basis, DerivativeRows, Quadratic, Row, WeightParams};
 use crate::bonds::LANES;
 use crate::error::{PeriError, Result};
-use crate::geometry::{NodeCloud, Segment};
+use crate::geometry::{CrackSurface, NodeCloud};
 use crate::krylov::{largest_eigenvalue, KrylovParams, SpectralEstimate};
 use crate::loads::Amplitude;
 use crate::material::Elasticity;
@@ -32,11 +32,11 @@ use rayon::prelude::*;
 /// A traction boundary face at a node: outward unit normal, nodal spacing h_f along it, and
 /// the applied traction t(t) = amplitude(t) * traction [Pa] (zero on a free edge).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Face {
+pub struct Face<const D: usize> {
     pub node: u32,
-    pub normal: [f64; 2],
+    pub normal: [f64; D],
     pub spacing: f64,
-    pub traction: [f64; 2],
+    pub traction: [f64; D],
     pub amplitude: Amplitude,
 }
 
@@ -65,15 +65,16 @@ impl Rows {
         }
         self.ptr.push(self.col.len());
     }
+    /// Row r times the displacement u (D components), over the dofs D node + component.
     #[inline]
-    fn dot(&self, r: usize, u: &[Vec<f64>]) -> f64 {
+    fn dot<const D: usize>(&self, r: usize, u: &[Vec<f64>]) -> f64 {
         // Four partial sums: the gathers and multiply-adds of a row then overlap instead of
         // waiting on one accumulator; the component is picked by indexing, not by a branch
-        // (x and y dofs alternate unpredictably).
-        let comps = [&u[0][..], &u[1][..]];
+        // (the components' dofs alternate unpredictably).
+        let comps: [&[f64]; D] = std::array::from_fn(|c| &u[c][..]);
         let term = |e: usize| {
             let dof = self.col[e] as usize;
-            self.val[e] * comps[dof & 1][dof >> 1]
+            self.val[e] * comps[dof % D][dof / D]
         };
         let (a, b) = (self.ptr[r], self.ptr[r + 1]);
         let mut s = [0.0; 4];
@@ -94,8 +95,8 @@ impl Rows {
 
 /// The collocated traction conditions of the massless boundary dofs, solved each step.
 #[derive(Debug, Clone)]
-struct TractionSolve {
-    /// Boundary dofs (2 node + component), the unknowns.
+struct TractionSolve<const D: usize> {
+    /// Boundary dofs (D node + component), the unknowns.
     dofs: Vec<u32>,
     /// Per boundary dof: its traction row (all columns).
     rows: Rows,
@@ -104,7 +105,7 @@ struct TractionSolve {
     /// The face that gives each boundary dof's target traction.
     faces: Vec<usize>,
     /// The traction rows restricted to the known (non-boundary) dofs, the right-hand side.
-    known: KnownRows,
+    known: KnownRows<D>,
     /// Per row, its face's target traction component, and which of `amplitudes` scales it
     /// (the distinct amplitudes of the faces, each evaluated once per right-hand side).
     target: Vec<f64>,
@@ -114,37 +115,49 @@ struct TractionSolve {
     dof_in_order: Vec<u32>,
 }
 
-/// The traction rows over the known nodes, in groups of the rows of one boundary node (its x and
-/// y conditions share their cloud, so each member's displacement is read once for both): group
-/// g gives rows first[g].. (count[g] of them, 1 or 2), and member e of ptr[g].. adds
-/// val[e][2c] u_x + val[e][2c + 1] u_y to its row c (a component that is itself unknown has
-/// weight 0). The right-hand side is built from these each step.
+/// The traction rows over the known nodes, in groups of the rows of one boundary node (its
+/// component conditions share their cloud, so each member's displacement is read once for
+/// all): group g gives rows first[g].. (count[g] of them, 1 to D), and member e of ptr[g].. adds
+/// sum_j val[e][c][j] u_j to its row c (a component that is itself unknown has weight 0). The
+/// right-hand side is built from these each step.
 #[derive(Debug, Clone, Default)]
-struct KnownRows {
+struct KnownRows<const D: usize> {
     first: Vec<u32>,
     count: Vec<u8>,
     ptr: Vec<usize>,
     node: Vec<u32>,
-    val: Vec<[f64; 4]>,
+    val: Vec<[[f64; D]; D]>,
 }
 
-impl KnownRows {
+impl<const D: usize> KnownRows<D> {
     /// Known parts of the rows of group g.
     #[inline]
-    fn dots(&self, g: usize, u: &[Vec<f64>]) -> [f64; 2] {
-        let (ux, uy) = (&u[0][..], &u[1][..]);
+    fn dots(&self, g: usize, u: &[Vec<f64>]) -> [f64; D] {
+        let comps: [&[f64]; D] = std::array::from_fn(|c| &u[c][..]);
         let (a, b) = (self.ptr[g], self.ptr[g + 1]);
-        let mut s = [0.0; 2];
+        let mut s = [0.0; D];
         for (&j, v) in self.node[a..b].iter().zip(&self.val[a..b]) {
-            let (x, y) = (ux[j as usize], uy[j as usize]);
-            s[0] += v[0] * x + v[1] * y;
-            s[1] += v[2] * x + v[3] * y;
+            let x: [f64; D] = std::array::from_fn(|c| comps[c][j as usize]);
+            for (sc, vc) in s.iter_mut().zip(v) {
+                *sc += dot(vc, &x);
+            }
         }
         s
     }
 }
 
-impl TractionSolve {
+/// a . b summed in index order from the first product (so that a 2-vector's is a0 b0 + a1 b1
+/// exactly as written out).
+#[inline(always)]
+fn dot<const D: usize>(a: &[f64; D], b: &[f64; D]) -> f64 {
+    let mut s = a[0] * b[0];
+    for j in 1..D {
+        s += a[j] * b[j];
+    }
+    s
+}
+
+impl<const D: usize> TractionSolve<D> {
     /// The solve for the boundary dofs `dofs` of n nodes, each with its traction row (all
     /// columns) and the faces that give its target; None without boundary dofs.
     fn build(
@@ -152,13 +165,13 @@ impl TractionSolve {
         dofs: Vec<u32>,
         rows: Rows,
         faces: Vec<usize>,
-        all_faces: &[Face],
+        all_faces: &[Face<D>],
     ) -> Result<Option<Self>> {
         if dofs.is_empty() {
             return Ok(None);
         }
         let nb = dofs.len();
-        let mut position = vec![u32::MAX; 2 * n];
+        let mut position = vec![u32::MAX; D * n];
         for (p, &d) in dofs.iter().enumerate() {
             position[d as usize] = p as u32;
         }
@@ -184,21 +197,24 @@ impl TractionSolve {
         let mut r = 0;
         while r < nb {
             // Rows of one node are consecutive (build lists a node's free components in turn)
-            // and list the members in the same order, each member's two components together.
-            let pair = r + 1 < nb && dofs[r + 1] >> 1 == dofs[r] >> 1;
+            // and list the members in the same order, each member's components together.
+            let node_of = |d: u32| d / D as u32;
+            let count = (r..nb)
+                .take_while(|&q| node_of(dofs[q]) == node_of(dofs[r]))
+                .count();
             known.first.push(r as u32);
-            known.count.push(1 + pair as u8);
-            for (c, row) in (r..r + 1 + pair as usize).enumerate() {
+            known.count.push(count as u8);
+            for (c, row) in (r..r + count).enumerate() {
                 let mut m = 0;
                 let mut last = u32::MAX;
                 let start = *known.ptr.last().unwrap();
                 for e in rows.ptr[row]..rows.ptr[row + 1] {
                     let dof = rows.col[e] as usize;
-                    let node = (dof >> 1) as u32;
+                    let node = (dof / D) as u32;
                     if node != last {
                         if c == 0 {
                             known.node.push(node);
-                            known.val.push([0.0; 4]);
+                            known.val.push([[0.0; D]; D]);
                         } else if known.node.get(start + m) != Some(&node) {
                             return Err(PeriError::input(
                                 "fpm",
@@ -209,15 +225,15 @@ impl TractionSolve {
                         m += 1;
                     }
                     if position[dof] == u32::MAX {
-                        known.val[start + m - 1][2 * c + (dof & 1)] += rows.val[e];
+                        known.val[start + m - 1][c][dof % D] += rows.val[e];
                     }
                 }
             }
-            // Members that are boundary nodes themselves (all four weights 0) drop out.
+            // Members that are boundary nodes themselves (all weights 0) drop out.
             let start = *known.ptr.last().unwrap();
             let mut kept = start;
             for e in start..known.node.len() {
-                if known.val[e] != [0.0; 4] {
+                if known.val[e] != [[0.0; D]; D] {
                     known.node[kept] = known.node[e];
                     known.val[kept] = known.val[e];
                     kept += 1;
@@ -226,7 +242,7 @@ impl TractionSolve {
             known.node.truncate(kept);
             known.val.truncate(kept);
             known.ptr.push(kept);
-            r += 1 + pair as usize;
+            r += count;
         }
         let mut amplitudes: Vec<Amplitude> = Vec::new();
         let mut amplitude_of = Vec::with_capacity(nb);
@@ -241,7 +257,7 @@ impl TractionSolve {
             })?);
         }
         let target = (0..nb)
-            .map(|r| all_faces[faces[r]].traction[dofs[r] as usize & 1])
+            .map(|r| all_faces[faces[r]].traction[dofs[r] as usize % D])
             .collect();
         let dof_in_order = lu.order().iter().map(|&o| dofs[o]).collect();
         Ok(Some(TractionSolve {
@@ -275,12 +291,12 @@ impl TractionSolve {
 
     /// The same without the dofs of `nodes` (they stop being unknowns of the traction
     /// conditions and become known displacements).
-    fn without(&self, n: usize, nodes: &[bool], all_faces: &[Face]) -> Result<Option<Self>> {
+    fn without(&self, n: usize, nodes: &[bool], all_faces: &[Face<D>]) -> Result<Option<Self>> {
         let mut dofs = Vec::new();
         let mut rows = Rows::default();
         let mut faces = Vec::new();
         for (r, &d) in self.dofs.iter().enumerate() {
-            if !nodes[(d >> 1) as usize] {
+            if !nodes[d as usize / D] {
                 dofs.push(d);
                 faces.push(self.faces[r]);
                 rows.push(
@@ -293,17 +309,64 @@ impl TractionSolve {
     }
 }
 
+/// The derivative weights of each cloud member at its star (the layout of `Clouds`): the
+/// gradient weights grad[e][a] of d/dx_a and the Hessian weights hess[e][a][b] of
+/// d2/dx_a dx_b (symmetric), from the fit's rows (`wls::DerivativeRows`).
 #[derive(Debug, Clone)]
-pub struct FpmOperator {
+pub struct MemberWeights<const D: usize> {
+    pub grad: Vec<[f64; D]>,
+    pub hess: Vec<[[f64; D]; D]>,
+    /// Largest cond(A) of the fits and its star node (`DerivativeRows`).
+    pub worst_condition: f64,
+    pub worst_node: u32,
+}
+
+impl<const D: usize> MemberWeights<D> {
+    fn from_rows(rows: DerivativeRows<Row<D>>) -> Self
+    where
+        Quadratic: Basis<D>,
+    {
+        let (grad, hess) = rows
+            .weights
+            .iter()
+            .map(|w| split_row::<D>(w.as_ref()))
+            .unzip();
+        MemberWeights {
+            grad,
+            hess,
+            worst_condition: rows.worst_condition,
+            worst_node: rows.worst_node,
+        }
+    }
+}
+
+/// A derivative row in the order of `wls::Basis` (D first derivatives, then the second ones
+/// d2/dx_a dx_b for a <= b in lexicographic order) as a gradient and a symmetric Hessian.
+fn split_row<const D: usize>(w: &[f64]) -> ([f64; D], [[f64; D]; D]) {
+    let grad = std::array::from_fn(|a| w[a]);
+    let mut hess = [[0.0; D]; D];
+    let mut t = D;
+    for a in 0..D {
+        for b in a..D {
+            hess[a][b] = w[t];
+            hess[b][a] = w[t];
+            t += 1;
+        }
+    }
+    (grad, hess)
+}
+
+#[derive(Debug, Clone)]
+pub struct FpmOperator<const D: usize> {
     /// Nodes of the body (stars and the others).
     pub nodes: usize,
     pub clouds: Clouds,
-    pub rows: DerivativeRows,
+    pub rows: MemberWeights<D>,
     pub elastic: Elasticity,
     pub mode: BoundaryMode,
-    /// Boundary faces per star (0, 1 or 2 at a corner).
+    /// Boundary faces per star (0, or 1 to D at an edge or corner).
     pub face_count: Vec<u8>,
-    pub faces: Vec<Face>,
+    pub faces: Vec<Face<D>>,
     /// Nodes whose displacement comes from the traction solve (massless), Collocation only.
     pub massless: Vec<u32>,
     /// The star of each of them.
@@ -311,14 +374,15 @@ pub struct FpmOperator {
     /// Per star: whether it has a dynamic row (Navier, or FIC rows at boundary nodes); massless
     /// stars have none.
     has_row: Vec<bool>,
-    /// Per cloud member (the layout of `clouds`), its 2x2 block of its star's dynamic row
-    /// (unused at massless stars).
-    block_val: Vec<[f64; 4]>,
-    traction: Option<TractionSolve>,
+    /// Per cloud member (the layout of `clouds`), its D x D block B[c][j] (force component c,
+    /// displacement component j) of its star's dynamic row (unused at massless stars).
+    block_val: Vec<[[f64; D]; D]>,
+    traction: Option<TractionSolve<D>>,
     /// Per star: false once the node switched to PD (its row is dropped; its displacement still
     /// serves the clouds that hold it).
     pub star_active: Vec<bool>,
-    /// The dynamic rows again, laid out for the vectorised time loop.
+    /// The dynamic rows again, laid out for the vectorised time loop (2D; empty in 3D, whose
+    /// rows are applied star by star from `block_val`).
     pub row_slices: RowSlices,
 }
 
@@ -326,45 +390,81 @@ struct ForcePtr(*mut f64, *mut f64);
 unsafe impl Sync for ForcePtr {}
 unsafe impl Send for ForcePtr {}
 
-/// Coefficient blocks [[xx, xy], [yx, yy]] of one cloud member m for the Navier operator and for
-/// the traction (D S u) n, from its derivative weights g = (d/dx, d/dy, d2/dx2, d2/dxdy, d2/dy2).
-fn navier_block(e: &Elasticity, g: &[f64; 5]) -> [f64; 4] {
-    let [_, _, gxx, gxy, gyy] = *g;
+/// The Navier block of one cloud member with Hessian weights h: B[c][j] =
+/// (c12 + c66) h_cj + c66 delta_cj tr h, the weights of u_j in
+/// (S^T D S u)_c = sum_j d_j sigma_cj with sigma = c12 (div u) I + c66 (grad u + grad u^T) on the
+/// diagonal's c11 = c12 + 2 c66 (isotropic: 3D with c12 = lambda, c66 = mu; plane stress and
+/// plane strain alike, `Elasticity`). This is rho u_tt = (lambda + mu) grad div u + mu lap u.
+/// The diagonal is written as sum_k (c11 if k = c else c66) h_kk, from the first term.
+fn navier_block<const D: usize>(e: &Elasticity, h: &[[f64; D]; D]) -> [[f64; D]; D] {
     let Elasticity { c11, c12, c66 } = *e;
-    [
-        c11 * gxx + c66 * gyy,
-        (c12 + c66) * gxy,
-        (c12 + c66) * gxy,
-        c66 * gxx + c11 * gyy,
-    ]
+    std::array::from_fn(|c| {
+        std::array::from_fn(|j| {
+            if c == j {
+                let coef = |k: usize| if k == c { c11 } else { c66 };
+                let mut s = coef(0) * h[0][0];
+                for k in 1..D {
+                    s += coef(k) * h[k][k];
+                }
+                s
+            } else {
+                (c12 + c66) * h[c][j]
+            }
+        })
+    })
 }
 
-fn traction_block(e: &Elasticity, g: &[f64; 5], n: [f64; 2]) -> [f64; 4] {
-    let [gx, gy, ..] = *g;
+/// Row c of the traction block of a cloud member with gradient weights g for the outward
+/// normal n: the weights of u_m in t_c = sigma_cj n_j (summed over j in order), where the
+/// normal stress sigma_cc = c11 u_c,c + c12 sum_(k != c) u_k,k and the shear stress
+/// sigma_cj = c66 (u_c,j + u_j,c).
+fn traction_row<const D: usize>(e: &Elasticity, g: &[f64; D], n: [f64; D], c: usize) -> [f64; D] {
     let Elasticity { c11, c12, c66 } = *e;
-    let [nx, ny] = n;
-    [
-        c11 * gx * nx + c66 * gy * ny,
-        c12 * gy * nx + c66 * gx * ny,
-        c66 * gy * nx + c12 * gx * ny,
-        c66 * gx * nx + c11 * gy * ny,
-    ]
+    // The weight of u_m in sigma_cj.
+    let sigma = |j: usize, m: usize| {
+        if j == c {
+            (if m == c { c11 } else { c12 }) * g[m]
+        } else if m == c {
+            c66 * g[j]
+        } else if m == j {
+            c66 * g[c]
+        } else {
+            0.0
+        }
+    };
+    std::array::from_fn(|m| {
+        let mut s = sigma(0, m) * n[0];
+        for j in 1..D {
+            s += sigma(j, m) * n[j];
+        }
+        s
+    })
 }
 
-impl FpmOperator {
+/// The traction block T[c][m] of a cloud member: (D S u) n = sum_m T u_m.
+fn traction_block<const D: usize>(e: &Elasticity, g: &[f64; D], n: [f64; D]) -> [[f64; D]; D] {
+    std::array::from_fn(|c| traction_row(e, g, n, c))
+}
+
+impl<const D: usize> FpmOperator<D> {
+    /// The operator of the stars `stars` of `cloud` (module doc); `cuts` are the surfaces no
+    /// cloud reaches across, `fixed` the prescribed components per node.
     #[allow(clippy::too_many_arguments)]
-    pub fn build(
-        cloud: &NodeCloud<2>,
+    pub fn build<C: CrackSurface<D> + Sync>(
+        cloud: &NodeCloud<D>,
         stars: &[u32],
         cloud_size: usize,
         params: WeightParams,
         spacing: f64,
-        cuts: &[Segment],
-        faces: &[Face],
+        cuts: &[C],
+        faces: &[Face<D>],
         elastic: Elasticity,
         mode: BoundaryMode,
-        fixed: &[[bool; 2]],
-    ) -> Result<Self> {
+        fixed: &[[bool; D]],
+    ) -> Result<Self>
+    where
+        Quadratic: Basis<D>,
+    {
         let n = cloud.len();
         let mut row_of = vec![u32::MAX; n];
         for (k, &s) in stars.iter().enumerate() {
@@ -385,7 +485,7 @@ impl FpmOperator {
                     format!("boundary face at node {} which is not an FPM node", f.node),
                 ));
             }
-            let len = f.normal[0].hypot(f.normal[1]);
+            let len = f.normal.iter().map(|x| x * x).sum::<f64>().sqrt();
             if !((len - 1.0).abs() < 1e-9 && f.spacing > 0.0) {
                 return Err(PeriError::input(
                     "fpm",
@@ -404,8 +504,8 @@ impl FpmOperator {
             star_faces[k as usize].push(fi);
         }
         let clouds = build_clouds(cloud, stars, cloud_size, spacing, cuts)?;
-        let rows = derivative_rows(cloud, &clouds, params, spacing)?;
-        let weights = |k: usize| &rows.weights[clouds.offsets[k]..clouds.offsets[k + 1]];
+        let rows = MemberWeights::from_rows(derivative_rows(cloud, &clouds, params, spacing)?);
+        let members = |k: usize| clouds.offsets[k]..clouds.offsets[k + 1];
 
         let (traction, massless_star) = Self::traction_conditions(
             n,
@@ -422,19 +522,22 @@ impl FpmOperator {
         for &k in &massless_star {
             has_row[k as usize] = false;
         }
-        // The dynamic rows' 2x2 blocks, star by star in parallel (massless stars' unused).
+        // The dynamic rows' D x D blocks, star by star in parallel (massless stars' unused).
+        let rows_ref = &rows;
         let block_val = (0..stars.len())
             .into_par_iter()
             .flat_map_iter(|k| {
                 let star_faces = &star_faces[k];
-                weights(k).iter().map(move |w| {
-                    let mut b = navier_block(&elastic, w);
+                members(k).map(move |e| {
+                    let mut b = navier_block(&elastic, &rows_ref.hess[e]);
                     if mode == BoundaryMode::Fic {
                         for &fi in star_faces {
                             let kappa = 2.0 / faces[fi].spacing;
-                            let t = traction_block(&elastic, w, faces[fi].normal);
-                            for q in 0..4 {
-                                b[q] -= kappa * t[q];
+                            let t = traction_block(&elastic, &rows_ref.grad[e], faces[fi].normal);
+                            for (bc, tc) in b.iter_mut().zip(&t) {
+                                for (b, t) in bc.iter_mut().zip(tc) {
+                                    *b -= kappa * t;
+                                }
                             }
                         }
                     }
@@ -464,19 +567,19 @@ impl FpmOperator {
     }
 
     /// The collocated traction conditions of the boundary stars (Collocation only; module
-    /// doc) and the stars that are massless (both components free), in star order.
+    /// doc) and the stars that are massless (every component free), in star order.
     #[allow(clippy::too_many_arguments)]
     fn traction_conditions(
         n: usize,
         stars: &[u32],
         clouds: &Clouds,
-        rows: &DerivativeRows,
+        rows: &MemberWeights<D>,
         star_faces: &[Vec<usize>],
-        faces: &[Face],
+        faces: &[Face<D>],
         elastic: &Elasticity,
         mode: BoundaryMode,
-        fixed: &[[bool; 2]],
-    ) -> Result<(Option<TractionSolve>, Vec<u32>)> {
+        fixed: &[[bool; D]],
+    ) -> Result<(Option<TractionSolve<D>>, Vec<u32>)> {
         let mut bnd_rows = Rows::default();
         let mut bnd_dofs = Vec::new();
         let mut bnd_faces = Vec::new();
@@ -484,17 +587,18 @@ impl FpmOperator {
         if mode == BoundaryMode::Collocation {
             for k in (0..stars.len()).filter(|&k| !star_faces[k].is_empty()) {
                 let s = stars[k];
-                let g = &rows.weights[clouds.offsets[k]..clouds.offsets[k + 1]];
-                let free: Vec<usize> = (0..2).filter(|&c| !fixed[s as usize][c]).collect();
-                // A partly fixed boundary node keeps its dynamic row for its fixed component's
+                let g = &rows.grad[clouds.offsets[k]..clouds.offsets[k + 1]];
+                let free: Vec<usize> = (0..D).filter(|&c| !fixed[s as usize][c]).collect();
+                // A partly fixed boundary node keeps its dynamic row for its fixed components'
                 // bookkeeping; the integrator never uses it (a = 0 there).
-                if free.len() == 2 {
+                if free.len() == D {
                     massless_star.push(k as u32);
                 }
                 // Component c of the traction condition comes from the face whose normal is
-                // most aligned with axis c: at a corner this imposes both normal stresses (e.g.
-                // s_xx = t_x on a right face, s_yy = t_y on a top face). Summing the two faces'
-                // conditions instead leaves a spurious corner mode (s_xx = -s_xy = s_yy).
+                // most aligned with axis c: at a corner or an edge this imposes every normal
+                // stress (e.g. s_xx = t_x on a right face, s_yy = t_y on a top face). Summing
+                // the faces' conditions instead leaves a spurious corner mode (in 2D
+                // s_xx = -s_xy = s_yy).
                 let face_for = |c: usize| {
                     *star_faces[k]
                         .iter()
@@ -505,24 +609,14 @@ impl FpmOperator {
                         })
                         .expect("boundary star has a face")
                 };
-                let blocks: Vec<[f64; 4]> = g
-                    .iter()
-                    .map(|w| {
-                        let tx = traction_block(elastic, w, faces[face_for(0)].normal);
-                        let ty = traction_block(elastic, w, faces[face_for(1)].normal);
-                        [tx[0], tx[1], ty[2], ty[3]]
-                    })
-                    .collect();
+                let normals: [[f64; D]; D] = std::array::from_fn(|c| faces[face_for(c)].normal);
                 for c in free {
-                    bnd_dofs.push(2 * s + c as u32);
+                    bnd_dofs.push(D as u32 * s + c as u32);
                     bnd_faces.push(face_for(c));
-                    bnd_rows.push(
-                        clouds
-                            .of(k)
-                            .iter()
-                            .zip(&blocks)
-                            .flat_map(|(&m, b)| [(2 * m, b[2 * c]), (2 * m + 1, b[2 * c + 1])]),
-                    );
+                    bnd_rows.push(clouds.of(k).iter().zip(g).flat_map(|(&m, w)| {
+                        let t = traction_row(elastic, w, normals[c], c);
+                        (0..D).map(move |j| (D as u32 * m + j as u32, t[j]))
+                    }));
                 }
             }
         }
@@ -530,8 +624,12 @@ impl FpmOperator {
         Ok((traction, massless_star))
     }
 
+    /// The SELL-8 layout of the 2D rows (`RowSlices`); 3D keeps none.
     fn with_row_slices(mut self) -> Self {
-        let empty: (&[u32], &[[f64; 4]]) = (&[], &[]);
+        if D != 2 {
+            return self;
+        }
+        let empty: (&[u32], &[[[f64; D]; D]]) = (&[], &[]);
         self.row_slices = RowSlices::build(
             &self.clouds.stars,
             self.nodes,
@@ -542,7 +640,7 @@ impl FpmOperator {
                 let (a, b) = (self.clouds.offsets[k], self.clouds.offsets[k + 1]);
                 (&self.clouds.members[a..b], &self.block_val[a..b])
             },
-            |k| &self.rows.weights[self.clouds.offsets[k]..self.clouds.offsets[k + 1]],
+            |k| &self.rows.grad[self.clouds.offsets[k]..self.clouds.offsets[k + 1]],
         );
         self
     }
@@ -569,22 +667,27 @@ impl FpmOperator {
     /// Drop the row of star k: its node switched to PD.
     pub fn drop_row(&mut self, k: usize) {
         self.star_active[k] = false;
-        self.row_slices.drop_row(self.clouds.stars[k] as usize);
+        if D == 2 {
+            self.row_slices.drop_row(self.clouds.stars[k] as usize);
+        }
     }
 
     pub fn stars(&self) -> &[u32] {
         &self.clouds.stars
     }
 
-    /// The 2x2 blocks of star k's dynamic row, one per cloud member.
-    fn blocks(&self, k: usize) -> &[[f64; 4]] {
+    /// The D x D blocks of star k's dynamic row, one per cloud member.
+    fn blocks(&self, k: usize) -> &[[[f64; D]; D]] {
         &self.block_val[self.clouds.offsets[k]..self.clouds.offsets[k + 1]]
     }
 
     /// f[c][star] = (K u)_star,c [N/m^3] for every FPM node with mass (massless boundary nodes
     /// get 0); other nodes untouched.
     pub fn apply(&self, u: &[Vec<f64>], f: &mut [Vec<f64>]) {
-        assert!(u.len() == 2 && f.len() == 2);
+        assert!(u.len() == D && f.len() == D);
+        if D != 2 {
+            return self.apply_by_star(u, f);
+        }
         let out = ForcePtr(f[0].as_mut_ptr(), f[1].as_mut_ptr());
         let out = &out;
         let rs = &self.row_slices;
@@ -601,6 +704,39 @@ impl FpmOperator {
         }
     }
 
+    /// `apply` without the row slices (3D): each live row summed over its members in cloud
+    /// order, the rows in parallel.
+    fn apply_by_star(&self, u: &[Vec<f64>], f: &mut [Vec<f64>]) {
+        let rows: Vec<[f64; D]> = (0..self.clouds.stars.len())
+            .into_par_iter()
+            .map(|k| self.row_force(k, u))
+            .collect();
+        for (k, (&s, r)) in self.clouds.stars.iter().zip(rows).enumerate() {
+            if self.has_row[k] && self.star_active[k] {
+                for c in 0..D {
+                    f[c][s as usize] = r[c];
+                }
+            }
+        }
+        for &i in &self.massless {
+            for fc in f.iter_mut() {
+                fc[i as usize] = 0.0;
+            }
+        }
+    }
+
+    /// (K u) of star k's row: sum over its members m of B_m u_m.
+    fn row_force(&self, k: usize, u: &[Vec<f64>]) -> [f64; D] {
+        let mut r = [0.0; D];
+        for (&m, b) in self.clouds.of(k).iter().zip(self.blocks(k)) {
+            let x: [f64; D] = std::array::from_fn(|j| u[j][m as usize]);
+            for (rc, bc) in r.iter_mut().zip(b) {
+                *rc += dot(bc, &x);
+            }
+        }
+        r
+    }
+
     /// Strain-energy density of the live rows of row slice s (the massless stars' come with
     /// the traction solve, `Simulation::after_drift`).
     ///
@@ -612,11 +748,12 @@ impl FpmOperator {
         for l in 0..LANES {
             if rs.lane_live[s] & (1 << l) != 0 {
                 let k = rs.lane_star[s * LANES + l] as usize;
+                // A stencil slice's gradient rows are (u_x,x, u_x,y, u_y,x, u_y,y) (2D only).
                 let g = match &stencil {
-                    Some(g) => [g[0][l], g[1][l], g[2][l], g[3][l]],
+                    Some(g) => std::array::from_fn(|c| std::array::from_fn(|a| g[D * c + a][l])),
                     None => self.gradient(k, u),
                 };
-                *out.add(self.clouds.stars[k] as usize) = self.elastic.energy_density(g);
+                *out.add(self.clouds.stars[k] as usize) = self.elastic.energy_density(&g);
             }
         }
     }
@@ -627,7 +764,7 @@ impl FpmOperator {
     /// `out` must cover every star node; no other thread writes the massless nodes' entries.
     pub unsafe fn massless_energy(&self, u: &[Vec<f64>], out: *mut f64) {
         for (&i, &k) in self.massless.iter().zip(&self.massless_star) {
-            *out.add(i as usize) = self.elastic.energy_density(self.gradient(k as usize, u));
+            *out.add(i as usize) = self.elastic.energy_density(&self.gradient(k as usize, u));
         }
     }
 
@@ -642,7 +779,7 @@ impl FpmOperator {
     ) {
         if self.solve_tractions(u, t, rhs, work) {
             for (dof, val) in self.massless_dofs().zip(rhs.iter()) {
-                u[dof & 1][dof >> 1] = *val;
+                u[dof % D][dof / D] = *val;
             }
         }
     }
@@ -668,7 +805,7 @@ impl FpmOperator {
     }
 
     /// The traction conditions' right-hand side is built in groups, one per massless node (its
-    /// x and y rows), in node order: their number (0 without a traction solve).
+    /// component rows), in node order: their number (0 without a traction solve).
     pub fn traction_groups(&self) -> usize {
         self.traction.as_ref().map_or(0, |ts| ts.known.first.len())
     }
@@ -679,7 +816,7 @@ impl FpmOperator {
         self.traction.as_ref().map_or(0, |ts| {
             let k = &ts.known;
             k.first
-                .partition_point(|&r| (ts.dofs[r as usize] >> 1) < node as u32)
+                .partition_point(|&r| (ts.dofs[r as usize] / D as u32) < node as u32)
         })
     }
 
@@ -727,7 +864,7 @@ impl FpmOperator {
         }
     }
 
-    /// `solve_traction_rhs`, handing each massless dof (2 node + component) and its value to
+    /// `solve_traction_rhs`, handing each massless dof (D node + component) and its value to
     /// `set` instead of writing `rhs` back (in the LU's order: no permutation back).
     pub fn solve_traction_rhs_into(
         &self,
@@ -743,7 +880,7 @@ impl FpmOperator {
         }
     }
 
-    /// The massless dofs (2 node + component), in the order `solve_tractions` returns them.
+    /// The massless dofs (D node + component), in the order `solve_tractions` returns them.
     pub fn massless_dofs(&self) -> impl Iterator<Item = usize> + '_ {
         self.traction
             .iter()
@@ -760,45 +897,42 @@ impl FpmOperator {
         self.faces
             .iter()
             .enumerate()
-            .filter(|(_, f)| f.traction != [0.0, 0.0])
+            .filter(|(_, f)| f.traction != [0.0; D])
             .filter_map(|(fi, f)| pos.get(&f.node).map(|&k| (fi as u32, k)))
             .collect()
     }
 
-    /// Displacement gradient (u_x,x, u_x,y, u_y,x, u_y,y) at star k.
-    pub fn gradient(&self, k: usize, u: &[Vec<f64>]) -> [f64; 4] {
-        let mut g = [0.0; 4];
-        for (m, w) in self
-            .clouds
-            .of(k)
-            .iter()
-            .zip(&self.rows.weights[self.clouds.offsets[k]..self.clouds.offsets[k + 1]])
-        {
-            let (vx, vy) = (u[0][*m as usize], u[1][*m as usize]);
-            g[0] += w[0] * vx;
-            g[1] += w[1] * vx;
-            g[2] += w[0] * vy;
-            g[3] += w[1] * vy;
+    /// Displacement gradient g[c][a] = u_c,a at star k (in 2D (u_x,x, u_x,y), (u_y,x, u_y,y)).
+    pub fn gradient(&self, k: usize, u: &[Vec<f64>]) -> [[f64; D]; D] {
+        let mut g = [[0.0; D]; D];
+        let weights = &self.rows.grad[self.clouds.offsets[k]..self.clouds.offsets[k + 1]];
+        for (m, w) in self.clouds.of(k).iter().zip(weights) {
+            for (gc, uc) in g.iter_mut().zip(u) {
+                let v = uc[*m as usize];
+                for (ga, wa) in gc.iter_mut().zip(w) {
+                    *ga += wa * v;
+                }
+            }
         }
         g
     }
 
-    /// Stress (s_xx, s_yy, s_xy) [Pa] at every star.
-    pub fn stresses(&self, u: &[Vec<f64>]) -> Vec<[f64; 3]> {
+    /// Stress tensor [Pa] at every star (`Elasticity::stress`).
+    pub fn stresses(&self, u: &[Vec<f64>]) -> Vec<[[f64; D]; D]> {
         (0..self.clouds.stars.len())
             .into_par_iter()
-            .map(|k| self.elastic.stress(self.gradient(k, u)))
+            .map(|k| self.elastic.stress(&self.gradient(k, u)))
             .collect()
     }
 
     /// Strain-energy density [J/m^3] written at each star node of `out`.
     pub fn energy_density(&self, u: &[Vec<f64>], out: &mut [f64]) {
         for k in (0..self.clouds.stars.len()).filter(|&k| self.star_active[k]) {
-            out[self.clouds.stars[k] as usize] = self.elastic.energy_density(self.gradient(k, u));
+            out[self.clouds.stars[k] as usize] = self.elastic.energy_density(&self.gradient(k, u));
         }
     }
 
-    /// The static system A u = rhs over all 2n dofs for body loads `b` [N/m^3] and tractions at
+    /// The static system A u = rhs over all D n dofs for body loads `b` [N/m^3] and tractions at
     /// full amplitude: Navier rows (rhs -b), boundary rows (traction conditions, rhs t; or FIC
     /// rows, rhs -b), prescribed dofs as identity rows with their value. Rows of non-FPM dofs
     /// are left empty. Returns CSR (indptr, indices, data) and rhs.
@@ -809,26 +943,27 @@ impl FpmOperator {
         b: &[Vec<f64>],
         fixed: &[Option<f64>],
     ) -> (Vec<usize>, Vec<u32>, Vec<f64>, Vec<f64>) {
-        let mut rows: Vec<Vec<(u32, f64)>> = vec![Vec::new(); 2 * nodes];
-        let mut rhs = vec![0.0; 2 * nodes];
+        let mut rows: Vec<Vec<(u32, f64)>> = vec![Vec::new(); D * nodes];
+        let mut rhs = vec![0.0; D * nodes];
+        let d = D as u32;
         for (k, &s) in self.clouds.stars.iter().enumerate() {
             if !self.has_row[k] {
                 continue;
             }
             let (members, blocks) = (self.clouds.of(k), self.blocks(k));
-            for c in 0..2 {
-                let dof = 2 * s as usize + c;
+            for c in 0..D {
+                let dof = D * s as usize + c;
                 rows[dof] = members
                     .iter()
                     .zip(blocks)
-                    .flat_map(|(&m, b)| [(2 * m, b[2 * c]), (2 * m + 1, b[2 * c + 1])])
+                    .flat_map(|(&m, block)| (0..D).map(move |j| (d * m + j as u32, block[c][j])))
                     .collect();
                 rhs[dof] = -b[c][s as usize];
             }
         }
         if let Some(ts) = &self.traction {
             for (r, &dof) in ts.dofs.iter().enumerate() {
-                let c = (dof & 1) as usize;
+                let c = dof as usize % D;
                 rows[dof as usize] = (ts.rows.ptr[r]..ts.rows.ptr[r + 1])
                     .map(|e| (ts.rows.col[e], ts.rows.val[e]))
                     .collect();
@@ -857,7 +992,7 @@ impl FpmOperator {
     /// Largest |eigenvalue| of the explicit operator M^-1 K over the free dofs with mass
     /// (`explicit_operator`), by `spectral_estimate` with the default parameters. Velocity
     /// Verlet is stable for dt <= 2 / sqrt(|lambda|_max) when the eigenvalues are real.
-    pub fn spectral_radius(&self, density: f64, nodes: usize, fixed: &[[bool; 2]]) -> f64 {
+    pub fn spectral_radius(&self, density: f64, nodes: usize, fixed: &[[bool; D]]) -> f64 {
         self.spectral_estimate(density, nodes, fixed, KrylovParams::default())
             .lambda
     }
@@ -869,7 +1004,7 @@ impl FpmOperator {
         &self,
         density: f64,
         nodes: usize,
-        fixed: &[[bool; 2]],
+        fixed: &[[bool; D]],
         params: KrylovParams,
     ) -> SpectralEstimate {
         let mut a = self.explicit_operator(density, nodes, fixed);
@@ -885,7 +1020,7 @@ impl FpmOperator {
     /// sum_T |K_iT| xi_T) / rho. It costs a short solve per column of B_TF instead of the
     /// iteration's products over the whole body; a maximum, so it does not depend on the
     /// number of threads.
-    pub fn spectral_bound(&self, density: f64, nodes: usize, fixed: &[[bool; 2]]) -> f64 {
+    pub fn spectral_bound(&self, density: f64, nodes: usize, fixed: &[[bool; D]]) -> f64 {
         let reach = self.dof_reach(nodes, fixed);
         // An overflowing bound says nothing (and 0 inf would hide it as NaN).
         if reach.iter().any(|r| !r.is_finite()) {
@@ -897,15 +1032,15 @@ impl FpmOperator {
             if !self.has_row[k] || !self.star_active[k] {
                 return 0.0;
             }
-            let mut sum = [0.0; 2];
+            let mut sum = [0.0; D];
             for (&m, b) in self.clouds.of(k).iter().zip(self.blocks(k)) {
-                let (rx, ry) = (reach[2 * m as usize], reach[2 * m as usize + 1]);
-                for (c, sc) in sum.iter_mut().enumerate() {
-                    *sc += b[2 * c].abs() * rx + b[2 * c + 1].abs() * ry;
+                let r: [f64; D] = std::array::from_fn(|j| reach[D * m as usize + j]);
+                for (sc, bc) in sum.iter_mut().zip(b) {
+                    *sc += dot(&bc.map(f64::abs), &r);
                 }
             }
             // A fixed component's row is no row of the operator.
-            (0..2)
+            (0..D)
                 .filter(|&c| !fixed[s][c])
                 .map(|c| sum[c])
                 .fold(0.0, f64::max)
@@ -919,15 +1054,15 @@ impl FpmOperator {
         norm / density * (1.0 + 1e-9)
     }
 
-    /// Per dof (2 node + component), the bound on its displacement in `spectral_bound` for a
+    /// Per dof (D node + component), the bound on its displacement in `spectral_bound` for a
     /// displacement of at most 1 on every free dof of the explicit operator: 1 on those, xi on
     /// the massless (traction) dofs, 0 on the dofs held at zero (fixed, PD, not in a cloud).
-    fn dof_reach(&self, nodes: usize, fixed: &[[bool; 2]]) -> Vec<f64> {
-        let mut reach = vec![0.0; 2 * nodes];
+    fn dof_reach(&self, nodes: usize, fixed: &[[bool; D]]) -> Vec<f64> {
+        let mut reach = vec![0.0; D * nodes];
         for &s in &self.clouds.stars {
-            for c in 0..2 {
+            for c in 0..D {
                 if !fixed[s as usize][c] {
-                    reach[2 * s as usize + c] = 1.0;
+                    reach[D * s as usize + c] = 1.0;
                 }
             }
         }
@@ -949,23 +1084,23 @@ impl FpmOperator {
         &self,
         density: f64,
         nodes: usize,
-        fixed: &[[bool; 2]],
-    ) -> ExplicitOperator<'_> {
+        fixed: &[[bool; D]],
+    ) -> ExplicitOperator<'_, D> {
         let mut massless = vec![false; nodes];
         for &i in &self.massless {
             massless[i as usize] = true;
         }
         let dofs = (self.clouds.stars.iter())
-            .flat_map(|&s| (0..2).map(move |c| (s, c)))
+            .flat_map(|&s| (0..D).map(move |c| (s, c)))
             .filter(|&(s, c)| !fixed[s as usize][c] && !massless[s as usize])
-            .map(|(s, c)| 2 * s + c as u32)
+            .map(|(s, c)| D as u32 * s + c as u32)
             .collect();
         ExplicitOperator {
             op: self,
             density,
             dofs,
-            u: vec![vec![0.0; nodes]; 2],
-            f: vec![vec![0.0; nodes]; 2],
+            u: vec![vec![0.0; nodes]; D],
+            f: vec![vec![0.0; nodes]; D],
             rhs: Vec::new(),
             work: Vec::new(),
         }
@@ -978,8 +1113,8 @@ impl FpmOperator {
 /// conditions (the boundary follows the interior, as in a step), applies K and reads K u / rho
 /// back on `dofs`. The collocated rows make it non-symmetric in general.
 #[derive(Debug)]
-pub struct ExplicitOperator<'a> {
-    op: &'a FpmOperator,
+pub struct ExplicitOperator<'a, const D: usize> {
+    op: &'a FpmOperator<D>,
     density: f64,
     dofs: Vec<u32>,
     /// The displacement and force fields over all nodes, zero off `dofs` and the massless dofs.
@@ -989,7 +1124,7 @@ pub struct ExplicitOperator<'a> {
     work: Vec<f64>,
 }
 
-impl ExplicitOperator<'_> {
+impl<const D: usize> ExplicitOperator<'_, D> {
     pub fn dofs(&self) -> &[u32] {
         &self.dofs
     }
@@ -999,23 +1134,23 @@ impl ExplicitOperator<'_> {
         assert!(x.len() == self.dofs.len() && y.len() == self.dofs.len());
         let u = &mut self.u;
         for (&d, &v) in self.dofs.iter().zip(x) {
-            u[(d & 1) as usize][(d >> 1) as usize] = v;
+            u[d as usize % D][d as usize / D] = v;
         }
         if let Some(ts) = &self.op.traction {
             for &d in &ts.dofs {
-                u[(d & 1) as usize][(d >> 1) as usize] = 0.0;
+                u[d as usize % D][d as usize / D] = 0.0;
             }
             self.rhs.clear();
             self.rhs
-                .extend((0..ts.dofs.len()).map(|r| -ts.rows.dot(r, u)));
+                .extend((0..ts.dofs.len()).map(|r| -ts.rows.dot::<D>(r, u)));
             ts.lu.solve(&mut self.rhs, &mut self.work);
             for (&d, &v) in ts.dofs.iter().zip(&self.rhs) {
-                u[(d & 1) as usize][(d >> 1) as usize] = v;
+                u[d as usize % D][d as usize / D] = v;
             }
         }
         self.op.apply(u, &mut self.f);
         for (y, &d) in y.iter_mut().zip(&self.dofs) {
-            *y = self.f[(d & 1) as usize][(d >> 1) as usize] / self.density;
+            *y = self.f[d as usize % D][d as usize / D] / self.density;
         }
     }
 
@@ -1026,11 +1161,11 @@ impl ExplicitOperator<'_> {
         let mut dofs = self.dofs.iter().peekable();
         let mut x = Vec::with_capacity(self.dofs.len());
         for &s in &self.op.clouds.stars {
-            for c in 0..2 {
+            for c in 0..D as u32 {
                 seed = seed
                     .wrapping_mul(6364136223846793005)
                     .wrapping_add(1442695040888963407);
-                if dofs.next_if_eq(&&(2 * s + c)).is_some() {
+                if dofs.next_if_eq(&&(D as u32 * s + c)).is_some() {
                     x.push((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5);
                 }
             }

@@ -62,19 +62,21 @@ pub struct RowSlices {
 
 impl RowSlices {
     /// Rows of the stars `nodes` (star k at node nodes[k]) of a body of `n` nodes; `row(k)`
-    /// gives its members and blocks, empty for rows that are identically zero (massless
-    /// boundary nodes).
+    /// gives its members and 2x2 blocks, empty for rows that are identically zero (massless
+    /// boundary nodes), `grad(k)` its members' gradient weights. 2D only (D = 2: the
+    /// operator's blocks are `[[f64; D]; D]`).
     ///
     /// Slice s holds the nodes 8s..8s+8, as the bond slices do, whatever their kind: lanes of
     /// nodes without a row (PD nodes, massless ones) are not live. A row of the grid cut by
     /// such nodes then still gives stencil slices, whereas with slices of 8 consecutive stars
     /// every slice that skips a node (each grid row's ends, the PD zone's edge) would gather.
-    pub fn build<'a>(
+    pub fn build<'a, const D: usize>(
         nodes: &[u32],
         n: usize,
-        row: impl Fn(usize) -> (&'a [u32], &'a [[f64; 4]]),
-        grad: impl Fn(usize) -> &'a [[f64; 5]],
+        row: impl Fn(usize) -> (&'a [u32], &'a [[[f64; D]; D]]),
+        grad: impl Fn(usize) -> &'a [[f64; D]],
     ) -> Self {
+        assert_eq!(D, 2, "the row slices hold 2x2 blocks");
         let slices = n.div_ceil(LANES);
         let mut lane_star = vec![u32::MAX; slices * LANES];
         for (k, &i) in nodes.iter().enumerate() {
@@ -124,7 +126,7 @@ impl RowSlices {
                     let e = r.slice_start[s] + m * LANES + l;
                     r.member[e] = node;
                     for c in 0..4 {
-                        r.block[c][e] = b[c];
+                        r.block[c][e] = b[c / 2][c % 2];
                     }
                     for (c, col) in grads.iter_mut().enumerate() {
                         col[e] = g.get(m).map_or(0.0, |w| w[c]);
@@ -484,12 +486,19 @@ mod tests {
     fn stencil_rows_give_the_general_rows_results() {
         let (stars, members, blocks, grads) = rows();
         let n = 6 * 32;
+        // The operator's layout: 2x2 blocks and the gradient weights alone.
+        let square: Vec<Vec<[[f64; 2]; 2]>> = (blocks.iter())
+            .map(|r| r.iter().map(|b| [[b[0], b[1]], [b[2], b[3]]]).collect())
+            .collect();
+        let gradient: Vec<Vec<[f64; 2]>> = (grads.iter())
+            .map(|r| r.iter().map(|w| [w[0], w[1]]).collect())
+            .collect();
         let build = || {
             RowSlices::build(
                 &stars,
                 n,
-                |k| (&members[k][..], &blocks[k][..]),
-                |k| &grads[k][..],
+                |k| (&members[k][..], &square[k][..]),
+                |k| &gradient[k][..],
             )
         };
         let fast = build();

@@ -15,7 +15,7 @@ mod elasticity;
 mod pmb;
 
 pub use bilinear::Bilinear;
-pub use elasticity::{Elasticity, Plane};
+pub use elasticity::{voigt, Elasticity, Plane};
 pub use pmb::Pmb;
 
 use crate::simd::Lanes;

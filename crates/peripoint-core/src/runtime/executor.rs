@@ -42,15 +42,15 @@ use std::sync::Mutex;
 const CLAIM_PARTS: usize = 2;
 /// What thread 0 computes in phase 2 and hands to phase 3.
 #[derive(Default)]
-struct Phase2 {
+struct Phase2<const D: usize> {
     scratch: Vec<f64>,
     traction_work: f64,
     /// The massless displacements just solved for: the next step's `massless_old`, kept here
     /// so that phase 3 swaps them in instead of reading them back.
-    massless_new: Vec<[f64; 2]>,
+    massless_new: Vec<[f64; D]>,
     /// The massless nodes' velocities and drifts from the last solve, in `massless` order
     /// (`Solved::motion`); empty when there was none.
-    motion: MasslessMotion,
+    motion: MasslessMotion<D>,
 }
 
 /// The right-hand side of the traction solve, filled in two parts at once (phase 2): thread 1
@@ -109,7 +109,7 @@ impl TractionRhs<'_> {
     /// # Safety
     /// The buffer holds every row; the other thread writes only rows past the split meanwhile
     /// (the caller took the front part).
-    unsafe fn fill(&self, op: &FpmOperator, u: &[Vec<f64>], t: f64) {
+    unsafe fn fill<const D: usize>(&self, op: &FpmOperator<D>, u: &[Vec<f64>], t: f64) {
         let split = self.split.load(Ordering::Relaxed);
         let rows = op.traction_rows(0..split);
         let part = std::slice::from_raw_parts_mut(self.rows.0.add(rows.start), rows.len());
@@ -120,7 +120,7 @@ impl TractionRhs<'_> {
     ///
     /// # Safety
     /// As for `fill`.
-    unsafe fn fill_front(&self, op: &FpmOperator, u: &[Vec<f64>], t: f64) {
+    unsafe fn fill_front<const D: usize>(&self, op: &FpmOperator<D>, u: &[Vec<f64>], t: f64) {
         if self.take_front() {
             self.fill(op, u, t);
             self.front.store(FRONT_DONE, Ordering::Release);
@@ -132,7 +132,12 @@ impl TractionRhs<'_> {
     ///
     /// # Safety
     /// As for `fill`.
-    unsafe fn front_rows_in(&self, op: &FpmOperator, u: &[Vec<f64>], t: f64) -> bool {
+    unsafe fn front_rows_in<const D: usize>(
+        &self,
+        op: &FpmOperator<D>,
+        u: &[Vec<f64>],
+        t: f64,
+    ) -> bool {
         if self.take_front() {
             self.fill(op, u, t);
         } else if self.split.load(Ordering::Relaxed) > 0 {

@@ -26,7 +26,7 @@ pub(crate) struct Body<const D: usize> {
     pub(crate) damping: f64,
     /// The bonds and their law (PD nodes), and the FPM operator (FPM nodes).
     pub(crate) pd: Option<(BondStore, PdMaterial)>,
-    pub(crate) fpm: Option<FpmOperator>,
+    pub(crate) fpm: Option<FpmOperator<D>>,
     /// The bands and forward slots of the pair kernel, where every bond is evaluated once
     /// (`crate::pairs`); None: the directed loop.
     pub(crate) pairs: Option<PairSchedule>,

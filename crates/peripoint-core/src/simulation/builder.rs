@@ -12,7 +12,7 @@ use super::state::State;
 use super::{zeros, BodySetup, FpmModel, PdModel, Simulation};
 use crate::bonds::{BondSpec, BondStore};
 use crate::error::{PeriError, Result};
-use crate::fpm::{BoundaryMode, FpmOperator};
+use crate::fpm::{Basis, BoundaryMode, FpmOperator, Quadratic};
 use crate::geometry::NodeCloud;
 use crate::loads::{self, BodyLoad};
 use crate::material::PdMaterial;
@@ -22,7 +22,12 @@ use crate::runtime::Executor;
 use crate::switching::Switching;
 
 impl<const D: usize> Simulation<D> {
-    pub fn new(setup: BodySetup<D>) -> Result<Self> {
+    /// The simulation of a body (every part built and checked; `BodySetup`). D = 2 or 3: the
+    /// FPM's quadratic basis is defined for those.
+    pub fn new(setup: BodySetup<D>) -> Result<Self>
+    where
+        Quadratic: Basis<D>,
+    {
         let n = setup.cloud.len();
         check_setup(&setup)?;
         let mut clock = SetupClock::start();
@@ -129,7 +134,7 @@ impl<const D: usize> Simulation<D> {
             energy_reaction: vec![0.0; reaction_len],
             step: 0,
             time: 0.0,
-            massless_old: vec![[0.0; 2]; body.fpm.as_ref().map_or(0, |op| op.massless.len())],
+            massless_old: vec![[0.0; D]; body.fpm.as_ref().map_or(0, |op| op.massless.len())],
         };
         let ledger = EnergyLedger {
             energy_every: setup.energy_every,
@@ -279,11 +284,11 @@ fn thread_pool(threads: usize) -> Result<std::sync::Arc<rayon::ThreadPool>> {
 }
 
 /// Per node, which in-plane components are prescribed (the FPM's Dirichlet rows).
-fn fixed_dofs<const D: usize>(setup: &BodySetup<D>) -> Vec<[bool; 2]> {
-    let mut fixed = vec![[false; 2]; setup.cloud.len()];
+fn fixed_dofs<const D: usize>(setup: &BodySetup<D>) -> Vec<[bool; D]> {
+    let mut fixed = vec![[false; D]; setup.cloud.len()];
     for p in &setup.prescribed {
         for &i in &p.nodes {
-            if p.component < 2 {
+            if p.component < D {
                 fixed[i as usize][p.component] = true;
             }
         }
@@ -352,18 +357,17 @@ fn build_pd<const D: usize>(
 fn build_fpm<const D: usize>(
     cloud: &NodeCloud<D>,
     is_fpm: &[bool],
-    fpm: &FpmModel,
-    fixed: &[[bool; 2]],
-) -> Result<FpmOperator> {
-    let cloud2 = NodeCloud::<2> {
-        coords: [cloud.coords[0].clone(), cloud.coords[1].clone()],
-        volumes: cloud.volumes.clone(),
-    };
+    fpm: &FpmModel<D>,
+    fixed: &[[bool; D]],
+) -> Result<FpmOperator<D>>
+where
+    Quadratic: Basis<D>,
+{
     let stars: Vec<u32> = (0..cloud.len() as u32)
         .filter(|&i| is_fpm[i as usize])
         .collect();
     FpmOperator::build(
-        &cloud2,
+        cloud,
         &stars,
         fpm.cloud_size,
         fpm.weight,
@@ -378,15 +382,15 @@ fn build_fpm<const D: usize>(
 
 /// Under FIC boundary rows, the known part (2/h_f) t of the stabilised boundary equation is a
 /// load on the face's node (Oñate et al. 2001).
-fn fic_traction_loads<const D: usize>(fpm: &FpmModel) -> Vec<BodyLoad<D>> {
+fn fic_traction_loads<const D: usize>(fpm: &FpmModel<D>) -> Vec<BodyLoad<D>> {
     fpm.faces
         .iter()
-        .filter(|f| f.traction != [0.0, 0.0])
+        .filter(|f| f.traction != [0.0; D])
         .map(|f| {
             let k = 2.0 / f.spacing;
             BodyLoad {
                 nodes: vec![f.node],
-                value: std::array::from_fn(|d| if d < 2 { k * f.traction[d] } else { 0.0 }),
+                value: std::array::from_fn(|d| k * f.traction[d]),
                 amplitude: f.amplitude,
             }
         })
@@ -396,13 +400,13 @@ fn fic_traction_loads<const D: usize>(fpm: &FpmModel) -> Vec<BodyLoad<D>> {
 /// The stable steps of the PD part (Silling & Askari 2005: dt_crit = min_i sqrt(2 rho /
 /// sum_j c beta V_j / |xi|)) and of the FPM part (Verlet is stable for dt <= 2 / sqrt(rho(M^-1
 /// K)), `fpm_stable_step`); infinite for a part that is absent.
-fn stable_steps(
+fn stable_steps<const D: usize>(
     pool: &rayon::ThreadPool,
     pd: &Option<(BondStore, PdMaterial)>,
-    fpm: &Option<FpmOperator>,
+    fpm: &Option<FpmOperator<D>>,
     density: f64,
     n: usize,
-    fixed: &[[bool; 2]],
+    fixed: &[[bool; D]],
     asked: Option<f64>,
 ) -> (f64, f64) {
     let dt_pd = pd.as_ref().map_or(f64::INFINITY, |(b, _)| {
@@ -423,11 +427,11 @@ fn stable_steps(
 /// the step a lower bound of the stable one; otherwise (no step asked, or the bound
 /// inconclusive) lambda is the restarted Arnoldi estimate (`FpmOperator::spectral_radius`),
 /// and the step an estimate.
-fn fpm_stable_step(
-    op: &FpmOperator,
+fn fpm_stable_step<const D: usize>(
+    op: &FpmOperator<D>,
     density: f64,
     n: usize,
-    fixed: &[[bool; 2]],
+    fixed: &[[bool; D]],
     asked: Option<f64>,
 ) -> f64 {
     let step = |lambda: f64| {

@@ -18,5 +18,5 @@ pub(crate) struct State<const D: usize> {
     pub(crate) time: f64,
     /// The displacements of the massless FPM boundary nodes at the step's start (the traction
     /// solve's velocities and work use them).
-    pub(crate) massless_old: Vec<[f64; 2]>,
+    pub(crate) massless_old: Vec<[f64; D]>,
 }

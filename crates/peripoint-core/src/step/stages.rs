@@ -14,12 +14,12 @@ use crate::simulation::Simulation;
 /// stay packed: v and `u_next` need them only when a massless node switches to PD or the run
 /// returns, which spares the time loop stores to the boundary nodes' scattered cache lines.
 #[derive(Default)]
-pub(crate) struct MasslessMotion {
-    pub(crate) v: Vec<[f64; 2]>,
-    pub(crate) drift: Vec<[f64; 2]>,
+pub(crate) struct MasslessMotion<const D: usize> {
+    pub(crate) v: Vec<[f64; D]>,
+    pub(crate) drift: Vec<[f64; D]>,
 }
 
-impl MasslessMotion {
+impl<const D: usize> MasslessMotion<D> {
     pub(crate) fn clear(&mut self) {
         self.v.clear();
         self.drift.clear();
@@ -27,13 +27,13 @@ impl MasslessMotion {
 }
 
 /// Where the traction solve leaves what it found besides the massless displacements.
-pub(crate) struct Solved<'a> {
+pub(crate) struct Solved<'a, const D: usize> {
     /// Strain-energy densities (written on energy-sampling steps).
     pub(crate) energy: *mut f64,
     /// The massless displacements solved for.
-    pub(crate) massless: &'a mut Vec<[f64; 2]>,
+    pub(crate) massless: &'a mut Vec<[f64; D]>,
     /// Their velocities and drifts.
-    pub(crate) motion: &'a mut MasslessMotion,
+    pub(crate) motion: &'a mut MasslessMotion<D>,
 }
 
 impl<const D: usize> Simulation<D> {
@@ -41,7 +41,7 @@ impl<const D: usize> Simulation<D> {
     /// the force plan anew when the kinds changed. `motion`: the massless nodes' motion of
     /// this step, which v and the next step's displacements get before a massless node
     /// switches.
-    pub(crate) fn commit_switches(&mut self, motion: &mut MasslessMotion) -> Result<()> {
+    pub(crate) fn commit_switches(&mut self, motion: &mut MasslessMotion<D>) -> Result<()> {
         let (Some(sw), Some((store, _))) = (&mut self.body.switching, &mut self.body.pd) else {
             return Ok(());
         };
@@ -58,7 +58,7 @@ impl<const D: usize> Simulation<D> {
     /// Write the packed motion of the massless nodes (`MasslessMotion`) to v and, with
     /// `drift`, to the next step's displacements (phase 3, before the buffers swap), and
     /// empty it: the massless set must not have changed since the solve that computed it.
-    pub(crate) fn write_massless_motion(&mut self, motion: &mut MasslessMotion, drift: bool) {
+    pub(crate) fn write_massless_motion(&mut self, motion: &mut MasslessMotion<D>, drift: bool) {
         let Some(op) = &self.body.fpm else { return };
         if motion.v.is_empty() {
             return;
@@ -66,7 +66,7 @@ impl<const D: usize> Simulation<D> {
         debug_assert_eq!(motion.v.len(), op.massless.len());
         for ((&i, v), d) in op.massless.iter().zip(&motion.v).zip(&motion.drift) {
             let i = i as usize;
-            for c in 0..2 {
+            for c in 0..D {
                 self.state.v[c][i] = v[c];
                 if drift {
                     self.exec.u_next[c][i] = d[c];
@@ -107,23 +107,17 @@ impl<const D: usize> Simulation<D> {
                 for f in op
                     .faces
                     .iter()
-                    .filter(|f| f.node as usize == i && f.traction != [0.0, 0.0])
+                    .filter(|f| f.node as usize == i && f.traction != [0.0; D])
                 {
                     self.body.loads.push(BodyLoad {
                         nodes: vec![i as u32],
-                        value: std::array::from_fn(|d| {
-                            if d < 2 {
-                                f.traction[d] / f.spacing
-                            } else {
-                                0.0
-                            }
-                        }),
+                        value: std::array::from_fn(|d| f.traction[d] / f.spacing),
                         amplitude: f.amplitude,
                     });
                 }
             }
             self.body.loaded_faces = op.loaded_massless_faces();
-            self.state.massless_old.resize(op.massless.len(), [0.0; 2]);
+            self.state.massless_old.resize(op.massless.len(), [0.0; D]);
             // Fewer massless dofs now: an item that read one of them may no longer need to
             // wait for the traction solve, but waiting stays correct and spares recomputing
             // the dependencies (every bond) at each release. A released node drifts with its
@@ -173,7 +167,7 @@ impl<const D: usize> Simulation<D> {
     /// `solved`: the massless displacements after the last traction solve, if the executor
     /// kept them; they are the ones at this step's start unless nodes left the massless set
     /// since.
-    pub(crate) fn begin_step(&mut self, solved: Option<&mut Vec<[f64; 2]>>) {
+    pub(crate) fn begin_step(&mut self, solved: Option<&mut Vec<[f64; D]>>) {
         let (dt, t0) = (self.body.dt, self.state.time);
         let mut work = 0.0;
         for l in &self.body.loads {
@@ -205,7 +199,7 @@ impl<const D: usize> Simulation<D> {
                 _ => {
                     for (k, &i) in op.massless.iter().enumerate() {
                         self.state.massless_old[k] =
-                            [self.state.u[0][i as usize], self.state.u[1 % D][i as usize]];
+                            std::array::from_fn(|c| self.state.u[c][i as usize]);
                     }
                 }
             }
@@ -257,7 +251,7 @@ impl<const D: usize> Simulation<D> {
         views: &RangeViews<D>,
         rhs: &[f64],
         scratch: &mut Vec<f64>,
-        out: Solved,
+        out: Solved<D>,
     ) -> f64 {
         let op = self
             .body
@@ -266,7 +260,7 @@ impl<const D: usize> Simulation<D> {
             .expect("a traction solve needs an FPM operator");
         let (t0, dt) = (self.state.time, self.body.dt);
         op.solve_traction_rhs_into(rhs, scratch, |dof, val| {
-            *views.u[dof & 1].add(dof >> 1) = val;
+            *views.u[dof % D].add(dof / D) = val;
         });
         // Over packed arrays (the divisions vectorise), kept there (`MasslessMotion`).
         let old = &self.state.massless_old;
@@ -275,7 +269,7 @@ impl<const D: usize> Simulation<D> {
         solved.extend(
             op.massless
                 .iter()
-                .map(|&i| [*views.u[0].add(i as usize), *views.u[1].add(i as usize)]),
+                .map(|&i| std::array::from_fn(|c| *views.u[c].add(i as usize))),
         );
         let MasslessMotion { v, drift } = out.motion;
         v.clear();
@@ -283,11 +277,11 @@ impl<const D: usize> Simulation<D> {
             solved
                 .iter()
                 .zip(old)
-                .map(|(u, o)| [(u[0] - o[0]) / dt, (u[1] - o[1]) / dt]),
+                .map(|(u, o)| std::array::from_fn(|c| (u[c] - o[c]) / dt)),
         );
         drift.clear();
         drift.extend(solved.iter().zip(v.iter()).map(|(u, v)| {
-            std::array::from_fn::<f64, 2, _>(|c| {
+            std::array::from_fn::<f64, D, _>(|c| {
                 verlet::drift(u[c], verlet::half_kick(v[c], 0.0, 0.5 * dt), dt)
             })
         }));
@@ -300,7 +294,7 @@ impl<const D: usize> Simulation<D> {
             let amp = 0.5 * (f.amplitude.at(t0) + f.amplitude.at(t0 + dt));
             let area = 2.0 * self.body.volume[f.node as usize] / f.spacing;
             let (u, o) = (solved[k as usize], old[k as usize]);
-            for c in 0..2 {
+            for c in 0..D {
                 work += amp * f.traction[c] * (u[c] - o[c]) * area;
             }
         }
