@@ -25,6 +25,7 @@ use peripoint_core::fpm::{BoundaryMode, Face, FpmOperator, WeightParams, DEFAULT
 use peripoint_core::geometry::{regular_grid_3d, Centring, NodeCloud, Rectangle};
 use peripoint_core::loads::Amplitude;
 use peripoint_core::material::Elasticity;
+use peripoint_core::{BodySetup, FpmModel, Simulation};
 
 const E: f64 = 70e9;
 const NU: f64 = 0.25;
@@ -631,4 +632,134 @@ fn a_dilatational_front_runs_at_the_p_wave_speed() {
         100.0 * error
     );
     assert!(error.abs() <= 0.03, "front speed {speed} vs {cp}");
+}
+
+/// A 3D FPM plate through the engine (`Simulation<3>`): every face a traction face, the x
+/// faces pulled apart by a ramped traction sigma n = t (t on x = L, -t on x = 0: no net force),
+/// released from a smooth velocity.
+fn engine_setup(threads: usize) -> BodySetup<3> {
+    let (counts, h) = ([8, 6, 4], 1e-3);
+    let c = grid(counts, h, 0.0);
+    let lx = 7.0 * h;
+    let mut faces = box_faces(&c, h, &[0, 1, 2]);
+    for f in faces.iter_mut().filter(|f| f.normal[0] != 0.0) {
+        f.traction = [2e6 * f.normal[0], 0.0, 5e5 * f.normal[0]];
+        f.amplitude = Amplitude::Ramp { rise_time: 2e-6 };
+    }
+    let v0 = [
+        c.coords[1].iter().map(|&y| (y * 900.0).sin()).collect(),
+        c.coords[0].iter().map(|&x| (x / lx * 2.0).cos()).collect(),
+        c.coords[2].iter().map(|&z| (z * 700.0).sin()).collect(),
+    ];
+    BodySetup {
+        cloud: c,
+        density: RHO,
+        pd: None,
+        fpm: Some(FpmModel {
+            elastic: Elasticity::isotropic_3d(E, NU),
+            cloud_size: DEFAULT_CLOUD_SIZE_3D,
+            weight: WeightParams::default(),
+            spacing: h,
+            cuts: vec![],
+            faces,
+            boundary: BoundaryMode::Collocation,
+        }),
+        fpm_nodes: vec![],
+        loads: vec![],
+        prescribed: vec![],
+        initial_displacement: None,
+        initial_velocity: Some(v0),
+        dt: None,
+        safety_factor: 0.8,
+        damping: 0.0,
+        threads,
+        energy_every: 5,
+        switching: None,
+    }
+}
+
+fn engine_plate(threads: usize) -> Simulation<3> {
+    Simulation::new(engine_setup(threads)).unwrap()
+}
+
+/// Everything a run leaves, as bits.
+fn fingerprint(sim: &mut Simulation<3>) -> Vec<u64> {
+    let mut out: Vec<u64> = Vec::new();
+    for c in sim.displacement().iter().chain(sim.velocity().iter()) {
+        out.extend(c.iter().map(|v| v.to_bits()));
+    }
+    for e in sim.take_energy_history() {
+        out.extend([
+            e.step,
+            e.kinetic.to_bits(),
+            e.elastic.to_bits(),
+            e.external_work.to_bits(),
+        ]);
+    }
+    out
+}
+
+#[test]
+fn the_engine_runs_a_3d_fpm_body_with_the_same_bits_in_both_executors() {
+    // The team executor on 1 to 3 threads and the reference executor (`step`) run the same
+    // stage functions on the same rows: the same bits. The run must also move the boundary
+    // (the traction solve acts) and stay finite.
+    let steps = 200;
+    let mut reference = engine_plate(1);
+    for _ in 0..steps {
+        reference.step().unwrap();
+    }
+    let moved = reference.displacement()[0]
+        .iter()
+        .fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(moved > 0.0 && moved.is_finite());
+    // The same run by the operator alone (`Explicit`, the Verlet loop written out): the
+    // engine's stages compute the same motion, to the round-off of their different
+    // summation orders (1e-9 of the largest displacement).
+    let setup = engine_setup(1);
+    let fpm = setup.fpm.as_ref().unwrap();
+    let n = setup.cloud.len();
+    let fixed = vec![[false; 3]; n];
+    let op = build(&setup.cloud, fpm.spacing, &fpm.faces, &fixed);
+    let mut alone = Explicit::new(&op, vec![vec![0.0; n]; 3], &fixed);
+    let v0 = setup.initial_velocity.as_ref().unwrap();
+    for d in (0..3 * n).filter(|&d| alone.free[d]) {
+        alone.v[d % 3][d / 3] = v0[d % 3][d / 3];
+    }
+    let dt = reference.dt();
+    for k in 0..steps {
+        alone.step(dt, k as f64 * dt, |_, _, _| {});
+    }
+    let mut worst = 0.0f64;
+    for c in 0..3 {
+        for i in 0..n {
+            worst = worst.max((reference.displacement()[c][i] - alone.u[c][i]).abs());
+        }
+    }
+    println!("engine against the operator alone: {worst:.3e} m of {moved:.3e} m");
+    assert!(worst <= 1e-9 * moved, "{worst:e} of {moved:e}");
+    let want = fingerprint(&mut reference);
+    for threads in [1, 2, 3] {
+        let mut sim = engine_plate(threads);
+        sim.run(steps).unwrap();
+        assert!(fingerprint(&mut sim) == want, "team on {threads} threads");
+    }
+    // Switching is 2D only: refused with its key.
+    let mut setup_error = None;
+    if let Err(e) = Simulation::<3>::new(BodySetup {
+        switching: Some(peripoint_core::switching::SwitchingSetup {
+            chi: 0.6,
+            buffer: 1e-3,
+            measure: peripoint_core::switching::Measure::Stretch,
+            check_every: 2,
+        }),
+        ..engine_setup(1)
+    }) {
+        setup_error = Some(e.to_string());
+    }
+    let e = setup_error.expect("switching refused in 3D");
+    assert!(
+        e.contains("switching.enabled") && e.contains("2D only"),
+        "{e}"
+    );
 }

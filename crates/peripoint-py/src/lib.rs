@@ -662,7 +662,7 @@ impl $name {
             .reshape([n, parts])
             .expect("reshape")
     }
-    /// The elastostatic system of an FPM body over the 2N dofs (dof = 2 node + component):
+    /// The elastostatic system of an FPM body over the D N dofs (dof = D node + component):
     /// CSR arrays (indptr, indices, data) and the right-hand side.
     #[allow(clippy::type_complexity)]
     fn static_system<'py>(
@@ -922,9 +922,10 @@ simulation_class!(
     Simulation3D,
     3,
     rectangle_from,
-    "A 3D body (PD; the FPM is 2D only so far) with its explicit time loop, built from the same \
-objects as `Simulation2D`; notches are planar rectangles (corner, edge a, edge b: 9 numbers). \
-Vector arrays have shape (N, 3)."
+    "A 3D body (PD, FPM, or both coupled) with its explicit time loop, built from the same \
+objects as `Simulation2D`; notches and FPM cuts are planar rectangles (corner, edge a, edge b: 9 \
+numbers), FPM faces rows of 9 numbers (node, n_x, n_y, n_z, h_f, t_x, t_y, t_z, rise time), \
+`FpmInput.plane` is ignored, and switching is refused. Vector arrays have shape (N, 3)."
 );
 
 #[pymodule]

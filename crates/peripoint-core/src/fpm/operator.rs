@@ -624,11 +624,8 @@ impl<const D: usize> FpmOperator<D> {
         Ok((traction, massless_star))
     }
 
-    /// The SELL-8 layout of the 2D rows (`RowSlices`); 3D keeps none.
+    /// The SELL-8 layout of the rows (`RowSlices`).
     fn with_row_slices(mut self) -> Self {
-        if D != 2 {
-            return self;
-        }
         let empty: (&[u32], &[[[f64; D]; D]]) = (&[], &[]);
         self.row_slices = RowSlices::build(
             &self.clouds.stars,
@@ -667,9 +664,7 @@ impl<const D: usize> FpmOperator<D> {
     /// Drop the row of star k: its node switched to PD.
     pub fn drop_row(&mut self, k: usize) {
         self.star_active[k] = false;
-        if D == 2 {
-            self.row_slices.drop_row(self.clouds.stars[k] as usize);
-        }
+        self.row_slices.drop_row(self.clouds.stars[k] as usize);
     }
 
     pub fn stars(&self) -> &[u32] {
@@ -721,6 +716,27 @@ impl<const D: usize> FpmOperator<D> {
         for &i in &self.massless {
             for fc in f.iter_mut() {
                 fc[i as usize] = 0.0;
+            }
+        }
+    }
+
+    /// f[c][node] = (K u)_node,c for the live rows of row slice s: the vectorised kernels of
+    /// `RowSlices` in 2D, each live lane's row in turn in 3D.
+    ///
+    /// # Safety
+    /// `force` must cover every node; no other thread writes slice s's nodes meanwhile.
+    #[inline(always)]
+    pub unsafe fn apply_slice(&self, u: &[Vec<f64>], force: &[*mut f64; D], s: usize) {
+        let rs = &self.row_slices;
+        if D == 2 {
+            return rs.apply_slice(u, force[0], force[1], s);
+        }
+        for l in (0..LANES).filter(|&l| rs.lane_live[s] & (1 << l) != 0) {
+            let k = rs.lane_star[s * LANES + l] as usize;
+            let r = self.row_force(k, u);
+            let node = self.clouds.stars[k] as usize;
+            for c in 0..D {
+                *force[c].add(node) = r[c];
             }
         }
     }

@@ -62,9 +62,11 @@ pub struct RowSlices {
 
 impl RowSlices {
     /// Rows of the stars `nodes` (star k at node nodes[k]) of a body of `n` nodes; `row(k)`
-    /// gives its members and 2x2 blocks, empty for rows that are identically zero (massless
-    /// boundary nodes), `grad(k)` its members' gradient weights. 2D only (D = 2: the
-    /// operator's blocks are `[[f64; D]; D]`).
+    /// gives its members and D x D blocks, empty for rows that are identically zero (massless
+    /// boundary nodes), `grad(k)` its members' gradient weights. The blocks, the stencils and
+    /// the vectorised kernels are 2D only: in 3D the slices keep the layout alone (which
+    /// lanes are live, which nodes each reads), and the operator evaluates their rows star by
+    /// star (`FpmOperator::apply_slice`).
     ///
     /// Slice s holds the nodes 8s..8s+8, as the bond slices do, whatever their kind: lanes of
     /// nodes without a row (PD nodes, massless ones) are not live. A row of the grid cut by
@@ -76,7 +78,7 @@ impl RowSlices {
         row: impl Fn(usize) -> (&'a [u32], &'a [[[f64; D]; D]]),
         grad: impl Fn(usize) -> &'a [[f64; D]],
     ) -> Self {
-        assert_eq!(D, 2, "the row slices hold 2x2 blocks");
+        let planar = D == 2;
         let slices = n.div_ceil(LANES);
         let mut lane_star = vec![u32::MAX; slices * LANES];
         for (k, &i) in nodes.iter().enumerate() {
@@ -106,9 +108,10 @@ impl RowSlices {
         }
         let total = *r.slice_start.last().unwrap();
         r.member = vec![0; total];
-        r.block = std::array::from_fn(|_| vec![0.0; total]);
+        let planar_total = if planar { total } else { 0 };
+        r.block = std::array::from_fn(|_| vec![0.0; planar_total]);
         // Gradient weights per entry, only while the stencils are found.
-        let mut grads: [Vec<f64>; 2] = std::array::from_fn(|_| vec![0.0; total]);
+        let mut grads: [Vec<f64>; 2] = std::array::from_fn(|_| vec![0.0; planar_total]);
         for s in 0..slices {
             for l in 0..LANES {
                 let lane = s * LANES + l;
@@ -125,6 +128,9 @@ impl RowSlices {
                 for (m, (&node, b)) in members.iter().zip(blocks).enumerate() {
                     let e = r.slice_start[s] + m * LANES + l;
                     r.member[e] = node;
+                    if !planar {
+                        continue;
+                    }
                     for c in 0..4 {
                         r.block[c][e] = b[c / 2][c % 2];
                     }
@@ -136,7 +142,12 @@ impl RowSlices {
         }
         let lens: Vec<usize> = (0..slices * LANES).map(len).collect();
         r.lane_star = lane_star;
-        r.find_stencils(n, &lens, &grads);
+        if planar {
+            r.find_stencils(n, &lens, &grads);
+        } else {
+            r.slice_table = vec![GENERAL; slices];
+            r.table_start = vec![0];
+        }
         r
     }
 

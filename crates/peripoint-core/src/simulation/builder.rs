@@ -233,8 +233,8 @@ impl SetupClock {
     }
 }
 
-/// The setup fits this engine: a body with nodes, switching only on a coupled body, the FPM only
-/// in 2D, loads and constraints on nodes of the body.
+/// The setup fits this engine: a body with nodes, switching only on a coupled 2D body, loads
+/// and constraints on nodes of the body.
 fn check_setup<const D: usize>(setup: &BodySetup<D>) -> Result<()> {
     let n = setup.cloud.len();
     if n == 0 {
@@ -247,16 +247,16 @@ fn check_setup<const D: usize>(setup: &BodySetup<D>) -> Result<()> {
     debug_assert!(setup.safety_factor > 0.0 && setup.safety_factor <= 1.0);
     debug_assert!(setup.energy_every >= 1);
     debug_assert!(setup.damping.is_finite() && setup.damping >= 0.0);
+    if setup.switching.is_some() && D != 2 {
+        return Err(PeriError::input(
+            "switching.enabled",
+            "switching from FPM to PD is implemented in 2D only",
+        ));
+    }
     if setup.switching.is_some() && !(setup.pd.is_some() && setup.fpm.is_some()) {
         return Err(PeriError::input(
             "switching.enabled",
             "switching needs a coupled body (model.kind = \"coupled\")",
-        ));
-    }
-    if setup.fpm.is_some() && D != 2 {
-        return Err(PeriError::input(
-            "model",
-            "the FPM is implemented in 2D only",
         ));
     }
     loads::validate(&setup.loads, &setup.prescribed, n)

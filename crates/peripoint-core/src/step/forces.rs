@@ -106,7 +106,7 @@ impl<const D: usize> Simulation<D> {
         if rs.lane_live[sl] == 0 {
             return false;
         }
-        rs.apply_slice(&self.state.u, force[0], force[1 % D], sl);
+        op.apply_slice(&self.state.u, force, sl);
         if energy {
             op.energy_slice(&self.state.u, energy_out, sl);
         }
