@@ -1,10 +1,12 @@
-//! The assembled FPM operator. Every FPM node away from a traction boundary collocates
-//!   rho u_tt = S^T D S u + b              (Navier, plane stress; Oñate, Perazzo & Miquel 2001).
-//! Nodes on a traction boundary face (outward normal n, nodal spacing h_f) take one of two
-//! boundary treatments:
+//! The assembled FPM operator in D = 2 or 3 dimensions. Every FPM node away from a traction
+//! boundary collocates
+//!   rho u_tt = S^T D S u + b = (lambda + mu) grad div u + mu lap u + b
+//! (Navier; Oñate, Perazzo & Miquel 2001; in 2D lambda = c12 of plane stress or plane strain,
+//! `Elasticity`). Nodes on a traction boundary face (outward normal n, nodal spacing h_f) take
+//! one of two boundary treatments:
 //! - `Collocation` (default): the traction condition itself, (D S u) n = t, with the boundary
-//!   node massless (at a corner each component from the face most normal to it), so its
-//!   displacement follows from the interior at every step (a banded solve of the boundary
+//!   node massless (at an edge or corner each component from the face most normal to it), so
+//!   its displacement follows from the interior at every step (a banded solve of the boundary
 //!   block, `BandedLu`). The explicit scheme is then stable: the eigenvalues of the reduced
 //!   operator are real (to 1e-9 relative on the 101 x 41 plate, 13-node clouds).
 //! - `Fic`: the finite-calculus stabilised boundary equation of motion (Oñate, Perazzo & Miquel
@@ -13,9 +15,10 @@
 //!   its non-symmetric rows give complex eigenvalue pairs, so undamped explicit runs grow
 //!   slowly (e-folding ~25 us on that plate); kept for comparison and for damped runs.
 //!
-//! Corner nodes take both faces. Rows are assembled once: the dynamic rows as a 2x2 block per
-//! cloud member, the traction rows as sparse rows over displacement dofs (dof = 2 node +
-//! component).
+//! Edge and corner nodes take all their faces. Rows are assembled once: the dynamic rows as a
+//! D x D block per cloud member, the traction rows as sparse rows over displacement dofs
+//! (dof = D node + component). One implementation serves both dimensions; only the time
+//! loop's layout of the 2D rows (`RowSlices`, SIMD over 2x2 blocks) is 2D-specific.
 
 use super::banded::BandedLu;
 use super::clouds::{build_clouds, Clouds};
