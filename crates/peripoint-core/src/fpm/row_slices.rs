@@ -62,19 +62,23 @@ pub struct RowSlices {
 
 impl RowSlices {
     /// Rows of the stars `nodes` (star k at node nodes[k]) of a body of `n` nodes; `row(k)`
-    /// gives its members and blocks, empty for rows that are identically zero (massless
-    /// boundary nodes).
+    /// gives its members and D x D blocks, empty for rows that are identically zero (massless
+    /// boundary nodes), `grad(k)` its members' gradient weights. The blocks, the stencils and
+    /// the vectorised kernels are 2D only: in 3D the slices keep the layout alone (which
+    /// lanes are live, which nodes each reads), and the operator evaluates their rows star by
+    /// star (`FpmOperator::apply_slice`).
     ///
     /// Slice s holds the nodes 8s..8s+8, as the bond slices do, whatever their kind: lanes of
     /// nodes without a row (PD nodes, massless ones) are not live. A row of the grid cut by
     /// such nodes then still gives stencil slices, whereas with slices of 8 consecutive stars
     /// every slice that skips a node (each grid row's ends, the PD zone's edge) would gather.
-    pub fn build<'a>(
+    pub fn build<'a, const D: usize>(
         nodes: &[u32],
         n: usize,
-        row: impl Fn(usize) -> (&'a [u32], &'a [[f64; 4]]),
-        grad: impl Fn(usize) -> &'a [[f64; 5]],
+        row: impl Fn(usize) -> (&'a [u32], &'a [[[f64; D]; D]]),
+        grad: impl Fn(usize) -> &'a [[f64; D]],
     ) -> Self {
+        let planar = D == 2;
         let slices = n.div_ceil(LANES);
         let mut lane_star = vec![u32::MAX; slices * LANES];
         for (k, &i) in nodes.iter().enumerate() {
@@ -104,9 +108,10 @@ impl RowSlices {
         }
         let total = *r.slice_start.last().unwrap();
         r.member = vec![0; total];
-        r.block = std::array::from_fn(|_| vec![0.0; total]);
+        let planar_total = if planar { total } else { 0 };
+        r.block = std::array::from_fn(|_| vec![0.0; planar_total]);
         // Gradient weights per entry, only while the stencils are found.
-        let mut grads: [Vec<f64>; 2] = std::array::from_fn(|_| vec![0.0; total]);
+        let mut grads: [Vec<f64>; 2] = std::array::from_fn(|_| vec![0.0; planar_total]);
         for s in 0..slices {
             for l in 0..LANES {
                 let lane = s * LANES + l;
@@ -123,8 +128,11 @@ impl RowSlices {
                 for (m, (&node, b)) in members.iter().zip(blocks).enumerate() {
                     let e = r.slice_start[s] + m * LANES + l;
                     r.member[e] = node;
+                    if !planar {
+                        continue;
+                    }
                     for c in 0..4 {
-                        r.block[c][e] = b[c];
+                        r.block[c][e] = b[c / 2][c % 2];
                     }
                     for (c, col) in grads.iter_mut().enumerate() {
                         col[e] = g.get(m).map_or(0.0, |w| w[c]);
@@ -134,7 +142,12 @@ impl RowSlices {
         }
         let lens: Vec<usize> = (0..slices * LANES).map(len).collect();
         r.lane_star = lane_star;
-        r.find_stencils(n, &lens, &grads);
+        if planar {
+            r.find_stencils(n, &lens, &grads);
+        } else {
+            r.slice_table = vec![GENERAL; slices];
+            r.table_start = vec![0];
+        }
         r
     }
 
@@ -484,12 +497,19 @@ mod tests {
     fn stencil_rows_give_the_general_rows_results() {
         let (stars, members, blocks, grads) = rows();
         let n = 6 * 32;
+        // The operator's layout: 2x2 blocks and the gradient weights alone.
+        let square: Vec<Vec<[[f64; 2]; 2]>> = (blocks.iter())
+            .map(|r| r.iter().map(|b| [[b[0], b[1]], [b[2], b[3]]]).collect())
+            .collect();
+        let gradient: Vec<Vec<[f64; 2]>> = (grads.iter())
+            .map(|r| r.iter().map(|w| [w[0], w[1]]).collect())
+            .collect();
         let build = || {
             RowSlices::build(
                 &stars,
                 n,
-                |k| (&members[k][..], &blocks[k][..]),
-                |k| &grads[k][..],
+                |k| (&members[k][..], &square[k][..]),
+                |k| &gradient[k][..],
             )
         };
         let fast = build();
