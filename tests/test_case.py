@@ -217,8 +217,8 @@ MESSAGES_3D = [
     ),
     (("material", "plane", "stress"), "material.plane: a 2D assumption; remove the key for a 3D body"),
     (
-        ("model", "kind", "coupled"),
-        "model.kind: 'coupled' is 2D only so far (the FPM in 3D is not built yet); a 3D body (geometry.z) runs kind = 'pd'",
+        ("switching", "enabled", True),
+        "switching.enabled: adaptive switching is 2D only so far; a 3D body (geometry.z) takes a fixed partition",
     ),
     (
         ("discretization", None, {"nodes": [20, 10], "horizon": 3e-3}),
@@ -295,6 +295,18 @@ def test_a_3d_key_in_a_2d_case_is_one_line_naming_it(edit, message):
     with pytest.raises(peripoint.CaseError) as err:
         validate(raw)
     assert str(err.value) == message
+
+
+def test_a_3d_fpm_cloud_needs_ten_nodes_and_defaults_to_the_engines_size():
+    raw = _edited_3d("model", "kind", "fpm")
+    assert validate(copy.deepcopy(raw)).fpm.cloud_size == peripoint._core.DEFAULT_CLOUD_SIZE_3D == 27
+    raw["fpm"] = {"cloud_size": 9}
+    with pytest.raises(peripoint.CaseError) as err:
+        validate(raw)
+    assert (
+        str(err.value)
+        == "fpm.cloud_size: a quadratic fit in 3D needs at least 10 nodes, got 9; the default is 27"
+    )
 
 
 def test_a_3d_body_defaults_to_nu_one_quarter_and_constraints_on_every_component():

@@ -14,8 +14,9 @@ import pytest
 import peripoint
 from conftest import EXAMPLES
 from peripoint import _core, verification
-from peripoint.case import load_case
+from peripoint.case import load_case, validate
 from peripoint.model import FpmInput
+from peripoint.runner import solve_static
 
 E, NU = 65e9, 0.25
 
@@ -325,3 +326,39 @@ def test_fpm_examples_run_from_the_cli(example, files, tmp_path):
     else:  # Clapeyron: strain energy = half the work of the full loads, to the discretisation error
         assert abs(s["elastic_energy_J"] / s["load_work_half_J"] - 1) < 0.05
         assert (tmp_path / "energy.csv").exists()
+
+
+def test_a_3d_bar_in_tension_is_solved_exactly(tmp_path):
+    """The 3D patch test: a box 10 x 4 x 4 mm pulled by sigma on its right face, held by
+    symmetry planes (u_x = 0 on the left, u_y = 0 at the bottom, u_z = 0 at the back) and free
+    elsewhere. The exact solution is affine, u = sigma/E (x, -nu y, -nu z), which the quadratic
+    FPM rows reproduce exactly: the static solution must equal it to round-off (1e-9 of its
+    size, far below the O(h^2) error of any wrong row)."""
+    E, nu, sigma = 200e9, 0.3, 50e6
+    case = validate(
+        {
+            "case": {"name": "bar3d"},
+            "model": {"kind": "fpm"},
+            "geometry": {"x": [0.0, 0.01], "y": [0.0, 0.004], "z": [0.0, 0.004]},
+            "discretization": {"nodes": [11, 5, 5], "centring": "vertex"},
+            "material": {"E": E, "nu": nu, "density": 7800.0},
+            "constraint": [
+                {"edge": "left", "component": "x", "displacement": 0.0},
+                {"edge": "bottom", "component": "y", "displacement": 0.0},
+                {"edge": "back", "component": "z", "displacement": 0.0},
+            ],
+            "traction": [{"edge": "right", "value": [sigma, 0.0, 0.0]}],
+            "run": {"kind": "static"},
+            "output": {"damage_png": False},
+        }
+    )
+    summary = peripoint.run(case, tmp_path / "bar")
+    engine, grid, _ = peripoint.build_engine(case)
+    u, _ = solve_static(engine, 3)
+    exact = sigma / E * grid.positions * np.array([1.0, -nu, -nu])
+    assert np.abs(u - exact).max() < 1e-9 * np.abs(exact).max()
+    assert summary["max_displacement_m"] == pytest.approx(np.abs(exact).max(), rel=1e-9)
+    # Uniaxial stress everywhere: s_xx = sigma, the other five components zero.
+    engine.set_displacement(u)
+    s = engine.stresses()
+    assert np.abs(s[:, 0] / sigma - 1).max() < 1e-8 and np.abs(s[:, 1:]).max() < 1e-8 * sigma

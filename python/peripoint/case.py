@@ -33,6 +33,7 @@ from pydantic import (
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticCustomError, PydanticUndefined
 
+from . import _core
 from .errors import CaseError
 
 # --- value types --------------------------------------------------------------------------------
@@ -264,7 +265,7 @@ class MaterialSection(_Table):
 
 # Default FPM cloud sizes: 13 nodes in 2D; in 3D the engine's (peripoint_core::fpm
 # DEFAULT_CLOUD_SIZE_3D, whose doc gives the conditioning behind it).
-CLOUD_SIZE_2D, CLOUD_SIZE_3D = 13, 27
+CLOUD_SIZE_2D, CLOUD_SIZE_3D = 13, _core.DEFAULT_CLOUD_SIZE_3D
 
 
 class FpmSection(_Table):
@@ -649,12 +650,18 @@ class Case(_Table):
                 )
             if self.material.plane is not None:
                 raise _refuse("a 2D assumption; remove the key for a 3D body", "material", "plane")
-            if self.model.kind != "pd":
+            if self.switching.enabled:
                 raise _refuse(
-                    f"'{self.model.kind}' is 2D only so far (the FPM in 3D is not built yet); a 3D body "
-                    "(geometry.z) runs kind = 'pd'",
-                    "model",
-                    "kind",
+                    "adaptive switching is 2D only so far; a 3D body (geometry.z) takes a fixed partition",
+                    "switching",
+                    "enabled",
+                )
+            if self.model.kind != "pd" and self.fpm.cloud_size < 10:
+                raise _refuse(
+                    f"a quadratic fit in 3D needs at least 10 nodes, got {self.fpm.cloud_size}; the "
+                    f"default is {CLOUD_SIZE_3D}",
+                    "fpm",
+                    "cloud_size",
                 )
         nodes = self.discretization.nodes
         if nodes is not None and len(nodes) != dim:

@@ -427,12 +427,12 @@ def build_engine(case: Case, grid: Grid | None = None):
         fpm = FpmInput(
             youngs_modulus=m.E,
             poisson_ratio=m.nu,
-            plane=m.plane,
+            plane=m.plane or "stress",  # the engine reads it in 2D only
             cloud_size=f.cloud_size,
             q=f.q,
             beta=f.beta,
             spacing=spacing,
-            cuts=notches,
+            cuts=_crack_surfaces(case, grid, notches),
             faces=faces,
             boundary=f.boundary,
         )
