@@ -226,3 +226,64 @@ def test_a_crack_reaching_the_fpm_zone_stops_the_run(tmp_path):
     case = load_case(EXAMPLES / "ha_bobaru_2010_model1.toml", **{"pd_zone.0.x": [0.041, 0.06]})
     with pytest.raises(peripoint.PeripointError, match="crack reached the FPM zone"):
         peripoint.run(case, tmp_path, progress=False)
+
+
+BOX = """
+[model]
+kind = "coupled"
+[geometry]
+x = [0.0, 0.03]
+y = [0.0, 0.02]
+z = [0.0, 0.008]
+[discretization]
+nodes = [31, 21, 9]
+centring = "vertex"
+horizon = 2.5e-3
+[material]
+E = 65.0e9
+density = 2235.0
+G0 = 204.0
+[time]
+steps = 1
+"""
+
+PARTITIONS_3D = {
+    "PD island": [{"x": [0.008, 0.022], "y": [0.004, 0.016], "z": [0.0005, 0.0075]}],
+    "PD slab touching the free faces": [{"x": [0.012, 0.018]}],
+    "PD band around a notch front": [{"segment": [0.0, 0.01, 0.016, 0.01], "distance": 0.005}],
+}
+
+
+@pytest.mark.parametrize("name", PARTITIONS_3D)
+def test_3d_rigid_and_affine_fields_give_no_ghost_forces(name):
+    """The 2D ghost-force test in 3D, on the three partitions of issue 22: a translation and an
+    affine field give internal forces at most 1e-10 of a strain's force scale at every PD node
+    with its whole horizon and every FPM node with an equation of motion (the PD rows of a
+    complete horizon vanish for any affine field; the FPM rows are exact for quadratics)."""
+    raw = tomllib.loads(BOX)
+    raw["pd_zone"] = PARTITIONS_3D[name]
+    if name.startswith("PD band"):
+        raw["notch"] = [{"start": [0.0, 0.0105], "end": [0.012, 0.0105]}]
+    engine, grid, d = peripoint.build_engine(validate(raw))
+    p = grid.positions
+    kind = engine.node_kind()
+    delta, h = d["horizon_m"], 1e-3
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    edge_dist = np.minimum(p - lo, hi - p).min(axis=1)
+    complete_pd = (kind == 0) & (edge_dist > delta + 0.5 * h)
+    fpm_rows = (kind == 1) & (edge_dist > 0.5 * h)
+    if "notch" in raw:  # nodes whose horizon or cloud the notch cuts feel it, as they should
+        from peripoint.crack import segment_distance
+
+        away = segment_distance(p[:, :2], (0.0, 0.0105, 0.012, 0.0105)) > delta + 0.5 * h
+        complete_pd &= away
+        fpm_rows &= away
+    assert fpm_rows.sum() > 200 and complete_pd.sum() > 10
+    eps = 1e-4
+    scale = 65e9 * eps / h
+    grad = eps * np.array([[1.0, 0.4, -0.2], [0.4, -0.3, 0.1], [-0.2, 0.1, 0.5]])
+    fields = {"translation": np.tile([3e-5, -2e-5, 1e-5], (len(p), 1)), "affine": p @ grad.T}
+    for fname, u in fields.items():
+        f = np.linalg.norm(engine.internal_force(u), axis=1) / scale
+        assert f[complete_pd].max() < 1e-10, (name, fname, "PD", f[complete_pd].max())
+        assert f[fpm_rows].max() < 1e-10, (name, fname, "FPM", f[fpm_rows].max())
