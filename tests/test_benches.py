@@ -404,7 +404,9 @@ def test_3d_bench(tmp_path):
     f = doc["figures"]
     three, two, once = f["runs"]
     assert [r["nodes"] for r in (three, two, once)] == [8000, 4000, 8000]
-    assert all(r["steps"] == 100 and r["bond_evaluation"] == "pairs" for r in f["runs"])
+    assert all(r["steps"] == 100 for r in f["runs"])
+    # The 3D plates are too short for four pair bands (pairs::MIN_BANDS); the 2D plate is not.
+    assert [r["bond_evaluation"] for r in f["runs"]] == ["directed", "pairs", "directed"]
     # The ratios are those of the runs' figures; each run's figures are summary.json's.
     assert f["updates_per_thread_3d_over_2d"] == pytest.approx(
         three["updates_per_s_per_thread"] / two["updates_per_s_per_thread"]
