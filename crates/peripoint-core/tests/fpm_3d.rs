@@ -20,6 +20,8 @@
 // Index loops over axes and rows, as the equations are written.
 #![allow(clippy::needless_range_loop)]
 
+mod common;
+
 use peripoint_core::fpm::{
     build_clouds, derivative_rows, Clouds, WeightParams, DEFAULT_CLOUD_SIZE_3D,
 };
@@ -36,13 +38,7 @@ const PAIRS: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 
 fn grid(jitter: f64) -> NodeCloud<3> {
     let hi = std::array::from_fn(|d| (N[d] - 1) as f64 * DX);
     let (mut c, _) = regular_grid_3d([0.0; 3], hi, N, Centring::Vertex);
-    let mut s: u64 = 2024;
-    let mut rnd = || {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-    };
+    let mut rnd = common::uniform(2024);
     for i in 0..c.len() {
         for d in 0..3 {
             c.coords[d][i] += jitter * DX * rnd();

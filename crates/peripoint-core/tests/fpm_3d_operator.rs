@@ -20,6 +20,8 @@
 // Index loops over axes and components, as the equations are written.
 #![allow(clippy::needless_range_loop)]
 
+mod common;
+
 use peripoint_core::fpm::banded::BandedLu;
 use peripoint_core::fpm::{BoundaryMode, Face, FpmOperator, WeightParams, DEFAULT_CLOUD_SIZE_3D};
 use peripoint_core::geometry::{regular_grid_3d, Centring, NodeCloud, Rectangle};
@@ -46,13 +48,7 @@ fn lame() -> (f64, f64) {
 fn grid(counts: [usize; 3], h: f64, jitter: f64) -> NodeCloud<3> {
     let hi = std::array::from_fn(|d| (counts[d] - 1) as f64 * h);
     let (mut c, _) = regular_grid_3d([0.0; 3], hi, counts, Centring::Vertex);
-    let mut s: u64 = 7;
-    let mut rnd = || {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-    };
+    let mut rnd = common::uniform(7);
     for i in 0..c.len() {
         for d in 0..3 {
             let x = c.coords[d][i];
@@ -121,13 +117,7 @@ struct QuadraticField {
 
 impl QuadraticField {
     fn random(seed: u64, centre: [f64; 3], l: f64) -> Self {
-        let mut s = seed;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        };
+        let mut rnd = common::uniform(seed);
         let a = std::array::from_fn(|_| rnd());
         let b = std::array::from_fn(|_| std::array::from_fn(|_| rnd()));
         let mut hess = [[[0.0; 3]; 3]; 3];
