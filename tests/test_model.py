@@ -92,6 +92,7 @@ def test_the_engine_takes_named_setups_and_names_a_value_it_cannot_use(coarse):
         no_fail=np.zeros(grid.nodes, dtype=bool),
         breaking=True,
         bonds_past_horizon=True,
+        surface_correction=None,
     )
 
     def body(**setups):
@@ -224,6 +225,43 @@ def test_without_the_bonds_past_the_horizon_the_families_stop_at_delta():
     assert np.any(np.abs(r - 1.5e-3) < 1e-12)
     assert to_delta.bonds == int((r <= 1.5e-3 * (1 + 1e-9)).sum())
     assert full.bonds == int((r < 1.75e-3).sum()) > to_delta.bonds
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_surface_correction_gives_deep_nodes_the_classical_energy_of_uniaxial_strain(dim):
+    """discretization.surface_correction = "energy" aims each node at the classical energy
+    density of a uniaxial strain, M eps^2 / 2 with M = 9E/8 in 2D plane stress (nu = 1/3) and
+    6E/5 in 3D (nu = 1/4): a node whose partners' families are complete too (two family radii,
+    3.5 dx each, from every edge) stores it to the O(eps) = 1e-7 of the exact stretch, while
+    the uncorrected lattice sum is off by per cents (3D: 1.0703). A wrong M (the other
+    dimension's, or E alone) misses by 6 % or more. Near an edge the uncorrected node is the
+    softer, and the correction lifts it."""
+    from peripoint.case import validate
+
+    dx, n = 0.5e-3, 16
+    geometry = {"x": [0.0, n * dx], "y": [0.0, n * dx]}
+    if dim == 3:
+        geometry["z"] = [0.0, n * dx]
+    case = {
+        "geometry": geometry,
+        "material": {"E": 65e9, "density": 2235.0, "G0": 204.0},
+        "time": {"dt": 1e-9, "steps": 1},
+    }
+    ratios = {}
+    for corr in ("none", "energy"):
+        disc = {"spacing": dx, "horizon": 3 * dx, "surface_correction": corr}
+        engine, grid, _ = build_engine(validate({**case, "discretization": disc}))
+        x, eps = grid.positions, 1e-7
+        u = np.zeros_like(x)
+        u[:, 0] = eps * x[:, 0]
+        modulus = 1.2 * 65e9 if dim == 3 else 1.125 * 65e9
+        ratios[corr] = engine.strain_energy_density(u) / (0.5 * modulus * eps**2)
+    depth = np.minimum(x, n * dx - x).min(axis=1)
+    deep, edge = depth > 7.25 * dx, depth < dx
+    assert deep.sum() == 2**dim
+    assert np.abs(ratios["energy"][deep] - 1).max() < 1e-6
+    assert np.abs(ratios["none"][deep] - 1).min() > 0.01
+    assert np.all(ratios["energy"][edge] > ratios["none"][edge])
 
 
 def test_3d_constants_are_the_closed_forms():

@@ -449,6 +449,13 @@ class DiscretizationSection(_Table):
         "(Ha & Bobaru 2010); false: none longer than delta, the bond set of LAMMPS PERI (whose "
         "neighbour list stops at its cut-off delta), for side-by-side comparisons",
     )
+    surface_correction: Literal["none", "energy"] = Key(
+        "none",
+        "",
+        "PD surface correction: 'energy' scales each bond so that every node's energy density of "
+        "a uniaxial strain along each axis approaches the classical one, which the nodes near a "
+        "free surface lack (Madenci & Oterkus 2014, sec. 4.3); the critical stretch is kept",
+    )
 
     @model_validator(mode="after")
     def _one_grid_and_horizon(self):

@@ -70,6 +70,7 @@ class PdInput:
     no_fail: np.ndarray  # bool per node: its bonds never break
     breaking: bool  # False: no bond ever breaks
     bonds_past_horizon: bool  # False: no bond longer than delta (LAMMPS PERI's bond set)
+    surface_correction: float | None  # M [Pa] the energy-method surface correction aims at
 
 
 @dataclass(frozen=True)
@@ -360,6 +361,14 @@ def material_constants(case: Case, horizon: float) -> tuple[float, float]:
             "and geometry.thickness"
         )
     return c, s0
+
+
+def uniaxial_strain_modulus(case: Case) -> float:
+    """M = sigma_xx / eps_xx [Pa] under a uniaxial strain of the classical body that bond-based
+    PD matches: lambda + 2 mu = 6E/5 in 3D (nu = 1/4), E / (1 - nu^2) = 9E/8 in 2D plane stress
+    (nu = 1/3). The surface correction scales the bonds to it (crate surface)."""
+    youngs = case.material.E
+    return 1.2 * youngs if case.geometry.dimension == 3 else 1.125 * youngs
 
 
 def horizon_of(case: Case, grid: Grid) -> float:
@@ -769,6 +778,9 @@ def _pd_input(case: Case, grid: Grid, spacing: float, notches: list[tuple]) -> P
         no_fail=no_fail,
         breaking=case.run.breaking,
         bonds_past_horizon=case.discretization.bonds_past_horizon,
+        surface_correction=(
+            uniaxial_strain_modulus(case) if case.discretization.surface_correction == "energy" else None
+        ),
     )
 
 

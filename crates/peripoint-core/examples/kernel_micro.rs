@@ -31,6 +31,7 @@ fn main() {
         breaking: true,
         pd_nodes: None,
         active: None,
+        surface: None,
     };
     let t = Instant::now();
     let (mut store, x) = BondStore::build(&cloud, &families, &spec).unwrap();

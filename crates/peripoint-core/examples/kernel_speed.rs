@@ -39,6 +39,7 @@ fn main() {
             no_fail,
             breaking: true,
             bonds_past_horizon: true,
+            surface_correction: None,
         }),
         fpm: None,
         fpm_nodes: vec![],

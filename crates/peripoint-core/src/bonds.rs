@@ -26,6 +26,7 @@ use crate::neighbours::Families;
 use crate::stencil::{
     align_lanes, break_length2, slot_table, SlotTable, Stencils, TableIndex, GENERAL,
 };
+use crate::surface::bond_factor;
 use rayon::prelude::*;
 
 /// Vector width of the kernel (8 doubles = one AVX-512 register, two AVX2 registers).
@@ -66,6 +67,9 @@ pub struct BondSpec<'a, const D: usize> {
     /// only these start as PD; the others are FPM nodes whose lanes stay silent until
     /// `activate` turns them into PD nodes. None: every node with a family is PD.
     pub active: Option<&'a [bool]>,
+    /// Surface correction: per node and axis the factors of `crate::surface::node_factors`,
+    /// which scale each bond's weight by `crate::surface::bond_factor`. None: no correction.
+    pub surface: Option<&'a [[f64; D]]>,
 }
 
 /// A flag any thread may raise while the others read nothing of it (`Clone` copies its value).
@@ -919,7 +923,11 @@ impl SliceBonds {
                     ));
                 }
                 let beta = partial_volume(len, spec.horizon, spec.spacing);
-                let w = spec.law.micromodulus() * beta * cloud.volumes[ju];
+                let mut w = spec.law.micromodulus() * beta * cloud.volumes[ju];
+                if let Some(g) = spec.surface {
+                    let bond: [f64; D] = std::array::from_fn(|d| xj[d] - xi[d]);
+                    w *= bond_factor(&g[i], &g[ju], &bond);
+                }
                 let e = k * LANES + l;
                 entries.partner[e] = j;
                 entries.inv_length[e] = 1.0 / len;

@@ -5,6 +5,7 @@
 //! - `neighbours`: cell-list neighbour search (CSR families);
 //! - `material`: bond-based material constants and bond energy (PMB);
 //! - `bonds`: the SELL-C bond store (partial volumes, notches, no-fail, breaking state);
+//! - `surface`: the surface correction of the bond weights (energy method);
 //! - `stencil`: the compact slices of regular grid rows (contiguous partner loads);
 //! - `pd`: the bond force kernel;
 //! - `simd`: the 8 lanes of a slice as one vector value (AVX-512, AVX2 or portable);
@@ -34,6 +35,7 @@ pub mod simd;
 pub mod simulation;
 pub mod stencil;
 pub mod step;
+pub mod surface;
 pub mod switching;
 
 pub use error::{PeriError, Result};

@@ -51,6 +51,11 @@ pub struct PdModel<const D: usize> {
     /// partial-volume rule (Ha & Bobaru 2010); false: no bond longer than delta, as LAMMPS
     /// PERI's neighbour list has (the bonds within dx/2 inside delta keep their weights).
     pub bonds_past_horizon: bool,
+    /// Surface correction (`crate::surface`, the energy method): Some(M) scales the bonds so
+    /// that each node's PD energy density of a uniaxial strain along each axis approaches the
+    /// classical M eps^2 / 2, M [Pa] the uniaxial-strain modulus lambda + 2 mu of the body
+    /// (9E/8 in 2D plane stress with nu = 1/3, 6E/5 in 3D with nu = 1/4). None: no correction.
+    pub surface_correction: Option<f64>,
 }
 
 /// The Finite Point Method part of a body (linear elasticity in D = 2 or 3 dimensions; Oñate,
@@ -590,6 +595,7 @@ mod tests {
                 no_fail: vec![false; n],
                 breaking: false,
                 bonds_past_horizon: true,
+                surface_correction: None,
             }),
             fpm: None,
             fpm_nodes: vec![],

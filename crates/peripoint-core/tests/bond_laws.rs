@@ -64,6 +64,7 @@ fn split(material: PdMaterial) -> Split {
             no_fail: vec![false; n],
             breaking: true,
             bonds_past_horizon: true,
+            surface_correction: None,
         }),
         fpm: None,
         fpm_nodes: vec![],

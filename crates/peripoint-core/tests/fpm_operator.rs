@@ -638,6 +638,7 @@ fn a_coupled_body_has_no_ghost_forces() {
             no_fail: vec![false; n],
             breaking: false,
             bonds_past_horizon: true,
+            surface_correction: None,
         }),
         fpm: Some(FpmModel {
             elastic: Elasticity::isotropic_2d(E, NU, Plane::Stress),

@@ -319,6 +319,7 @@ fn engine<const D: usize>(spec: &Spec<D>) -> Engine<D> {
         breaking: spec.breaking,
         pd_nodes: spec.pd_nodes,
         active: spec.active,
+        surface: None,
     };
     let (store, x) = BondStore::build(spec.cloud, &families, &bs).unwrap();
     Engine { store, x }

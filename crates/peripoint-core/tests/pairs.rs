@@ -51,6 +51,7 @@ fn flying_plate(threads: usize, (nx, ny): (usize, usize)) -> Simulation<2> {
             no_fail: vec![false; n],
             breaking: true,
             bonds_past_horizon: true,
+            surface_correction: None,
         }),
         fpm: None,
         fpm_nodes: vec![],

@@ -33,6 +33,7 @@ fn setup(cloud: NodeCloud<2>, dx: f64, delta: f64) -> BodySetup<2> {
             no_fail: vec![false; n],
             breaking: false,
             bonds_past_horizon: true,
+            surface_correction: None,
         }),
         fpm: None,
         fpm_nodes: vec![],

@@ -13,9 +13,20 @@ const G0: f64 = 204.0;
 
 /// A cube of n^3 nodes at spacing dx, delta = 3 dx, PMB 3D, no loads.
 fn cube(n: usize, dx: f64) -> (Simulation<3>, NodeCloud<3>) {
-    let side = n as f64 * dx;
-    let (cloud, _) = regular_grid_3d([0.0; 3], [side; 3], [n; 3], Centring::Cell);
-    let delta = 3.0 * dx;
+    block([n; 3], dx, 3.0, None)
+}
+
+/// A box of nodes[0] x nodes[1] x nodes[2] cells of side dx, delta = m dx, PMB 3D, no loads;
+/// `surface_correction` as `PdModel`'s.
+fn block(
+    nodes: [usize; 3],
+    dx: f64,
+    m: f64,
+    surface_correction: Option<f64>,
+) -> (Simulation<3>, NodeCloud<3>) {
+    let side = nodes.map(|k| k as f64 * dx);
+    let (cloud, _) = regular_grid_3d([0.0; 3], side, nodes, Centring::Cell);
+    let delta = m * dx;
     let setup = BodySetup {
         cloud: cloud.clone(),
         density: 2235.0,
@@ -27,6 +38,7 @@ fn cube(n: usize, dx: f64) -> (Simulation<3>, NodeCloud<3>) {
             no_fail: vec![false; cloud.len()],
             breaking: true,
             bonds_past_horizon: true,
+            surface_correction,
         }),
         fpm: None,
         fpm_nodes: vec![],
@@ -96,6 +108,95 @@ fn uniform_strain_stores_the_energy_of_linear_elasticity() {
                 (ratio - want).abs() < 5e-4,
                 "{name}: W_PD/W_theory = {ratio} at node {i}, expected {want}"
             );
+        }
+    }
+}
+
+/// W_PD / W_classical at every node under the uniaxial strain eps along `axis` (classical:
+/// M eps^2 / 2 with M = lambda + 2 mu = 6E/5).
+fn uniaxial_energy_ratios(sim: &mut Simulation<3>, cloud: &NodeCloud<3>, axis: usize) -> Vec<f64> {
+    let eps = 1e-7;
+    let u: [Vec<f64>; 3] = std::array::from_fn(|d| {
+        let k = if d == axis { eps } else { 0.0 };
+        cloud.coords[d].iter().map(|v| k * v).collect()
+    });
+    let w = sim.strain_energy_density(&u).unwrap();
+    w.iter().map(|w| w / (0.5 * 1.2 * E * eps * eps)).collect()
+}
+
+#[test]
+fn the_surface_correction_gives_the_bulk_exactly_the_classical_energy_of_uniaxial_strain() {
+    // Inside a body every node has the same factor g = M eps^2 / (2 W_PD) along each axis
+    // (crate surface), so a node whose partners' families are complete as well (7 dx, two
+    // family radii, from every face) gets G = g on every bond and stores exactly M eps^2 / 2.
+    // The engine's stretch is the exact one, off the linearised stretch of the factors by
+    // O(eps) = 1e-7 relative: every such node within 1e-6. Uncorrected the lattice sum gives
+    // 1.0703 (`uniform_strain_stores_the_energy_of_linear_elasticity`).
+    let (n, dx) = (16, 0.5e-3);
+    let (mut sim, cloud) = block([n; 3], dx, 3.0, Some(1.2 * E));
+    let x = &cloud.coords;
+    let side = n as f64 * dx;
+    let deep: Vec<usize> = (0..cloud.len())
+        .filter(|&i| (0..3).all(|d| x[d][i].min(side - x[d][i]) > 7.25 * dx))
+        .collect();
+    assert_eq!(deep.len(), 8);
+    for axis in 0..3 {
+        let ratio = uniaxial_energy_ratios(&mut sim, &cloud, axis);
+        for &i in &deep {
+            assert!(
+                (ratio[i] - 1.0).abs() < 1e-6,
+                "axis {axis}: W_PD / W_classical = {} at node {i}",
+                ratio[i]
+            );
+        }
+    }
+}
+
+#[test]
+fn the_surface_correction_of_a_plate_four_nodes_thick_is_the_energy_methods() {
+    // The benchmark's 3D plate has 4 nodes through its thickness and delta = 4 dx: no node has
+    // a complete family. Under a uniaxial strain the PD energy density of a node away from the
+    // plate's edges (two family radii, 9 dx) depends only on its layer. The quoted ratios to
+    // the classical M eps^2 / 2 are a lattice sum written apart from the engine (numpy over the
+    // same bonds: linear partial volumes, the continuum value pi delta^4 / 5 of sum w n_a^4 |xi|
+    // per unit c, the energy method's factors with the mean rule and the ellipsoid; crate
+    // surface). In-plane the faces hold 0.672 of the classical energy and the inner layers
+    // 0.887; corrected, 0.990 and 1.120 (the bonds between layers take the mean of a face
+    // factor 1/0.672 and an inner one 1/0.887, which overshoots inside): the plate's in-plane
+    // stiffness goes from 0.78 to 1.055 of the classical one. Through the thickness the four
+    // layers are too few for the method: 0.444 and 0.214 become 0.882 and 0.428. The quotes
+    // have six digits (5e-7) and the engine's exact stretch is off the linear one by O(eps) =
+    // 1e-7: within 2e-6. The geometric mean in place of the mean (0.984, 1.114) or the node's
+    // own factor on its bonds (1 on every layer) fail.
+    let (nodes, dx, m) = ([24, 24, 4], 0.5e-3, 4.0);
+    let (mut plain, cloud) = block(nodes, dx, m, None);
+    let (mut corrected, _) = block(nodes, dx, m, Some(1.2 * E));
+    let x = &cloud.coords;
+    let away_from_edges: Vec<usize> = (0..cloud.len())
+        .filter(|&i| (0..2).all(|d| x[d][i].min(24.0 * dx - x[d][i]) > 9.0 * dx))
+        .collect();
+    assert_eq!(away_from_edges.len(), 6 * 6 * 4);
+    // Per axis, (face, inner layer): uncorrected, corrected.
+    let lattice = [
+        ([0.672191, 0.887418], [0.989586, 1.119886]),
+        ([0.672191, 0.887418], [0.989586, 1.119886]),
+        ([0.443582, 0.214316], [0.881526, 0.428287]),
+    ];
+    for (axis, (want_plain, want_corrected)) in lattice.iter().enumerate() {
+        let before = uniaxial_energy_ratios(&mut plain, &cloud, axis);
+        let after = uniaxial_energy_ratios(&mut corrected, &cloud, axis);
+        for &i in &away_from_edges {
+            let layer = (x[2][i] / dx) as usize;
+            let inner = usize::from(layer == 1 || layer == 2);
+            for (got, want, what) in [
+                (before[i], want_plain[inner], "uncorrected"),
+                (after[i], want_corrected[inner], "corrected"),
+            ] {
+                assert!(
+                    (got - want).abs() < 2e-6,
+                    "axis {axis}, layer {layer}: {what} {got}, lattice sum {want}"
+                );
+            }
         }
     }
 }

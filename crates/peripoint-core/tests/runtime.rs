@@ -392,6 +392,7 @@ fn breaking_plate(threads: usize) -> Simulation<2> {
             no_fail: vec![false; n],
             breaking: true,
             bonds_past_horizon: true,
+            surface_correction: None,
         }),
         fpm: None,
         fpm_nodes: vec![],
@@ -448,6 +449,7 @@ fn switching_plate(threads: usize) -> Simulation<2> {
             no_fail: vec![false; n],
             breaking: true,
             bonds_past_horizon: true,
+            surface_correction: None,
         }),
         fpm: Some(FpmModel {
             elastic: Elasticity::isotropic_2d(65e9, 1.0 / 3.0, Plane::Stress),

@@ -39,6 +39,7 @@ fn store(breaking: bool, active: Option<&[bool]>) -> (BondStore, [Vec<f64>; 2]) 
         breaking,
         pd_nodes: None,
         active,
+        surface: None,
     };
     BondStore::build(&cloud, &families, &spec).unwrap()
 }

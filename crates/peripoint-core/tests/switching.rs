@@ -168,6 +168,7 @@ fn store(cloud: &NodeCloud<2>, cuts: &[Box<dyn CrackSurface<2>>]) -> (BondStore,
         breaking: true,
         pd_nodes: None,
         active: Some(&active),
+        surface: None,
     };
     BondStore::build(cloud, &find_families(cloud, HORIZON + 0.5 * DX), &spec).unwrap()
 }
@@ -623,6 +624,7 @@ fn coupled(strain: f64, check_every: u64, buffer: f64, threads: usize) -> Simula
             no_fail: vec![false; n],
             breaking: true,
             bonds_past_horizon: true,
+            surface_correction: None,
         }),
         fpm: Some(FpmModel {
             elastic: Elasticity::isotropic_2d(65e9, 1.0 / 3.0, Plane::Stress),

@@ -240,6 +240,8 @@ struct PdInput<'py> {
     breaking: bool,
     /// False: no bond longer than the horizon (LAMMPS PERI's bond set).
     bonds_past_horizon: bool,
+    /// The uniaxial-strain modulus M [Pa] the surface correction aims at; None: no correction.
+    surface_correction: Option<f64>,
 }
 
 impl PdInput<'_> {
@@ -275,6 +277,7 @@ impl PdInput<'_> {
             no_fail: self.no_fail.as_array().to_vec(),
             breaking: self.breaking,
             bonds_past_horizon: self.bonds_past_horizon,
+            surface_correction: self.surface_correction,
         })
     }
 }

@@ -19,6 +19,7 @@ use crate::material::PdMaterial;
 use crate::neighbours::find_families;
 use crate::pairs::PairSchedule;
 use crate::runtime::Executor;
+use crate::surface;
 use crate::switching::Switching;
 
 impl<const D: usize> Simulation<D> {
@@ -339,6 +340,18 @@ fn build_pd<const D: usize>(
     // A horizon longer than the spacing: the case schema and the engine builder in Python
     // (`discretization.horizon`) have checked it.
     debug_assert!(pd.spacing > 0.0 && pd.spacing < pd.horizon && pd.horizon.is_finite());
+    // Without the bonds past the horizon, the families stop at delta (a hair over it, so that
+    // the grid neighbours at exactly delta stay in, as in LAMMPS PERI with its cut-off at delta).
+    let reach = if pd.bonds_past_horizon {
+        pd.horizon + 0.5 * pd.spacing
+    } else {
+        pd.horizon * (1.0 + 1e-9)
+    };
+    let families = find_families(cloud, reach);
+    let surface = pd.surface_correction.map(|modulus| {
+        let c = pd.material.micromodulus();
+        surface::node_factors(cloud, &families, c, pd.horizon, pd.spacing, modulus)
+    });
     let spec = BondSpec {
         law: pd.material,
         horizon: pd.horizon,
@@ -348,15 +361,8 @@ fn build_pd<const D: usize>(
         breaking: pd.breaking,
         pd_nodes,
         active,
+        surface: surface.as_deref(),
     };
-    // Without the bonds past the horizon, the families stop at delta (a hair over it, so that
-    // the grid neighbours at exactly delta stay in, as in LAMMPS PERI with its cut-off at delta).
-    let reach = if pd.bonds_past_horizon {
-        pd.horizon + 0.5 * pd.spacing
-    } else {
-        pd.horizon * (1.0 + 1e-9)
-    };
-    let families = find_families(cloud, reach);
     let (bonds, x) = BondStore::build(cloud, &families, &spec)?;
     Ok((bonds, pd.material, x))
 }
