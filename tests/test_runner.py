@@ -60,6 +60,42 @@ def test_coarse_benchmark_branches_like_the_reference(coarse_run):
     assert abs(tips[0][0] - tips[1][0]) <= SPACING + 1e-12
 
 
+def test_the_3d_plate_branches_into_mirrored_arms_at_reduced_size(coarse_run, tmp_path):
+    """The benchmark plate as a 3D body at the coarse run's dx = 1 mm and delta = 3 mm, 3 mm
+    (three nodes) thick (12,000 nodes; the 64,000-node plate is the example and the bench).
+    The load and the notch are symmetric about the notch line, so the crack must branch on it
+    into two arms mirrored about it (within one spacing, the resolution of node positions), and
+    the tip cannot outrun the Rayleigh wave: from initiation to branching its mean speed stays
+    below c_R = 0.9194 c_s = 3135 m/s (nu = 1/4, c_s = sqrt(E / (2 (1 + nu) rho))). Measured:
+    74.5 mm at 25.5 us, tips (99.5, 28.5) and (99.5, 11.5) mm, against 69.5 mm at 27.0 us in 2D
+    at the same dx and delta (the third dimension's shift depends on the layers and m; at 64,000
+    nodes it is +3.0 mm, -1.8 us: docs/benchmarks.md)."""
+    case = load_case(
+        EXAMPLES / "ha_bobaru_2010_3d_coarse.toml",
+        **{
+            "geometry.z": [0.0, 0.003],
+            "discretization.spacing": 1e-3,
+            "discretization.horizon": 3e-3,
+            "time.dt": 50e-9,
+            "output.vtu": False,
+            "output.damage_png": False,
+        },
+    )
+    s3, s2 = peripoint.run(case, tmp_path / "3d", progress=False), coarse_run[1]
+    print(
+        f"3D: branching {s3['branching_x_m']} m at {s3['branching_time_s']} s, tips {s3['tips_final']}; "
+        f"2D: {s2['branching_x_m']} m at {s2['branching_time_s']} s"
+    )
+    assert abs(s3["branching_y_m"] - 0.020) <= SPACING / 2 + 1e-9
+    tips = sorted(s3["tips_final"], key=lambda t: -t[1])
+    assert len(tips) == 2
+    assert abs((tips[0][1] - 0.02) + (tips[1][1] - 0.02)) <= SPACING + 1e-12
+    assert abs(tips[0][0] - tips[1][0]) <= SPACING + 1e-12
+    c_rayleigh = 0.9194 * math.sqrt(65e9 / (2 * 1.25 * 2235.0))
+    speed = (s3["branching_x_m"] - 0.05) / (s3["branching_time_s"] - s3["initiation_time_s"])
+    assert 0 < speed < c_rayleigh, speed
+
+
 def _tips_from_frames(out, name, notch_tip_x=0.05):
     """(time, x) of the crack tip in every VTU frame, found here from the damage field alone:
     the farthest node along x with damage above the threshold that lies more than one spacing
