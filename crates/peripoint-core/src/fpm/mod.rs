@@ -3,10 +3,14 @@
 //! - `clouds`: which nodes each star node fits over (nearest visible nodes);
 //! - `wls`: the quadratic least-squares fit and its derivative rows at the star;
 //! - `operator`: the assembled sparse Navier operator with the stabilised boundary rows;
+//! - `banded`: the banded LU of its traction conditions; `gmres` and `ilut`, restarted GMRES
+//!   and its ILUT preconditioner for sparse systems;
 //! - `row_slices`: its dynamic rows in the SELL-8 layout of the time loop.
 
 pub mod banded;
 pub mod clouds;
+pub mod gmres;
+pub mod ilut;
 pub mod operator;
 pub mod row_slices;
 pub mod wls;
