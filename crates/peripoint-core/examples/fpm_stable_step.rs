@@ -88,7 +88,7 @@ fn main() {
 
     for _ in 0..3 {
         let t = Instant::now();
-        let lambda = pool.install(|| op.spectral_radius(RHO, n, &fixed));
+        let lambda = pool.install(|| op.spectral_radius(RHO, n, &fixed).unwrap());
         println!(
             "spectral_radius {lambda:.10e} (dt = {:.4} ns) in {:.3} s",
             2e9 / lambda.sqrt(),
@@ -97,7 +97,7 @@ fn main() {
     }
     for params in std::iter::once(KrylovParams::default()).chain(extra) {
         let t = Instant::now();
-        let e = pool.install(|| op.spectral_estimate(RHO, n, &fixed, params));
+        let e = pool.install(|| op.spectral_estimate(RHO, n, &fixed, params).unwrap());
         println!(
             "dim {} restarts {}: {:.10e}, {} cycles, {} products, converged {}, residual {:.2e}, \
              in {:.3} s",
@@ -121,7 +121,7 @@ fn main() {
         for _ in 0..400 {
             let size = x.iter().map(|v| v * v).sum::<f64>().sqrt();
             x.iter_mut().for_each(|v| *v /= size);
-            a.apply(&x, &mut y);
+            a.apply(&x, &mut y).unwrap();
             lambda = y.iter().map(|v| v * v).sum::<f64>().sqrt();
             std::mem::swap(&mut x, &mut y);
         }

@@ -5,7 +5,7 @@
 use crate::bonds::BondStore;
 use crate::bonds::LANES;
 use crate::error::{PeriError, Result};
-use crate::fpm::{BoundaryMode, Face, FpmOperator, WeightParams};
+use crate::fpm::{BoundaryMode, Face, FpmOperator, TractionSolver, WeightParams};
 use crate::geometry::{CrackSurface, NodeCloud};
 use crate::loads::{BodyLoad, Motion, Prescribed};
 use crate::material::{Elasticity, PdMaterial};
@@ -509,6 +509,23 @@ impl<const D: usize> Simulation<D> {
             .copied()
             .zip(self.exec.phase_seconds)
             .collect()
+    }
+    /// The traction solves of the massless FPM boundary nodes in the time loop so far, with
+    /// their iterations (`fpm::block_solver`).
+    pub fn traction_solves(&self) -> crate::fpm::SolveCounts {
+        self.exec.traction_solves
+    }
+    /// How the FPM traction conditions are solved (None without any).
+    pub fn traction_solver(&self) -> Option<TractionSolver> {
+        self.body.fpm.as_ref().and_then(|op| op.traction_solver())
+    }
+    /// Solve the FPM traction conditions by `method` from now on instead of the one their band
+    /// chose (`FpmOperator::set_traction_solver`): for comparing the two.
+    pub fn set_traction_solver(&mut self, method: TractionSolver) -> Result<()> {
+        match &mut self.body.fpm {
+            Some(op) => op.set_traction_solver(method),
+            None => Ok(()),
+        }
     }
     /// Where the setup's time went: (part, seconds), in the order `Simulation::new` ran them.
     pub fn setup_seconds(&self) -> &[(&'static str, f64)] {

@@ -290,7 +290,8 @@ fn the_rows_are_exact_for_quadratic_fields() {
             for &dof in &massless {
                 v[dof % 3][dof / 3] = 0.0;
             }
-            op.enforce_tractions(&mut v, 1.0, &mut Vec::new(), &mut Vec::new());
+            op.enforce_tractions(&mut v, 1.0, &mut Vec::new(), &mut Vec::new())
+                .unwrap();
             for &dof in &massless {
                 let (i, comp) = (dof / 3, dof % 3);
                 assert!(
@@ -453,7 +454,8 @@ impl<'a> Explicit<'a> {
 
     fn forces(&mut self, t: f64) {
         let op = self.op;
-        op.enforce_tractions(&mut self.u, t, &mut self.rhs, &mut self.work);
+        op.enforce_tractions(&mut self.u, t, &mut self.rhs, &mut self.work)
+            .unwrap();
         op.apply(&self.u, &mut self.a);
         for d in 0..self.free.len() {
             self.a[d % 3][d / 3] = if self.free[d] {
@@ -486,7 +488,7 @@ impl<'a> Explicit<'a> {
 
 /// Largest eigenvalue modulus of M^-1 K: the stable step 2 / sqrt(lambda).
 fn stable_step(op: &FpmOperator<3>, n: usize, fixed: &[[bool; 3]]) -> f64 {
-    let lambda = op.spectral_radius(RHO, n, fixed);
+    let lambda = op.spectral_radius(RHO, n, fixed).unwrap();
     let bound = op.spectral_bound(RHO, n, fixed);
     assert!(
         bound >= lambda * (1.0 - 1e-6),

@@ -430,7 +430,8 @@ fn boundary_rows_are_the_traction_terms_of_an_affine_field() {
         v[1][i as usize] = -1.0;
     }
     let (mut rhs, mut work) = (Vec::new(), Vec::new());
-    op.enforce_tractions(&mut v, 0.0, &mut rhs, &mut work);
+    op.enforce_tractions(&mut v, 0.0, &mut rhs, &mut work)
+        .unwrap();
     let scale = g.iter().fold(0.0f64, |m, x| m.max(x.abs())) * H;
     for &i in &op.massless {
         for d in 0..2 {
@@ -528,7 +529,7 @@ fn the_stable_step_comes_from_the_operator_spectrum() {
         &fixed,
     )
     .unwrap();
-    let lambda = op.spectral_radius(RHO, n, &fixed);
+    let lambda = op.spectral_radius(RHO, n, &fixed).unwrap();
     assert!(lambda > 0.0);
     // The symbol of the star at the centre (stars are the nodes in order).
     let sym = symbol_radius(&op, &c, (m / 2) * m + m / 2);
@@ -769,7 +770,7 @@ fn dense_operator(op: &FpmOperator<2>, n: usize, fixed: &[[bool; 2]]) -> nalgebr
     let (mut x, mut y) = (vec![0.0; m], vec![0.0; m]);
     for j in 0..m {
         x[j] = 1.0;
-        a.apply(&x, &mut y);
+        a.apply(&x, &mut y).unwrap();
         x[j] = 0.0;
         matrix.column_mut(j).copy_from_slice(&y);
     }
@@ -787,7 +788,7 @@ fn power_iteration(op: &FpmOperator<2>, n: usize, fixed: &[[bool; 2]], iteration
     for _ in 0..iterations {
         let size = norm(&x);
         x.iter_mut().for_each(|a| *a /= size);
-        a.apply(&x, &mut y);
+        a.apply(&x, &mut y).unwrap();
         lambda = norm(&y);
         std::mem::swap(&mut x, &mut y);
     }
@@ -846,8 +847,10 @@ fn the_krylov_spectral_radius_is_the_largest_eigenvalue_modulus() {
             .max_by(|a, b| a.norm().total_cmp(&b.norm()))
             .unwrap();
         let dense = top.norm();
-        let estimate = op.spectral_estimate(RHO, n, &fixed, KrylovParams::default());
-        let krylov = op.spectral_radius(RHO, n, &fixed);
+        let estimate = op
+            .spectral_estimate(RHO, n, &fixed, KrylovParams::default())
+            .unwrap();
+        let krylov = op.spectral_radius(RHO, n, &fixed).unwrap();
         assert_eq!(krylov, estimate.lambda);
         let power = power_iteration(&op, n, &fixed, 400);
         println!(
@@ -912,7 +915,7 @@ fn the_spectral_radius_does_not_depend_on_the_thread_count() {
                 .num_threads(k)
                 .build()
                 .unwrap()
-                .install(|| op.spectral_estimate(RHO, n, &fixed, params))
+                .install(|| op.spectral_estimate(RHO, n, &fixed, params).unwrap())
         })
         .collect();
     assert!(op.explicit_operator(RHO, n, &fixed).dofs().len() > 3 * 4096);
@@ -1062,7 +1065,7 @@ fn the_spectral_bound_bounds_the_spectrum_from_above() {
             .complex_eigenvalues()
             .iter()
             .fold(0.0f64, |m, z| m.max(z.norm()));
-        let krylov = op.spectral_radius(RHO, n, &fixed);
+        let krylov = op.spectral_radius(RHO, n, &fixed).unwrap();
         let bound = op.spectral_bound(RHO, n, &fixed);
         println!(
             "{name}: bound / dense {:.4}, Krylov / dense - 1 {:.1e}",

@@ -87,6 +87,21 @@ fn rcm(n: usize, entries: &[(usize, usize, f64)]) -> Vec<usize> {
     order
 }
 
+/// The band of the n x n matrix of `entries` (the widest distance of an entry from the
+/// diagonal, either side) in the reverse Cuthill-McKee order that `BandedLu::factor` takes:
+/// what its factorisation and solves cost follows from it.
+pub fn band_after_rcm(n: usize, entries: &[(usize, usize, f64)]) -> usize {
+    let mut new_of = vec![0; n];
+    for (p, o) in rcm(n, entries).into_iter().enumerate() {
+        new_of[o] = p;
+    }
+    entries
+        .iter()
+        .map(|&(i, j, _)| new_of[i].abs_diff(new_of[j]))
+        .max()
+        .unwrap_or(0)
+}
+
 impl BandedLu {
     /// Factor the n x n matrix given by (row, col, value) entries (duplicates add up); None if
     /// it is singular.

@@ -3,11 +3,12 @@
 //! - `clouds`: which nodes each star node fits over (nearest visible nodes);
 //! - `wls`: the quadratic least-squares fit and its derivative rows at the star;
 //! - `operator`: the assembled sparse Navier operator with the stabilised boundary rows;
-//! - `banded`: the banded LU of its traction conditions; `gmres` and `ilut`, restarted GMRES
-//!   and its ILUT preconditioner for sparse systems;
+//! - `block_solver`: the solve of its traction conditions, by `banded` LU or by `gmres`
+//!   preconditioned with `ilut`;
 //! - `row_slices`: its dynamic rows in the SELL-8 layout of the time loop.
 
 pub mod banded;
+pub mod block_solver;
 pub mod clouds;
 pub mod gmres;
 pub mod ilut;
@@ -15,6 +16,7 @@ pub mod operator;
 pub mod row_slices;
 pub mod wls;
 
+pub use block_solver::{SolveCounts, TractionSolver};
 pub use clouds::DEFAULT_CLOUD_SIZE_3D;
 pub use clouds::{build_clouds, Clouds};
 pub use operator::{BoundaryMode, Face, FpmOperator};

@@ -6,8 +6,9 @@
 //! one of two boundary treatments:
 //! - `Collocation` (default): the traction condition itself, (D S u) n = t, with the boundary
 //!   node massless (at an edge or corner each component from the face most normal to it), so
-//!   its displacement follows from the interior at every step (a banded solve of the boundary
-//!   block, `BandedLu`). The explicit scheme is then stable: the eigenvalues of the reduced
+//!   its displacement follows from the interior at every step (a solve of the boundary block,
+//!   `block_solver`: a banded LU in 2D, ILUT-preconditioned GMRES on the wide bands of 3D
+//!   bodies). The explicit scheme is then stable: the eigenvalues of the reduced
 //!   operator are real (to 1e-9 relative on the 101 x 41 plate, 13-node clouds).
 //! - `Fic`: the finite-calculus stabilised boundary equation of motion (Oñate, Perazzo & Miquel
 //!   2001; stabilisation at the Neumann boundary only, as in Boroomand et al. 2005)
@@ -20,7 +21,8 @@
 //! (dof = D node + component). One implementation serves both dimensions; only the time
 //! loop's layout of the 2D rows (`RowSlices`, SIMD over 2x2 blocks) is 2D-specific.
 
-use super::banded::BandedLu;
+use super::banded::{band_after_rcm, BandedLu};
+use super::block_solver::{BlockSolver, Iterative, TractionSolver};
 use super::clouds::{build_clouds, Clouds};
 use super::row_slices::RowSlices;
 use super::wls::{derivative_rows, Basis, DerivativeRows, Quadratic, Row, WeightParams};
@@ -107,8 +109,8 @@ struct TractionSolve<const D: usize> {
     dofs: Vec<u32>,
     /// Per boundary dof: its traction row (all columns).
     rows: Rows,
-    /// Banded LU of the boundary-boundary block.
-    lu: BandedLu,
+    /// The boundary-boundary block, ready to solve.
+    solver: BlockSolver,
     /// The face that gives each boundary dof's target traction.
     faces: Vec<usize>,
     /// The traction rows restricted to the known (non-boundary) dofs, the right-hand side.
@@ -118,7 +120,8 @@ struct TractionSolve<const D: usize> {
     target: Vec<f64>,
     amplitude_of: Vec<u8>,
     amplitudes: Vec<Amplitude>,
-    /// The dof of each unknown in the LU's order (`BandedLu::solve_in_order`).
+    /// The dof of each unknown in the banded LU's order (`BandedLu::solve_in_order`); empty
+    /// with the iterative solver.
     dof_in_order: Vec<u32>,
 }
 
@@ -164,34 +167,52 @@ fn dot<const D: usize>(a: &[f64; D], b: &[f64; D]) -> f64 {
     s
 }
 
+/// Per dof of n nodes (D n of them), its position among `dofs`, or u32::MAX.
+fn positions<const D: usize>(n: usize, dofs: &[u32]) -> Vec<u32> {
+    let mut position = vec![u32::MAX; D * n];
+    for (p, &d) in dofs.iter().enumerate() {
+        position[d as usize] = p as u32;
+    }
+    position
+}
+
+/// The boundary-boundary block of the traction rows `rows` of the unknowns `dofs` (of n
+/// nodes), as (row, column, value) entries over the unknowns' positions.
+fn block_entries<const D: usize>(n: usize, dofs: &[u32], rows: &Rows) -> Vec<(usize, usize, f64)> {
+    let position = positions::<D>(n, dofs);
+    let mut entries = Vec::new();
+    for r in 0..dofs.len() {
+        for e in rows.ptr[r]..rows.ptr[r + 1] {
+            let p = position[rows.col[e] as usize];
+            if p != u32::MAX {
+                entries.push((r, p as usize, rows.val[e]));
+            }
+        }
+    }
+    entries
+}
+
 impl<const D: usize> TractionSolve<D> {
     /// The solve for the boundary dofs `dofs` of n nodes, each with its traction row (all
-    /// columns) and the faces that give its target; None without boundary dofs.
+    /// columns) and the faces that give its target, by `method` (by default the one for the
+    /// block's band, `TractionSolver::for_band`); None without boundary dofs.
     fn build(
         n: usize,
         dofs: Vec<u32>,
         rows: Rows,
         faces: Vec<usize>,
         all_faces: &[Face<D>],
+        method: Option<TractionSolver>,
     ) -> Result<Option<Self>> {
         if dofs.is_empty() {
             return Ok(None);
         }
         let nb = dofs.len();
-        let mut position = vec![u32::MAX; D * n];
-        for (p, &d) in dofs.iter().enumerate() {
-            position[d as usize] = p as u32;
-        }
-        let mut entries = Vec::new();
-        for r in 0..nb {
-            for e in rows.ptr[r]..rows.ptr[r + 1] {
-                let p = position[rows.col[e] as usize];
-                if p != u32::MAX {
-                    entries.push((r, p as usize, rows.val[e]));
-                }
-            }
-        }
-        let lu = BandedLu::factor(nb, &entries).ok_or_else(|| {
+        let position = positions::<D>(n, &dofs);
+        let entries = block_entries::<D>(n, &dofs, &rows);
+        let method =
+            method.unwrap_or_else(|| TractionSolver::for_band(band_after_rcm(nb, &entries)));
+        let solver = BlockSolver::new(nb, &entries, method).ok_or_else(|| {
             PeriError::input(
                 "fpm",
                 "the traction conditions of the boundary nodes are singular; check the boundary faces",
@@ -266,12 +287,15 @@ impl<const D: usize> TractionSolve<D> {
         let target = (0..nb)
             .map(|r| all_faces[faces[r]].traction[dofs[r] as usize % D])
             .collect();
-        let dof_in_order = lu.order().iter().map(|&o| dofs[o]).collect();
+        let dof_in_order = match &solver {
+            BlockSolver::Banded(lu) => lu.order().iter().map(|&o| dofs[o]).collect(),
+            BlockSolver::Iterative(_) => Vec::new(),
+        };
         Ok(Some(TractionSolve {
             known,
             dofs,
             rows,
-            lu,
+            solver,
             faces,
             target,
             amplitude_of,
@@ -297,7 +321,8 @@ impl<const D: usize> TractionSolve<D> {
     }
 
     /// The same without the dofs of `nodes` (they stop being unknowns of the traction
-    /// conditions and become known displacements).
+    /// conditions and become known displacements), by the same method: the banded LU factors
+    /// the smaller block anew, the iterative solver only builds its preconditioner.
     fn without(&self, n: usize, nodes: &[bool], all_faces: &[Face<D>]) -> Result<Option<Self>> {
         let mut dofs = Vec::new();
         let mut rows = Rows::default();
@@ -312,7 +337,87 @@ impl<const D: usize> TractionSolve<D> {
                 );
             }
         }
-        Self::build(n, dofs, rows, faces, all_faces)
+        Self::build(n, dofs, rows, faces, all_faces, Some(self.solver.method()))
+    }
+
+    /// The same by `method`.
+    fn by(&self, n: usize, method: TractionSolver, all_faces: &[Face<D>]) -> Result<Option<Self>> {
+        let (dofs, rows, faces) = (self.dofs.clone(), self.rows.clone(), self.faces.clone());
+        Self::build(n, dofs, rows, faces, all_faces, Some(method))
+    }
+
+    /// The banded LU of the block: the solver's own, or one factored now (None if singular).
+    fn banded_lu(&self, n: usize) -> Option<std::borrow::Cow<'_, BandedLu>> {
+        match &self.solver {
+            BlockSolver::Banded(lu) => Some(std::borrow::Cow::Borrowed(lu)),
+            BlockSolver::Iterative(_) => {
+                let entries = block_entries::<D>(n, &self.dofs, &self.rows);
+                BandedLu::factor(self.dofs.len(), &entries).map(std::borrow::Cow::Owned)
+            }
+        }
+    }
+
+    /// Solve the block for the right-hand side `rhs` (in the order of `dofs`), handing each
+    /// unknown's dof and value to `set`: the banded LU in its own order, the iterative solve
+    /// from the initial guess `guess(dof)` in the order of `dofs`. `work` is scratch. Returns
+    /// the iterations taken (0 for the direct solve).
+    fn solve_into(
+        &self,
+        rhs: &[f64],
+        guess: impl Fn(usize) -> f64,
+        work: &mut Vec<f64>,
+        mut set: impl FnMut(usize, f64),
+    ) -> Result<usize> {
+        let (iterations, dofs, x) = match &self.solver {
+            BlockSolver::Banded(lu) => (0, &self.dof_in_order, lu.solve_in_order(rhs, work)),
+            BlockSolver::Iterative(it) => {
+                let (iterations, x) = self.iterate(it, rhs, guess, work)?;
+                (iterations, &self.dofs, x)
+            }
+        };
+        for (&dof, &v) in dofs.iter().zip(x) {
+            set(dof as usize, v);
+        }
+        Ok(iterations)
+    }
+
+    /// `solve_into` with the solution written over `rhs`, in the order of `dofs`.
+    fn solve_in_place(
+        &self,
+        rhs: &mut [f64],
+        guess: impl Fn(usize) -> f64,
+        work: &mut Vec<f64>,
+    ) -> Result<usize> {
+        match &self.solver {
+            BlockSolver::Banded(lu) => {
+                lu.solve(rhs, work);
+                Ok(0)
+            }
+            BlockSolver::Iterative(it) => {
+                let (iterations, x) = self.iterate(it, rhs, guess, work)?;
+                rhs.copy_from_slice(x);
+                Ok(iterations)
+            }
+        }
+    }
+
+    /// The iterative solve from `guess`: its iterations, and the solution (in the order of
+    /// `dofs`) at the front of `work`.
+    fn iterate<'w>(
+        &self,
+        it: &Iterative,
+        rhs: &[f64],
+        guess: impl Fn(usize) -> f64,
+        work: &'w mut Vec<f64>,
+    ) -> Result<(usize, &'w [f64])> {
+        let nb = self.dofs.len();
+        work.resize(nb + it.work_len(), 0.0);
+        let (x, scratch) = work.split_at_mut(nb);
+        for (xi, &d) in x.iter_mut().zip(&self.dofs) {
+            *xi = guess(d as usize);
+        }
+        let outcome = it.solve(rhs, x, scratch)?;
+        Ok((outcome.iterations, &work[..nb]))
     }
 }
 
@@ -627,7 +732,7 @@ impl<const D: usize> FpmOperator<D> {
                 }
             }
         }
-        let traction = TractionSolve::build(n, bnd_dofs, bnd_rows, bnd_faces, faces)?;
+        let traction = TractionSolve::build(n, bnd_dofs, bnd_rows, bnd_faces, faces, None)?;
         Ok((traction, massless_star))
     }
 
@@ -792,39 +897,42 @@ impl<const D: usize> FpmOperator<D> {
     }
 
     /// Set the massless boundary dofs so that the collocated traction conditions hold at time
-    /// t, given every other dof in `u` (Collocation mode; a no-op otherwise).
+    /// t, given every other dof in `u` (Collocation mode; a no-op otherwise). The iterative
+    /// solve starts from the massless dofs' values in `u`.
     pub fn enforce_tractions(
         &self,
         u: &mut [Vec<f64>],
         t: f64,
         rhs: &mut Vec<f64>,
         work: &mut Vec<f64>,
-    ) {
-        if self.solve_tractions(u, t, rhs, work) {
+    ) -> Result<()> {
+        if self.solve_tractions(u, t, rhs, work)?.is_some() {
             for (dof, val) in self.massless_dofs().zip(rhs.iter()) {
                 u[dof % D][dof / D] = *val;
             }
         }
+        Ok(())
     }
 
     /// The massless dof values (in the order of `massless_dofs`) that satisfy the traction
-    /// conditions at time t given every other dof of `u`, left in `rhs`; false when there are
-    /// none (FIC mode or no faces).
+    /// conditions at time t given every other dof of `u`, left in `rhs`, and the iterations
+    /// of the solve (0 for the banded LU; the iterative one starts from the massless dofs'
+    /// values in `u`); None when there are none (FIC mode or no faces).
     pub fn solve_tractions(
         &self,
         u: &[Vec<f64>],
         t: f64,
         rhs: &mut Vec<f64>,
         work: &mut Vec<f64>,
-    ) -> bool {
+    ) -> Result<Option<usize>> {
         let Some(ts) = &self.traction else {
-            return false;
+            return Ok(None);
         };
         rhs.clear();
         rhs.resize(ts.dofs.len(), 0.0);
         self.traction_rhs(u, t, 0..ts.known.first.len(), rhs);
-        ts.lu.solve(rhs, work);
-        true
+        let guess = |dof: usize| u[dof % D][dof / D];
+        ts.solve_in_place(rhs, guess, work).map(Some)
     }
 
     /// The traction conditions' right-hand side is built in groups, one per massless node (its
@@ -880,27 +988,35 @@ impl<const D: usize> FpmOperator<D> {
     }
 
     /// Solve the traction conditions for the right-hand side `rhs` (all rows, from
-    /// `traction_rhs`) in place; `work` is scratch.
-    pub fn solve_traction_rhs(&self, rhs: &mut [f64], work: &mut Vec<f64>) {
-        if let Some(ts) = &self.traction {
-            ts.lu.solve(rhs, work);
-        }
-    }
-
-    /// `solve_traction_rhs`, handing each massless dof (D node + component) and its value to
-    /// `set` instead of writing `rhs` back (in the LU's order: no permutation back).
+    /// `traction_rhs`), handing each massless dof (D node + component) and its value to `set`
+    /// (in the solver's order: the banded LU's needs no permutation back). The iterative solve
+    /// starts from `guess(dof)`; `work` is scratch. Returns the iterations taken (0 for the
+    /// banded LU), or the error of a solve that did not converge.
     pub fn solve_traction_rhs_into(
         &self,
         rhs: &[f64],
+        guess: impl Fn(usize) -> f64,
         work: &mut Vec<f64>,
-        mut set: impl FnMut(usize, f64),
-    ) {
-        if let Some(ts) = &self.traction {
-            let x = ts.lu.solve_in_order(rhs, work);
-            for (&dof, &v) in ts.dof_in_order.iter().zip(x) {
-                set(dof as usize, v);
-            }
+        set: impl FnMut(usize, f64),
+    ) -> Result<usize> {
+        match &self.traction {
+            Some(ts) => ts.solve_into(rhs, guess, work, set),
+            None => Ok(0),
         }
+    }
+
+    /// How the traction conditions are solved (None without any).
+    pub fn traction_solver(&self) -> Option<TractionSolver> {
+        self.traction.as_ref().map(|ts| ts.solver.method())
+    }
+
+    /// Solve the traction conditions by `method` from now on, instead of the one their band
+    /// chose (`TractionSolver::for_band`): for comparing the two.
+    pub fn set_traction_solver(&mut self, method: TractionSolver) -> Result<()> {
+        if let Some(ts) = &self.traction {
+            self.traction = ts.by(self.nodes, method, &self.faces)?;
+        }
+        Ok(())
     }
 
     /// The massless dofs (D node + component), in the order `solve_tractions` returns them.
@@ -1015,24 +1131,43 @@ impl<const D: usize> FpmOperator<D> {
     /// Largest |eigenvalue| of the explicit operator M^-1 K over the free dofs with mass
     /// (`explicit_operator`), by `spectral_estimate` with the default parameters. Velocity
     /// Verlet is stable for dt <= 2 / sqrt(|lambda|_max) when the eigenvalues are real.
-    pub fn spectral_radius(&self, density: f64, nodes: usize, fixed: &[[bool; D]]) -> f64 {
-        self.spectral_estimate(density, nodes, fixed, KrylovParams::default())
-            .lambda
+    pub fn spectral_radius(&self, density: f64, nodes: usize, fixed: &[[bool; D]]) -> Result<f64> {
+        Ok(self
+            .spectral_estimate(density, nodes, fixed, KrylovParams::default())?
+            .lambda)
     }
 
     /// The largest-modulus eigenvalue of `explicit_operator` by explicitly restarted Arnoldi
     /// from its seeded start vector (`largest_eigenvalue`). The result does not depend on the
-    /// number of threads.
+    /// number of threads. An error if a product's traction solve does not converge.
     pub fn spectral_estimate(
         &self,
         density: f64,
         nodes: usize,
         fixed: &[[bool; D]],
         params: KrylovParams,
-    ) -> SpectralEstimate {
+    ) -> Result<SpectralEstimate> {
         let mut a = self.explicit_operator(density, nodes, fixed);
         let start = a.start_vector();
-        largest_eigenvalue(|x, y| a.apply(x, y), start, params)
+        let mut failed = None;
+        let estimate = largest_eigenvalue(
+            |x, y| {
+                // After a failure the products are 0: the iteration ends at once (an
+                // invariant space), and its estimate is not used.
+                if failed.is_some() {
+                    y.fill(0.0);
+                } else if let Err(e) = a.apply(x, y) {
+                    y.fill(0.0);
+                    failed = Some(e);
+                }
+            },
+            start,
+            params,
+        );
+        match failed {
+            Some(e) => Err(e),
+            None => Ok(estimate),
+        }
     }
 
     /// A rigorous upper bound of the largest |eigenvalue| of `explicit_operator` (of the exact
@@ -1083,9 +1218,10 @@ impl<const D: usize> FpmOperator<D> {
     /// of 7 to a few tens; those of 3D bodies, whose boundary nodes cover whole faces, hundreds,
     /// and there the bound would take minutes where Arnoldi takes seconds.
     pub fn bound_is_cheap(&self) -> bool {
-        self.traction
-            .as_ref()
-            .is_none_or(|ts| ts.lu.bandwidth().0.max(ts.lu.bandwidth().1) <= BOUND_MAX_BAND)
+        self.traction.as_ref().is_none_or(|ts| match &ts.solver {
+            BlockSolver::Banded(lu) => lu.bandwidth().0.max(lu.bandwidth().1) <= BOUND_MAX_BAND,
+            BlockSolver::Iterative(_) => false,
+        })
     }
 
     /// Per dof (D node + component), the bound on its displacement in `spectral_bound` for a
@@ -1104,7 +1240,12 @@ impl<const D: usize> FpmOperator<D> {
             for &d in &ts.dofs {
                 reach[d as usize] = 0.0;
             }
-            let xi = ts.lu.solution_magnitudes(&ts.free_columns(&reach));
+            // The iterative solver's block is factored here: slow on a wide band, but the
+            // bound is only taken where `bound_is_cheap`, or by tests.
+            let Some(lu) = ts.banded_lu(self.nodes) else {
+                return vec![f64::INFINITY; D * nodes];
+            };
+            let xi = lu.solution_magnitudes(&ts.free_columns(&reach));
             for (&d, xi) in ts.dofs.iter().zip(xi) {
                 reach[d as usize] = xi;
             }
@@ -1163,8 +1304,9 @@ impl<const D: usize> ExplicitOperator<'_, D> {
         &self.dofs
     }
 
-    /// y = M^-1 K x, x and y over `dofs`.
-    pub fn apply(&mut self, x: &[f64], y: &mut [f64]) {
+    /// y = M^-1 K x, x and y over `dofs`; an error if the traction solve (from a zero guess)
+    /// does not converge.
+    pub fn apply(&mut self, x: &[f64], y: &mut [f64]) -> Result<()> {
         assert!(x.len() == self.dofs.len() && y.len() == self.dofs.len());
         let u = &mut self.u;
         for (&d, &v) in self.dofs.iter().zip(x) {
@@ -1177,7 +1319,7 @@ impl<const D: usize> ExplicitOperator<'_, D> {
             self.rhs.clear();
             self.rhs
                 .extend((0..ts.dofs.len()).map(|r| -ts.rows.dot::<D>(r, u)));
-            ts.lu.solve(&mut self.rhs, &mut self.work);
+            ts.solve_in_place(&mut self.rhs, |_| 0.0, &mut self.work)?;
             for (&d, &v) in ts.dofs.iter().zip(&self.rhs) {
                 u[d as usize % D][d as usize / D] = v;
             }
@@ -1186,6 +1328,7 @@ impl<const D: usize> ExplicitOperator<'_, D> {
         for (y, &d) in y.iter_mut().zip(&self.dofs) {
             *y = self.f[d as usize % D][d as usize / D] / self.density;
         }
+        Ok(())
     }
 
     /// A start vector for the Krylov iteration: one draw of a fixed linear congruential

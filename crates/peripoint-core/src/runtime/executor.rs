@@ -45,6 +45,10 @@ const CLAIM_PARTS: usize = 2;
 struct Phase2<const D: usize> {
     scratch: Vec<f64>,
     traction_work: f64,
+    /// The iterations of the traction solve, or its error if it did not converge: phase 3
+    /// counts them, or ends the run with the error.
+    traction_iterations: Option<usize>,
+    traction_error: Option<PeriError>,
     /// The massless displacements just solved for: the next step's `massless_old`, kept here
     /// so that phase 3 swaps them in instead of reading them back.
     massless_new: Vec<[f64; D]>,
@@ -215,6 +219,8 @@ impl<const D: usize> Simulation<D> {
         let phase2 = Mutex::new(Phase2 {
             scratch: std::mem::take(&mut self.exec.traction_work),
             traction_work: 0.0,
+            traction_iterations: None,
+            traction_error: None,
             massless_new: Vec::new(),
             motion: MasslessMotion::default(),
         });
@@ -392,8 +398,14 @@ impl<const D: usize> Simulation<D> {
                                     massless: &mut p.massless_new,
                                     motion: &mut p.motion,
                                 };
-                                p.traction_work =
-                                    unsafe { s.solve_tractions(&views, rhs, &mut p.scratch, out) };
+                                match unsafe { s.solve_tractions(&views, rhs, &mut p.scratch, out) }
+                                {
+                                    Ok((work, iterations)) => {
+                                        p.traction_work = work;
+                                        p.traction_iterations = Some(iterations);
+                                    }
+                                    Err(e) => p.traction_error = Some(e),
+                                }
                             }
                         } else {
                             p.massless_new.clear();
@@ -538,7 +550,13 @@ impl<const D: usize> Simulation<D> {
                 if t == 0 {
                     // SAFETY: every other thread waits at the barrier and holds no reference.
                     let s = unsafe { &mut *sim.0 };
-                    let traction_work = phase2.lock().unwrap().traction_work;
+                    let (traction_work, traction_error) = {
+                        let mut p = phase2.lock().unwrap();
+                        if let Some(iterations) = p.traction_iterations.take() {
+                            s.exec.traction_solves.record(iterations);
+                        }
+                        (p.traction_work, p.traction_error.take())
+                    };
                     let more = step + 1 < steps;
                     if more {
                         // Nodes no item kicks drift as they are.
@@ -557,7 +575,10 @@ impl<const D: usize> Simulation<D> {
                             nodes,
                         );
                     }
-                    let switched = s.commit_switches(&mut phase2.lock().unwrap().motion);
+                    let switched = match traction_error {
+                        Some(e) => Err(e),
+                        None => s.commit_switches(&mut phase2.lock().unwrap().motion),
+                    };
                     match switched
                         .and_then(|()| s.end_step(finite.load(Ordering::Relaxed), traction_work))
                     {

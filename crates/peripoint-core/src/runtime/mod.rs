@@ -33,6 +33,8 @@ pub(crate) struct Executor<const D: usize> {
     /// the loop).
     pub(crate) traction_rhs: Vec<f64>,
     pub(crate) traction_work: Vec<f64>,
+    /// The time loop's traction solves so far (`Simulation::traction_solves`).
+    pub(crate) traction_solves: crate::fpm::SolveCounts,
     /// FPM forces and energies of a coupled body in the whole-body force pass
     /// (`Simulation::update_forces`), computed beside the bond loop.
     pub(crate) force_scratch: ([Vec<f64>; D], Vec<f64>),

@@ -79,7 +79,7 @@ impl<const D: usize> Simulation<D> {
         let padded = pd.as_ref().map_or(n, |(b, _)| b.padded_nodes());
         let x: [Vec<f64>; D] = padded_x.unwrap_or_else(|| setup.cloud.coords.clone());
         let (dt_stable_pd, dt_stable_fpm, dt_stable_fpm_from) =
-            stable_steps(&pool, &pd, &fpm, setup.density, n, &fixed, setup.dt);
+            stable_steps(&pool, &pd, &fpm, setup.density, n, &fixed, setup.dt)?;
         let dt_stable = dt_stable_pd.min(dt_stable_fpm);
         clock.lap("stable_step");
         let dt = time_step(setup.dt, setup.safety_factor, dt_stable)?;
@@ -159,6 +159,7 @@ impl<const D: usize> Simulation<D> {
             setup_seconds: Vec::new(),
             traction_rhs: Vec::new(),
             traction_work: Vec::new(),
+            traction_solves: Default::default(),
             force_scratch: (std::array::from_fn(|_| Vec::new()), Vec::new()),
         };
         let mut sim = Simulation {
@@ -171,7 +172,7 @@ impl<const D: usize> Simulation<D> {
         if let Some(sw) = setup.switching {
             sim.start_switching(sw, horizon)?;
         }
-        sim.start();
+        sim.start()?;
         clock.lap("first_forces");
         sim.exec.setup_seconds = clock.laps;
         Ok(sim)
@@ -201,16 +202,17 @@ impl<const D: usize> Simulation<D> {
 
     /// The state at t = 0: prescribed motion, the tractions of the massless boundary nodes, the
     /// forces and the first energy sample (the runaway check's reference).
-    fn start(&mut self) {
+    fn start(&mut self) -> Result<()> {
         self.apply_prescribed();
         if let Some(op) = &self.body.fpm {
             let (rhs, work) = (&mut self.exec.traction_rhs, &mut self.exec.traction_work);
-            op.enforce_tractions(&mut self.state.u, 0.0, rhs, work);
+            op.enforce_tractions(&mut self.state.u, 0.0, rhs, work)?;
         }
         self.update_forces(true);
         let e0 = self.sample();
         self.ledger.initial_energy = e0.kinetic + e0.elastic;
         self.ledger.history.push(e0);
+        Ok(())
     }
 }
 
@@ -422,7 +424,7 @@ fn stable_steps<const D: usize>(
     n: usize,
     fixed: &[[bool; D]],
     asked: Option<f64>,
-) -> (f64, f64, Option<StableStep>) {
+) -> Result<(f64, f64, Option<StableStep>)> {
     let dt_pd = pd.as_ref().map_or(f64::INFINITY, |(b, _)| {
         b.stiffness_sum[..n]
             .iter()
@@ -432,12 +434,13 @@ fn stable_steps<const D: usize>(
     });
     let fpm_step = fpm
         .as_ref()
-        .map(|op| pool.install(|| fpm_stable_step(op, density, n, fixed, asked)));
-    (
+        .map(|op| pool.install(|| fpm_stable_step(op, density, n, fixed, asked)))
+        .transpose()?;
+    Ok((
         dt_pd,
         fpm_step.map_or(f64::INFINITY, |(dt, _)| dt),
         fpm_step.map(|(_, how)| how),
-    )
+    ))
 }
 
 /// The FPM stable step 2 / sqrt(lambda). When a step is asked for, the rigorous bound of
@@ -451,7 +454,7 @@ fn fpm_stable_step<const D: usize>(
     n: usize,
     fixed: &[[bool; D]],
     asked: Option<f64>,
-) -> (f64, StableStep) {
+) -> Result<(f64, StableStep)> {
     let step = |lambda: f64| {
         if lambda > 0.0 {
             2.0 / lambda.sqrt()
@@ -462,13 +465,13 @@ fn fpm_stable_step<const D: usize>(
     if let Some(dt) = asked.filter(|_| op.bound_is_cheap()) {
         let bounded = step(op.spectral_bound(density, n, fixed));
         if dt <= bounded {
-            return (bounded, StableStep::Bound);
+            return Ok((bounded, StableStep::Bound));
         }
     }
-    (
-        step(op.spectral_radius(density, n, fixed)),
+    Ok((
+        step(op.spectral_radius(density, n, fixed)?),
         StableStep::Estimate,
-    )
+    ))
 }
 
 /// The time step: the one asked for (positive, `time.dt` in the schema) if it is stable, else

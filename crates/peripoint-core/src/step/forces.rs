@@ -4,6 +4,7 @@
 use super::verlet::{self, RangeViews};
 use super::{MasslessMotion, Solved};
 use crate::bonds::LANES;
+use crate::error::Result;
 use crate::pairs::PairKernel;
 use crate::pd::{KernelMode, SliceKernel};
 use crate::simulation::Simulation;
@@ -217,9 +218,9 @@ impl<const D: usize> Simulation<D> {
     ///
     /// # Safety
     /// As for `solve_tractions`.
-    pub(crate) unsafe fn tractions_on_this_thread(&mut self, views: &RangeViews<D>) -> f64 {
+    pub(crate) unsafe fn tractions_on_this_thread(&mut self, views: &RangeViews<D>) -> Result<f64> {
         if !self.solves_tractions() {
-            return 0.0;
+            return Ok(0.0);
         }
         let rhs = self.traction_rhs_at_new_time();
         let (mut motion, mut solved, mut scratch) =
@@ -229,9 +230,10 @@ impl<const D: usize> Simulation<D> {
             massless: &mut solved,
             motion: &mut motion,
         };
-        let work = self.solve_tractions(views, &rhs, &mut scratch, out);
+        let (work, iterations) = self.solve_tractions(views, &rhs, &mut scratch, out)?;
+        self.exec.traction_solves.record(iterations);
         self.write_massless_motion(&mut motion, false);
-        work
+        Ok(work)
     }
 
     /// The right-hand side of every traction condition at the new time (the reference

@@ -39,7 +39,7 @@ impl<const D: usize> Simulation<D> {
         // moved nor resized in the step.
         unsafe { views.kick_drift(self.body.dt, 0..self.body.n) };
         unsafe { self.prescribe(&views) };
-        let traction_work = unsafe { self.tractions_on_this_thread(&views) };
+        let traction_work = unsafe { self.tractions_on_this_thread(&views) }?;
         let mode = KernelMode {
             break_bonds: true,
             energy: self.ledger.energy_now,

@@ -238,10 +238,15 @@ impl<const D: usize> Simulation<D> {
     /// Stage "traction solve": the massless FPM boundary dofs from the traction conditions
     /// (Oñate et al. 2001: the boundary rows D S u . n = t at the nodes without mass), given
     /// the right-hand side `rhs` of every row (`FpmOperator::traction_rhs` at the new time);
-    /// returns the work of the tractions over the step, t . du over each face's area 2 V / h_f.
-    /// The massless nodes' velocities v = (u - u_old) / dt and next drifts (a = 0: they move at
-    /// the velocity of the step) go to `out.motion`, the displacements solved for to
-    /// `out.massless`, and on an energy-sampling step their strain energy to `out.energy`.
+    /// returns the work of the tractions over the step, t . du over each face's area 2 V / h_f,
+    /// and the iterations of the solve; or the error of an iterative solve that did not
+    /// converge. The massless nodes' velocities v = (u - u_old) / dt and next drifts (a = 0:
+    /// they move at the velocity of the step) go to `out.motion`, the displacements solved for
+    /// to `out.massless`, and on an energy-sampling step their strain energy to `out.energy`.
+    /// An iterative solve starts from the drift of the last solution, u + dt v, off by
+    /// O(dt^2 a): the reference executor's drift leaves it in u, the team keeps it packed in
+    /// `out.motion` (`MasslessMotion`) and puts it in u here, so that both start from the same
+    /// bits (the banded LU overwrites it).
     ///
     /// # Safety
     /// Writes u of the massless nodes through `views`; no force item that reads them may run
@@ -252,16 +257,27 @@ impl<const D: usize> Simulation<D> {
         rhs: &[f64],
         scratch: &mut Vec<f64>,
         out: Solved<D>,
-    ) -> f64 {
+    ) -> Result<(f64, usize)> {
         let op = self
             .body
             .fpm
             .as_ref()
             .expect("a traction solve needs an FPM operator");
         let (t0, dt) = (self.state.time, self.body.dt);
-        op.solve_traction_rhs_into(rhs, scratch, |dof, val| {
-            *views.u[dof % D].add(dof / D) = val;
-        });
+        let drift = &out.motion.drift;
+        if drift.len() == op.massless.len() {
+            for (&i, d) in op.massless.iter().zip(drift) {
+                for (c, &dc) in d.iter().enumerate() {
+                    *views.u[c].add(i as usize) = dc;
+                }
+            }
+        }
+        let iterations = op.solve_traction_rhs_into(
+            rhs,
+            |dof| *views.u[dof % D].add(dof / D),
+            scratch,
+            |dof, val| *views.u[dof % D].add(dof / D) = val,
+        )?;
         // Over packed arrays (the divisions vectorise), kept there (`MasslessMotion`).
         let old = &self.state.massless_old;
         let solved = out.massless;
@@ -298,7 +314,7 @@ impl<const D: usize> Simulation<D> {
                 work += amp * f.traction[c] * (u[c] - o[c]) * area;
             }
         }
-        work
+        Ok((work, iterations))
     }
 
     /// Stage "bookkeeping at the end": body loads and prescribed dofs on top of the
