@@ -205,7 +205,8 @@ def test_stable_step_is_that_of_the_dense_eigenvalues(nodes):
 def test_an_asked_step_is_proven_stable_by_the_bound_where_its_solves_are_cheap(dim):
     """With time.dt the FPM step comes from the rigorous row-sum bound when the traction
     system's band is narrow (2D: a lower bound of the Arnoldi step), and from Arnoldi when it
-    is wide (3D, whose boundary nodes cover whole faces): summary.json says which."""
+    is wide (3D, whose boundary nodes cover whole faces): summary.json says which. The same
+    band decides how the traction conditions are solved: a banded LU in 2D, GMRES in 3D."""
     box = {"x": [0.0, 0.01], "y": [0.0, 0.005]} | ({"z": [0.0, 0.002]} if dim == 3 else {})
     common = {
         "model": {"kind": "fpm"},
@@ -219,6 +220,7 @@ def test_an_asked_step_is_proven_stable_by_the_bound_where_its_solves_are_cheap(
     _, _, bound = peripoint.build_engine(asked)
     _, _, estimate = peripoint.build_engine(free)
     assert estimate["dt_stable_fpm_from"] == "estimate"
+    assert estimate["fpm_traction_solver"] == ("banded" if dim == 2 else "iterative")
     if dim == 2:
         assert bound["dt_stable_fpm_from"] == "bound"
         assert 0.3 < bound["dt_stable_fpm_s"] / estimate["dt_stable_fpm_s"] < 1.0
@@ -349,6 +351,9 @@ def test_fpm_examples_run_from_the_cli(example, files, tmp_path):
         # 1 mm grid gives a stable step of 163 ns, quoted to 3 digits (+-0.3 %); the boundary
         # rows of the plate do not lower it.
         assert abs(s["dt_stable_fpm_s"] / 163e-9 - 1) < 4e-3
+        # One traction solve a step, by the banded LU (no iterations).
+        assert s["fpm_traction_solver"] == "banded"
+        assert s["fpm_traction_solves"] == {"solves": s["steps_done"], "iterations": 0, "max_iterations": 0}
     else:  # Clapeyron: strain energy = half the work of the full loads, to the discretisation error
         assert abs(s["elastic_energy_J"] / s["load_work_half_J"] - 1) < 0.05
         assert (tmp_path / "energy.csv").exists()

@@ -592,6 +592,8 @@ def build_engine(case: Case, grid: Grid | None = None):
         pd_nodes=int(pd_nodes.sum()),
         pd_fraction=float(pd_nodes.mean()),
     )
+    if engine.traction_solver is not None:
+        derived.update(fpm_traction_solver=engine.traction_solver)
     if engine.fpm_condition is not None:
         cond, node = engine.fpm_condition
         derived.update(fpm_worst_condition=cond, fpm_worst_condition_at_m=grid.positions[node].tolist())

@@ -190,6 +190,8 @@ def _common_summary(case: Case, engine, derived: dict) -> dict:
         "fpm_beta",
         "fpm_worst_condition",
         "fpm_worst_condition_at_m",
+        # "banded" (LU) or "iterative" (GMRES with ILUT; 3D bodies with wide traction bands).
+        "fpm_traction_solver",
         "boundary_faces",
         "spacing_m",
     )
@@ -334,6 +336,7 @@ class _Dynamic:
         self.setup_time = setup_time
         self.loop_time = self.output_time = self.checkpoint_time = 0.0
         self.phases_before: dict[str, float] = {}
+        self.solves_before = [0, 0, 0]
         self.wall_before = 0.0  # wall seconds of the sessions before a restart
         self.wall0 = _time.perf_counter()
         self.restarts: list[dict] = []
@@ -391,6 +394,8 @@ class _Dynamic:
         self.wall_before = m.get("wall_time_s", 0.0)
         self.checkpoints = m.get("checkpoints", 0)
         self.phases_before = dict(m.get("loop_phases_s", {}))
+        before = m.get("fpm_traction_solves", {})
+        self.solves_before = [before.get(k, 0) for k in ("solves", "iterations", "max_iterations")]
         self.restarts = [
             *m.get("restarts", []),
             {"step": ck.step, "time_s": ck.time, "checkpoint": str(ck.path)},
@@ -533,6 +538,16 @@ class _Dynamic:
         self.history = [np.concatenate(self.history).reshape(-1, 6)] if self.history else [np.zeros((0, 6))]
         return self.history[0]
 
+    def traction_solves(self) -> dict[str, int]:
+        """The FPM traction solves of the whole run (restarts included) and their GMRES
+        iterations (0 for the banded LU)."""
+        (solves, iterations, most), before = self.engine.traction_solves(), self.solves_before
+        return {
+            "solves": solves + before[0],
+            "iterations": iterations + before[1],
+            "max_iterations": max(most, before[2]),
+        }
+
     def phases(self) -> dict[str, float]:
         now = self.engine.phase_seconds()
         return {k: now.get(k, 0.0) + self.phases_before.get(k, 0.0) for k in {*now, *self.phases_before}}
@@ -574,6 +589,7 @@ class _Dynamic:
             "wall_time_s": self.wall_before + _time.perf_counter() - self.wall0,
             "checkpoints": self.checkpoints + 1,
             "loop_phases_s": self.phases(),
+            "fpm_traction_solves": self.traction_solves(),
             "restarts": self.restarts,
         }
         self.finish_checkpoint()
@@ -698,6 +714,7 @@ class _Dynamic:
             # Where the loop's time went (thread 0): integration, traction solve, force chunks,
             # switching check, per-step bookkeeping, waiting at barriers.
             "loop_phases_s": self.phases(),
+            "fpm_traction_solves": self.traction_solves(),
             "output_time_s": self.output_time,
             "checkpoint_every": self.checkpoint_every,
             "checkpoints_written": self.checkpoints,

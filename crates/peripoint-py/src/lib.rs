@@ -2,7 +2,9 @@
 //! ever crossing into Python (each call is wrapped in `catch_unwind`).
 
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
-use peripoint_core::fpm::{BoundaryMode, Face, WeightParams, DEFAULT_CLOUD_SIZE_3D};
+use peripoint_core::fpm::{
+    BoundaryMode, Face, TractionSolver, WeightParams, DEFAULT_CLOUD_SIZE_3D,
+};
 use peripoint_core::geometry::{
     regular_grid_2d, regular_grid_3d, Centring, CrackSurface, NodeCloud, Rectangle, Segment,
 };
@@ -583,6 +585,12 @@ impl $name {
     fn setup_seconds(&self) -> Vec<(&'static str, f64)> {
         self.sim.setup_seconds().to_vec()
     }
+    /// The time loop's FPM traction solves so far: (solves, GMRES iterations in all, most
+    /// iterations of one solve); iterations are 0 for the banded LU.
+    fn traction_solves(&self) -> (u64, u64, u64) {
+        let c = self.sim.traction_solves();
+        (c.solves, c.iterations, c.max)
+    }
     /// Switch events so far: (nodes switched, of them late, blocked triggers).
     fn switch_counts(&self) -> (u64, u64, u64) {
         let c = self.sim.switch_counts();
@@ -897,6 +905,15 @@ impl $name {
         self.sim.dt_stable_fpm_from().map(|how| match how {
             StableStep::Bound => "bound",
             StableStep::Estimate => "estimate",
+        })
+    }
+    /// How the FPM traction conditions are solved: "banded" (LU) or "iterative" (GMRES with
+    /// ILUT), or None without any.
+    #[getter]
+    fn traction_solver(&self) -> Option<&'static str> {
+        self.sim.traction_solver().map(|s| match s {
+            TractionSolver::Banded => "banded",
+            TractionSolver::Iterative => "iterative",
         })
     }
     /// (worst cond(A) of the FPM clouds, node where it occurs), or None.
