@@ -17,9 +17,13 @@ Runs, each as the shell command `peripoint run CASE` with the case's own outputs
 
 Prints the 3D/2D ratio of the bond updates per second per thread (at least 1 is the aim: a 3D
 bond costs what a 2D one does) and of the bytes per bond, and whether the 512,000-node run fits
-in 8 GiB. The side-by-side with LAMMPS in 3D is `python benches/bench_lammps.py --3d`; Model II
-in 3D waits for the 3D Finite Point Method. `--small` runs 100 steps of the 3D plate at dx = 1 mm,
-delta = 4 mm (8,000 nodes; delta = 2 mm for the run made once) and of the 2D job at dx = 1 mm, delta = 4 mm.
+in 8 GiB. Then, once each, the seed's Models I and II on the 3D coarse plate
+(examples/ha_bobaru_2010_3d_model1.toml, _model2.toml) and the all-PD plate with the same surface
+correction: per model the branching differences, the PD share at the end and the whole-process
+speed-up over all-PD. The side-by-side with LAMMPS in 3D is `python benches/bench_lammps.py
+--3d`. `--small` runs 100 steps of the 3D plate at dx = 1 mm,
+delta = 4 mm (8,000 nodes; delta = 2 mm for the run made once) and of the 2D job at dx = 1 mm, delta = 4 mm,
+and 20 steps of each model.
 
 Writes benches/results/bench_3d.json (`_results`: at full size, or with --results).
 """
@@ -84,6 +88,47 @@ def cases(small: bool) -> tuple[dict[str, dict], dict[str, dict]]:
     return interleaved, {"3D plate, 512,000 nodes, all-PD": example("ha_bobaru_2010_3d")}
 
 
+def models(small: bool) -> dict[str, dict]:
+    """The seed's Models I and II on the 3D coarse plate and their all-PD reference, all with
+    the surface correction (the examples' own setting), by label; --small: 20 steps each."""
+    reduced = {"time.steps": 20, "time.end": None} if small else {}
+    return {
+        "3D all-PD, surface-corrected": example(
+            "ha_bobaru_2010_3d_coarse", **{"discretization.surface_correction": "energy"}, **reduced
+        ),
+        "3D Model I": example("ha_bobaru_2010_3d_model1", **reduced),
+        "3D Model II": example("ha_bobaru_2010_3d_model2", **reduced),
+    }
+
+
+def compare_models(readings: dict[str, dict]) -> dict:
+    """Each model against the all-PD reference: branching x and time differences, the largest
+    distance between paired final tips, the PD share at the end and the whole-process speed-up."""
+    ref_label, *labels = readings
+    ref = readings[ref_label]
+    out = {}
+    for label in labels:
+        r = readings[label]
+        row = {"pd_fraction_final": r["pd_fraction_final"], "speed_up": ref["wall_s"] / r["wall_s"]}
+        if ref["branching_x_m"] is not None and r["branching_x_m"] is not None:
+            row["branching_dx_m"] = r["branching_x_m"] - ref["branching_x_m"]
+            row["branching_dt_s"] = r["branching_time_s"] - ref["branching_time_s"]
+        a, b = sorted(map(tuple, ref["tips_final"])), sorted(map(tuple, r["tips_final"]))
+        if a and len(a) == len(b):
+            row["tip_distance_m"] = max(sum((p - q) ** 2 for p, q in zip(u, v)) ** 0.5 for u, v in zip(a, b))
+        out[label] = row
+        crack = (
+            f"branching {1e3 * row['branching_dx_m']:+.1f} mm, {1e6 * row['branching_dt_s']:+.1f} us"
+            if "branching_dx_m" in row
+            else "no branching in one of the two"
+        )
+        print(
+            f"{label}: {crack} against {ref_label}; PD share at the end {100 * row['pd_fraction_final']:.1f} %; "
+            f"whole process {row['speed_up']:.2f}x of all-PD's speed"
+        )
+    return out
+
+
 def run_once(raw: dict, work: Path) -> dict:
     """One `peripoint run` child process: its wall time and summary.json's figures."""
     raw = copy.deepcopy(raw)
@@ -109,12 +154,24 @@ def run_once(raw: dict, work: Path) -> dict:
         "bond_evaluation": s["bond_evaluation"],
         "branching_x_m": s.get("branching_x_m"),
         "branching_time_s": s.get("branching_time_s"),
+        "tips_final": s.get("tips_final", []),
+        "pd_fraction_final": s.get("pd_fraction_final", 1.0),
     }
 
 
 def row(label: str, readings: list[dict]) -> dict:
     last = readings[-1]
-    keep = ("nodes", "bonds", "steps", "threads", "bond_evaluation", "branching_x_m", "branching_time_s")
+    keep = (
+        "nodes",
+        "bonds",
+        "steps",
+        "threads",
+        "bond_evaluation",
+        "branching_x_m",
+        "branching_time_s",
+        "tips_final",
+        "pd_fraction_final",
+    )
     return {
         "run": label,
         "rounds": len(readings),
@@ -151,8 +208,10 @@ def main() -> int:
                 readings[label].append(run_once(raw, Path(tmp)))
         for label, raw in once.items():
             readings[label].append(run_once(raw, Path(tmp)))
+        coupled = {label: run_once(raw, Path(tmp)) for label, raw in models(a.small).items()}
     table = [row(label, rs) for label, rs in readings.items()]
     print_table(table)
+    print_table([row(label, [r]) for label, r in coupled.items()])
     three, two, fine = table
     figures = {
         "runs": table,
@@ -169,7 +228,8 @@ def main() -> int:
         f"{fine['run']}: peak {figures['fine_peak_memory_GiB']:.2f} GiB "
         f"({'within' if figures['fine_within_memory_limit'] else 'above'} {MEMORY_LIMIT_GIB:g} GiB)"
     )
-    print("Model II in 3D: not run (adaptive switching is 2D only so far)")
+    figures["models"] = [row(label, [r]) for label, r in coupled.items()]
+    figures["models_against_all_pd"] = compare_models(coupled)
     full = not a.small and rounds >= 3
     size = f"{len(table)} runs with their default outputs, median of {rounds} interleaved rounds (the 512,000-node run once)"
     _results.write(a, _results.header("bench_3d", None, size, full), figures)

@@ -427,4 +427,13 @@ def test_3d_bench(tmp_path):
         assert f"| {r['run']} | {r['nodes']:,} | {r['bonds']:,} | {r['wall_s']:.2f} s |" in out
     # A 3D body of delta = 2 dx holds fewer bonds per node than one of delta = 3 dx.
     assert once["bonds"] < three["bonds"]
-    assert "Model II in 3D: not run" in out
+    # The models against their all-PD reference: 20 steps, no crack yet; the PD share and the
+    # speed-up are the runs' own figures.
+    ref, model1, model2 = f["models"]
+    assert [r["nodes"] for r in f["models"]] == [64000] * 3 and all(r["steps"] == 20 for r in f["models"])
+    versus = f["models_against_all_pd"]
+    assert versus["3D Model I"]["pd_fraction_final"] == pytest.approx(0.59)
+    assert versus["3D Model II"]["pd_fraction_final"] == pytest.approx(model2["pd_fraction_final"])
+    for label, r in (("3D Model I", model1), ("3D Model II", model2)):
+        assert versus[label]["speed_up"] == pytest.approx(ref["wall_s"] / r["wall_s"])
+        assert f"{label}: no branching in one of the two" in out

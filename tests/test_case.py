@@ -310,7 +310,7 @@ MESSAGES_3D = [
     (("material", "plane", "stress"), "material.plane: a 2D assumption; remove the key for a 3D body"),
     (
         ("switching", "enabled", True),
-        "switching.enabled: adaptive switching is 2D only so far; a 3D body (geometry.z) takes a fixed partition",
+        "switching.enabled: needs model.kind = 'coupled' (an initial [[pd_zone]] and FPM elsewhere)",
     ),
     (
         ("discretization", None, {"nodes": [20, 10], "horizon": 3e-3}),

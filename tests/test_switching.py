@@ -653,3 +653,65 @@ def test_boundary_nodes_switching_mid_run_keep_their_motion():
     assert np.array_equal(straight.velocity(), stepwise.velocity())
     assert np.array_equal(straight.displacement(), stepwise.displacement())
     assert straight.external_work == stepwise.external_work
+
+
+def _plate_3d(kind: str, surface_correction: str = "energy") -> dict:
+    """A 3D plate 24 x 16 x 2 mm (48 x 32 x 4 nodes, dx = 0.5 mm, delta = 1.5 mm), a
+    through-thickness notch to (5, 8) mm, 12 MPa on top and bottom (those rows unbreakable);
+    coupled: adaptive switching (chi = 0.6) from a 2 x 2 mm PD block at the notch tip."""
+    return validate(
+        {
+            "model": {"kind": kind},
+            "geometry": {"x": [0.0, 0.024], "y": [0.0, 0.016], "z": [0.0, 0.002]},
+            "discretization": {
+                "spacing": 0.5e-3,
+                "horizon": 1.5e-3,
+                "surface_correction": surface_correction,
+            },
+            "material": {"E": 65e9, "density": 2235.0, "G0": 204.0},
+            "notch": [{"start": [0.0, 0.008], "end": [0.005, 0.008]}],
+            **({"pd_zone": [{"x": [0.0045, 0.0065], "y": [0.007, 0.009]}]} if kind == "coupled" else {}),
+            "traction": [
+                {"edge": "top", "value": [0.0, 12e6, 0.0]},
+                {"edge": "bottom", "value": [0.0, -12e6, 0.0]},
+            ],
+            "no_fail": [{"edge": "top"}, {"edge": "bottom"}],
+            "switching": {"enabled": kind == "coupled", "chi": 0.6},
+            "time": {"dt": 2.5e-8, "steps": 800},
+        }
+    )
+
+
+def _tip_track_3d(kind: str) -> tuple[list, int, int]:
+    """The crack tip (x, y) [m] every 50 steps over 800 (None before the crack starts), the PD
+    nodes at the end and the node count."""
+    from peripoint import crack
+
+    engine, grid, _ = build_engine(_plate_3d(kind))
+    track = []
+    for _ in range(16):
+        engine.run(50)
+        damage = grid.through_thickness(engine.damage())
+        state = crack.analyse(grid.plane_positions, damage, 0.35, 0.5e-3, [(0.0, 0.008, 0.005, 0.008)], 3e-3)
+        track.append(state.tips[0] if len(state.tips) == 1 else None)
+    return track, int((engine.node_kind() == 0).sum()), grid.nodes
+
+
+def test_3d_adaptive_switching_follows_the_all_pd_crack():
+    """Adaptive switching in 3D: the crack of the coupled plate (`_plate_3d`) runs where the
+    all-PD plate's runs. Both with the surface correction, which makes the PD part of a plate 4
+    nodes thick as stiff as its FPM part (theory.md). The crack runs straight along the notch
+    line, about 1.5 mm per sample (1,200 m/s); from the first sample where both have started,
+    the two tips stay within two spacings (1 mm) of each other, less than one sample's advance
+    of the crack, i.e. the adaptive crack runs at the all-PD time within 0.8 us. Measured: all-PD
+    7.25 -> 20.25 mm from step 300, adaptive 5.75 (step 250) -> 20.75 mm, at most 0.5 mm apart;
+    the PD zone grows from 1 % to about a fifth of the nodes, along the crack."""
+    pd, _, _ = _tip_track_3d("pd")
+    adaptive, pd_nodes, nodes = _tip_track_3d("coupled")
+    print(f"\nall-PD tips: {pd}\nadaptive tips: {adaptive}\nPD nodes at the end: {pd_nodes} of {nodes}")
+    both = [(a, b) for a, b in zip(pd, adaptive) if a is not None and b is not None]
+    assert len(both) >= 8
+    for a, b in both:
+        assert abs(a[1] - 0.008) <= 0.25e-3 + 1e-9 and abs(b[1] - 0.008) <= 0.25e-3 + 1e-9
+        assert abs(a[0] - b[0]) <= 1e-3 + 1e-9, (a, b)
+    assert 0.1 * nodes < pd_nodes < 0.4 * nodes

@@ -971,12 +971,6 @@ class Case(_Table):
                 )
             if self.material.plane is not None:
                 raise _refuse("a 2D assumption; remove the key for a 3D body", "material", "plane")
-            if self.switching.enabled:
-                raise _refuse(
-                    "adaptive switching is 2D only so far; a 3D body (geometry.z) takes a fixed partition",
-                    "switching",
-                    "enabled",
-                )
             if self.model.kind != "pd" and self.fpm.cloud_size < 10:
                 raise _refuse(
                     f"a quadratic fit in 3D needs at least 10 nodes, got {self.fpm.cloud_size}; the "

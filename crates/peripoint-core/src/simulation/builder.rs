@@ -251,12 +251,6 @@ fn check_setup<const D: usize>(setup: &BodySetup<D>) -> Result<()> {
     debug_assert!(setup.safety_factor > 0.0 && setup.safety_factor <= 1.0);
     debug_assert!(setup.energy_every >= 1);
     debug_assert!(setup.damping.is_finite() && setup.damping >= 0.0);
-    if setup.switching.is_some() && D != 2 {
-        return Err(PeriError::input(
-            "switching.enabled",
-            "switching from FPM to PD is implemented in 2D only",
-        ));
-    }
     if setup.switching.is_some() && !(setup.pd.is_some() && setup.fpm.is_some()) {
         return Err(PeriError::input(
             "switching.enabled",
