@@ -6,7 +6,15 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from peripoint.crack import CrackState, _largest_component, analyse, branching_time, crack_nodes
+from peripoint.crack import (
+    _LINK_RADIUS,
+    CrackState,
+    GrowingCrack,
+    _largest_component,
+    analyse,
+    branching_time,
+    crack_nodes,
+)
 
 DX = 0.5e-3
 NOTCH = (0.0, 0.02, 0.05, 0.02)
@@ -239,3 +247,43 @@ def test_the_largest_component_is_the_one_scipy_finds(seed):
         got = _largest_component(pts, radius)
         assert np.array_equal(got, scipy_largest_component(pts, radius))
         assert 0 in got and len(got) == 9
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_growing_crack_has_the_largest_component_of_each_sample(seed):
+    """GrowingCrack keeps the components of the nodes seen before and links only the new ones:
+    each sample's largest component is the one found from scratch, on grid nodes and on
+    scattered points, also after a sample that lost nodes (started afresh) and with ties."""
+    rng = np.random.default_rng(seed)
+    radius = _LINK_RADIUS * DX
+    for pts in (grid(nx=30, ny=20), rng.uniform(0.0, 40 * DX, size=(500, 2))):
+        growing = GrowingCrack(pts, DX)
+        mask = np.zeros(len(pts), dtype=bool)
+        for sample in range(30):
+            mask = mask | (rng.random(len(pts)) < 0.02 * (sample % 3))
+            if sample == 20:
+                mask = mask & (rng.random(len(pts)) < 0.8)
+            expected = np.flatnonzero(mask)[_largest_component(pts[mask], radius)]
+            assert np.array_equal(growing.largest(mask), expected)
+    # Two equally large clusters joining the crack one after the other: the lower index wins.
+    pts = np.vstack([grid(nx=3, ny=3) + 0.01, grid(nx=3, ny=3)])
+    growing = GrowingCrack(pts, DX)
+    later = np.arange(18) < 9
+    assert np.array_equal(growing.largest(~later), np.arange(9, 18))
+    assert np.array_equal(growing.largest(np.ones(18, dtype=bool)), np.arange(9))
+
+
+def test_the_tips_of_a_sample_are_those_of_the_full_analysis():
+    """A crack-tip sample (the component given, no branches) reads the tips the whole analysis
+    reads."""
+    pts = grid()
+    damage = branched_field(pts)
+    full = run(pts, damage)
+    mask = crack_nodes(pts, damage, THRESHOLD, DX, [NOTCH])
+    component = GrowingCrack(pts, DX).largest(mask)
+    sample = analyse(
+        pts, damage, THRESHOLD, DX, [NOTCH], MIN_BRANCH, mask=mask, component=component, branches=False
+    )
+    assert sample.tips == full.tips and len(full.tips) == 2
+    assert np.array_equal(sample.crack_nodes, full.crack_nodes)
+    assert sample.branch_point is None and sample.branches == [] and full.branch_point is not None

@@ -91,48 +91,112 @@ def _largest_component(points: np.ndarray, radius: float) -> np.ndarray:
     n = len(points)
     if n <= 1:
         return np.arange(n)
-    # Grid hashing: with cells of size `radius`, every link joins two points of neighbouring cells.
-    cell = np.floor((points - points.min(axis=0)) / radius).astype(np.int64) + 1
-    ny = int(cell[:, 1].max()) + 2  # +1 margin on both sides: neighbour keys never wrap a row
-    key = cell[:, 0] * ny + cell[:, 1]
-    order = np.argsort(key, kind="stable")
-    skey = key[order]
-    src_parts, dst_parts = [], []
+    cells = _Cells(points, radius)
     # The own cell and the four "forward" neighbours: of two neighbouring cells exactly one is
     # forward of the other, so every pair of points is met once (within a cell, once per order).
-    for off in (0, 1, ny - 1, ny, ny + 1):
-        lo = np.searchsorted(skey, key + off, "left")
-        cnt = np.searchsorted(skey, key + off, "right") - lo
-        total = int(cnt.sum())
-        if total == 0:
-            continue
-        src = np.repeat(np.arange(n), cnt)
+    u, v = cells.pairs(np.arange(n), cells.forward)
+    keep = (u < v) | (cells.key[u] != cells.key[v])
+    u, v = _close(points, u[keep], v[keep], radius)
+    parent = _components(np.arange(n), u, v)
+    return np.flatnonzero(parent == np.bincount(parent).argmax())
+
+
+class _Cells:
+    """Grid hashing: with cells of size `radius`, every link joins two points of neighbouring
+    cells. `pairs` lists the candidate pairs of the points asked about with the points hashed."""
+
+    def __init__(self, points: np.ndarray, radius: float):
+        cell = np.floor((points - points.min(axis=0)) / radius).astype(np.int64) + 1
+        self.ny = ny = int(cell[:, 1].max()) + 2  # +1 margin on both sides: keys never wrap a row
+        self.key = cell[:, 0] * ny + cell[:, 1]
+        # The own cell and the four forward neighbours (see `_largest_component`), and all nine.
+        self.forward = (0, 1, ny - 1, ny, ny + 1)
+        self.around = (-ny - 1, -ny, -ny + 1, -1, 0, 1, ny - 1, ny, ny + 1)
+
+    def pairs(self, query: np.ndarray, offsets, among: np.ndarray | None = None):
+        """Candidate pairs (u, v): each point u of `query` with every point v of `among` (default:
+        all) in the cells at `offsets` from its own; indices into the hashed points."""
+        among = np.arange(len(self.key)) if among is None else among
+        order = among[np.argsort(self.key[among], kind="stable")]
+        skey = self.key[order]
+        # Every (query point, offset) at once: the keys of the cells to look in.
+        wanted = (self.key[query][:, None] + np.asarray(offsets)).ravel()
+        lo = np.searchsorted(skey, wanted, "left")
+        cnt = np.searchsorted(skey, wanted, "right") - lo
+        src = np.repeat(np.repeat(query, len(offsets)), cnt)
         # Expand each [lo, lo + cnt) range of the sorted order into explicit candidate indices.
-        dst = order[np.arange(total) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)]
-        if off == 0:
-            keep = src < dst
-            src, dst = src[keep], dst[keep]
-        src_parts.append(src)
-        dst_parts.append(dst)
-    u, v = np.concatenate(src_parts), np.concatenate(dst_parts)
+        dst = order[np.arange(len(src)) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)]
+        return src, dst
+
+
+def _close(points: np.ndarray, u: np.ndarray, v: np.ndarray, radius: float):
+    """The candidate pairs no longer than `radius` (and a round-off slack)."""
     d = points[u] - points[v]
     close = np.einsum("ij,ij->i", d, d) <= radius * radius * (1.0 + 1e-9)
-    u, v = u[close], v[close]
-    # Connected components by hooking roots onto smaller labels, then full pointer jumping:
-    # a few vectorised rounds instead of a Python union-find over ~1e5 links.
-    parent = np.arange(n)
+    return u[close], v[close]
+
+
+def _components(parent: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Each point's component label, the lowest index in it, given links (u, v) and a forest
+    `parent` to start from in which every tree is a component of the links already joined,
+    its root the lowest index (np.arange: no links yet).
+
+    Hooks roots onto smaller labels, then jumps pointers fully: a few vectorised rounds instead
+    of a Python union-find over ~1e5 links."""
     while True:
         pu, pv = parent[u], parent[v]
         hook = pu != pv
         if not hook.any():
-            break
+            return parent
         np.minimum.at(parent, np.maximum(pu, pv)[hook], np.minimum(pu, pv)[hook])
         while True:
             jumped = parent[parent]
             if np.array_equal(jumped, parent):
                 break
             parent = jumped
-    return np.flatnonzero(parent == np.bincount(parent).argmax())
+
+
+class GrowingCrack:
+    """The largest component (`_largest_component`) of the crack nodes of one run, sample after
+    sample. Broken bonds stay broken, so the crack nodes of a sample hold those of the one
+    before: their links and components are kept, and only the links of the nodes new to the
+    crack are searched (the main job's run analyses its crack 150 times). A sample that lacks a
+    node of the one before starts afresh, so the result is that of `_largest_component` on the
+    sample's crack nodes whatever the damage does."""
+
+    def __init__(self, positions, spacing: float):
+        self.points = _xy(positions)
+        self.radius = _LINK_RADIUS * spacing
+        self.cells = _Cells(self.points, self.radius)
+        self.inside = np.zeros(len(self.points), dtype=bool)
+        # Per node of the crack: its component's lowest node index.
+        self.label = np.arange(len(self.points))
+
+    def largest(self, mask: np.ndarray) -> np.ndarray:
+        """Node indices (sorted) of the largest component of the crack nodes `mask`."""
+        if (self.inside & ~mask).any():
+            self.inside[:] = False
+            self.label = np.arange(len(self.points))
+        new = np.flatnonzero(mask & ~self.inside)
+        self.inside |= mask
+        members = np.flatnonzero(self.inside)
+        if len(new):
+            u, v = self.cells.pairs(new, self.cells.around, members)
+            u, v = _close(self.points, *_not_self(u, v), self.radius)
+            # On the crack nodes' own numbering (their order in `members`), where the lowest
+            # index of a component is its lowest node index.
+            local = np.searchsorted(members, self.label[members])
+            parent = _components(local, np.searchsorted(members, u), np.searchsorted(members, v))
+            self.label[members] = members[parent]
+        if len(members) <= 1:
+            return members
+        local = np.searchsorted(members, self.label[members])
+        return members[local == np.bincount(local).argmax()]
+
+
+def _not_self(u: np.ndarray, v: np.ndarray):
+    keep = u != v
+    return u[keep], v[keep]
 
 
 def _growth_direction(notches) -> np.ndarray:
@@ -203,6 +267,8 @@ def analyse(
     min_branch_length: float,
     clear=None,
     mask=None,
+    component=None,
+    branches: bool = True,
 ) -> CrackState:
     """Read crack tips and the branching point from a damage field.
 
@@ -227,15 +293,21 @@ def analyse(
 
     Assumes the crack advances monotonically along s (branch angles well below 90 degrees).
     ``clear`` is an optional precomputed :func:`clear_of_notches` mask, ``mask`` an optional
-    precomputed :func:`crack_nodes` mask (the result depends on the damage through it alone).
+    precomputed :func:`crack_nodes` mask (the result depends on the damage through it alone),
+    ``component`` the node indices of step 1's component when known (`GrowingCrack.largest` of
+    the mask). ``branches=False`` leaves out step 6 (no branch point, no branches): the tips
+    alone, as a run's crack-tip samples need them.
     """
     pts = _xy(positions)
     notches = list(notches)
     direction = _growth_direction(notches)
-    if mask is None:
-        mask = crack_nodes(pts, damage, threshold, spacing, notches, clear)
-    idx = np.flatnonzero(mask)
-    idx = idx[_largest_component(pts[idx], _LINK_RADIUS * spacing)]
+    if component is not None:
+        idx = np.asarray(component)
+    else:
+        if mask is None:
+            mask = crack_nodes(pts, damage, threshold, spacing, notches, clear)
+        idx = np.flatnonzero(mask)
+        idx = idx[_largest_component(pts[idx], _LINK_RADIUS * spacing)]
     state = CrackState([], None, np.sort(idx), [], (float(direction[0]), float(direction[1])))
     if len(idx) == 0:
         return state
@@ -275,24 +347,27 @@ def analyse(
             children[p].append(b)
             if best_l[p] < 0 or reach_l[b] > reach_l[best_l[p]]:
                 best_l[p] = b
-            reach_l[p] = max(reach_l[p], reach_l[b])
-    reach, best_child = np.array(reach_l), np.array(best_l)
+            if reach_l[b] > reach_l[p]:
+                reach_l[p] = reach_l[b]
 
     tol = 1e-9 * spacing
     tips = []
-    for leaf in np.flatnonzero(~has_fwd):
+    for leaf in np.flatnonzero(~has_fwd).tolist():
         cur = leaf
-        while parent[cur] >= 0 and best_child[parent[cur]] == cur:
-            cur = parent[cur]
-        stop = parent[cur] if parent[cur] >= 0 else cur
-        if (bcol[leaf] - bcol[stop]) * spacing >= min_branch_length - tol:
+        while parent_l[cur] >= 0 and best_l[parent_l[cur]] == cur:
+            cur = parent_l[cur]
+        stop = parent_l[cur] if parent_l[cur] >= 0 else cur
+        if (bcol_l[leaf] - bcol_l[stop]) * spacing >= min_branch_length - tol:
             members = order[starts[leaf] : starts[leaf] + counts[leaf]]
             far = members[s_all[members] >= s_all[members].max() - tol]
             tips.append(far[np.argmin(np.abs(n_all[far] - nmean[leaf]))])
     if not tips:
         tips = [int(np.argmax(s_all))]
     state.tips = sorted(((float(pts[idx[t], 0]), float(pts[idx[t], 1])) for t in tips), key=lambda p: -p[1])
+    if not branches:
+        return state
 
+    reach = np.array(reach_l)
     min_cols = (min_branch_length - tol) / spacing
     # Forks: bands with at least two children whose sub-trees reach min_cols beyond them; the
     # first by (column, -n).

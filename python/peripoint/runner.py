@@ -321,6 +321,7 @@ class _Dynamic:
         # The crack is measured in the (x, y) plane: in 3D on each column's largest damage
         # through the thickness (`Grid.through_thickness`).
         self.clear = crack.clear_of_notches(grid.plane_positions, self.spacing, self.notches)
+        self.growing = crack.GrowingCrack(grid.plane_positions, self.spacing) if self.has_pd else None
 
         # What the outputs accumulate (and a checkpoint carries).
         self.history: list[np.ndarray] = []
@@ -514,7 +515,16 @@ class _Dynamic:
         # (before the crack starts, while it arrests) the last sample's tips are this one's.
         if self.last_crack is None or not np.array_equal(mask, self.last_crack[0]):
             state = crack.analyse(
-                pos, dmg, self.threshold, self.spacing, self.notches, self.min_branch, self.clear, mask
+                pos,
+                dmg,
+                self.threshold,
+                self.spacing,
+                self.notches,
+                self.min_branch,
+                self.clear,
+                mask,
+                component=self.growing.largest(mask),
+                branches=False,
             )
             self.last_crack = (mask, state.tips)
         self.tip_samples.append((t, list(self.last_crack[1])))
