@@ -57,9 +57,13 @@ def test_a_velocity_beyond_float32_is_written_as_it_is(tmp_path):
         warnings.simplefilter("error")
         s.write(0.0, np.zeros((20, 2)), v, np.zeros(20))
         s.write(1e-6, np.zeros((20, 2)), np.ones((20, 2)), np.zeros(20))
+        # Infinities and NaN alone fit Float32.
+        s.write(2e-6, np.zeros((20, 2)), np.where(v > 1e299, np.nan, v), np.zeros(20))
     back = meshio.read(tmp_path / "run_0000.vtu").point_data["velocity"]
     assert back.dtype == np.float64 and np.array_equal(back[:, :2], v)
     assert meshio.read(tmp_path / "run_0001.vtu").point_data["velocity"].dtype == np.float32
+    back = meshio.read(tmp_path / "run_0002.vtu").point_data["velocity"]
+    assert back.dtype == np.float32 and back[4, 0] == -np.inf and np.isnan(back[3, 1])
 
 
 def test_vtk_reads_the_files_as_paraview_does(series):

@@ -120,10 +120,11 @@ VTK_VERTEX = 1
 PVD_EVERY_S = 1.0
 
 
-def _block(a: np.ndarray) -> bytes:
-    """One appended-data block: UInt64 byte count, then the raw little-endian values."""
-    raw = np.ascontiguousarray(a).astype(a.dtype.newbyteorder("<"), copy=False).tobytes()
-    return np.uint64(len(raw)).tobytes() + raw
+def _block(a: np.ndarray) -> tuple[bytes, memoryview]:
+    """One appended-data block: UInt64 byte count, then the raw little-endian values (a view of
+    the array's memory where it is laid out so already: a frame is written without copies)."""
+    raw = np.ascontiguousarray(a).astype(a.dtype.newbyteorder("<"), copy=False)
+    return np.uint64(raw.nbytes).tobytes(), memoryview(raw).cast("B")
 
 
 class VtuSeries:
@@ -155,7 +156,7 @@ class VtuSeries:
             ("Cells", "offsets", np.arange(1, n + 1, dtype=np.int32)),
             ("Cells", "types", np.full(n, VTK_VERTEX, dtype=np.uint8)),
         ]
-        self.static_blocks = [_block(a) for *_, a in self.static]
+        self.static_blocks = [b"".join(_block(a)) for *_, a in self.static]
         self.node_kind = np.asarray(node_kind, dtype=np.uint8)
         self.frames: list[tuple[float, str]] = []
         self._pvd_at: float | None = None  # when the .pvd was last written, and with how many frames
@@ -176,10 +177,9 @@ class VtuSeries:
             self.node_kind = np.asarray(node_kind, dtype=np.uint8)
 
         velocity = np.asarray(velocity, dtype=np.float64)
-        beyond = np.abs(velocity[np.isfinite(velocity)]) > np.finfo(np.float32).max
         fields = [
             ("displacement", _three_vectors(displacement, np.float64)),
-            ("velocity", _three_vectors(velocity, np.float64 if beyond.any() else np.float32)),
+            ("velocity", _three_vectors(velocity, np.float64 if _past_float32(velocity) else np.float32)),
             ("damage", np.asarray(damage, dtype=np.float32)),
             ("node_kind", self.node_kind),
         ]
@@ -201,8 +201,9 @@ class VtuSeries:
             self._write_pvd()
 
     def _write_file(self, path: Path, time: float, fields):
-        blocks = list(self.static_blocks) + [_block(a) for _, a in fields]
-        offsets = np.concatenate([[0], np.cumsum([len(b) for b in blocks])[:-1]])
+        blocks = list(self.static_blocks) + [part for _, a in fields for part in _block(a)]
+        sizes = [len(b) for b in self.static_blocks] + [8 + a.nbytes for _, a in fields]
+        offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
 
         def array(a, name, offset):
             comps = f' NumberOfComponents="{a.shape[1]}"' if a.ndim == 2 else ""
@@ -241,6 +242,15 @@ class VtuSeries:
         tmp.write_text(text, encoding="utf-8")
         tmp.replace(self.dir / f"{self.name}.pvd")
         self._pvd_at, self._pvd_frames = _time.monotonic(), len(self.frames)
+
+
+def _past_float32(a: np.ndarray) -> bool:
+    """Whether a finite value of `a` lies outside the Float32 range (its largest magnitude
+    first: one pass over the array when, as in every run that does not diverge, none does)."""
+    size = np.abs(a)
+    if size.size == 0 or size.max() <= np.finfo(np.float32).max:
+        return False
+    return bool((size[np.isfinite(size)] > np.finfo(np.float32).max).any())
 
 
 def _three_vectors(a: np.ndarray, dtype) -> np.ndarray:
