@@ -37,7 +37,6 @@ from .output import (
     write_pd_fraction_csv,
     write_tip_csv,
 )
-from .results import von_mises
 
 # Longest stretch the engine runs without returning to Python, so that a signal is served soon.
 CHUNK_SECONDS = 0.25
@@ -287,6 +286,8 @@ def _max_von_mises(stress: np.ndarray) -> float:
     scale = float(np.abs(stress).max()) if stress.size else 0.0
     if not np.isfinite(scale) or scale == 0.0:
         return scale
+    from .results import von_mises  # the reader of finished runs: static runs alone need it here
+
     return scale * float(von_mises(stress / scale).max())
 
 
