@@ -34,6 +34,7 @@ from pydantic import (
 )
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticCustomError, PydanticUndefined
+from typing_extensions import TypeAliasType
 
 from . import _core, shapes
 from . import mesh as meshes
@@ -91,46 +92,77 @@ def _two_nodes_per_axis(value: list[int]) -> list[int]:
     return value
 
 
+def _named(name: str, value: Any) -> Any:
+    """A list value type under a name of its own. pydantic builds the schema of a named type once
+    and refers to it wherever it is used, where it builds an Annotated type again at each use;
+    the schema's dozens of ranges and vectors make that a quarter of the time the case schema
+    takes to build, which every run pays before it starts."""
+    return TypeAliasType(name, value)
+
+
 Pair = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
-Vec2 = Annotated[Pair, _as_a_whole("two numbers [a, b]"), ListShape("vec2", "[x, y]")]
-Range = Annotated[Vec2, AfterValidator(_increasing), ListShape("range", "[low, high], high > low")]
-Interval = Annotated[Vec2, AfterValidator(_not_reversed), ListShape("interval", "[low, high], high >= low")]
-NodeCounts = Annotated[
-    list[int],
-    Field(min_length=2, max_length=3),
-    _as_a_whole("two or three integers [nx, ny] or [nx, ny, nz]"),
-    AfterValidator(_two_nodes_per_axis),
-    ListShape("counts", "[nx, ny] (3D: [nx, ny, nz]), integers >= 2"),
-]
-Vector = Annotated[
-    list[FiniteFloat],
-    Field(min_length=2, max_length=3),
-    _as_a_whole("two or three numbers [x, y] or [x, y, z]"),
-    ListShape("vector", "[x, y] (3D: [x, y, z])"),
-]
-Vec4 = Annotated[
-    list[FiniteFloat],
-    Field(min_length=4, max_length=4),
-    _as_a_whole("four numbers [x0, y0, x1, y1]"),
-    ListShape("vec4", "[x0, y0, x1, y1]"),
-]
-Polygon = Annotated[
-    list[Pair],
-    Field(min_length=3),
-    _as_a_whole("at least three points [[x, y], ...]"),
-    ListShape("polygon", "[[x, y], ...], 3 points or more"),
-]
-Polygons = Annotated[
-    list[Polygon],
-    _as_a_whole("a list of polygons [[[x, y], ...], ...]"),
-    ListShape("polygons", "[[[x, y], ...], ...], polygons of 3 points or more"),
-]
-Polyline = Annotated[
-    list[Pair],
-    Field(min_length=2),
-    _as_a_whole("at least two points [[x, y], ...]"),
-    ListShape("polyline", "[[x, y], ...], 2 points or more"),
-]
+Vec2 = _named("Vec2", Annotated[Pair, _as_a_whole("two numbers [a, b]"), ListShape("vec2", "[x, y]")])
+Range = _named(
+    "Range", Annotated[Vec2, AfterValidator(_increasing), ListShape("range", "[low, high], high > low")]
+)
+Interval = _named(
+    "Interval",
+    Annotated[Vec2, AfterValidator(_not_reversed), ListShape("interval", "[low, high], high >= low")],
+)
+NodeCounts = _named(
+    "NodeCounts",
+    Annotated[
+        list[int],
+        Field(min_length=2, max_length=3),
+        _as_a_whole("two or three integers [nx, ny] or [nx, ny, nz]"),
+        AfterValidator(_two_nodes_per_axis),
+        ListShape("counts", "[nx, ny] (3D: [nx, ny, nz]), integers >= 2"),
+    ],
+)
+Vector = _named(
+    "Vector",
+    Annotated[
+        list[FiniteFloat],
+        Field(min_length=2, max_length=3),
+        _as_a_whole("two or three numbers [x, y] or [x, y, z]"),
+        ListShape("vector", "[x, y] (3D: [x, y, z])"),
+    ],
+)
+Vec4 = _named(
+    "Vec4",
+    Annotated[
+        list[FiniteFloat],
+        Field(min_length=4, max_length=4),
+        _as_a_whole("four numbers [x0, y0, x1, y1]"),
+        ListShape("vec4", "[x0, y0, x1, y1]"),
+    ],
+)
+Polygon = _named(
+    "Polygon",
+    Annotated[
+        list[Pair],
+        Field(min_length=3),
+        _as_a_whole("at least three points [[x, y], ...]"),
+        ListShape("polygon", "[[x, y], ...], 3 points or more"),
+    ],
+)
+Polygons = _named(
+    "Polygons",
+    Annotated[
+        list[Polygon],
+        _as_a_whole("a list of polygons [[[x, y], ...], ...]"),
+        ListShape("polygons", "[[[x, y], ...], ...], polygons of 3 points or more"),
+    ],
+)
+Polyline = _named(
+    "Polyline",
+    Annotated[
+        list[Pair],
+        Field(min_length=2),
+        _as_a_whole("at least two points [[x, y], ...]"),
+        ListShape("polyline", "[[x, y], ...], 2 points or more"),
+    ],
+)
 Edge = Literal["top", "bottom", "left", "right", "front", "back"]
 # The faces of a box: (axis, side) of the outward normal. 'front' and 'back' bound a 3D body in z.
 EDGES_2D = ("left", "right", "bottom", "top")
@@ -1200,13 +1232,17 @@ class KeySpec(NamedTuple):
 
 
 def _value_type(info: FieldInfo) -> tuple[Any, list]:
-    """A field's type without `| None` and Annotated, and the metadata on it."""
+    """A field's type without `| None`, its names (`_named`) and Annotated, and the metadata on
+    it, innermost first (as Python flattens Annotated types nested in one another)."""
     annotation, metadata = info.annotation, list(info.metadata)
     if get_origin(annotation) in (Union, types.UnionType):
         annotation = next(a for a in get_args(annotation) if a is not type(None))
-    if get_origin(annotation) is Annotated:
-        annotation, *inner = get_args(annotation)
-        metadata = inner + metadata
+    while isinstance(annotation, TypeAliasType) or get_origin(annotation) is Annotated:
+        if isinstance(annotation, TypeAliasType):
+            annotation = annotation.__value__
+        else:
+            annotation, *inner = get_args(annotation)
+            metadata = inner + metadata
     return annotation, metadata
 
 
