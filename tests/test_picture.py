@@ -4,7 +4,7 @@ PNG shows where."""
 import numpy as np
 from PIL import Image
 
-from peripoint.picture import damage_raster, nice_ticks, save_damage_png
+from peripoint.picture import _distinct, damage_raster, nice_ticks, save_damage_png
 
 
 def test_ticks_are_round_and_inside_the_range():
@@ -12,6 +12,17 @@ def test_ticks_are_round_and_inside_the_range():
     assert nice_ticks(-0.5, 40.5) == [0, 10, 20, 30, 40]
     assert np.allclose(nice_ticks(0.013, 0.05), np.arange(3, 11) * 0.005)
     assert nice_ticks(2.0, 2.0) == [2.0]
+
+
+def test_the_distinct_values_are_those_of_np_unique():
+    rng = np.random.default_rng(3)
+    for values in (
+        rng.integers(0, 20, 500) * 0.25,
+        np.round(rng.random(800) * 40.0, 6),
+        [2.0],
+        [0.0, -0.0, 1.0],
+    ):
+        assert np.array_equal(_distinct(np.asarray(values)), np.unique(values))
 
 
 def _lattice(nx, ny, dx, dy):

@@ -63,6 +63,14 @@ def _label(value: float) -> str:
     return f"{value:.6g}"
 
 
+def _distinct(values: np.ndarray) -> np.ndarray:
+    """The distinct values, sorted: np.unique's answer, without the import of numpy.ma that
+    np.unique makes on its first call in numpy 2.3 and later (some 13 ms, which no other part
+    of a run needs)."""
+    v = np.sort(values)
+    return v[np.r_[True, v[1:] != v[:-1]]]
+
+
 def damage_raster(positions: np.ndarray, damage: np.ndarray, spacing: float):
     """The damage as an image on the node lattice (rows from the top, columns; NaN where the
     lattice has no node: the holes and cut-outs of a body of any shape), the lattice origin
@@ -74,7 +82,7 @@ def damage_raster(positions: np.ndarray, damage: np.ndarray, spacing: float):
     origin, steps, index = [], [], []
     for axis in (0, 1):
         c = positions[:, axis]
-        lo, distinct = c.min(), np.unique(np.round(c / spacing, 6))
+        lo, distinct = c.min(), _distinct(np.round(c / spacing, 6))
         # On a full lattice the cells are the distinct coordinates less one; a clipped one may
         # lack whole columns, which the smallest gap still measures.
         cells = round((distinct[-1] - distinct[0]) / np.diff(distinct).min()) if distinct.size > 1 else 0
