@@ -169,17 +169,21 @@ class GrowingCrack:
         self.radius = _LINK_RADIUS * spacing
         self.cells = _Cells(self.points, self.radius)
         self.inside = np.zeros(len(self.points), dtype=bool)
+        self.count = 0  # nodes inside
         # Per node of the crack: its component's lowest node index.
         self.label = np.arange(len(self.points))
 
     def largest(self, mask: np.ndarray) -> np.ndarray:
         """Node indices (sorted) of the largest component of the crack nodes `mask`."""
-        if (self.inside & ~mask).any():
+        members = np.flatnonzero(mask)
+        seen = self.inside[members]
+        if np.count_nonzero(seen) != self.count:  # a node of the last sample is not in this one
             self.inside[:] = False
             self.label = np.arange(len(self.points))
-        new = np.flatnonzero(mask & ~self.inside)
-        self.inside |= mask
-        members = np.flatnonzero(self.inside)
+            seen[:] = False
+        new = members[~seen]
+        self.inside[new] = True
+        self.count = len(members)
         if len(new):
             u, v = self.cells.pairs(new, self.cells.around, members)
             u, v = _close(self.points, *_not_self(u, v), self.radius)
@@ -218,36 +222,30 @@ def _band_links(bcol, nmin, nmax, nmean, gap):
     parent is its linker of the smallest (step, |nmean difference|), the lowest band on ties."""
     nb = len(bcol)
     parent = np.full(nb, -1)
-    has_fwd = np.zeros(nb, dtype=bool)
     if nb == 0:
-        return parent, has_fwd
+        return parent, np.zeros(0, dtype=bool)
     # One sorted key per band over all columns: the column, then n within a column (columns
     # are `span` apart, more than any n range plus the gaps).
     low = min(nmin.min(), nmax.min())
     span = (max(nmin.max(), nmax.max()) - low) + 4.0 * gap + 1.0
     key_max = bcol * span + (nmax - low)
     key_min = bcol * span + (nmin - low)
-    pairs_a, pairs_b, pairs_step = [], [], []
-    open_ = np.ones(nb, dtype=bool)
-    for step in (1, 2):
-        a = np.flatnonzero(open_)
-        target = bcol[a] + step
-        # The run of target's bands: nmax[b] >= nmin[a] - gap and nmin[b] - gap <= nmax[a].
-        lo = np.searchsorted(key_max, target * span + (nmin[a] - gap - low), "left")
-        hi = np.searchsorted(key_min, target * span + (nmax[a] + gap - low), "right")
-        first = np.searchsorted(bcol, target, "left")
-        last = np.searchsorted(bcol, target, "right")
-        lo, hi = np.maximum(lo, first), np.minimum(hi, last)
-        count = np.maximum(hi - lo, 0)
-        linked = count > 0
-        has_fwd[a[linked]] = True
-        open_[a[linked]] = False
-        src = np.repeat(a, count)
-        dst = np.repeat(lo - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
-        pairs_a.append(src)
-        pairs_b.append(dst)
-        pairs_step.append(np.full(len(src), step))
-    src, dst, step = (np.concatenate(x) for x in (pairs_a, pairs_b, pairs_step))
+    # Both steps for every band at once; a band's step-2 links count where it has no step-1 link.
+    a = np.tile(np.arange(nb), 2)
+    step = np.repeat([1, 2], nb)
+    target = bcol[a] + step
+    # The run of target's bands: nmax[b] >= nmin[a] - gap and nmin[b] - gap <= nmax[a].
+    lo = np.searchsorted(key_max, target * span + (nmin[a] - gap - low), "left")
+    hi = np.searchsorted(key_min, target * span + (nmax[a] + gap - low), "right")
+    first = np.searchsorted(bcol, target, "left")
+    last = np.searchsorted(bcol, target, "right")
+    lo, hi = np.maximum(lo, first), np.minimum(hi, last)
+    count = np.maximum(hi - lo, 0)
+    count[nb:][count[:nb] > 0] = 0
+    has_fwd = (count[:nb] > 0) | (count[nb:] > 0)
+    src = np.repeat(a, count)
+    dst = np.repeat(lo - np.cumsum(count) + count, count) + np.arange(len(src))
+    step = np.repeat(step, count)
     if len(src):
         dist = np.abs(nmean[src] - nmean[dst])
         order = np.lexsort((src, dist, step, dst))
@@ -324,13 +322,10 @@ def analyse(
     new = np.ones(len(order), dtype=bool)
     new[1:] = (col[1:] != col[:-1]) | (np.diff(n_sorted) > gap)
     starts = np.flatnonzero(new)
-    counts = np.diff(np.r_[starts, len(order)])
-    band_of = np.empty(len(idx), dtype=np.int64)
-    band_of[order] = np.cumsum(new) - 1
+    counts = np.diff(np.append(starts, len(order)))
     bcol = col[starts]
     nmin, nmax = n_sorted[starts], n_sorted[starts + counts - 1]
     nmean = np.add.reduceat(n_sorted, starts) / counts
-    smean = np.add.reduceat(s_all[order], starts) / counts
     nb = len(starts)
     parent, has_fwd = _band_links(bcol, nmin, nmax, nmean, gap)
 
@@ -368,6 +363,9 @@ def analyse(
         return state
 
     reach = np.array(reach_l)
+    band_of = np.empty(len(idx), dtype=np.int64)
+    band_of[order] = np.cumsum(new) - 1
+    smean = np.add.reduceat(s_all[order], starts) / counts
     min_cols = (min_branch_length - tol) / spacing
     # Forks: bands with at least two children whose sub-trees reach min_cols beyond them; the
     # first by (column, -n).
