@@ -37,7 +37,6 @@ from .output import (
     write_pd_fraction_csv,
     write_tip_csv,
 )
-from .results import von_mises
 
 # Longest stretch the engine runs without returning to Python, so that a signal is served soon.
 CHUNK_SECONDS = 0.25
@@ -289,6 +288,8 @@ def _max_von_mises(stress: np.ndarray) -> float:
     scale = float(np.abs(stress).max()) if stress.size else 0.0
     if not np.isfinite(scale) or scale == 0.0:
         return scale
+    from .results import von_mises  # the reader of finished runs: static runs alone need it here
+
     return scale * float(von_mises(stress / scale).max())
 
 
@@ -323,6 +324,7 @@ class _Dynamic:
         # The crack is measured in the (x, y) plane: in 3D on each column's largest damage
         # through the thickness (`Grid.through_thickness`).
         self.clear = crack.clear_of_notches(grid.plane_positions, self.spacing, self.notches)
+        self.growing = crack.GrowingCrack(grid.plane_positions, self.spacing) if self.has_pd else None
 
         # What the outputs accumulate (and a checkpoint carries).
         self.history: list[np.ndarray] = []
@@ -519,7 +521,16 @@ class _Dynamic:
         # (before the crack starts, while it arrests) the last sample's tips are this one's.
         if self.last_crack is None or not np.array_equal(mask, self.last_crack[0]):
             state = crack.analyse(
-                pos, dmg, self.threshold, self.spacing, self.notches, self.min_branch, self.clear, mask
+                pos,
+                dmg,
+                self.threshold,
+                self.spacing,
+                self.notches,
+                self.min_branch,
+                self.clear,
+                mask,
+                component=self.growing.largest(mask),
+                branches=False,
             )
             self.last_crack = (mask, state.tips)
         self.tip_samples.append((t, list(self.last_crack[1])))
