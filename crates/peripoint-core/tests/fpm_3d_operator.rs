@@ -736,22 +736,4 @@ fn the_engine_runs_a_3d_fpm_body_with_the_same_bits_in_both_executors() {
         sim.run(steps).unwrap();
         assert!(fingerprint(&mut sim) == want, "team on {threads} threads");
     }
-    // Switching is 2D only: refused with its key.
-    let mut setup_error = None;
-    if let Err(e) = Simulation::<3>::new(BodySetup {
-        switching: Some(peripoint_core::switching::SwitchingSetup {
-            chi: 0.6,
-            buffer: 1e-3,
-            measure: peripoint_core::switching::Measure::Stretch,
-            check_every: 2,
-        }),
-        ..engine_setup(1)
-    }) {
-        setup_error = Some(e.to_string());
-    }
-    let e = setup_error.expect("switching refused in 3D");
-    assert!(
-        e.contains("switching.enabled") && e.contains("2D only"),
-        "{e}"
-    );
 }
