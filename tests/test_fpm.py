@@ -251,6 +251,47 @@ def test_explicit_plate_is_stable_for_10000_steps(plate):
     assert np.abs(balance).max() < 0.03
 
 
+def _energy_imbalance(dim: int, spacing: float) -> float:
+    """max |K + U - W| over 8 us of an 8 x 6 mm FPM box (2 mm thick in 3D) pulled by 10 MPa on
+    its top and bottom faces, ramped over 2 us, relative to the final work."""
+    geometry = {"x": [0.0, 0.008], "y": [0.0, 0.006], **({"z": [0.0, 0.002]} if dim == 3 else {})}
+    dt = 2e-8 * spacing / 0.5e-3
+    case = validate(
+        {
+            "model": {"kind": "fpm"},
+            "geometry": geometry,
+            "discretization": {"spacing": spacing},
+            "material": {"E": 65e9, "density": 2235.0, "G0": 204.0, **({"nu": 1 / 3} if dim == 2 else {})},
+            "traction": [
+                {"edge": edge, "value": [0.0, sign * 10e6, 0.0][:dim], "amplitude": "ramp", "rise_time": 2e-6}
+                for edge, sign in (("top", 1), ("bottom", -1))
+            ],
+            "time": {"dt": dt, "steps": 1},
+            "output": {"energy_every": 1},
+        }
+    )
+    engine, _, _ = peripoint.build_engine(case)
+    engine.run(round(8e-6 / dt))
+    h = engine.take_energy_history()
+    return float(np.abs(h[:, 2] + h[:, 3] - h[:, 4]).max() / h[-1, 4])
+
+
+@pytest.mark.parametrize("dim, spacings", [(2, (0.5e-3, 0.25e-3, 0.125e-3)), (3, (0.5e-3, 0.25e-3))])
+def test_the_energy_balance_with_massless_faces_converges_with_the_spacing(dim, spacings):
+    """The collocation scheme is not the gradient of a discrete energy, so K + U - W closes only
+    to the discretisation error; with the massless traction faces it must still converge.
+    Measured: 2D 2.0 %, 1.24 %, 0.68 %; 3D 3.9 %, 2.2 % (order 0.7 to 0.9). A work of the faces
+    off by a factor (another face area than 2 V / h_f, say) leaves an imbalance of the size of
+    that factor at every spacing: the balance must fall by at least 1.4 (order 0.5) per halving
+    of the spacing, and below 1 % (2D) or 2.5 % (3D) at the finest. A step load is
+    not used: its jump of the massless layer at t = 0 is a high-frequency event the scheme does
+    not resolve (2D: 7.7 %, 0.6 %, 1.1 % at the end, not converging monotonically)."""
+    errors = [_energy_imbalance(dim, h) for h in spacings]
+    print(f"{dim}D energy imbalance over the work: " + ", ".join(f"{e:.2%}" for e in errors))
+    assert all(coarse >= 1.4 * fine for coarse, fine in itertools.pairwise(errors)), errors
+    assert errors[-1] < (0.01 if dim == 2 else 0.025), errors
+
+
 def test_wave_runs_at_the_plane_stress_speed_and_damping_gives_the_static_stress(plate):
     """The step front from the bottom edge passes four stations on the centre line, 4 mm apart:
     the slope of their half-amplitude (6 MPa) crossing times is the front speed, whatever the
