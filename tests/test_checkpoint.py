@@ -60,6 +60,20 @@ CASES = {
         600,
         337,
     ),
+    # 3D adaptive switching at dx = 1 mm, delta = 3 mm, 3 mm thick (12,000 nodes): face nodes
+    # leave the iterative traction solve as they switch, from step 270 on, before and after
+    # the restart.
+    "switching3d": (
+        "ha_bobaru_2010_3d_model2.toml",
+        {
+            "time.dt": 5e-8,
+            "geometry.z": [0.0, 0.003],
+            "discretization.spacing": 1e-3,
+            "discretization.horizon": 3e-3,
+        },
+        400,
+        311,
+    ),
 }
 
 
@@ -150,7 +164,7 @@ def test_a_restart_gives_the_results_of_the_uninterrupted_run(name, tmp_path, mo
     assert _physics(s_split) == _physics(s_straight)
     if name != "fpm":
         assert s_straight["broken_bonds"] > (100 if name == "switching" else 1000)
-    if name == "switching":
+    if name.startswith("switching"):
         assert s_straight["switching"]["switched_nodes"] > 50
         assert 0 < first["switching"]["switched_nodes"] < s_straight["switching"]["switched_nodes"]
 

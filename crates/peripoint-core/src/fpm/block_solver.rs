@@ -15,6 +15,7 @@ use super::banded::BandedLu;
 use super::gmres::{gmres, work_len, GmresParams, Outcome};
 use super::ilut::{Ilut, IlutParams, SparseRows};
 use crate::error::{PeriError, Result};
+use std::sync::Arc;
 
 /// The widest band of B (either side of the diagonal, after reverse Cuthill-McKee) that the
 /// banded LU takes. The traction systems of 2D bodies have bands of 7 to 15 (their boundary is
@@ -123,12 +124,27 @@ impl BlockSolver {
 }
 
 /// The iterative method: B with its rows scaled to max |b_ij| = 1 (the conditions' rows differ
-/// in scale by the moduli and faces that make them), its ILUT, and when GMRES stops.
+/// in scale by the moduli and faces that make them), its preconditioner, and when GMRES stops.
+///
+/// Nodes that switch to PD leave B (`without`): B loses their rows and columns, and the
+/// preconditioner stays the ILUT of the block the solver was built for, applied to the
+/// remaining unknowns embedded in that block (zeros at the dofs that left; `embed`). With an
+/// exact factor the preconditioned operator then differs from the identity by a matrix of rank
+/// at most the dofs that left (R A E A^-1 P, E the projector onto them), and in practice by
+/// far less: a traction row couples a dof to its cloud only. On the 3D Model II plate at
+/// dx = 1 mm (12,000 nodes, a quarter of its face nodes switching) the solves take 6.1
+/// iterations on average and at most 12, against 4.3 and 7 with a factor renewed at every
+/// release, whose factorisations took twice the time of every solve of the run together. The
+/// factor is never renewed: the solver is then a function of the block it started from and of
+/// the set of nodes switched so far, whatever the order of the switches, so a restart, which
+/// switches them all at once, solves with the same bits as the run it continues.
 #[derive(Debug, Clone)]
 pub(crate) struct Iterative {
     matrix: SparseRows,
     row_scale: Vec<f64>,
-    ilut: Ilut,
+    ilut: Arc<Ilut>,
+    /// Per unknown, its index in the block `ilut` was factored for; empty: the same block.
+    embed: Vec<u32>,
     params: GmresParams,
 }
 
@@ -144,7 +160,14 @@ impl Iterative {
             ..it.params
         };
         let mut work = vec![0.0; work_len(n, trial)];
-        let outcome = gmres(&it.matrix, &it.ilut, &b, &mut x, trial, &mut work);
+        let outcome = gmres(
+            &it.matrix,
+            &mut |z| it.ilut.solve(z),
+            &b,
+            &mut x,
+            trial,
+            &mut work,
+        );
         outcome.converged.then_some(it)
     }
 
@@ -162,15 +185,40 @@ impl Iterative {
         ilut.is_finite().then_some(Iterative {
             matrix,
             row_scale,
-            ilut,
+            ilut: Arc::new(ilut),
+            embed: Vec::new(),
             params,
         })
+    }
+
+    /// The same without the unknowns where `kept` is false (their rows and columns), with the
+    /// same preconditioner (struct doc).
+    pub(crate) fn without(&self, kept: &[bool]) -> Self {
+        let mut new_index = vec![u32::MAX; kept.len()];
+        let kept_at = (0..kept.len()).filter(|&p| kept[p]);
+        for (next, p) in kept_at.clone().enumerate() {
+            new_index[p] = next as u32;
+        }
+        Iterative {
+            matrix: self.matrix.restricted(kept, &new_index),
+            row_scale: kept_at.clone().map(|p| self.row_scale[p]).collect(),
+            ilut: Arc::clone(&self.ilut),
+            embed: kept_at
+                .map(|p| self.embed.get(p).copied().unwrap_or(p as u32))
+                .collect(),
+            params: self.params,
+        }
     }
 
     /// The scratch `solve` needs.
     pub(crate) fn work_len(&self) -> usize {
         let n = self.row_scale.len();
-        n + work_len(n, self.params)
+        let embedded = if self.embed.is_empty() {
+            0
+        } else {
+            self.ilut.size()
+        };
+        n + embedded + work_len(n, self.params)
     }
 
     /// Solve B x = b: x holds the initial guess and gets the solution; `work` is scratch of
@@ -180,7 +228,41 @@ impl Iterative {
         for ((s, &bi), &c) in scaled.iter_mut().zip(b).zip(&self.row_scale) {
             *s = bi * c;
         }
-        let outcome = gmres(&self.matrix, &self.ilut, scaled, x, self.params, rest);
+        let embedded = if self.embed.is_empty() {
+            0
+        } else {
+            self.ilut.size()
+        };
+        let (full, rest) = rest.split_at_mut(embedded);
+        let outcome = if self.embed.is_empty() {
+            gmres(
+                &self.matrix,
+                &mut |z| self.ilut.solve(z),
+                scaled,
+                x,
+                self.params,
+                rest,
+            )
+        } else {
+            let mut embedded_solve = |z: &mut [f64]| {
+                full.fill(0.0);
+                for (&e, &zi) in self.embed.iter().zip(z.iter()) {
+                    full[e as usize] = zi;
+                }
+                self.ilut.solve(full);
+                for (zi, &e) in z.iter_mut().zip(&self.embed) {
+                    *zi = full[e as usize];
+                }
+            };
+            gmres(
+                &self.matrix,
+                &mut embedded_solve,
+                scaled,
+                x,
+                self.params,
+                rest,
+            )
+        };
         if !outcome.converged {
             return Err(PeriError::input(
                 "fpm",
@@ -238,6 +320,63 @@ mod tests {
             .iter()
             .zip(&y)
             .all(|(a, b)| (a - b).abs() <= 3e-11 * scale));
+    }
+
+    #[test]
+    fn without_some_unknowns_the_old_preconditioner_still_solves_the_smaller_block() {
+        // Drop every 7th unknown (72 of 500), then every 5th of the rest: the reduced block is
+        // the chain's rows and columns at the others. Its solve with the first factor
+        // embedded must match the banded LU of the reduced entries, within the iterations of
+        // a fresh factor plus the rank of the change (measured 15 against 4: this chain's
+        // long-range couplings spread it); and the two releases must give the solver one
+        // release of their union gives, bit for bit (what a restart does).
+        let n = 500;
+        let entries = chain(n);
+        let first: Vec<bool> = (0..n).map(|i| i % 7 != 3).collect();
+        let kept: Vec<bool> = (0..n).map(|i| first[i] && i % 5 != 1).collect();
+        let index: Vec<usize> = (0..n)
+            .scan(0, |next, i| {
+                let p = *next;
+                *next += kept[i] as usize;
+                Some(p)
+            })
+            .collect();
+        let m = kept.iter().filter(|&&k| k).count();
+        let reduced: Vec<(usize, usize, f64)> = (entries.iter())
+            .filter(|&&(r, c, _)| kept[r] && kept[c])
+            .map(|&(r, c, v)| (index[r], index[c], v))
+            .collect();
+        let it = Iterative::new(n, &entries).unwrap();
+        let second: Vec<bool> = (0..n).filter(|&i| first[i]).map(|i| kept[i]).collect();
+        let twice = it.without(&first).without(&second);
+        let once = it.without(&kept);
+        assert_eq!(twice.embed, once.embed);
+        let b: Vec<f64> = (0..m).map(|i| (i as f64 * 0.1).sin()).collect();
+        let solve = |it: &Iterative| {
+            let mut x = vec![0.0; m];
+            let mut work = vec![0.0; it.work_len()];
+            let outcome = it.solve(&b, &mut x, &mut work).unwrap();
+            (x, outcome)
+        };
+        let ((x, embedded), (x_once, _)) = (solve(&twice), solve(&once));
+        assert!(x
+            .iter()
+            .zip(&x_once)
+            .all(|(a, b)| a.to_bits() == b.to_bits()));
+        let (_, fresh) = solve(&Iterative::new(m, &reduced).unwrap());
+        let mut z = b.clone();
+        BandedLu::factor(m, &reduced)
+            .unwrap()
+            .solve(&mut z, &mut Vec::new());
+        let scale = z.iter().fold(0.0f64, |s, v| s.max(v.abs()));
+        assert!(x
+            .iter()
+            .zip(&z)
+            .all(|(a, b)| (a - b).abs() <= 3e-11 * scale));
+        assert!(
+            embedded.iterations <= fresh.iterations + (n - m),
+            "{embedded:?} against a fresh factor's {fresh:?}"
+        );
     }
 
     #[test]

@@ -1,11 +1,12 @@
 //! Restarted GMRES with right preconditioning (Saad, "Iterative Methods for Sparse Linear
 //! Systems", 2nd ed., SIAM 2003, sec. 6.5 and Algorithm 9.5): the iterative traction solve of
-//! the FPM boundary (`operator::TractionSolve`), preconditioned by ILUT (`fpm::ilut`). With
+//! the FPM boundary (`operator::TractionSolve`), preconditioned by ILUT (`fpm::ilut`, applied
+//! by `block_solver`). With
 //! the preconditioner on the right, the residual the iteration minimises is the true one of
 //! A x = b, so the stopping test needs no second norm. Serial, every sum in a fixed order: the
 //! same bits on any number of threads.
 
-use super::ilut::{Ilut, SparseRows};
+use super::ilut::SparseRows;
 
 /// When `gmres` stops.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -24,7 +25,8 @@ pub struct GmresParams {
 pub struct Outcome {
     /// Iterations run (0: the initial guess already met the test).
     pub iterations: usize,
-    /// ||b - A x||_2 / ||b||_2 of the returned x (0 for b = 0).
+    /// ||b - A x||_2 / ||b||_2 of the returned x (0 for b = 0), as computed, or as the last
+    /// cycle's least-squares residual where that cycle converged.
     pub residual: f64,
     pub converged: bool,
 }
@@ -67,7 +69,7 @@ fn restart_of(n: usize, params: GmresParams) -> usize {
 }
 
 /// Solve A x = b by GMRES(restart) preconditioned on the right by `m` (x = M^-1 y, GMRES on
-/// A M^-1 y = b), from the initial guess in `x`. Each cycle starts from the residual computed
+/// A M^-1 y = b; `m` overwrites its argument z with M^-1 z), from the initial guess in `x`. Each cycle starts from the residual computed
 /// anew, r = b - A x, and stops it when ||r|| <= max(tol ||b||, floor): floor = gamma_m
 /// || |b| + |A| |x| ||_2 with m the widest row's entries + 1 bounds the rounding of the
 /// residual's own evaluation (Higham 2002, sec. 3.1), below which no iteration can show
@@ -75,7 +77,7 @@ fn restart_of(n: usize, params: GmresParams) -> usize {
 /// `work_len` entries.
 pub fn gmres(
     a: &SparseRows,
-    m: &Ilut,
+    m: &mut impl FnMut(&mut [f64]),
     b: &[f64],
     x: &mut [f64],
     params: GmresParams,
@@ -109,22 +111,33 @@ pub fn gmres(
             };
         }
         let steps = restart.min(params.max_iterations - iterations);
-        iterations += cycle(a, m, x, r_norm, target, steps, &mut ws);
+        let (taken, estimate) = cycle(a, m, x, r_norm, target, steps, &mut ws);
+        iterations += taken;
+        // The cycle's least-squares residual is ||b - A x|| up to the rounding of the cycle
+        // (of order eps cond(A M^-1) ||b||, far below `tol` ||b||): a cycle that reached the
+        // target ends the solve without another product for the residual.
+        if estimate <= target {
+            return Outcome {
+                iterations,
+                residual: estimate / b_norm,
+                converged: true,
+            };
+        }
     }
 }
 
 /// One GMRES cycle of at most `steps` Arnoldi steps from the residual in `ws.r` (of norm
 /// `r_norm`), stopping early once the least-squares residual is at `target`; x gets the
-/// correction M^-1 V y. Returns the steps taken.
+/// correction M^-1 V y. Returns the steps taken and the least-squares residual reached.
 fn cycle(
     a: &SparseRows,
-    m: &Ilut,
+    m: &mut impl FnMut(&mut [f64]),
     x: &mut [f64],
     r_norm: f64,
     target: f64,
     steps: usize,
     ws: &mut Workspace,
-) -> usize {
+) -> (usize, f64) {
     let n = a.size();
     let Workspace { basis, r, z, .. } = ws;
     let (basis, r, z) = (&mut **basis, &**r, &mut **z);
@@ -143,7 +156,7 @@ fn cycle(
         let (done, next) = basis.split_at_mut((k + 1) * n);
         let w = &mut next[..n];
         z.copy_from_slice(&done[k * n..]);
-        m.solve(z);
+        m(z);
         a.mul(z, w);
         // Modified Gram-Schmidt against the basis so far.
         for (j, hj) in h.iter_mut().enumerate().take(k + 1) {
@@ -173,6 +186,7 @@ fn cycle(
         }
     }
     // y = R^-1 g by back substitution, then x += M^-1 (V y).
+    let estimate = g[k].abs();
     let mut y = g;
     for i in (0..k).rev() {
         let s: f64 = (i + 1..k).map(|j| hess[j][i] * y[j]).sum();
@@ -184,11 +198,11 @@ fn cycle(
             *zi += yj * vi;
         }
     }
-    m.solve(z);
+    m(z);
     for (xi, zi) in x.iter_mut().zip(z.iter()) {
         *xi += zi;
     }
-    k
+    (k, estimate)
 }
 
 /// The rotation (c, s) that takes (a, b) to (r, 0): c a + s b = r, c b - s a = 0.
@@ -210,7 +224,7 @@ fn norm(a: &[f64]) -> f64 {
 
 #[cfg(test)]
 mod tests {
-    use super::super::ilut::IlutParams;
+    use super::super::ilut::{Ilut, IlutParams};
     use super::*;
 
     /// A non-symmetric tridiagonal-plus matrix of condition ~10 (convection-diffusion-like).
@@ -243,15 +257,36 @@ mod tests {
         // A weak preconditioner (no fill), so that restarts happen.
         let weak = Ilut::factor(&a, IlutParams { fill: 0, drop: 0.0 });
         let mut x = vec![1.0; n];
-        let out = gmres(&a, &weak, &b, &mut x, params, &mut ws);
+        let out = gmres(
+            &a,
+            &mut |z: &mut [f64]| weak.solve(z),
+            &b,
+            &mut x,
+            params,
+            &mut ws,
+        );
         assert!(out.converged && out.residual <= 1e-12, "{out:?}");
         let (mut r, mut size) = (vec![0.0; n], vec![0.0; n]);
         a.residual(&b, &x, &mut r, &mut size);
         assert!(norm(&r) <= 1e-12 * norm(&b));
-        let again = gmres(&a, &weak, &b, &mut x, params, &mut ws);
+        let again = gmres(
+            &a,
+            &mut |z: &mut [f64]| weak.solve(z),
+            &b,
+            &mut x,
+            params,
+            &mut ws,
+        );
         assert_eq!(again.iterations, 0, "{again:?}");
         // b = 0 gives x = 0 whatever the guess.
-        let out = gmres(&a, &weak, &vec![0.0; n], &mut x, params, &mut ws);
+        let out = gmres(
+            &a,
+            &mut |z: &mut [f64]| weak.solve(z),
+            &vec![0.0; n],
+            &mut x,
+            params,
+            &mut ws,
+        );
         assert!(out.converged && x.iter().all(|&v| v == 0.0));
     }
 
@@ -267,7 +302,14 @@ mod tests {
             tol: 1e-14,
         };
         let mut ws = vec![0.0; work_len(n, params)];
-        let out = gmres(&a, &none, &b, &mut vec![0.0; n], params, &mut ws);
+        let out = gmres(
+            &a,
+            &mut |z: &mut [f64]| none.solve(z),
+            &b,
+            &mut vec![0.0; n],
+            params,
+            &mut ws,
+        );
         assert!(
             !out.converged && out.iterations == 3 && out.residual > 1e-14,
             "{out:?}"

@@ -45,6 +45,28 @@ impl SparseRows {
         self.n
     }
 
+    /// The rows and columns where `kept` is true, in their order (`new_index`: each kept
+    /// index's position among them, u32::MAX elsewhere), without sorting anew.
+    pub fn restricted(&self, kept: &[bool], new_index: &[u32]) -> Self {
+        let mut out = SparseRows {
+            n: 0,
+            ptr: vec![0],
+            ..Default::default()
+        };
+        for i in (0..self.n).filter(|&i| kept[i]) {
+            let (cols, vals) = self.row(i);
+            for (&j, &v) in cols.iter().zip(vals) {
+                if kept[j as usize] {
+                    out.col.push(new_index[j as usize]);
+                    out.val.push(v);
+                }
+            }
+            out.ptr.push(out.col.len());
+            out.n += 1;
+        }
+        out
+    }
+
     /// Entries stored.
     pub fn nonzeros(&self) -> usize {
         self.val.len()
@@ -272,6 +294,11 @@ impl Ilut {
             .chain(&self.upper.val)
             .chain(&self.inv_diag)
             .all(|v| v.is_finite())
+    }
+
+    /// The size of the matrix factored.
+    pub fn size(&self) -> usize {
+        self.inv_diag.len()
     }
 
     /// Entries stored in L and U, their diagonals included.

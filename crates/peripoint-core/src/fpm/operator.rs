@@ -167,6 +167,14 @@ fn dot<const D: usize>(a: &[f64; D], b: &[f64; D]) -> f64 {
     s
 }
 
+/// The error of a traction block that cannot be solved.
+fn singular() -> PeriError {
+    PeriError::input(
+        "fpm",
+        "the traction conditions of the boundary nodes are singular; check the boundary faces",
+    )
+}
+
 /// Per dof of n nodes (D n of them), its position among `dofs`, or u32::MAX.
 fn positions<const D: usize>(n: usize, dofs: &[u32]) -> Vec<u32> {
     let mut position = vec![u32::MAX; D * n];
@@ -208,16 +216,24 @@ impl<const D: usize> TractionSolve<D> {
             return Ok(None);
         }
         let nb = dofs.len();
-        let position = positions::<D>(n, &dofs);
         let entries = block_entries::<D>(n, &dofs, &rows);
         let method =
             method.unwrap_or_else(|| TractionSolver::for_band(band_after_rcm(nb, &entries)));
-        let solver = BlockSolver::new(nb, &entries, method).ok_or_else(|| {
-            PeriError::input(
-                "fpm",
-                "the traction conditions of the boundary nodes are singular; check the boundary faces",
-            )
-        })?;
+        let solver = BlockSolver::new(nb, &entries, method).ok_or_else(singular)?;
+        Self::with_solver(n, dofs, rows, faces, all_faces, solver).map(Some)
+    }
+
+    /// The solve of `build` with its block's solver given.
+    fn with_solver(
+        n: usize,
+        dofs: Vec<u32>,
+        rows: Rows,
+        faces: Vec<usize>,
+        all_faces: &[Face<D>],
+        solver: BlockSolver,
+    ) -> Result<Self> {
+        let nb = dofs.len();
+        let position = positions::<D>(n, &dofs);
         let mut known = KnownRows {
             ptr: vec![0],
             ..Default::default()
@@ -291,7 +307,7 @@ impl<const D: usize> TractionSolve<D> {
             BlockSolver::Banded(lu) => lu.order().iter().map(|&o| dofs[o]).collect(),
             BlockSolver::Iterative(_) => Vec::new(),
         };
-        Ok(Some(TractionSolve {
+        Ok(TractionSolve {
             known,
             dofs,
             rows,
@@ -301,7 +317,7 @@ impl<const D: usize> TractionSolve<D> {
             amplitude_of,
             amplitudes,
             dof_in_order,
-        }))
+        })
     }
 
     /// The columns of the traction rows at the dofs where `free` is 1 (the free dofs of the
@@ -322,22 +338,38 @@ impl<const D: usize> TractionSolve<D> {
 
     /// The same without the dofs of `nodes` (they stop being unknowns of the traction
     /// conditions and become known displacements), by the same method: the banded LU factors
-    /// the smaller block anew, the iterative solver only builds its preconditioner.
+    /// the smaller block anew, the iterative solver keeps its preconditioner
+    /// (`Iterative::without`).
     fn without(&self, n: usize, nodes: &[bool], all_faces: &[Face<D>]) -> Result<Option<Self>> {
+        let kept: Vec<bool> = self.dofs.iter().map(|&d| !nodes[d as usize / D]).collect();
         let mut dofs = Vec::new();
         let mut rows = Rows::default();
         let mut faces = Vec::new();
-        for (r, &d) in self.dofs.iter().enumerate() {
-            if !nodes[d as usize / D] {
-                dofs.push(d);
-                faces.push(self.faces[r]);
-                rows.push(
-                    (self.rows.ptr[r]..self.rows.ptr[r + 1])
-                        .map(|e| (self.rows.col[e], self.rows.val[e])),
-                );
-            }
+        for (r, &d) in self.dofs.iter().enumerate().filter(|&(r, _)| kept[r]) {
+            dofs.push(d);
+            faces.push(self.faces[r]);
+            rows.push(
+                (self.rows.ptr[r]..self.rows.ptr[r + 1])
+                    .map(|e| (self.rows.col[e], self.rows.val[e])),
+            );
         }
-        Self::build(n, dofs, rows, faces, all_faces, Some(self.solver.method()))
+        if dofs.is_empty() {
+            return Ok(None);
+        }
+        match &self.solver {
+            BlockSolver::Iterative(it) => {
+                let solver = BlockSolver::Iterative(it.without(&kept));
+                Self::with_solver(n, dofs, rows, faces, all_faces, solver).map(Some)
+            }
+            BlockSolver::Banded(_) => Self::build(
+                n,
+                dofs,
+                rows,
+                faces,
+                all_faces,
+                Some(TractionSolver::Banded),
+            ),
+        }
     }
 
     /// The same by `method`.
