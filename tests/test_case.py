@@ -230,10 +230,6 @@ MESSAGES_SHAPES = [
         "geometry.cut: expected one or more tables of a shape, got [1, 2]",
     ),
     (
-        {"geometry": {**PLATE, "cut": [HOLE]}, "model": {"kind": "fpm"}},
-        "model.kind: 'fpm' needs a rectangular body so far (the FPM boundary normals of curved and slanted boundaries are a later step); use kind = 'pd', or a rectangle x, y without add or cut",
-    ),
-    (
         {"geometry": {**PLATE, "cut": [HOLE]}, "notch": [{"start": [0.0, 0.0055], "end": [0.01, 0.0055]}]},
         "notch[0]: reaches outside the body at (0.008064, 0.0055) m; keep the notch within the body",
     ),

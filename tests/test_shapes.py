@@ -189,3 +189,91 @@ def test_a_plate_with_a_hole_cracks_first_at_the_sides_of_the_hole():
         assert np.hypot(*(here.mean(axis=0) - [side * R, 0.0])) <= 2 * H
         assert (np.hypot(here[:, 0] - side * R, here[:, 1]) <= delta + H).all()
     assert (np.hypot(first[:, 0], np.abs(first[:, 1]) - R) > R).all(), "nothing at the top or bottom"
+
+
+# --- FPM boundary faces from the geometry (model._shape_faces, shapes.boundary_faces) -----------
+FPM_PLATE = {
+    "model": {"kind": "fpm"},
+    "geometry": {"x": [0.0, 0.02], "y": [0.0, 0.01]},
+    "discretization": {"spacing": 5e-4},
+    "material": {"E": 65e9, "density": 2235.0},
+    "time": {"steps": 1},
+}
+
+
+def _fpm_grid(centring="vertex", **geometry):
+    raw = copy.deepcopy(FPM_PLATE)
+    raw["discretization"]["centring"] = centring
+    if geometry:
+        raw["geometry"] = geometry
+    return model.Grid(validate(raw))
+
+
+@pytest.mark.parametrize("centring", ["cell", "vertex"])
+def test_a_rectangle_traced_as_a_polygon_has_the_faces_of_the_box(centring):
+    """The faces found from the geometry (nodes with a missing axis neighbour, one face per side
+    they leave the body through, normals of the sides) are, on a rectangle, exactly those of the
+    box's rows: the same nodes in the same order, two faces at each corner, the same normals,
+    h_f and edge names. A rule that dropped corners' second faces, took the nodes whose cell the
+    boundary cuts (none on the cell-centred grid, whose cells end on the edges) or pointed
+    a normal inward would fail."""
+    box = _fpm_grid(centring)
+    traced = _fpm_grid(centring, polygon=[[0.0, 0.0], [0.02, 0.0], [0.02, 0.01], [0.0, 0.01]])
+    assert traced.body is not None and box.body is None
+    box_faces, box_labels = model.boundary_faces(box, [])
+    faces, labels = model.boundary_faces(traced, [])
+    assert labels == box_labels and np.array_equal(faces, box_faces)
+    assert len(faces) == 2 * (box.counts[0] + box.counts[1])  # every edge row, corners twice
+
+
+def test_the_faces_of_a_hole_point_into_it_along_the_radius():
+    """Plate with a hole off the grid's lines: every node with a missing axis neighbour has a
+    face, each within one spacing of the boundary; the hole's faces have the radial normal
+    pointing into the hole, -(x - c) / |x - c|, to 2e-3 rad (the polygon standing for the circle
+    turns by 2.5e-2 rad per side, a segment's own normal missing by up to half of that, an
+    outward one by pi; the node's foot on a side lies off its radius by up to d x 1.2e-2 / r,
+    1e-3 rad at d = h / 2 here); the plate's edges keep their names and axis normals."""
+    c, r, h = np.array([0.0101, 0.0049]), 0.0031, 5e-4
+    grid = _fpm_grid(x=[0.0, 0.02], y=[0.0, 0.01], cut=[{"centre": c.tolist(), "radius": r}])
+    faces, labels = model.boundary_faces(grid, [])
+    p = grid.positions
+    nodes = faces[:, 0].astype(int)
+    hole = np.array([lb == "boundary" for lb in labels])
+    q = p[nodes[hole]] - c
+    radial = -q / np.hypot(q[:, 0], q[:, 1])[:, None]
+    assert hole.sum() > 30  # the ring of nodes around a hole of 2 pi r / h = 39 spacings
+    assert np.abs(np.einsum("ij,ij->i", faces[hole, 1:3], radial) - 1).max() < 2e-6  # 1 - cos(2e-3)
+    assert (np.hypot(q[:, 0], q[:, 1]) - r).max() < h
+    body = shapely.Polygon(shapely.box(0, 0, 0.02, 0.01).exterior, [shapely.Point(c).buffer(r, 64).exterior])
+    full = _core.grid_2d([0.0, 0.0], [0.02, 0.01], list(grid.counts), "vertex", 1.0)[0]
+    kept = shapely.intersects_xy(body, full[:, 0], full[:, 1])
+    assert np.array_equal(grid.kept, np.nonzero(kept)[0])
+    nx, ny = grid.counts
+    index = np.full(nx * ny, -1)
+    index[grid.kept] = np.arange(grid.nodes)
+    i, j = grid.kept % nx, grid.kept // nx
+    missing = np.zeros(grid.nodes, dtype=bool)
+    for di, dj in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        ni, nj = i + di, j + dj
+        off = (ni < 0) | (ni >= nx) | (nj < 0) | (nj >= ny)
+        missing |= off | (index[np.clip(nj, 0, ny - 1) * nx + np.clip(ni, 0, nx - 1)] < 0)
+    assert np.array_equal(np.unique(nodes), np.nonzero(missing)[0])
+    for edge, (axis, side) in model.EDGE_AXIS.items():
+        on = np.array([lb == edge for lb in labels])
+        if edge in grid.edges:
+            assert on.any() and (faces[on, 1 + axis] == side).all()
+
+
+def test_a_slanted_edge_has_its_normal_and_a_convex_corner_two_faces():
+    """A trapezoid with a slanted top: the nodes below it take the slanted side's normal
+    (exactly, to rounding), and the node at the top right corner a face for the slanted side and
+    one for the right edge, as a rectangle's corner; the bottom left corner one per edge."""
+    grid = _fpm_grid(polygon=[[0.0, 0.0], [0.02, 0.0], [0.02, 0.01], [0.0, 0.006]])
+    faces, labels = model.boundary_faces(grid, [])
+    slant = np.array([0.004, -0.02]) / math.hypot(0.004, 0.02) * -1  # outward: up and to the left
+    top = np.array([lb == "boundary" for lb in labels])
+    assert top.sum() > 30 and np.abs(faces[top, 1:3] - slant).max() < 1e-12
+    p = grid.positions
+    for corner in ([0.02, 0.01], [0.0, 0.0]):
+        k = int(np.argmin(np.hypot(*(p - corner).T)))
+        assert np.allclose(p[k], corner) and (faces[:, 0] == k).sum() == 2

@@ -1156,19 +1156,14 @@ class Case(_Table):
         return self
 
     @model_validator(mode="after")
-    def _fpm_needs_a_rectangle(self):
+    def _fpm_needs_a_grid(self):
+        """FPM clouds and boundary normals come from a grid clipped to a shape (any 2D shape,
+        a 3D box); mesh cells have neither yet."""
         if self.model.kind != "pd" and self.geometry.mesh_body is not None:
             raise _refuse(
                 f"'{self.model.kind}' needs a grid body so far (FPM clouds and boundary normals on mesh "
-                "cells are a later step); use kind = 'pd' with geometry.mesh",
-                "model",
-                "kind",
-            )
-        if self.model.kind != "pd" and not self.geometry.is_box:
-            raise _refuse(
-                f"'{self.model.kind}' needs a rectangular body so far (the FPM boundary normals of "
-                "curved and slanted boundaries are a later step); use kind = 'pd', or a rectangle x, y "
-                "without add or cut",
+                "cells are a later step); use kind = 'pd' with geometry.mesh, or give the body as shapes "
+                "(x, y, polygon, circle, add, cut)",
                 "model",
                 "kind",
             )

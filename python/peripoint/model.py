@@ -138,6 +138,7 @@ class Body:
     spacing: tuple
     counts: tuple
     regular = True
+    body = None  # a 2D grid's shape (shapely), None for a box or a mesh
 
     @property
     def mean_spacing(self) -> float:
@@ -231,6 +232,8 @@ class Grid(Body):
                 f"{key}: the cells are {' by '.join(f'{h:.4g} m' for h in spacing)}, sides more than "
                 f"{MAX_CELL_RATIO} times apart; give node counts in proportion to the body's sides"
             )
+        # The body's shape (None: the whole box) and which nodes of the box's grid it keeps.
+        self.body, self.kept = g.body, np.arange(len(pos))
         if g.body is not None:
             kept, vol = shapes.clip_grid(g.body, pos, vol, spacing, g.thickness)
             if kept.size == 0:
@@ -238,7 +241,7 @@ class Grid(Body):
                     f"{key}: the body holds no node at this grid (cells {spacing[0]:.4g} by "
                     f"{spacing[1]:.4g} m over its bounding box); use a finer spacing"
                 )
-            pos = pos[kept]
+            pos, self.kept = pos[kept], kept
         self.positions = pos
         self.volumes = vol
         self.spacing = spacing  # (dx, dy) or (dx, dy, dz)
@@ -378,9 +381,11 @@ def horizon_of(case: Case, grid: Grid) -> float:
     return dz.horizon_factor * max(grid.spacing)
 
 
-def traction_nodes(grid: Grid, key: str, t: Traction) -> tuple[np.ndarray, str]:
+def traction_nodes(grid: Grid, key: str, t: Traction, faces=None, labels=None) -> tuple[np.ndarray, str]:
     """The boundary nodes a traction acts on, and their edge. A rectangle that reaches off the
-    boundary is an error: a traction is a boundary condition."""
+    boundary is an error: a traction is a boundary condition. On a 2D body of another shape
+    than a box (`faces` given), a rectangle off the bounding box's edges loads the FPM nodes of
+    the other boundary faces (labelled 'boundary', `_shape_faces`) in it."""
     tol = 1e-9 * min(grid.spacing)
     idx = grid.edge_rows(t.edge, 1) if t.edge else np.arange(grid.nodes)
     for axis, r in enumerate((t.x, t.y, t.z)[: grid.dim]):
@@ -394,6 +399,11 @@ def traction_nodes(grid: Grid, key: str, t: Traction) -> tuple[np.ndarray, str]:
     for edge in grid.edges:
         if np.isin(idx, grid.edge_rows(edge, 1)).all():
             return idx, edge
+    if faces is not None and grid.body is not None:
+        other = faces[[lb == "boundary" for lb in labels], 0].astype(int)
+        on = idx[np.isin(idx, other)]
+        if on.size:
+            return on, "boundary"
     off = idx[~np.isin(idx, np.concatenate([grid.edge_rows(e, 1) for e in grid.edges]))]
     p = grid.positions[off[0]] if off.size else grid.positions[idx[0]]
     at = ", ".join(f"{v:.4g}" for v in p)
@@ -406,25 +416,21 @@ def traction_nodes(grid: Grid, key: str, t: Traction) -> tuple[np.ndarray, str]:
 
 def boundary_faces(grid: Grid, notches: list, notch_z: list | None = None) -> tuple[np.ndarray, list[str]]:
     """FPM traction faces as rows (node, n (D components), h_f, t (D components), rise time)
-    with t = 0, and the edge (or face) each belongs to: every node of the outermost rows of
-    each edge (corners get two faces; in 3D edges two and corners three), and the nodes next to
-    each notch face, with the normal pointing out of the material into the notch (the
-    finite-calculus traction boundary of Oñate, Perazzo & Miquel 2001; the notch faces are
-    traction free). In 3D a notch spans its z extent (`notch_z`, one [z0, z1] per segment)."""
+    with t = 0, and the edge (or face) each belongs to: on a box, every node of the outermost
+    rows of each edge (corners get two faces; in 3D edges two and corners three); on a 2D body
+    of another shape, the nodes along its boundary with the normals of its geometry
+    (`_shape_faces`); and the nodes next to each notch face, with the normal pointing out of the
+    material into the notch (the finite-calculus traction boundary of Oñate, Perazzo & Miquel
+    2001; the notch faces are traction free). In 3D a notch spans its z extent (`notch_z`, one
+    [z0, z1] per segment)."""
     dim = grid.dim
-    rows, labels = [], []
-    for edge in grid.edges:
-        axis, side = EDGE_AXIS[edge]
-        normal = [float(side) if d == axis else 0.0 for d in range(dim)]
-        for i in grid.edge_rows(edge, 1):
-            rows.append((i, *normal, grid.spacing[axis], *[0.0] * dim, 0.0))
-            labels.append(edge)
+    rows, labels = _shape_faces(grid) if grid.body is not None else _box_faces(grid)
     p = grid.positions
     for k, seg in enumerate(notches):
         a, b = np.array(seg[:2]), np.array(seg[2:])
         d = (b - a) / np.linalg.norm(b - a)
         nrm = np.array([-d[1], d[0]])
-        h = abs(nrm[0]) * grid.spacing[0] + abs(nrm[1]) * grid.spacing[1]
+        h = face_spacing(grid, nrm)
         t = (p[:, :2] - a) @ d / np.linalg.norm(b - a)
         side = (p[:, :2] - a) @ nrm
         near = (t >= 0) & (t <= 1) & (np.abs(side) < h)
@@ -436,6 +442,74 @@ def boundary_faces(grid: Grid, notches: list, notch_z: list | None = None) -> tu
             rows.append((i, n[0], n[1], *[0.0] * (dim - 2), h, *[0.0] * dim, 0.0))
             labels.append("notch")
     return np.array(rows, dtype=float).reshape(-1, 2 * dim + 3), labels
+
+
+# FPM traction conditions are collocated at nodes. On a boundary along the grid's axes those
+# nodes form straight rows, as on a box; on a curved or slanted boundary they lie up to a
+# spacing inside it in an irregular staircase, and the collocated system is unstable there: on a
+# plate with a circular hole (d/W = 0.1, 4 to 16 spacings per hole radius, faces and normals
+# from the geometry, `_shape_faces`) the peak hoop stress came out between -22 and +5 times the
+# load from one spacing to the next, with the condition taken at the node or carried to the
+# boundary point by the fit's Taylor expansion alike, and the FIC rows 6 to 15 % above Howland's
+# factor without converging. So an FPM face must have a normal along an axis (1e-9).
+AXIS_NORMAL_TOL = 1e-9
+
+
+def _faces_along_the_axes(case: Case, grid: Grid, faces: np.ndarray):
+    """Refuse FPM faces on a curved or slanted boundary (AXIS_NORMAL_TOL), naming the first."""
+    if grid.body is None or not len(faces):
+        return
+    n = np.abs(faces[:, 1:3])
+    off = np.nonzero(np.abs(n.max(axis=1) - 1.0) > AXIS_NORMAL_TOL)[0]
+    if off.size:
+        i = int(faces[off[0], 0])
+        at = ", ".join(f"{v:.4g}" for v in grid.positions[i])
+        nrm = ", ".join(f"{v:.3f}" for v in faces[off[0], 1:3])
+        key = "pd_zone" if case.model.kind == "coupled" else "model.kind"
+        raise CaseError(
+            f"{key}: FPM node {i} at ({at}) m lies on a curved or slanted boundary (outward normal "
+            f"({nrm})), where FPM traction conditions are not stable yet; cover that boundary with a "
+            "[[pd_zone]] (model.kind = 'coupled'), or use kind = 'pd'"
+        )
+
+
+def face_spacing(grid: Grid, normal) -> float:
+    """h_f of a 2D face, the nodal spacing along its normal n: |n_x| dx + |n_y| dy, the spacing
+    of the node rows it faces on an axis, and on a slanted face the depth of the strip of
+    cells it bounds measured along the axes (it scales only the FIC boundary term
+    (2/h_f)(t - sigma n), Oñate, Perazzo & Miquel 2001)."""
+    return abs(normal[0]) * grid.spacing[0] + abs(normal[1]) * grid.spacing[1]
+
+
+def _box_faces(grid: Grid) -> tuple[list, list[str]]:
+    """The faces of a box: the outermost rows of each edge (face in 3D), normal along its axis."""
+    dim = grid.dim
+    rows, labels = [], []
+    for edge in grid.edges:
+        axis, side = EDGE_AXIS[edge]
+        normal = [float(side) if d == axis else 0.0 for d in range(dim)]
+        for i in grid.edge_rows(edge, 1):
+            rows.append((i, *normal, grid.spacing[axis], *[0.0] * dim, 0.0))
+            labels.append(edge)
+    return rows, labels
+
+
+def _shape_faces(grid: Grid) -> tuple[list, list[str]]:
+    """The faces of a 2D body of any shape (`shapes.boundary_faces`: the nodes along the
+    boundary and the normals of its geometry). A face on an edge of the bounding box, with that
+    edge's normal, is named after it, so that a traction on an edge (edge = 'top') loads it as on
+    a rectangle; the others are 'boundary'. In the order of a box's faces (edge by edge, nodes
+    ascending), the others after: a rectangle traced as a polygon gives the box's faces."""
+    nodes, normals = shapes.boundary_faces(grid.body, grid.positions, grid.kept, grid.counts, grid.spacing)
+    label = np.full(len(nodes), len(grid.edges))
+    for k, edge in enumerate(grid.edges):
+        axis, side = EDGE_AXIS[edge]
+        on = np.isin(nodes, grid.edge_rows(edge, 1)) & (np.abs(normals[:, axis] - side) < 1e-9)
+        label[on & (label == len(grid.edges))] = k
+    order = np.lexsort((nodes, label))
+    names = [*grid.edges, "boundary"]
+    rows = [(nodes[k], *normals[k], face_spacing(grid, normals[k]), 0.0, 0.0, 0.0) for k in order]
+    return rows, [names[label[k]] for k in order]
 
 
 def pd_mask(case: Case, grid: Grid) -> np.ndarray:
@@ -508,6 +582,7 @@ def build_engine(case: Case, grid: Grid | None = None):
         faces, labels = boundary_faces(grid, notches, _segment_z(case) if grid.dim == 3 else None)
         keep = ~pd_nodes[faces[:, 0].astype(int)]
         faces, labels = faces[keep], [lb for lb, k in zip(labels, keep) if k]
+        _faces_along_the_axes(case, grid, faces)
     loads = _tractions(case, grid, pd_nodes, faces, labels) + [
         LoadInput(
             grid.select(f"body_force[{k}]", bf).astype(np.uint32),
@@ -695,7 +770,7 @@ def _tractions(case: Case, grid: Grid, pd_nodes, faces, labels) -> list[LoadInpu
         if t.group is not None:
             loads += _group_traction(grid, f"traction[{k}]", t)
             continue
-        idx, edge = traction_nodes(grid, f"traction[{k}]", t)
+        idx, edge = traction_nodes(grid, f"traction[{k}]", t, faces, labels)
         rise = _rise_time(t)
         # The traction acts on whichever node kind sits on the edge. PD: a body force on the
         # outermost row, b = t/h (the traction spread over the depth h of that row's cells).

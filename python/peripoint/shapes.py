@@ -115,3 +115,140 @@ def clip_grid(
     kept = volumes[index].copy()
     kept[cut] = shapely.area(shapely.intersection(cells[cut], body)) * thickness
     return index, kept
+
+
+# A ring vertex where the boundary turns by more than this is a corner: the boundary nodes near
+# it take one face per side, as a rectangle's corner nodes take two. The polygon standing for a
+# circle turns by 360 / 256 = 1.4 degrees at each vertex and a polygon drawn by hand turns by
+# tens of degrees at its corners; 20 degrees (a regular polygon of 18 sides) lies between.
+CORNER_ANGLE = np.radians(20.0)
+
+
+def boundary_faces(body, positions, kept, counts, spacing) -> tuple[np.ndarray, np.ndarray]:
+    """The FPM traction faces of a grid clipped to `body`: their nodes (indices into
+    `positions`, the kept nodes; `kept` are their indices in the bounding-box grid of `counts`
+    nodes, x fastest) and outward unit normals n.
+
+    Which nodes: those with a missing axis neighbour, i.e. a grid neighbour at +-dx or +-dy
+    that the body does not keep. These are the nodes whose clouds are one-sided, the rows that
+    bound the discrete body: each lies less than one spacing from the boundary, along the axis
+    of its missing neighbour. The nodes whose cell the boundary cuts would miss a whole edge
+    where it runs just past half a cell beyond a row (the row is then the outermost one, but
+    its cells are whole), and nodes missing only a diagonal neighbour lie up to sqrt(2) spacings
+    in, where a traction condition would stand in for the boundary at too great a depth.
+
+    Which faces: one per side of the boundary (a ring's part between corners, CORNER_ANGLE)
+    that a segment from the node to a missing neighbour leaves the body through; a node near a
+    convex corner of a polygon takes two, as a rectangle's corner nodes do. The normal of a face
+    is the side's at the point of the side nearest the node, interpolated between the vertex
+    normals (the bisectors of the segments meeting there) along the segment, so that on the
+    polygon standing for a circle it is the circle's radial normal (to 1e-4 rad) rather than a
+    segment's, up to 0.7 degrees off it. Holes are rings too: their normals point into the hole."""
+    import shapely
+
+    segments = _boundary_segments(body)
+    a, b, seg_normal, side, _ = segments
+    nx, ny = counts
+    present = np.zeros(nx * ny, dtype=bool)
+    present[kept] = True
+    i, j = kept % nx, kept // nx
+    rays_node, rays_dir = [], []
+    for direction, (di, dj) in enumerate(((-1, 0), (1, 0), (0, -1), (0, 1))):
+        ni, nj = i + di, j + dj
+        inside_grid = (ni >= 0) & (ni < nx) & (nj >= 0) & (nj < ny)
+        missing = ~inside_grid
+        missing[inside_grid] = ~present[(nj * nx + ni)[inside_grid]]
+        rays_node.append(np.nonzero(missing)[0])
+        rays_dir.append(np.full(missing.sum(), direction))
+    rays_node, rays_dir = np.concatenate(rays_node), np.concatenate(rays_dir)
+    unit = np.array([(-1.0, 0.0), (1.0, 0.0), (0.0, -1.0), (0.0, 1.0)])[rays_dir]
+    length = np.where(rays_dir < 2, spacing[0], spacing[1])
+    start = positions[rays_node]
+    end = start + unit * length[:, None]
+    tree = shapely.STRtree(shapely.linestrings(np.stack([a, b], axis=1)))
+    ray_of, seg_of = tree.query(shapely.linestrings(np.stack([start, end], axis=1)), predicate="intersects")
+    t = _exit_distance(start[ray_of], unit[ray_of], length[ray_of], a[seg_of], b[seg_of], seg_normal[seg_of])
+    ok = t >= 0
+    ray_of, seg_of = ray_of[ok], seg_of[ok]
+    # Per ray the first crossing; at a vertex (crossings within 1e-9 of the ray's length) the
+    # segment it leaves through most squarely.
+    first_t = np.round(t[ok] / length[ray_of] * 1e9)
+    order = np.lexsort((-(seg_normal[seg_of] * unit[ray_of]).sum(axis=1), first_t, ray_of))
+    ray_of, seg_of = ray_of[order], seg_of[order]
+    first = np.r_[True, ray_of[1:] != ray_of[:-1]]
+    node_side = np.unique(np.column_stack([rays_node[ray_of[first]], side[seg_of[first]]]), axis=0)
+    return node_side[:, 0], _side_normals(positions[node_side[:, 0]], node_side[:, 1], segments)
+
+
+def _boundary_segments(body):
+    """The boundary as segments a -> b with the material on their left (shapely's orientation:
+    exteriors counter-clockwise, holes clockwise), their outward normals, the side each belongs
+    to (the rings cut at their corners) and the outward normals at their two ends: the
+    bisector of the two segments' normals at a vertex within a side, the segment's own at a
+    corner."""
+    import shapely
+
+    a, b, normals, side, n_start, n_end = [], [], [], [], [], []
+    sides = 0
+    for polygon in shapely.get_parts(shapely.orient_polygons(body)):
+        for ring in (polygon.exterior, *polygon.interiors):
+            pts = np.asarray(ring.coords)[:-1]
+            pts = pts[np.any(np.roll(pts, -1, axis=0) != pts, axis=1)]  # no repeated points
+            d = np.roll(pts, -1, axis=0) - pts
+            normal = np.column_stack([d[:, 1], -d[:, 0]]) / np.hypot(d[:, 0], d[:, 1])[:, None]
+            before = np.roll(d, 1, axis=0)  # the segment ending at each one's start
+            turn = np.arctan2(before[:, 0] * d[:, 1] - before[:, 1] * d[:, 0], (before * d).sum(axis=1))
+            corner = np.abs(turn) > CORNER_ANGLE
+            # Side k runs from corner k to the next one; a ring without corners is one side.
+            ring_side = np.cumsum(corner) - 1 if corner.any() else np.zeros(len(pts), dtype=int)
+            ring_side[ring_side < 0] = ring_side.max()  # the part before the first corner: the last side
+            bisector = normal + np.roll(normal, 1, axis=0)
+            bisector /= np.hypot(bisector[:, 0], bisector[:, 1])[:, None]
+            start_normal = np.where(corner[:, None], normal, bisector)
+            end_normal = np.where(np.roll(corner, -1)[:, None], normal, np.roll(bisector, -1, axis=0))
+            a.append(pts)
+            b.append(np.roll(pts, -1, axis=0))
+            normals.append(normal)
+            side.append(ring_side + sides)
+            n_start.append(start_normal)
+            n_end.append(end_normal)
+            sides += ring_side.max() + 1
+    joined = [np.concatenate(x) for x in (a, b, normals, side, n_start, n_end)]
+    return (*joined[:4], tuple(joined[4:]))
+
+
+def _cross(u, v):
+    return u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+
+
+def _exit_distance(p, e, length, a, b, normal):
+    """Where the rays p + t e (0 <= t <= length) leave the body through the segments a -> b
+    (outward `normal`): t, or -1 where a ray runs along a segment or enters through it."""
+    d = b - a
+    denom = _cross(e, d)
+    tol = 1e-9
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = _cross(a - p, d) / denom
+        s = _cross(a - p, e) / denom
+    hit = (np.abs(denom) > tol * np.hypot(d[:, 0], d[:, 1])) & ((normal * e).sum(axis=1) > tol)
+    hit &= (t >= -tol * length) & (t <= (1 + tol) * length) & (s >= -tol) & (s <= 1 + tol)
+    return np.where(hit, np.maximum(t, 0.0), -1.0)
+
+
+def _side_normals(points, sides, segments):
+    """The outward normal of side `sides[k]` at its point nearest `points[k]`: the end normals
+    of the nearest segment interpolated linearly to that point, normalised."""
+    a, b, _, side, (n_start, n_end) = segments
+    out = np.empty_like(points)
+    for s in np.unique(sides):
+        at = np.nonzero(sides == s)[0]
+        seg = np.nonzero(side == s)[0]
+        d = b[seg] - a[seg]
+        rel = points[at, None, :] - a[seg][None, :, :]
+        u = np.clip((rel * d).sum(axis=2) / (d * d).sum(axis=1), 0.0, 1.0)
+        gap = rel - u[:, :, None] * d[None, :, :]
+        near = np.argmin((gap * gap).sum(axis=2), axis=1)
+        w = u[np.arange(len(at)), near][:, None]
+        n = (1.0 - w) * n_start[seg][near] + w * n_end[seg][near]
+        out[at] = n / np.hypot(n[:, 0], n[:, 1])[:, None]
+    return out

@@ -254,8 +254,9 @@ where
             "fpm",
             format!(
                 "the cloud of FPM node {star} at {} m is ill-conditioned (cond(A) = {cond:.3e} > \
-                 {MAX_CONDITION:.0e}): its nodes are (nearly) {flat} or too few; use more nodes \
-                 (fpm.cloud_size) or a wider weight (fpm.beta)",
+                 {MAX_CONDITION:.0e}): its nodes are (nearly) {flat} or too few, as in a part \
+                 of the body a row of nodes thin; refine discretization.spacing, or use more \
+                 nodes (fpm.cloud_size) or a wider weight (fpm.beta)",
                 position(xs)
             ),
         ));
