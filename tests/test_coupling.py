@@ -83,6 +83,46 @@ def test_rigid_and_affine_fields_give_no_ghost_forces(name):
     assert np.abs(f[fpm_rows] - exact).max() < 1e-9 * np.abs(exact).max()
 
 
+def test_a_plate_with_a_hole_and_a_pd_zone_around_it_has_no_ghost_forces():
+    """The ghost-force test on an irregular body: the plate with a hole off the grid lines
+    (r = 5.3 mm on the 1 mm grid: cut cells of every kind), PD in a square around the hole,
+    FPM outside it with its faces on the plate's edges. Translation and affine fields give no
+    force, to 1e-10 of the force density of the strain, at every PD node whose family is whole:
+    farther from the hole and the edges than the partial-volume rule's reach delta + h/2 plus
+    h/sqrt(2), within which the boundary cuts a partner's cell and so its volume
+    (`shapes.clip_grid`); and at every FPM row. The PD surface effect at the hole is of order 1
+    on that scale (printed)."""
+    import shapely
+
+    raw = tomllib.loads(PLATE)
+    raw["geometry"]["cut"] = [{"centre": [0.03, 0.02], "radius": 0.0053}]
+    raw["pd_zone"] = [{"x": [0.019, 0.041], "y": [0.009, 0.031]}]
+    case = validate(raw)
+    engine, grid, d = peripoint.build_engine(case)
+    p = grid.positions
+    kind = engine.node_kind()
+    delta, h = d["horizon_m"], 1e-3
+    depth = shapely.distance(case.geometry.body.boundary, shapely.points(p))
+    faces, _ = peripoint.model.boundary_faces(grid, [])
+    complete_pd = (kind == 0) & (depth > delta + 0.5 * h + h / math.sqrt(2))
+    fpm_rows = (kind == 1) & ~np.isin(np.arange(len(p)), faces[:, 0].astype(int))
+    near_hole = (kind == 0) & (np.hypot(*(p - [0.03, 0.02]).T) < 0.0053 + 2 * delta) & complete_pd
+    assert complete_pd.sum() > 100 and fpm_rows.sum() > 1000 and near_hole.sum() > 50
+    eps = 1e-4
+    scale = 65e9 * eps / h
+    fields = {
+        "translation": np.tile([3e-5, -2e-5], (len(p), 1)),
+        "affine": p @ np.array([[eps, 0.4 * eps], [0.4 * eps, -0.3 * eps]]).T,
+    }
+    for fname, u in fields.items():
+        f = np.linalg.norm(engine.internal_force(u), axis=1) / scale
+        print(
+            f"{fname}: PD {f[complete_pd].max():.1e}, FPM {f[fpm_rows].max():.1e}, PD at the hole {f[(kind == 0) & (depth < h)].max():.2e}"
+        )
+        assert f[complete_pd].max() < 1e-10, (fname, "PD", f[complete_pd].max())
+        assert f[fpm_rows].max() < 1e-10, (fname, "FPM", f[fpm_rows].max())
+
+
 def test_seed_static_ghost_force_test():
     """The seed's static test with an affine field: u = u0 + F x (stretch, shear and rotation
     parts) held on the three outer node rows of every edge of a plate with a PD strip, solved

@@ -393,3 +393,39 @@ def test_a_3d_bar_in_tension_is_solved_exactly(tmp_path):
     engine.set_displacement(u)
     s = engine.stresses()
     assert np.abs(s[:, 0] / sigma - 1).max() < 1e-8 and np.abs(s[:, 1:]).max() < 1e-8 * sigma
+
+
+def test_an_l_shaped_plate_in_tension_is_solved_exactly(tmp_path):
+    """The patch test on a shape: an L-shaped plate (a polygon along the grid's axes) pulled by
+    sigma on both faces that look along +x, the lower arm's (edge = 'right') and the upper
+    arm's, inside the bounding box (a rectangle region: the traction acts on the boundary nodes
+    in it), held by symmetry planes. The exact solution is the affine u = sigma/E (x, -nu y),
+    which the quadratic rows reproduce: the static solution equals it to 1e-9 of its size. A
+    face missing at the L's convex corners, a normal or an edge name wrong, or a traction on the
+    wrong nodes leaves O(1) of it."""
+    E, nu, sigma = 70e9, 0.3, 20e6
+    case = validate(
+        {
+            "model": {"kind": "fpm"},
+            "run": {"kind": "static"},
+            "geometry": {"polygon": [[0, 0], [0.02, 0], [0.02, 0.01], [0.01, 0.01], [0.01, 0.02], [0, 0.02]]},
+            "discretization": {"spacing": 1e-3, "centring": "vertex"},
+            "material": {"E": E, "nu": nu, "density": 2700.0},
+            "traction": [
+                {"edge": "right", "value": [sigma, 0.0]},
+                {"x": [0.01, 0.01], "y": [0.0105, 0.02], "value": [sigma, 0.0]},
+            ],
+            "constraint": [
+                {"edge": "left", "component": "x", "displacement": 0.0},
+                {"edge": "bottom", "component": "y", "displacement": 0.0},
+            ],
+            "output": {"vtu": False},
+        }
+    )
+    summary = peripoint.run(case, tmp_path / "l")
+    engine, grid, _ = peripoint.build_engine(case)
+    u, _ = solve_static(engine, 2)
+    exact = sigma / E * grid.positions * np.array([1.0, -nu])
+    print(f"max |u - exact| / max |exact| = {np.abs(u - exact).max() / np.abs(exact).max():.1e}")
+    assert np.abs(u - exact).max() < 1e-9 * np.abs(exact).max()
+    assert summary["max_displacement_m"] == pytest.approx(np.abs(exact).max(), rel=1e-9)

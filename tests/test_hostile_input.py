@@ -331,3 +331,52 @@ def test_damaged_toml_text_is_a_case_error(tmp_path_factory, data):
             load_case(path)
         return
     attempt(raw)
+
+
+SHAPED_FPM = {
+    "model": {"kind": "fpm"},
+    "run": {"kind": "static"},
+    "discretization": {"spacing": 1e-3, "centring": "vertex"},
+    "material": {"E": 65e9, "density": 2235.0},
+    "constraint": [{"x": [0.0, 0.001], "component": "both", "displacement": 0.0}],
+    "output": {"vtu": False},
+}
+HOSTILE_SHAPES = {
+    # An arm 0.2 mm thick on a 1 mm grid holds one row of nodes: the clouds at its end are
+    # collinear, so the quadratic fit has no y^2 term.
+    "a sliver one node row thin": (
+        {
+            "x": [0.0, 0.01],
+            "y": [0.0, 0.01],
+            "add": [{"polygon": [[0.01, 0.0], [0.03, 0.0], [0.03, 0.0002], [0.01, 0.0002]]}],
+        },
+        r"^peripoint: error: fpm: the cloud of FPM node \d+ at \(\S+, 0\.0+e0\) m is ill-conditioned .*"
+        r"refine discretization\.spacing, or use more nodes \(fpm\.cloud_size\)",
+    ),
+    "FPM faces on a circle": (
+        {"centre": [0.0, 0.0], "radius": 0.01},
+        r"^peripoint: error: model\.kind: FPM node \d+ at \(\S+, \S+\) m lies on a curved or slanted "
+        r"boundary .*cover that boundary with a \[\[pd_zone\]\]",
+    ),
+}
+
+
+@pytest.mark.parametrize("what", HOSTILE_SHAPES)
+def test_a_shape_fpm_cannot_model_is_one_line_naming_the_node(what, tmp_path):
+    """Exit status 2 and one line on stderr naming the node (index and position) and the fix."""
+    import subprocess
+    import sys
+
+    import tomli_w
+
+    geometry, expected = HOSTILE_SHAPES[what]
+    path = tmp_path / "case.toml"
+    path.write_text(tomli_w.dumps({**SHAPED_FPM, "geometry": geometry}))
+    r = subprocess.run(
+        [sys.executable, "-m", "peripoint.cli", "run", str(path), "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert re.match(expected, r.stderr), r.stderr
