@@ -13,6 +13,7 @@ from peripoint.crack import (
     _largest_component,
     analyse,
     branching_time,
+    crack_angle,
     crack_nodes,
 )
 
@@ -287,3 +288,79 @@ def test_the_tips_of_a_sample_are_those_of_the_full_analysis():
     assert sample.tips == full.tips and len(full.tips) == 2
     assert np.array_equal(sample.crack_nodes, full.crack_nodes)
     assert sample.branch_point is None and sample.branches == [] and full.branch_point is not None
+
+
+# --- the angle of the crack grown from a notch tip (crack_angle) ---------------------------------
+KW_TIP = np.array([0.05, 0.0625])  # a notch along +x ending here, on a 100 x 125 mm plate
+WINDOW = (0.005, 0.02)
+
+
+def crack_from_tip(pts, angle_deg, length=0.03, half_width=1.2 * DX):
+    """A straight crack band (three to four nodes wide) leaving KW_TIP at `angle_deg` from +x,
+    a damaged blob around the tip (damage in every direction, as the tip's stress concentration
+    gives), and the notch faces: the damage field and its crack-node mask."""
+    a = np.radians(angle_deg)
+    damage = np.zeros(len(pts))
+    paint(pts, damage, KW_TIP, KW_TIP + length * np.array([np.cos(a), np.sin(a)]), half_width)
+    damage[np.hypot(*(pts - KW_TIP).T) < 2.5e-3] = 1.0
+    notch = (0.0, KW_TIP[1], KW_TIP[0], KW_TIP[1])
+    return damage, crack_nodes(pts, damage, THRESHOLD, DX, [notch])
+
+
+@pytest.mark.parametrize("angle", [0.0, 35.0, 68.0, -68.0, 110.0, -150.0])
+def test_the_crack_angle_of_a_straight_crack_is_its_direction(angle):
+    """A straight band at a known angle to the notch: the fitted line is the band's axis, to
+    within the lattice's rendering of the band (the nodes within 1.2 spacings of the line, whose
+    centroid-axis wobbles by well under a degree over a 15 mm window of 30 spacings), whatever
+    the quadrant; the sign is counter-clockwise from the notch direction."""
+    pts = grid(200, 250)
+    _, mask = crack_from_tip(pts, angle)
+    fit = crack_angle(pts, mask, KW_TIP, (1.0, 0.0), WINDOW, DX)
+    assert fit.angle_deg == pytest.approx(angle, abs=0.5)
+    # The band is at least two nodes wide along the window's 15 mm.
+    assert fit.time_s is None and fit.nodes >= 2 * (WINDOW[1] - WINDOW[0]) / DX
+
+
+def test_the_crack_angle_is_measured_from_the_notch_direction():
+    """The same crack, notches along +y and along -x: the angle is the one between the notch
+    and the crack, not the crack's angle to the x axis."""
+    pts = grid(200, 250)
+    _, mask = crack_from_tip(pts, 68.0)
+    assert crack_angle(pts, mask, KW_TIP, (0.0, 2.0), WINDOW, DX).angle_deg == pytest.approx(-22.0, abs=0.5)
+    assert crack_angle(pts, mask, KW_TIP, (-1.0, 0.0), WINDOW, DX).angle_deg == pytest.approx(-112.0, abs=0.5)
+
+
+def test_a_later_crack_from_the_same_tip_is_left_out():
+    """Two cracks leave the tip, the first at +68 degrees at 1000 m/s from t = 0, the second at
+    -40 degrees from t = 30 us (a crack the reflected waves start later): with the times the
+    nodes first cracked, the fit takes the crack that reached the window's outer radius first,
+    as it stood then; without them it fits the union of both, which is neither crack."""
+    pts = grid(200, 250)
+    _, mask_first = crack_from_tip(pts, 68.0)
+    _, mask_second = crack_from_tip(pts, -40.0)
+    r = np.hypot(*(pts - KW_TIP).T)
+    times = np.where(mask_first, r / 1000.0, np.inf)
+    times = np.minimum(times, np.where(mask_second & ~mask_first, 30e-6 + r / 1000.0, np.inf))
+    mask = mask_first | mask_second
+    fit = crack_angle(pts, mask, KW_TIP, (1.0, 0.0), WINDOW, DX, times)
+    assert fit.angle_deg == pytest.approx(68.0, abs=0.5)
+    # The crack reaches r1 - 2 spacings = 19 mm at 19 us.
+    assert fit.time_s == pytest.approx((WINDOW[1] - 2 * DX) / 1000.0, abs=DX / 1000.0)
+    blind = crack_angle(pts, mask, KW_TIP, (1.0, 0.0), WINDOW, DX)
+    assert abs(blind.angle_deg - 68.0) > 10.0 and abs(blind.angle_deg + 40.0) > 10.0
+
+
+def test_a_crack_that_has_not_reached_the_window_yet_is_fitted_as_it_stands():
+    pts = grid(200, 250)
+    _, mask = crack_from_tip(pts, -68.0, length=0.012)
+    r = np.hypot(*(pts - KW_TIP).T)
+    fit = crack_angle(pts, mask, KW_TIP, (1.0, 0.0), WINDOW, DX, np.where(mask, r / 1000.0, np.inf))
+    assert fit.angle_deg == pytest.approx(-68.0, abs=1.0) and fit.time_s is None
+
+
+def test_no_crack_in_the_window_gives_no_angle():
+    """The tip blob alone (a notch that did not run): nothing beyond r0, no angle."""
+    pts = grid(200, 250)
+    damage = np.zeros(len(pts))
+    damage[np.hypot(*(pts - KW_TIP).T) < 2.5e-3] = 1.0
+    assert crack_angle(pts, damage > THRESHOLD, KW_TIP, (1.0, 0.0), WINDOW, DX) is None

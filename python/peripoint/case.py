@@ -651,6 +651,19 @@ class OutputSection(_Table):
         "steps between checkpoints (checkpoint.npz, the complete state to restart from; none by default)",
         gt=0,
     )
+    crack_angle_window: Range | None = Key(
+        None,
+        "m",
+        "[r0, r1]: measure the angle of the crack grown from each notch tip on the crack nodes at "
+        "r0 to r1 from it (summary.json crack_angles_deg; none by default; PD with a [[notch]])",
+    )
+
+    @field_validator("crack_angle_window")
+    @classmethod
+    def _window_from_the_tip(cls, window):
+        if window is not None and not window[0] >= 0.0:
+            raise _refuse(f"{window} starts before the tip; give [r0, r1] with 0 <= r0 < r1 (m)")
+        return window
 
 
 class RunSection(_Table):
@@ -1206,6 +1219,24 @@ class Case(_Table):
                 )
             if notch.z is not None and notch.z[0] == notch.z[1]:
                 raise _refuse(f"{notch.z} has no height; give [z0, z1] with z1 > z0", "notch", k, "z")
+        return self
+
+    @model_validator(mode="after")
+    def _crack_angles_need_a_notch_and_pd(self):
+        if self.output.crack_angle_window is None:
+            return self
+        if not self.notch:
+            raise _refuse(
+                "measures the crack grown from a notch tip; add a [[notch]] or leave the key out",
+                "output",
+                "crack_angle_window",
+            )
+        if self.model.kind == "fpm":
+            raise _refuse(
+                "needs PD nodes to crack (model.kind 'pd' or 'coupled'); leave the key out",
+                "output",
+                "crack_angle_window",
+            )
         return self
 
     @model_validator(mode="after")

@@ -411,3 +411,57 @@ def branching_time(
         births.append(float(times[first].min()))
     second = sorted(births)[1]
     return second if np.isfinite(second) else None
+
+
+@dataclass
+class CrackAngle:
+    """The direction of the crack grown from one notch tip (see :func:`crack_angle`)."""
+
+    angle_deg: float  # signed, counter-clockwise from the notch direction to the crack, (-180, 180]
+    nodes: int  # crack nodes the line was fitted to
+    time_s: float | None  # when the crack reached the window's outer radius (None: not yet, or no times)
+
+
+def crack_angle(
+    positions, crack_mask, tip, direction, window, spacing: float, first_time=None
+) -> CrackAngle | None:
+    """The angle between a notch and the crack grown from its tip, read off the damage field.
+
+    The crack nodes (``crack_mask``, e.g. :func:`crack_nodes`) at distances ``window = (r0, r1)``
+    from ``tip`` are fitted with a line by total least squares (the principal axis of their
+    scatter about its centroid), oriented away from the tip; the angle is measured from the notch
+    ``direction`` (pointing towards the tip) to that line, counter-clockwise positive, so the
+    cracks of two notches mirrored about a line parallel to them have opposite signs.
+    ``r0`` leaves out the damage around the tip itself, where the notch's stress concentration
+    breaks bonds in every direction; ``r1`` keeps the line to the crack's first stretch, before
+    it curves, branches or meets other cracks.
+
+    With ``first_time`` (per node, the time it first counted as crack, ``inf`` if never) the fit
+    takes the crack grown first: the nodes of the window that were crack by the time the first of
+    them reached the outer ring ``r >= r1 - 2 spacing`` (a connected crack crossing the circle
+    meets it: crack nodes link within 1.5 sqrt(2) spacings). A second crack that leaves the same
+    tip later (here: the waves reflected from the far edges) is left out. None when the window
+    holds fewer than three crack nodes.
+    """
+    pts = _xy(positions)
+    rel = pts - np.asarray(tip, dtype=float)
+    r = np.hypot(rel[:, 0], rel[:, 1])
+    r0, r1 = window
+    sel = np.asarray(crack_mask, dtype=bool).reshape(-1) & (r >= r0) & (r <= r1)
+    reached = None
+    if first_time is not None and sel.any():
+        times = np.asarray(first_time, dtype=float).reshape(-1)
+        outer = sel & (r >= r1 - 2.0 * spacing)
+        if outer.any():
+            reached = float(times[outer].min())
+            sel &= times <= reached
+    if np.count_nonzero(sel) < 3:
+        return None
+    d = rel[sel]
+    centred = d - d.mean(axis=0)
+    axis = np.linalg.eigh(centred.T @ centred)[1][:, -1]  # eigenvalues ascending: the largest last
+    if axis @ d.mean(axis=0) < 0.0:
+        axis = -axis
+    u = np.asarray(direction, dtype=float) / np.hypot(*direction)
+    angle = np.degrees(np.arctan2(u[0] * axis[1] - u[1] * axis[0], u @ axis))
+    return CrackAngle(float(angle), int(np.count_nonzero(sel)), reached)

@@ -9,6 +9,7 @@ the results the uninterrupted run gives."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import errno
 import math
 import os
@@ -535,6 +536,26 @@ class _Dynamic:
             self.last_crack = (mask, state.tips)
         self.tip_samples.append((t, list(self.last_crack[1])))
 
+    def crack_angles(self, damage: np.ndarray) -> dict:
+        """The summary's crack angles: per [[notch]], in case order, the angle of the crack grown
+        from its tip to the notch's last segment (`crack.crack_angle`, null where the window
+        holds no crack), and what each line was fitted to."""
+        window = self.case["output"]["crack_angle_window"]
+        pos = self.grid.plane_positions
+        mask = crack.crack_nodes(pos, damage, self.threshold, self.spacing, self.notches, self.clear)
+        fits = []
+        for notch in self.case.notch:
+            x0, y0, x1, y1 = notch.segments[-1]
+            fit = crack.crack_angle(
+                pos, mask, (x1, y1), (x1 - x0, y1 - y0), window, self.spacing, self.first_damage_time
+            )
+            fits.append({"tip_m": [x1, y1], **(dataclasses.asdict(fit) if fit else {"angle_deg": None})})
+        return {
+            "crack_angle_window_m": list(window),
+            "crack_angles_deg": [f["angle_deg"] for f in fits],
+            "crack_angle_fits": fits,
+        }
+
     def write_frame(self):
         if self.series is not None:
             e = self.engine
@@ -657,6 +678,7 @@ class _Dynamic:
             # (the farthest crack nodes), the branch point is not claimed.
             final.branch_point, final.branches = None, []
         t_branch = crack.branching_time(grid.plane_positions, self.first_damage_time, final, self.spacing)
+        angles = self.crack_angles(damage) if o["crack_angle_window"] is not None else None
         history = self.energy_history()
         write_energy_csv(out / "energy.csv", history)
         write_tip_csv(out / "crack_tip.csv", self.tip_samples)
@@ -758,6 +780,7 @@ class _Dynamic:
             "branching_x_m": final.branch_point[0] if final.branch_point else None,
             "branching_y_m": final.branch_point[1] if final.branch_point else None,
             "tips_final": [list(t) for t in final.tips],
+            **(angles or {}),
             "energy_final_J": dict(
                 zip(("kinetic", "elastic", "external_work", "dissipated"), history[-1, 2:].tolist())
             )
@@ -813,4 +836,10 @@ def one_line(summary: dict, out_dir) -> str:
         parts.append("no crack")
     if s["tips_final"]:
         parts.append("tips " + " ".join(f"({x * 1e3:.1f}, {y * 1e3:.1f}) mm" for x, y in s["tips_final"]))
+    if "crack_angles_deg" in s:
+        parts.append(
+            "crack angles to the notches "
+            + ", ".join("none" if a is None else f"{a:+.1f}" for a in s["crack_angles_deg"])
+            + " deg"
+        )
     return "; ".join(parts) + f" -> {out_dir}"
