@@ -150,6 +150,29 @@ def test_switching_bench(tmp_path):
     assert rows[4]["pd_fraction_final"] > rows[2]["pd_fraction_final"] + 0.2
 
 
+def test_kalthoff_winkler_bench(tmp_path):
+    out, doc = run_bench("bench_kalthoff_winkler", ["--small", "--repeat", "1"], tmp_path)
+    pd, same_dt, adaptive = doc["figures"]
+    assert [r["label"] for r in (pd, same_dt, adaptive)] == [
+        "all-PD",
+        "all-PD, adaptive's dt",
+        "adaptive, chi = 0.6",
+    ]
+    assert doc["size"] == "80,000 nodes, 1 round" and all(
+        r["nodes"] == 80_000 for r in (pd, same_dt, adaptive)
+    )
+    # The second all-PD row runs at the adaptive run's step, the first at its own (larger) one.
+    assert same_dt["dt_s"] == adaptive["dt_s"] < pd["dt_s"]
+    assert adaptive["pd_fraction_initial"] == pytest.approx(0.04, abs=0.005)
+    # One round: each speed-up is the ratio of the two rows' times.
+    for ref in (pd, same_dt):
+        x = adaptive["speedup"][ref["label"]]
+        assert x["loop"] == pytest.approx(ref["loop_time_s"] / adaptive["loop_time_s"])
+        assert x["wall"] == pytest.approx(ref["wall_time_s"] / adaptive["wall_time_s"])
+        assert f"over {ref['label']:<22} loop {x['loop']:.2f}x, whole run {x['wall']:.2f}x" in out
+    assert all(len(r["crack_angles_deg"]) == 2 for r in (pd, same_dt, adaptive))
+
+
 def test_checkpoint_bench(tmp_path):
     out, doc = run_bench("bench_checkpoint", ["--small"], tmp_path)
     assert "raw state" in out and "write cost" in out
