@@ -2,10 +2,10 @@
 dx = 0.5 mm and delta = 1.5 mm (m = 3; 80,000 nodes) instead of 0.25 mm and 1 mm.
 
 Why not coarser: at dx = 1 mm (delta = 3 mm) the crack band is 2 delta = 6 mm wide against the
-15 mm of the angle window, and the angle wanders between 60 and 65 degrees with the time step
-alone (safety factor 0.5 to 0.9) and the window, on the lower edge of the band tested below;
-dx = 1.25 mm gives 55 degrees. At dx = 0.5 mm it lies between 67.5 and 70.0 degrees for those
-time steps, and at full size (dx = 0.25 mm) at 67 (docs/benchmarks.md)."""
+15 mm of the angle window, and the angle wanders between 62 and 65 degrees with the time step
+alone (safety factor 0.5 to 0.9), near the lower edge of the band tested below; dx = 1.25 mm
+gives 53 degrees. At dx = 0.5 mm it lies between 67.5 and 70.0 degrees for those time steps,
+and at full size (dx = 0.25 mm) at 72 (docs/benchmarks.md)."""
 
 import math
 import subprocess
