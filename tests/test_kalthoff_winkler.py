@@ -89,3 +89,25 @@ def test_a_bad_crack_angle_window_names_the_key(tmp_path):
         assert p.returncode == 2
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and "output.crack_angle_window" in lines[0] and says in lines[0], lines
+
+
+def test_without_the_impact_no_angle_is_claimed(tmp_path):
+    """The struck nodes held at rest (velocity 0) instead of moving at 32 m/s: nothing loads the
+    plate, no crack grows, and each notch's angle is null (the angle test above then fails), its
+    fit naming no nodes. At dx = 1 mm over 30 us: the question is only whether an angle is
+    made up where there is no crack."""
+    case = load_case(
+        EXAMPLES / "kalthoff_winkler.toml",
+        **{
+            "discretization.spacing": 1e-3,
+            "discretization.horizon": 3e-3,
+            "time.end": 30e-6,
+            "constraint.0.velocity": 0.0,
+            "output.vtu": False,
+            "output.damage_png": False,
+        },
+    )
+    s = peripoint.run(case, tmp_path, progress=False, quiet=True)
+    assert s["initiation_time_s"] is None
+    assert s["crack_angles_deg"] == [None, None]
+    assert [f["nodes"] for f in s["crack_angle_fits"]] == [None, None]

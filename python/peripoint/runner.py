@@ -537,8 +537,8 @@ class _Dynamic:
         self.tip_samples.append((t, list(self.last_crack[1])))
 
     def crack_angles(self, damage: np.ndarray) -> dict:
-        """The summary's crack angles: per [[notch]], in case order, the angle of the crack grown
-        from its tip to the notch's last segment (`crack.crack_angle`, null where the window
+        """The summary's crack angles: per [[notch]], in case order, the angle from its last
+        segment to the crack grown from its tip (`crack.crack_angle`; null where the window
         holds no crack), and what each line was fitted to."""
         window = self.case["output"]["crack_angle_window"]
         pos = self.grid.plane_positions
@@ -549,7 +549,8 @@ class _Dynamic:
             fit = crack.crack_angle(
                 pos, mask, (x1, y1), (x1 - x0, y1 - y0), window, self.spacing, self.first_damage_time
             )
-            fits.append({"tip_m": [x1, y1], **(dataclasses.asdict(fit) if fit else {"angle_deg": None})})
+            none = {"angle_deg": None, "nodes": None, "time_s": None}
+            fits.append({"tip_m": [x1, y1], **(dataclasses.asdict(fit) if fit else none)})
         return {
             "crack_angle_window_m": list(window),
             "crack_angles_deg": [f["angle_deg"] for f in fits],
