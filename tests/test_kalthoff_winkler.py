@@ -33,6 +33,12 @@ def runs(tmp_path_factory):
     for name in ("kalthoff_winkler", "kalthoff_winkler_adaptive"):
         case = load_case(EXAMPLES / f"{name}.toml", **REDUCED)
         out[name] = peripoint.run(case, tmp_path_factory.mktemp(name), progress=False, quiet=True)
+    # All-PD on the adaptive run's (FPM's) time step: the reference of the adaptive angle.
+    dt = out["kalthoff_winkler_adaptive"]["dt_s"]
+    case = load_case(EXAMPLES / "kalthoff_winkler.toml", **REDUCED, **{"time.dt": dt})
+    out["all_pd_at_fpm_step"] = peripoint.run(
+        case, tmp_path_factory.mktemp("pd_dt"), progress=False, quiet=True
+    )
     return out
 
 
@@ -61,21 +67,22 @@ def test_the_cracks_leave_the_notch_tips_at_about_70_degrees_mirrored(runs):
 
 
 def test_the_adaptive_cracks_leave_at_the_all_pd_angle(runs):
-    """Model II switching (chi = 0.6) from PD around the notch tips alone: each crack leaves its
-    tip at the all-PD angle within 3 degrees (issue 23). The all-PD angle itself moves by 2.5
-    degrees (67.5 to 70.0) with the time step alone at this size, and the coupled body runs at
-    FPM's stable step, 0.73 of PD's: 3 degrees is that spread with a margin (all-PD on the
-    adaptive run's step: 70.4 degrees, the adaptive run 70.0). A coupling that holds the crack
-    in the initial 20 x 20 mm blocks (switching that does not follow the crack) ends it at the
-    blocks' edge 10 mm from the tip, deflected along it or stopped, and leaves no crack at the
-    window's outer 20 mm. The run must also stay adaptive: it starts with 4 % PD and ends well
-    below all-PD, without late switches (bonds that broke before their FPM end switched)."""
-    pd = angles(runs["kalthoff_winkler"])
+    """Model II switching (chi = 0.6) from PD around the notch tips (and the struck edge between
+    the notch mouths): each crack leaves its tip at the all-PD angle within 3 degrees (issue
+    23), all-PD run on the same time step: the all-PD angle itself moves by 2.5 degrees (67.5 to
+    70.0) with the time step alone at this size, and the coupled body runs at FPM's stable
+    step, 0.73 of PD's (measured: all-PD on that step 70.4 degrees, the adaptive run 71.5). A
+    coupling that holds the crack in the initial 20 x 20 mm blocks (switching that does not
+    follow the crack) ends it at the blocks' edge 10 mm from the tip, deflected along it or
+    stopped, and leaves no crack at the window's outer 20 mm. The run must also stay adaptive:
+    it starts with 5 % PD and ends well below all-PD, without late switches (bonds that broke
+    before their FPM end switched)."""
+    pd = angles(runs["all_pd_at_fpm_step"])
     s = runs["kalthoff_winkler_adaptive"]
     adaptive = angles(s)
     for a, ref in zip(adaptive, pd):
         assert a is not None and abs(a - ref) <= 3.0, (a, ref)
-    assert s["pd_fraction_initial"] == pytest.approx(0.04, abs=0.005)
+    assert s["pd_fraction_initial"] == pytest.approx(0.052, abs=0.005)
     assert s["pd_fraction_final"] < 0.5
     assert s["switching"]["switched_nodes"] > 0 and s["switching"]["late_switches"] == 0
 

@@ -36,8 +36,9 @@ def vibrating_plate(
     threads=2, enabled=True, chi=0.3, steps=800, buffer=None, check_every=1, initial_velocity=()
 ):
     """40 x 20 mm plate (dx = 0.5 mm, delta = 1.5 mm), edges held, PD in a 19 x 19-node block at
-    the centre, no breaking."""
-    switching = {"enabled": enabled, "chi": chi, "check_every": check_every}
+    the centre, no breaking. Its standing wave strains the whole plate to chi s0, so the strain
+    scan, which would switch most of it at once, is off: these tests are of the front."""
+    switching = {"enabled": enabled, "chi": chi, "check_every": check_every, "scan_every": 0}
     if buffer is not None:
         switching["buffer"] = buffer
     return validate(

@@ -231,6 +231,11 @@ PLATE_THICKNESS = 1.0e-3  # m, a 2D plate's thickness when the case gives none
 # Bobaru 2010; Peridigm's examples 3), and 20 already means some 1,300 bonds a node in 2D, 34,000
 # in 3D. Past it (or below one cell) the mesh is most likely in other units than m.
 MAX_HORIZON_CELLS = 20
+# The strain scan of adaptive switching runs every this many front checks by default: it costs a
+# gradient per FPM node, about what the node's FPM force costs, so scanning at every check would
+# nearly double the FPM part of a step, and a crack that starts away from the PD zone is caught
+# within that many checks (the FPM zone does not break meanwhile: it only delays the switch).
+SCAN_PER_CHECKS = 10
 
 
 class Shape(_Table):
@@ -600,6 +605,13 @@ class SwitchingSection(_Table):
         "steps between checks of the front (default: the steps a crack at the Rayleigh speed needs for "
         "half a grid spacing, at least 1; bonds that break towards FPM nodes are caught every step)",
         ge=1,
+    )
+    scan_every: int | None = Key(
+        None,
+        "",
+        "steps between scans of the strain at every FPM node off the front, which catch a crack that "
+        f"starts away from the PD zone (default: {SCAN_PER_CHECKS} x check_every; 0: never)",
+        ge=0,
     )
 
 

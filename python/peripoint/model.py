@@ -11,7 +11,7 @@ import numpy as np
 
 from . import _core, shapes
 from . import mesh as meshes
-from .case import EDGES_2D, EDGES_3D, Case, PdZone, Region, Traction
+from .case import EDGES_2D, EDGES_3D, SCAN_PER_CHECKS, Case, PdZone, Region, Traction
 from .crack import segment_distance
 from .errors import CaseError, PeripointError
 
@@ -97,6 +97,7 @@ class SwitchingInput:
     buffer: float  # [m]
     measure: str  # 'stretch' | 'relative_displacement'
     check_every: int  # steps
+    scan_every: int  # steps (0: no strain scan)
 
 
 def memory_budget() -> int:
@@ -625,6 +626,7 @@ def build_engine(case: Case, grid: Grid | None = None):
             switching_buffer_m=switching.buffer,
             switching_measure=switching.measure,
             switching_check_every=switching.check_every,
+            switching_scan_every=switching.scan_every,
         )
 
     t = case.time
@@ -865,7 +867,8 @@ def _switching_input(case: Case, spacing: float) -> SwitchingInput:
     sw = case.switching
     buffer = spacing if sw.buffer is None else sw.buffer
     check_every = sw.check_every or _switch_check_interval(case, spacing)
-    return SwitchingInput(sw.chi, buffer, sw.measure, check_every)
+    scan_every = SCAN_PER_CHECKS * check_every if sw.scan_every is None else sw.scan_every
+    return SwitchingInput(sw.chi, buffer, sw.measure, check_every, scan_every)
 
 
 def _step_count(case: Case, engine) -> int:

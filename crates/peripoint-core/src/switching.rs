@@ -17,6 +17,15 @@
 //! plate in one step). If a PD-FPM bond breaks before its FPM end switched (chi too high for
 //! the loading), that end switches at once, with its buffer, and the event is counted as late.
 //!
+//! A crack can also start away from the PD zone (a reflected wave at a far edge, a second
+//! notch): the front would never see it. Every `scan_every` steps the strain at every other
+//! switchable FPM node is scanned (`strain_reaches`): a node whose FPM gradient stretches some
+//! direction by chi * s0 (or moves it relatively by that, with `RelativeDisplacement`) triggers
+//! as a front node does. For a homogeneous deformation F = I + grad u the bond along e has the
+//! stretch |F e| - 1 and the relative displacement |(F - I) e|, whose largest values over e are
+//! sqrt(lambda_max(F^T F)) - 1 and sqrt(lambda_max(grad u^T grad u)): the scan asks what the
+//! bond measure would ask of the node's bonds in the field its cloud fits.
+//!
 //! A massless boundary node (traction collocation) switches too: it leaves the traction solve
 //! and carries its faces' traction as the PD body force t / h_f, as the PD edge rows of an
 //! all-PD body do (`Simulation::apply_switches`). Boundary nodes with a held component or FIC
@@ -45,6 +54,9 @@ pub struct SwitchingSetup {
     /// The front is checked every this many steps (1: every step). Bonds that break towards
     /// an FPM node are caught every step whatever this is.
     pub check_every: u64,
+    /// The strain of the FPM nodes off the front is scanned every this many steps (0: never;
+    /// module doc).
+    pub scan_every: u64,
 }
 
 /// Switch events so far.
@@ -75,7 +87,32 @@ pub struct Switching {
     /// Per bond slice, set by `check_slice`: the front lanes with a pair at the threshold.
     hits: Vec<AtomicU8>,
     mark: Vec<bool>,
+    /// Nodes the strain scan found at the threshold, switched by the next `commit`.
+    scanned: Vec<usize>,
     pub counts: SwitchCounts,
+}
+
+/// The largest eigenvalue of the symmetric D x D matrix m (D = 2 or 3): in closed form, in 3D
+/// by the trigonometric solution of the characteristic cubic (Smith 1961).
+fn largest_eigenvalue<const D: usize>(m: &[[f64; D]; D]) -> f64 {
+    if D == 2 {
+        let (a, b, c) = (m[0][0], m[0][1], m[1][1]);
+        return 0.5 * (a + c) + (0.25 * (a - c) * (a - c) + b * b).sqrt();
+    }
+    let q = (m[0][0] + m[1][1] + m[2][2]) / 3.0;
+    let off = m[0][1] * m[0][1] + m[0][2] * m[0][2] + m[1][2] * m[1][2];
+    let diag = (0..3).map(|i| (m[i][i] - q) * (m[i][i] - q)).sum::<f64>();
+    let p = ((diag + 2.0 * off) / 6.0).sqrt();
+    if p == 0.0 {
+        return q;
+    }
+    let b: [[f64; 3]; 3] = std::array::from_fn(|i| {
+        std::array::from_fn(|j| (m[i][j] - if i == j { q } else { 0.0 }) / p)
+    });
+    let det = b[0][0] * (b[1][1] * b[2][2] - b[1][2] * b[2][1])
+        - b[0][1] * (b[1][0] * b[2][2] - b[1][2] * b[2][0])
+        + b[0][2] * (b[1][0] * b[2][1] - b[1][1] * b[2][0]);
+    q + 2.0 * p * ((0.5 * det).clamp(-1.0, 1.0).acos() / 3.0).cos()
 }
 
 /// The pair measure of the bond entry e (from node i to its partner).
@@ -236,6 +273,7 @@ impl Switching {
             front_of_slice: vec![0; store.slices()],
             hits: (0..store.slices()).map(|_| AtomicU8::new(0)).collect(),
             mark: vec![false; n],
+            scanned: Vec::new(),
             counts: SwitchCounts::default(),
         };
         let pd: Vec<usize> = (0..n).filter(|&i| !store.fpm_node[i]).collect();
@@ -297,6 +335,40 @@ impl Switching {
             self.in_front[i] = false;
         }
         self.extend_front(store, nodes);
+    }
+
+    /// Whether the strain scan looks at node i: a switchable FPM node off the front.
+    pub fn scans(&self, i: usize) -> bool {
+        self.switchable[i] && !self.in_front[i]
+    }
+
+    /// Whether the displacement gradient g (g[c][a] = d u_c / d x_a) of an FPM node reaches
+    /// the threshold in some direction (module doc): lambda_max(F^T F) >= (1 + t)^2 for the
+    /// stretch, lambda_max(g^T g) >= t^2 for the relative displacement. Most nodes are far
+    /// below it, and Gershgorin's bound (the largest row sum of |entries|) tells so first.
+    pub fn strain_reaches<const D: usize>(&self, g: &[[f64; D]; D]) -> bool {
+        let t = self.threshold;
+        let (f, limit) = match self.setup.measure {
+            Measure::Stretch => (
+                std::array::from_fn::<[f64; D], D, _>(|c| {
+                    std::array::from_fn(|a| g[c][a] + if a == c { 1.0 } else { 0.0 })
+                }),
+                (1.0 + t) * (1.0 + t),
+            ),
+            Measure::RelativeDisplacement => (*g, t * t),
+        };
+        let m: [[f64; D]; D] = std::array::from_fn(|a| {
+            std::array::from_fn(|b| (0..D).map(|c| f[c][a] * f[c][b]).sum())
+        });
+        let bound = (0..D)
+            .map(|a| (0..D).map(|b| m[a][b].abs()).sum::<f64>())
+            .fold(0.0f64, f64::max);
+        bound >= limit && largest_eigenvalue(&m) >= limit
+    }
+
+    /// The nodes the strain scan found at the threshold: they trigger at the next `commit`.
+    pub fn add_scanned(&mut self, nodes: Vec<usize>) {
+        self.scanned = nodes;
     }
 
     /// Slices of front nodes.
@@ -379,8 +451,8 @@ impl Switching {
         Ok(())
     }
 
-    /// Switch the nodes that `check` and the bond loop asked for (serially, in node order, so
-    /// the outcome does not depend on the threads). Returns the new PD nodes.
+    /// Switch the nodes that `check`, the strain scan and the bond loop asked for (serially, in
+    /// node order, so the outcome does not depend on the threads). Returns the new PD nodes.
     pub fn commit<const D: usize>(
         &mut self,
         store: &mut BondStore,
@@ -403,6 +475,8 @@ impl Switching {
                     .map(move |l| lane_node[s * LANES + l] as usize)
             })
             .collect();
+        let mut triggered = triggered;
+        triggered.append(&mut self.scanned);
         for &i in &triggered {
             store.prefetch_entries(i);
         }
@@ -490,5 +564,38 @@ impl Switching {
             self.extend_front(store, &new);
         }
         Ok(new)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::largest_eigenvalue;
+
+    #[test]
+    fn the_largest_eigenvalue_of_a_rotated_diagonal_matrix_is_its_largest_entry() {
+        // R diag(l) R^T for a rotation about (1, 2, 3) by 0.7 rad, and a 2D rotation by 0.3.
+        let l = [0.2, -1.5, 3.25];
+        let (k, a) = ([1.0, 2.0, 3.0].map(|v: f64| v / 14.0f64.sqrt()), 0.7f64);
+        let (c, s) = (a.cos(), a.sin());
+        let r: [[f64; 3]; 3] = std::array::from_fn(|i| {
+            std::array::from_fn(|j| {
+                let cross = [[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]];
+                (if i == j { c } else { 0.0 }) + s * cross[i][j] + (1.0 - c) * k[i] * k[j]
+            })
+        });
+        let m: [[f64; 3]; 3] = std::array::from_fn(|i| {
+            std::array::from_fn(|j| (0..3).map(|q| r[i][q] * l[q] * r[j][q]).sum())
+        });
+        assert!((largest_eigenvalue(&m) - 3.25).abs() < 1e-14);
+        assert_eq!(
+            largest_eigenvalue(&[[2.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 2.0]]),
+            2.0
+        );
+        let (c, s) = (0.3f64.cos(), 0.3f64.sin());
+        let m2 = [
+            [c * c * 4.0 + s * s * 1.0, c * s * (4.0 - 1.0)],
+            [c * s * (4.0 - 1.0), s * s * 4.0 + c * c * 1.0],
+        ];
+        assert!((largest_eigenvalue(&m2) - 4.0).abs() < 1e-14);
     }
 }

@@ -475,6 +475,7 @@ fn switching_plate(threads: usize) -> Simulation<2> {
             buffer: dx,
             measure: Measure::Stretch,
             check_every: 2,
+            scan_every: 0,
         }),
     })
     .unwrap()

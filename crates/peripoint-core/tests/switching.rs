@@ -187,6 +187,7 @@ fn setup(chi: f64, buffer: f64, measure: Measure) -> SwitchingSetup {
         buffer,
         measure,
         check_every: 1,
+        scan_every: 0,
     }
 }
 
@@ -596,6 +597,17 @@ fn a_buffer_past_the_horizon_is_refused() {
 /// block are complete, the FPM fit is exact for linear fields), so the check sees the same
 /// field step after step. Horizontal bonds have stretch `strain`, all others less.
 fn coupled(strain: f64, check_every: u64, buffer: f64, threads: usize) -> Simulation<2> {
+    coupled_scanned(strain, check_every, buffer, threads, 0)
+}
+
+/// `coupled` with the strain of the FPM nodes off the front scanned every `scan_every` steps.
+fn coupled_scanned(
+    strain: f64,
+    check_every: u64,
+    buffer: f64,
+    threads: usize,
+    scan_every: u64,
+) -> Simulation<2> {
     let (nx, ny) = (40, 24);
     let (cloud, _) = regular_grid_2d(
         [0.0, 0.0],
@@ -650,9 +662,48 @@ fn coupled(strain: f64, check_every: u64, buffer: f64, threads: usize) -> Simula
             buffer,
             measure: Measure::Stretch,
             check_every,
+            scan_every,
         }),
     })
     .unwrap()
+}
+
+#[test]
+fn the_strain_scan_switches_the_fpm_nodes_away_from_the_pd_zone() {
+    // The uniform e_xx of `coupled` is exact for every FPM fit, and the largest stretch of
+    // any direction there is e_xx itself: at 1.02 theta every FPM node is at the threshold,
+    // at 0.98 theta none. The front is never checked (check_every beyond the run), so only the
+    // scan (every 3 steps) can switch a node: nothing before step 3, then every FPM node off
+    // the front; front nodes (within the horizon and its partial-volume band of the PD block)
+    // switch only as the partners at the threshold of scanned nodes, so some may stay.
+    let theta = 0.6 * material().critical_stretch;
+    let near_block = |i: usize| {
+        let (c, r) = ((i % 40) as f64, (i / 40) as f64);
+        let dc = (16.0 - c).max(c - 23.0).max(0.0);
+        let dr = (8.0 - r).max(r - 15.0).max(0.0);
+        (dc * dc + dr * dr).sqrt() * DX <= HORIZON + DX
+    };
+    for (strain, all) in [(1.02 * theta, true), (0.98 * theta, false)] {
+        let mut sim = coupled_scanned(strain, 1_000, 0.0, 2, 3);
+        let fpm = |sim: &Simulation<2>| -> Vec<usize> {
+            let kind = sim.node_kind();
+            (0..sim.nodes()).filter(|&i| kind[i] == 1).collect()
+        };
+        let before = fpm(&sim);
+        sim.run(2).unwrap();
+        assert_eq!(sim.switch_counts().switched, 0, "no scan before step 3");
+        sim.run(1).unwrap();
+        let after = fpm(&sim);
+        if all {
+            assert!(before.iter().filter(|&&i| !near_block(i)).count() > 500);
+            assert!(
+                after.iter().all(|&i| near_block(i)),
+                "{strain:e}: FPM nodes off the front stayed: {after:?}"
+            );
+        } else {
+            assert_eq!(after, before, "{strain:e}: below the threshold");
+        }
+    }
 }
 
 #[test]
@@ -679,6 +730,7 @@ fn a_coupled_body_switches_on_the_steps_the_check_runs() {
             buffer,
             measure: Measure::Stretch,
             check_every,
+            scan_every: 0,
         };
         let all = vec![true; n];
         let mut kinds = sim.node_kind();

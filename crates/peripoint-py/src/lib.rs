@@ -476,6 +476,7 @@ struct SwitchingInput {
     /// 'stretch' | 'relative_displacement'
     measure: String,
     check_every: u64,
+    scan_every: u64,
 }
 
 impl SwitchingInput {
@@ -484,6 +485,7 @@ impl SwitchingInput {
             chi: self.chi,
             buffer: self.buffer,
             check_every: self.check_every,
+            scan_every: self.scan_every,
             measure: choice(
                 "switching.measure",
                 &self.measure,

@@ -37,7 +37,8 @@ pub(crate) struct Solved<'a, const D: usize> {
 }
 
 impl<const D: usize> Simulation<D> {
-    /// Stage "switch": switch the nodes the front check and the bond loop asked for, and cut
+    /// Stage "switch": switch the nodes the front check, the strain scan (`Switching::
+    /// strain_reaches`, every `scan_every` steps, here) and the bond loop asked for, and cut
     /// the force plan anew when the kinds changed. `motion`: the massless nodes' motion of
     /// this step, which v and the next step's displacements get before a massless node
     /// switches.
@@ -45,6 +46,21 @@ impl<const D: usize> Simulation<D> {
         let (Some(sw), Some((store, _))) = (&mut self.body.switching, &mut self.body.pd) else {
             return Ok(());
         };
+        let every = sw.setup.scan_every;
+        if let Some(op) = self
+            .body
+            .fpm
+            .as_ref()
+            .filter(|_| every > 0 && (self.state.step + 1).is_multiple_of(every))
+        {
+            let u = &self.state.u;
+            let found = (0..op.stars().len())
+                .filter(|&k| op.star_active[k] && sw.scans(op.stars()[k] as usize))
+                .filter(|&k| sw.strain_reaches(&op.gradient(k, u)))
+                .map(|k| op.stars()[k] as usize)
+                .collect();
+            sw.add_scanned(found);
+        }
         let new = sw.commit(store, &self.body.x, &self.state.u)?;
         if !new.is_empty() {
             if new.iter().any(|&i| self.body.massless[i]) {
