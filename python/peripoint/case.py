@@ -231,11 +231,13 @@ PLATE_THICKNESS = 1.0e-3  # m, a 2D plate's thickness when the case gives none
 # Bobaru 2010; Peridigm's examples 3), and 20 already means some 1,300 bonds a node in 2D, 34,000
 # in 3D. Past it (or below one cell) the mesh is most likely in other units than m.
 MAX_HORIZON_CELLS = 20
-# The strain scan of adaptive switching runs every this many front checks by default: it costs a
-# gradient per FPM node, about what the node's FPM force costs, so scanning at every check would
-# nearly double the FPM part of a step, and a crack that starts away from the PD zone is caught
-# within that many checks (the FPM zone does not break meanwhile: it only delays the switch).
-SCAN_PER_CHECKS = 10
+# The strain scan of adaptive switching runs every this many front checks by default. A scan
+# costs a gradient per FPM node (Model II on the 64,000-node grid: 3 ms, as much as three time
+# steps; every 10 checks it added a third to the loop, every 50 some 7 %). Between scans the FPM
+# zone stays elastic, so a late scan delays a switch and breaks no bond: on the Kalthoff-Winkler
+# plate (a check every step of 34 ns, a scan every 1.7 us) it catches the crack that starts at
+# the far edge, which the front alone misses.
+SCAN_PER_CHECKS = 50
 
 
 class Shape(_Table):
