@@ -333,12 +333,6 @@ MESSAGES_3D = [
         "traction[0].value: expected two or three numbers [x, y] or [x, y, z], got [0.0, 1.0, 2.0, 3.0]",
     ),
 ]
-MESSAGES_3D.append(
-    (
-        ("geometry", "cut", [{"centre": [0.01, 0.005], "radius": 0.002}]),
-        "geometry.cut: a 3D body (geometry.z) is a box x, y, z so far (extruded shapes are a later step); give x and y without add or cut, or leave out z for a 2D body",
-    )
-)
 MESSAGES_2D_ONLY = [
     (
         ("traction", 0, {"edge": "front", "value": [0.0, 12e6]}),

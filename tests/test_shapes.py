@@ -92,6 +92,47 @@ def test_cut_cells_keep_their_share_and_the_volumes_sum_to_the_area(centring):
     assert math.isclose(hole, math.pi * r**2 * (1 - (2 * math.pi / 256) ** 2 / 6), rel_tol=1e-6)
 
 
+@pytest.mark.parametrize("centring", ["cell", "vertex"])
+def test_an_extruded_shape_is_the_clipped_plane_grid_in_every_layer(centring):
+    """A 3D body of a 2D shape (geometry.z) is the shape extruded: every layer holds the nodes
+    the 2D rule keeps (the same (x, y), in the same order), each with the 2D cell share times
+    the layer's depth dz (whole cells in z, as the box's grid gives its face layers), and the
+    columns the crack is read on are those nodes."""
+    h = 5e-4
+    geometry = {
+        "x": [0.0, 0.02],
+        "y": [0.0, 0.01],
+        "cut": [{"centre": [0.0101, 0.0049], "radius": 0.0031}],
+        "add": [{"polygon": [[0.0, 0.01], [0.02, 0.01], [0.01, 0.0135]]}],
+    }
+    raw = copy.deepcopy(PLATE)
+    raw["discretization"]["centring"] = centring
+    raw["geometry"] = {**geometry, "thickness": 1.0}
+    flat = model.Grid(validate(raw))
+    raw["geometry"] = {**geometry, "z": [0.0, 4 * h]}
+    prism = model.Grid(validate(raw))
+    layers = 5 if centring == "vertex" else 4
+    assert len(prism.positions) == layers * len(flat.positions)
+    z = np.unique(prism.positions[:, 2])
+    assert len(z) == layers
+    for k, zk in enumerate(z):
+        on = prism.positions[:, 2] == zk
+        assert np.array_equal(prism.positions[on, :2], flat.positions)
+        assert np.allclose(prism.volumes[on], flat.volumes * h, rtol=1e-12, atol=0.0)
+    assert np.array_equal(prism.plane_positions, flat.positions)
+    column_max = prism.through_thickness(prism.positions[:, 2])
+    assert np.array_equal(column_max, np.full(len(flat.positions), z[-1]))
+
+
+def test_fpm_on_an_extruded_shape_is_refused_naming_the_key():
+    raw = copy.deepcopy(PLATE)
+    raw["model"] = {"kind": "coupled"}
+    raw["pd_zone"] = [{"x": [0.0, 0.005]}]
+    raw["geometry"].update(z=[0.0, 0.001], cut=[{"centre": [0.01, 0.005], "radius": 0.002}])
+    with pytest.raises(CaseError, match=r"^model.kind: 'coupled' needs a box in 3D so far"):
+        validate(raw)
+
+
 def test_a_shape_without_nodes_at_the_spacing_is_refused():
     raw = copy.deepcopy(PLATE)
     raw["geometry"] = {
@@ -150,16 +191,27 @@ DAMPING = 4e5
 LAG = LOAD * DAMPING / (math.pi * math.sqrt(E / RHO) / W) ** 2 / RISE
 
 
-def test_a_plate_with_a_hole_cracks_first_at_the_sides_of_the_hole():
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_plate_with_a_hole_cracks_first_at_the_sides_of_the_hole(dim):
     """The first broken bonds: at the hole's sides, both of them, not at its top and bottom, and
     at the remote load E s0 / Kt (plus the damped lag) within 10 %: the horizon (3 spacings, 0.3
-    r) averages the peak of the hoop stress, the hole's edge nodes miss part of their family."""
+    r) averages the peak of the hoop stress, the hole's edge nodes miss part of their family.
+    In 3D the same plate three nodes thick, the hole a cylinder through it (the shape extruded
+    over z), with the surface correction that gives its face layers the bulk stiffness: Kt
+    holds in plane stress whatever nu (1/4 here)."""
+    geometry = {"x": [0.0, W], "y": [0.0, W], "cut": [{"centre": [W / 2, W / 2], "radius": R}]}
+    if dim == 3:
+        geometry["z"] = [0.0, 3 * H]
     raw = {
-        "geometry": {"x": [0.0, W], "y": [0.0, W], "cut": [{"centre": [W / 2, W / 2], "radius": R}]},
-        "discretization": {"spacing": H, "horizon_factor": 3.0},
+        "geometry": geometry,
+        "discretization": {
+            "spacing": H,
+            "horizon_factor": 3.0,
+            **({"surface_correction": "energy"} if dim == 3 else {}),
+        },
         "material": {"E": E, "density": RHO, "s0": S0},
         "traction": [
-            {"edge": edge, "value": [0.0, sign * LOAD * E * S0], "amplitude": "ramp", "rise_time": RISE}
+            {"edge": edge, "value": [0.0, sign * LOAD * E * S0, 0.0][:dim], "amplitude": "ramp", "rise_time": RISE}
             for edge, sign in (("top", 1.0), ("bottom", -1.0))
         ],
         "no_fail": [{"edge": "top", "rows": 3}, {"edge": "bottom", "rows": 3}],
@@ -177,9 +229,10 @@ def test_a_plate_with_a_hole_cracks_first_at_the_sides_of_the_hole():
     damage = engine.damage()
     assert damage.max() > 0.0, "no bond broke at half the far field's breaking load"
     load = LOAD * done / steps
+    # Measured: 2D 0.313, 3D 0.337 E s0 against 0.320 expected.
     assert abs(load - (1 / KT + LAG)) <= 0.1 / KT, load
 
-    first = grid.positions[damage > 0] - W / 2
+    first = grid.positions[damage > 0][:, :2] - W / 2
     for side in (-1.0, 1.0):
         here = first[np.sign(first[:, 0]) == side]
         assert len(here), "both sides of the hole crack"

@@ -312,8 +312,8 @@ Shapes = Annotated[
 class GeometrySection(Shape):
     """The body: in 2D a shape (a rectangle x, y, a polygon with holes, or a circle), united with
     each [[geometry.add]] and less each [[geometry.cut]]; its nodes are the grid over its
-    bounding box that lie in it. With z a box x, y, z (a 3D body: thickness is then z1 - z0; no
-    other shape yet). Or a mesh (gmsh .msh, Abaqus .inp): one node per cell, at its centroid,
+    bounding box that lie in it. With z the 3D body is that shape extruded over [z0, z1] (a box
+    x, y, z; a circle makes a cylinder along z); thickness is then z1 - z0. Or a mesh (gmsh .msh, Abaqus .inp): one node per cell, at its centroid,
     with its area x thickness (2D) or volume (3D); 2D or 3D by its cells, no shape keys with it."""
 
     mesh: str | None = Key(
@@ -327,7 +327,9 @@ class GeometrySection(Shape):
     )
 
     z: Range | None = Key(
-        None, "m", "box extent [z0, z1] along z: makes the body 3D (leave out for a 2D plate)"
+        None,
+        "m",
+        "extent [z0, z1] along z: makes the body 3D, the shape extruded over it (leave out for a 2D plate)",
     )
     thickness: FiniteFloat | None = Key(
         None,
@@ -392,18 +394,12 @@ class GeometrySection(Shape):
     @model_validator(mode="after")
     def _a_body_in_one_piece(self):
         """(base ∪ add) \\ cut, refused where an add or a cut does nothing or the body falls apart;
-        a 3D body is a box so far. A mesh body is read (`mesh.read`)."""
+        with z, the 3D body is that shape extruded over [z0, z1] (a circle: a cylinder along z).
+        A mesh body is read (`mesh.read`)."""
         if self.mesh is not None:
             return self._read_mesh()
         if self.is_box:
             return self
-        if self.z is not None:
-            key = next(k for k in ("polygon", "centre", "add", "cut") if getattr(self, k))
-            raise _refuse(
-                "a 3D body (geometry.z) is a box x, y, z so far (extruded shapes are a later step); "
-                "give x and y without add or cut, or leave out z for a 2D body",
-                key,
-            )
         import shapely.errors
 
         try:
@@ -1186,6 +1182,13 @@ class Case(_Table):
     def _fpm_needs_a_grid(self):
         """FPM clouds and boundary normals come from a grid clipped to a shape (any 2D shape,
         a 3D box); mesh cells have neither yet."""
+        if self.model.kind != "pd" and self.geometry.z is not None and not self.geometry.is_box:
+            raise _refuse(
+                f"'{self.model.kind}' needs a box in 3D so far (the FPM faces of an extruded shape's "
+                "sides are a later step); use kind = 'pd', or a box x, y, z without add or cut",
+                "model",
+                "kind",
+            )
         if self.model.kind != "pd" and self.geometry.mesh_body is not None:
             raise _refuse(
                 f"'{self.model.kind}' needs a grid body so far (FPM clouds and boundary normals on mesh "

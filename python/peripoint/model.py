@@ -236,7 +236,10 @@ class Grid(Body):
         # The body's shape (None: the whole box) and which nodes of the box's grid it keeps.
         self.body, self.kept = g.body, np.arange(len(pos))
         if g.body is not None:
-            kept, vol = shapes.clip_grid(g.body, pos, vol, spacing, g.thickness)
+            # In 3D the shape is extruded: each node keeps its cell's share of the shape's area
+            # times the cell's own depth (its volume over dx dy).
+            depth = g.thickness if self.dim == 2 else vol / (spacing[0] * spacing[1])
+            kept, vol = shapes.clip_grid(g.body, pos, vol, spacing[:2], depth)
             if kept.size == 0:
                 raise CaseError(
                     f"{key}: the body holds no node at this grid (cells {spacing[0]:.4g} by "
@@ -252,11 +255,22 @@ class Grid(Body):
     @property
     def plane_positions(self) -> np.ndarray:
         """(x, y) of the columns the crack is measured on: every node in 2D; in 3D the nodes of
-        the first layer (every layer has the same (x, y)), x fastest."""
+        the first layer (every layer has the same (x, y), an extruded shape's too), x fastest."""
         if self.dim == 2:
             return self.positions
-        nx, ny, nz = self.counts
-        return self.positions.reshape(ny, nz, nx, 3)[:, 0, :, :2].reshape(-1, 2)
+        return self.positions[self._layer() == 0, :2]
+
+    def _layer(self) -> np.ndarray:
+        """3D: each node's layer (z index) in the bounding box's grid (x fastest, then z, then y)."""
+        nx, _, nz = self.counts
+        return (self.kept // nx) % nz
+
+    def _column(self) -> np.ndarray:
+        """3D: each node's column, its position among the first layer's nodes."""
+        nx, _, nz = self.counts
+        column = (self.kept // (nx * nz)) * nx + self.kept % nx
+        first = np.sort(column[self._layer() == 0])
+        return np.searchsorted(first, column)
 
     def through_thickness(self, values: np.ndarray) -> np.ndarray:
         """A per-node field on `plane_positions`: itself in 2D, in 3D the largest value over
@@ -264,7 +278,11 @@ class Grid(Body):
         if self.dim == 2:
             return values
         nx, ny, nz = self.counts
-        return np.asarray(values).reshape(ny, nz, nx).max(axis=1).reshape(-1)
+        if self.body is None:
+            return np.asarray(values).reshape(ny, nz, nx).max(axis=1).reshape(-1)
+        largest = np.full(int((self._layer() == 0).sum()), -np.inf)
+        np.maximum.at(largest, self._column(), np.asarray(values, dtype=float))
+        return largest
 
     def edge_rows(self, edge: str, rows: int) -> np.ndarray:
         axis, side = EDGE_AXIS[edge]

@@ -83,7 +83,7 @@ def outside(body, points) -> str | None:
 
 
 def clip_grid(
-    body, positions: np.ndarray, volumes: np.ndarray, spacing, thickness: float
+    body, positions: np.ndarray, volumes: np.ndarray, spacing, thickness
 ) -> tuple[np.ndarray, np.ndarray]:
     """The nodes of a bounding-box grid that the body keeps, and their volumes.
 
@@ -100,7 +100,9 @@ def clip_grid(
     most its inner strip of width w (about the boundary's length x w), and never to more.
 
     Only cells that the boundary crosses are intersected (shapely's vectorised functions on the
-    array of cells); the others keep the grid's volume (`volumes`, dx dy x thickness)."""
+    array of cells); the others keep the grid's volume (`volumes`, dx dy x thickness). In 3D
+    (an extruded shape) `positions` are the nodes of every layer and `thickness` each node's
+    cell depth: the prism's cut cells keep area(cell ∩ body) x depth."""
     import shapely
 
     x, y = positions[:, 0], positions[:, 1]
@@ -113,7 +115,8 @@ def clip_grid(
     shapely.prepare(boundary)
     cut = shapely.intersects(boundary, cells)
     kept = volumes[index].copy()
-    kept[cut] = shapely.area(shapely.intersection(cells[cut], body)) * thickness
+    depth = np.broadcast_to(thickness, volumes.shape)[index]
+    kept[cut] = shapely.area(shapely.intersection(cells[cut], body)) * depth[cut]
     return index, kept
 
 
