@@ -115,7 +115,7 @@ def test_an_extruded_shape_is_the_clipped_plane_grid_in_every_layer(centring):
     assert len(prism.positions) == layers * len(flat.positions)
     z = np.unique(prism.positions[:, 2])
     assert len(z) == layers
-    for k, zk in enumerate(z):
+    for zk in z:
         on = prism.positions[:, 2] == zk
         assert np.array_equal(prism.positions[on, :2], flat.positions)
         assert np.allclose(prism.volumes[on], flat.volumes * h, rtol=1e-12, atol=0.0)
@@ -211,7 +211,12 @@ def test_a_plate_with_a_hole_cracks_first_at_the_sides_of_the_hole(dim):
         },
         "material": {"E": E, "density": RHO, "s0": S0},
         "traction": [
-            {"edge": edge, "value": [0.0, sign * LOAD * E * S0, 0.0][:dim], "amplitude": "ramp", "rise_time": RISE}
+            {
+                "edge": edge,
+                "value": [0.0, sign * LOAD * E * S0, 0.0][:dim],
+                "amplitude": "ramp",
+                "rise_time": RISE,
+            }
             for edge, sign in (("top", 1.0), ("bottom", -1.0))
         ],
         "no_fail": [{"edge": "top", "rows": 3}, {"edge": "bottom", "rows": 3}],
