@@ -412,7 +412,7 @@ fn breaking_plate(threads: usize) -> Simulation<2> {
 
 /// A coupled body with switching: PD block in the middle, FPM around (9-node clouds, no
 /// faces), a uniform strain 1.05 chi s0 and a smooth velocity: the PD zone grows at every
-/// check, and the body moves.
+/// check, the strain scan at step 7 switches the FPM nodes off the front, and the body moves.
 fn switching_plate(threads: usize) -> Simulation<2> {
     let dx = 0.5e-3;
     let (nx, ny) = (40, 24);
@@ -475,7 +475,7 @@ fn switching_plate(threads: usize) -> Simulation<2> {
             buffer: dx,
             measure: Measure::Stretch,
             check_every: 2,
-            scan_every: 0,
+            scan_every: 7,
         }),
     })
     .unwrap()
