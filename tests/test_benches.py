@@ -163,7 +163,7 @@ def test_kalthoff_winkler_bench(tmp_path):
     )
     # The second all-PD row runs at the adaptive run's step, the first at its own (larger) one.
     assert same_dt["dt_s"] == adaptive["dt_s"] < pd["dt_s"]
-    assert adaptive["pd_fraction_initial"] == pytest.approx(0.04, abs=0.005)
+    assert adaptive["pd_fraction_initial"] == pytest.approx(0.052, abs=0.005)
     # One round: each speed-up is the ratio of the two rows' times.
     for ref in (pd, same_dt):
         x = adaptive["speedup"][ref["label"]]

@@ -105,7 +105,7 @@ def test_the_engine_takes_named_setups_and_names_a_value_it_cannot_use(coarse):
     held = ConstraintInput(nodes=top, component=1, motion="held", value=0.0)
     with pytest.raises(PeripointError, match=r"^constraints\.motion: 'held' is not one of"):
         body(loads=[], constraints=[held])
-    switching = SwitchingInput(chi=0.6, buffer=1e-3, measure="strain", check_every=1)
+    switching = SwitchingInput(chi=0.6, buffer=1e-3, measure="strain", check_every=1, scan_every=50)
     with pytest.raises(PeripointError, match=r"^switching\.measure: 'strain' is not one of"):
         body(loads=[], constraints=[], switching=switching)
     with pytest.raises(PeripointError, match=r"^material\.model: 'elastic' is not one of 'pmb', 'bilinear'$"):
