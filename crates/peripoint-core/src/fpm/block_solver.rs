@@ -210,15 +210,20 @@ impl Iterative {
         }
     }
 
-    /// The scratch `solve` needs.
-    pub(crate) fn work_len(&self) -> usize {
-        let n = self.row_scale.len();
-        let embedded = if self.embed.is_empty() {
+    /// The scratch of the preconditioner's block the unknowns are embedded in (none without
+    /// an embedding).
+    fn embedded_len(&self) -> usize {
+        if self.embed.is_empty() {
             0
         } else {
             self.ilut.size()
-        };
-        n + embedded + work_len(n, self.params)
+        }
+    }
+
+    /// The scratch `solve` needs.
+    pub(crate) fn work_len(&self) -> usize {
+        let n = self.row_scale.len();
+        n + self.embedded_len() + work_len(n, self.params)
     }
 
     /// Solve B x = b: x holds the initial guess and gets the solution; `work` is scratch of
@@ -228,12 +233,7 @@ impl Iterative {
         for ((s, &bi), &c) in scaled.iter_mut().zip(b).zip(&self.row_scale) {
             *s = bi * c;
         }
-        let embedded = if self.embed.is_empty() {
-            0
-        } else {
-            self.ilut.size()
-        };
-        let (full, rest) = rest.split_at_mut(embedded);
+        let (full, rest) = rest.split_at_mut(self.embedded_len());
         let outcome = if self.embed.is_empty() {
             gmres(
                 &self.matrix,

@@ -43,22 +43,11 @@ impl<const D: usize> Simulation<D> {
     /// this step, which v and the next step's displacements get before a massless node
     /// switches.
     pub(crate) fn commit_switches(&mut self, motion: &mut MasslessMotion<D>) -> Result<()> {
+        let scanned = self.strain_scan();
         let (Some(sw), Some((store, _))) = (&mut self.body.switching, &mut self.body.pd) else {
             return Ok(());
         };
-        let every = sw.setup.scan_every;
-        if let Some(op) = self
-            .body
-            .fpm
-            .as_ref()
-            .filter(|_| every > 0 && (self.state.step + 1).is_multiple_of(every))
-        {
-            let u = &self.state.u;
-            let found = (0..op.stars().len())
-                .filter(|&k| op.star_active[k] && sw.scans(op.stars()[k] as usize))
-                .filter(|&k| sw.strain_reaches(&op.gradient(k, u)))
-                .map(|k| op.stars()[k] as usize)
-                .collect();
+        if let Some(found) = scanned {
             sw.add_scanned(found);
         }
         let new = sw.commit(store, &self.body.x, &self.state.u)?;
@@ -69,6 +58,23 @@ impl<const D: usize> Simulation<D> {
             self.apply_switches(&new)?;
         }
         Ok(())
+    }
+
+    /// On the steps the strain scan runs (`SwitchingSetup::scan_every`), the FPM nodes off the
+    /// front whose strain reaches the threshold (`Switching::strain_reaches`); None otherwise.
+    fn strain_scan(&self) -> Option<Vec<usize>> {
+        let (sw, op) = (self.body.switching.as_ref()?, self.body.fpm.as_ref()?);
+        let every = sw.setup.scan_every;
+        if every == 0 || !(self.state.step + 1).is_multiple_of(every) {
+            return None;
+        }
+        let stars = op.stars();
+        let found = (0..stars.len())
+            .filter(|&k| op.star_active[k] && sw.scans(stars[k] as usize))
+            .filter(|&k| sw.strain_reaches(&op.gradient(k, &self.state.u)))
+            .map(|k| stars[k] as usize)
+            .collect();
+        Some(found)
     }
 
     /// Write the packed motion of the massless nodes (`MasslessMotion`) to v and, with
