@@ -71,7 +71,7 @@ fn main() {
                 q: [0.05, 0.02],
             }],
             &faces,
-            Elasticity::isotropic_2d(65e9, 1.0 / 3.0, Plane::Stress),
+            &|_| Elasticity::isotropic_2d(65e9, 1.0 / 3.0, Plane::Stress),
             BoundaryMode::Collocation,
             &fixed,
         )
@@ -88,7 +88,7 @@ fn main() {
 
     for _ in 0..3 {
         let t = Instant::now();
-        let lambda = pool.install(|| op.spectral_radius(RHO, n, &fixed).unwrap());
+        let lambda = pool.install(|| op.spectral_radius(&vec![RHO; n], &fixed).unwrap());
         println!(
             "spectral_radius {lambda:.10e} (dt = {:.4} ns) in {:.3} s",
             2e9 / lambda.sqrt(),
@@ -97,7 +97,7 @@ fn main() {
     }
     for params in std::iter::once(KrylovParams::default()).chain(extra) {
         let t = Instant::now();
-        let e = pool.install(|| op.spectral_estimate(RHO, n, &fixed, params).unwrap());
+        let e = pool.install(|| op.spectral_estimate(&vec![RHO; n], &fixed, params).unwrap());
         println!(
             "dim {} restarts {}: {:.10e}, {} cycles, {} products, converged {}, residual {:.2e}, \
              in {:.3} s",
@@ -112,7 +112,7 @@ fn main() {
         );
     }
 
-    let mut a = op.explicit_operator(RHO, n, &fixed);
+    let mut a = op.explicit_operator(&vec![RHO; n], &fixed);
     let mut x = a.start_vector();
     let mut y = vec![0.0; x.len()];
     let t = Instant::now();

@@ -4,7 +4,7 @@
 //! which grid columns hold the slices that are not stencils.
 use peripoint_core::bonds::{BondSpec, BondStore};
 use peripoint_core::geometry::{regular_grid_2d, Centring};
-use peripoint_core::material::Pmb;
+use peripoint_core::material::{BondLaws, Pmb};
 use peripoint_core::neighbours::find_families;
 use peripoint_core::pd::{bond_forces, KernelMode};
 use peripoint_core::stencil::GENERAL;
@@ -23,7 +23,7 @@ fn main() {
     let families = find_families(&cloud, delta + 0.5 * dx);
     let no_fail = vec![false; n];
     let spec = BondSpec {
-        law: pmb.into(),
+        laws: &BondLaws::one(pmb.into()),
         horizon: delta,
         spacing: dx,
         cuts: &[],

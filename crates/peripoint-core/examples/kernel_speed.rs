@@ -31,6 +31,7 @@ fn main() {
     let setup = BodySetup {
         cloud,
         density: 2235.0,
+        materials: None,
         pd: Some(PdModel {
             material: Pmb::plane_stress(65e9, 204.0, 1.0, delta).into(),
             horizon: delta,

@@ -21,7 +21,7 @@
 
 use crate::error::{PeriError, Result};
 use crate::geometry::{CrackSurface, NodeCloud};
-use crate::material::PdMaterial;
+use crate::material::{BondLaws, PdMaterial};
 use crate::neighbours::Families;
 use crate::stencil::{
     align_lanes, break_length2, slot_table, SlotTable, Stencils, TableIndex, GENERAL,
@@ -48,9 +48,9 @@ pub fn partial_volume(length: f64, horizon: f64, spacing: f64) -> f64 {
 
 /// What the bond store needs to know besides the geometry.
 pub struct BondSpec<'a, const D: usize> {
-    /// The bond law: its micromodulus sets the weights, its threshold the first threshold
-    /// lengths.
-    pub law: PdMaterial,
+    /// The bond laws (one per material, `BondLaws`): the law between a bond's two nodes sets
+    /// its weight and its first threshold length.
+    pub laws: &'a BondLaws,
     pub horizon: f64,
     /// Grid spacing used by the partial-volume rule [m].
     pub spacing: f64,
@@ -175,9 +175,11 @@ pub struct BondStore {
     /// Per slice, bit l set when lane l is a PD node: the kernel writes forces, energies and
     /// broken counts of those lanes only (the FPM rows own the others).
     pub lane_active: Vec<u8>,
-    /// What activating a node needs: the bond law (its first threshold), whether bonds may
-    /// break, and the nodes whose bonds never break.
+    /// The law the kernels evaluate every bond with (`BondLaws::kernel_law`).
     pub law: PdMaterial,
+    /// What activating a node needs: the bond laws (a bond's first threshold), whether bonds
+    /// may break, and the nodes whose bonds never break.
+    pub laws: BondLaws,
     pub breaking: bool,
     pub no_fail: Vec<bool>,
     /// The compact form of the slices of regular grid rows (`stencil`).
@@ -358,7 +360,8 @@ impl BondStore {
                 .collect(),
             lane_node,
             lane_of,
-            law: spec.law,
+            law: spec.laws.kernel_law(),
+            laws: spec.laws.clone(),
             breaking: spec.breaking,
             no_fail: spec.no_fail.to_vec(),
             stencils: Stencils::new(slices, D),
@@ -790,7 +793,8 @@ impl BondStore {
                 self.break_quietly(s, e);
                 self.broken[i] += 1;
             } else if self.breaking && !self.no_fail[i] && !self.no_fail[j] {
-                self.let_break(s, e, il);
+                let threshold = self.laws.between(i, j).threshold_stretch();
+                self.let_break(s, e, il, threshold);
             }
         }
         true
@@ -810,9 +814,10 @@ impl BondStore {
         }
     }
 
-    /// Let entry e of slice s, of length 1/`inv_length`, break from now on.
-    fn let_break(&mut self, s: usize, e: usize, inv_length: f64) {
-        let length2 = break_length2(self.law.threshold_stretch(), inv_length);
+    /// Let entry e of slice s, of length 1/`inv_length`, break from now on, at the stretch
+    /// `threshold`.
+    fn let_break(&mut self, s: usize, e: usize, inv_length: f64, threshold: f64) {
+        let length2 = break_length2(threshold, inv_length);
         match self.kept_in(s, e) {
             Kept::General(g) => self.state.break_length2[g] = length2,
             Kept::Slot { slot, .. } => {
@@ -923,7 +928,8 @@ impl SliceBonds {
                     ));
                 }
                 let beta = partial_volume(len, spec.horizon, spec.spacing);
-                let mut w = spec.law.micromodulus() * beta * cloud.volumes[ju];
+                let law = spec.laws.between(i, ju);
+                let mut w = law.micromodulus() * beta * cloud.volumes[ju];
                 if let Some(g) = spec.surface {
                     let bond: [f64; D] = std::array::from_fn(|d| xj[d] - xi[d]);
                     w *= bond_factor(&g[i], &g[ju], &bond);
@@ -941,12 +947,12 @@ impl SliceBonds {
                 // An FPM node's bonds cannot break until it switches (`activate`).
                 if !store.fpm_node[i] && spec.breaking && !spec.no_fail[i] && !spec.no_fail[ju] {
                     entries.break_length2[e] =
-                        break_length2(spec.law.threshold_stretch(), entries.inv_length[e]);
+                        break_length2(law.threshold_stretch(), entries.inv_length[e]);
                 }
             }
         }
         // Only a law whose weights change only to zero shares them between lanes.
-        if spec.law.weights_change_only_to_zero() && align_lanes(store, s, &mut entries) {
+        if store.law.weights_change_only_to_zero() && align_lanes(store, s, &mut entries) {
             bonds.table = slot_table(store, coords, s, &entries);
         }
         bonds.entries = entries;

@@ -86,7 +86,10 @@ pub struct FpmModel<const D: usize> {
 /// the buffer against the horizon, the stable step, the threads of this machine).
 pub struct BodySetup<const D: usize> {
     pub cloud: NodeCloud<D>,
+    /// Mass density [kg/m^3] (of the first material when `materials` is given).
     pub density: f64,
+    /// Several materials; None: the body is of one (`density`, `pd.material`, `fpm.elastic`).
+    pub materials: Option<Materials>,
     pub pd: Option<PdModel<D>>,
     pub fpm: Option<FpmModel<D>>,
     /// The FPM nodes of a coupled body (ignored unless both models are given).
@@ -106,6 +109,22 @@ pub struct BodySetup<const D: usize> {
     pub energy_every: u64,
     /// Adaptive switching FPM -> PD of a coupled body (None: the partition stays fixed).
     pub switching: Option<SwitchingSetup>,
+}
+
+/// Several materials on one body: which one each node is of and, per material, its density, PD
+/// bond law and FPM elasticity. The first material's are `BodySetup::density`,
+/// `PdModel::material` and `FpmModel::elastic` (the builder checks it); a bond between two
+/// materials takes the law of `PdMaterial::across`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Materials {
+    /// Per node, its material (an index into the vectors below).
+    pub of_node: Vec<u8>,
+    /// Per material: mass density [kg/m^3].
+    pub density: Vec<f64>,
+    /// Per material: the PD bond law (empty for a body without PD).
+    pub bond_law: Vec<PdMaterial>,
+    /// Per material: the FPM elasticity (empty for a body without FPM).
+    pub elastic: Vec<Elasticity>,
 }
 
 /// A body and its state, stepped by the reference executor (`step`) or the team (`run`).
@@ -162,20 +181,21 @@ impl<const D: usize> Simulation<D> {
             mode,
             &mut self.exec.force_scratch,
         );
-        let inv_rho = 1.0 / self.body.density;
-        let (a, f, v, n, zeta) = (
+        let (a, f, v, n, zeta, inv_rho) = (
             &mut self.state.a,
             &self.state.f,
             &self.state.v,
             self.body.n,
             self.body.damping,
+            &self.body.inv_density,
         );
         self.exec
             .pool
             .install(|| verlet::accelerations(a, f, v, inv_rho, zeta, n));
         for l in &self.body.loads {
-            let amp = l.amplitude.at(self.state.time) * inv_rho;
+            let amplitude = l.amplitude.at(self.state.time);
             for &i in &l.nodes {
+                let amp = amplitude * self.body.inv_density[i as usize];
                 for d in 0..D {
                     self.state.a[d][i as usize] += amp * l.value[d];
                 }
@@ -189,7 +209,7 @@ impl<const D: usize> Simulation<D> {
         {
             for (k, &i) in p.nodes.iter().enumerate() {
                 let i = i as usize;
-                r[k] = -self.state.a[p.component][i] * self.body.density;
+                r[k] = -self.state.a[p.component][i] * self.body.density[i];
                 self.state.a[p.component][i] = 0.0;
             }
         }
@@ -604,6 +624,7 @@ mod tests {
         let mut sim = Simulation::new(BodySetup {
             cloud,
             density: 2235.0,
+            materials: None,
             pd: Some(PdModel {
                 material: crate::material::Pmb::plane_stress(65e9, 204.0, 1e-3, 3e-3).into(),
                 horizon: 3e-3,

@@ -287,11 +287,12 @@ pub(crate) fn slot_table(
             // What the store gives (or gives on activation) this bond as breaking length.
             let i = first + l;
             let b = if store.breaking && !store.no_fail[i] && !store.no_fail[j] {
-                break_length2(store.law.threshold_stretch(), il)
+                break_length2(store.laws.between(i, j).threshold_stretch(), il)
             } else {
                 f64::INFINITY
             };
-            if brk.is_some_and(|v: f64| v.is_finite() != b.is_finite()) {
+            // (Lanes of different materials may differ in their thresholds.)
+            if brk.is_some_and(|v: f64| v != b) {
                 return None;
             }
             if brk.is_none() {

@@ -265,7 +265,7 @@ impl Switching {
         let n = store.nodes;
         let mut s = Switching {
             setup,
-            threshold: setup.chi * store.law.damage_onset_stretch(),
+            threshold: setup.chi * store.laws.smallest_onset_stretch(),
             switchable,
             in_front: vec![false; n],
             any_hit: AtomicBool::new(false),

@@ -56,6 +56,7 @@ fn split(material: PdMaterial) -> Split {
     let mut sim = Simulation::new(BodySetup {
         cloud,
         density: RHO,
+        materials: None,
         pd: Some(PdModel {
             material,
             horizon: 3.0 * dx,

@@ -99,7 +99,7 @@ fn build(c: &NodeCloud<3>, h: f64, faces: &[Face<3>], fixed: &[[bool; 3]]) -> Fp
         h,
         NO_CUTS,
         faces,
-        Elasticity::isotropic_3d(E, NU),
+        &|_| Elasticity::isotropic_3d(E, NU),
         BoundaryMode::Collocation,
         fixed,
     )
@@ -488,8 +488,8 @@ impl<'a> Explicit<'a> {
 
 /// Largest eigenvalue modulus of M^-1 K: the stable step 2 / sqrt(lambda).
 fn stable_step(op: &FpmOperator<3>, n: usize, fixed: &[[bool; 3]]) -> f64 {
-    let lambda = op.spectral_radius(RHO, n, fixed).unwrap();
-    let bound = op.spectral_bound(RHO, n, fixed);
+    let lambda = op.spectral_radius(&vec![RHO; n], fixed).unwrap();
+    let bound = op.spectral_bound(&vec![RHO; n], fixed);
     assert!(
         bound >= lambda * (1.0 - 1e-6),
         "the bound bounds: {bound:e} < {lambda:e}"
@@ -646,6 +646,7 @@ fn engine_setup(threads: usize) -> BodySetup<3> {
     BodySetup {
         cloud: c,
         density: RHO,
+        materials: None,
         pd: None,
         fpm: Some(FpmModel {
             elastic: Elasticity::isotropic_3d(E, NU),

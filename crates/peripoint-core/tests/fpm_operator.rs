@@ -148,7 +148,7 @@ fn operator(
         H,
         &[] as &[Segment],
         faces,
-        Elasticity::isotropic_2d(E, NU, plane),
+        &|_| Elasticity::isotropic_2d(E, NU, plane),
         mode,
         fixed,
     )
@@ -163,7 +163,7 @@ struct Bound {
 
 impl Bound {
     fn new(op: &FpmOperator<2>, u: &[Vec<f64>]) -> Self {
-        let e = op.elastic;
+        let e = op.elastic[0];
         let block = e.c11.abs() + e.c12.abs() + 2.0 * e.c66.abs();
         let k = 16.0 * op.rows.worst_condition.sqrt();
         let mut force = Vec::new();
@@ -448,7 +448,7 @@ fn boundary_rows_are_the_traction_terms_of_an_affine_field() {
 /// S^T D S of star k's members at xi_m = x_m - x_star, k over [0, pi/h]^2 (the symbol of a grid
 /// operator is periodic, and the stencil's mirror symmetry makes the quarter enough).
 fn symbol_radius(op: &FpmOperator<2>, c: &NodeCloud<2>, star: usize) -> f64 {
-    let e = op.elastic;
+    let e = op.elastic[0];
     let (a, b) = (op.clouds.offsets[star], op.clouds.offsets[star + 1]);
     let xs = c.point(op.stars()[star] as usize);
     let members: Vec<([f64; 2], [f64; 4])> = (a..b)
@@ -524,12 +524,12 @@ fn the_stable_step_comes_from_the_operator_spectrum() {
         H,
         &[] as &[Segment],
         &[],
-        Elasticity::isotropic_2d(E, NU, Plane::Stress),
+        &|_| Elasticity::isotropic_2d(E, NU, Plane::Stress),
         BoundaryMode::Collocation,
         &fixed,
     )
     .unwrap();
-    let lambda = op.spectral_radius(RHO, n, &fixed).unwrap();
+    let lambda = op.spectral_radius(&vec![RHO; n], &fixed).unwrap();
     assert!(lambda > 0.0);
     // The symbol of the star at the centre (stars are the nodes in order).
     let sym = symbol_radius(&op, &c, (m / 2) * m + m / 2);
@@ -565,6 +565,7 @@ fn the_stable_step_comes_from_the_operator_spectrum() {
     let mut sim = Simulation::new(BodySetup {
         cloud: c,
         density: RHO,
+        materials: None,
         pd: None,
         fpm: Some(FpmModel {
             elastic: Elasticity::isotropic_2d(E, NU, Plane::Stress),
@@ -631,6 +632,7 @@ fn a_coupled_body_has_no_ghost_forces() {
     let mut sim = Simulation::new(BodySetup {
         cloud: c.clone(),
         density: RHO,
+        materials: None,
         pd: Some(PdModel {
             material: pmb.into(),
             horizon: delta,
@@ -677,7 +679,7 @@ fn a_coupled_body_has_no_ghost_forces() {
         H,
         &[] as &[Segment],
         &[],
-        Elasticity::isotropic_2d(E, NU, Plane::Stress),
+        &|_| Elasticity::isotropic_2d(E, NU, Plane::Stress),
         BoundaryMode::Collocation,
         &vec![[false; 2]; n],
     )
@@ -764,7 +766,7 @@ fn edge_faces(nx: usize, ny: usize, edges: [bool; 4], stars: &[u32]) -> Vec<Face
 /// The matrix of the explicit operator M^-1 K on its dofs with mass, column by column from the
 /// unit vectors.
 fn dense_operator(op: &FpmOperator<2>, n: usize, fixed: &[[bool; 2]]) -> nalgebra::DMatrix<f64> {
-    let mut a = op.explicit_operator(RHO, n, fixed);
+    let mut a = op.explicit_operator(&vec![RHO; n], fixed);
     let m = a.dofs().len();
     let mut matrix = nalgebra::DMatrix::zeros(m, m);
     let (mut x, mut y) = (vec![0.0; m], vec![0.0; m]);
@@ -780,7 +782,7 @@ fn dense_operator(op: &FpmOperator<2>, n: usize, fixed: &[[bool; 2]]) -> nalgebr
 /// The former estimate: `iterations` power iterations from the same start vector, |A x| for
 /// the last unit x.
 fn power_iteration(op: &FpmOperator<2>, n: usize, fixed: &[[bool; 2]], iterations: usize) -> f64 {
-    let mut a = op.explicit_operator(RHO, n, fixed);
+    let mut a = op.explicit_operator(&vec![RHO; n], fixed);
     let mut x = a.start_vector();
     let mut y = vec![0.0; x.len()];
     let norm = |v: &[f64]| v.iter().map(|a| a * a).sum::<f64>().sqrt();
@@ -848,9 +850,9 @@ fn the_krylov_spectral_radius_is_the_largest_eigenvalue_modulus() {
             .unwrap();
         let dense = top.norm();
         let estimate = op
-            .spectral_estimate(RHO, n, &fixed, KrylovParams::default())
+            .spectral_estimate(&vec![RHO; n], &fixed, KrylovParams::default())
             .unwrap();
-        let krylov = op.spectral_radius(RHO, n, &fixed).unwrap();
+        let krylov = op.spectral_radius(&vec![RHO; n], &fixed).unwrap();
         assert_eq!(krylov, estimate.lambda);
         let power = power_iteration(&op, n, &fixed, 400);
         println!(
@@ -902,7 +904,7 @@ fn the_spectral_radius_does_not_depend_on_the_thread_count() {
         H,
         &[] as &[Segment],
         &fs,
-        Elasticity::isotropic_2d(E, NU, Plane::Stress),
+        &|_| Elasticity::isotropic_2d(E, NU, Plane::Stress),
         BoundaryMode::Collocation,
         &fixed,
     )
@@ -915,10 +917,10 @@ fn the_spectral_radius_does_not_depend_on_the_thread_count() {
                 .num_threads(k)
                 .build()
                 .unwrap()
-                .install(|| op.spectral_estimate(RHO, n, &fixed, params).unwrap())
+                .install(|| op.spectral_estimate(&vec![RHO; n], &fixed, params).unwrap())
         })
         .collect();
-    assert!(op.explicit_operator(RHO, n, &fixed).dofs().len() > 3 * 4096);
+    assert!(op.explicit_operator(&vec![RHO; n], &fixed).dofs().len() > 3 * 4096);
     for e in &estimates[1..] {
         assert_eq!(e.lambda.to_bits(), estimates[0].lambda.to_bits());
         assert_eq!(e, &estimates[0]);
@@ -994,7 +996,7 @@ fn notched_coupled(size: usize, mode: BoundaryMode) -> (FpmOperator<2>, Vec<[boo
         H,
         &[notch],
         &fs,
-        Elasticity::isotropic_2d(E, NU, Plane::Stress),
+        &|_| Elasticity::isotropic_2d(E, NU, Plane::Stress),
         mode,
         &fixed,
     )
@@ -1065,8 +1067,8 @@ fn the_spectral_bound_bounds_the_spectrum_from_above() {
             .complex_eigenvalues()
             .iter()
             .fold(0.0f64, |m, z| m.max(z.norm()));
-        let krylov = op.spectral_radius(RHO, n, &fixed).unwrap();
-        let bound = op.spectral_bound(RHO, n, &fixed);
+        let krylov = op.spectral_radius(&vec![RHO; n], &fixed).unwrap();
+        let bound = op.spectral_bound(&vec![RHO; n], &fixed);
         println!(
             "{name}: bound / dense {:.4}, Krylov / dense - 1 {:.1e}",
             bound / dense,
@@ -1094,7 +1096,8 @@ fn the_spectral_bound_does_not_depend_on_the_thread_count() {
                 .num_threads(k)
                 .build()
                 .unwrap();
-            pool.install(|| op.spectral_bound(RHO, n, &fixed)).to_bits()
+            pool.install(|| op.spectral_bound(&vec![RHO; n], &fixed))
+                .to_bits()
         })
         .collect();
     assert!(bounds.iter().all(|&b| b == bounds[0]), "{bounds:?}");

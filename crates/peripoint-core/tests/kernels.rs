@@ -31,7 +31,7 @@
 
 use peripoint_core::bonds::{BondSpec, BondStore, LANES};
 use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, NodeCloud, Segment};
-use peripoint_core::material::Pmb;
+use peripoint_core::material::{BondLaws, Pmb};
 use peripoint_core::neighbours::find_families;
 use peripoint_core::pd::{bond_forces, KernelMode, SliceKernel};
 use peripoint_core::simd::half_of;
@@ -306,12 +306,15 @@ struct Engine<const D: usize> {
 
 fn engine<const D: usize>(spec: &Spec<D>) -> Engine<D> {
     let families = find_families(spec.cloud, spec.horizon + 0.5 * spec.dx);
-    let bs = BondSpec {
-        law: Pmb {
+    let laws = BondLaws::one(
+        Pmb {
             micromodulus: spec.c,
             critical_stretch: spec.s0,
         }
         .into(),
+    );
+    let bs = BondSpec {
+        laws: &laws,
         horizon: spec.horizon,
         spacing: spec.dx,
         cuts: spec.cuts,

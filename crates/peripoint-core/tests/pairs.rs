@@ -40,6 +40,7 @@ fn flying_plate(threads: usize, (nx, ny): (usize, usize)) -> Simulation<2> {
     Simulation::new(BodySetup {
         cloud,
         density: 2235.0,
+        materials: None,
         pd: Some(PdModel {
             material: Pmb::plane_stress(65e9, 204.0, 1e-3, 3.0 * dx).into(),
             horizon: 3.0 * dx,

@@ -25,6 +25,7 @@ fn setup(cloud: NodeCloud<2>, dx: f64, delta: f64) -> BodySetup<2> {
     BodySetup {
         cloud,
         density: RHO,
+        materials: None,
         pd: Some(PdModel {
             material: Pmb::plane_stress(E, G0, 1e-3, delta).into(),
             horizon: delta,

@@ -30,6 +30,7 @@ fn block(
     let setup = BodySetup {
         cloud: cloud.clone(),
         density: 2235.0,
+        materials: None,
         pd: Some(PdModel {
             material: Pmb::three_d(E, G0, delta).into(),
             horizon: delta,

@@ -381,6 +381,7 @@ fn breaking_plate(threads: usize) -> Simulation<2> {
     Simulation::new(BodySetup {
         cloud,
         density: 2235.0,
+        materials: None,
         pd: Some(PdModel {
             material: Pmb::plane_stress(65e9, 204.0, 1e-3, 3.0 * dx).into(),
             horizon: 3.0 * dx,
@@ -441,6 +442,7 @@ fn switching_plate(threads: usize) -> Simulation<2> {
     Simulation::new(BodySetup {
         cloud,
         density: 2235.0,
+        materials: None,
         pd: Some(PdModel {
             material: pmb.into(),
             horizon: 3.0 * dx,

@@ -4,7 +4,7 @@
 
 use peripoint_core::bonds::{BondSpec, BondStore};
 use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, Segment};
-use peripoint_core::material::Pmb;
+use peripoint_core::material::{BondLaws, Pmb};
 use peripoint_core::neighbours::find_families;
 use peripoint_core::pd::{bond_forces, KernelMode, SliceKernel};
 use peripoint_core::stencil::GENERAL;
@@ -31,7 +31,7 @@ fn store(breaking: bool, active: Option<&[bool]>) -> (BondStore, [Vec<f64>; 2]) 
     let pmb = Pmb::plane_stress(65e9, 204.0, 1.0, delta);
     let families = find_families(&cloud, delta + 0.5 * dx);
     let spec = BondSpec {
-        law: pmb.into(),
+        laws: &BondLaws::one(pmb.into()),
         horizon: delta,
         spacing: dx,
         cuts: &cuts,

@@ -16,7 +16,7 @@
 use peripoint_core::bonds::{BondSpec, BondStore, LANES};
 use peripoint_core::fpm::{BoundaryMode, WeightParams};
 use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, NodeCloud, Segment};
-use peripoint_core::material::{Elasticity, Plane, Pmb};
+use peripoint_core::material::{BondLaws, Elasticity, Plane, Pmb};
 use peripoint_core::neighbours::find_families;
 use peripoint_core::pd::{bond_forces, KernelMode, SliceKernel};
 use peripoint_core::stencil::GENERAL;
@@ -160,7 +160,7 @@ fn store(cloud: &NodeCloud<2>, cuts: &[Box<dyn CrackSurface<2>>]) -> (BondStore,
     let active: Vec<bool> = (0..n).map(block).collect();
     let no_fail = vec![false; n];
     let spec = BondSpec {
-        law: pmb.into(),
+        laws: &BondLaws::one(pmb.into()),
         horizon: HORIZON,
         spacing: DX,
         cuts,
@@ -628,6 +628,7 @@ fn coupled_scanned(
     Simulation::new(BodySetup {
         cloud,
         density: 2235.0,
+        materials: None,
         pd: Some(PdModel {
             material: material().into(),
             horizon: HORIZON,

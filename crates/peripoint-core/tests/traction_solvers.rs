@@ -82,7 +82,7 @@ fn operator(c: &NodeCloud<3>) -> FpmOperator<3> {
         H,
         &[] as &[Rectangle],
         &faces(c),
-        Elasticity::isotropic_3d(E, NU),
+        &|_| Elasticity::isotropic_3d(E, NU),
         BoundaryMode::Collocation,
         &vec![[false; 3]; c.len()],
     )
@@ -189,6 +189,7 @@ fn setup(dt: Option<f64>, threads: usize) -> BodySetup<3> {
     BodySetup {
         cloud: c,
         density: RHO,
+        materials: None,
         pd: None,
         fpm: Some(FpmModel {
             elastic: Elasticity::isotropic_3d(E, NU),

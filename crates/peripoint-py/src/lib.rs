@@ -560,6 +560,7 @@ impl $name {
             Simulation::new(BodySetup {
                 cloud: NodeCloud::from_points(&points, volumes)?,
                 density,
+                materials: None,
                 pd,
                 fpm,
                 fpm_nodes,

@@ -3,6 +3,7 @@
 //! - `clouds`: which nodes each star node fits over (nearest visible nodes);
 //! - `wls`: the quadratic least-squares fit and its derivative rows at the star;
 //! - `operator`: the assembled sparse Navier operator with the stabilised boundary rows;
+//! - `interface`: its rows in divergence form where a cloud holds two materials;
 //! - `block_solver`: the solve of its traction conditions, by `banded` LU or by `gmres`
 //!   preconditioned with `ilut`;
 //! - `row_slices`: its dynamic rows in the SELL-8 layout of the time loop.
@@ -12,6 +13,7 @@ pub mod block_solver;
 pub mod clouds;
 pub mod gmres;
 pub mod ilut;
+mod interface;
 pub mod operator;
 pub mod row_slices;
 pub mod wls;

@@ -466,7 +466,7 @@ pub struct MemberWeights<const D: usize> {
 }
 
 impl<const D: usize> MemberWeights<D> {
-    fn from_rows(rows: DerivativeRows<Row<D>>) -> Self
+    pub(super) fn from_rows(rows: DerivativeRows<Row<D>>) -> Self
     where
         Quadratic: Basis<D>,
     {
@@ -506,7 +506,8 @@ pub struct FpmOperator<const D: usize> {
     pub nodes: usize,
     pub clouds: Clouds,
     pub rows: MemberWeights<D>,
-    pub elastic: Elasticity,
+    /// Per star, its material's elasticity.
+    pub elastic: Vec<Elasticity>,
     pub mode: BoundaryMode,
     /// Boundary faces per star (0, or 1 to D at an edge or corner).
     pub face_count: Vec<u8>,
@@ -592,7 +593,9 @@ fn traction_block<const D: usize>(e: &Elasticity, g: &[f64; D], n: [f64; D]) -> 
 
 impl<const D: usize> FpmOperator<D> {
     /// The operator of the stars `stars` of `cloud` (module doc); `cuts` are the surfaces no
-    /// cloud reaches across, `fixed` the prescribed components per node.
+    /// cloud reaches across, `elastic` gives any node's elasticity (the stars' rows where a
+    /// cloud holds two materials are in divergence form, `interface`), `fixed` the prescribed
+    /// components per node.
     #[allow(clippy::too_many_arguments)]
     pub fn build<C: CrackSurface<D> + Sync>(
         cloud: &NodeCloud<D>,
@@ -602,7 +605,7 @@ impl<const D: usize> FpmOperator<D> {
         spacing: f64,
         cuts: &[C],
         faces: &[Face<D>],
-        elastic: Elasticity,
+        elastic: &(dyn Fn(usize) -> Elasticity + Sync),
         mode: BoundaryMode,
         fixed: &[[bool; D]],
     ) -> Result<Self>
@@ -649,7 +652,15 @@ impl<const D: usize> FpmOperator<D> {
         }
         let clouds = build_clouds(cloud, stars, cloud_size, spacing, cuts)?;
         let rows = MemberWeights::from_rows(derivative_rows(cloud, &clouds, params, spacing)?);
+        let widened = super::interface::widen(
+            cloud, &clouds, &rows, elastic, cloud_size, params, spacing, cuts,
+        )?;
+        let (clouds, rows, divergence) = match widened {
+            Some(w) => (w.clouds, w.rows, w.blocks),
+            None => (clouds, rows, vec![None; stars.len()]),
+        };
         let members = |k: usize| clouds.offsets[k]..clouds.offsets[k + 1];
+        let elastic: Vec<Elasticity> = stars.iter().map(|&s| elastic(s as usize)).collect();
 
         let (traction, massless_star) = Self::traction_conditions(
             n,
@@ -666,18 +677,24 @@ impl<const D: usize> FpmOperator<D> {
         for &k in &massless_star {
             has_row[k as usize] = false;
         }
-        // The dynamic rows' D x D blocks, star by star in parallel (massless stars' unused).
-        let rows_ref = &rows;
+        // The dynamic rows' D x D blocks, star by star in parallel (massless stars' unused):
+        // Navier's, or the divergence form's at a material interface.
+        let (rows_ref, elastic_ref, divergence) = (&rows, &elastic, &divergence);
         let block_val = (0..stars.len())
             .into_par_iter()
             .flat_map_iter(|k| {
                 let star_faces = &star_faces[k];
+                let first = members(k).start;
                 members(k).map(move |e| {
-                    let mut b = navier_block(&elastic, &rows_ref.hess[e]);
+                    let e_k = &elastic_ref[k];
+                    let mut b = match &divergence[k] {
+                        Some(blocks) => blocks[e - first],
+                        None => navier_block(e_k, &rows_ref.hess[e]),
+                    };
                     if mode == BoundaryMode::Fic {
                         for &fi in star_faces {
                             let kappa = 2.0 / faces[fi].spacing;
-                            let t = traction_block(&elastic, &rows_ref.grad[e], faces[fi].normal);
+                            let t = traction_block(e_k, &rows_ref.grad[e], faces[fi].normal);
                             for (bc, tc) in b.iter_mut().zip(&t) {
                                 for (b, t) in bc.iter_mut().zip(tc) {
                                     *b -= kappa * t;
@@ -720,7 +737,7 @@ impl<const D: usize> FpmOperator<D> {
         rows: &MemberWeights<D>,
         star_faces: &[Vec<usize>],
         faces: &[Face<D>],
-        elastic: &Elasticity,
+        elastic: &[Elasticity],
         mode: BoundaryMode,
         fixed: &[[bool; D]],
     ) -> Result<(Option<TractionSolve<D>>, Vec<u32>)> {
@@ -758,7 +775,7 @@ impl<const D: usize> FpmOperator<D> {
                     bnd_dofs.push(D as u32 * s + c as u32);
                     bnd_faces.push(face_for(c));
                     bnd_rows.push(clouds.of(k).iter().zip(g).flat_map(|(&m, w)| {
-                        let t = traction_row(elastic, w, normals[c], c);
+                        let t = traction_row(&elastic[k], w, normals[c], c);
                         (0..D).map(move |j| (D as u32 * m + j as u32, t[j]))
                     }));
                 }
@@ -913,7 +930,7 @@ impl<const D: usize> FpmOperator<D> {
                     Some(g) => std::array::from_fn(|c| std::array::from_fn(|a| g[D * c + a][l])),
                     None => self.gradient(k, u),
                 };
-                *out.add(self.clouds.stars[k] as usize) = self.elastic.energy_density(&g);
+                *out.add(self.clouds.stars[k] as usize) = self.elastic[k].energy_density(&g);
             }
         }
     }
@@ -924,7 +941,8 @@ impl<const D: usize> FpmOperator<D> {
     /// `out` must cover every star node; no other thread writes the massless nodes' entries.
     pub unsafe fn massless_energy(&self, u: &[Vec<f64>], out: *mut f64) {
         for (&i, &k) in self.massless.iter().zip(&self.massless_star) {
-            *out.add(i as usize) = self.elastic.energy_density(&self.gradient(k as usize, u));
+            let k = k as usize;
+            *out.add(i as usize) = self.elastic[k].energy_density(&self.gradient(k, u));
         }
     }
 
@@ -1092,14 +1110,15 @@ impl<const D: usize> FpmOperator<D> {
     pub fn stresses(&self, u: &[Vec<f64>]) -> Vec<[[f64; D]; D]> {
         (0..self.clouds.stars.len())
             .into_par_iter()
-            .map(|k| self.elastic.stress(&self.gradient(k, u)))
+            .map(|k| self.elastic[k].stress(&self.gradient(k, u)))
             .collect()
     }
 
     /// Strain-energy density [J/m^3] written at each star node of `out`.
     pub fn energy_density(&self, u: &[Vec<f64>], out: &mut [f64]) {
         for k in (0..self.clouds.stars.len()).filter(|&k| self.star_active[k]) {
-            out[self.clouds.stars[k] as usize] = self.elastic.energy_density(&self.gradient(k, u));
+            out[self.clouds.stars[k] as usize] =
+                self.elastic[k].energy_density(&self.gradient(k, u));
         }
     }
 
@@ -1163,9 +1182,9 @@ impl<const D: usize> FpmOperator<D> {
     /// Largest |eigenvalue| of the explicit operator M^-1 K over the free dofs with mass
     /// (`explicit_operator`), by `spectral_estimate` with the default parameters. Velocity
     /// Verlet is stable for dt <= 2 / sqrt(|lambda|_max) when the eigenvalues are real.
-    pub fn spectral_radius(&self, density: f64, nodes: usize, fixed: &[[bool; D]]) -> Result<f64> {
+    pub fn spectral_radius(&self, density: &[f64], fixed: &[[bool; D]]) -> Result<f64> {
         Ok(self
-            .spectral_estimate(density, nodes, fixed, KrylovParams::default())?
+            .spectral_estimate(density, fixed, KrylovParams::default())?
             .lambda)
     }
 
@@ -1174,12 +1193,11 @@ impl<const D: usize> FpmOperator<D> {
     /// number of threads. An error if a product's traction solve does not converge.
     pub fn spectral_estimate(
         &self,
-        density: f64,
-        nodes: usize,
+        density: &[f64],
         fixed: &[[bool; D]],
         params: KrylovParams,
     ) -> Result<SpectralEstimate> {
-        let mut a = self.explicit_operator(density, nodes, fixed);
+        let mut a = self.explicit_operator(density, fixed);
         let start = a.start_vector();
         let mut failed = None;
         let estimate = largest_eigenvalue(
@@ -1210,8 +1228,8 @@ impl<const D: usize> FpmOperator<D> {
     /// sum_T |K_iT| xi_T) / rho. It costs a short solve per column of B_TF instead of the
     /// iteration's products over the whole body (on narrow bands: `bound_is_cheap`); a
     /// maximum, so it does not depend on the number of threads.
-    pub fn spectral_bound(&self, density: f64, nodes: usize, fixed: &[[bool; D]]) -> f64 {
-        let reach = self.dof_reach(nodes, fixed);
+    pub fn spectral_bound(&self, density: &[f64], fixed: &[[bool; D]]) -> f64 {
+        let reach = self.dof_reach(density.len(), fixed);
         // An overflowing bound says nothing (and 0 inf would hide it as NaN).
         if reach.iter().any(|r| !r.is_finite()) {
             return f64::INFINITY;
@@ -1232,7 +1250,7 @@ impl<const D: usize> FpmOperator<D> {
             // A fixed component's row is no row of the operator.
             (0..D)
                 .filter(|&c| !fixed[s][c])
-                .map(|c| sum[c])
+                .map(|c| sum[c] / density[s])
                 .fold(0.0, f64::max)
         };
         let norm = (0..self.clouds.stars.len())
@@ -1241,7 +1259,7 @@ impl<const D: usize> FpmOperator<D> {
             .reduce(|| 0.0, f64::max);
         // The sums have positive terms only: their rounding is below a relative 1e-12 for
         // the cloud sizes and traction systems of any body that fits in memory.
-        norm / density * (1.0 + 1e-9)
+        norm * (1.0 + 1e-9)
     }
 
     /// Whether `spectral_bound` costs less than `spectral_radius`: its short solves cost a band
@@ -1285,14 +1303,14 @@ impl<const D: usize> FpmOperator<D> {
         reach
     }
 
-    /// The explicit operator M^-1 K of a body of `nodes` nodes of density `density`, over the
-    /// dofs with mass: the components of the stars that are neither fixed nor massless.
+    /// The explicit operator M^-1 K of a body of nodes of density `density` (per node), over
+    /// the dofs with mass: the components of the stars that are neither fixed nor massless.
     pub fn explicit_operator(
         &self,
-        density: f64,
-        nodes: usize,
+        density: &[f64],
         fixed: &[[bool; D]],
     ) -> ExplicitOperator<'_, D> {
+        let nodes = density.len();
         let mut massless = vec![false; nodes];
         for &i in &self.massless {
             massless[i as usize] = true;
@@ -1304,7 +1322,7 @@ impl<const D: usize> FpmOperator<D> {
             .collect();
         ExplicitOperator {
             op: self,
-            density,
+            density: density.to_vec(),
             dofs,
             u: vec![vec![0.0; nodes]; D],
             f: vec![vec![0.0; nodes]; D],
@@ -1322,7 +1340,8 @@ impl<const D: usize> FpmOperator<D> {
 #[derive(Debug)]
 pub struct ExplicitOperator<'a, const D: usize> {
     op: &'a FpmOperator<D>,
-    density: f64,
+    /// Per node [kg/m^3].
+    density: Vec<f64>,
     dofs: Vec<u32>,
     /// The displacement and force fields over all nodes, zero off `dofs` and the massless dofs.
     u: Vec<Vec<f64>>,
@@ -1358,7 +1377,8 @@ impl<const D: usize> ExplicitOperator<'_, D> {
         }
         self.op.apply(u, &mut self.f);
         for (y, &d) in y.iter_mut().zip(&self.dofs) {
-            *y = self.f[d as usize % D][d as usize / D] / self.density;
+            let node = d as usize / D;
+            *y = self.f[d as usize % D][node] / self.density[node];
         }
         Ok(())
     }

@@ -8,14 +8,17 @@
 //! 2005): `BondLaw`'s default force and energy methods, which the kernels (`crate::pd`) call for
 //! every intact bond. A law says what happens when a bond's stretch first passes its threshold
 //! (`BondLaw::cross`): the bond breaks (PMB), or softens and raises its threshold (bilinear). A law is one type implementing
-//! `BondLaw` and one variant of `PdMaterial`.
+//! `BondLaw` and one variant of `PdMaterial`. A bond between two materials takes the law of
+//! `interface` (two springs in series).
 
 mod bilinear;
 mod elasticity;
+mod interface;
 mod pmb;
 
 pub use bilinear::Bilinear;
 pub use elasticity::{voigt, Elasticity, Plane};
+pub use interface::BondLaws;
 pub use pmb::Pmb;
 
 use crate::simd::Lanes;

@@ -275,12 +275,7 @@ impl<const D: usize> Simulation<D> {
         let force_out: [Shared<f64>; D] =
             std::array::from_fn(|d| Shared(self.state.f[d].as_mut_ptr()));
         let energy_out = Shared(self.state.node_energy.as_mut_ptr());
-        let (n, dt, inv_rho, damping) = (
-            self.body.n,
-            self.body.dt,
-            1.0 / self.body.density,
-            self.body.damping,
-        );
+        let (n, dt, damping) = (self.body.n, self.body.dt, self.body.damping);
         self.begin_step(None);
         let sim = Shared(self as *mut Self);
         // Closures capture the wrappers, not their raw fields (which are not Sync).
@@ -334,7 +329,7 @@ impl<const D: usize> Simulation<D> {
                         energy: s.ledger.energy_now,
                     };
                     let schedule = s.body.pairs.as_ref().expect("pair kernels have a schedule");
-                    let k = [inv_rho, damping, dt];
+                    let k = [damping, dt];
                     let mut kick_ok = true;
                     // Fold the reactions of band b's nodes in (all in), then the second half
                     // kick and the next step's drift, in cache.
@@ -444,7 +439,7 @@ impl<const D: usize> Simulation<D> {
                         // vectorises) or some (masked vector loads and stores: a slice on the
                         // edge of the PD zone, or with massless nodes). With the next step's
                         // first half kick and drift (into `next`).
-                        let k = [inv_rho, damping, dt];
+                        let k = [damping, dt];
                         if first + LANES <= n && (0..LANES).all(|l| lanes[l] as usize == first + l)
                         {
                             if live == u8::MAX {

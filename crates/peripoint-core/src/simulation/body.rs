@@ -22,8 +22,10 @@ pub(crate) struct Body<const D: usize> {
     /// Node volumes before the FPM halved them at boundary faces (a boundary node that switches
     /// to PD takes its full cell again).
     pub(crate) full_volume: Vec<f64>,
-    /// Mass density [kg/m^3] and mass-proportional damping [1/s].
-    pub(crate) density: f64,
+    /// Mass density [kg/m^3] per node and its inverse (padded: the dummies take the first
+    /// material's), and mass-proportional damping [1/s].
+    pub(crate) density: Vec<f64>,
+    pub(crate) inv_density: Vec<f64>,
     pub(crate) damping: f64,
     /// The bonds and their law (PD nodes), and the FPM operator (FPM nodes).
     pub(crate) pd: Option<(BondStore, PdMaterial)>,

@@ -9,13 +9,13 @@
 use super::body::Body;
 use super::diagnostics::EnergyLedger;
 use super::state::State;
-use super::{zeros, BodySetup, FpmModel, PdModel, Simulation, StableStep};
+use super::{zeros, BodySetup, FpmModel, Materials, PdModel, Simulation, StableStep};
 use crate::bonds::{BondSpec, BondStore};
 use crate::error::{PeriError, Result};
 use crate::fpm::{Basis, BoundaryMode, FpmOperator, Quadratic};
 use crate::geometry::NodeCloud;
 use crate::loads::{self, BodyLoad};
-use crate::material::PdMaterial;
+use crate::material::{BondLaws, Elasticity, PdMaterial};
 use crate::neighbours::find_families;
 use crate::pairs::PairSchedule;
 use crate::runtime::Executor;
@@ -37,14 +37,22 @@ impl<const D: usize> Simulation<D> {
         let mut is_fpm = node_kinds(&setup)?;
         let pd_mask: Vec<bool> = is_fpm.iter().map(|f| !f).collect();
         let horizon = setup.pd.as_ref().map_or(0.0, |p| p.horizon);
+        let density: Vec<f64> = match &setup.materials {
+            Some(ms) => ms.of_node.iter().map(|&m| ms.density[m as usize]).collect(),
+            None => vec![setup.density; n],
+        };
         let (coupled, adaptive) = (setup.fpm.is_some(), setup.switching.is_some());
         let mut padded_x = None;
         let pd = match setup.pd {
             Some(model) => {
                 let fixed_zone = (coupled && !adaptive).then_some(&pd_mask[..]);
                 let active = adaptive.then_some(&pd_mask[..]);
+                let laws = match &setup.materials {
+                    Some(ms) => BondLaws::new(&ms.bond_law, ms.of_node.clone())?,
+                    None => BondLaws::one(model.material),
+                };
                 let (bonds, material, x) =
-                    pool.install(|| build_pd(&setup.cloud, model, fixed_zone, active))?;
+                    pool.install(|| build_pd(&setup.cloud, model, &laws, fixed_zone, active))?;
                 padded_x = Some(x);
                 Some((bonds, material))
             }
@@ -62,7 +70,12 @@ impl<const D: usize> Simulation<D> {
         let mut loads = setup.loads;
         let fpm = match setup.fpm {
             Some(model) => {
-                let op = pool.install(|| build_fpm(&setup.cloud, &is_fpm, &model, &fixed))?;
+                let elastic = |i: usize| match &setup.materials {
+                    Some(ms) => ms.elastic[ms.of_node[i] as usize],
+                    None => model.elastic,
+                };
+                let op =
+                    pool.install(|| build_fpm(&setup.cloud, &is_fpm, &model, &elastic, &fixed))?;
                 clock.lap("fpm_operator");
                 // The control volume of a node on k faces is 2^-k of its cell.
                 for (k, &s) in op.stars().iter().enumerate() {
@@ -79,7 +92,7 @@ impl<const D: usize> Simulation<D> {
         let padded = pd.as_ref().map_or(n, |(b, _)| b.padded_nodes());
         let x: [Vec<f64>; D] = padded_x.unwrap_or_else(|| setup.cloud.coords.clone());
         let (dt_stable_pd, dt_stable_fpm, dt_stable_fpm_from) =
-            stable_steps(&pool, &pd, &fpm, setup.density, n, &fixed, setup.dt)?;
+            stable_steps(&pool, &pd, &fpm, &density, &fixed, setup.dt)?;
         let dt_stable = dt_stable_pd.min(dt_stable_fpm);
         clock.lap("stable_step");
         let dt = time_step(setup.dt, setup.safety_factor, dt_stable)?;
@@ -101,7 +114,8 @@ impl<const D: usize> Simulation<D> {
             x,
             volume,
             full_volume: setup.cloud.volumes.clone(),
-            density: setup.density,
+            inv_density: padded_to(density.iter().map(|r| 1.0 / r).collect(), padded),
+            density: padded_to(density, padded),
             damping: setup.damping,
             massless,
             is_fpm,
@@ -251,6 +265,9 @@ fn check_setup<const D: usize>(setup: &BodySetup<D>) -> Result<()> {
     debug_assert!(setup.safety_factor > 0.0 && setup.safety_factor <= 1.0);
     debug_assert!(setup.energy_every >= 1);
     debug_assert!(setup.damping.is_finite() && setup.damping >= 0.0);
+    if let Some(ms) = &setup.materials {
+        check_materials(setup, ms)?;
+    }
     if setup.switching.is_some() && !(setup.pd.is_some() && setup.fpm.is_some()) {
         return Err(PeriError::input(
             "switching.enabled",
@@ -258,6 +275,43 @@ fn check_setup<const D: usize>(setup: &BodySetup<D>) -> Result<()> {
         ));
     }
     loads::validate(&setup.loads, &setup.prescribed, n)
+}
+
+/// Several materials fit the body: a material per node, the first material's constants those
+/// of `density`, `pd.material` and `fpm.elastic`, and every vector of a model present one
+/// entry per material.
+fn check_materials<const D: usize>(setup: &BodySetup<D>, ms: &Materials) -> Result<()> {
+    let (n, count) = (setup.cloud.len(), ms.density.len());
+    let refuse = |what: String| Err(PeriError::input("material", what));
+    if ms.of_node.len() != n {
+        return refuse(format!("{} node materials for {n} nodes", ms.of_node.len()));
+    }
+    if let Some(&m) = ms.of_node.iter().find(|&&m| m as usize >= count) {
+        return refuse(format!("a node is of material {m}, but there are {count}"));
+    }
+    debug_assert!(ms.density.iter().all(|r| r.is_finite() && *r > 0.0));
+    let first_is_the_body = ms.density.first() == Some(&setup.density)
+        && setup
+            .pd
+            .as_ref()
+            .is_none_or(|pd| ms.bond_law.len() == count && ms.bond_law[0] == pd.material)
+        && setup
+            .fpm
+            .as_ref()
+            .is_none_or(|fpm| ms.elastic.len() == count && ms.elastic[0] == fpm.elastic);
+    if !first_is_the_body {
+        return refuse(format!(
+            "{count} materials: each model needs one law per material, the first that of the body"
+        ));
+    }
+    Ok(())
+}
+
+/// A per-node array padded to `padded` entries with the first entry's value.
+fn padded_to(mut values: Vec<f64>, padded: usize) -> Vec<f64> {
+    let pad = values[0];
+    values.resize(padded, pad);
+    values
 }
 
 /// The pool of `threads` workers (0: one per core).
@@ -330,6 +384,7 @@ fn node_kinds<const D: usize>(setup: &BodySetup<D>) -> Result<Vec<bool>> {
 fn build_pd<const D: usize>(
     cloud: &NodeCloud<D>,
     pd: PdModel<D>,
+    laws: &BondLaws,
     pd_nodes: Option<&[bool]>,
     active: Option<&[bool]>,
 ) -> Result<(BondStore, PdMaterial, [Vec<f64>; D])> {
@@ -349,7 +404,7 @@ fn build_pd<const D: usize>(
         surface::node_factors(cloud, &families, c, pd.horizon, pd.spacing, modulus)
     });
     let spec = BondSpec {
-        law: pd.material,
+        laws,
         horizon: pd.horizon,
         spacing: pd.spacing,
         cuts: &pd.cuts,
@@ -368,6 +423,7 @@ fn build_fpm<const D: usize>(
     cloud: &NodeCloud<D>,
     is_fpm: &[bool],
     fpm: &FpmModel<D>,
+    elastic: &(dyn Fn(usize) -> Elasticity + Sync),
     fixed: &[[bool; D]],
 ) -> Result<FpmOperator<D>>
 where
@@ -384,7 +440,7 @@ where
         fpm.spacing,
         &fpm.cuts,
         &fpm.faces,
-        fpm.elastic,
+        elastic,
         fpm.boundary,
         fixed,
     )
@@ -407,28 +463,28 @@ fn fic_traction_loads<const D: usize>(fpm: &FpmModel<D>) -> Vec<BodyLoad<D>> {
         .collect()
 }
 
-/// The stable steps of the PD part (Silling & Askari 2005: dt_crit = min_i sqrt(2 rho /
+/// The stable steps of the PD part (Silling & Askari 2005: dt_crit = min_i sqrt(2 rho_i /
 /// sum_j c beta V_j / |xi|)) and of the FPM part (Verlet is stable for dt <= 2 / sqrt(rho(M^-1
-/// K)), `fpm_stable_step`); infinite for a part that is absent.
+/// K)), `fpm_stable_step`); infinite for a part that is absent. `density`: per node.
 fn stable_steps<const D: usize>(
     pool: &rayon::ThreadPool,
     pd: &Option<(BondStore, PdMaterial)>,
     fpm: &Option<FpmOperator<D>>,
-    density: f64,
-    n: usize,
+    density: &[f64],
     fixed: &[[bool; D]],
     asked: Option<f64>,
 ) -> Result<(f64, f64, Option<StableStep>)> {
     let dt_pd = pd.as_ref().map_or(f64::INFINITY, |(b, _)| {
-        b.stiffness_sum[..n]
+        b.stiffness_sum[..density.len()]
             .iter()
-            .filter(|&&k| k > 0.0)
-            .map(|&k| (2.0 * density / k).sqrt())
+            .zip(density)
+            .filter(|(&k, _)| k > 0.0)
+            .map(|(&k, &rho)| (2.0 * rho / k).sqrt())
             .fold(f64::INFINITY, f64::min)
     });
     let fpm_step = fpm
         .as_ref()
-        .map(|op| pool.install(|| fpm_stable_step(op, density, n, fixed, asked)))
+        .map(|op| pool.install(|| fpm_stable_step(op, density, fixed, asked)))
         .transpose()?;
     Ok((
         dt_pd,
@@ -444,8 +500,7 @@ fn stable_steps<const D: usize>(
 /// (`FpmOperator::spectral_radius`), and the step an estimate. `StableStep` says which.
 fn fpm_stable_step<const D: usize>(
     op: &FpmOperator<D>,
-    density: f64,
-    n: usize,
+    density: &[f64],
     fixed: &[[bool; D]],
     asked: Option<f64>,
 ) -> Result<(f64, StableStep)> {
@@ -457,13 +512,13 @@ fn fpm_stable_step<const D: usize>(
         }
     };
     if let Some(dt) = asked.filter(|_| op.bound_is_cheap()) {
-        let bounded = step(op.spectral_bound(density, n, fixed));
+        let bounded = step(op.spectral_bound(density, fixed));
         if dt <= bounded {
             return Ok((bounded, StableStep::Bound));
         }
     }
     Ok((
-        step(op.spectral_radius(density, n, fixed)?),
+        step(op.spectral_radius(density, fixed)?),
         StableStep::Estimate,
     ))
 }

@@ -55,7 +55,7 @@ impl<const D: usize> Simulation<D> {
                 .map(|d| self.state.v[d][i] * self.state.v[d][i])
                 .sum();
             if !self.body.massless[i] {
-                kinetic += 0.5 * self.body.density * self.body.volume[i] * v2;
+                kinetic += 0.5 * self.body.density[i] * self.body.volume[i] * v2;
             }
             elastic += self.body.volume[i] * self.state.node_energy[i];
             if let Some(w) = dissipated {

@@ -18,6 +18,7 @@ impl<const D: usize> Simulation<D> {
             v: std::array::from_fn(|d| self.state.v[d].as_mut_ptr()),
             a: std::array::from_fn(|d| self.state.a[d].as_mut_ptr()),
             f: std::array::from_fn(|d| self.state.f[d].as_ptr()),
+            inv_rho: self.body.inv_density.as_ptr(),
         }
     }
 
@@ -203,11 +204,12 @@ impl<const D: usize> Simulation<D> {
     /// executor); false if a velocity is not finite.
     pub(crate) fn second_half_kick(&mut self) -> bool {
         let nodes = self.kicked_nodes();
-        let k = [1.0 / self.body.density, self.body.damping, self.body.dt];
+        let k = [self.body.damping, self.body.dt];
         verlet::second_half_kick(
             &mut self.state.a,
             &mut self.state.v,
             &self.state.f,
+            &self.body.inv_density,
             k,
             nodes.into_iter(),
         )

@@ -347,10 +347,10 @@ impl<const D: usize> Simulation<D> {
         let dt = self.body.dt;
         self.state.time += dt;
         self.state.step += 1;
-        let inv_rho = 1.0 / self.body.density;
         for l in &self.body.loads {
-            let amp = l.amplitude.at(self.state.time) * inv_rho;
+            let amplitude = l.amplitude.at(self.state.time);
             for &i in &l.nodes {
+                let amp = amplitude * self.body.inv_density[i as usize];
                 for d in 0..D {
                     let da = amp * l.value[d];
                     self.state.a[d][i as usize] += da;
@@ -366,7 +366,7 @@ impl<const D: usize> Simulation<D> {
         for (k, p) in self.body.prescribed.iter().enumerate() {
             for (m, &i) in p.nodes.iter().enumerate() {
                 let i = i as usize;
-                self.ledger.reaction[k][m] = -self.state.a[p.component][i] * self.body.density;
+                self.ledger.reaction[k][m] = -self.state.a[p.component][i] * self.body.density[i];
                 self.state.a[p.component][i] = 0.0;
                 let du = self.state.u[p.component][i] - self.ledger.presc_old[k][m];
                 work += 0.5

@@ -61,12 +61,12 @@ fn for_chunks(n: usize, body: impl Fn(std::ops::Range<usize>) + Sync) {
     }
 }
 
-/// `acceleration` of nodes 0..n, on the current rayon pool.
+/// `acceleration` of nodes 0..n (1/rho per node in `inv_rho`), on the current rayon pool.
 pub fn accelerations<const D: usize>(
     a: &mut [Vec<f64>; D],
     f: &[Vec<f64>; D],
     v: &[Vec<f64>; D],
-    inv_rho: f64,
+    inv_rho: &[f64],
     damping: f64,
     n: usize,
 ) {
@@ -75,8 +75,9 @@ pub fn accelerations<const D: usize>(
         for d in 0..D {
             // SAFETY: each chunk owns nodes r of every component.
             let a = unsafe { aa.range(d, &r) };
-            for ((a, f), v) in a.iter_mut().zip(&f[d][r.clone()]).zip(&v[d][r.clone()]) {
-                *a = acceleration(*f, *v, inv_rho, damping);
+            let (f, v, inv_rho) = (&f[d][r.clone()], &v[d][r.clone()], &inv_rho[r.clone()]);
+            for (((a, f), v), inv_rho) in a.iter_mut().zip(f).zip(v).zip(inv_rho) {
+                *a = acceleration(*f, *v, *inv_rho, damping);
             }
         }
     });
@@ -89,6 +90,8 @@ pub struct RangeViews<const D: usize> {
     pub v: [*mut f64; D],
     pub a: [*mut f64; D],
     pub f: [*const f64; D],
+    /// 1/rho per node (the body's, read only).
+    pub inv_rho: *const f64,
 }
 unsafe impl<const D: usize> Sync for RangeViews<D> {}
 unsafe impl<const D: usize> Send for RangeViews<D> {}
@@ -126,13 +129,15 @@ impl<const D: usize> RangeViews<D> {
     pub unsafe fn kick_and_drift_lanes(
         &self,
         next: &[*mut f64; D],
-        coefficients: [f64; 3],
+        coefficients: [f64; 2],
         half: bool,
         first: usize,
     ) -> bool {
         const L: usize = crate::bonds::LANES;
-        let [inv_rho, damping, dt] = coefficients;
+        let [damping, dt] = coefficients;
         let mut ok = true;
+        let mut inv_rho = [0.0f64; L];
+        std::ptr::copy_nonoverlapping(self.inv_rho.add(first), inv_rho.as_mut_ptr(), L);
         for d in 0..D {
             let (mut v, mut f, mut a, mut u) = ([0.0f64; L], [0.0f64; L], [0.0f64; L], [0.0f64; L]);
             std::ptr::copy_nonoverlapping(self.v[d].add(first), v.as_mut_ptr(), L);
@@ -146,7 +151,7 @@ impl<const D: usize> RangeViews<D> {
             }
             let mut un = [0.0f64; L];
             for l in 0..L {
-                a[l] = acceleration(f[l], v[l], inv_rho, damping);
+                a[l] = acceleration(f[l], v[l], inv_rho[l], damping);
                 v[l] = half_kick(v[l], a[l], 0.5 * dt);
                 un[l] = drift(u[l], half_kick(v[l], a[l], 0.5 * dt), dt);
             }
@@ -174,16 +179,16 @@ impl<const D: usize> RangeViews<D> {
     pub unsafe fn kick_and_drift_partial<const BLEND: bool>(
         &self,
         next: &[*mut f64; D],
-        coefficients: [f64; 3],
+        coefficients: [f64; 2],
         half: bool,
         first: usize,
         live: u8,
     ) -> bool {
         use crate::simd::F64x8;
         const L: usize = crate::bonds::LANES;
-        let [inv_rho, damping, dt] = coefficients;
+        let [damping, dt] = coefficients;
         let (half_dt, dt_v) = (F64x8::splat(0.5 * dt), F64x8::splat(dt));
-        let (inv_rho, damping) = (F64x8::splat(inv_rho), F64x8::splat(damping));
+        let damping = F64x8::splat(damping);
         let load = |p: *const f64| {
             if BLEND {
                 F64x8::load(p)
@@ -191,6 +196,7 @@ impl<const D: usize> RangeViews<D> {
                 F64x8::maskz_load(live, p)
             }
         };
+        let inv_rho = load(self.inv_rho.add(first));
         let store = |x: F64x8, old: Option<F64x8>, p: *mut f64| match old {
             Some(old) => x.select(live, old).store(p),
             None => x.mask_store(live, p),
@@ -226,11 +232,11 @@ impl<const D: usize> RangeViews<D> {
     pub unsafe fn kick_and_drift_nodes(
         &self,
         next: &[*mut f64; D],
-        coefficients: [f64; 3],
+        coefficients: [f64; 2],
         half: bool,
         nodes: impl Iterator<Item = usize> + Clone,
     ) -> bool {
-        let [inv_rho, damping, dt] = coefficients;
+        let [damping, dt] = coefficients;
         let mut ok = true;
         for d in 0..D {
             for i in nodes.clone() {
@@ -238,7 +244,7 @@ impl<const D: usize> RangeViews<D> {
                 if !half {
                     *v = half_kick(*v, *a, 0.5 * dt);
                 }
-                *a = acceleration(*self.f[d].add(i), *v, inv_rho, damping);
+                *a = acceleration(*self.f[d].add(i), *v, *self.inv_rho.add(i), damping);
                 *v = half_kick(*v, *a, 0.5 * dt);
                 ok &= (*v).is_finite();
                 *next[d].add(i) = drift(*self.u[d].add(i), half_kick(*v, *a, 0.5 * dt), dt);
@@ -266,18 +272,19 @@ pub fn drift_into_next<const D: usize>(
 }
 
 /// The second half kick of `nodes` from their force density f: a = f / rho - damping v,
-/// v += dt/2 a (in place); false if a velocity is not finite.
+/// v += dt/2 a (in place; 1/rho per node in `inv_rho`); false if a velocity is not finite.
 pub fn second_half_kick<const D: usize>(
     a: &mut [Vec<f64>; D],
     v: &mut [Vec<f64>; D],
     f: &[Vec<f64>; D],
-    [inv_rho, damping, dt]: [f64; 3],
+    inv_rho: &[f64],
+    [damping, dt]: [f64; 2],
     nodes: impl Iterator<Item = usize> + Clone,
 ) -> bool {
     let mut finite = true;
     for d in 0..D {
         for i in nodes.clone() {
-            a[d][i] = acceleration(f[d][i], v[d][i], inv_rho, damping);
+            a[d][i] = acceleration(f[d][i], v[d][i], inv_rho[i], damping);
             v[d][i] = half_kick(v[d][i], a[d][i], 0.5 * dt);
             finite &= v[d][i].is_finite();
         }
