@@ -540,6 +540,39 @@ class MaterialSection(_Table):
         return self
 
 
+class PlacedMaterial(MaterialSection):
+    """A further material: every [[material]] entry after the first (the body's) takes the nodes
+    of its region, a later entry those of an earlier one where their regions overlap. The keys
+    are those of [material], with the first entry's `plane`. A PD bond between two materials is
+    two springs in series, each half of the bond in its own material: micromodulus 2 c1 c2 /
+    (c1 + c2), broken when either half reaches its own critical stretch (the engine's
+    material::interface; docs/theory.md). An FPM node whose cloud holds two materials collocates
+    the momentum balance in divergence form, so that the traction, not the strain, is continuous
+    across the interface."""
+
+    name: str = Key("", "", "what the material is called in outputs (default: material N)")
+    x: Interval | None = Key(None, "m", "[x0, x1] of its box (inclusive; either may be left out)")
+    y: Interval | None = Key(None, "m", "[y0, y1] of its box (inclusive)")
+    z: Interval | None = Key(None, "m", "3D: [z0, z1] of its box (inclusive)")
+    group: str | None = Key(
+        None, "", "mesh body: the physical group (gmsh) or element set (Abaqus) of its cells"
+    )
+
+    @model_validator(mode="after")
+    def _has_a_region(self):
+        if self.group is not None and any(getattr(self, a) is not None for a in "xyz"):
+            raise _refuse("give either a group or a box (x, y, z), not both", "group")
+        if self.group is None and all(getattr(self, a) is None for a in "xyz"):
+            raise _refuse("needs a region: x = [x0, x1] and/or y = [y0, y1] (z in 3D), or a group", "x")
+        if self.plane is not None:
+            raise _refuse("every material takes the first [[material]]'s plane; remove the key", "plane")
+        return self
+
+    @property
+    def region(self) -> Region:
+        return Region(x=self.x, y=self.y, z=self.z, group=self.group)
+
+
 # Default FPM cloud sizes: 13 nodes in 2D; in 3D the engine's (peripoint_core::fpm
 # DEFAULT_CLOUD_SIZE_3D, whose doc gives the conditioning behind it).
 CLOUD_SIZE_2D, CLOUD_SIZE_3D = 13, _core.DEFAULT_CLOUD_SIZE_3D
@@ -887,6 +920,26 @@ def _fits(entry: _Table, dim: int, table: str, k: int):
         raise _refuse("ambiguous in 3D; give 'x', 'y', 'z' or 'all'", table, k, "component")
 
 
+def _split_materials(raw: dict) -> dict:
+    """[[material]] entries: the first is the body's (`material`), the others `more_materials`."""
+    entries = raw["material"]
+    if not entries or not all(isinstance(e, dict) for e in entries):
+        raise _refuse("give [material] or [[material]] tables", "material")
+    first, *more = entries
+    placed = [k for k in ("x", "y", "z", "group", "name") if k in first]
+    if placed:
+        raise _refuse(
+            f"the first [[material]] is the body's and takes no region; remove {placed[0]} or "
+            "put this entry after the body's",
+            "material",
+            0,
+            placed[0],
+        )
+    if "more_materials" in raw:
+        raise _refuse("give the further materials as [[material]] entries only", "more_materials")
+    return {**raw, "material": first, "more_materials": more}
+
+
 def _one_or_more(value):
     # A single [notch] table is one entry of [[notch]].
     return [value] if isinstance(value, dict) else value
@@ -919,7 +972,15 @@ class Case(_Table):
     discretization: DiscretizationSection = Section(
         DiscretizationSection, "the node grid and the PD horizon", required=True
     )
-    material: MaterialSection = Section(MaterialSection, "the elastic and fracture properties", required=True)
+    material: MaterialSection = Section(
+        MaterialSection,
+        "the elastic and fracture properties of the body (the first [[material]] entry when there are several)",
+        required=True,
+    )
+    more_materials: list[PlacedMaterial] = Entries(
+        "further materials, each on a region: the [[material]] entries after the first (written "
+        "as [[material]] in a case file)"
+    )
     fpm: FpmSection = Section(FpmSection, "Finite Point Method parameters (model.kind 'fpm' or 'coupled')")
     switching: SwitchingSection = Section(SwitchingSection, "adaptive switching FPM -> PD (coupled bodies)")
     time: TimeSection = Section(TimeSection, "time stepping")
@@ -938,6 +999,10 @@ class Case(_Table):
 
     def model_post_init(self, context: Any):
         self._data = self.model_dump()
+        # As a case file writes them: the body's material and the further ones, one array.
+        more = self._data.pop("more_materials")
+        if more:
+            self._data["material"] = [self._data["material"], *more]
         self._source = (context or {}).get("source")
 
     @property
@@ -953,6 +1018,11 @@ class Case(_Table):
     def name(self) -> str:
         return self.case.name
 
+    @property
+    def materials(self) -> list[MaterialSection]:
+        """Every material, the body's first."""
+        return [self.material, *self.more_materials]
+
     def __getitem__(self, section: str):
         return self._data[section]
 
@@ -962,6 +1032,8 @@ class Case(_Table):
         """Defaults that depend on the dimension, filled in before validation so that the
         resolved case shows them: a 2D plate's thickness; a 3D body's nu = 1/4 (bond-based PD in
         3D) and constraints on every component."""
+        if isinstance(raw, dict) and isinstance(raw.get("material"), list):
+            raw = _split_materials(raw)
         geometry = raw.get("geometry") if isinstance(raw, dict) else None
         if not isinstance(geometry, dict):
             return raw
@@ -990,6 +1062,11 @@ class Case(_Table):
             return raw
         if isinstance(raw.get("material"), dict) and "nu" not in raw["material"]:
             raw["material"] = {**raw["material"], "nu": 0.25}
+        if isinstance(raw.get("more_materials"), list):
+            raw["more_materials"] = [
+                {**m, "nu": 0.25} if isinstance(m, dict) and "nu" not in m else m
+                for m in raw["more_materials"]
+            ]
         constraints = raw.get("constraint")
         if isinstance(constraints, (dict, list)):
             entries = [constraints] if isinstance(constraints, dict) else constraints
@@ -1040,6 +1117,7 @@ class Case(_Table):
                 f"a {dim}D body takes {dim} node counts {shown}, got {nodes}", "discretization", "nodes"
             )
         for table in (
+            "more_materials",
             "notch",
             "no_fail",
             "traction",
@@ -1067,20 +1145,35 @@ class Case(_Table):
             return self
         m = self.material
         _one_of(self.discretization, "horizon", "horizon_factor", "discretization")
-        _one_of(m, "G0", "s0", "material")
-        if self.geometry.dimension == 3:
-            if abs(m.nu - 0.25) > 1e-6:
+        several = len(self.materials) > 1
+        for k, mk in enumerate(self.materials):
+            at = ("material", k) if several else ("material",)
+            _one_of(mk, "G0", "s0", *at)
+            if self.geometry.dimension == 3 and abs(mk.nu - 0.25) > 1e-6:
                 raise _refuse(
-                    f"bond-based PD in 3D has nu = 1/4, got {m.nu}; remove the key or set nu = 0.25",
-                    "material",
+                    f"bond-based PD in 3D has nu = 1/4, got {mk.nu}; remove the key or set nu = 0.25",
+                    *at,
                     "nu",
                 )
-        elif abs(m.nu - 1.0 / 3.0) > 1e-6:
+            if self.geometry.dimension == 2 and abs(mk.nu - 1.0 / 3.0) > 1e-6:
+                raise _refuse(
+                    f"bond-based PD in plane stress has nu = 1/3, got {mk.nu}; "
+                    "remove the key or set nu = 0.3333333333333333",
+                    *at,
+                    "nu",
+                )
+            if several and mk.model != "pmb":
+                raise _refuse(
+                    "bonds between two materials are PMB bonds (two springs in series); set model = 'pmb' "
+                    "in every [[material]]",
+                    *at,
+                    "model",
+                )
+        if several and self.discretization.surface_correction != "none":
             raise _refuse(
-                f"bond-based PD in plane stress has nu = 1/3, got {m.nu}; "
-                "remove the key or set nu = 0.3333333333333333",
-                "material",
-                "nu",
+                "the surface correction is for a body of one material; set it to 'none'",
+                "discretization",
+                "surface_correction",
             )
         if m.plane != "stress" and self.geometry.dimension == 2:
             raise _refuse(
@@ -1362,7 +1455,10 @@ def _shown(key: str) -> str:
 
 
 def _dotted(loc) -> str:
-    """("notch", 0, "start") -> "notch[0].start"."""
+    """("notch", 0, "start") -> "notch[0].start"; the further materials as the case file writes
+    them, ("more_materials", 0, "x") -> "material[1].x"."""
+    if len(loc) > 1 and loc[0] == "more_materials" and isinstance(loc[1], int):
+        loc = ("material", loc[1] + 1, *loc[2:])
     text = ""
     for part in loc:
         text += f"[{part}]" if isinstance(part, int) else ("." if text else "") + _shown(str(part))
@@ -1401,7 +1497,9 @@ def _message(error) -> str:
     if error_type == "extra_forbidden":
         holder = _field_at(loc[:-1])[1]
         what = "section" if len(loc) == 1 else "key"
-        return f"{_dotted(loc)}: unknown {what}; allowed {what}s are {', '.join(sorted(holder.model_fields))}"
+        # (The further materials are [[material]] entries in a case file.)
+        allowed = sorted(k for k in holder.model_fields if k != "more_materials")
+        return f"{_dotted(loc)}: unknown {what}; allowed {what}s are {', '.join(allowed)}"
     if not loc:
         return "case: expected a TOML table at the top level"
     name = _dotted(loc)

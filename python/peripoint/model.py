@@ -90,6 +90,20 @@ class FpmInput:
 
 
 @dataclass(frozen=True)
+class MaterialsInput:
+    """Several materials (the case's [[material]] entries, the body's first): per node its
+    material, and per material its density and the constants of the models present (empty
+    lists for a model that is absent)."""
+
+    of_node: np.ndarray  # uint8 per node
+    density: list[float]  # [kg/m^3]
+    micromodulus: list[float]  # c [N/m^6] (PD)
+    critical_stretch: list[float]  # s0 (PD)
+    youngs_modulus: list[float]  # E [Pa] (FPM)
+    poisson_ratio: list[float]  # nu (FPM)
+
+
+@dataclass(frozen=True)
 class SwitchingInput:
     """Adaptive switching FPM -> PD of a coupled body."""
 
@@ -355,11 +369,12 @@ def body_of(case: Case) -> Body:
     return MeshBody(case) if case.geometry.mesh_body is not None else Grid(case)
 
 
-def material_constants(case: Case, horizon: float) -> tuple[float, float]:
+def material_constants(case: Case, horizon: float, material=None) -> tuple[float, float]:
     """Plane-stress micromodulus c = 9E/(pi h delta^3) [N/m^6] and critical stretch s0 of the
-    bond law (Ha & Bobaru 2010): from G0, or as given. The bilinear bond of the same G0 breaks
-    at s0 = s0_PMB sqrt(k), k the softening ratio (crate material::bilinear)."""
-    m, h = case.material, case.geometry.thickness
+    bond law (Ha & Bobaru 2010) of `material` (default: the body's): from G0, or as given. The
+    bilinear bond of the same G0 breaks at s0 = s0_PMB sqrt(k), k the softening ratio (crate
+    material::bilinear)."""
+    m, h = material or case.material, case.geometry.thickness
     if case.geometry.dimension == 3:
         # 3D (nu = 1/4): c = 18K/(pi delta^4), s0 = sqrt(5 G0/(9 K delta)) (Silling & Askari 2005).
         if m.s0 is not None:
@@ -647,6 +662,10 @@ def build_engine(case: Case, grid: Grid | None = None):
             switching_scan_every=switching.scan_every,
         )
 
+    materials = _materials_input(case, grid, pd)
+    if materials is not None:
+        counts = np.bincount(materials.of_node, minlength=len(case.materials))
+        derived.update(material_nodes={_material_name(case, k): int(c) for k, c in enumerate(counts)})
     t = case.time
     try:
         simulation = _core.Simulation3D if grid.dim == 3 else _core.Simulation2D
@@ -666,6 +685,7 @@ def build_engine(case: Case, grid: Grid | None = None):
             threads=case.run.threads,
             energy_every=case.output.energy_every,
             switching=switching,
+            materials=materials,
         )
     except _core.DivergenceError:
         raise
@@ -878,6 +898,38 @@ def _pd_input(case: Case, grid: Grid, spacing: float, notches: list[tuple]) -> P
         surface_correction=(
             uniaxial_strain_modulus(case) if case.discretization.surface_correction == "energy" else None
         ),
+    )
+
+
+def _material_name(case: Case, k: int) -> str:
+    """Entry k of [[material]] as outputs call it."""
+    name = getattr(case.materials[k], "name", "")
+    return name or f"material {k}"
+
+
+def material_of_nodes(case: Case, grid: Body) -> np.ndarray:
+    """Per node its [[material]] entry (0: the body's): each further entry takes the nodes of
+    its region, a later one over an earlier one."""
+    of_node = np.zeros(grid.nodes, dtype=np.uint8)
+    for k, m in enumerate(case.more_materials, start=1):
+        of_node[grid.select(f"material[{k}]", m.region)] = k
+    return of_node
+
+
+def _materials_input(case: Case, grid: Body, pd: PdInput | None) -> MaterialsInput | None:
+    """The engine's materials of a body of several (None for one)."""
+    if not case.more_materials:
+        return None
+    if len(case.materials) > 256:
+        raise CaseError("material: at most 256 [[material]] entries")
+    constants = [material_constants(case, pd.horizon, m) for m in case.materials] if pd else []
+    return MaterialsInput(
+        of_node=material_of_nodes(case, grid),
+        density=[m.density for m in case.materials],
+        micromodulus=[c for c, _ in constants],
+        critical_stretch=[s0 for _, s0 in constants],
+        youngs_modulus=[m.E for m in case.materials],
+        poisson_ratio=[m.nu for m in case.materials],
     )
 
 

@@ -39,4 +39,4 @@ pub mod surface;
 pub mod switching;
 
 pub use error::{PeriError, Result};
-pub use simulation::{BodySetup, EnergySample, FpmModel, PdModel, Simulation};
+pub use simulation::{BodySetup, EnergySample, FpmModel, Materials, PdModel, Simulation};

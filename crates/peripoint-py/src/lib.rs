@@ -10,7 +10,7 @@ use peripoint_core::geometry::{
 };
 use peripoint_core::loads::{Amplitude, BodyLoad, Motion, Prescribed};
 use peripoint_core::material::{voigt, Bilinear, Elasticity, PdMaterial, Plane, Pmb};
-use peripoint_core::simulation::{EngineState, StableStep};
+use peripoint_core::simulation::{EngineState, Materials, StableStep};
 use peripoint_core::switching::{Measure, SwitchingSetup};
 use peripoint_core::{BodySetup, FpmModel, PdModel, PeriError, Simulation};
 use pyo3::create_exception;
@@ -309,18 +309,22 @@ struct FpmInput<'py> {
 }
 
 impl FpmInput<'_> {
+    /// The 2D assumption (`material.plane`).
+    fn plane_of(&self) -> PyResult<Plane> {
+        choice(
+            "material.plane",
+            &self.plane,
+            &[("stress", Plane::Stress), ("strain", Plane::Strain)],
+        )
+    }
+
     fn to_model<const D: usize>(
         &self,
         surface: fn(&[f64]) -> PyResult<Box<dyn CrackSurface<D>>>,
     ) -> PyResult<FpmModel<D>> {
         let (e, nu) = (self.youngs_modulus, self.poisson_ratio);
         let elastic = if D == 2 {
-            let plane = choice(
-                "material.plane",
-                &self.plane,
-                &[("stress", Plane::Stress), ("strain", Plane::Strain)],
-            )?;
-            Elasticity::isotropic_2d(e, nu, plane)
+            Elasticity::isotropic_2d(e, nu, self.plane_of()?)
         } else {
             Elasticity::isotropic_3d(e, nu)
         };
@@ -498,6 +502,53 @@ impl SwitchingInput {
     }
 }
 
+/// Several materials (`peripoint.model.MaterialsInput`): per node its material, per material
+/// its density and the constants of the models present.
+#[derive(FromPyObject)]
+struct MaterialsInput<'py> {
+    of_node: PyReadonlyArray1<'py, u8>,
+    /// [kg/m^3]
+    density: Vec<f64>,
+    /// PD: c [N/m^6] and s0 of each material's PMB bond (empty without PD).
+    micromodulus: Vec<f64>,
+    critical_stretch: Vec<f64>,
+    /// FPM: E [Pa] and nu (each material's; with the plane of the body's FPM input).
+    youngs_modulus: Vec<f64>,
+    poisson_ratio: Vec<f64>,
+}
+
+impl MaterialsInput<'_> {
+    fn to_materials<const D: usize>(&self, fpm: Option<&FpmModel<D>>, plane: Plane) -> Materials {
+        let bond_law = (self.micromodulus.iter().zip(&self.critical_stretch))
+            .map(|(&c, &s0)| {
+                Pmb {
+                    micromodulus: c,
+                    critical_stretch: s0,
+                }
+                .into()
+            })
+            .collect();
+        let elastic = match fpm {
+            None => Vec::new(),
+            Some(_) => (self.youngs_modulus.iter().zip(&self.poisson_ratio))
+                .map(|(&e, &nu)| {
+                    if D == 2 {
+                        Elasticity::isotropic_2d(e, nu, plane)
+                    } else {
+                        Elasticity::isotropic_3d(e, nu)
+                    }
+                })
+                .collect(),
+        };
+        Materials {
+            of_node: self.of_node.as_array().to_vec(),
+            density: self.density.clone(),
+            bond_law,
+            elastic,
+        }
+    }
+}
+
 /// A body class of dimension `$d` over `Simulation<$d>`: `$surface` makes the crack surfaces
 /// of its notches from their numbers. The methods are the same in 2D and 3D; arrays of vectors
 /// have shape (N, D).
@@ -514,7 +565,7 @@ impl $name {
     #[new]
     #[pyo3(signature = (positions, volumes, density, loads, constraints, pd=None, fpm=None,
         fpm_nodes=None, initial_displacement=None, initial_velocity=None, dt=None, safety_factor=0.8,
-        damping=0.0, threads=0, energy_every=20, switching=None))]
+        damping=0.0, threads=0, energy_every=20, switching=None, materials=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         positions: PyReadonlyArray2<'_, f64>,
@@ -533,6 +584,7 @@ impl $name {
         threads: usize,
         energy_every: u64,
         switching: Option<SwitchingInput>,
+        materials: Option<MaterialsInput<'_>>,
     ) -> PyResult<Self> {
         let switching = switching.map(|s| s.to_setup()).transpose()?;
         let coords = columns::<$d>(&positions, "positions", None)?;
@@ -554,13 +606,18 @@ impl $name {
         let v0 = initial_velocity
             .map(|a| columns::<$d>(&a, "initial_velocity", Some(n)))
             .transpose()?;
+        let plane = match &fpm {
+            Some(f) if $d == 2 => f.plane_of()?,
+            _ => Plane::Stress,
+        };
         let pd = pd.map(|p| p.to_model($surface)).transpose()?;
         let fpm = fpm.map(|f| f.to_model($surface)).transpose()?;
+        let materials = materials.map(|m| m.to_materials(fpm.as_ref(), plane));
         let sim = guarded(move || {
             Simulation::new(BodySetup {
                 cloud: NodeCloud::from_points(&points, volumes)?,
                 density,
-                materials: None,
+                materials,
                 pd,
                 fpm,
                 fpm_nodes,

@@ -33,6 +33,9 @@ pub(super) struct Widened<const D: usize> {
     pub blocks: Vec<Option<Vec<[[f64; D]; D]>>>,
 }
 
+/// An interface star's widened cloud and its dynamic row's blocks over it.
+type WideRow<const D: usize> = (Vec<u32>, Vec<[[f64; D]; D]>);
+
 /// A member's fit: its cloud and the gradient weights of its members.
 struct Fit<'a, const D: usize> {
     members: &'a [u32],
@@ -57,7 +60,7 @@ fn divergence_blocks<'a, const D: usize>(
     members: &[u32],
     g_star: &[[f64; D]],
     fit: impl Fn(u32) -> (Fit<'a, D>, Elasticity),
-) -> (Vec<u32>, Vec<[[f64; D]; D]>) {
+) -> WideRow<D> {
     let mut wide: Vec<u32> = members.to_vec();
     let mut blocks = vec![[[0.0; D]; D]; members.len()];
     for (&k, gi) in members.iter().zip(g_star) {
@@ -138,7 +141,7 @@ where
         };
         (f, elastic(m as usize))
     };
-    let wide: Vec<Option<(Vec<u32>, Vec<[[f64; D]; D]>)>> = (0..stars)
+    let wide: Vec<Option<WideRow<D>>> = (0..stars)
         .into_par_iter()
         .map(|k| {
             interface[k].then(|| {
