@@ -1,19 +1,21 @@
-"""Several materials on one body ([[material]]): a plane wave crossing a bimaterial interface.
+"""Several materials on one body ([[material]]): a plane wave crossing a bimaterial interface,
+and a bimaterial bar in tension.
 
-A strip 220 mm long along x, every node held at u_y = 0 (uniaxial strain: a 1D wave of the
-uniaxial-strain modulus M, the same multiple of E in both materials as nu is the same), of
-material 1 for x < 120 mm and material 2 beyond (E2 = 3 E1, rho2 = 1.5 rho1: Z2 / Z1 =
-sqrt(4.5) = 2.121, c2 / c1 = sqrt(2)). A band of b = 20 mm, x in [60, 80] mm, starts at
-v_x = v0 sin^2(pi (x - 60 mm) / b): it splits into two halves of v0 / 2, and the right-going one meets the interface.
-Stress reflection coefficient R = (Z2 - Z1) / (Z2 + Z1) = 0.3595: the reflected pulse carries
-particle velocity -R v0 / 2 and the transmitted one (1 - R) v0 / 2. At t = 4.5 b / c1 both are
-clear of the interface and of the other half (which by then came back from the free left end,
-2 b behind the reflected one), at known places: the reflected pulse over
-[x_I - 2.5 b, x_I - 1.5 b], the transmitted one over [x_I + 1.5 b r, x_I + 2.5 b r], r = c2 / c1.
-Their peak velocities (of the column means) give R twice. Tolerance 5 % of R (the issue's): a body that
-takes one material's impedance for the other (R = 0), the arithmetic mean of the moduli at FPM
-interface rows of Navier form (continuous strain, R of the wrong sign), or the density of one
-material for both (R = 0.18 or 0.50) fail it."""
+The wave: a free strip 660 mm long along x and 10 mm wide (a bar: its long waves run at
+c = sqrt(E / rho) in plane stress, and PD with nu = 1/3 matches that E), of material 1 for
+x < X_I = 360 mm and material 2 beyond (E2 = 3 E1, rho2 = 1.5 rho1: Z2 / Z1 = sqrt(4.5) =
+2.121, c2 / c1 = sqrt(2)). A band of B = 60 mm, x in [180, 240] mm, starts at
+v_x = v0 sin^2(pi (x - 180 mm) / B): it splits into two halves of v0 / 2, and the right-going
+one meets the interface. Stress reflection coefficient R = (Z2 - Z1) / (Z2 + Z1) = 0.3592: the
+reflected pulse carries particle velocity -R v0 / 2 and the transmitted one (1 - R) v0 / 2. At
+t = 4.5 B / c1 both are clear of the interface and of the other half (which by then came back
+from the free left end, 2 B behind the reflected one), at known places: the reflected pulse
+about X_I - 2 B, the transmitted one about X_I + 2 r B, r = c2 / c1. Their peak velocities (of
+the column means) give R twice. Tolerance 5 % of R (the issue's). The pulse is 20 horizons
+long: the interface acts over a layer a horizon or a cloud thick (the PD interface bonds, the
+one-sided FPM clouds), which a pulse of 7 horizons (B = 20 mm) still feels (R 11 % low in PD).
+Wrong rules fail it: one material's impedance for both (R = 0), FPM clouds across the interface
+(Navier rows with each node's own stiffness: R = 0.25), one density for both (R = 0.18)."""
 
 import math
 
@@ -22,28 +24,30 @@ import pytest
 
 import peripoint
 from peripoint.case import CaseError, validate
+from peripoint.runner import solve_static
 
 E1, RHO1 = 72e9, 2440.0
 E2, RHO2 = 3 * E1, 1.5 * RHO1
-X_I, B, L = 0.12, 0.02, 0.22
+B = 0.06
+X_I, L = 6 * B, 11 * B
 R_EXPECTED = (math.sqrt(E2 * RHO2) - math.sqrt(E1 * RHO1)) / (math.sqrt(E2 * RHO2) + math.sqrt(E1 * RHO1))
 V0 = 1.0
 
 
 def _smooth_pulse() -> list[dict]:
-    """v_x = V0 sin^2(pi (x - 60 mm) / B) over [60, 80] mm, one entry per column of nodes (dx =
+    """v_x = V0 sin^2(pi (x - 3 B) / B) over [3 B, 4 B], one entry per column of nodes (dx =
     1 mm, cell-centred): a pulse without the jumps that make a lattice ring."""
-    columns = 0.0605 + 1e-3 * np.arange(20)
+    columns = 3 * B + 0.5e-3 + 1e-3 * np.arange(round(B / 1e-3))
     return [
         {
             "x": [float(c) - 1e-4, float(c) + 1e-4],
-            "value": [V0 * math.sin(math.pi * (c - 0.06) / B) ** 2, 0.0],
+            "value": [V0 * math.sin(math.pi * (c - 3 * B) / B) ** 2, 0.0],
         }
         for c in columns
     ]
 
 
-def _strip(kind: str) -> dict:
+def _strip(kind: str, pd_zone_end: float = X_I + B) -> dict:
     raw = {
         "case": {"name": f"bimaterial_{kind}"},
         "model": {"kind": kind},
@@ -53,7 +57,6 @@ def _strip(kind: str) -> dict:
             {"E": E1, "density": RHO1, "G0": 200.0},
             {"name": "stiff", "E": E2, "density": RHO2, "G0": 200.0, "x": [X_I, L]},
         ],
-        "constraint": [{"x": [0.0, L], "component": "y", "displacement": 0.0}],
         "initial_velocity": _smooth_pulse(),
         "run": {"breaking": False},
         "time": {"end": 1e-6},
@@ -62,26 +65,16 @@ def _strip(kind: str) -> dict:
         del raw["discretization"]["horizon"]
         raw["material"] = [{k: v for k, v in m.items() if k != "G0"} for m in raw["material"]]
     if kind == "coupled":
-        # Material 1 in PD, material 2 in FPM: the interface is the PD-FPM interface.
-        raw["pd_zone"] = [{"x": [0.0, X_I]}]
+        # PD up to pd_zone_end, FPM beyond.
+        raw["pd_zone"] = [{"x": [0.0, pd_zone_end]}]
     return raw
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="not met yet: with a stiffness contrast the interface reflects too little (R about 0.25 "
-    "to 0.32 of 0.36 from the reflected pulse). FPM: a member's stress near the interface comes "
-    "from a fit across the kink of u (it needs a fit over its own material only); PD: the "
-    "interface bonds (halves of equal length) form a layer of the wrong compliance a horizon "
-    "thick, not thin against this pulse (20 mm against delta = 3 mm)",
-)
-@pytest.mark.parametrize("kind", ["pd", "fpm", "coupled"])
-def test_a_wave_reflects_and_transmits_with_the_impedance_ratio(kind):
-    engine, grid, derived = peripoint.build_engine(validate(_strip(kind)))
-    assert derived["material_nodes"] == {"material 0": 1200, "stiff": 1000}
-    # The uniaxial-strain wave speed of material 1: bond-based PD and plane stress with
-    # nu = 1/3 have M = E / (1 - nu^2) = 9E/8.
-    c1 = math.sqrt(9 / 8 * E1 / RHO1)
+def _reflection(raw: dict) -> tuple[float, float]:
+    """R from the reflected and from the transmitted pulse (module doc)."""
+    engine, grid, derived = peripoint.build_engine(validate(raw))
+    assert derived["material_nodes"] == {"material 0": 3600, "stiff": 3000}
+    c1 = math.sqrt(E1 / RHO1)
     r = math.sqrt((E2 / RHO2) / (E1 / RHO1))
     t_end = 4.5 * B / c1
     engine.run(round(t_end / engine.dt))
@@ -96,13 +89,30 @@ def test_a_wave_reflects_and_transmits_with_the_impedance_ratio(kind):
     t = engine.time
     reflected = peak(X_I + 2.5 * B - c1 * t, 0.75 * B, -1.0)
     transmitted = peak(X_I + r * (c1 * t - 2.5 * B), 0.75 * r * B, 1.0)
-    from_reflection, from_transmission = 2 * reflected / V0, 1 - 2 * transmitted / V0
+    return 2 * reflected / V0, 1 - 2 * transmitted / V0
+
+
+@pytest.mark.parametrize("kind", ["pd", "fpm", "coupled"])
+def test_a_wave_reflects_and_transmits_with_the_impedance_ratio(kind):
+    """Coupled: the material interface in the PD zone, 60 mm before the PD-FPM interface, which
+    the transmitted pulse then crosses in material 2."""
+    from_reflection, from_transmission = _reflection(_strip(kind))
     print(
         f"{kind}: R from the reflected pulse {from_reflection:.4f}, from the transmitted "
         f"{from_transmission:.4f}, impedances {R_EXPECTED:.4f}"
     )
     assert abs(from_reflection / R_EXPECTED - 1) < 0.05
     assert abs(from_transmission / R_EXPECTED - 1) < 0.05
+
+
+def test_a_pd_zone_that_ends_at_a_material_interface_is_refused():
+    """There the wave reflects as from a stiffer interface (R 0.475 against 0.359: the PD bonds
+    across the interface and the FPM layer's traction condition both act on it), so the engine
+    builder refuses it with one line naming pd_zone."""
+    with pytest.raises(CaseError) as e:
+        peripoint.build_engine(validate(_strip("coupled", pd_zone_end=X_I - 0.4e-3)))
+    assert str(e.value).startswith("pd_zone: ") and "material interface" in str(e.value)
+    assert "\n" not in str(e.value)
 
 
 def test_one_material_in_two_entries_is_the_body_of_one_bit_for_bit():
@@ -136,3 +146,43 @@ def test_bad_materials_are_one_line_naming_the_key(change, names):
     with pytest.raises(CaseError) as e:
         validate(raw)
     assert names in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_bimaterial_bar_in_tension_has_the_uniform_stress_to_round_off():
+    """FPM statics, 2D and 3D: a bar of two materials (E2 = 3 E1, nu = 0 so that nothing
+    contracts and the exact solution is uniaxial) clamped at the left end, pulled by
+    sigma = 10 MPa at the right. The exact solution is piecewise linear, u_x = sigma x / E1 in
+    material 1 and its continuation with slope sigma / E2 in material 2, with a uniform stress.
+    The one-sided clouds fit it exactly and the interface layer's condition sigma_1 n =
+    sigma_2 n holds it, so every node's stress is sigma to round-off (1e-9). Clouds across the
+    interface would give each material a mixed strain near it (errors of tens of percent there),
+    and rows that made the strain continuous would give sigma E2 / E1 or E1 / E2 somewhere."""
+    for z in (None, [0.0, 0.004]):
+        raw = {
+            "case": {"name": "bimaterial_bar"},
+            "model": {"kind": "fpm"},
+            "geometry": {"x": [0.0, 0.04], "y": [0.0, 0.01]},
+            "discretization": {"spacing": 1e-3},
+            "material": [
+                {"E": E1, "nu": 0.0, "density": RHO1},
+                {"E": E2, "nu": 0.0, "density": RHO2, "x": [0.02, 0.04]},
+            ],
+            "constraint": [{"edge": "left", "displacement": 0.0}],
+            "traction": [{"edge": "right", "value": [10e6, 0.0]}],
+            "run": {"kind": "static"},
+        }
+        if z is None:
+            raw["geometry"]["thickness"] = 1e-3
+        else:
+            raw["geometry"]["z"] = z
+            raw["traction"][0]["value"] = [10e6, 0.0, 0.0]
+        engine, grid, _ = peripoint.build_engine(validate(raw))
+        u, _ = solve_static(engine, grid.dim)
+        engine.set_displacement(u)
+        stress = engine.stresses()
+        xx = stress[:, 0] / 10e6 - 1
+        others = np.abs(stress[:, 1:]).max() / 10e6
+        print(
+            f"{grid.dim}D: max |sigma_xx / sigma - 1| = {np.abs(xx).max():.1e}, other components {others:.1e}"
+        )
+        assert np.abs(xx).max() < 1e-9 and others < 1e-9

@@ -546,9 +546,8 @@ class PlacedMaterial(MaterialSection):
     are those of [material], with the first entry's `plane`. A PD bond between two materials is
     two springs in series, each half of the bond in its own material: micromodulus 2 c1 c2 /
     (c1 + c2), broken when either half reaches its own critical stretch (the engine's
-    material::interface; docs/theory.md). An FPM node whose cloud holds two materials collocates
-    the momentum balance in divergence form, so that the traction, not the strain, is continuous
-    across the interface."""
+    material::interface; docs/theory.md). FPM clouds stop at an interface, whose layer of nodes
+    collocates the continuity of the traction (fpm::interface)."""
 
     name: str = Key("", "", "what the material is called in outputs (default: material N)")
     x: Interval | None = Key(None, "m", "[x0, x1] of its box (inclusive; either may be left out)")

@@ -663,6 +663,8 @@ def build_engine(case: Case, grid: Grid | None = None):
         )
 
     materials = _materials_input(case, grid, pd)
+    if materials is not None and kind == "coupled":
+        _pd_zone_clear_of_interfaces(case, grid, pd_nodes, materials.of_node, pd.horizon + 0.5 * spacing)
     if materials is not None:
         counts = np.bincount(materials.of_node, minlength=len(case.materials))
         derived.update(material_nodes={_material_name(case, k): int(c) for k, c in enumerate(counts)})
@@ -914,6 +916,32 @@ def material_of_nodes(case: Case, grid: Body) -> np.ndarray:
     for k, m in enumerate(case.more_materials, start=1):
         of_node[grid.select(f"material[{k}]", m.region)] = k
     return of_node
+
+
+def _pd_zone_clear_of_interfaces(
+    case: Case, grid: Body, pd_nodes: np.ndarray, of_node: np.ndarray, reach: float
+):
+    """Refuse a PD node bonded to an FPM node of another material: a PD zone that ends at a
+    material interface reflects waves as a stiffer interface would (the PD bonds across it and
+    the FPM interface layer's traction condition both act there; tests/test_materials.py), so
+    the PD zone must reach a horizon past the interface or stop a horizon short of it."""
+    from scipy.spatial import cKDTree
+
+    fpm = np.nonzero(~pd_nodes)[0]
+    pd = np.nonzero(pd_nodes)[0]
+    if fpm.size == 0 or pd.size == 0:
+        return
+    near = cKDTree(grid.positions[fpm]).query_ball_point(grid.positions[pd], reach)
+    for i, partners in zip(pd, near):
+        other = [j for j in fpm[partners] if of_node[j] != of_node[i]]
+        if other:
+            j = other[0]
+            raise CaseError(
+                f"pd_zone: the PD node at {grid.positions[i].tolist()} m ({_material_name(case, of_node[i])}) "
+                f"bonds to the FPM node at {grid.positions[j].tolist()} m ({_material_name(case, of_node[j])}); "
+                "a PD zone may not end at a material interface: extend it a horizon past the interface "
+                "or stop it a horizon short of it"
+            )
 
 
 def _materials_input(case: Case, grid: Body, pd: PdInput | None) -> MaterialsInput | None:

@@ -75,6 +75,22 @@ pub fn build_clouds<const D: usize, C: CrackSurface<D>>(
 where
     Quadratic: Basis<D>,
 {
+    build_clouds_where(cloud, stars, size, spacing, cuts, None)
+}
+
+/// `build_clouds` where star i may also hold node j only if `admits(i, j)` (the material
+/// interfaces of `interface`); None: every visible node.
+pub fn build_clouds_where<const D: usize, C: CrackSurface<D>>(
+    cloud: &NodeCloud<D>,
+    stars: &[u32],
+    size: usize,
+    spacing: f64,
+    cuts: &[C],
+    admits: Option<&(dyn Fn(usize, usize) -> bool + Sync)>,
+) -> Result<Clouds>
+where
+    Quadratic: Basis<D>,
+{
     let terms = <Quadratic as Basis<D>>::TERMS;
     debug_assert!(
         size >= terms,
@@ -106,7 +122,9 @@ where
             if d > tie {
                 break;
             }
-            if cuts.iter().any(|s| s.cuts(xi, cloud.point(j as usize))) {
+            if admits.is_some_and(|a| !a(i, j as usize))
+                || cuts.iter().any(|s| s.cuts(xi, cloud.point(j as usize)))
+            {
                 continue;
             }
             members.push(j);

@@ -3,7 +3,8 @@
 //! - `clouds`: which nodes each star node fits over (nearest visible nodes);
 //! - `wls`: the quadratic least-squares fit and its derivative rows at the star;
 //! - `operator`: the assembled sparse Navier operator with the stabilised boundary rows;
-//! - `interface`: its rows in divergence form where a cloud holds two materials;
+//! - `interface`: material interfaces (one-sided clouds, a layer collocating the traction's
+//!   continuity);
 //! - `block_solver`: the solve of its traction conditions, by `banded` LU or by `gmres`
 //!   preconditioned with `ilut`;
 //! - `row_slices`: its dynamic rows in the SELL-8 layout of the time loop.

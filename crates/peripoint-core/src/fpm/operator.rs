@@ -23,7 +23,8 @@
 
 use super::banded::{band_after_rcm, BandedLu};
 use super::block_solver::{BlockSolver, Iterative, TractionSolver};
-use super::clouds::{build_clouds, Clouds};
+use super::clouds::{build_clouds_where, Clouds};
+use super::interface::Interface;
 use super::row_slices::RowSlices;
 use super::wls::{derivative_rows, Basis, DerivativeRows, Quadratic, Row, WeightParams};
 use crate::bonds::LANES;
@@ -49,6 +50,17 @@ pub struct Face<const D: usize> {
 pub enum BoundaryMode {
     Collocation,
     Fic,
+}
+
+/// An interface node's fit across the interface (`interface`): its star, its zero-traction
+/// face, the fit's members (itself and nodes of the other material) and gradient weights, and
+/// the other material's elasticity.
+struct Across<const D: usize> {
+    star: u32,
+    face: usize,
+    members: Vec<u32>,
+    grad: Vec<[f64; D]>,
+    elastic: Elasticity,
 }
 
 /// Sparse rows over dofs (CSR).
@@ -593,9 +605,9 @@ fn traction_block<const D: usize>(e: &Elasticity, g: &[f64; D], n: [f64; D]) -> 
 
 impl<const D: usize> FpmOperator<D> {
     /// The operator of the stars `stars` of `cloud` (module doc); `cuts` are the surfaces no
-    /// cloud reaches across, `elastic` gives any node's elasticity (the stars' rows where a
-    /// cloud holds two materials are in divergence form, `interface`), `fixed` the prescribed
-    /// components per node.
+    /// cloud reaches across, `elastic` gives any node's elasticity (clouds stop at material
+    /// interfaces, whose layer collocates the continuity of the traction: `interface`), `fixed`
+    /// the prescribed components per node.
     #[allow(clippy::too_many_arguments)]
     pub fn build<C: CrackSurface<D> + Sync>(
         cloud: &NodeCloud<D>,
@@ -650,15 +662,41 @@ impl<const D: usize> FpmOperator<D> {
             }
             star_faces[k as usize].push(fi);
         }
-        let clouds = build_clouds(cloud, stars, cloud_size, spacing, cuts)?;
+        // Material interfaces: clouds stop at them, and their layer's nodes collocate the
+        // continuity of the traction (`interface`), each against a zero-traction face of its
+        // own (after the given faces; no control volume is halved for it).
+        let interface = Interface::find(cloud, stars, elastic, spacing);
+        let admits = interface
+            .as_ref()
+            .map(|f| move |i: usize, j: usize| f.admits(i, j));
+        let admits = admits
+            .as_ref()
+            .map(|a| a as &(dyn Fn(usize, usize) -> bool + Sync));
+        let clouds = build_clouds_where(cloud, stars, cloud_size, spacing, cuts, admits)?;
         let rows = MemberWeights::from_rows(derivative_rows(cloud, &clouds, params, spacing)?);
-        let widened = super::interface::widen(
-            cloud, &clouds, &rows, elastic, cloud_size, params, spacing, cuts,
-        )?;
-        let (clouds, rows, divergence) = match widened {
-            Some(w) => (w.clouds, w.rows, w.blocks),
-            None => (clouds, rows, vec![None; stars.len()]),
-        };
+        let mut faces = faces.to_vec();
+        let mut across = Vec::new();
+        if let Some(f) = &interface {
+            let (fit_clouds, fit_rows) = f.fits_across(cloud, cloud_size, params, spacing, cuts)?;
+            for (l, &(i, normal, other)) in f.layer.iter().enumerate() {
+                let r = fit_clouds.offsets[l]..fit_clouds.offsets[l + 1];
+                across.push(Across {
+                    star: row_of[i as usize],
+                    face: faces.len(),
+                    members: fit_clouds.members[r.clone()].to_vec(),
+                    grad: fit_rows.grad[r].to_vec(),
+                    elastic: f.elastic(other),
+                });
+                faces.push(Face {
+                    node: i,
+                    normal,
+                    spacing,
+                    traction: [0.0; D],
+                    amplitude: Amplitude::Step,
+                });
+            }
+        }
+        let faces = &faces[..];
         let members = |k: usize| clouds.offsets[k]..clouds.offsets[k + 1];
         let elastic: Vec<Elasticity> = stars.iter().map(|&s| elastic(s as usize)).collect();
 
@@ -668,6 +706,7 @@ impl<const D: usize> FpmOperator<D> {
             &clouds,
             &rows,
             &star_faces,
+            &across,
             faces,
             &elastic,
             mode,
@@ -677,20 +716,15 @@ impl<const D: usize> FpmOperator<D> {
         for &k in &massless_star {
             has_row[k as usize] = false;
         }
-        // The dynamic rows' D x D blocks, star by star in parallel (massless stars' unused):
-        // Navier's, or the divergence form's at a material interface.
-        let (rows_ref, elastic_ref, divergence) = (&rows, &elastic, &divergence);
+        // The dynamic rows' D x D blocks, star by star in parallel (massless stars' unused).
+        let (rows_ref, elastic_ref) = (&rows, &elastic);
         let block_val = (0..stars.len())
             .into_par_iter()
             .flat_map_iter(|k| {
                 let star_faces = &star_faces[k];
-                let first = members(k).start;
                 members(k).map(move |e| {
                     let e_k = &elastic_ref[k];
-                    let mut b = match &divergence[k] {
-                        Some(blocks) => blocks[e - first],
-                        None => navier_block(e_k, &rows_ref.hess[e]),
-                    };
+                    let mut b = navier_block(e_k, &rows_ref.hess[e]);
                     if mode == BoundaryMode::Fic {
                         for &fi in star_faces {
                             let kappa = 2.0 / faces[fi].spacing;
@@ -736,6 +770,7 @@ impl<const D: usize> FpmOperator<D> {
         clouds: &Clouds,
         rows: &MemberWeights<D>,
         star_faces: &[Vec<usize>],
+        across: &[Across<D>],
         faces: &[Face<D>],
         elastic: &[Elasticity],
         mode: BoundaryMode,
@@ -745,9 +780,21 @@ impl<const D: usize> FpmOperator<D> {
         let mut bnd_dofs = Vec::new();
         let mut bnd_faces = Vec::new();
         let mut massless_star = Vec::new();
+        let mut across_of = vec![None; stars.len()];
+        for a in across {
+            across_of[a.star as usize] = Some(a);
+        }
         if mode == BoundaryMode::Collocation {
-            for k in (0..stars.len()).filter(|&k| !star_faces[k].is_empty()) {
+            for k in
+                (0..stars.len()).filter(|&k| !star_faces[k].is_empty() || across_of[k].is_some())
+            {
                 let s = stars[k];
+                // An interface node's face is one more candidate.
+                let candidates: Vec<usize> = (star_faces[k]
+                    .iter()
+                    .copied()
+                    .chain(across_of[k].map(|a| a.face)))
+                .collect();
                 let g = &rows.grad[clouds.offsets[k]..clouds.offsets[k + 1]];
                 let free: Vec<usize> = (0..D).filter(|&c| !fixed[s as usize][c]).collect();
                 // A partly fixed boundary node keeps its dynamic row for its fixed components'
@@ -761,7 +808,7 @@ impl<const D: usize> FpmOperator<D> {
                 // the faces' conditions instead leaves a spurious corner mode (in 2D
                 // s_xx = -s_xy = s_yy).
                 let face_for = |c: usize| {
-                    *star_faces[k]
+                    *candidates
                         .iter()
                         .max_by(|&&a, &&b| {
                             faces[a].normal[c]
@@ -774,10 +821,27 @@ impl<const D: usize> FpmOperator<D> {
                 for c in free {
                     bnd_dofs.push(D as u32 * s + c as u32);
                     bnd_faces.push(face_for(c));
-                    bnd_rows.push(clouds.of(k).iter().zip(g).flat_map(|(&m, w)| {
+                    let own = clouds.of(k).iter().zip(g).flat_map(|(&m, w)| {
                         let t = traction_row(&elastic[k], w, normals[c], c);
                         (0..D).map(move |j| (D as u32 * m + j as u32, t[j]))
-                    }));
+                    });
+                    match across_of[k] {
+                        None => bnd_rows.push(own),
+                        // The continuity of the traction, sigma_own n - sigma_across n = 0, on
+                        // the interface's face; every row of the node over the same columns
+                        // (the members of both fits; `KnownRows` groups a node's rows).
+                        Some(a) => {
+                            let sign = if a.face == face_for(c) { -1.0 } else { 0.0 };
+                            let mut row: std::collections::BTreeMap<u32, f64> = own.collect();
+                            for (&m, w) in a.members.iter().zip(&a.grad) {
+                                let t = traction_row(&a.elastic, w, normals[c], c);
+                                for (j, tj) in t.iter().enumerate() {
+                                    *row.entry(D as u32 * m + j as u32).or_insert(0.0) += sign * tj;
+                                }
+                            }
+                            bnd_rows.push(row);
+                        }
+                    }
                 }
             }
         }
