@@ -14,6 +14,7 @@
 //!   zero), sigma_own from its own cloud and material, sigma_other from a one-sided fit over
 //!   itself and the nodes of the other material (of any kind: against PD, the PD nodes'
 //!   displacements) with that material's elasticity.
+//!
 //! The layer stands where its nodes are: on a grid whose interface falls between two rows, half a
 //! spacing inside the layer's material, which shifts the interface by that much (a phase of the
 //! waves it reflects, not their amplitudes).
