@@ -182,11 +182,12 @@ def wrong_type(kind, v) -> bool:
     if kind == "str":
         return not isinstance(v, str)
     size = {"vec4": 4}.get(kind, 2)
-    if kind in ("polygon", "polyline"):
+    if kind in ("polygon", "polyline", "polygon3d"):
+        width = 3 if kind == "polygon3d" else 2
         return not (
             isinstance(v, list)
-            and len(v) >= (3 if kind == "polygon" else 2)
-            and all(isinstance(p, list) and len(p) == 2 and not wrong_type("vec2", p) for p in v)
+            and len(v) >= (2 if kind == "polyline" else 3)
+            and all(isinstance(p, list) and len(p) == width and not wrong_type("vector", p) for p in v)
         )
     if kind == "polygons":
         return not (isinstance(v, list) and not any(wrong_type("polygon", p) for p in v))

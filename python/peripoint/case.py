@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import itertools
 import json
+import math
 import tomllib
 import types
 from dataclasses import dataclass
@@ -18,6 +19,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, NamedTuple, TypeVar, Union, get_args, get_origin
 
 import annotated_types
+import numpy as np
 from pydantic import (
     AfterValidator,
     BaseModel,
@@ -161,6 +163,15 @@ Polyline = _named(
         Field(min_length=2),
         _as_a_whole("at least two points [[x, y], ...]"),
         ListShape("polyline", "[[x, y], ...], 2 points or more"),
+    ],
+)
+PolygonInSpace = _named(
+    "PolygonInSpace",
+    Annotated[
+        list[Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]],
+        Field(min_length=3),
+        _as_a_whole("at least three vertices [[x, y, z], ...] (a 3D body's notch; in 2D give points)"),
+        ListShape("polygon3d", "[[x, y, z], ...], 3 vertices or more"),
     ],
 )
 Edge = Literal["top", "bottom", "left", "right", "front", "back"]
@@ -691,7 +702,8 @@ class RunSection(_Table):
 class Notch(_Table):
     """A segment (start, end) or a polyline (points), inside the body; bonds across it start
     broken. In 3D the notch is the planar surface over it from z0 to z1: through the thickness,
-    or stopping inside the body."""
+    or stopping inside the body; or a planar polygon of any outline (polygon: a penny, a
+    triangle, an L), embedded in the body or reaching its surface."""
 
     start: Vec2 | None = Key(None, "m", "first end of the segment (or give points)")
     end: Vec2 | None = Key(None, "m", "second end, at the crack tip")
@@ -699,9 +711,19 @@ class Notch(_Table):
         None, "m", "a polyline [[x, y], ...] instead of start and end, its last point at the crack tip"
     )
     z: Interval | None = Key(None, "m", "3D: the notch's extent [z0, z1] (default: the whole thickness)")
+    polygon: PolygonInSpace | None = Key(
+        None,
+        "m",
+        "3D: a planar polygon [[x, y, z], ...] instead of start and end or points, without z: the "
+        f"notch is the region it encloses (vertices in one plane to {shapes.PLANAR_TOLERANCE:g} of its "
+        "size, edges not crossing, at least partly inside the body's box); its last vertex is the crack "
+        "tip, the crack tracked from there away from the mean of its vertices",
+    )
 
     @model_validator(mode="after")
     def _has_length(self):
+        if self.polygon is not None:
+            return self._is_a_planar_polygon()
         if self.points is not None:
             if self.start is not None or self.end is not None:
                 raise _refuse("give either points or start and end, not both", "points")
@@ -717,16 +739,90 @@ class Notch(_Table):
             raise _refuse("start and end coincide; a notch needs a length")
         return self
 
+    def _is_a_planar_polygon(self):
+        """A polygon alone (its vertices place it, z too), with an area in one plane and an
+        outline that does not cross itself."""
+        if self.z is not None:
+            raise _refuse("a polygon's vertices place it in z; remove z", "polygon")
+        other = [k for k in ("start", "end", "points") if getattr(self, k) is not None]
+        if other:
+            raise _refuse(f"give either polygon or {' and '.join(other)}, not both", "polygon")
+        v = self.polygon
+        for k in range(len(v)):
+            j = (k + 1) % len(v)
+            if v[k] == v[j]:
+                raise _refuse(f"vertices {k} and {j} coincide at {v[k]}; give each vertex once", "polygon")
+        try:
+            plane = self.plane
+        except ValueError as e:
+            raise _refuse(f"{e}; give the vertices in m", "polygon") from None
+        k, off = plane.off_plane()
+        if off > shapes.PLANAR_TOLERANCE * plane.size:
+            raise _refuse(
+                f"not planar: vertex {k} {v[k]} lies {off:.3g} m off the plane that fits the vertices "
+                f"best, more than {shapes.PLANAR_TOLERANCE:g} of the polygon's size; put the vertices in "
+                "one plane",
+                "polygon",
+            )
+        if not np.ptp(plane.outline[:, 1]) > 1e-9 * plane.size:
+            raise _refuse("its vertices lie on one line (no area); give a polygon with an area", "polygon")
+        if not plane.is_simple():
+            raise _refuse(
+                "its edges cross each other; list the vertices in order around the outline (no bow-tie)",
+                "polygon",
+            )
+        return self
+
+    @property
+    def plane(self) -> shapes.PlanarPolygon | None:
+        """A polygon notch in its plane; None for a segment or a polyline."""
+        return shapes.PlanarPolygon(self.polygon) if self.polygon is not None else None
+
     @property
     def vertices(self) -> list[list[float]]:
-        """The notch's points in order, the crack tip last."""
+        """The notch's points in order, the crack tip last: [x, y] each (a polygon's [x, y, z])."""
+        if self.polygon is not None:
+            return self.polygon
         return self.points if self.points is not None else [self.start, self.end]
 
     @property
     def segments(self) -> list[tuple[float, float, float, float]]:
-        """Its segments (x0, y0, x1, y1), one engine notch each."""
+        """Its segments (x0, y0, x1, y1), one engine notch each; none for a polygon (one engine
+        polygon of its own)."""
+        if self.polygon is not None:
+            return []
         v = self.vertices
         return [(*a, *b) for a, b in itertools.pairwise(v)]
+
+    # The crack is read in the (x, y) plane (in 3D on each column's largest damage through the
+    # thickness), where a notch is what it looks like seen along z.
+    @property
+    def trace(self) -> list[tuple[float, float, float, float]]:
+        """Its segments (x0, y0, x1, y1) seen along z: its own; a polygon's edges, the closing
+        one last."""
+        if self.polygon is None:
+            return self.segments
+        v = self.polygon
+        return [(a[0], a[1], b[0], b[1]) for a, b in zip(v, v[1:] + v[:1])]
+
+    @property
+    def outline(self) -> list[list[float]] | None:
+        """A polygon's outline seen along z ([x, y] of each vertex), whose inside is notch and
+        not crack; None for a segment or a polyline."""
+        return None if self.polygon is None else [p[:2] for p in self.polygon]
+
+    @property
+    def tip_segment(self) -> tuple[float, float, float, float]:
+        """(x0, y0, x1, y1) seen along z: it ends at the crack tip and points the way the crack
+        grows from there. The last segment; for a polygon, from the mean of its vertices to its
+        last vertex (+x where the two coincide seen along z, as for a polygon seen edge-on)."""
+        if self.polygon is None:
+            return self.segments[-1]
+        x1, y1 = self.polygon[-1][:2]
+        x0, y0 = np.mean(np.asarray(self.polygon)[:, :2], axis=0)
+        if not math.hypot(x1 - x0, y1 - y0) > 1e-9 * self.plane.size:
+            x0, y0 = x1 - self.plane.size, y1
+        return (float(x0), float(y0), x1, y1)
 
 
 GROUP_HELP = (
@@ -925,7 +1021,10 @@ class Case(_Table):
     time: TimeSection = Section(TimeSection, "time stepping")
     output: OutputSection = Section(OutputSection, "output files and crack measurement")
     run: RunSection = Section(RunSection, "analysis kind and run options")
-    notch: OneOrMore[Notch] = Entries("pre-notches: segments across which bonds start broken")
+    notch: OneOrMore[Notch] = Entries(
+        "pre-notches: segments and polylines (3D: the planes over them, or planar polygons) across "
+        "which bonds start broken"
+    )
     no_fail: OneOrMore[Region] = Entries("regions whose bonds never break (e.g. the loaded rows)")
     traction: OneOrMore[Traction] = Entries("tractions on boundary nodes")
     body_force: OneOrMore[BodyForce] = Entries("body forces on regions")
@@ -1205,6 +1304,24 @@ class Case(_Table):
         (x0, x1), (y0, y1) = g.bounds
         zs = g.z_range
         for k, notch in enumerate(self.notch):
+            if notch.polygon is not None:
+                if g.dimension == 2:
+                    raise _refuse(
+                        "a planar polygon notch needs a 3D body (geometry.z); in 2D give "
+                        "points = [[x, y], ...] or start and end",
+                        "notch",
+                        k,
+                        "polygon",
+                    )
+                if not notch.plane.area_within((x0, y0, zs[0]), (x1, y1, zs[1])) > 0.0:
+                    raise _refuse(
+                        f"lies outside the body's box x in {[x0, x1]}, y in {[y0, y1]}, z in {zs}; "
+                        "move it at least partly inside",
+                        "notch",
+                        k,
+                        "polygon",
+                    )
+                continue
             key = ("points",) if notch.points is not None else ()
             if g.dimension == 2 and g.outline is not None:
                 outside = shapes.outside(g.outline, notch.vertices)

@@ -54,13 +54,33 @@ def segment_distance(points: np.ndarray, seg: Sequence[float]) -> np.ndarray:
     return np.hypot(*(ap - t[:, None] * ab).T)
 
 
-def clear_of_notches(positions, spacing: float, notches) -> np.ndarray:
-    """Bool mask of the nodes farther than one ``spacing`` from every notch segment (computed
-    once per run: the notch does not move)."""
+def inside_polygon(points: np.ndarray, outline: np.ndarray) -> np.ndarray:
+    """Whether each point (x, y) lies inside the polygon of the (K, 2) ``outline`` (closed by
+    its last edge), by the even-odd rule: a ray along +x from the point crosses the outline an
+    odd number of times. An edge holds its lower end and not its upper one, so a ray through a
+    vertex crosses once where the outline passes through it; points on the outline may fall
+    either way, and an outline of no area holds no point."""
+    pts = np.asarray(points, dtype=float)
+    x, y = pts[:, 0], pts[:, 1]
+    odd = np.zeros(len(pts), dtype=bool)
+    for (ax, ay), (bx, by) in zip(outline, np.roll(outline, -1, axis=0)):
+        if ay == by:
+            continue  # parallel to the ray: never crossed
+        spans = (ay > y) != (by > y)
+        odd ^= spans & (x < ax + (y - ay) / (by - ay) * (bx - ax))
+    return odd
+
+
+def clear_of_notches(positions, spacing: float, notches, outlines=()) -> np.ndarray:
+    """Bool mask of the nodes farther than one ``spacing`` from every notch segment and outside
+    every polygon of ``outlines`` ((K, 2) arrays: 3D polygon notches seen along z, whose edges
+    are among ``notches``). Computed once per run: the notch does not move."""
     pts = _xy(positions)
     mask = np.ones(len(pts), dtype=bool)
     for seg in notches:
         mask &= segment_distance(pts, seg) > spacing
+    for outline in outlines:
+        mask &= ~inside_polygon(pts, np.asarray(outline, dtype=float)[:, :2])
     return mask
 
 

@@ -56,6 +56,16 @@ class ConstraintInput:
 
 
 @dataclass(frozen=True)
+class SurfaceInput:
+    """A crack surface (a notch, or a cut FPM clouds may not reach across) as the engine takes
+    it: its kind and its numbers [m] in the kind's order."""
+
+    kind: str  # 'segment' (2D), 'rectangle' or 'polygon' (3D)
+    numbers: tuple[float, ...]  # segment: x0, y0, x1, y1; rectangle: corner x, y, z, edge a,
+    # edge b; polygon: x, y, z of each vertex in order
+
+
+@dataclass(frozen=True)
 class PdInput:
     """The PD part of a body."""
 
@@ -65,8 +75,7 @@ class PdInput:
     softening_ratio: float  # bilinear: s0 / s_e
     horizon: float  # delta [m]
     spacing: float  # grid spacing for the partial-volume rule [m]
-    notches: list[tuple]  # [m] bonds across them start broken: 2D segments (x0, y0, x1, y1), 3D
-    # rectangles (corner x, y, z, edge a, edge b)
+    notches: list[SurfaceInput]  # bonds across them start broken
     no_fail: np.ndarray  # bool per node: its bonds never break
     breaking: bool  # False: no bond ever breaks
     bonds_past_horizon: bool  # False: no bond longer than delta (LAMMPS PERI's bond set)
@@ -84,7 +93,7 @@ class FpmInput:
     q: float
     beta: float
     spacing: float  # scaling length of the local coordinates [m]
-    cuts: list[tuple]  # segments (x0, y0, x1, y1) [m] clouds may not reach across
+    cuts: list[SurfaceInput]  # surfaces clouds may not reach across, as the PD notches
     faces: np.ndarray  # (K, 7): node, n_x, n_y, h_f, t_x, t_y, ramp rise time (0: a step)
     boundary: str  # 'collocation' | 'fic'
 
@@ -433,34 +442,55 @@ def traction_nodes(grid: Grid, key: str, t: Traction, faces=None, labels=None) -
     )
 
 
-def boundary_faces(grid: Grid, notches: list, notch_z: list | None = None) -> tuple[np.ndarray, list[str]]:
+def boundary_faces(
+    grid: Grid, notches: list, notch_z: list | None = None, polygons: list | None = None
+) -> tuple[np.ndarray, list[str]]:
     """FPM traction faces as rows (node, n (D components), h_f, t (D components), rise time)
     with t = 0, and the edge (or face) each belongs to: on a box, every node of the outermost
     rows of each edge (corners get two faces; in 3D edges two and corners three); on a 2D body
     of another shape, the nodes along its boundary with the normals of its geometry
     (`_shape_faces`); and the nodes next to each notch face, with the normal pointing out of the
     material into the notch (the finite-calculus traction boundary of Oñate, Perazzo & Miquel
-    2001; the notch faces are traction free). In 3D a notch spans its z extent (`notch_z`, one
-    [z0, z1] per segment)."""
+    2001; the notch faces are traction free). In 3D a notch segment spans its z extent
+    (`notch_z`, one [z0, z1] per segment), and a polygon notch (`polygons`, each a
+    `shapes.PlanarPolygon`) faces the nodes within a spacing of its plane whose foot on it lies
+    inside it."""
     dim = grid.dim
     rows, labels = _shape_faces(grid) if grid.body is not None else _box_faces(grid)
     p = grid.positions
+
+    def face(i, normal, h):
+        rows.append((i, *normal, h, *[0.0] * dim, 0.0))
+        labels.append("notch")
+
     for k, seg in enumerate(notches):
         a, b = np.array(seg[:2]), np.array(seg[2:])
         d = (b - a) / np.linalg.norm(b - a)
-        nrm = np.array([-d[1], d[0]])
+        nrm = np.array([-d[1], d[0], *[0.0] * (dim - 2)])
         h = face_spacing(grid, nrm)
         t = (p[:, :2] - a) @ d / np.linalg.norm(b - a)
-        side = (p[:, :2] - a) @ nrm
+        side = (p[:, :2] - a) @ nrm[:2]
         near = (t >= 0) & (t <= 1) & (np.abs(side) < h)
         if dim == 3:
             z0, z1 = notch_z[k]
             near &= (p[:, 2] >= z0) & (p[:, 2] <= z1)
         for i in np.nonzero(near)[0]:
-            n = nrm if side[i] < 0 else -nrm
-            rows.append((i, n[0], n[1], *[0.0] * (dim - 2), h, *[0.0] * dim, 0.0))
-            labels.append("notch")
+            face(i, nrm if side[i] < 0 else -nrm, h)
+    for polygon in polygons or []:
+        h = face_spacing(grid, polygon.normal)
+        side = polygon.heights(p)
+        near = (np.abs(side) < h) & polygon.covers(p)
+        for i in np.nonzero(near)[0]:
+            face(i, polygon.normal if side[i] < 0 else -polygon.normal, h)
     return np.array(rows, dtype=float).reshape(-1, 2 * dim + 3), labels
+
+
+def face_spacing(grid: Grid, normal) -> float:
+    """h_f of a face, the nodal spacing along its normal n: |n_x| dx + |n_y| dy (+ |n_z| dz), the
+    spacing of the node rows it faces on an axis, and on a slanted face the depth of the strip
+    of cells it bounds measured along the axes (it scales only the FIC boundary term
+    (2/h_f)(t - sigma n), Oñate, Perazzo & Miquel 2001)."""
+    return float(sum(abs(n) * h for n, h in zip(normal, grid.spacing)))
 
 
 # FPM traction conditions are collocated at nodes. On a boundary along the grid's axes those
@@ -490,14 +520,6 @@ def _faces_along_the_axes(case: Case, grid: Grid, faces: np.ndarray):
             f"({nrm})), where FPM traction conditions are not stable yet; cover that boundary with a "
             "[[pd_zone]] (model.kind = 'coupled'), or use kind = 'pd'"
         )
-
-
-def face_spacing(grid: Grid, normal) -> float:
-    """h_f of a 2D face, the nodal spacing along its normal n: |n_x| dx + |n_y| dy, the spacing
-    of the node rows it faces on an axis, and on a slanted face the depth of the strip of
-    cells it bounds measured along the axes (it scales only the FIC boundary term
-    (2/h_f)(t - sigma n), Oñate, Perazzo & Miquel 2001)."""
-    return abs(normal[0]) * grid.spacing[0] + abs(normal[1]) * grid.spacing[1]
 
 
 def _box_faces(grid: Grid) -> tuple[list, list[str]]:
@@ -594,11 +616,13 @@ def build_engine(case: Case, grid: Grid | None = None):
     spacing = grid.mean_spacing
     _check_body_size(case, grid, has_pd, has_fpm)
     notches = _notch_segments(case, grid, spacing)
+    polygons = _notch_polygons(case, grid, spacing)
+    surfaces = _crack_surfaces(case, grid, notches, polygons)
 
     faces, labels = None, None
     if has_fpm:
         # Faces belong to FPM nodes only; the PD-FPM interface is no boundary.
-        faces, labels = boundary_faces(grid, notches, _segment_z(case) if grid.dim == 3 else None)
+        faces, labels = boundary_faces(grid, notches, _segment_z(case) if grid.dim == 3 else None, polygons)
         keep = ~pd_nodes[faces[:, 0].astype(int)]
         faces, labels = faces[keep], [lb for lb, k in zip(labels, keep) if k]
         _faces_along_the_axes(case, grid, faces)
@@ -615,7 +639,7 @@ def build_engine(case: Case, grid: Grid | None = None):
     derived: dict = {}
     pd = fpm = switching = None
     if has_pd:
-        pd = _pd_input(case, grid, spacing, notches)
+        pd = _pd_input(case, grid, spacing, surfaces)
         derived.update(
             micromodulus_N_per_m6=pd.micromodulus,
             critical_stretch=pd.critical_stretch,
@@ -632,7 +656,7 @@ def build_engine(case: Case, grid: Grid | None = None):
             q=f.q,
             beta=f.beta,
             spacing=spacing,
-            cuts=_crack_surfaces(case, grid, notches),
+            cuts=surfaces,
             faces=faces,
             boundary=f.boundary,
         )
@@ -768,15 +792,35 @@ def _segment_z(case: Case) -> list[tuple[float, float]]:
     return [_notch_z(case, nt) for nt in case.notch for _ in nt.segments]
 
 
-def _crack_surfaces(case: Case, grid: Grid, notches: list[tuple]) -> list[tuple]:
+def _notch_polygons(case: Case, grid: Grid, spacing: float) -> list[shapes.PlanarPolygon]:
+    """The polygon notches (3D), in case order; one through a node is an error, as for a
+    segment: a node within 1e-6 spacings of the plane and of the polygon."""
+    polygons = []
+    for k, nt in enumerate(case.notch):
+        if nt.polygon is None:
+            continue
+        polygon = nt.plane
+        tol = 1e-6 * spacing
+        on = (np.abs(polygon.heights(grid.positions)) < tol) & polygon.covers(grid.positions, tol)
+        if on.any():
+            raise CaseError(
+                f"notch[{k}].polygon: passes through node(s) at {grid.positions[np.argmax(on)].tolist()}; "
+                "shift it between node layers (by half a spacing)"
+            )
+        polygons.append(polygon)
+    return polygons
+
+
+def _crack_surfaces(case: Case, grid: Grid, notches: list[tuple], polygons: list) -> list[SurfaceInput]:
     """The notches as the engine takes them: 2D segments; 3D rectangles (corner, edge along the
-    segment, edge along z), each over its notch's z extent."""
+    segment, edge along z), each over its notch's z extent, and the polygons by their vertices."""
     if grid.dim == 2:
-        return notches
-    surfaces = []
-    for (x0, y0, x1, y1), (z0, z1) in zip(notches, _segment_z(case)):
-        surfaces.append((x0, y0, z0, x1 - x0, y1 - y0, 0.0, 0.0, 0.0, z1 - z0))
-    return surfaces
+        return [SurfaceInput("segment", tuple(seg)) for seg in notches]
+    surfaces = [
+        SurfaceInput("rectangle", (x0, y0, z0, x1 - x0, y1 - y0, 0.0, 0.0, 0.0, z1 - z0))
+        for (x0, y0, x1, y1), (z0, z1) in zip(notches, _segment_z(case))
+    ]
+    return surfaces + [SurfaceInput("polygon", tuple(p.vertices.ravel().tolist())) for p in polygons]
 
 
 def _rise_time(load) -> float:
@@ -853,7 +897,7 @@ def _initial_velocity(case: Case, grid: Grid) -> np.ndarray | None:
     return v0
 
 
-def _pd_input(case: Case, grid: Grid, spacing: float, notches: list[tuple]) -> PdInput:
+def _pd_input(case: Case, grid: Grid, spacing: float, notches: list[SurfaceInput]) -> PdInput:
     delta = horizon_of(case, grid)
     if not delta > spacing:
         raise CaseError(
@@ -871,7 +915,7 @@ def _pd_input(case: Case, grid: Grid, spacing: float, notches: list[tuple]) -> P
         softening_ratio=case.material.softening_ratio,
         horizon=delta,
         spacing=spacing,
-        notches=_crack_surfaces(case, grid, notches),
+        notches=notches,
         no_fail=no_fail,
         breaking=case.run.breaking,
         bonds_past_horizon=case.discretization.bonds_past_horizon,

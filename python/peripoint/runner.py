@@ -309,12 +309,11 @@ class _Dynamic:
         self.pd_fraction = derived["pd_fraction"]  # of the freshly built body, also on a restart
         self.steps = derived["steps"]
         self.spacing = math.sqrt(grid.spacing[0] * grid.spacing[1])
-        # Every notch segment; the crack analysis reads the growth direction off the first one
-        # (crack._growth_direction), so the first notch's segments come last to first: its
-        # segment at the crack tip leads.
-        self.notches = [
-            s for k, n in enumerate(case.notch) for s in (n.segments[::-1] if k == 0 else n.segments)
-        ]
+        # The notches seen along z (`Notch.trace`, `Notch.outline`): the crack analysis leaves
+        # out the nodes at them (`self.clear`) and reads the growth direction off the first
+        # segment it is given (crack._growth_direction): the first notch's tip segment leads.
+        trace = [s for n in case.notch for s in n.trace]
+        self.notches = [case.notch[0].tip_segment, *trace] if case.notch else []
         self.threshold = o["damage_threshold"]
         self.min_branch = o["min_branch_length"] or 2.0 * derived.get("horizon_m", 0.0)
         frame_every = o["every"] or max(1, round(self.steps / o["frames"]))
@@ -324,7 +323,8 @@ class _Dynamic:
         self.checkpoint_steps = _Every(self.steps, self.checkpoint_every)
         # The crack is measured in the (x, y) plane: in 3D on each column's largest damage
         # through the thickness (`Grid.through_thickness`).
-        self.clear = crack.clear_of_notches(grid.plane_positions, self.spacing, self.notches)
+        outlines = [n.outline for n in case.notch if n.outline is not None]
+        self.clear = crack.clear_of_notches(grid.plane_positions, self.spacing, trace, outlines)
         self.growing = crack.GrowingCrack(grid.plane_positions, self.spacing) if self.has_pd else None
 
         # What the outputs accumulate (and a checkpoint carries).
@@ -537,15 +537,16 @@ class _Dynamic:
         self.tip_samples.append((t, list(self.last_crack[1])))
 
     def crack_angles(self, damage: np.ndarray) -> dict:
-        """The summary's crack angles: per [[notch]], in case order, the angle from its last
-        segment to the crack grown from its tip (`crack.crack_angle`; null where the window
-        holds no crack), and what each line was fitted to."""
+        """The summary's crack angles: per [[notch]], in case order, the angle from its tip
+        segment (`Notch.tip_segment`: a segment notch's last one) to the crack grown from its
+        tip (`crack.crack_angle`; null where the window holds no crack), and what each line was
+        fitted to."""
         window = self.case["output"]["crack_angle_window"]
         pos = self.grid.plane_positions
         mask = crack.crack_nodes(pos, damage, self.threshold, self.spacing, self.notches, self.clear)
         fits = []
         for notch in self.case.notch:
-            x0, y0, x1, y1 = notch.segments[-1]
+            x0, y0, x1, y1 = notch.tip_segment
             fit = crack.crack_angle(
                 pos, mask, (x1, y1), (x1 - x0, y1 - y0), window, self.spacing, self.first_damage_time
             )

@@ -9,7 +9,11 @@ rectangle (the grid of today, no clipping) never loads it.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from .crack import inside_polygon, segment_distance
 
 # A circle is the regular polygon of 4 x CIRCLE_QUAD_SEGMENTS sides inscribed in it (shapely's
 # buffer): its sides lie at most r (1 - cos(pi / 256)) = 7.5e-5 r inside the circle and its area
@@ -255,3 +259,93 @@ def _side_normals(points, sides, segments):
         n = (1.0 - w) * n_start[seg][near] + w * n_end[seg][near]
         out[at] = n / np.hypot(n[:, 0], n[:, 1])[:, None]
     return out
+
+
+# --- planar polygons in 3D (polygon notches) ----------------------------------------------------
+# How far a polygon notch's vertices may lie off their plane, relative to its size (the diagonal
+# of their bounding box): room for coordinates typed to six digits, and far below any spacing
+# the polygon could be drawn on (a node would have to lie within 1e-6 of its size of the plane
+# for the leftover to decide a bond).
+PLANAR_TOLERANCE = 1e-6
+
+
+class PlanarPolygon:
+    """A polygon in 3D and the plane it lies in: the plane that fits its vertices best (through
+    their centroid, its normal the direction they spread least along), two unit axes in it and
+    the vertices' coordinates on them. The engine's `geometry::PlanarPolygon` cuts bonds with
+    the same polygon; this one checks a case's polygon and finds the nodes at it."""
+
+    def __init__(self, vertices):
+        self.vertices = np.asarray(vertices, dtype=float).reshape(-1, 3)
+        with np.errstate(over="ignore", invalid="ignore"):
+            self.origin = self.vertices.mean(axis=0)
+            centred = self.vertices - self.origin
+            span = float(np.abs(centred).max())
+            # hypot: no square to overflow however far apart the vertices are.
+            self.size = float(np.hypot.reduce(np.ptp(self.vertices, axis=0)))
+        if not (math.isfinite(span) and math.isfinite(self.size)):
+            raise ValueError(f"the vertices {vertices} lie too far apart to place a plane through them")
+        # The right singular vectors of the centred vertices (in units of the largest offset):
+        # the two of the largest spread span the plane and the third is its normal; a bow-tie
+        # gets its plane as a square does.
+        _, _, basis = np.linalg.svd(centred / span if span > 0 else centred)
+        self.axes, self.normal = basis[:2], basis[2]
+        self.outline = centred @ self.axes.T
+
+    def heights(self, points) -> np.ndarray:
+        """Each point's signed distance from the plane, along the normal [m]."""
+        return (np.asarray(points, dtype=float) - self.origin) @ self.normal
+
+    def off_plane(self) -> tuple[int, float]:
+        """The vertex farthest from the plane and its distance from it [m]."""
+        d = np.abs(self.heights(self.vertices))
+        k = int(np.argmax(d))
+        return k, float(d[k])
+
+    @property
+    def area(self) -> float:
+        """The area its outline encloses in the plane (shoelace; a bow-tie's lobes cancel)."""
+        return _shoelace(self.outline)
+
+    def is_simple(self) -> bool:
+        """No two edges of the outline cross or touch but neighbours at their shared vertex."""
+        import shapely
+
+        return shapely.Polygon(self.outline).is_valid
+
+    def covers(self, points, margin: float = 0.0) -> np.ndarray:
+        """Whether each point's foot on the plane lies inside the polygon, or within `margin` [m]
+        of its outline."""
+        feet = (np.asarray(points, dtype=float) - self.origin) @ self.axes.T
+        near = inside_polygon(feet, self.outline)
+        if margin > 0.0:
+            for a, b in zip(self.outline, np.roll(self.outline, -1, axis=0)):
+                near |= segment_distance(feet, (*a, *b)) <= margin
+        return near
+
+    def area_within(self, lo, hi) -> float:
+        """The area of its part inside the box [lo, hi]: the outline clipped by each of the box's
+        six half-spaces in turn (Sutherland-Hodgman, exact for a convex clip region whatever
+        the outline)."""
+        points = self.vertices
+        for axis in range(3):
+            for bound, side in ((lo[axis], 1.0), (hi[axis], -1.0)):
+                depth = side * (points[:, axis] - bound)  # >= 0 on the box's side
+                kept = []
+                for k in range(len(points)):
+                    a, b = points[k], points[(k + 1) % len(points)]
+                    da, db = depth[k], depth[(k + 1) % len(points)]
+                    if da >= 0:
+                        kept.append(a)
+                    if (da >= 0) != (db >= 0):
+                        kept.append(a + da / (da - db) * (b - a))
+                if not kept:
+                    return 0.0
+                points = np.array(kept)
+        # About its own centroid: the part lies in the box, however far off the polygon reaches.
+        return _shoelace((points - points.mean(axis=0)) @ self.axes.T)
+
+
+def _shoelace(outline: np.ndarray) -> float:
+    x, y = outline[:, 0], outline[:, 1]
+    return 0.5 * abs(float(x @ np.roll(y, -1) - y @ np.roll(x, -1)))

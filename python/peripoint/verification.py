@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from . import _core
-from .model import ConstraintInput, FpmInput
+from .model import ConstraintInput, FpmInput, SurfaceInput
 from .runner import solve_static
 
 
@@ -45,7 +45,8 @@ def _edge_faces(pos, h, tol, traction=None):
 
 
 def fpm_static(positions, spacing, faces, fixed, youngs, poisson, cloud_size=13, q=1.1, beta=0.25, cuts=()):
-    """Solve an FPM elastostatic problem given explicit faces and fixed dofs {(node, comp): value}."""
+    """Solve an FPM elastostatic problem given explicit faces and fixed dofs {(node, comp): value};
+    `cuts` are segments (x0, y0, x1, y1) clouds may not reach across."""
     groups = [
         ConstraintInput(np.array([node], dtype=np.uint32), comp, "displacement", float(v))
         for (node, comp), v in fixed.items()
@@ -64,7 +65,7 @@ def fpm_static(positions, spacing, faces, fixed, youngs, poisson, cloud_size=13,
             q=q,
             beta=beta,
             spacing=spacing,
-            cuts=list(cuts),
+            cuts=[SurfaceInput("segment", tuple(c)) for c in cuts],
             faces=np.array(faces, dtype=float).reshape(-1, 7),
             boundary="collocation",
         ),

@@ -6,7 +6,8 @@ use peripoint_core::fpm::{
     BoundaryMode, Face, TractionSolver, WeightParams, DEFAULT_CLOUD_SIZE_3D,
 };
 use peripoint_core::geometry::{
-    regular_grid_2d, regular_grid_3d, Centring, CrackSurface, NodeCloud, Rectangle, Segment,
+    regular_grid_2d, regular_grid_3d, Centring, CrackSurface, NodeCloud, PlanarPolygon, Rectangle,
+    Segment,
 };
 use peripoint_core::loads::{Amplitude, BodyLoad, Motion, Prescribed};
 use peripoint_core::material::{voigt, Bilinear, Elasticity, PdMaterial, Plane, Pmb};
@@ -233,9 +234,8 @@ struct PdInput<'py> {
     horizon: f64,
     /// Grid spacing for the partial-volume rule [m].
     spacing: f64,
-    /// Crack surfaces [m]; bonds across them start broken. 2D: segments (x0, y0, x1, y1); 3D:
-    /// rectangles (corner, edge a, edge b).
-    notches: Vec<Vec<f64>>,
+    /// Crack surfaces; bonds across them start broken.
+    notches: Vec<SurfaceInput>,
     /// Per node: its bonds never break.
     no_fail: PyReadonlyArray1<'py, bool>,
     /// False: no bond ever breaks.
@@ -249,7 +249,7 @@ struct PdInput<'py> {
 impl PdInput<'_> {
     fn to_model<const D: usize>(
         &self,
-        surface: fn(&[f64]) -> PyResult<Box<dyn CrackSurface<D>>>,
+        surface: fn(&SurfaceInput) -> PyResult<Box<dyn CrackSurface<D>>>,
     ) -> PyResult<PdModel<D>> {
         let (c, s0) = (self.micromodulus, self.critical_stretch);
         let law = choice("material.model", &self.law, &[("pmb", 0), ("bilinear", 1)])?;
@@ -271,11 +271,7 @@ impl PdInput<'_> {
             material,
             horizon: self.horizon,
             spacing: self.spacing,
-            cuts: self
-                .notches
-                .iter()
-                .map(|s| surface(s))
-                .collect::<PyResult<_>>()?,
+            cuts: self.notches.iter().map(surface).collect::<PyResult<_>>()?,
             no_fail: self.no_fail.as_array().to_vec(),
             breaking: self.breaking,
             bonds_past_horizon: self.bonds_past_horizon,
@@ -298,9 +294,8 @@ struct FpmInput<'py> {
     beta: f64,
     /// Scaling length of the local coordinates [m].
     spacing: f64,
-    /// Surfaces [m] clouds may not reach across, as the PD notches: 2D segments
-    /// (x0, y0, x1, y1), 3D rectangles (corner, edge a, edge b).
-    cuts: Vec<Vec<f64>>,
+    /// Surfaces clouds may not reach across, as the PD notches.
+    cuts: Vec<SurfaceInput>,
     /// (K, 2D + 3): node, the outward unit normal n (D), h_f, the traction t (D) [Pa], ramp
     /// rise time (0 for a step); in 2D node, n_x, n_y, h_f, t_x, t_y, rise.
     faces: PyReadonlyArray2<'py, f64>,
@@ -311,7 +306,7 @@ struct FpmInput<'py> {
 impl FpmInput<'_> {
     fn to_model<const D: usize>(
         &self,
-        surface: fn(&[f64]) -> PyResult<Box<dyn CrackSurface<D>>>,
+        surface: fn(&SurfaceInput) -> PyResult<Box<dyn CrackSurface<D>>>,
     ) -> PyResult<FpmModel<D>> {
         let (e, nu) = (self.youngs_modulus, self.poisson_ratio);
         let elastic = if D == 2 {
@@ -364,11 +359,7 @@ impl FpmInput<'_> {
                 beta: self.beta,
             },
             spacing: self.spacing,
-            cuts: self
-                .cuts
-                .iter()
-                .map(|s| surface(s))
-                .collect::<PyResult<_>>()?,
+            cuts: self.cuts.iter().map(surface).collect::<PyResult<_>>()?,
             faces,
             boundary,
         })
@@ -389,18 +380,48 @@ fn numbers<const N: usize>(field: &str, s: &[f64]) -> PyResult<[f64; N]> {
     })
 }
 
-/// A 2D notch: the segment (x0, y0, x1, y1).
-fn segment_from(s: &[f64]) -> PyResult<Box<dyn CrackSurface<2>>> {
-    Ok(Box::new(segment(numbers("notches", s)?)))
+/// A crack surface (a notch, or a cut FPM clouds may not reach across) [m]: its kind, and its
+/// numbers in the kind's order.
+#[derive(FromPyObject)]
+struct SurfaceInput {
+    /// 'segment' (2D: x0, y0, x1, y1), 'rectangle' (3D: corner x, y, z, edge a, edge b) or
+    /// 'polygon' (3D: x, y, z of each vertex in order, at least 3).
+    kind: String,
+    numbers: Vec<f64>,
 }
 
-/// A 3D notch: the rectangle (corner x, y, z, edge a, edge b).
-fn rectangle_from(s: &[f64]) -> PyResult<Box<dyn CrackSurface<3>>> {
-    let [x, y, z, ax, ay, az, bx, by, bz] = numbers("notches", s)?;
-    Ok(Box::new(Rectangle {
-        corner: [x, y, z],
-        edges: [[ax, ay, az], [bx, by, bz]],
-    }))
+/// A 2D crack surface: a segment.
+fn surface_2d(s: &SurfaceInput) -> PyResult<Box<dyn CrackSurface<2>>> {
+    choice("notches.kind", &s.kind, &[("segment", ())])?;
+    Ok(Box::new(segment(numbers("notches", &s.numbers)?)))
+}
+
+/// A 3D crack surface: a rectangle or a planar polygon.
+fn surface_3d(s: &SurfaceInput) -> PyResult<Box<dyn CrackSurface<3>>> {
+    let polygon = choice(
+        "notches.kind",
+        &s.kind,
+        &[("rectangle", false), ("polygon", true)],
+    )?;
+    if !polygon {
+        let [x, y, z, ax, ay, az, bx, by, bz] = numbers("notches", &s.numbers)?;
+        return Ok(Box::new(Rectangle {
+            corner: [x, y, z],
+            edges: [[ax, ay, az], [bx, by, bz]],
+        }));
+    }
+    if !s.numbers.len().is_multiple_of(3) {
+        return Err(PeripointError::new_err(format!(
+            "notches: a polygon takes 3 numbers per vertex, got {}",
+            s.numbers.len()
+        )));
+    }
+    let vertices: Vec<[f64; 3]> = s
+        .numbers
+        .chunks_exact(3)
+        .map(|v| [v[0], v[1], v[2]])
+        .collect();
+    Ok(Box::new(PlanarPolygon::new(&vertices).map_err(to_py)?))
 }
 
 /// A body load density on a node set.
@@ -499,7 +520,7 @@ impl SwitchingInput {
 }
 
 /// A body class of dimension `$d` over `Simulation<$d>`: `$surface` makes the crack surfaces
-/// of its notches from their numbers. The methods are the same in 2D and 3D; arrays of vectors
+/// of its notches and cuts. The methods are the same in 2D and 3D; arrays of vectors
 /// have shape (N, D).
 macro_rules! simulation_class {
     ($name:ident, $d:literal, $surface:path, $doc:literal) => {
@@ -946,19 +967,21 @@ impl $name {
 simulation_class!(
     Simulation2D,
     2,
-    segment_from,
+    surface_2d,
     "A 2D body (PD, FPM, or both coupled: then `fpm_nodes` lists the FPM nodes) with its explicit \
 time loop. `loads`, `constraints`, `pd`, `fpm` and `switching` are objects with the named fields \
 of `LoadInput`, `ConstraintInput`, `PdInput`, `FpmInput` and `SwitchingInput` (peripoint.model \
-builds them). Vector arrays have shape (N, 2)."
+builds them); notches and FPM cuts are `SurfaceInput`s of kind 'segment' (x0, y0, x1, y1). Vector \
+arrays have shape (N, 2)."
 );
 simulation_class!(
     Simulation3D,
     3,
-    rectangle_from,
+    surface_3d,
     "A 3D body (PD, FPM, or both coupled) with its explicit time loop, built from the same \
-objects as `Simulation2D`; notches and FPM cuts are planar rectangles (corner, edge a, edge b: 9 \
-numbers), FPM faces rows of 9 numbers (node, n_x, n_y, n_z, h_f, t_x, t_y, t_z, rise time), \
+objects as `Simulation2D`; notches and FPM cuts are of kind 'rectangle' (corner, edge a, edge b: 9 \
+numbers) or 'polygon' (x, y, z of each vertex), FPM faces rows of 9 numbers (node, n_x, n_y, n_z, \
+h_f, t_x, t_y, t_z, rise time), \
 `FpmInput.plane` is ignored, and switching is refused. Vector arrays have shape (N, 3)."
 );
 
