@@ -186,3 +186,16 @@ def test_a_bimaterial_bar_in_tension_has_the_uniform_stress_to_round_off():
             f"{grid.dim}D: max |sigma_xx / sigma - 1| = {np.abs(xx).max():.1e}, other components {others:.1e}"
         )
         assert np.abs(xx).max() < 1e-9 and others < 1e-9
+
+
+def test_the_frames_show_each_nodes_material(tmp_path):
+    """ParaView colours by the 'material' point field: each node's [[material]] entry."""
+    import meshio
+
+    raw = _strip("pd")
+    raw["time"] = {"steps": 2}
+    raw["output"] = {"frames": 1, "damage_png": False}
+    peripoint.run(validate(raw), tmp_path / "out")
+    frame = sorted((tmp_path / "out").glob("*.vtu"))[-1]
+    material = meshio.read(frame).point_data["material"]
+    assert np.bincount(material).tolist() == [3600, 3000]

@@ -144,7 +144,16 @@ class VtuSeries:
     instead, so that the file shows the values rather than infinities.
     """
 
-    def __init__(self, out_dir: Path, name: str, positions: np.ndarray, node_kind: np.ndarray):
+    def __init__(
+        self,
+        out_dir: Path,
+        name: str,
+        positions: np.ndarray,
+        node_kind: np.ndarray,
+        material: np.ndarray | None = None,
+    ):
+        """`material`: each node's [[material]] entry (0: the body's), a point field of every
+        frame of a body of several materials."""
         self.dir = Path(out_dir)
         self.name = name
         n = len(positions)
@@ -158,6 +167,7 @@ class VtuSeries:
         ]
         self.static_blocks = [b"".join(_block(a)) for *_, a in self.static]
         self.node_kind = np.asarray(node_kind, dtype=np.uint8)
+        self.material = None if material is None else np.asarray(material, dtype=np.uint8)
         self.frames: list[tuple[float, str]] = []
         self._pvd_at: float | None = None  # when the .pvd was last written, and with how many frames
         self._pvd_frames = 0
@@ -183,6 +193,8 @@ class VtuSeries:
             ("damage", np.asarray(damage, dtype=np.float32)),
             ("node_kind", self.node_kind),
         ]
+        if self.material is not None:
+            fields.append(("material", self.material))
         for name, a in (extra or {}).items():
             fields.append((name, np.ascontiguousarray(a, dtype=np.float64)))
         fname = f"{self.name}_{len(self.frames):04d}.vtu"

@@ -211,8 +211,10 @@ def _material_of(case) -> dict | None:
 
         case = load_case(case)
     if isinstance(case, dict):
-        return case.get("material", case)
-    return case["material"]
+        material = case.get("material", case)
+        # [[material]] entries: the first is the body's.
+        return material[0] if isinstance(material, list) and material else material
+    return case.material.model_dump()
 
 
 @dataclass

@@ -27,7 +27,7 @@ from . import checkpoint, crack, picture, provenance
 from .case import Case
 from .checkpoint import CheckpointError, RunInterrupted
 from .errors import CaseError, PeripointError
-from .model import build_engine
+from .model import build_engine, material_of_nodes
 from .output import (
     OutputError,
     VtuSeries,
@@ -194,6 +194,7 @@ def _common_summary(case: Case, engine, derived: dict) -> dict:
         "fpm_traction_solver",
         "boundary_faces",
         "spacing_m",
+        "material_nodes",
     )
     return {
         "case": case.name,
@@ -201,13 +202,19 @@ def _common_summary(case: Case, engine, derived: dict) -> dict:
         "analysis": case["run"]["kind"],
         "peripoint_version": provenance.version(),
         "case_file": str(case.source) if getattr(case, "source", None) else None,
-        "material": dict(case["material"]),
+        "material": case.material.model_dump(),  # the body's (the first [[material]])
+        **({"materials": case["material"]} if case.more_materials else {}),
         "nodes": engine.nodes,
         "bonds": engine.bonds,
         **{k: derived[k] for k in keys if k in derived},
         # The engine's share of setup_time_s, part by part (bonds, fpm_operator, stable_step, ...).
         "setup_phases_s": dict(engine.setup_seconds()),
     }
+
+
+def _materials_field(case, grid) -> np.ndarray | None:
+    """Each node's [[material]] entry for the frames of a body of several; None for one."""
+    return material_of_nodes(case, grid) if case.more_materials else None
 
 
 def solve_static(engine, dim: int) -> tuple[np.ndarray, float]:
@@ -249,7 +256,7 @@ def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
     o = case["output"]
     stress = engine.stresses()
     if o["vtu"]:
-        series = VtuSeries(out, case.name, grid.positions, engine.node_kind())
+        series = VtuSeries(out, case.name, grid.positions, engine.node_kind(), _materials_field(case, grid))
         series.write(0.0, u, np.zeros_like(u), engine.damage(), {"stress": stress})
     if o["damage_png"]:
         sp = math.sqrt(grid.spacing[0] * grid.spacing[1])
@@ -432,7 +439,13 @@ class _Dynamic:
             self.reference = checkpoint.Reference(engine, engine.state())
             self.checkpoint_time += _time.perf_counter() - t0  # what checkpointing costs
         if self.case["output"]["vtu"]:
-            self.series = VtuSeries(self.out, self.case.name, self.grid.positions, engine.node_kind())
+            self.series = VtuSeries(
+                self.out,
+                self.case.name,
+                self.grid.positions,
+                engine.node_kind(),
+                _materials_field(self.case, self.grid),
+            )
             self.series.frames = self.frames
         done = engine.step
         try:
