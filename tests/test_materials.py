@@ -199,3 +199,37 @@ def test_the_frames_show_each_nodes_material(tmp_path):
     frame = sorted((tmp_path / "out").glob("*.vtu"))[-1]
     material = meshio.read(frame).point_data["material"]
     assert np.bincount(material).tolist() == [3600, 3000]
+
+
+def test_switching_keeps_pd_zones_off_material_interfaces():
+    """Adaptive switching keeps the rule the builder checks: once the PD zone reaches a material
+    interface, no PD node bonds to an FPM node of another material. The pulse of the reflection
+    test against a material 2 a hundred times stiffer (R = 0.82), a threshold (chi = 0.01 of the
+    smallest critical stretch, 3.6e-6, a strain scan every 5 steps) that the pulse's strain
+    passes in material 1 (9e-5) and not in material 2 (2e-6, transmitted), the PD zone starting
+    130 mm behind the pulse. The front check of the bonds across the interface (their stretch is
+    mostly material 1's) takes most of material 2's nodes next to it along; the rule
+    (`Switching::take_partners_across_interfaces`) makes sure of the rest."""
+    from scipy.spatial import cKDTree
+
+    from peripoint.model import material_of_nodes
+
+    raw = _strip("coupled", pd_zone_end=0.05)
+    raw["material"][1]["E"] = 100 * E1
+    raw["switching"] = {"enabled": True, "chi": 0.01, "scan_every": 5}
+    case = validate(raw)
+    engine, grid, _ = peripoint.build_engine(case)
+    engine.run(round(4.5 * B / math.sqrt(E1 / RHO1) / engine.dt))
+    pd = engine.node_kind() == 0
+    material = material_of_nodes(case, grid)
+    assert (pd & (material == 0) & (grid.positions[:, 0] > X_I - 0.01)).sum() == 100, (
+        "PD reached the interface"
+    )
+    assert (pd & (material == 1)).sum() > 0, "the rule took PD across"
+    reach = 3.5e-3  # delta + dx / 2
+    fpm = np.nonzero(~pd)[0]
+    near = cKDTree(grid.positions[fpm]).query_ball_point(grid.positions[pd], reach)
+    mixed = sum(
+        int((material[fpm[partners]] != m).any()) for m, partners in zip(material[pd], near) if partners
+    )
+    assert mixed == 0

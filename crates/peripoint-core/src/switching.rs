@@ -426,6 +426,35 @@ impl Switching {
         }
     }
 
+    /// A PD node may not bond to an FPM node of another material (a PD zone that ends at a
+    /// material interface reflects waves as a stiffer interface would; the engine builder in
+    /// python/peripoint/model.py refuses such initial zones): each switching node takes its FPM
+    /// partners of other materials with it, and those theirs, until none is left.
+    fn take_partners_across_interfaces(
+        &mut self,
+        store: &BondStore,
+        new: &mut Vec<usize>,
+    ) -> Result<()> {
+        if store.laws.single() {
+            return Ok(());
+        }
+        let mut k = 0;
+        while k < new.len() {
+            let i = new[k];
+            k += 1;
+            let own = store.laws.material(i);
+            let across: Vec<usize> = store
+                .family(i)
+                .map(|(_, j, _)| j)
+                .filter(|&j| j < store.nodes && store.fpm_node[j] && store.laws.material(j) != own)
+                .collect();
+            for j in across {
+                self.add(store, j, false, new)?;
+            }
+        }
+        Ok(())
+    }
+
     fn add(&mut self, store: &BondStore, j: usize, late: bool, new: &mut Vec<usize>) -> Result<()> {
         if j >= store.nodes || !store.fpm_node[j] || self.mark[j] {
             return Ok(());
@@ -553,6 +582,7 @@ impl Switching {
         for &i in &new[before_buffer..] {
             store.prefetch_entries(i);
         }
+        self.take_partners_across_interfaces(store, &mut new)?;
         new.sort_unstable();
         for &i in &new {
             self.mark[i] = false;
