@@ -233,3 +233,14 @@ def test_switching_keeps_pd_zones_off_material_interfaces():
         int((material[fpm[partners]] != m).any()) for m, partners in zip(material[pd], near) if partners
     )
     assert mixed == 0
+
+
+def test_a_held_component_on_a_material_interface_is_refused():
+    """The interface layer's displacement follows from the continuity of the traction in every
+    component; a held component would leave the materials unconnected there, so it is one line
+    naming the constraint."""
+    raw = _strip("fpm")
+    raw["constraint"] = [{"x": [0.0, L], "component": "y", "displacement": 0.0}]
+    with pytest.raises(CaseError) as e:
+        peripoint.build_engine(validate(raw))
+    assert str(e.value).startswith("constraint: ") and "material interface" in str(e.value)
