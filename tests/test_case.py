@@ -10,7 +10,7 @@ import pytest
 
 import peripoint
 from conftest import EXAMPLES, ROOT
-from peripoint.case import ARRAYS, SECTIONS, Case, case_reference, load_case, validate
+from peripoint.case import ARRAYS, SECTIONS, Case, case_reference, load_case, reference_header, validate
 from peripoint.cli import main
 
 # (what is wrong, edit of the coarse example, words the message must contain)
@@ -444,7 +444,7 @@ def test_the_case_reference_is_written_from_the_schema(capsys):
         "docs/case-reference.md is stale: run peripoint case-reference > docs/case-reference.md"
     )
     for section, keys in {**SECTIONS, **ARRAYS}.items():
-        header = f"## [[{section}]]\n" if section in ARRAYS else f"## [{section}]\n"
+        header = f"## {reference_header(section)}\n"
         block = written.split(header, 1)[1].split("\n## ", 1)[0]
         for key, spec in keys.items():
             assert f"| `{key}` | {spec.written} |" in block and spec.help in block, f"{section}.{key}"

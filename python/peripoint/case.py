@@ -1694,6 +1694,14 @@ def _reference_rows(table: type[_Table]) -> list[str]:
     return rows
 
 
+def reference_header(section: str) -> str:
+    """How the reference heads a section of the case: [name], [[name]] for arrays of tables; the
+    further materials as the [[material]] entries after the first, as case files write them."""
+    if section == "more_materials":
+        return "[[material]], the entries after the first"
+    return f"[[{section}]]" if section in ARRAYS else f"[{section}]"
+
+
 def case_reference() -> str:
     """docs/case-reference.md: every section and key of the schema, as Markdown."""
     lines = [
@@ -1709,7 +1717,7 @@ def case_reference() -> str:
     ]
     for name, info in Case.model_fields.items():
         table = _table_of(info)
-        header = f"[[{name}]]" if name in ARRAYS else f"[{name}]"
+        header = reference_header(name)
         need = " Required." if info.is_required() else ""
         intro = f"{info.description[0].upper()}{info.description[1:]}.{need}"
         lines += ["", f"## {header}", "", intro, ""]
