@@ -138,6 +138,7 @@ def test_one_material_in_two_entries_is_the_body_of_one_bit_for_bit():
         (lambda m: m[1].update(model="bilinear"), "material[1].model"),
         (lambda m: m[1].update(nu=0.25), "material[1].nu"),
         (lambda m: m[1].update(plane="strain"), "plane"),
+        (lambda m: (m[1].pop("x"), m[1].update(group="insert")), "material[1].group"),
     ],
 )
 def test_bad_materials_are_one_line_naming_the_key(change, names):
@@ -244,3 +245,22 @@ def test_a_held_component_on_a_material_interface_is_refused():
     with pytest.raises(CaseError) as e:
         peripoint.build_engine(validate(raw))
     assert str(e.value).startswith("constraint: ") and "material interface" in str(e.value)
+
+
+def test_a_material_on_a_mesh_group_takes_its_cells():
+    """On a mesh body a [[material]] names a physical group: its cells' nodes are of it."""
+    from pathlib import Path
+
+    mesh = Path(__file__).parent / "data" / "bar_quad.msh"
+    raw = {
+        "model": {"kind": "pd"},
+        "geometry": {"mesh": str(mesh), "thickness": 1e-3},
+        "discretization": {"horizon": 1.5e-3},
+        "material": [
+            {"E": E1, "density": RHO1, "G0": 200.0},
+            {"name": "bar", "E": E2, "density": RHO2, "G0": 200.0, "group": "bar"},
+        ],
+        "time": {"steps": 1},
+    }
+    _, grid, derived = peripoint.build_engine(validate(raw))
+    assert derived["material_nodes"] == {"material 0": 0, "bar": grid.nodes}

@@ -1349,6 +1349,21 @@ class Case(_Table):
                         meshes.boundary_measure(mesh, entry.group)
                     except meshes.MeshError as e:
                         raise _refuse(str(e), table, k, "group") from None
+        for k, entry in enumerate(self.more_materials, start=1):
+            if entry.group is None:
+                continue
+            if mesh is None:
+                raise _refuse(
+                    "physical groups name parts of a mesh body (geometry.mesh); give a box x, y",
+                    "material",
+                    k,
+                    "group",
+                )
+            if entry.group not in mesh.names:
+                shown = ", ".join(repr(n) for n in mesh.names) or "none (name them in gmsh: Physical ...)"
+                raise _refuse(
+                    f"no physical group {entry.group!r} in the mesh; it has {shown}", "material", k, "group"
+                )
         return self
 
     @model_validator(mode="after")
