@@ -470,3 +470,32 @@ def test_an_l_shaped_plate_in_tension_is_solved_exactly(tmp_path):
     print(f"max |u - exact| / max |exact| = {np.abs(u - exact).max() / np.abs(exact).max():.1e}")
     assert np.abs(u - exact).max() < 1e-9 * np.abs(exact).max()
     assert summary["max_displacement_m"] == pytest.approx(np.abs(exact).max(), rel=1e-9)
+
+
+def test_boundary_nodes_held_in_one_component_keep_their_traction_condition_in_the_other():
+    """A strip held at u_y = 0 on every node (uniaxial strain) and at u_x = 0 on its left edge,
+    pulled by t = 1 MPa on its right edge, damped to rest: every boundary node is held in a
+    component, so each is massless in its free one, which follows its traction condition (the
+    load enters through them). The static state is sigma_xx = t and, with eps_yy = 0 in plane
+    stress, sigma_yy = nu t, uniform: both to 1e-6. Boundary nodes that integrated their free
+    component from a dynamic row instead never took the load in and diverged."""
+    raw = {
+        "model": {"kind": "fpm"},
+        "geometry": {"x": [0.0, 0.04], "y": [0.0, 0.01], "thickness": 1e-3},
+        "discretization": {"spacing": 1e-3},
+        "material": {"E": 72e9, "density": 2440.0, "nu": 0.25},
+        "constraint": [
+            {"x": [0.0, 0.04], "component": "y", "displacement": 0.0},
+            {"edge": "left", "component": "x", "displacement": 0.0},
+        ],
+        "traction": [{"edge": "right", "value": [1e6, 0.0]}],
+        "time": {"end": 300e-6, "damping": 1e5},
+    }
+    engine, _, derived = peripoint.build_engine(validate(raw))
+    engine.run(derived["steps"])
+    s = engine.stresses()
+    print(
+        f"max |sigma_xx / t - 1| {np.abs(s[:, 0] / 1e6 - 1).max():.1e}, |sigma_yy / (nu t) - 1| {np.abs(s[:, 1] / 0.25e6 - 1).max():.1e}"
+    )
+    assert np.abs(s[:, 0] / 1e6 - 1).max() < 1e-6
+    assert np.abs(s[:, 1] / 0.25e6 - 1).max() < 1e-6

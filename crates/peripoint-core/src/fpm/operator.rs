@@ -808,9 +808,11 @@ impl<const D: usize> FpmOperator<D> {
                 .collect();
                 let g = &rows.grad[clouds.offsets[k]..clouds.offsets[k + 1]];
                 let free: Vec<usize> = (0..D).filter(|&c| !fixed[s as usize][c]).collect();
-                // A partly fixed boundary node keeps its dynamic row for its fixed components'
-                // bookkeeping; the integrator never uses it (a = 0 there).
-                if free.len() == D {
+                // A boundary node with a free component is massless: its free components
+                // follow from their traction conditions, its held ones from the constraint (and
+                // the velocities of both from the displacements they get, `MasslessMotion`). One
+                // held in every component has no condition and keeps its (unused) row.
+                if !free.is_empty() {
                     massless_star.push(k as u32);
                 }
                 // Component c of the traction condition comes from the face whose normal is
