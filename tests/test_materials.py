@@ -70,11 +70,12 @@ def _strip(kind: str, pd_zone_end: float = X_I + B) -> dict:
     return raw
 
 
-def _reflection(raw: dict) -> tuple[float, float]:
-    """R from the reflected and from the transmitted pulse (module doc)."""
+def _reflection(raw: dict, modulus: float = 1.0) -> tuple[float, float]:
+    """R from the reflected and from the transmitted pulse (module doc); the waves run at
+    sqrt(modulus E / rho)."""
     engine, grid, derived = peripoint.build_engine(validate(raw))
     assert derived["material_nodes"] == {"material 0": 3600, "stiff": 3000}
-    c1 = math.sqrt(E1 / RHO1)
+    c1 = math.sqrt(modulus * E1 / RHO1)
     r = math.sqrt((E2 / RHO2) / (E1 / RHO1))
     t_end = 4.5 * B / c1
     engine.run(round(t_end / engine.dt))
@@ -236,15 +237,17 @@ def test_switching_keeps_pd_zones_off_material_interfaces():
     assert mixed == 0
 
 
-def test_a_held_component_on_a_material_interface_is_refused():
-    """The interface layer's displacement follows from the continuity of the traction in every
-    component; a held component would leave the materials unconnected there, so it is one line
-    naming the constraint."""
+def test_the_interface_holds_in_uniaxial_strain():
+    """FPM, every node held at u_y = 0 (uniaxial strain: waves at sqrt(M / rho), M = E / (1 -
+    nu^2) in plane stress, the same multiple of E in both materials): the interface layer's
+    nodes, held in y, follow the continuity of the traction in x, and R is the impedances'
+    within 5 %."""
     raw = _strip("fpm")
     raw["constraint"] = [{"x": [0.0, L], "component": "y", "displacement": 0.0}]
-    with pytest.raises(CaseError) as e:
-        peripoint.build_engine(validate(raw))
-    assert str(e.value).startswith("constraint: ") and "material interface" in str(e.value)
+    from_reflection, from_transmission = _reflection(raw, modulus=9 / 8)
+    print(f"R {from_reflection:.4f}, {from_transmission:.4f}; impedances {R_EXPECTED:.4f}")
+    assert abs(from_reflection / R_EXPECTED - 1) < 0.05
+    assert abs(from_transmission / R_EXPECTED - 1) < 0.05
 
 
 def test_a_material_on_a_mesh_group_takes_its_cells():

@@ -679,17 +679,6 @@ impl<const D: usize> FpmOperator<D> {
         if let Some(f) = &interface {
             let (fit_clouds, fit_rows) = f.fits_across(cloud, cloud_size, params, spacing, cuts)?;
             for (l, &(i, normal, other)) in f.layer.iter().enumerate() {
-                if fixed[i as usize].contains(&true) {
-                    return Err(PeriError::input(
-                        "constraint",
-                        format!(
-                            "the node {i} at {} m on a material interface has a held component; \
-                             the interface's traction condition needs every component free: hold \
-                             nodes off the interface",
-                            super::clouds::position(cloud.point(i as usize))
-                        ),
-                    ));
-                }
                 let r = fit_clouds.offsets[l]..fit_clouds.offsets[l + 1];
                 across.push(Across {
                     star: row_of[i as usize],
