@@ -267,3 +267,12 @@ def test_a_material_on_a_mesh_group_takes_its_cells():
     }
     _, grid, derived = peripoint.build_engine(validate(raw))
     assert derived["material_nodes"] == {"material 0": 0, "bar": grid.nodes}
+
+
+def test_fic_boundary_rows_with_material_interfaces_are_refused():
+    """The interface layer's condition is collocated; FIC boundary rows have none."""
+    raw = _strip("fpm")
+    raw["fpm"] = {"boundary": "fic"}
+    with pytest.raises(CaseError) as e:
+        peripoint.build_engine(validate(raw))
+    assert str(e.value).startswith("fpm.boundary: ")

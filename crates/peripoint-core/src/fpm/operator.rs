@@ -666,6 +666,13 @@ impl<const D: usize> FpmOperator<D> {
         // continuity of the traction (`interface`), each against a zero-traction face of its
         // own (after the given faces; no control volume is halved for it).
         let interface = Interface::find(cloud, stars, elastic, spacing);
+        if interface.is_some() && mode == BoundaryMode::Fic {
+            // The layer's condition is a collocated one; FIC rows have none to hold it.
+            return Err(PeriError::input(
+                "fpm.boundary",
+                "material interfaces need the collocated traction conditions; set boundary = 'collocation'",
+            ));
+        }
         let admits = interface
             .as_ref()
             .map(|f| move |i: usize, j: usize| f.admits(i, j));
