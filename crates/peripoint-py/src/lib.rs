@@ -1040,7 +1040,7 @@ simulation_class!(
 objects as `Simulation2D`; notches and FPM cuts are of kind 'rectangle' (corner, edge a, edge b: 9 \
 numbers) or 'polygon' (x, y, z of each vertex), FPM faces rows of 9 numbers (node, n_x, n_y, n_z, \
 h_f, t_x, t_y, t_z, rise time), \
-`FpmInput.plane` is ignored, and switching is refused. Vector arrays have shape (N, 3)."
+`FpmInput.plane` is ignored. Vector arrays have shape (N, 3)."
 );
 
 #[pymodule]
