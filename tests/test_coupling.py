@@ -123,6 +123,51 @@ def test_a_plate_with_a_hole_and_a_pd_zone_around_it_has_no_ghost_forces():
         assert f[fpm_rows].max() < 1e-10, (fname, "FPM", f[fpm_rows].max())
 
 
+def test_a_coupled_plate_with_fpm_nodes_on_its_hole_has_no_ghost_forces():
+    """The ghost-force test with the curved boundary on the FPM side: the plate with the hole
+    off the grid lines (r = 5.3 mm on the 1 mm grid), its edge carrying FPM boundary nodes on
+    the circle (`model._fit_fpm_boundaries`), PD in a strip along the left edge. Translation
+    and affine fields give no force, to 1e-10 of the force density of the strain, at every PD
+    node whose family is whole and at every FPM row (the rows next to the hole hold its
+    boundary nodes in their clouds); the rows are exact for a quadratic field too."""
+    raw = tomllib.loads(PLATE)
+    raw["geometry"]["cut"] = [{"centre": [0.03, 0.02], "radius": 0.0053}]
+    raw["pd_zone"] = [{"x": [0.0, 0.015]}]
+    raw["run"] = {"kind": "static"}
+    del raw["time"]
+    case = validate(raw)
+    engine, grid, d = peripoint.build_engine(case)
+    p = grid.positions
+    kind = engine.node_kind()
+    delta, h = d["horizon_m"], 1e-3
+    assert len(grid.fitted) == 32 and (kind[-32:] == 1).all()
+    faces, _ = peripoint.model.boundary_faces(grid, [])
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    edge_dist = np.minimum(p - lo, hi - p).min(axis=1)
+    complete_pd = (kind == 0) & (edge_dist > delta + 0.5 * h)
+    fpm_rows = (kind == 1) & ~np.isin(np.arange(len(p)), faces[:, 0].astype(int))
+    near_hole = fpm_rows & (np.hypot(*(p - [0.03, 0.02]).T) < 0.0053 + 2 * h)
+    near_pd = np.array([(kind[np.linalg.norm(p - q, axis=1) < delta] == 0).any() for q in p])
+    assert complete_pd.sum() > 50 and near_hole.sum() > 40 and (fpm_rows & near_pd).sum() > 30
+    eps = 1e-4
+    scale = 65e9 * eps / h
+    fields = {
+        "translation": np.tile([3e-5, -2e-5], (len(p), 1)),
+        "affine": p @ np.array([[eps, 0.4 * eps], [0.4 * eps, -0.3 * eps]]).T,
+    }
+    for fname, u in fields.items():
+        f = np.linalg.norm(engine.internal_force(u), axis=1) / scale
+        assert f[complete_pd].max() < 1e-10, (fname, "PD", f[complete_pd].max())
+        assert f[fpm_rows].max() < 1e-10, (fname, "FPM", f[fpm_rows].max())
+    a = 1e-3
+    u = np.column_stack([a * p[:, 0] ** 2, a * p[:, 0] * p[:, 1]])
+    nu, E = case.material.nu, 65e9
+    c11, c12, c66 = E / (1 - nu**2), nu * E / (1 - nu**2), E / (2 * (1 + nu))
+    exact = np.array([c11 * 2 * a + (c12 + c66) * a, 0.0])
+    f = engine.internal_force(u)
+    assert np.abs(f[fpm_rows] - exact).max() < 1e-9 * np.abs(exact).max()
+
+
 def test_seed_static_ghost_force_test():
     """The seed's static test with an affine field: u = u0 + F x (stretch, shear and rotation
     parts) held on the three outer node rows of every edge of a plate with a PD strip, solved

@@ -353,11 +353,6 @@ HOSTILE_SHAPES = {
         r"^peripoint: error: fpm: the cloud of FPM node \d+ at \(\S+, 0\.0+e0\) m is ill-conditioned .*"
         r"refine discretization\.spacing, or use more nodes \(fpm\.cloud_size\)",
     ),
-    "FPM faces on a circle": (
-        {"centre": [0.0, 0.0], "radius": 0.01},
-        r"^peripoint: error: model\.kind: FPM node \d+ at \(\S+, \S+\) m lies on a curved or slanted "
-        r"boundary .*cover that boundary with a \[\[pd_zone\]\]",
-    ),
 }
 
 

@@ -330,7 +330,7 @@ def test_3d_boundary_faces_are_the_box_faces_and_the_notch_rectangle():
     case = _box(discretization={"nodes": [6, 5, 4], "horizon": 1.5e-3})
     g = Grid(case)
     faces, labels = boundary_faces(g, [])
-    assert faces.shape == (2 * (5 * 4 + 6 * 4 + 6 * 5), 9)
+    assert faces.shape == (2 * (5 * 4 + 6 * 4 + 6 * 5), 10)
     nodes, counts = np.unique(faces[:, 0].astype(int), return_counts=True)
     p = g.positions[nodes]
     on = sum((np.isclose(p[:, a], p[:, a].min()) | np.isclose(p[:, a], p[:, a].max())) for a in range(3))

@@ -5,6 +5,7 @@ cracks where Kirsch puts the largest hoop stress."""
 import copy
 import itertools
 import math
+import pathlib
 
 import numpy as np
 import pytest
@@ -335,3 +336,109 @@ def test_a_slanted_edge_has_its_normal_and_a_convex_corner_two_faces():
     for corner in ([0.02, 0.01], [0.0, 0.0]):
         k = int(np.argmin(np.hypot(*(p - corner).T)))
         assert np.allclose(p[k], corner) and (faces[:, 0] == k).sum() == 2
+
+
+# --- FPM boundary nodes on curved and slanted sides (model._fit_fpm_boundaries) ---------------
+def test_fpm_boundary_nodes_lie_on_a_hole_a_spacing_apart_and_keep_the_volume():
+    """An FPM plate with a hole off the grid's lines: the hole's boundary nodes lie on the
+    circle (to the 7.5e-5 r of the polygon standing for it), 2 pi r / h of them rounded to a
+    multiple of 4, their normals radial into the hole (to 1e-4 rad between the polygon's vertex
+    normals); no grid node lies nearer the circle than half a spacing; the volume is that of the
+    clipped grid (what the dropped nodes held goes to the new ones); the plate's edges keep
+    their grid rows and axis normals; the interior rows are exact for a quadratic field."""
+    c, r, h = np.array([0.0101, 0.0049]), 0.0031, 5e-4
+    geometry = {"x": [0.0, 0.02], "y": [0.0, 0.01], "cut": [{"centre": c.tolist(), "radius": r}]}
+    raw = copy.deepcopy(FPM_PLATE)
+    raw["geometry"] = geometry
+    raw["discretization"]["centring"] = "vertex"
+    raw["run"], raw.pop("time")["steps"] = {"kind": "static"}, None
+    case = validate(raw)
+    grid = model.body_of(case)
+    clipped = model.Grid(case)
+    m = len(grid.fitted)
+    assert m == 4 * round(2 * math.pi * r / h / 4) == 40
+    ring = grid.positions[-m:] - c
+    radius = np.hypot(ring[:, 0], ring[:, 1])
+    assert np.abs(radius / r - 1).max() < 7.6e-5
+    radial = -ring / radius[:, None]
+    assert np.abs(np.einsum("ij,ij->i", grid.fitted.normals, radial) - 1).max() < 1e-8
+    inner = np.hypot(*(grid.positions[:-m] - c).T) - r
+    assert inner.min() >= 0.5 * h * (1 - 1e-3) and grid.nodes - m < clipped.nodes
+    assert math.isclose(grid.volumes.sum(), clipped.volumes.sum(), rel_tol=1e-12)
+    faces, labels = model.boundary_faces(grid, [])
+    hole = np.array([lb == "boundary" for lb in labels])
+    assert np.array_equal(np.sort(faces[hole, 0].astype(int)), np.arange(grid.nodes - m, grid.nodes))
+    assert (faces[hole, 7] == 1).all() and (faces[~hole, 7] == 0).all()
+    assert np.abs(np.abs(faces[~hole, 1:3]).max(axis=1) - 1).max() == 0  # the edges' axis normals
+    engine, _, _ = model.build_engine(case, grid)
+    p = grid.positions
+    a = 1e-3
+    u = np.column_stack([a * p[:, 0] ** 2, a * p[:, 0] * p[:, 1]])
+    nu, E = case.material.nu, case.material.E
+    c11, c12, c66 = E / (1 - nu**2), nu * E / (1 - nu**2), E / (2 * (1 + nu))
+    exact = np.array([c11 * 2 * a + (c12 + c66) * a, 0.0])
+    rows = ~np.isin(np.arange(grid.nodes), faces[:, 0].astype(int))
+    near = rows & (np.hypot(*(p - c).T) < r + 3 * h)
+    assert near.sum() > 60  # rows whose clouds hold the hole's boundary nodes
+    f = engine.internal_force(u)
+    assert np.abs(f[rows] - exact).max() < 1e-9 * np.abs(exact).max()
+
+
+def test_the_lame_ring_converges_with_fpm_nodes_on_both_circles():
+    """A ring a = 10 mm <= r <= b = 20 mm under internal pressure (Lamé; the bore a concave
+    boundary, the rim a convex one; `verification.lame_annulus`): the relative L2 error of the
+    displacement falls from 0.77 % at 10 spacings per bore radius to 0.065 % at 40 (order 1.8),
+    the hoop stress at the bore from 8.7 % to 0.8 %. The bounds are twice those. The bore's
+    boundary nodes keep out of each other's clouds (`Face::fitted`): with them in each other's
+    clouds (the chord between two runs through the bore) the errors are 29 %, 2.9 % and 1.2 %
+    (hoop 55 %, 9 %, 4.7 %); the clipped grid's staircase of boundary nodes does not converge."""
+    from peripoint import verification
+
+    runs = [verification.lame_annulus(n) for n in (10, 20, 40)]
+    for run, bound, hoop in zip(runs, (0.016, 0.0063, 0.0013), (0.18, 0.055, 0.016)):
+        assert run["residual"] < 1e-10
+        assert run["error_l2"] < bound, run
+        assert run["hoop_error"] < hoop, run
+    order = math.log(runs[0]["error_l2"] / runs[2]["error_l2"]) / math.log(4)
+    assert order > 1.5, order
+
+
+HOLE_EXAMPLE = pathlib.Path(__file__).parent.parent / "examples" / "plate_with_hole_static.toml"
+
+
+def test_the_hoop_stress_at_a_hole_converges_to_howlands():
+    """examples/plate_with_hole_static.toml (d/W = 0.1) at 5 and 10 spacings per hole radius:
+    the peak hoop stress over the remote stress, 2.57 and 2.84 against Howland's 3.03, the
+    error falling by 2.5 times (order 1.3; 2.97 at 20 spacings, the example's, order 1.6; the
+    slow test). Bounds: within 7 % at 10 spacings, the error at least halved. The clipped grid
+    with its staircase of boundary nodes gave 0.49 and 5.1 (not converging); the least hoop
+    stress, at the top and bottom of the hole, tends to Kirsch's -1."""
+    from peripoint import verification
+
+    coarse, fine = (verification.plate_with_hole(HOLE_EXAMPLE, n) for n in (5, 10))
+    assert fine["hole_nodes"] == 64
+    assert coarse["factor"] < fine["factor"] < 3.03
+    assert abs(fine["error"]) < 0.07 and abs(fine["error"]) < 0.5 * abs(coarse["error"]), (coarse, fine)
+    assert -1.0 < fine["least_hoop_over_remote"] < -0.9
+
+
+@pytest.mark.slow
+def test_the_hoop_stress_at_a_hole_is_howlands_within_3_percent():
+    """The example as it is (20 spacings per radius, 320,012 nodes): within 3 % of Howland's
+    3.03 (1.9 % low)."""
+    from peripoint import verification
+
+    run = verification.plate_with_hole(HOLE_EXAMPLE, 20)
+    assert abs(run["error"]) < 0.03, run
+
+
+def test_dynamic_fpm_on_a_curved_boundary_is_refused_naming_run_kind():
+    """Explicit FPM dynamics on boundary nodes placed on a curved side grows (the condensed
+    operator's complex eigenvalues): one line naming run.kind and the two ways out."""
+    raw = copy.deepcopy(FPM_PLATE)
+    raw["geometry"]["cut"] = [{"centre": [0.01, 0.005], "radius": 0.002}]
+    with pytest.raises(
+        CaseError,
+        match=r"^run\.kind: FPM nodes lie on a curved or slanted boundary .*run\.kind = 'static'.*\[\[pd_zone\]\]",
+    ):
+        model.build_engine(validate(raw))

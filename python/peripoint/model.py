@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -94,7 +94,7 @@ class FpmInput:
     beta: float
     spacing: float  # scaling length of the local coordinates [m]
     cuts: list[SurfaceInput]  # surfaces clouds may not reach across, as the PD notches
-    faces: np.ndarray  # (K, 7): node, n_x, n_y, h_f, t_x, t_y, ramp rise time (0: a step)
+    faces: np.ndarray  # (K, 8): node, n_x, n_y, h_f, t_x, t_y, ramp rise time (0: a step), fitted (0/1)
     boundary: str  # 'collocation' | 'fic'
 
 
@@ -163,6 +163,7 @@ class Body:
     counts: tuple
     regular = True
     body = None  # a 2D grid's shape (shapely), None for a box or a mesh
+    fitted = None  # boundary nodes on a 2D shape's curved sides (`FittedBoundary`), the last nodes
 
     @property
     def mean_spacing(self) -> float:
@@ -258,6 +259,7 @@ class Grid(Body):
             )
         # The body's shape (None: the whole box) and which nodes of the box's grid it keeps.
         self.body, self.kept = g.body, np.arange(len(pos))
+        self.fitted = FittedBoundary()
         if g.body is not None:
             # In 3D the shape is extruded: each node keeps its cell's share of the shape's area
             # times the cell's own depth (its volume over dx dy).
@@ -374,8 +376,70 @@ class MeshBody(Body):
 
 
 def body_of(case: Case) -> Body:
-    """The nodes of the case's body: its mesh's cells, or the grid."""
-    return MeshBody(case) if case.geometry.mesh_body is not None else Grid(case)
+    """The nodes of the case's body: its mesh's cells, or the grid (with boundary nodes on the
+    curved and slanted sides that FPM nodes reach, `_fit_fpm_boundaries`)."""
+    if case.geometry.mesh_body is not None:
+        return MeshBody(case)
+    grid = Grid(case)
+    _fit_fpm_boundaries(case, grid)
+    return grid
+
+
+@dataclass(frozen=True)
+class FittedBoundary:
+    """Boundary nodes placed on a 2D body's curved and slanted sides (the grid's last nodes):
+    their outward normals and the ids of the sides they lie on (`shapes._boundary_segments`)."""
+
+    normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    sides: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+
+    def __len__(self) -> int:
+        return len(self.normals)
+
+
+def _fit_fpm_boundaries(case: Case, grid: Grid):
+    """Put FPM boundary nodes on the body's curved and slanted sides (shapes.FITTED_GAP): on a
+    2D grid clipped to a shape, every such side that an FPM node lies within a spacing of gets
+    nodes on it a spacing apart (`shapes.nodes_on_sides`), appended after the grid's nodes, and
+    loses the grid nodes nearer to it than FITTED_GAP spacings; their volume is shared equally
+    among the side's new nodes, so the body's volume stays that of the clipped grid. Sides
+    along the axes keep their grid rows, and so does a side that only PD nodes reach (PD takes
+    any node set; a PD-only body is never refitted)."""
+    if grid.dim != 2 or grid.body is None or case.model.kind == "pd":
+        return
+    import shapely
+
+    sides = shapes.off_axis_sides(grid.body)
+    h = grid.mean_spacing
+    points = shapely.points(grid.positions)
+    if sides.size and case.model.kind == "coupled":
+        fpm = ~pd_mask(case, grid)
+        sides = np.array(
+            [
+                s
+                for s in sides
+                if (shapely.distance(shapes.side_lines(grid.body, [s]), points[fpm]) < h).any()
+            ],
+            dtype=int,
+        )
+    if not sides.size:
+        return
+    ring, normals, side_of = shapes.nodes_on_sides(grid.body, sides, h)
+    depth = np.full(grid.nodes, np.inf)
+    nearest = np.zeros(grid.nodes, dtype=int)
+    for s in sides:
+        d = shapely.distance(shapes.side_lines(grid.body, [s]), points)
+        closer = d < depth
+        depth[closer], nearest[closer] = d[closer], s
+    drop = depth < shapes.FITTED_GAP * h
+    share = np.zeros(len(ring))
+    for s in sides:
+        on = side_of == s
+        share[on] = grid.volumes[drop & (nearest == s)].sum() / on.sum()
+    grid.positions = np.ascontiguousarray(np.r_[grid.positions[~drop], ring])
+    grid.volumes = np.r_[grid.volumes[~drop], share]
+    grid.kept = grid.kept[~drop]
+    grid.fitted = FittedBoundary(normals, sides)
 
 
 def material_constants(case: Case, horizon: float, material=None) -> tuple[float, float]:
@@ -460,8 +524,8 @@ def traction_nodes(grid: Grid, key: str, t: Traction, faces=None, labels=None) -
 def boundary_faces(
     grid: Grid, notches: list, notch_z: list | None = None, polygons: list | None = None
 ) -> tuple[np.ndarray, list[str]]:
-    """FPM traction faces as rows (node, n (D components), h_f, t (D components), rise time)
-    with t = 0, and the edge (or face) each belongs to: on a box, every node of the outermost
+    """FPM traction faces as rows (node, n (D components), h_f, t (D components), rise time,
+    fitted: 1 on a fitted side, `Grid.fitted`) with t = 0, and the edge (or face) each belongs to: on a box, every node of the outermost
     rows of each edge (corners get two faces; in 3D edges two and corners three); on a 2D body
     of another shape, the nodes along its boundary with the normals of its geometry
     (`_shape_faces`); and the nodes next to each notch face, with the normal pointing out of the
@@ -475,7 +539,7 @@ def boundary_faces(
     p = grid.positions
 
     def face(i, normal, h):
-        rows.append((i, *normal, h, *[0.0] * dim, 0.0))
+        rows.append((i, *normal, h, *[0.0] * dim, 0.0, 0.0))
         labels.append("notch")
 
     for k, seg in enumerate(notches):
@@ -497,7 +561,7 @@ def boundary_faces(
         near = (np.abs(side) < h) & polygon.covers(p)
         for i in np.nonzero(near)[0]:
             face(i, polygon.normal if side[i] < 0 else -polygon.normal, h)
-    return np.array(rows, dtype=float).reshape(-1, 2 * dim + 3), labels
+    return np.array(rows, dtype=float).reshape(-1, 2 * dim + 4), labels
 
 
 def face_spacing(grid: Grid, normal) -> float:
@@ -508,35 +572,6 @@ def face_spacing(grid: Grid, normal) -> float:
     return float(sum(abs(n) * h for n, h in zip(normal, grid.spacing)))
 
 
-# FPM traction conditions are collocated at nodes. On a boundary along the grid's axes those
-# nodes form straight rows, as on a box; on a curved or slanted boundary they lie up to a
-# spacing inside it in an irregular staircase, and the collocated system is unstable there: on a
-# plate with a circular hole (d/W = 0.1, 4 to 16 spacings per hole radius, faces and normals
-# from the geometry, `_shape_faces`) the peak hoop stress came out between -22 and +5 times the
-# load from one spacing to the next, with the condition taken at the node or carried to the
-# boundary point by the fit's Taylor expansion alike, and the FIC rows 6 to 15 % above Howland's
-# factor without converging. So an FPM face must have a normal along an axis (1e-9).
-AXIS_NORMAL_TOL = 1e-9
-
-
-def _faces_along_the_axes(case: Case, grid: Grid, faces: np.ndarray):
-    """Refuse FPM faces on a curved or slanted boundary (AXIS_NORMAL_TOL), naming the first."""
-    if grid.body is None or not len(faces):
-        return
-    n = np.abs(faces[:, 1:3])
-    off = np.nonzero(np.abs(n.max(axis=1) - 1.0) > AXIS_NORMAL_TOL)[0]
-    if off.size:
-        i = int(faces[off[0], 0])
-        at = ", ".join(f"{v:.4g}" for v in grid.positions[i])
-        nrm = ", ".join(f"{v:.3f}" for v in faces[off[0], 1:3])
-        key = "pd_zone" if case.model.kind == "coupled" else "model.kind"
-        raise CaseError(
-            f"{key}: FPM node {i} at ({at}) m lies on a curved or slanted boundary (outward normal "
-            f"({nrm})), where FPM traction conditions are not stable yet; cover that boundary with a "
-            "[[pd_zone]] (model.kind = 'coupled'), or use kind = 'pd'"
-        )
-
-
 def _box_faces(grid: Grid) -> tuple[list, list[str]]:
     """The faces of a box: the outermost rows of each edge (face in 3D), normal along its axis."""
     dim = grid.dim
@@ -545,18 +580,26 @@ def _box_faces(grid: Grid) -> tuple[list, list[str]]:
         axis, side = EDGE_AXIS[edge]
         normal = [float(side) if d == axis else 0.0 for d in range(dim)]
         for i in grid.edge_rows(edge, 1):
-            rows.append((i, *normal, grid.spacing[axis], *[0.0] * dim, 0.0))
+            rows.append((i, *normal, grid.spacing[axis], *[0.0] * dim, 0.0, 0.0))
             labels.append(edge)
     return rows, labels
 
 
 def _shape_faces(grid: Grid) -> tuple[list, list[str]]:
     """The faces of a 2D body of any shape (`shapes.boundary_faces`: the nodes along the
-    boundary and the normals of its geometry). A face on an edge of the bounding box, with that
-    edge's normal, is named after it, so that a traction on an edge (edge = 'top') loads it as on
-    a rectangle; the others are 'boundary'. In the order of a box's faces (edge by edge, nodes
-    ascending), the others after: a rectangle traced as a polygon gives the box's faces."""
-    nodes, normals = shapes.boundary_faces(grid.body, grid.positions, grid.kept, grid.counts, grid.spacing)
+    boundary and the normals of its geometry; on curved and slanted sides the boundary nodes on
+    them, `Grid.fitted`). A face on an edge of the bounding box, with that edge's normal, is
+    named after it, so that a traction on an edge (edge = 'top') loads it as on a rectangle; the
+    others are 'boundary'. In the order of a box's faces (edge by edge, nodes ascending), the
+    others after: a rectangle traced as a polygon gives the box's faces."""
+    fitted = grid.fitted
+    first = grid.nodes - len(fitted)  # the boundary nodes on fitted sides come last
+    nodes, normals, side = shapes.boundary_faces(
+        grid.body, grid.positions[:first], grid.kept, grid.counts, grid.spacing
+    )
+    grid_rows = ~np.isin(side, fitted.sides)  # a fitted side's grid rows are no boundary
+    nodes = np.r_[nodes[grid_rows], np.arange(first, grid.nodes)]
+    normals = np.r_[normals[grid_rows], fitted.normals]
     label = np.full(len(nodes), len(grid.edges))
     for k, edge in enumerate(grid.edges):
         axis, side = EDGE_AXIS[edge]
@@ -564,7 +607,11 @@ def _shape_faces(grid: Grid) -> tuple[list, list[str]]:
         label[on & (label == len(grid.edges))] = k
     order = np.lexsort((nodes, label))
     names = [*grid.edges, "boundary"]
-    rows = [(nodes[k], *normals[k], face_spacing(grid, normals[k]), 0.0, 0.0, 0.0) for k in order]
+    fitted_face = nodes >= first
+    rows = [
+        (nodes[k], *normals[k], face_spacing(grid, normals[k]), 0.0, 0.0, 0.0, float(fitted_face[k]))
+        for k in order
+    ]
     return rows, [names[label[k]] for k in order]
 
 
@@ -628,6 +675,7 @@ def build_engine(case: Case, grid: Grid | None = None):
     kind = case.model.kind
     pd_nodes = pd_mask(case, grid)
     has_pd, has_fpm = kind in ("pd", "coupled"), kind in ("fpm", "coupled")
+    _fitted_boundaries_are_static(case, grid)
     spacing = grid.mean_spacing
     _check_body_size(case, grid, has_pd, has_fpm)
     notches = _notch_segments(case, grid, spacing)
@@ -640,7 +688,6 @@ def build_engine(case: Case, grid: Grid | None = None):
         faces, labels = boundary_faces(grid, notches, _segment_z(case) if grid.dim == 3 else None, polygons)
         keep = ~pd_nodes[faces[:, 0].astype(int)]
         faces, labels = faces[keep], [lb for lb, k in zip(labels, keep) if k]
-        _faces_along_the_axes(case, grid, faces)
     loads = _tractions(case, grid, pd_nodes, faces, labels) + [
         LoadInput(
             grid.select(f"body_force[{k}]", bf).astype(np.uint32),
@@ -739,6 +786,23 @@ def build_engine(case: Case, grid: Grid | None = None):
         cond, node = engine.fpm_condition
         derived.update(fpm_worst_condition=cond, fpm_worst_condition_at_m=grid.positions[node].tolist())
     return engine, grid, derived
+
+
+# Explicit dynamics on FPM boundary nodes placed on a curved side is unstable: the collocated
+# traction conditions of nodes off the grid make the condensed operator non-symmetric, and modes
+# of a third to a half of the highest frequency grow, 0.15 e-folds per time a P wave takes to
+# cross a 30 mm plate with a 5 mm hole at 1 mm spacing and 0.3 at 0.625 mm (the eigenvalues of
+# the condensed operator; a box's grow by less than 0.003). Static solves have no such modes.
+def _fitted_boundaries_are_static(case: Case, grid: Body):
+    """Refuse a dynamic run of a body with FPM boundary nodes on a curved or slanted side."""
+    if case.run.kind == "static" or not len(grid.fitted or ()):
+        return
+    at = ", ".join(f"{v:.4g}" for v in grid.positions[grid.nodes - len(grid.fitted)])
+    raise CaseError(
+        f"run.kind: FPM nodes lie on a curved or slanted boundary (the first at ({at}) m), where "
+        "explicit FPM dynamics is not stable yet; solve it with run.kind = 'static', or cover "
+        "that boundary with a [[pd_zone]] (model.kind = 'coupled')"
+    )
 
 
 def _check_body_size(case: Case, grid: Grid, has_pd: bool, has_fpm: bool):

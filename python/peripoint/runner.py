@@ -285,8 +285,28 @@ def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
         "load_work_half_J": work,
         "max_von_mises_Pa": _max_von_mises(stress),
     }
+    if len(grid.fitted or ()):
+        summary["curved_boundary_stress"] = curved_boundary_stress(grid, stress)
     write_json(out / "summary.json", summary)
     return summary
+
+
+def curved_boundary_stress(grid, stress: np.ndarray) -> dict:
+    """The stress along a 2D body's curved and slanted sides (its boundary nodes there,
+    `Grid.fitted`): the normal stress along the boundary, t . sigma t with t the unit tangent
+    (at a hole, the hoop stress), its largest and smallest value and where they act."""
+    first = grid.nodes - len(grid.fitted)
+    n = grid.fitted.normals
+    sxx, syy, sxy = stress[first:, 0], stress[first:, 1], stress[first:, 2]
+    along = sxx * n[:, 1] ** 2 + syy * n[:, 0] ** 2 - 2.0 * sxy * n[:, 0] * n[:, 1]
+    hi, lo = int(np.argmax(along)), int(np.argmin(along))
+    return {
+        "max_tangential_Pa": float(along[hi]),
+        "max_at_m": grid.positions[first + hi].tolist(),
+        "min_tangential_Pa": float(along[lo]),
+        "min_at_m": grid.positions[first + lo].tolist(),
+        "nodes": len(along),
+    }
 
 
 def _max_von_mises(stress: np.ndarray) -> float:

@@ -184,7 +184,8 @@ def boundary_faces(body, positions, kept, counts, spacing) -> tuple[np.ndarray, 
     ray_of, seg_of = ray_of[order], seg_of[order]
     first = np.r_[True, ray_of[1:] != ray_of[:-1]]
     node_side = np.unique(np.column_stack([rays_node[ray_of[first]], side[seg_of[first]]]), axis=0)
-    return node_side[:, 0], _side_normals(positions[node_side[:, 0]], node_side[:, 1], segments)
+    normals = _side_normals(positions[node_side[:, 0]], node_side[:, 1], segments)
+    return node_side[:, 0], normals, node_side[:, 1]
 
 
 def _boundary_segments(body):
@@ -259,6 +260,90 @@ def _side_normals(points, sides, segments):
         n = (1.0 - w) * n_start[seg][near] + w * n_end[seg][near]
         out[at] = n / np.hypot(n[:, 0], n[:, 1])[:, None]
     return out
+
+
+# --- FPM boundary nodes on curved and slanted boundaries --------------------------------------
+# Where the grid clipped to a curved or slanted side leaves its outermost nodes in an irregular
+# staircase up to a spacing inside the boundary, the collocated traction rows make the FPM
+# system unstable: on a plate with a circular hole in tension the peak hoop stress jumped
+# between 0.5 and 43 times the load from one spacing to the next. With the boundary nodes on
+# the boundary itself, a spacing apart along it, and no grid node closer to it than FITTED_GAP
+# spacings, the same problem converges monotonically to Howland's factor (tests/test_shapes.py,
+# benches/bench_plate_with_hole.py). Meshless strong-form methods place their Neumann nodes on
+# the boundary for this reason (Oñate, Idelsohn, Zienkiewicz & Taylor 1996, section 5; Liu & Gu
+# 2005, ch. 6).
+# The gap: a grid node nearer the boundary than about half a spacing would sit between the
+# boundary node and the next row, the cloud of each nearly collinear with its neighbours'.
+FITTED_GAP = 0.5
+
+
+def off_axis_sides(body) -> np.ndarray:
+    """The sides of the body's boundary (`_boundary_segments`) that are curved or slanted: some
+    segment's normal is not along x or y (to 1e-9). The others, straight along an axis, keep the
+    grid's rows as their boundary nodes, as a box's edges do."""
+    _, _, normal, side, _ = _boundary_segments(body)
+    along = np.abs(np.abs(normal).max(axis=1) - 1.0) <= 1e-9
+    off = np.zeros(side.max() + 1, dtype=bool)
+    np.logical_or.at(off, side, ~along)
+    return np.nonzero(off)[0]
+
+
+def nodes_on_sides(body, sides, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Boundary nodes along the given sides of the body (ids of `_boundary_segments`): points
+    on the side about `spacing` apart along it (a closed ring, a hole's edge, in a multiple of 4
+    nodes from its rightmost vertex, so that a circle's nodes are symmetric about both axes through
+    its centre; an open side between two corners at the midpoints of equal parts, clear of the
+    corners, whose normals are two), with the side's outward normal there (interpolated
+    between the vertex normals, `_side_normals`). Returns points (m, 2), normals (m, 2) and the
+    side of each."""
+    a, b, _, side, (n_start, n_end) = _boundary_segments(body)
+    points, normals, side_of = [], [], []
+    for s in sides:
+        seg = _chained(a, b, np.nonzero(side == s)[0])
+        closed = np.allclose(b[seg[-1]], a[seg[0]], rtol=0.0, atol=1e-12 * max(1.0, np.abs(a).max()))
+        length = np.hypot(*(b[seg] - a[seg]).T)
+        ends = np.r_[0.0, np.cumsum(length)]
+        total = ends[-1]
+        if closed:
+            n = 4 * max(1, round(total / (4 * spacing)))
+            start = ends[np.lexsort((a[seg, 1], -a[seg, 0]))[0]]  # the rightmost vertex
+            at = np.mod(start + total * np.arange(n) / n, total)
+        else:
+            n = max(1, round(total / spacing))
+            at = total * (np.arange(n) + 0.5) / n
+        j = np.clip(np.searchsorted(ends, at, side="right") - 1, 0, len(seg) - 1)
+        w = ((at - ends[j]) / length[j])[:, None]
+        k = seg[j]
+        points.append(a[k] + w * (b[k] - a[k]))
+        nrm = (1.0 - w) * n_start[k] + w * n_end[k]
+        normals.append(nrm / np.hypot(nrm[:, 0], nrm[:, 1])[:, None])
+        side_of.append(np.full(n, s))
+    if not points:
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=int)
+    return np.concatenate(points), np.concatenate(normals), np.concatenate(side_of)
+
+
+def _chained(a, b, seg) -> np.ndarray:
+    """The segments of one side in their order along it (a side's segments are contiguous along
+    its ring, but the side through a ring's first vertex is split in the arrays)."""
+    if len(seg) == 1:
+        return seg
+    starts = {tuple(a[k]): k for k in seg}
+    ends = {tuple(b[k]) for k in seg}
+    first = next((k for k in seg if tuple(a[k]) not in ends), seg[0])
+    out = [first]
+    while len(out) < len(seg):
+        out.append(starts[tuple(b[out[-1]])])
+    return np.array(out)
+
+
+def side_lines(body, sides):
+    """The given sides of the body as one shapely geometry of lines (for distances to them)."""
+    import shapely
+
+    a, b, _, side, _ = _boundary_segments(body)
+    keep = np.isin(side, sides)
+    return shapely.multilinestrings(np.stack([a[keep], b[keep]], axis=1))
 
 
 # --- planar polygons in 3D (polygon notches) ----------------------------------------------------

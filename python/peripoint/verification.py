@@ -7,6 +7,12 @@ benchmarks (convergence tables): the problem definitions live in one place.
   intensity factor from the crack-opening displacement against the Feddersen (1966) formula
   K_I = sigma sqrt(pi a) sqrt(sec(pi a / W)) (Tada, Paris & Irwin, Stress Analysis of Cracks
   Handbook).
+- `plate_with_hole`: the long plate with a central hole in tension of
+  examples/plate_with_hole_static.toml at a given number of spacings per hole radius: the peak
+  hoop stress over the remote stress against Howland's 3.03 (d/W = 0.1).
+- `lame_annulus`: a thick ring under internal pressure (Lamé; Timoshenko & Goodier 1970,
+  art. 28), a concave and a convex circular boundary with FPM nodes on them: the displacement
+  and the hoop stress at the bore against the exact ones.
 """
 
 from __future__ import annotations
@@ -44,6 +50,12 @@ def _edge_faces(pos, h, tol, traction=None):
     return rows
 
 
+def _face_array(faces) -> np.ndarray:
+    """Face rows (node, n, h_f, t, rise[, fitted]) as the (K, 7) or (K, 8) array `FpmInput` takes."""
+    a = np.array(faces, dtype=float)
+    return a.reshape(-1, a.shape[-1] if a.ndim == 2 else 7)
+
+
 def fpm_static(positions, spacing, faces, fixed, youngs, poisson, cloud_size=13, q=1.1, beta=0.25, cuts=()):
     """Solve an FPM elastostatic problem given explicit faces and fixed dofs {(node, comp): value};
     `cuts` are segments (x0, y0, x1, y1) clouds may not reach across."""
@@ -66,7 +78,7 @@ def fpm_static(positions, spacing, faces, fixed, youngs, poisson, cloud_size=13,
             beta=beta,
             spacing=spacing,
             cuts=[SurfaceInput("segment", tuple(c)) for c in cuts],
-            faces=np.array(faces, dtype=float).reshape(-1, 7),
+            faces=_face_array(faces),
             boundary="collocation",
         ),
     )
@@ -185,5 +197,94 @@ def centre_crack_plate(
         "K_near_tip": float(k_tip),
         "K_near_tip_error": float(k_tip / k_ref - 1),
         "face_traction_residual": face_residual,
+        "residual": residual,
+    }
+
+
+HOWLAND_D_OVER_W_0_1 = 3.03  # Howland 1930; Pilkey & Pilkey 2008, chart 4.1 (the Heywood fit: 3.032)
+
+
+def plate_with_hole(case_file, radius_spacings: int) -> dict:
+    """The plate of `case_file` (a long plate with one central hole, [[geometry.cut]], pulled on
+    its top and bottom edges) solved with `radius_spacings` spacings per hole radius: the peak
+    hoop stress on the hole's edge (`runner.curved_boundary_stress`) over the remote stress, and
+    its error against Howland's factor."""
+    import tomllib
+
+    from .case import validate
+    from .model import build_engine
+    from .runner import curved_boundary_stress
+
+    with open(case_file, "rb") as f:
+        raw = tomllib.load(f)
+    radius = raw["geometry"]["cut"][0]["radius"]
+    raw["discretization"]["spacing"] = radius / radius_spacings
+    raw.setdefault("output", {})["vtu"] = False
+    case = validate(raw)
+    engine, grid, _ = build_engine(case)
+    u, residual = solve_static(engine, 2)
+    engine.set_displacement(u)
+    peak = curved_boundary_stress(grid, engine.stresses())
+    remote = case.traction[0].value[1]
+    factor = peak["max_tangential_Pa"] / remote
+    return {
+        "radius_spacings": radius_spacings,
+        "nodes": grid.nodes,
+        "hole_nodes": peak["nodes"],
+        "factor": factor,
+        "factor_reference": HOWLAND_D_OVER_W_0_1,
+        "error": factor / HOWLAND_D_OVER_W_0_1 - 1.0,
+        "least_hoop_over_remote": peak["min_tangential_Pa"] / remote,
+        "residual": residual,
+    }
+
+
+def lame_annulus(
+    radius_spacings: int, inner=0.01, outer=0.02, pressure=1.0e6, youngs=70e9, poisson=0.3
+) -> dict:
+    """A ring a <= r <= b under internal pressure p, plane stress, FPM nodes on both circles
+    (the grid clipped to the ring, `model.body_of`): sigma_rr = A - B / r^2, sigma_tt = A + B / r^2
+    with A = p a^2 / (b^2 - a^2), B = p a^2 b^2 / (b^2 - a^2), and u_r = ((1 - nu) A r + (1 + nu) B / r) / E.
+    Returns the relative L2 error of the displacement over all nodes and the largest relative
+    error of the hoop stress at the bore's nodes. The rigid motion is held by the exact
+    displacement of one node on the x axis and the y component of the one opposite."""
+    from .case import validate
+    from .model import body_of, boundary_faces
+
+    h = inner / radius_spacings
+    raw = {
+        "model": {"kind": "fpm"},
+        "run": {"kind": "static"},
+        "geometry": {"centre": [0.0, 0.0], "radius": outer, "cut": [{"centre": [0.0, 0.0], "radius": inner}]},
+        "discretization": {"spacing": h, "centring": "vertex"},
+        "material": {"E": youngs, "nu": poisson, "density": 1.0},
+        "constraint": [{"x": [0.0, 0.0], "y": [0.0, 0.0], "component": "both", "displacement": 0.0}],
+    }
+    grid = body_of(validate(raw))
+    p = grid.positions
+    big_a = pressure * inner**2 / (outer**2 - inner**2)
+    big_b = big_a * outer**2
+    r = np.hypot(p[:, 0], p[:, 1])
+    u_r = ((1 - poisson) * big_a * r + (1 + poisson) * big_b / r) / youngs
+    exact = p / r[:, None] * u_r[:, None]
+    faces, _ = boundary_faces(grid, [])
+    bore = np.hypot(*grid.positions[faces[:, 0].astype(int)].T) < 0.5 * (inner + outer)
+    faces[bore, 4:6] = -pressure * faces[bore, 1:3]  # t = -p n, n out of the ring into the bore
+    k0 = int(np.argmin(np.hypot(p[:, 0] - 0.5 * (inner + outer), p[:, 1])))
+    k1 = int(np.argmin(np.hypot(p[:, 0] + 0.5 * (inner + outer), p[:, 1])))
+    fixed = {(k0, 0): exact[k0, 0], (k0, 1): exact[k0, 1], (k1, 1): exact[k1, 1]}
+    eng, u, residual = fpm_static(p, h, faces, fixed, youngs, poisson)
+    err = math.sqrt(((u - exact) ** 2).sum() / (exact**2).sum())
+    first = grid.nodes - len(grid.fitted)
+    on_bore = np.nonzero(np.hypot(*p[first:].T) < 0.5 * (inner + outer))[0] + first
+    s = eng.stresses()[on_bore]
+    n = p[on_bore] / np.hypot(*p[on_bore].T)[:, None]
+    hoop = s[:, 0] * n[:, 1] ** 2 + s[:, 1] * n[:, 0] ** 2 - 2 * s[:, 2] * n[:, 0] * n[:, 1]
+    hoop_exact = big_a + big_b / inner**2
+    return {
+        "radius_spacings": radius_spacings,
+        "nodes": grid.nodes,
+        "error_l2": err,
+        "hoop_error": float(np.abs(hoop / hoop_exact - 1).max()),
         "residual": residual,
     }

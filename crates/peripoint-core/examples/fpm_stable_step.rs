@@ -55,6 +55,7 @@ fn main() {
             spacing: h[0],
             traction: [0.0, 0.0],
             amplitude: Amplitude::Step,
+            fitted: false,
         })
         .collect();
     let fixed = vec![[false; 2]; n];

@@ -81,6 +81,7 @@ fn box_faces(c: &NodeCloud<3>, h: f64, axes: &[usize]) -> Vec<Face<3>> {
                         spacing: h,
                         traction: [0.0; 3],
                         amplitude: Amplitude::Step,
+                        fitted: false,
                     });
                 }
             }

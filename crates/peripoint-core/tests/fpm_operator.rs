@@ -113,6 +113,7 @@ fn faces(c: &NodeCloud<2>) -> Vec<Face<2>> {
                 spacing: H,
                 traction: [0.0, 0.0],
                 amplitude: Amplitude::Step,
+                fitted: false,
             })
         };
         if col == 0 {
@@ -756,6 +757,7 @@ fn edge_faces(nx: usize, ny: usize, edges: [bool; 4], stars: &[u32]) -> Vec<Face
                     spacing: H,
                     traction: [0.0, 0.0],
                     amplitude: Amplitude::Step,
+                    fitted: false,
                 });
             }
         }
@@ -982,6 +984,7 @@ fn notched_coupled(size: usize, mode: BoundaryMode) -> (FpmOperator<2>, Vec<[boo
                 spacing: H,
                 traction: [0.0, 0.0],
                 amplitude: Amplitude::Step,
+                fitted: false,
             });
         }
     }

@@ -64,6 +64,7 @@ fn faces(c: &NodeCloud<3>) -> Vec<Face<3>> {
                         spacing: H,
                         traction,
                         amplitude: AMPLITUDE,
+                        fitted: false,
                     });
                 }
             }

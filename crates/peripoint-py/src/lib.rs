@@ -296,8 +296,9 @@ struct FpmInput<'py> {
     spacing: f64,
     /// Surfaces clouds may not reach across, as the PD notches.
     cuts: Vec<SurfaceInput>,
-    /// (K, 2D + 3): node, the outward unit normal n (D), h_f, the traction t (D) [Pa], ramp
-    /// rise time (0 for a step); in 2D node, n_x, n_y, h_f, t_x, t_y, rise.
+    /// (K, 2D + 3) or (K, 2D + 4): node, the outward unit normal n (D), h_f, the traction t (D)
+    /// [Pa], ramp rise time (0 for a step), and optionally 1 where the node lies on a fitted
+    /// side (`Face::fitted`), 0 elsewhere; in 2D node, n_x, n_y, h_f, t_x, t_y, rise, fitted.
     faces: PyReadonlyArray2<'py, f64>,
     /// 'collocation' | 'fic'
     boundary: String,
@@ -333,9 +334,10 @@ impl FpmInput<'_> {
         )?;
         let f = self.faces.as_array();
         let width = 2 * D + 3;
-        if f.ncols() != width && f.nrows() > 0 {
+        if f.ncols() != width && f.ncols() != width + 1 && f.nrows() > 0 {
             return Err(PeripointError::new_err(format!(
-                "fpm.faces: expected an array of shape (K, {width})"
+                "fpm.faces: expected an array of shape (K, {width}) or (K, {})",
+                width + 1
             )));
         }
         let faces = f
@@ -353,6 +355,7 @@ impl FpmInput<'_> {
                 } else {
                     Amplitude::Step
                 },
+                fitted: r.len() > width && r[width] != 0.0,
             })
             .collect();
         Ok(FpmModel {

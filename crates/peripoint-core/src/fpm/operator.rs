@@ -35,8 +35,10 @@ use crate::loads::Amplitude;
 use crate::material::Elasticity;
 use rayon::prelude::*;
 
-/// A traction boundary face at a node: outward unit normal, nodal spacing h_f along it, and
-/// the applied traction t(t) = amplitude(t) * traction [Pa] (zero on a free edge).
+/// A traction boundary face at a node: outward unit normal, nodal spacing h_f along it, the
+/// applied traction t(t) = amplitude(t) * traction [Pa] (zero on a free edge), and whether the
+/// node lies on the boundary itself, placed on a curved or slanted side that the grid does not
+/// follow (`fitted`; the boundary nodes of a box's or a grid-aligned side's rows are not).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Face<const D: usize> {
     pub node: u32,
@@ -44,6 +46,7 @@ pub struct Face<const D: usize> {
     pub spacing: f64,
     pub traction: [f64; D],
     pub amplitude: Amplitude,
+    pub fitted: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -673,13 +676,29 @@ impl<const D: usize> FpmOperator<D> {
                 "material interfaces need the collocated traction conditions; set boundary = 'collocation'",
             ));
         }
-        let admits = interface
-            .as_ref()
-            .map(|f| move |i: usize, j: usize| f.admits(i, j));
-        let admits = admits
-            .as_ref()
-            .map(|a| a as &(dyn Fn(usize, usize) -> bool + Sync));
-        let clouds = build_clouds_where(cloud, stars, cloud_size, spacing, cuts, admits)?;
+        // Nodes on a fitted side keep out of each other's clouds: a cloud of the node and the
+        // interior nodes next to it. With its neighbours along a hole's edge in it (the chord
+        // between them runs through the hole) the static plate with a hole came out 19 % off
+        // at 10 nodes per radius where without them it is within 1.4 %
+        // (docs/theory.md "Curved boundaries").
+        let mut on_fitted = vec![false; if faces.iter().any(|f| f.fitted) { n } else { 0 }];
+        for f in faces.iter().filter(|f| f.fitted) {
+            on_fitted[f.node as usize] = true;
+        }
+        let admits = |i: usize, j: usize| {
+            !(on_fitted.get(i).copied().unwrap_or(false)
+                && on_fitted.get(j).copied().unwrap_or(false))
+                && interface.as_ref().is_none_or(|f| f.admits(i, j))
+        };
+        let restricted = !on_fitted.is_empty() || interface.is_some();
+        let clouds = build_clouds_where(
+            cloud,
+            stars,
+            cloud_size,
+            spacing,
+            cuts,
+            restricted.then_some(&admits as &(dyn Fn(usize, usize) -> bool + Sync)),
+        )?;
         let rows = MemberWeights::from_rows(derivative_rows(cloud, &clouds, params, spacing)?);
         let mut faces = faces.to_vec();
         let mut across = Vec::new();
@@ -697,6 +716,7 @@ impl<const D: usize> FpmOperator<D> {
                 faces.push(Face {
                     node: i,
                     normal,
+                    fitted: false,
                     spacing,
                     traction: [0.0; D],
                     amplitude: Amplitude::Step,
