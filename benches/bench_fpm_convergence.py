@@ -8,6 +8,11 @@
    observed order between refinements.
 2. Centre crack in a plate under remote tension: K_I from the crack-opening profile and from
    near-tip displacement extrapolation, against K = sigma sqrt(pi a) sqrt(sec(pi a / W)).
+3. The Lamé ring under internal pressure (FPM nodes on a concave and a convex circle): the
+   relative L2 displacement error, its order, and the hoop stress error at the bore.
+4. examples/plate_with_hole_static.toml (d/W = 0.1): the peak hoop stress at the hole over the
+   remote stress against Howland's 3.03, at 5, 10 and 20 spacings per hole radius (the last is
+   the example; --quick runs 5 only).
 
 Writes the tables to benches/results/bench_fpm_convergence.json (`_results`: at full size, or
 with --results DIR).
@@ -20,10 +25,13 @@ import math
 import os
 import time
 import warnings
+from pathlib import Path
 
 import _results
 
 from peripoint import verification
+
+EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "plate_with_hole_static.toml"
 
 
 def main() -> int:
@@ -34,7 +42,9 @@ def main() -> int:
     warnings.simplefilter("ignore")
     cant = (8, 16, 32) if a.quick else (4, 8, 16, 32, 64)
     crack = (2, 4, 8) if a.quick else (2, 4, 8, 16, 24)
-    out = {"cantilever": [], "centre_crack": []}
+    ring = (10, 20) if a.quick else (5, 10, 20, 40)
+    hole = (5,) if a.quick else (5, 10, 20)
+    out = {"cantilever": [], "centre_crack": [], "lame_ring": [], "plate_with_hole": []}
     print("Timoshenko cantilever, 13-node clouds")
     print(f"{'cells in depth':>15} {'nodes':>7} {'L2 error':>10} {'order':>6} {'seconds':>8}")
     prev = None
@@ -61,9 +71,43 @@ def main() -> int:
             f"{c + 0.5:>15} {r['nodes']:>7} {r['K_error']:>+15.1%} {r['K_near_tip_error']:>+13.1%} "
             f"{r['face_traction_residual']:>14.1e} {r['seconds']:>8.2f}"
         )
+    print("\nLamé ring b = 2a under internal pressure, FPM nodes on both circles")
+    print(
+        f"{'spacings per a':>15} {'nodes':>7} {'L2 error':>10} {'order':>6} {'hoop error':>11} {'seconds':>8}"
+    )
+    prev = None
+    for n in ring:
+        t = time.perf_counter()
+        r = verification.lame_annulus(n)
+        r["seconds"] = time.perf_counter() - t
+        r["order"] = math.log2(prev / r["error_l2"]) if prev else float("nan")
+        prev = r["error_l2"]
+        out["lame_ring"].append(r)
+        print(
+            f"{n:>15} {r['nodes']:>7} {r['error_l2']:>10.3e} {r['order']:>6.2f} {r['hoop_error']:>11.2%} "
+            f"{r['seconds']:>8.2f}"
+        )
+    print(f"\nPlate with a hole, d/W = 0.1 ({EXAMPLE.name}): peak hoop stress / remote, Howland 3.03")
+    print(
+        f"{'spacings per r':>15} {'nodes':>8} {'factor':>7} {'error':>7} {'order':>6} {'least':>6} {'seconds':>8}"
+    )
+    prev = None
+    for n in hole:
+        t = time.perf_counter()
+        r = verification.plate_with_hole(EXAMPLE, n)
+        r["seconds"] = time.perf_counter() - t
+        r["order"] = math.log2(prev / abs(r["error"])) if prev else float("nan")
+        prev = abs(r["error"])
+        out["plate_with_hole"].append(r)
+        print(
+            f"{n:>15} {r['nodes']:>8} {r['factor']:>7.3f} {r['error']:>+7.1%} {r['order']:>6.2f} "
+            f"{r['least_hoop_over_remote']:>6.2f} {r['seconds']:>8.1f}"
+        )
     size = (
         f"cantilever {', '.join(map(str, cant))} cells in depth; "
-        f"centre crack {', '.join(str(c + 0.5) for c in crack)} spacings per half-length"
+        f"centre crack {', '.join(str(c + 0.5) for c in crack)} spacings per half-length; "
+        f"Lamé ring {', '.join(map(str, ring))} and plate with a hole {', '.join(map(str, hole))} "
+        "spacings per radius"
     )
     _results.write(a, _results.header("bench_fpm_convergence", os.cpu_count(), size, not a.quick), out)
     return 0
