@@ -269,9 +269,8 @@ def _side_normals(points, sides, segments):
 # between 0.5 and 43 times the load from one spacing to the next. With the boundary nodes on
 # the boundary itself, a spacing apart along it, and no grid node closer to it than FITTED_GAP
 # spacings, the same problem converges monotonically to Howland's factor (tests/test_shapes.py,
-# benches/bench_plate_with_hole.py). Meshless strong-form methods place their Neumann nodes on
-# the boundary for this reason (Oñate, Idelsohn, Zienkiewicz & Taylor 1996, section 5; Liu & Gu
-# 2005, ch. 6).
+# benches/bench_fpm_convergence.py), as collocation methods put the nodes that carry a boundary
+# condition on the boundary (Oñate, Idelsohn, Zienkiewicz & Taylor 1996).
 # The gap: a grid node nearer the boundary than about half a spacing would sit between the
 # boundary node and the next row, the cloud of each nearly collinear with its neighbours'.
 FITTED_GAP = 0.5

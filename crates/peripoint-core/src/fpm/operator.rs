@@ -678,9 +678,8 @@ impl<const D: usize> FpmOperator<D> {
         }
         // Nodes on a fitted side keep out of each other's clouds: a cloud of the node and the
         // interior nodes next to it. With its neighbours along a hole's edge in it (the chord
-        // between them runs through the hole) the static plate with a hole came out 19 % off
-        // at 10 nodes per radius where without them it is within 1.4 %
-        // (docs/theory.md "Curved boundaries").
+        // between them runs through the hole) the Lame ring's displacement is 29 % off at 10
+        // spacings per bore radius, 0.77 % without them (docs/theory.md "Curved boundaries").
         let mut on_fitted = vec![false; if faces.iter().any(|f| f.fitted) { n } else { 0 }];
         for f in faces.iter().filter(|f| f.fitted) {
             on_fitted[f.node as usize] = true;
