@@ -4,6 +4,7 @@ b = t L / A; the same answers as the grid where the mesh's cells are the grid's 
 meshes as one line naming the key."""
 
 import copy
+import math
 import subprocess
 import sys
 
@@ -225,16 +226,6 @@ BAD_MESHES = [
         "",
     ),
     (
-        {"model": {"kind": "fpm"}},
-        "model.kind: 'fpm' needs a grid body so far",
-        "use kind = 'pd' with geometry.mesh",
-    ),
-    (
-        {"model": {"kind": "coupled"}, "pd_zone": [{"x": [0.0, 0.01]}]},
-        "model.kind: 'coupled' needs a grid body so far",
-        "",
-    ),
-    (
         {"constraint": [{"edge": "left", "displacement": 0.0}]},
         "constraint[0].edge: a mesh body has no rows of nodes at an edge; name a physical group",
         "",
@@ -357,3 +348,108 @@ def test_the_compact_tension_crack_runs_along_the_ligament(tmp_path):
     assert len(nodes) > 5
     assert np.abs(nodes[:, 1]).max() <= 2 * h, np.abs(nodes[:, 1]).max() / h
     assert nodes[:, 0].min() < 0.025 + 3 * h and nodes[:, 0].max() > 0.0375
+
+
+# --- FPM on 2D meshes: boundary nodes on the boundary sides (model._fit_mesh_boundary) ---------
+def _fpm_mesh_case(name, **extra):
+    raw = {
+        "model": {"kind": "fpm"},
+        "run": {"kind": "static"},
+        "geometry": {"mesh": str(DATA / name), "thickness": THICKNESS},
+        "discretization": {},
+        "material": {"E": 70e9, "nu": 0.3, "density": 2700.0},
+    }
+    raw.update(extra)
+    return validate(raw)
+
+
+def test_an_fpm_bar_meshed_in_quads_carries_a_uniform_stress_to_rounding(tmp_path):
+    """bar_quad.msh (20 x 5 mm, 0.5 mm quads) pulled by 10 MPa on its group 'right' and held in
+    x on 'left': one boundary node at the midpoint of every boundary side (100), the quads'
+    centroids kept (half a cell in, FITTED_GAP), the volume the mesh's, the default cloud of a
+    mesh (20); the uniform stress, which the quadratic basis holds exactly, to 1e-10. A
+    constraint on 'left' holds the boundary nodes on it, not the cells along it (those, held
+    too, would clamp a layer half a cell deep and give a non-uniform field)."""
+    case = _fpm_mesh_case(
+        "bar_quad.msh",
+        traction=[{"group": "right", "value": [10e6, 0.0]}],
+        constraint=[
+            {"group": "left", "component": "x", "displacement": 0.0},
+            {"x": [0.0, 0.0], "y": [0.0, 3e-4], "component": "y", "displacement": 0.0},
+        ],
+        output={"vtu": False},
+    )
+    assert case.fpm.cloud_size == 20
+    body = model.body_of(case)
+    assert len(body.fitted) == 100 and body.nodes == 500
+    assert np.isclose(body.volumes.sum(), body.mesh.measures.sum() * THICKNESS, rtol=1e-12)
+    left = body.group_nodes("constraint[0]", "left")
+    assert len(left) == 10 and (body.positions[left, 0] == 0).all()
+    import peripoint
+
+    summary = peripoint.run(case, tmp_path / "bar", progress=False, quiet=True)
+    assert summary["status"] == "complete" and summary["boundary_node_stress"]["nodes"] == 100
+    engine, _, _ = model.build_engine(case, body)
+    from peripoint.runner import solve_static
+
+    u, _ = solve_static(engine, 2)
+    engine.set_displacement(u)
+    s = engine.stresses()
+    assert np.abs(s[:, 0] / 10e6 - 1).max() < 1e-10 and np.abs(s[:, 1:]).max() < 1e-10 * 10e6
+
+
+def test_fpm_rows_on_a_triangle_mesh_are_exact_for_quadratic_fields():
+    """rect_tri_m.msh (unstructured triangles, 1 mm): every FPM row away from the boundary (no
+    face) gives the exact Navier force of a quadratic field, to 1e-9 of it; the boundary nodes'
+    normals are the sides' (unit, outward: away from their cell's centroid)."""
+    case = _fpm_mesh_case("rect_tri_m.msh", constraint=[{"group": "left", "displacement": 0.0}])
+    body = model.body_of(case)
+    engine, _, _ = model.build_engine(case, body)
+    faces, _ = model.boundary_faces(body, [])
+    p = body.positions
+    rows = ~np.isin(np.arange(body.nodes), faces[:, 0].astype(int))
+    assert rows.sum() > 300 and len(body.fitted) == len(faces)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    n = body.fitted.normals
+    first = body.nodes - len(n)
+    outward = np.where(np.abs(p[first:, 0] - lo[0]) < 1e-9, -1, 0)  # the left side's normal is -x
+    assert np.allclose(n[outward == -1], [-1.0, 0.0])
+    a = 1e-3
+    u = np.column_stack([a * p[:, 0] ** 2, a * p[:, 0] * p[:, 1]])
+    nu, E = case.material.nu, case.material.E
+    c11, c12, c66 = E / (1 - nu**2), nu * E / (1 - nu**2), E / (2 * (1 + nu))
+    exact = np.array([c11 * 2 * a + (c12 + c66) * a, 0.0])
+    f = engine.internal_force(u)
+    assert np.abs(f[rows] - exact).max() < 1e-9 * np.abs(exact).max()
+    assert hi[0] > 0.0199
+
+
+def test_the_lame_ring_on_a_triangle_mesh_converges():
+    """The Lamé ring (`verification.lame_annulus`) on unstructured triangles (Delaunay, cells of
+    a / 10 and a / 20): the L2 error of the displacement (less its rigid motion) 1.5 % and
+    0.45 % (order 1.8), the hoop stress at the bore 6.0 % and 1.9 %; bounds twice those. With
+    13-node clouds, the 2D default off meshes, the errors are 3.9 % and 2.0 %: why a mesh's
+    default is 20."""
+    from peripoint import verification
+
+    coarse, fine = (verification.lame_annulus(n, body="triangles") for n in (10, 20))
+    assert coarse["error_l2"] < 0.03 and fine["error_l2"] < 0.009, (coarse, fine)
+    assert coarse["hoop_error"] < 0.12 and fine["hoop_error"] < 0.04, (coarse, fine)
+    assert math.log2(coarse["error_l2"] / fine["error_l2"]) > 1.4
+
+
+def test_fpm_on_a_mesh_is_static_and_2d_so_far():
+    """A dynamic FPM or coupled run on a mesh (boundary nodes on its sides) is refused naming
+    run.kind; FPM on a 3D mesh naming model.kind."""
+    for extra in (
+        {"model": {"kind": "fpm"}},
+        {"model": {"kind": "coupled"}, "pd_zone": [{"x": [0.0, 0.01]}]},
+    ):
+        with pytest.raises(
+            CaseError, match=r"^run\.kind: FPM boundary nodes lie on .* a mesh's boundary .*'static'"
+        ):
+            model.build_engine(validate(_mesh_case("rect_tri_m.msh", **extra)))
+    raw = _mesh_case("box_hex.msh", model={"kind": "fpm"})
+    raw["geometry"].pop("thickness")
+    with pytest.raises(CaseError, match=r"^model\.kind: 'fpm' takes 2D meshes so far"):
+        validate(raw)

@@ -439,6 +439,6 @@ def test_dynamic_fpm_on_a_curved_boundary_is_refused_naming_run_kind():
     raw["geometry"]["cut"] = [{"centre": [0.01, 0.005], "radius": 0.002}]
     with pytest.raises(
         CaseError,
-        match=r"^run\.kind: FPM nodes lie on a curved or slanted boundary .*run\.kind = 'static'.*\[\[pd_zone\]\]",
+        match=r"^run\.kind: FPM boundary nodes lie on a curved or slanted boundary .*run\.kind = 'static'.*\[\[pd_zone\]\]",
     ):
         model.build_engine(validate(raw))

@@ -584,8 +584,11 @@ class PlacedMaterial(MaterialSection):
 
 
 # Default FPM cloud sizes: 13 nodes in 2D; in 3D the engine's (peripoint_core::fpm
-# DEFAULT_CLOUD_SIZE_3D, whose doc gives the conditioning behind it).
-CLOUD_SIZE_2D, CLOUD_SIZE_3D = 13, _core.DEFAULT_CLOUD_SIZE_3D
+# DEFAULT_CLOUD_SIZE_3D, whose doc gives the conditioning behind it). On a 2D mesh's cell
+# centroids, irregular, 20: the Lamé ring on a Delaunay triangle mesh is 3.9 % and 2.0 % off
+# at 10 and 20 cells per bore radius with 13-node clouds, 1.5 % and 0.45 % with 20 (the rigid
+# motion left out; docs/theory.md "Curved boundaries").
+CLOUD_SIZE_2D, CLOUD_SIZE_3D, CLOUD_SIZE_MESH_2D = 13, _core.DEFAULT_CLOUD_SIZE_3D, 20
 
 
 class FpmSection(_Table):
@@ -595,7 +598,8 @@ class FpmSection(_Table):
         None,
         "",
         f"nodes per FPM cloud (nearest visible nodes, ties kept; default {CLOUD_SIZE_2D} in 2D, 9 to 13 "
-        f"advised; {CLOUD_SIZE_3D} in 3D, the 3 x 3 x 3 neighbourhood, at least 10 there)",
+        f"advised, {CLOUD_SIZE_MESH_2D} on a 2D mesh's irregular cells; {CLOUD_SIZE_3D} in 3D, the "
+        "3 x 3 x 3 neighbourhood, at least 10 there)",
         ge=6,
         why="for a quadratic fit",
     )
@@ -1151,7 +1155,8 @@ class Case(_Table):
                 raise _refuse(str(e), "geometry", "mesh") from None
         fpm = raw.get("fpm", {})
         if isinstance(fpm, dict) and "cloud_size" not in fpm:
-            raw["fpm"] = {**fpm, "cloud_size": CLOUD_SIZE_3D if three_d else CLOUD_SIZE_2D}
+            plane = CLOUD_SIZE_MESH_2D if isinstance(geometry.get("mesh"), str) else CLOUD_SIZE_2D
+            raw["fpm"] = {**fpm, "cloud_size": CLOUD_SIZE_3D if three_d else plane}
         if not three_d:
             if "thickness" not in geometry:
                 raw["geometry"] = {**geometry, "thickness": PLATE_THICKNESS}
@@ -1387,7 +1392,7 @@ class Case(_Table):
     @model_validator(mode="after")
     def _fpm_needs_a_grid(self):
         """FPM clouds and boundary normals come from a grid clipped to a shape (any 2D shape,
-        a 3D box); mesh cells have neither yet."""
+        a 3D box) or a 2D mesh (its boundary nodes on the boundary sides)."""
         if self.model.kind != "pd" and self.geometry.z is not None and not self.geometry.is_box:
             raise _refuse(
                 f"'{self.model.kind}' needs a box in 3D so far (the FPM faces of an extruded shape's "
@@ -1395,11 +1400,14 @@ class Case(_Table):
                 "model",
                 "kind",
             )
-        if self.model.kind != "pd" and self.geometry.mesh_body is not None:
+        if (
+            self.model.kind != "pd"
+            and self.geometry.mesh_body is not None
+            and self.geometry.mesh_body.dim == 3
+        ):
             raise _refuse(
-                f"'{self.model.kind}' needs a grid body so far (FPM clouds and boundary normals on mesh "
-                "cells are a later step); use kind = 'pd' with geometry.mesh, or give the body as shapes "
-                "(x, y, polygon, circle, add, cut)",
+                f"'{self.model.kind}' takes 2D meshes so far (FPM boundary nodes on a 3D mesh's faces "
+                "are a later step); use kind = 'pd' with a 3D geometry.mesh, or a box x, y, z",
                 "model",
                 "kind",
             )

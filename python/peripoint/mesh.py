@@ -313,6 +313,32 @@ def _side_rows_in(mesh: Mesh, vertices: np.ndarray, boundary_only: bool):
     return rows[keep], owner[keep]
 
 
+def boundary_sides(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """2D: the sides of the boundary (the sides of one cell each) as vertex pairs (B, 2), in the
+    order of `_sides`, and the cell each belongs to."""
+    rows, owner = _sides(mesh)
+    _, inverse, counts = np.unique(rows, axis=0, return_inverse=True, return_counts=True)
+    keep = counts[inverse.reshape(-1)] == 1
+    return rows[keep][:, :2], owner[keep]
+
+
+def group_boundary_sides(mesh: Mesh, name: str) -> np.ndarray:
+    """2D: which of the boundary sides (`boundary_sides`) a physical group holds: its boundary
+    lines, the boundary sides of its cells, or those with both vertices in a node set."""
+    rows, owner = boundary_sides(mesh)
+    held = np.zeros(len(rows), dtype=bool)
+    if name in mesh.cell_groups:
+        held |= np.isin(owner, mesh.cell_groups[name])
+    lines = [np.sort(e[:2]) for e in mesh.groups.get(name, []) if len(e) == 2]
+    if lines:
+        key = rows[:, 0] * len(mesh.points) + rows[:, 1]
+        wanted = np.array([a * len(mesh.points) + b for a, b in lines])
+        held |= np.isin(key, wanted)
+    if name in mesh.node_sets:
+        held |= np.isin(rows, mesh.node_sets[name]).all(axis=1)
+    return held
+
+
 def group_cells(mesh: Mesh, name: str) -> np.ndarray:
     """The cells (node indices) of a physical group, by the rules of the module's doc."""
     parts = []

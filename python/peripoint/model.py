@@ -338,6 +338,11 @@ class MeshBody(Body):
         self.spacing = (self.mesh.size,) * self.dim
         self.counts = (len(self.volumes),)
         self.lo, self.hi = self.positions.min(axis=0).tolist(), self.positions.max(axis=0).tolist()
+        # Each cell's node (-1: given way to the boundary nodes, `_fit_mesh_boundary`) and each
+        # boundary side's node (`mesh.boundary_sides`; -1: none on it).
+        self.cell_node = np.arange(len(self.volumes))
+        self.side_node = np.zeros(0, dtype=np.int64)
+        self.fitted = FittedBoundary()
         self._columns = None
         if self.dim == 3:
             xy = self.positions[:, :2]
@@ -361,7 +366,26 @@ class MeshBody(Body):
         raise CaseError(f"{edge}: a mesh body has no rows of nodes at an edge; name a physical group")
 
     def group_nodes(self, key: str, name: str) -> np.ndarray:
-        return meshes.group_cells(self.mesh, name)
+        """The nodes of a physical group (`mesh.group_cells`) and the boundary nodes on its
+        boundary sides. Where boundary nodes stand on a group of boundary lines (or a node set's
+        boundary sides), they are its nodes there, not the cells along it: a constraint on an
+        edge holds the edge."""
+        cells = meshes.group_cells(self.mesh, name)
+        on_sides = self.group_boundary_nodes(name)
+        if len(on_sides) and name not in self.mesh.cell_groups:
+            _, owner = meshes.boundary_sides(self.mesh)
+            held = meshes.group_boundary_sides(self.mesh, name) & (self.side_node >= 0)
+            cells = np.setdiff1d(cells, owner[held])
+        nodes = self.cell_node[cells]
+        return np.unique(np.r_[nodes[nodes >= 0], on_sides])
+
+    def group_boundary_nodes(self, name: str) -> np.ndarray:
+        """The boundary nodes on the boundary sides a physical group holds (none before
+        `_fit_mesh_boundary` put nodes on them)."""
+        if not len(self.side_node):
+            return np.zeros(0, dtype=np.int64)
+        nodes = self.side_node[meshes.group_boundary_sides(self.mesh, name)]
+        return nodes[nodes >= 0]
 
     def boundary_load(self, key: str, name: str) -> tuple[np.ndarray, np.ndarray]:
         """The cells a traction on a boundary group loads, and per cell L / A (2D: the length
@@ -372,14 +396,18 @@ class MeshBody(Body):
             cells, side = meshes.boundary_measure(self.mesh, name)
         except meshes.MeshError as e:
             raise CaseError(f"{key}.group: {e}") from None
-        return cells, side / self.mesh.measures[cells]
+        nodes = self.cell_node[cells]
+        kept = nodes >= 0
+        return nodes[kept], (side / self.mesh.measures[cells])[kept]
 
 
 def body_of(case: Case) -> Body:
     """The nodes of the case's body: its mesh's cells, or the grid (with boundary nodes on the
     curved and slanted sides that FPM nodes reach, `_fit_fpm_boundaries`)."""
     if case.geometry.mesh_body is not None:
-        return MeshBody(case)
+        body = MeshBody(case)
+        _fit_mesh_boundary(case, body)
+        return body
     grid = Grid(case)
     _fit_fpm_boundaries(case, grid)
     return grid
@@ -397,12 +425,78 @@ class FittedBoundary:
         return len(self.normals)
 
 
+def _boundary_node_volumes(kept_pos, kept_vol, ring, lengths, depth, dropped_pos, dropped_vol):
+    """Volumes for boundary nodes placed on the boundary: each takes the material of the nodes
+    that gave way nearest to it, and the strip of the boundary a quarter of a spacing deep along
+    its length `lengths` (x `depth`, the thickness) from the kept node nearest to it (at most
+    half of that node's volume), so that none is empty and the body's volume stays the same.
+    Returns the kept nodes' new volumes and the boundary nodes'."""
+    from scipy.spatial import cKDTree
+
+    share = np.zeros(len(ring))
+    if len(dropped_pos):
+        np.add.at(share, cKDTree(ring).query(dropped_pos)[1], dropped_vol)
+    giver = cKDTree(kept_pos).query(ring)[1]
+    strip = 0.25 * lengths * lengths * depth  # l x l/4: a node a spacing l apart along the side
+    owed = np.bincount(giver, weights=strip, minlength=len(kept_pos))
+    scale = np.minimum(1.0, 0.5 * kept_vol / np.maximum(owed, 1e-300))
+    taken = strip * scale[giver]
+    kept_vol = kept_vol - np.bincount(giver, weights=taken, minlength=len(kept_pos))
+    return kept_vol, share + taken
+
+
+def _fit_mesh_boundary(case: Case, body: MeshBody):
+    """Put FPM boundary nodes on a 2D mesh's boundary: one at the midpoint of each boundary side
+    of an FPM cell, with the side's outward normal; the cells whose centroid lies nearer to
+    those sides than FITTED_GAP mean cell sizes give way (a triangle's centroid lies a third of
+    its height in; `_boundary_node_volumes` gives their volume to the boundary nodes). As on a grid's curved side
+    (`_fit_fpm_boundaries`): a mesh's boundary cells leave their centroids half a cell inside it
+    at irregular depths, where collocated traction conditions are unstable."""
+    if body.dim != 2 or case.model.kind == "pd":
+        return
+    import shapely
+
+    rows, owner = meshes.boundary_sides(body.mesh)
+    fit = np.ones(len(rows), dtype=bool) if case.model.kind == "fpm" else ~pd_mask(case, body)[owner]
+    if not fit.any():
+        return
+    pts = body.mesh.points[:, :2]
+    a, b = pts[rows[fit, 0]], pts[rows[fit, 1]]
+    middle = 0.5 * (a + b)
+    d = b - a
+    normals = np.column_stack([d[:, 1], -d[:, 0]]) / np.hypot(d[:, 0], d[:, 1])[:, None]
+    inward = ((middle - body.positions[owner[fit]]) * normals).sum(axis=1) < 0
+    normals[inward] *= -1.0
+    depth = shapely.distance(
+        shapely.multilinestrings(np.stack([a, b], axis=1)), shapely.points(body.positions)
+    )
+    drop = depth < shapes.FITTED_GAP * body.mesh.size * (1 - 1e-9)  # a quad's centroid stays
+    kept_vol, share = _boundary_node_volumes(
+        body.positions[~drop],
+        body.volumes[~drop],
+        middle,
+        np.hypot(d[:, 0], d[:, 1]),
+        case.geometry.thickness,
+        body.positions[drop],
+        body.volumes[drop],
+    )
+    kept = int((~drop).sum())
+    body.cell_node = np.full(len(drop), -1)
+    body.cell_node[~drop] = np.arange(kept)
+    body.side_node = np.full(len(rows), -1)
+    body.side_node[fit] = kept + np.arange(int(fit.sum()))
+    body.positions = np.ascontiguousarray(np.r_[body.positions[~drop], middle])
+    body.volumes = np.r_[kept_vol, share]
+    body.counts = (len(body.volumes),)
+    body.fitted = FittedBoundary(normals, np.nonzero(fit)[0])
+
+
 def _fit_fpm_boundaries(case: Case, grid: Grid):
     """Put FPM boundary nodes on the body's curved and slanted sides (shapes.FITTED_GAP): on a
     2D grid clipped to a shape, every such side that an FPM node lies within a spacing of gets
     nodes on it a spacing apart (`shapes.nodes_on_sides`), appended after the grid's nodes, and
-    loses the grid nodes nearer to it than FITTED_GAP spacings; their volume is shared equally
-    among the side's new nodes, so the body's volume stays that of the clipped grid. Sides
+    loses the grid nodes nearer to it than FITTED_GAP spacings, whose volume goes to the new
+    nodes (`_boundary_node_volumes`: the body's volume stays that of the clipped grid). Sides
     along the axes keep their grid rows, and so does a side that only PD nodes reach (PD takes
     any node set; a PD-only body is never refitted)."""
     if grid.dim != 2 or grid.body is None or case.model.kind == "pd":
@@ -425,19 +519,22 @@ def _fit_fpm_boundaries(case: Case, grid: Grid):
     if not sides.size:
         return
     ring, normals, side_of = shapes.nodes_on_sides(grid.body, sides, h)
-    depth = np.full(grid.nodes, np.inf)
-    nearest = np.zeros(grid.nodes, dtype=int)
-    for s in sides:
-        d = shapely.distance(shapes.side_lines(grid.body, [s]), points)
-        closer = d < depth
-        depth[closer], nearest[closer] = d[closer], s
-    drop = depth < shapes.FITTED_GAP * h
-    share = np.zeros(len(ring))
+    drop = shapely.distance(shapes.side_lines(grid.body, sides), points) < shapes.FITTED_GAP * h * (1 - 1e-9)
+    length = np.zeros(len(ring))  # each node's part of its side's length
     for s in sides:
         on = side_of == s
-        share[on] = grid.volumes[drop & (nearest == s)].sum() / on.sum()
+        length[on] = shapes.side_lines(grid.body, [s]).length / on.sum()
+    kept_vol, share = _boundary_node_volumes(
+        grid.positions[~drop],
+        grid.volumes[~drop],
+        ring,
+        length,
+        case.geometry.thickness,
+        grid.positions[drop],
+        grid.volumes[drop],
+    )
     grid.positions = np.ascontiguousarray(np.r_[grid.positions[~drop], ring])
-    grid.volumes = np.r_[grid.volumes[~drop], share]
+    grid.volumes = np.r_[kept_vol, share]
     grid.kept = grid.kept[~drop]
     grid.fitted = FittedBoundary(normals, sides)
 
@@ -535,7 +632,10 @@ def boundary_faces(
     `shapes.PlanarPolygon`) faces the nodes within a spacing of its plane whose foot on it lies
     inside it."""
     dim = grid.dim
-    rows, labels = _shape_faces(grid) if grid.body is not None else _box_faces(grid)
+    if isinstance(grid, MeshBody):
+        rows, labels = _mesh_faces(grid)
+    else:
+        rows, labels = _shape_faces(grid) if grid.body is not None else _box_faces(grid)
     p = grid.positions
 
     def face(i, normal, h):
@@ -583,6 +683,15 @@ def _box_faces(grid: Grid) -> tuple[list, list[str]]:
             rows.append((i, *normal, grid.spacing[axis], *[0.0] * dim, 0.0, 0.0))
             labels.append(edge)
     return rows, labels
+
+
+def _mesh_faces(body: MeshBody) -> tuple[list, list[str]]:
+    """The faces of a 2D mesh body: its boundary nodes (`_fit_mesh_boundary`), labelled
+    'boundary' (tractions name the mesh's groups)."""
+    first = body.nodes - len(body.fitted)
+    h = body.mesh.size
+    rows = [(first + k, *n, h, 0.0, 0.0, 0.0, 1.0) for k, n in enumerate(body.fitted.normals)]
+    return rows, ["boundary"] * len(rows)
 
 
 def _shape_faces(grid: Grid) -> tuple[list, list[str]]:
@@ -794,14 +903,15 @@ def build_engine(case: Case, grid: Grid | None = None):
 # cross a 30 mm plate with a 5 mm hole at 1 mm spacing and 0.3 at 0.625 mm (the eigenvalues of
 # the condensed operator; a box's grow by less than 0.003). Static solves have no such modes.
 def _fitted_boundaries_are_static(case: Case, grid: Body):
-    """Refuse a dynamic run of a body with FPM boundary nodes on a curved or slanted side."""
+    """Refuse a dynamic run of a body with FPM boundary nodes on a curved or slanted side or on
+    a mesh's boundary."""
     if case.run.kind == "static" or not len(grid.fitted or ()):
         return
     at = ", ".join(f"{v:.4g}" for v in grid.positions[grid.nodes - len(grid.fitted)])
     raise CaseError(
-        f"run.kind: FPM nodes lie on a curved or slanted boundary (the first at ({at}) m), where "
-        "explicit FPM dynamics is not stable yet; solve it with run.kind = 'static', or cover "
-        "that boundary with a [[pd_zone]] (model.kind = 'coupled')"
+        f"run.kind: FPM boundary nodes lie on a curved or slanted boundary or a mesh's boundary "
+        f"(the first at ({at}) m), where explicit FPM dynamics is not stable yet; solve it with "
+        "run.kind = 'static', or cover that boundary with a [[pd_zone]] (model.kind = 'coupled')"
     )
 
 
@@ -918,7 +1028,11 @@ def _tractions(case: Case, grid: Grid, pd_nodes, faces, labels) -> list[LoadInpu
     loads = []
     for k, t in enumerate(case.traction):
         if t.group is not None:
-            loads += _group_traction(grid, f"traction[{k}]", t)
+            loads += _group_traction(grid, f"traction[{k}]", t, pd_nodes)
+            if faces is not None:
+                on = np.isin(faces[:, 0].astype(int), grid.group_boundary_nodes(t.group))
+                faces[on, 2 + grid.dim : 2 + 2 * grid.dim] += t.value
+                faces[on, 2 + 2 * grid.dim] = _rise_time(t)
             continue
         idx, edge = traction_nodes(grid, f"traction[{k}]", t, faces, labels)
         rise = _rise_time(t)
@@ -943,11 +1057,14 @@ def _tractions(case: Case, grid: Grid, pd_nodes, faces, labels) -> list[LoadInpu
     return loads
 
 
-def _group_traction(grid: MeshBody, key: str, t: Traction) -> list[LoadInput]:
-    """A traction on a mesh's boundary group: b = t L / A per cell (`MeshBody.boundary_load`),
-    one engine load per distinct L / A (the engine's loads are uniform on their node sets; a
-    structured mesh has one)."""
+def _group_traction(grid: MeshBody, key: str, t: Traction, pd_nodes) -> list[LoadInput]:
+    """A traction on a mesh's boundary group on its PD cells: b = t L / A per cell
+    (`MeshBody.boundary_load`), one engine load per distinct L / A (the engine's loads are
+    uniform on their node sets; a structured mesh has one). FPM boundary nodes take it as
+    their faces' traction (`_tractions`)."""
     cells, factor = grid.boundary_load(key, t.group)
+    on_pd = pd_nodes[cells]
+    cells, factor = cells[on_pd], factor[on_pd]
     loads = []
     for f in np.unique(factor):
         b = [v * float(f) for v in t.value]

@@ -290,15 +290,16 @@ def _run_static(case, out, engine, grid, derived, setup_time, wall0) -> dict:
         "max_von_mises_Pa": _max_von_mises(stress),
     }
     if len(grid.fitted or ()):
-        summary["curved_boundary_stress"] = curved_boundary_stress(grid, stress)
+        summary["boundary_node_stress"] = boundary_node_stress(grid, stress)
     write_json(out / "summary.json", summary)
     return summary
 
 
-def curved_boundary_stress(grid, stress: np.ndarray) -> dict:
-    """The stress along a 2D body's curved and slanted sides (its boundary nodes there,
-    `Grid.fitted`): the normal stress along the boundary, t . sigma t with t the unit tangent
-    (at a hole, the hoop stress), its largest and smallest value and where they act."""
+def boundary_node_stress(grid, stress: np.ndarray) -> dict:
+    """The stress at the FPM boundary nodes placed on the boundary itself (`fitted`: a 2D grid's
+    curved and slanted sides, a 2D mesh's boundary): the normal stress along the boundary,
+    t . sigma t with t the unit tangent (at a hole, the hoop stress), its largest and smallest
+    value and where they act."""
     first = grid.nodes - len(grid.fitted)
     n = grid.fitted.normals
     sxx, syy, sxy = stress[first:, 0], stress[first:, 1], stress[first:, 2]

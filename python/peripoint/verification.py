@@ -207,13 +207,13 @@ HOWLAND_D_OVER_W_0_1 = 3.03  # Howland 1930; Pilkey & Pilkey 2008, chart 4.1 (th
 def plate_with_hole(case_file, radius_spacings: int) -> dict:
     """The plate of `case_file` (a long plate with one central hole, [[geometry.cut]], pulled on
     its top and bottom edges) solved with `radius_spacings` spacings per hole radius: the peak
-    hoop stress on the hole's edge (`runner.curved_boundary_stress`) over the remote stress, and
+    hoop stress on the hole's edge (`runner.boundary_node_stress`) over the remote stress, and
     its error against Howland's factor."""
     import tomllib
 
     from .case import validate
     from .model import build_engine
-    from .runner import curved_boundary_stress
+    from .runner import boundary_node_stress
 
     with open(case_file, "rb") as f:
         raw = tomllib.load(f)
@@ -224,7 +224,7 @@ def plate_with_hole(case_file, radius_spacings: int) -> dict:
     engine, grid, _ = build_engine(case)
     u, residual = solve_static(engine, 2)
     engine.set_displacement(u)
-    peak = curved_boundary_stress(grid, engine.stresses())
+    peak = boundary_node_stress(grid, engine.stresses())
     remote = case.traction[0].value[1]
     factor = peak["max_tangential_Pa"] / remote
     return {
@@ -239,15 +239,45 @@ def plate_with_hole(case_file, radius_spacings: int) -> dict:
     }
 
 
+def ring_triangles(path, inner: float, outer: float, size: float, seed: int = 1):
+    """Write an unstructured triangle mesh of the ring inner <= r <= outer (Abaqus .inp): points
+    `size` apart on both circles and a grid of spacing 0.93 size jittered by +-0.2 size between
+    them, triangulated (Delaunay) and the triangles whose centroid lies in the bore dropped."""
+    import meshio
+    from scipy.spatial import Delaunay
+
+    rng = np.random.default_rng(seed)
+    rims = []
+    for r in (inner, outer):
+        n = round(2 * np.pi * r / size)
+        t = 2 * np.pi * np.arange(n) / n
+        rims.append(np.column_stack([r * np.cos(t), r * np.sin(t)]))
+    g = np.arange(-outer, outer + size, 0.93 * size)
+    x, y = np.meshgrid(g, g)
+    q = np.column_stack([x.ravel(), y.ravel()]) + rng.uniform(-0.2, 0.2, (x.size, 2)) * size
+    r = np.hypot(q[:, 0], q[:, 1])
+    p = np.vstack([*rims, q[(r > inner + 0.4 * size) & (r < outer - 0.4 * size)]])
+    tri = Delaunay(p).simplices
+    rc = np.hypot(*p[tri].mean(axis=1).T)
+    tri = tri[(rc > inner) & (rc < outer)]
+    meshio.Mesh(np.column_stack([p, np.zeros(len(p))]), [("triangle", tri)]).write(path, file_format="abaqus")
+
+
 def lame_annulus(
-    radius_spacings: int, inner=0.01, outer=0.02, pressure=1.0e6, youngs=70e9, poisson=0.3
+    radius_spacings: int, inner=0.01, outer=0.02, pressure=1.0e6, youngs=70e9, poisson=0.3, body="grid"
 ) -> dict:
-    """A ring a <= r <= b under internal pressure p, plane stress, FPM nodes on both circles
-    (the grid clipped to the ring, `model.body_of`): sigma_rr = A - B / r^2, sigma_tt = A + B / r^2
-    with A = p a^2 / (b^2 - a^2), B = p a^2 b^2 / (b^2 - a^2), and u_r = ((1 - nu) A r + (1 + nu) B / r) / E.
-    Returns the relative L2 error of the displacement over all nodes and the largest relative
-    error of the hoop stress at the bore's nodes. The rigid motion is held by the exact
-    displacement of one node on the x axis and the y component of the one opposite."""
+    """A ring a <= r <= b under internal pressure p, plane stress, FPM nodes on both circles:
+    sigma_rr = A - B / r^2, sigma_tt = A + B / r^2 with A = p a^2 / (b^2 - a^2),
+    B = p a^2 b^2 / (b^2 - a^2), and u_r = ((1 - nu) A r + (1 + nu) B / r) / E. The body is the
+    grid clipped to the ring (body = 'grid', `model.body_of`) or a triangle mesh of it
+    ('triangles', `ring_triangles`, cells of side a / radius_spacings). Returns the relative L2
+    error of the displacement over all nodes (on the mesh less its best rigid motion: the
+    pressure on the polygon of the bore is balanced only to the discretisation's error, which
+    the three held dofs turn into a rigid motion) and the largest relative error of the hoop
+    stress at the bore's nodes. The rigid motion is held by the exact displacement of one node
+    on the x axis and the y component of the one opposite."""
+    import tempfile
+
     from .case import validate
     from .model import body_of, boundary_faces
 
@@ -258,9 +288,17 @@ def lame_annulus(
         "geometry": {"centre": [0.0, 0.0], "radius": outer, "cut": [{"centre": [0.0, 0.0], "radius": inner}]},
         "discretization": {"spacing": h, "centring": "vertex"},
         "material": {"E": youngs, "nu": poisson, "density": 1.0},
-        "constraint": [{"x": [0.0, 0.0], "y": [0.0, 0.0], "component": "both", "displacement": 0.0}],
+        "constraint": [
+            {"x": [-outer, outer], "y": [-outer, outer], "component": "both", "displacement": 0.0}
+        ],
     }
-    grid = body_of(validate(raw))
+    with tempfile.TemporaryDirectory() as folder:
+        if body == "triangles":
+            path = f"{folder}/ring.inp"
+            ring_triangles(path, inner, outer, h)
+            raw["geometry"], raw["discretization"] = {"mesh": path}, {}
+        case = validate(raw)
+        grid = body_of(case)
     p = grid.positions
     big_a = pressure * inner**2 / (outer**2 - inner**2)
     big_b = big_a * outer**2
@@ -273,8 +311,13 @@ def lame_annulus(
     k0 = int(np.argmin(np.hypot(p[:, 0] - 0.5 * (inner + outer), p[:, 1])))
     k1 = int(np.argmin(np.hypot(p[:, 0] + 0.5 * (inner + outer), p[:, 1])))
     fixed = {(k0, 0): exact[k0, 0], (k0, 1): exact[k0, 1], (k1, 1): exact[k1, 1]}
-    eng, u, residual = fpm_static(p, h, faces, fixed, youngs, poisson)
-    err = math.sqrt(((u - exact) ** 2).sum() / (exact**2).sum())
+    eng, u, residual = fpm_static(p, grid.mean_spacing, faces, fixed, youngs, poisson, case.fpm.cloud_size)
+    miss = u - exact
+    if body == "triangles":
+        rigid = np.zeros((2 * len(p), 3))
+        rigid[0::2, 0], rigid[1::2, 1], rigid[0::2, 2], rigid[1::2, 2] = 1.0, 1.0, -p[:, 1], p[:, 0]
+        miss = miss.ravel() - rigid @ np.linalg.lstsq(rigid, miss.ravel(), rcond=None)[0]
+    err = math.sqrt((miss**2).sum() / (exact**2).sum())
     first = grid.nodes - len(grid.fitted)
     on_bore = np.nonzero(np.hypot(*p[first:].T) < 0.5 * (inner + outer))[0] + first
     s = eng.stresses()[on_bore]
