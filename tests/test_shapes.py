@@ -442,3 +442,55 @@ def test_dynamic_fpm_on_a_curved_boundary_is_refused_naming_run_kind():
         match=r"^run\.kind: FPM boundary nodes lie on a curved or slanted boundary .*run\.kind = 'static'.*\[\[pd_zone\]\]",
     ):
         model.build_engine(validate(raw))
+
+
+RING_EXAMPLE = pathlib.Path(__file__).parent.parent / "examples" / "thick_ring_pressure_static.toml"
+
+
+def test_the_thick_ring_example_under_pressure_gives_lames_stresses(tmp_path):
+    """examples/thick_ring_pressure_static.toml (a pressure p on the bore: t = -p n on its
+    boundary nodes): the hoop stress at the bore 5p/3 within 1.5 % (0.75 % low), at the rim 2p/3
+    within 2 % (1.0 % low), the bore's radial displacement within 0.5 % (0.11 %). A pressure
+    with the normal's sign turned, or on the rim's nodes too, misses each by far more."""
+    import peripoint
+    from peripoint.case import load_case
+
+    summary = peripoint.run(load_case(RING_EXAMPLE), tmp_path / "ring", progress=False, quiet=True)
+    p, a, b, E, nu = 1e6, 0.01, 0.02, 70e9, 0.3
+    big_a = p * a * a / (b * b - a * a)
+    big_b = big_a * b * b
+    s = summary["boundary_node_stress"]
+    assert math.isclose(s["max_tangential_Pa"], big_a + big_b / a**2, rel_tol=0.015), s
+    assert math.isclose(math.hypot(*s["max_at_m"]), a, rel_tol=1e-3)
+    assert math.isclose(s["min_tangential_Pa"], big_a + big_b / b**2, rel_tol=0.02), s
+    assert math.isclose(math.hypot(*s["min_at_m"]), b, rel_tol=1e-3)
+    u_bore = ((1 - nu) * big_a * a + (1 + nu) * big_b / a) / E
+    assert math.isclose(summary["max_displacement_m"], u_bore, rel_tol=0.005)
+
+
+def test_a_pressure_needs_boundary_normals_and_excludes_a_vector():
+    """A pressure on the PD cells along a mesh group (no normal for them), and a traction with
+    both a vector and a pressure, are one line each naming the key; on a PD edge a pressure is
+    the body force -p n / h of its outer row."""
+    mesh_case = {
+        "geometry": {"mesh": str(pathlib.Path(__file__).parent / "data" / "rect_tri_m.msh")},
+        "discretization": {"horizon_factor": 3.0},
+        "material": {"E": 65e9, "density": 2235.0, "G0": 204.0},
+        "time": {"steps": 1},
+        "traction": [{"group": "left", "pressure": 1e6}],
+    }
+    with pytest.raises(
+        CaseError, match=r"^traction\[0\]\.pressure: the PD cells along a mesh group have no boundary normal"
+    ):
+        model.build_engine(validate(mesh_case))
+    raw = copy.deepcopy(PLATE)
+    raw["traction"] = [{"edge": "top", "pressure": 2e6}]
+    pressed = model._tractions(validate(raw), model.Grid(validate(raw)), np.ones(800, dtype=bool), None, None)
+    raw["traction"] = [{"edge": "top", "value": [0.0, -2e6]}]
+    pulled = model._tractions(validate(raw), model.Grid(validate(raw)), np.ones(800, dtype=bool), None, None)
+    assert pressed[0].value == pulled[0].value and np.array_equal(pressed[0].nodes, pulled[0].nodes)
+    raw["traction"] = [{"edge": "top", "pressure": 1e6, "value": [0.0, 1e6]}]
+    with pytest.raises(
+        CaseError, match=r"^traction\[0\]\.value: give a traction vector value = \[tx, ty\] or a pressure"
+    ):
+        validate(raw)

@@ -922,14 +922,28 @@ class Traction(_Ramped):
     x: Interval | None = Key(None, "m", "limits the loaded nodes to x0 <= x <= x1")
     y: Interval | None = Key(None, "m", "limits the loaded nodes to y0 <= y <= y1")
     z: Interval | None = Key(None, "m", "3D: limits the loaded nodes to z0 <= z <= z1")
-    value: Vector = Key(
-        ...,
+    value: Vector | None = Key(
+        None,
         "Pa",
-        "traction vector; applied as b = t/h on the outer row, h its spacing normal to the edge "
-        "(mesh group: b = t L / A per cell, L its sides' length in the group, A its area)",
+        "traction vector (give this or pressure); applied as b = t/h on the outer row, h its spacing "
+        "normal to the edge (mesh group: b = t L / A per cell, L its sides' length in the group, A "
+        "its area)",
+    )
+    pressure: FiniteFloat | None = Key(
+        None,
+        "Pa",
+        "normal pressure instead of a vector, t = -p n with n the boundary's outward normal at each "
+        "node (p > 0 pushes into the body; a hole's edge under internal pressure): FPM boundary "
+        "faces, and PD rows of an edge",
     )
     amplitude: Amplitude = Key("step", "", "time history")
     rise_time: FiniteFloat | None = Key(None, "s", "ramp duration (amplitude = 'ramp')", gt=0)
+
+    @model_validator(mode="after")
+    def _value_or_pressure(self):
+        if (self.value is None) == (self.pressure is None):
+            raise _refuse("give a traction vector value = [tx, ty] or a pressure (Pa), one of them", "value")
+        return self
 
     @model_validator(mode="after")
     def _has_nodes(self):

@@ -1024,37 +1024,58 @@ def _rise_time(load) -> float:
 
 
 def _tractions(case: Case, grid: Grid, pd_nodes, faces, labels) -> list[LoadInput]:
-    """The tractions: body loads on their PD nodes, returned; on FPM faces, added to `faces`."""
+    """The tractions: body loads on their PD nodes, returned; on FPM faces, added to `faces`
+    (a pressure p as t = -p n with each face's outward normal n)."""
     loads = []
+    dim = grid.dim
+
+    def load_faces(on, t):
+        t_cols = slice(2 + dim, 2 + 2 * dim)
+        if t.pressure is not None:
+            faces[on, t_cols] -= t.pressure * faces[on, 1 : 1 + dim]
+        else:
+            faces[on, t_cols] += t.value
+        faces[on, 2 + 2 * dim] = _rise_time(t)
+
     for k, t in enumerate(case.traction):
+        key = f"traction[{k}]"
         if t.group is not None:
-            loads += _group_traction(grid, f"traction[{k}]", t, pd_nodes)
+            if t.pressure is not None and pd_nodes[grid.boundary_load(key, t.group)[0]].any():
+                _pressure_needs_normals(key, "the PD cells along a mesh group")
+            loads += _group_traction(grid, key, t, pd_nodes)
             if faces is not None:
-                on = np.isin(faces[:, 0].astype(int), grid.group_boundary_nodes(t.group))
-                faces[on, 2 + grid.dim : 2 + 2 * grid.dim] += t.value
-                faces[on, 2 + 2 * grid.dim] = _rise_time(t)
+                load_faces(np.isin(faces[:, 0].astype(int), grid.group_boundary_nodes(t.group)), t)
             continue
-        idx, edge = traction_nodes(grid, f"traction[{k}]", t, faces, labels)
-        rise = _rise_time(t)
+        idx, edge = traction_nodes(grid, key, t, faces, labels)
         # The traction acts on whichever node kind sits on the edge. PD: a body force on the
         # outermost row, b = t/h (the traction spread over the depth h of that row's cells).
         # FPM: the traction of that edge's faces (the finite-calculus boundary of Oñate et al. 2001).
         on_pd = idx[pd_nodes[idx]]
         if on_pd.size:
-            h = grid.spacing[EDGE_AXIS[edge][0]]
-            b = [v / h for v in t.value]
+            if edge not in EDGE_AXIS:
+                _pressure_needs_normals(key, "PD nodes off the bounding box's edges")
+            axis, side = EDGE_AXIS[edge]
+            h = grid.spacing[axis]
+            value = t.value if t.pressure is None else [-t.pressure * side * (d == axis) for d in range(dim)]
+            b = [v / h for v in value]
             if not all(math.isfinite(v) for v in b):
                 raise CaseError(
-                    f"traction[{k}].value: {t.value} Pa over the row spacing {h:.4g} m is a body "
+                    f"{key}.value: {value} Pa over the row spacing {h:.4g} m is a body "
                     "force beyond floating point; give a traction in Pa of a physical size"
                 )
-            loads.append(LoadInput(on_pd.astype(np.uint32), b, t.amplitude, rise))
+            loads.append(LoadInput(on_pd.astype(np.uint32), b, t.amplitude, _rise_time(t)))
         if faces is not None:
-            on = np.array([lb == edge for lb in labels], dtype=bool) & np.isin(faces[:, 0].astype(int), idx)
-            dim = grid.dim
-            faces[on, 2 + dim : 2 + 2 * dim] += t.value
-            faces[on, 2 + 2 * dim] = rise
+            load_faces(
+                np.array([lb == edge for lb in labels], dtype=bool) & np.isin(faces[:, 0].astype(int), idx), t
+            )
     return loads
+
+
+def _pressure_needs_normals(key: str, where: str):
+    raise CaseError(
+        f"{key}.pressure: {where} have no boundary normal for it; load them with a traction "
+        "vector (value = [tx, ty]), or make them FPM nodes"
+    )
 
 
 def _group_traction(grid: MeshBody, key: str, t: Traction, pd_nodes) -> list[LoadInput]:
