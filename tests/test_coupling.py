@@ -83,6 +83,23 @@ def test_rigid_and_affine_fields_give_no_ghost_forces(name):
     assert np.abs(f[fpm_rows] - exact).max() < 1e-9 * np.abs(exact).max()
 
 
+def rigid_and_affine_fields(p, eps=1e-4):
+    """A translation and an affine field (strain of order eps) on the positions p."""
+    return {
+        "translation": np.tile([3e-5, -2e-5], (len(p), 1)),
+        "affine": p @ np.array([[eps, 0.4 * eps], [0.4 * eps, -0.3 * eps]]).T,
+    }
+
+
+def assert_no_ghost_forces(engine, p, h, complete_pd, fpm_rows, eps=1e-4):
+    """Translation and affine fields give no force, to 1e-10 of the force density 65 GPa x eps / h
+    of the strain, at the complete PD nodes and the FPM rows."""
+    for fname, u in rigid_and_affine_fields(p, eps).items():
+        f = np.linalg.norm(engine.internal_force(u), axis=1) / (65e9 * eps / h)
+        assert f[complete_pd].max() < 1e-10, (fname, "PD", f[complete_pd].max())
+        assert f[fpm_rows].max() < 1e-10, (fname, "FPM", f[fpm_rows].max())
+
+
 def test_a_plate_with_a_hole_and_a_pd_zone_around_it_has_no_ghost_forces():
     """The ghost-force test on an irregular body: the plate with a hole off the grid lines
     (r = 5.3 mm on the 1 mm grid: cut cells of every kind), PD in a square around the hole,
@@ -108,19 +125,12 @@ def test_a_plate_with_a_hole_and_a_pd_zone_around_it_has_no_ghost_forces():
     fpm_rows = (kind == 1) & ~np.isin(np.arange(len(p)), faces[:, 0].astype(int))
     near_hole = (kind == 0) & (np.hypot(*(p - [0.03, 0.02]).T) < 0.0053 + 2 * delta) & complete_pd
     assert complete_pd.sum() > 100 and fpm_rows.sum() > 1000 and near_hole.sum() > 50
-    eps = 1e-4
-    scale = 65e9 * eps / h
-    fields = {
-        "translation": np.tile([3e-5, -2e-5], (len(p), 1)),
-        "affine": p @ np.array([[eps, 0.4 * eps], [0.4 * eps, -0.3 * eps]]).T,
-    }
-    for fname, u in fields.items():
-        f = np.linalg.norm(engine.internal_force(u), axis=1) / scale
+    assert_no_ghost_forces(engine, p, h, complete_pd, fpm_rows)
+    for fname, u in rigid_and_affine_fields(p).items():
+        f = np.linalg.norm(engine.internal_force(u), axis=1) / (65e9 * 1e-4 / h)
         print(
-            f"{fname}: PD {f[complete_pd].max():.1e}, FPM {f[fpm_rows].max():.1e}, PD at the hole {f[(kind == 0) & (depth < h)].max():.2e}"
+            f"{fname}: PD at the hole {f[(kind == 0) & (depth < h)].max():.2e} of the strain's force density"
         )
-        assert f[complete_pd].max() < 1e-10, (fname, "PD", f[complete_pd].max())
-        assert f[fpm_rows].max() < 1e-10, (fname, "FPM", f[fpm_rows].max())
 
 
 def test_a_coupled_plate_with_fpm_nodes_on_its_hole_has_no_ghost_forces():
@@ -149,16 +159,7 @@ def test_a_coupled_plate_with_fpm_nodes_on_its_hole_has_no_ghost_forces():
     near_hole = fpm_rows & (np.hypot(*(p - [0.03, 0.02]).T) < 0.0053 + 2 * h)
     near_pd = np.array([(kind[np.linalg.norm(p - q, axis=1) < delta] == 0).any() for q in p])
     assert complete_pd.sum() > 50 and near_hole.sum() > 40 and (fpm_rows & near_pd).sum() > 30
-    eps = 1e-4
-    scale = 65e9 * eps / h
-    fields = {
-        "translation": np.tile([3e-5, -2e-5], (len(p), 1)),
-        "affine": p @ np.array([[eps, 0.4 * eps], [0.4 * eps, -0.3 * eps]]).T,
-    }
-    for fname, u in fields.items():
-        f = np.linalg.norm(engine.internal_force(u), axis=1) / scale
-        assert f[complete_pd].max() < 1e-10, (fname, "PD", f[complete_pd].max())
-        assert f[fpm_rows].max() < 1e-10, (fname, "FPM", f[fpm_rows].max())
+    assert_no_ghost_forces(engine, p, h, complete_pd, fpm_rows)
     a = 1e-3
     u = np.column_stack([a * p[:, 0] ** 2, a * p[:, 0] * p[:, 1]])
     nu, E = case.material.nu, 65e9

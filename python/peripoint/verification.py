@@ -204,15 +204,18 @@ def centre_crack_plate(
 HOWLAND_D_OVER_W_0_1 = 3.03  # Howland 1930; Pilkey & Pilkey 2008, chart 4.1 (the Heywood fit: 3.032)
 
 
-def plate_with_hole(case_file, radius_spacings: int) -> dict:
+def plate_with_hole(case_file, radius_spacings: int, boundary: str = "on the circle") -> dict:
     """The plate of `case_file` (a long plate with one central hole, [[geometry.cut]], pulled on
     its top and bottom edges) solved with `radius_spacings` spacings per hole radius: the peak
-    hoop stress on the hole's edge (`runner.boundary_node_stress`) over the remote stress, and
-    its error against Howland's factor."""
+    hoop stress on the hole's edge over the remote stress, and its error against Howland's
+    factor. `boundary`: 'on the circle', the FPM boundary nodes on the hole's edge
+    (`runner.boundary_node_stress`); or 'staircase', the clipped grid's nodes next to it with
+    the circle's normals, the body without `model._fit_fpm_boundaries` (the hoop stress at
+    those nodes, t . sigma t with the tangent of their normal)."""
     import tomllib
 
     from .case import validate
-    from .model import build_engine
+    from .model import Grid, boundary_faces, build_engine
     from .runner import boundary_node_stress
 
     with open(case_file, "rb") as f:
@@ -221,12 +224,19 @@ def plate_with_hole(case_file, radius_spacings: int) -> dict:
     raw["discretization"]["spacing"] = radius / radius_spacings
     raw.setdefault("output", {})["vtu"] = False
     case = validate(raw)
-    engine, grid, _ = build_engine(case)
+    engine, grid, _ = build_engine(case, Grid(case) if boundary == "staircase" else None)
     u, residual = solve_static(engine, 2)
     engine.set_displacement(u)
-    peak = boundary_node_stress(grid, engine.stresses())
+    if boundary == "staircase":
+        faces, labels = boundary_faces(grid, [])
+        at_hole = faces[[lb == "boundary" for lb in labels]]
+        s, n = engine.stresses()[at_hole[:, 0].astype(int)], at_hole[:, 1:3]
+        hoop = s[:, 0] * n[:, 1] ** 2 + s[:, 1] * n[:, 0] ** 2 - 2.0 * s[:, 2] * n[:, 0] * n[:, 1]
+        peak = {"max_tangential_Pa": hoop.max(), "min_tangential_Pa": hoop.min(), "nodes": len(hoop)}
+    else:
+        peak = boundary_node_stress(grid, engine.stresses())
     remote = case.traction[0].value[1]
-    factor = peak["max_tangential_Pa"] / remote
+    factor = float(peak["max_tangential_Pa"]) / remote
     return {
         "radius_spacings": radius_spacings,
         "nodes": grid.nodes,
@@ -234,7 +244,7 @@ def plate_with_hole(case_file, radius_spacings: int) -> dict:
         "factor": factor,
         "factor_reference": HOWLAND_D_OVER_W_0_1,
         "error": factor / HOWLAND_D_OVER_W_0_1 - 1.0,
-        "least_hoop_over_remote": peak["min_tangential_Pa"] / remote,
+        "least_hoop_over_remote": float(peak["min_tangential_Pa"]) / remote,
         "residual": residual,
     }
 
@@ -264,7 +274,15 @@ def ring_triangles(path, inner: float, outer: float, size: float, seed: int = 1)
 
 
 def lame_annulus(
-    radius_spacings: int, inner=0.01, outer=0.02, pressure=1.0e6, youngs=70e9, poisson=0.3, body="grid"
+    radius_spacings: int,
+    inner=0.01,
+    outer=0.02,
+    pressure=1.0e6,
+    youngs=70e9,
+    poisson=0.3,
+    body="grid",
+    apart=True,
+    cloud_size=None,
 ) -> dict:
     """A ring a <= r <= b under internal pressure p, plane stress, FPM nodes on both circles:
     sigma_rr = A - B / r^2, sigma_tt = A + B / r^2 with A = p a^2 / (b^2 - a^2),
@@ -275,7 +293,9 @@ def lame_annulus(
     pressure on the polygon of the bore is balanced only to the discretisation's error, which
     the three held dofs turn into a rigid motion) and the largest relative error of the hoop
     stress at the bore's nodes. The rigid motion is held by the exact displacement of one node
-    on the x axis and the y component of the one opposite."""
+    on the x axis and the y component of the one opposite. apart = False lets the boundary
+    nodes into each other's clouds (their faces not marked `fitted`), for comparison;
+    `cloud_size` replaces the case's default (13 on a grid, 20 on a mesh)."""
     import tempfile
 
     from .case import validate
@@ -297,6 +317,8 @@ def lame_annulus(
             path = f"{folder}/ring.inp"
             ring_triangles(path, inner, outer, h)
             raw["geometry"], raw["discretization"] = {"mesh": path}, {}
+        if cloud_size is not None:
+            raw["fpm"] = {"cloud_size": cloud_size}
         case = validate(raw)
         grid = body_of(case)
     p = grid.positions
@@ -308,6 +330,8 @@ def lame_annulus(
     faces, _ = boundary_faces(grid, [])
     bore = np.hypot(*grid.positions[faces[:, 0].astype(int)].T) < 0.5 * (inner + outer)
     faces[bore, 4:6] = -pressure * faces[bore, 1:3]  # t = -p n, n out of the ring into the bore
+    if not apart:
+        faces[:, 7] = 0.0
     k0 = int(np.argmin(np.hypot(p[:, 0] - 0.5 * (inner + outer), p[:, 1])))
     k1 = int(np.argmin(np.hypot(p[:, 0] + 0.5 * (inner + outer), p[:, 1])))
     fixed = {(k0, 0): exact[k0, 0], (k0, 1): exact[k0, 1], (k1, 1): exact[k1, 1]}
