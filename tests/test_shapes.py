@@ -411,8 +411,8 @@ def test_the_hoop_stress_at_a_hole_converges_to_howlands():
     the peak hoop stress over the remote stress, 2.57 and 2.84 against Howland's 3.03, the
     error falling by 2.5 times (order 1.3; 2.97 at 20 spacings, the example's, order 1.6; the
     slow test). Bounds: within 7 % at 10 spacings, the error at least halved. The clipped grid
-    with its staircase of boundary nodes gave 0.49 and 5.1 (not converging); the least hoop
-    stress, at the top and bottom of the hole, tends to Kirsch's -1."""
+    with its staircase of boundary nodes gives 5.85 and 5.15 (benches/bench_fpm_convergence.py).
+    The least hoop stress, at the top and bottom of the hole, tends to Kirsch's -1."""
     from peripoint import verification
 
     coarse, fine = (verification.plate_with_hole(HOLE_EXAMPLE, n) for n in (5, 10))
