@@ -217,6 +217,23 @@ def _materials_field(case, grid) -> np.ndarray | None:
     return material_of_nodes(case, grid) if case.more_materials else None
 
 
+def _banded_numbering(a) -> np.ndarray:
+    """A numbering of the unknowns for the minimum-degree order: the body's own where it is
+    near banded (a grid's rows: a mean |i - j| of about sqrt(n) over the entries), else reverse
+    Cuthill-McKee. On a scattered numbering (a mesh's cells in the mesher's order) SuperLU's
+    minimum degree slows down many times over: a 17,676-unknown triangle mesh with 20-node
+    clouds took 14.8 s to factor in its own order, 1.1 s after RCM; on a grid RCM first makes
+    it slower (1.4 s against 2.9 s, 30,896 unknowns)."""
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+    n = a.shape[0]
+    rows = np.repeat(np.arange(n), np.diff(a.indptr))
+    if n == 0 or np.abs(rows - a.indices).mean() <= 8.0 * math.sqrt(n):
+        return np.arange(n)
+    pattern = abs(a) + abs(a.T)
+    return reverse_cuthill_mckee(pattern.tocsr(), symmetric_mode=True)
+
+
 def solve_static(engine, dim: int) -> tuple[np.ndarray, float]:
     """Solve the FPM elastostatic system of a `dim`-dimensional body with a sparse direct
     solver (SuperLU via scipy); returns the displacement (N, dim) and the relative residual."""
@@ -230,13 +247,16 @@ def solve_static(engine, dim: int) -> tuple[np.ndarray, float]:
     # 1; unscaled, partial pivoting would see a condition number of ~1e15 from scaling alone.
     row_max = np.maximum(abs(a).max(axis=1).toarray().ravel(), 1e-300)
     scale = scipy.sparse.diags(1.0 / row_max)
-    a, rhs = (scale @ a).tocsc(), rhs / row_max
+    a, rhs = (scale @ a).tocsr(), rhs / row_max
+    order = _banded_numbering(a)
     try:
         # The minimum-degree order of A^T + A: the FPM rows are structurally symmetric (a node's
         # cloud and the nodes whose clouds hold it nearly coincide), and it fills in 30 % less
         # than the default COLAMD and factors twice as fast (the plate with a hole, 80,316 nodes:
         # 77 M against 110 M entries in L + U, 7.2 s against 13.5 s).
-        u = scipy.sparse.linalg.splu(a, permc_spec="MMD_AT_PLUS_A").solve(rhs)
+        lu = scipy.sparse.linalg.splu(a[order][:, order].tocsc(), permc_spec="MMD_AT_PLUS_A")
+        u = np.empty(n)
+        u[order] = lu.solve(rhs[order])
     except RuntimeError:
         u = np.full(n, np.nan)
     ref = max(np.abs(rhs).max(), 1e-300)
