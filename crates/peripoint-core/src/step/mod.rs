@@ -20,8 +20,11 @@
 //! bits (tested in `tests/executors.rs`).
 
 mod forces;
+mod part;
 mod stages;
 pub mod verlet;
+
+pub use part::Part;
 
 pub(crate) use stages::{MasslessMotion, Solved};
 

@@ -1,0 +1,240 @@
+//! The step of one part of a PD body: the unit of work a domain decomposition gives each
+//! process. Every part runs the stages of `Simulation::step` over its own nodes only and reads
+//! the displacement of a halo of nodes that other parts advance: `begin_step_part` (kick,
+//! drift, prescribed motion), then the exchange (each part's halo displacements copied in from
+//! the parts that advance them), then `finish_step_part` (forces, kick, bookkeeping). Every
+//! part's nodes then get the same bits as in the step of the whole body.
+//!
+//! Why the bits agree: each node's force is a sum in a fixed order that does not depend on
+//! which nodes a part holds.
+//! - The directed loop (`crate::pd`): a node sums its own bonds in entry order. A part
+//!   evaluates its own slices and reads the partners' displacements.
+//! - The pair loop (`crate::pairs`): a node of band b receives the shares of band b and of
+//!   band b - 1, in the order of their parity (even bands first). A part owns whole bands
+//!   b0..b1 and also evaluates band b0 - 1, whose pairs reach into its first band; the shares
+//!   its last band sends to band b1 are left to the next part, which evaluates that band itself.
+//!   The bands are the whole body's, so the parities are too. The halo is bands b0 - 1 and b1.
+//!
+//! A bond between a part's node and a halo node is evaluated from the same data on both
+//! sides, so it breaks on both sides in the same step.
+//!
+//! Parts hold the whole body's arrays: this is the decomposition of the work and of the
+//! exchange, not yet of the memory.
+
+use std::ops::Range;
+
+use crate::bonds::LANES;
+use crate::error::{PeriError, Result};
+use crate::pd::{KernelMode, SliceKernel};
+use crate::simulation::Simulation;
+
+/// One part of a body (`Simulation::parts`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Part {
+    /// The nodes the part advances (whole slices of the bond store).
+    pub nodes: Range<usize>,
+    /// The bond slices whose forces the part completes: those of its nodes.
+    pub slices: Range<usize>,
+    /// The pair bands the part evaluates (`crate::pairs`); empty for the directed loop.
+    pub bands: Range<usize>,
+    /// The nodes whose displacement the part reads: its own and its halo.
+    pub reads: Range<usize>,
+}
+
+impl Part {
+    /// The halo: the nodes the part reads but does not advance, before and after its own.
+    pub fn halo(&self) -> [Range<usize>; 2] {
+        [
+            self.reads.start..self.nodes.start,
+            self.nodes.end..self.reads.end,
+        ]
+    }
+}
+
+impl<const D: usize> Simulation<D> {
+    /// The body cut into `count` parts of consecutive nodes with about equal numbers of bond
+    /// slices: whole pair bands where the body evaluates its bonds as pairs, whole slices
+    /// otherwise. Only all-PD bodies whose lanes hold the nodes in order (no FPM nodes, no
+    /// switching) can be cut so far.
+    pub fn parts(&self, count: usize) -> Result<Vec<Part>> {
+        let (store, _) = self
+            .body
+            .pd
+            .as_ref()
+            .ok_or_else(|| PeriError::input("parts", "only a PD body can be cut into parts"))?;
+        let n = self.body.n;
+        let slices = store.slices();
+        let in_order = (0..slices * LANES)
+            .all(|k| store.lane_node[k] as usize == k || store.lane_node[k] as usize >= n);
+        if self.body.fpm.is_some() || self.body.switching.is_some() || !in_order {
+            return Err(PeriError::input(
+                "parts",
+                "only all-PD bodies (no FPM nodes, no switching) can be cut into parts so far",
+            ));
+        }
+        let node = |s: usize| (s * LANES).min(n);
+        match &self.body.pairs {
+            Some(pairs) => {
+                let bands = pairs.bands();
+                if count == 0 || count > bands {
+                    return Err(PeriError::input(
+                        "parts",
+                        format!("between 1 and {bands} parts (the body's pair bands)"),
+                    ));
+                }
+                let start = |b: usize| pairs.band_slices(b.min(bands - 1)).start;
+                let end = |b: usize| pairs.band_slices(b).end;
+                // The band nearest to each equal share of the slices, at least one band a part.
+                let mut cut = vec![0usize; count + 1];
+                cut[count] = bands;
+                for k in 1..count {
+                    let target = k * slices / count;
+                    let nearest = (0..bands)
+                        .min_by_key(|&b| start(b).abs_diff(target))
+                        .unwrap_or(0);
+                    cut[k] = nearest.clamp(cut[k - 1] + 1, bands - (count - k));
+                }
+                Ok((0..count)
+                    .map(|k| {
+                        let (b0, b1) = (cut[k], cut[k + 1]);
+                        let own = start(b0)..end(b1 - 1);
+                        let first_read = start(b0.saturating_sub(1));
+                        let last_read = end(b1.min(bands - 1));
+                        Part {
+                            nodes: node(own.start)..node(own.end),
+                            slices: own,
+                            bands: b0.saturating_sub(1)..b1,
+                            reads: node(first_read)..node(last_read),
+                        }
+                    })
+                    .collect())
+            }
+            None => {
+                if count == 0 || count > slices {
+                    return Err(PeriError::input(
+                        "parts",
+                        format!("between 1 and {slices} parts (the body's bond slices)"),
+                    ));
+                }
+                Ok((0..count)
+                    .map(|k| {
+                        let own = k * slices / count..(k + 1) * slices / count;
+                        let nodes = node(own.start)..node(own.end);
+                        let (lo, hi) = own
+                            .clone()
+                            .flat_map(|s| store.slice_partners(s))
+                            .filter(|&j| j < n)
+                            .fold((nodes.start, nodes.end), |(lo, hi), j| {
+                                (lo.min(j), hi.max(j + 1))
+                            });
+                        Part {
+                            nodes,
+                            slices: own,
+                            bands: 0..0,
+                            reads: lo..hi,
+                        }
+                    })
+                    .collect())
+            }
+        }
+    }
+
+    /// The first half of a velocity-Verlet step of `part` (module doc): bookkeeping at the
+    /// start, the half kick and drift of the part's nodes, the prescribed motion. Then the
+    /// halo's new displacements must be copied in (`set_displacement_of`) before
+    /// `finish_step_part`.
+    pub fn begin_step_part(&mut self, part: &Part) {
+        self.begin_step(None);
+        let views = self.views();
+        // SAFETY (both stages on raw views): one thread, and the views' arrays are neither
+        // moved nor resized in the step.
+        unsafe { views.kick_drift(self.body.dt, part.nodes.clone()) };
+        unsafe { self.prescribe(&views) };
+    }
+
+    /// The second half of the step of `part`: PD forces over its slices and pair bands, the
+    /// second half kick of its nodes, bookkeeping at the end.
+    pub fn finish_step_part(&mut self, part: &Part) -> Result<()> {
+        let mode = KernelMode {
+            break_bonds: true,
+            energy: self.ledger.energy_now,
+        };
+        // SAFETY: `&mut self` holds the body exclusively.
+        unsafe { self.pd_forces_of(part, mode) };
+        let finite = self.second_half_kick_of(part);
+        self.end_step(finite, 0.0)
+    }
+
+    /// Stage "PD forces" of a part: its pair bands, then the reactions of its slices; or the
+    /// directed loop over its slices.
+    ///
+    /// # Safety
+    /// The caller holds the body exclusively.
+    unsafe fn pd_forces_of(&mut self, part: &Part, mode: KernelMode) {
+        if let Some(pairs) = self.pair_kernel() {
+            let even_then_odd = part
+                .bands
+                .clone()
+                .filter(|b| b % 2 == 0)
+                .chain(part.bands.clone().filter(|b| b % 2 == 1));
+            for b in even_then_odd {
+                pairs.band(&self.body.x, &self.state.u, b, mode);
+            }
+            // The halo's shares are cleared too (folded into nodes the part does not
+            // advance): the parts that advance those nodes compute them themselves.
+            let slices = self.pd_slices();
+            for s in part.reads.start / LANES..part.reads.end.div_ceil(LANES).min(slices) {
+                pairs.fold(s, mode.energy);
+            }
+            return;
+        }
+        let Some((store, _)) = self.body.pd.as_mut() else {
+            return;
+        };
+        let kernel = SliceKernel::new(store, &mut self.state.f, &mut self.state.node_energy);
+        for sl in part.slices.clone() {
+            let real = self.real_lanes(sl);
+            if real != 0 {
+                self.pd_slice_forces(&kernel, sl, real, mode, None, false);
+            }
+        }
+    }
+
+    fn pd_slices(&self) -> usize {
+        self.body.pd.as_ref().map_or(0, |(b, _)| b.slices())
+    }
+
+    /// Stage "second half kick" of a part's nodes; false if a velocity is not finite.
+    fn second_half_kick_of(&mut self, part: &Part) -> bool {
+        let nodes = self.kicked_nodes();
+        let k = [self.body.damping, self.body.dt];
+        super::verlet::second_half_kick(
+            &mut self.state.a,
+            &mut self.state.v,
+            &self.state.f,
+            &self.body.inv_density,
+            k,
+            nodes.into_iter().filter(|i| part.nodes.contains(i)),
+        )
+    }
+
+    /// The displacement of the nodes `first..first + u[0].len()` set from outside, as it is:
+    /// the halo exchange between `begin_step_part` and `finish_step_part` (no forces recomputed,
+    /// no energy sample).
+    pub fn set_displacement_of(&mut self, first: usize, u: [&[f64]; D]) -> Result<()> {
+        let len = u[0].len();
+        if u.iter().any(|c| c.len() != len) || first + len > self.body.n {
+            return Err(PeriError::input(
+                "u",
+                format!(
+                    "needs nodes within 0..{} and one length per component",
+                    self.body.n
+                ),
+            ));
+        }
+        for d in 0..D {
+            self.state.u[d][first..first + len].copy_from_slice(u[d]);
+        }
+        Ok(())
+    }
+}

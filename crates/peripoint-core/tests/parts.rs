@@ -1,0 +1,238 @@
+//! A body stepped in parts with a halo exchange after every step gives every node the bits of
+//! the whole body's step (`peripoint_core::step::part`): the invariant a domain decomposition
+//! over processes rests on.
+
+use peripoint_core::geometry::{regular_grid_2d, regular_grid_3d, Centring, CrackSurface, Segment};
+use peripoint_core::material::Pmb;
+use peripoint_core::step::Part;
+use peripoint_core::{BodySetup, PdModel, Simulation};
+
+/// A notched PD plate (60 x 30 nodes, dx = 0.5 mm, delta = 3 dx) whose halves fly apart
+/// (v_y = +-8 m/s, and a shear that varies along x): bonds break from the notch tip on.
+fn breaking_plate() -> Simulation<2> {
+    let dx = 0.5e-3;
+    let (nx, ny) = (60, 30);
+    let (cloud, _) = regular_grid_2d(
+        [0.0, 0.0],
+        [nx as f64 * dx, ny as f64 * dx],
+        [nx, ny],
+        Centring::Cell,
+        1e-3,
+    );
+    let n = cloud.len();
+    let yc = 0.5 * ny as f64 * dx;
+    let v = [
+        cloud.coords[0]
+            .iter()
+            .map(|&x| 0.5 * (x * 400.0).sin())
+            .collect(),
+        cloud.coords[1]
+            .iter()
+            .map(|&y| 8.0 * (y - yc).signum())
+            .collect(),
+    ];
+    Simulation::new(BodySetup {
+        cloud,
+        density: 2235.0,
+        materials: None,
+        pd: Some(PdModel {
+            material: Pmb::plane_stress(65e9, 204.0, 1e-3, 3.0 * dx).into(),
+            horizon: 3.0 * dx,
+            spacing: dx,
+            cuts: vec![Box::new(Segment {
+                p: [-dx, yc],
+                q: [0.4 * nx as f64 * dx, yc],
+            }) as Box<dyn CrackSurface<2>>],
+            no_fail: vec![false; n],
+            breaking: true,
+            bonds_past_horizon: true,
+            surface_correction: None,
+        }),
+        fpm: None,
+        fpm_nodes: vec![],
+        loads: vec![],
+        prescribed: vec![],
+        initial_displacement: None,
+        initial_velocity: Some(v),
+        dt: None,
+        safety_factor: 0.8,
+        damping: 0.0,
+        threads: 1,
+        energy_every: 1000,
+        switching: None,
+    })
+    .unwrap()
+}
+
+/// A PD box (16 x 24 x 4 nodes, dx = 0.5 mm, delta = 3 dx, y slowest) whose halves fly
+/// apart along y (+-8 m/s, and a shear along x): the bonds across the middle break.
+fn breaking_box() -> Simulation<3> {
+    let dx = 0.5e-3;
+    let counts = [16, 24, 4];
+    let hi = counts.map(|c| c as f64 * dx);
+    let (cloud, _) = regular_grid_3d([0.0; 3], hi, counts, Centring::Cell);
+    let n = cloud.len();
+    let yc = 0.5 * hi[1];
+    let v = [
+        cloud.coords[1]
+            .iter()
+            .map(|&y| 0.5 * (y * 400.0).sin())
+            .collect(),
+        cloud.coords[1]
+            .iter()
+            .map(|&y| 8.0 * (y - yc).signum())
+            .collect(),
+        vec![0.0; n],
+    ];
+    Simulation::new(BodySetup {
+        cloud,
+        density: 2235.0,
+        materials: None,
+        pd: Some(PdModel {
+            material: Pmb::three_d(65e9, 204.0, 3.0 * dx).into(),
+            horizon: 3.0 * dx,
+            spacing: dx,
+            cuts: vec![],
+            no_fail: vec![false; n],
+            breaking: true,
+            bonds_past_horizon: true,
+            surface_correction: None,
+        }),
+        fpm: None,
+        fpm_nodes: vec![],
+        loads: vec![],
+        prescribed: vec![],
+        initial_displacement: None,
+        initial_velocity: Some(v),
+        dt: None,
+        safety_factor: 0.8,
+        damping: 0.0,
+        threads: 1,
+        energy_every: 1000,
+        switching: None,
+    })
+    .unwrap()
+}
+
+/// The bits of u, v and damage of `nodes`.
+fn bits<const D: usize>(sim: &Simulation<D>, nodes: std::ops::Range<usize>) -> Vec<u64> {
+    let (u, v, damage) = (sim.displacement(), sim.velocity(), sim.damage());
+    let mut out = Vec::new();
+    for c in u.iter().chain(v.iter()) {
+        out.extend(c[nodes.clone()].iter().map(|x| x.to_bits()));
+    }
+    out.extend(damage[nodes].iter().map(|x| x.to_bits()));
+    out
+}
+
+/// Every part's halo copied in from the parts that advance those nodes.
+fn exchange<const D: usize>(sims: &mut [Simulation<D>], parts: &[Part]) {
+    for p in 0..parts.len() {
+        for halo in parts[p].halo() {
+            for q in (0..parts.len()).filter(|&q| q != p) {
+                let (a, b) = (
+                    halo.start.max(parts[q].nodes.start),
+                    halo.end.min(parts[q].nodes.end),
+                );
+                if a < b {
+                    let u: [Vec<f64>; D] =
+                        std::array::from_fn(|d| sims[q].displacement()[d][a..b].to_vec());
+                    sims[p]
+                        .set_displacement_of(a, std::array::from_fn(|d| &u[d][..]))
+                        .unwrap();
+                }
+            }
+        }
+    }
+}
+
+/// One step of every part, with the halo exchange between its two halves or without it.
+fn step_parts<const D: usize>(sims: &mut [Simulation<D>], parts: &[Part], exchanging: bool) {
+    for (sim, part) in sims.iter_mut().zip(parts) {
+        sim.begin_step_part(part);
+    }
+    if exchanging {
+        exchange(sims, parts);
+    }
+    for (sim, part) in sims.iter_mut().zip(parts) {
+        sim.finish_step_part(part).unwrap();
+    }
+}
+
+fn the_parts_give_the_whole_bodys_bits<const D: usize>(
+    body: fn() -> Simulation<D>,
+    directed: bool,
+    count: usize,
+    steps: usize,
+) {
+    let build = || {
+        let mut sim = body();
+        if directed {
+            sim.use_directed_bonds();
+        }
+        sim
+    };
+    let mut whole = build();
+    assert_eq!(whole.evaluates_pairs(), !directed);
+    let parts = whole.parts(count).unwrap();
+    assert_eq!(parts.len(), count);
+    assert_eq!(parts[0].nodes.start, 0);
+    assert_eq!(parts[count - 1].nodes.end, whole.nodes());
+    for w in parts.windows(2) {
+        assert_eq!(w[0].nodes.end, w[1].nodes.start, "the parts tile the body");
+        assert!(w[0].reads.end > w[0].nodes.end && w[1].reads.start < w[1].nodes.start);
+    }
+    let mut sims: Vec<_> = (0..count).map(|_| build()).collect();
+    let broken_before = whole.bonds().unwrap().broken_bonds();
+    for _ in 0..steps {
+        whole.step().unwrap();
+        step_parts(&mut sims, &parts, true);
+    }
+    assert!(
+        whole.bonds().unwrap().broken_bonds() > broken_before + 50,
+        "the run must break bonds"
+    );
+    for (k, (sim, part)) in sims.iter().zip(&parts).enumerate() {
+        assert!(
+            bits(sim, part.nodes.clone()) == bits(&whole, part.nodes.clone()),
+            "part {k} of {count} ({part:?}) differs from the whole body"
+        );
+    }
+    // Without the exchange the parts drift apart: the test sees the halo.
+    let mut alone: Vec<_> = (0..count).map(|_| build()).collect();
+    for _ in 0..steps {
+        step_parts(&mut alone, &parts, false);
+    }
+    assert!(bits(&alone[0], parts[0].nodes.clone()) != bits(&whole, parts[0].nodes.clone()));
+}
+
+#[test]
+fn pairs_split_into_two_three_and_four_parts_give_the_whole_bodys_bits() {
+    for count in [2, 3, 4] {
+        the_parts_give_the_whole_bodys_bits(breaking_plate, false, count, 150);
+    }
+}
+
+#[test]
+fn directed_bonds_split_into_two_and_three_parts_give_the_whole_bodys_bits() {
+    for count in [2, 3] {
+        the_parts_give_the_whole_bodys_bits(breaking_plate, true, count, 150);
+    }
+}
+
+#[test]
+fn a_3d_body_split_into_parts_gives_the_whole_bodys_bits() {
+    for (directed, count) in [(false, 2), (false, 3), (true, 2)] {
+        the_parts_give_the_whole_bodys_bits(breaking_box, directed, count, 120);
+    }
+}
+
+#[test]
+fn one_part_is_the_whole_body() {
+    let whole = breaking_plate();
+    let parts = whole.parts(1).unwrap();
+    assert_eq!(parts[0].nodes, 0..whole.nodes());
+    assert!(parts[0].halo().iter().all(|h| h.is_empty()));
+    assert!(whole.parts(0).is_err());
+    assert!(whole.parts(1000).is_err());
+}
