@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import NoReturn
 
+from . import parallel
 from .case import _shown, case_reference, load_case, parse_value
 from .errors import CaseError, PeripointError
 
@@ -97,7 +98,7 @@ def _run(args) -> int:
     except KeyboardInterrupt:
         print("peripoint: interrupted", file=sys.stderr)
         return 130
-    if not args.quiet:
+    if not args.quiet and parallel.launched_rank() == 0:
         print(one_line(summary, out))
     return 0
 

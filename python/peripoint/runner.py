@@ -17,13 +17,14 @@ import platform
 import resource
 import signal
 import sys
+import tempfile
 import threading
 import time as _time
 from pathlib import Path
 
 import numpy as np
 
-from . import checkpoint, crack, picture, provenance
+from . import checkpoint, crack, parallel, picture, provenance
 from .case import Case
 from .checkpoint import CheckpointError, RunInterrupted
 from .errors import CaseError, PeripointError
@@ -76,6 +77,19 @@ def run(
     `OutputError` when an output cannot be written (the last checkpoint is kept)."""
     wall0 = _time.perf_counter()
     out = Path(out_dir)
+    comm = parallel.world()
+    if comm is not None:
+        parallel.check_case(case)
+        if restart is not None:
+            raise CaseError("--restart: runs over MPI ranks write no checkpoints yet; restart on one rank")
+        if comm.Get_rank() != 0:
+            # Every rank runs the driver on the gathered fields; rank 0's outputs are kept.
+            with tempfile.TemporaryDirectory(prefix="peripoint-rank") as scratch:
+                return _run_case(case, Path(scratch) / "out", False, True, None, False, wall0, comm)
+    return _run_case(case, out, progress, quiet, restart, overwrite, wall0, comm)
+
+
+def _run_case(case, out, progress, quiet, restart, overwrite, wall0, comm) -> dict:
     ck = None
     if restart is not None:
         if case["run"]["kind"] == "static":
@@ -89,6 +103,8 @@ def run(
         raise OutputError(_io_message(e, out, None)) from None
     t0 = _time.perf_counter()
     engine, grid, derived = build_engine(case)
+    if comm is not None:
+        engine = parallel.RankEngine(engine, comm)
     setup_time = _time.perf_counter() - t0
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -106,7 +122,7 @@ def run(
         if case["run"]["kind"] == "static":
             summary = _run_static(case, out, engine, grid, derived, setup_time, wall0)
         else:
-            with _SignalFlag() as signals:
+            with _SignalFlag(catch=comm is None) as signals:
                 dyn = _Dynamic(case, out, engine, grid, derived, setup_time, log, quiet)
                 summary = dyn.run(ck, signals, progress, wall0)
         log.line(
@@ -149,12 +165,15 @@ class _SignalFlag:
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self):
+    def __init__(self, catch: bool = True):
+        """`catch=False` leaves the signals their default action: a run over MPI ranks, whose
+        ranks would each see the flag at another step and cannot checkpoint yet."""
         self.signum: int | None = None
         self._old: dict = {}
+        self._catch = catch
 
     def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
+        if self._catch and threading.current_thread() is threading.main_thread():
             self._old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
         return self
 
@@ -816,6 +835,7 @@ class _Dynamic:
             "restarts": self.restarts,
             "wall_time_s": self.wall_before + _time.perf_counter() - wall0,
             "threads": engine.threads,
+            "ranks": getattr(engine, "ranks", 1),
             "bond_updates_per_s": bond_updates / self.loop_time
             if self.loop_time > 0 and bond_updates
             else None,

@@ -259,6 +259,15 @@ impl BondStore {
         self.broken[..self.nodes].iter().map(|&b| b as u64).sum()
     }
 
+    /// Broken entries of the nodes in `nodes` (a part's share of `broken_bonds`).
+    pub fn broken_entries_of(&self, nodes: std::ops::Range<usize>) -> u64 {
+        let end = nodes.end.min(self.nodes);
+        self.broken[nodes.start.min(end)..end]
+            .iter()
+            .map(|&b| b as u64)
+            .sum()
+    }
+
     /// Build the store and the padded positions the kernel reads (dummy node(s) far away).
     pub fn build<const D: usize>(
         cloud: &NodeCloud<D>,

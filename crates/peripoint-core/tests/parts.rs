@@ -5,7 +5,7 @@
 use peripoint_core::geometry::{regular_grid_2d, regular_grid_3d, Centring, CrackSurface, Segment};
 use peripoint_core::material::Pmb;
 use peripoint_core::step::Part;
-use peripoint_core::{BodySetup, PdModel, Simulation};
+use peripoint_core::{BodySetup, EnergySample, PdModel, Simulation};
 
 /// A notched PD plate (60 x 30 nodes, dx = 0.5 mm, delta = 3 dx) whose halves fly apart
 /// (v_y = +-8 m/s, and a shear that varies along x): bonds break from the notch tip on.
@@ -58,7 +58,7 @@ fn breaking_plate() -> Simulation<2> {
         safety_factor: 0.8,
         damping: 0.0,
         threads: 1,
-        energy_every: 1000,
+        energy_every: 25,
         switching: None,
     })
     .unwrap()
@@ -108,7 +108,7 @@ fn breaking_box() -> Simulation<3> {
         safety_factor: 0.8,
         damping: 0.0,
         threads: 1,
-        energy_every: 1000,
+        energy_every: 25,
         switching: None,
     })
     .unwrap()
@@ -197,6 +197,33 @@ fn the_parts_give_the_whole_bodys_bits<const D: usize>(
             bits(sim, part.nodes.clone()) == bits(&whole, part.nodes.clone()),
             "part {k} of {count} ({part:?}) differs from the whole body"
         );
+    }
+    // The parts' energy samples add up to the body's (to round-off: other sums), but the
+    // one at step 0, taken when the body was built, which every part holds whole.
+    let histories: Vec<_> = sims.iter_mut().map(|s| s.take_energy_history()).collect();
+    let reference = whole.take_energy_history();
+    assert!(reference.len() >= 5 && reference[0].step == 0);
+    for (m, e) in reference.iter().enumerate().skip(1) {
+        let sum = |f: fn(&EnergySample) -> f64| histories.iter().map(|h| f(&h[m])).sum::<f64>();
+        let scale = e.kinetic + e.elastic;
+        for (name, f) in [
+            (
+                "kinetic",
+                (|s: &EnergySample| s.kinetic) as fn(&EnergySample) -> f64,
+            ),
+            ("elastic", |s| s.elastic),
+            ("dissipated", |s| s.dissipated),
+            ("work", |s| s.external_work),
+        ] {
+            assert!(
+                (sum(f) - f(e)).abs() <= 1e-12 * scale,
+                "{name} at step {}: parts {} against {}",
+                e.step,
+                sum(f),
+                f(e)
+            );
+        }
+        assert!(histories.iter().all(|h| h[m].step == e.step));
     }
     // Without the exchange the parts drift apart: the test sees the halo.
     let mut alone: Vec<_> = (0..count).map(|_| build()).collect();

@@ -582,6 +582,9 @@ macro_rules! simulation_class {
 #[pyclass(module = "peripoint._core")]
 struct $name {
     sim: Simulation<$d>,
+    /// The part of the body this engine advances when it runs as one of several
+    /// (`split`; `peripoint_core::step::part`).
+    part: Option<peripoint_core::step::Part>,
 }
 
 #[pymethods]
@@ -657,7 +660,7 @@ impl $name {
                 switching,
             })
         })?;
-        Ok($name { sim })
+        Ok($name { sim, part: None })
     }
 
     /// Seconds the time loop's thread 0 spent per phase so far: {phase: seconds}.
@@ -685,6 +688,70 @@ impl $name {
     fn run(&mut self, py: Python<'_>, steps: u64) -> PyResult<()> {
         let sim = &mut self.sim;
         py.allow_threads(|| guarded(|| sim.run(steps)))
+    }
+
+    /// Cut the body into `count` parts (`peripoint_core::step::part`) and take part `index`
+    /// as this engine's own. Returns every part's (first node, end node, first node read,
+    /// end node read): the halo of a part is what it reads beyond its own nodes.
+    fn split(&mut self, count: usize, index: usize) -> PyResult<Vec<(usize, usize, usize, usize)>> {
+        let parts = self.sim.parts(count).map_err(to_py)?;
+        let Some(own) = parts.get(index) else {
+            return Err(PeripointError::new_err(format!(
+                "parts: index {index} of {count} parts"
+            )));
+        };
+        self.part = Some(own.clone());
+        Ok(parts
+            .iter()
+            .map(|p| (p.nodes.start, p.nodes.end, p.reads.start, p.reads.end))
+            .collect())
+    }
+    /// The first half of a step of this engine's part: kick, drift, prescribed motion. Its
+    /// halo's displacements must be set (`set_displacement_rows`) before `finish_part_step`.
+    fn begin_part_step(&mut self, py: Python<'_>) -> PyResult<()> {
+        let part = self
+            .part
+            .clone()
+            .ok_or_else(|| PeripointError::new_err("parts: call split first"))?;
+        let sim = &mut self.sim;
+        py.allow_threads(|| guarded(|| Ok(sim.begin_step_part(&part))))
+    }
+    /// The second half of the step of this engine's part: forces, kick, bookkeeping.
+    fn finish_part_step(&mut self, py: Python<'_>) -> PyResult<()> {
+        let part = self
+            .part
+            .clone()
+            .ok_or_else(|| PeripointError::new_err("parts: call split first"))?;
+        let sim = &mut self.sim;
+        py.allow_threads(|| guarded(|| sim.finish_step_part(&part)))
+    }
+    /// Displacement of the nodes start..end, (end - start, D) [m].
+    fn displacement_rows<'py>(
+        &self,
+        py: Python<'py>,
+        start: usize,
+        end: usize,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let u = self.sim.displacement();
+        if start > end || end > u[0].len() {
+            return Err(PeripointError::new_err(format!(
+                "displacement_rows: {start}..{end} outside 0..{}",
+                u[0].len()
+            )));
+        }
+        Ok(to_array(py, u.map(|c| &c[start..end])))
+    }
+    /// Set the displacement of the nodes start..start + len(u) as it is (a part's halo).
+    fn set_displacement_rows(&mut self, start: usize, u: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
+        let cols = columns::<$d>(&u, "u", None)?;
+        let sim = &mut self.sim;
+        guarded(|| sim.set_displacement_of(start, std::array::from_fn(|d| &cols[d][..])))
+    }
+    /// Broken bond entries of the nodes start..end (each broken bond counts at both ends).
+    fn broken_entries_of(&self, start: usize, end: usize) -> u64 {
+        self.sim
+            .bonds()
+            .map_or(0, |b| b.broken_entries_of(start..end))
     }
 
     /// Advance `steps` time steps with the reference executor: the stages of a step one after

@@ -159,6 +159,7 @@ impl<const D: usize> Simulation<D> {
             external_work: 0.0,
             initial_energy: 0.0,
             history: Vec::new(),
+            owned: 0..n,
             reaction_old: reaction.clone(),
             presc_old: reaction.clone(),
             reaction,

@@ -31,6 +31,9 @@ pub(crate) struct EnergyLedger {
     pub(crate) initial_energy: f64,
     /// Energy samples not yet taken (`Simulation::take_energy_history`).
     pub(crate) history: Vec<EnergySample>,
+    /// The nodes whose energies and work the samples sum: every node, or those of the part
+    /// a split step advances (`crate::step::part`; the parts' samples add up to the body's).
+    pub(crate) owned: std::ops::Range<usize>,
     /// Reaction (force density) at each prescribed dof at this and the previous step, and the
     /// prescribed displacements at the step start, for the work of the reactions (buffers kept
     /// so that the time loop allocates nothing).
@@ -50,7 +53,7 @@ impl<const D: usize> Simulation<D> {
             .as_ref()
             .map(|(b, _)| &b.dissipated[..self.body.n]);
         let (mut kinetic, mut elastic, mut lost) = (0.0, 0.0, 0.0);
-        for i in 0..self.body.n {
+        for i in self.ledger.owned.clone() {
             let v2: f64 = (0..D)
                 .map(|d| self.state.v[d][i] * self.state.v[d][i])
                 .sum();
@@ -111,6 +114,11 @@ impl<const D: usize> Simulation<D> {
         }
         let s = self.sample();
         self.ledger.history.push(s);
+        if self.ledger.owned != (0..self.body.n) {
+            // A part's sums hold its own nodes only: a wave that runs in from another part has
+            // no work of this part against it. The driver checks the sums over the parts.
+            return Ok(());
+        }
         let budget = self.ledger.initial_energy + self.ledger.external_work.abs();
         if s.kinetic + s.elastic > 10.0 * budget + 1e-300 || !(s.kinetic + s.elastic).is_finite() {
             return Err(PeriError::Diverged {

@@ -144,6 +144,7 @@ impl<const D: usize> Simulation<D> {
     /// halo's new displacements must be copied in (`set_displacement_of`) before
     /// `finish_step_part`.
     pub fn begin_step_part(&mut self, part: &Part) {
+        self.ledger.owned = part.nodes.clone();
         self.begin_step(None);
         let views = self.views();
         // SAFETY (both stages on raw views): one thread, and the views' arrays are neither

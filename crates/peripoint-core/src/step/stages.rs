@@ -194,8 +194,10 @@ impl<const D: usize> Simulation<D> {
         let mut work = 0.0;
         for l in &self.body.loads {
             let amp = 0.5 * (l.amplitude.at(t0) + l.amplitude.at(t0 + dt));
-            for &i in &l.nodes {
-                let i = i as usize;
+            for i in l.nodes.iter().map(|&i| i as usize) {
+                if !self.ledger.owned.contains(&i) {
+                    continue;
+                }
                 let du: f64 = (0..D)
                     .map(|d| l.value[d] * dt * (self.state.v[d][i] + 0.5 * dt * self.state.a[d][i]))
                     .sum();
@@ -368,6 +370,9 @@ impl<const D: usize> Simulation<D> {
                 let i = i as usize;
                 self.ledger.reaction[k][m] = -self.state.a[p.component][i] * self.body.density[i];
                 self.state.a[p.component][i] = 0.0;
+                if !self.ledger.owned.contains(&i) {
+                    continue;
+                }
                 let du = self.state.u[p.component][i] - self.ledger.presc_old[k][m];
                 work += 0.5
                     * (self.ledger.reaction_old[k][m] + self.ledger.reaction[k][m])

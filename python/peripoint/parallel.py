@@ -1,0 +1,207 @@
+"""One body over several MPI ranks: `mpiexec -n N peripoint run CASE.toml`.
+
+Each rank builds the body and advances one part of it (`peripoint_core::step::part`): whole
+pair bands of consecutive nodes, with about equal numbers of bond slices. A step is the first
+half of the velocity-Verlet step of the rank's part (kick, drift, prescribed motion), the halo
+exchange (every rank sends the new displacements of its nodes that another rank's bonds reach,
+and receives those of its halo), and the second half (forces, kick, bookkeeping). Every node
+then has the bits of the single-process run: damage, displacement and velocity are the same.
+
+The outputs are the single-process run's: every rank runs the same driver on the gathered
+fields (the crack analysis included), and rank 0 writes them. So far the ranks share the work
+and the exchange but each holds the whole body's arrays; only all-PD bodies can be cut; no
+checkpoints are written, and Ctrl-C or SIGTERM stop the ranks at once (the signals' default).
+
+MPI comes from mpi4py with an MPI from the package index (`python -m pip install ".[mpi]"`
+installs mpi4py and MPICH); mpi4py is imported only when a launcher started this process as
+one of several ranks, so a run without mpiexec never loads MPI."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+
+from .errors import CaseError, DivergenceError, PeripointError
+
+# The variables MPI launchers set to the number of ranks: MPICH's Hydra and Intel MPI, Open MPI,
+# PMIx launchers (Slurm's srun among them).
+_SIZE_VARIABLES = ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE", "SLURM_NTASKS")
+
+
+def launched_ranks() -> int:
+    """The number of ranks the launcher started, from its environment (1 without one)."""
+    for name in _SIZE_VARIABLES:
+        value = os.environ.get(name, "")
+        if value.isdigit() and int(value) > 0:
+            return int(value)
+    return 1
+
+
+def launched_rank() -> int:
+    """This process's rank as the launcher numbered it, from its environment (0 without one)."""
+    for name in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK", "SLURM_PROCID"):
+        value = os.environ.get(name, "")
+        if value.isdigit():
+            return int(value)
+    return 0
+
+
+def world():
+    """mpi4py's COMM_WORLD where this process is one of several ranks, else None."""
+    if launched_ranks() <= 1:
+        return None
+    try:
+        from mpi4py import MPI
+    except ImportError:
+        raise CaseError(
+            "run: started as one of several MPI ranks but mpi4py is not installed; "
+            'install it with python -m pip install ".[mpi]", or run on one rank'
+        ) from None
+    comm = MPI.COMM_WORLD
+    return comm if comm.Get_size() > 1 else None
+
+
+def check_case(case) -> None:
+    """What a run over ranks cannot do yet, refused with the key to change."""
+    if case.model.kind != "pd":
+        raise CaseError(
+            f"model.kind: a run over MPI ranks takes an all-PD body so far (this case is "
+            f"'{case.model.kind}'); run it on one rank"
+        )
+    if case["run"]["kind"] == "static":
+        raise CaseError("run.kind: a static solve runs on one rank; run it without mpiexec")
+    if case["output"]["checkpoint_every"]:
+        raise CaseError(
+            "output.checkpoint_every: runs over MPI ranks write no checkpoints yet; leave it out or "
+            "run on one rank"
+        )
+
+
+class RankEngine:
+    """The engine of one rank: advances its part, exchanges the halo every step, and answers
+    for the whole body where the driver reads the state (fields gathered over the ranks,
+    counts and energies summed). Everything else is the local engine's."""
+
+    def __init__(self, engine, comm):
+        self._engine, self._comm = engine, comm
+        self.rank, self.ranks = comm.Get_rank(), comm.Get_size()
+        try:
+            parts = engine.split(self.ranks, self.rank)
+        except Exception as e:
+            raise CaseError(f"run: the body cannot be cut into {self.ranks} parts: {e}") from None
+        self._parts = parts
+        lo, hi, read_lo, read_hi = parts[self.rank]
+        self._own = (lo, hi)
+        # What goes to and comes from each other rank: the overlaps of its halo with our nodes,
+        # and of our halo with its nodes.
+        self._sends, self._receives = [], []
+        for q, (qlo, qhi, qread_lo, qread_hi) in enumerate(parts):
+            if q == self.rank:
+                continue
+            for a, b in ((qread_lo, qlo), (qhi, qread_hi)):
+                a, b = max(a, lo), min(b, hi)
+                if a < b:
+                    self._sends.append((q, a, b))
+            for a, b in ((read_lo, lo), (hi, read_hi)):
+                a, b = max(a, qlo), min(b, qhi)
+                if a < b:
+                    self._receives.append((q, a, b))
+        self._dim = engine.displacement_rows(0, 0).shape[1]
+        self._first_history = True
+        self._history: list[np.ndarray] = []
+        self._budget: float | None = None
+
+    def __getattr__(self, name):
+        return getattr(self._engine, name)
+
+    # --- the time loop ------------------------------------------------------------------------
+    def run(self, steps: int) -> None:
+        """Advance `steps` steps. An error of this rank's engine (a velocity that is not
+        finite) stops every rank: the others wait for its halo. The runaway check of the
+        energies runs here, on their sums over the ranks (`_check_energies`)."""
+        e = self._engine
+        try:
+            for _ in range(int(steps)):
+                e.begin_part_step()
+                self._exchange()
+                e.finish_part_step()
+        except PeripointError as err:
+            sys.stderr.write(f"peripoint: error on rank {self.rank} of {self.ranks}: {err}\n")
+            sys.stderr.flush()
+            self._comm.Abort(2)
+        self._check_energies()
+
+    def _check_energies(self) -> None:
+        """The engine's runaway check (kinetic + elastic energy above ten times the energy at
+        t = 0 plus the work put in) on the samples summed over the ranks."""
+        new = self._summed(self._engine.take_energy_history())
+        self._history.append(new)
+        if self._budget is None and len(new):
+            self._budget = float(new[0, 2] + new[0, 3])
+        for step, t, kinetic, elastic, work, _ in new:
+            budget = (self._budget or 0.0) + abs(work)
+            if not (kinetic + elastic <= 10.0 * budget + 1e-300):
+                raise DivergenceError(
+                    f"run diverged at step {int(step)} (t = {t:.4e} s): kinetic + elastic energy "
+                    f"{kinetic + elastic:.3e} J exceeds ten times the energy put in ({budget:.3e} J); "
+                    "check time.dt, the loads and the material constants"
+                )
+
+    def _exchange(self) -> None:
+        comm, e = self._comm, self._engine
+        buffers, requests = [], []
+        for q, a, b in self._receives:
+            buf = np.empty((b - a, self._dim))
+            buffers.append((a, buf))
+            requests.append(comm.Irecv(buf, source=q, tag=0))
+        for q, a, b in self._sends:
+            requests.append(comm.Isend(np.ascontiguousarray(e.displacement_rows(a, b)), dest=q, tag=0))
+        _wait_all(requests)
+        for a, buf in buffers:
+            e.set_displacement_rows(a, buf)
+
+    # --- the whole body's state ---------------------------------------------------------------
+    def _gather(self, values: np.ndarray) -> np.ndarray:
+        lo, hi = self._own
+        return np.concatenate(self._comm.allgather(np.ascontiguousarray(values[lo:hi])))
+
+    def displacement(self) -> np.ndarray:
+        return self._gather(self._engine.displacement())
+
+    def velocity(self) -> np.ndarray:
+        return self._gather(self._engine.velocity())
+
+    def damage(self) -> np.ndarray:
+        return self._gather(self._engine.damage())
+
+    @property
+    def broken_bonds(self) -> int:
+        return self._comm.allreduce(self._engine.broken_entries_of(*self._own)) // 2
+
+    def take_energy_history(self) -> np.ndarray:
+        """The energy samples since the last call, summed over the ranks."""
+        self._check_energies()
+        out = np.concatenate(self._history) if self._history else np.zeros((0, 6))
+        self._history = []
+        return out
+
+    def _summed(self, history) -> np.ndarray:
+        """A rank's samples (each over its nodes) summed over the ranks; the sample at step 0,
+        taken when the body was built, is the whole body's on every rank and counts once."""
+        h = np.array(history, dtype=float).reshape(-1, 6)
+        if self._first_history and self.rank != 0:
+            h[h[:, 0] == 0, 2:] = 0.0
+        self._first_history = False
+        from mpi4py import MPI
+
+        sums = np.empty_like(h[:, 2:])
+        self._comm.Allreduce(np.ascontiguousarray(h[:, 2:]), sums, op=MPI.SUM)
+        return np.column_stack([h[:, :2], sums])
+
+
+def _wait_all(requests) -> None:
+    from mpi4py import MPI
+
+    MPI.Request.Waitall(requests)
