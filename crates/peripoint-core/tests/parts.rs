@@ -1,6 +1,7 @@
-//! A body stepped in parts with a halo exchange after every step gives every node the bits of
-//! the whole body's step (`peripoint_core::step::part`): the invariant a domain decomposition
-//! over processes rests on.
+//! A body stepped in parts, with the halo exchange in the middle of every step, gives every
+//! node the bits of the whole body's step (`peripoint_core::step::part`; the parts on two
+//! threads each, the whole body on one): the invariant a domain decomposition over processes
+//! rests on.
 
 use peripoint_core::geometry::{regular_grid_2d, regular_grid_3d, Centring, CrackSurface, Segment};
 use peripoint_core::material::Pmb;
@@ -57,7 +58,7 @@ fn breaking_plate() -> Simulation<2> {
         dt: None,
         safety_factor: 0.8,
         damping: 0.0,
-        threads: 1,
+        threads: 2,
         energy_every: 25,
         switching: None,
     })
@@ -107,7 +108,7 @@ fn breaking_box() -> Simulation<3> {
         dt: None,
         safety_factor: 0.8,
         damping: 0.0,
-        threads: 1,
+        threads: 2,
         energy_every: 25,
         switching: None,
     })

@@ -27,6 +27,10 @@ use crate::bonds::LANES;
 use crate::error::{PeriError, Result};
 use crate::pd::{KernelMode, SliceKernel};
 use crate::simulation::Simulation;
+use rayon::prelude::*;
+
+/// Nodes a thread kicks and drifts at a time.
+const CHUNK: usize = 4096;
 
 /// One part of a body (`Simulation::parts`).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -149,7 +153,17 @@ impl<const D: usize> Simulation<D> {
         let views = self.views();
         // SAFETY (both stages on raw views): one thread, and the views' arrays are neither
         // moved nor resized in the step.
-        unsafe { views.kick_drift(self.body.dt, part.nodes.clone()) };
+        let (dt, nodes) = (self.body.dt, part.nodes.clone());
+        let chunks: Vec<Range<usize>> = nodes
+            .clone()
+            .step_by(CHUNK)
+            .map(|a| a..(a + CHUNK).min(nodes.end))
+            .collect();
+        self.exec.pool.install(|| {
+            chunks
+                .into_par_iter()
+                .for_each(|r| unsafe { views.kick_drift(dt, r) })
+        });
         unsafe { self.prescribe(&views) };
     }
 
@@ -166,27 +180,34 @@ impl<const D: usize> Simulation<D> {
         self.end_step(finite, 0.0)
     }
 
-    /// Stage "PD forces" of a part: its pair bands, then the reactions of its slices; or the
-    /// directed loop over its slices.
+    /// Stage "PD forces" of a part: its pair bands on the engine's threads, then the
+    /// reactions of its slices; or the directed loop over its slices (on the calling thread).
     ///
     /// # Safety
     /// The caller holds the body exclusively.
     unsafe fn pd_forces_of(&mut self, part: &Part, mode: KernelMode) {
         if let Some(pairs) = self.pair_kernel() {
-            let even_then_odd = part
-                .bands
-                .clone()
-                .filter(|b| b % 2 == 0)
-                .chain(part.bands.clone().filter(|b| b % 2 == 1));
-            for b in even_then_odd {
-                pairs.band(&self.body.x, &self.state.u, b, mode);
+            // The even bands on the pool's threads, then the odd ones (`crate::pairs`: bands
+            // of one parity write disjoint reactions), then the reactions, slice by slice.
+            let (x, u, pool) = (&self.body.x, &self.state.u, &self.exec.pool);
+            for parity in [0, 1] {
+                let bands: Vec<usize> = part.bands.clone().filter(|b| b % 2 == parity).collect();
+                pool.install(|| {
+                    bands
+                        .par_iter()
+                        .for_each(|&b| unsafe { pairs.band(x, u, b, mode) })
+                });
             }
             // The halo's shares are cleared too (folded into nodes the part does not
             // advance): the parts that advance those nodes compute them themselves.
-            let slices = self.pd_slices();
-            for s in part.reads.start / LANES..part.reads.end.div_ceil(LANES).min(slices) {
-                pairs.fold(s, mode.energy);
-            }
+            let slices =
+                part.reads.start / LANES..part.reads.end.div_ceil(LANES).min(self.pd_slices());
+            pool.install(|| {
+                slices
+                    .into_par_iter()
+                    .with_min_len(64)
+                    .for_each(|s| unsafe { pairs.fold(s, mode.energy) })
+            });
             return;
         }
         let Some((store, _)) = self.body.pd.as_mut() else {
