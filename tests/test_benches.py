@@ -317,6 +317,22 @@ def _doc(bench: str, figures, size: str = "s", full: bool = True) -> dict:
     }
 
 
+def test_mpi_bench(tmp_path):
+    pytest.importorskip("mpi4py")
+    out, doc = run_bench("bench_mpi", ["--small"], tmp_path)
+    runs = doc["figures"]["runs"]
+    assert [(r["ranks"], r["threads"]) for r in runs] == [(1, 2), (2, 1), (2, 2)]
+    for r in runs:
+        assert r["damage_as_one_process"] and r["nodes"] == 4000 and r["steps"] == 400
+        assert r["wall_s"] > r["setup_s"] + r["loop_s"] + r["output_s"] > 0
+    for r in runs[1:]:
+        # Two parts of whole bands exchange one halo each way: a band of the 100-node rows.
+        assert r["messages_per_step"] == 2 and len(r["halo_nodes"]) == 2
+        assert r["halo_bytes_per_step"] == 8 * 2 * sum(r["halo_nodes"])
+        assert len(r["compute_s"]) == len(r["exchange_s"]) == 2 and r["load_imbalance"] >= 1.0
+    assert "| 2 ranks x 1 thread |" in out
+
+
 def test_whole_process_bench(tmp_path):
     out, doc = run_bench("bench_whole_process", ["--small"], tmp_path)
     runs = doc["figures"]["runs"]

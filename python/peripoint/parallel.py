@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 
 import numpy as np
 
@@ -112,6 +113,8 @@ class RankEngine:
         self._first_history = True
         self._history: list[np.ndarray] = []
         self._budget: float | None = None
+        # Seconds in this rank's part of the steps and in the exchange, and the steps run.
+        self._seconds, self._steps = [0.0, 0.0], 0
 
     def __getattr__(self, name):
         return getattr(self._engine, name)
@@ -121,12 +124,18 @@ class RankEngine:
         """Advance `steps` steps. An error of this rank's engine (a velocity that is not
         finite) stops every rank: the others wait for its halo. The runaway check of the
         energies runs here, on their sums over the ranks (`_check_energies`)."""
-        e = self._engine
+        e, clock = self._engine, time.perf_counter
         try:
             for _ in range(int(steps)):
+                t0 = clock()
                 e.begin_part_step()
+                t1 = clock()
                 self._exchange()
+                t2 = clock()
                 e.finish_part_step()
+                self._seconds[0] += (t1 - t0) + (clock() - t2)
+                self._seconds[1] += t2 - t1
+            self._steps += int(steps)
         except PeripointError as err:
             sys.stderr.write(f"peripoint: error on rank {self.rank} of {self.ranks}: {err}\n")
             sys.stderr.flush()
@@ -161,6 +170,24 @@ class RankEngine:
         _wait_all(requests)
         for a, buf in buffers:
             e.set_displacement_rows(a, buf)
+
+    def mpi_summary(self) -> dict:
+        """summary.json's "mpi": the parts, the halo traffic per step, and where the ranks'
+        loop time went (the exchange includes waiting for the slowest rank's halo)."""
+        compute, exchange = (self._comm.allgather(x) for x in self._seconds)
+        sent = [(b - a) * self._dim * 8 for _, a, b in self._sends]
+        mean = sum(compute) / len(compute)
+        return {
+            "ranks": self.ranks,
+            "part_nodes": [hi - lo for lo, hi, _, _ in self._parts],
+            "halo_nodes": [(lo - rlo) + (rhi - hi) for lo, hi, rlo, rhi in self._parts],
+            "messages_per_step": self._comm.allreduce(len(self._sends)),
+            "halo_bytes_per_step": self._comm.allreduce(sum(sent)),
+            "compute_s": compute,
+            "exchange_s": exchange,
+            "load_imbalance": max(compute) / mean if mean > 0 else None,
+            "steps": self._steps,
+        }
 
     # --- the whole body's state ---------------------------------------------------------------
     def _gather(self, values: np.ndarray) -> np.ndarray:

@@ -836,6 +836,7 @@ class _Dynamic:
             "wall_time_s": self.wall_before + _time.perf_counter() - wall0,
             "threads": engine.threads,
             "ranks": getattr(engine, "ranks", 1),
+            "mpi": engine.mpi_summary() if hasattr(engine, "mpi_summary") else None,
             "bond_updates_per_s": bond_updates / self.loop_time
             if self.loop_time > 0 and bond_updates
             else None,
