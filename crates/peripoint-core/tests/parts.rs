@@ -3,66 +3,16 @@
 //! threads each, the whole body on one): the invariant a domain decomposition over processes
 //! rests on.
 
-use peripoint_core::geometry::{regular_grid_2d, regular_grid_3d, Centring, CrackSurface, Segment};
+use peripoint_core::geometry::{regular_grid_3d, Centring};
 use peripoint_core::material::Pmb;
 use peripoint_core::step::Part;
 use peripoint_core::{BodySetup, EnergySample, PdModel, Simulation};
 
-/// A notched PD plate (60 x 30 nodes, dx = 0.5 mm, delta = 3 dx) whose halves fly apart
-/// (v_y = +-8 m/s, and a shear that varies along x): bonds break from the notch tip on.
+mod common;
+
+/// A notched PD plate (60 x 30 nodes) whose halves fly apart with a shear along x.
 fn breaking_plate() -> Simulation<2> {
-    let dx = 0.5e-3;
-    let (nx, ny) = (60, 30);
-    let (cloud, _) = regular_grid_2d(
-        [0.0, 0.0],
-        [nx as f64 * dx, ny as f64 * dx],
-        [nx, ny],
-        Centring::Cell,
-        1e-3,
-    );
-    let n = cloud.len();
-    let yc = 0.5 * ny as f64 * dx;
-    let v = [
-        cloud.coords[0]
-            .iter()
-            .map(|&x| 0.5 * (x * 400.0).sin())
-            .collect(),
-        cloud.coords[1]
-            .iter()
-            .map(|&y| 8.0 * (y - yc).signum())
-            .collect(),
-    ];
-    Simulation::new(BodySetup {
-        cloud,
-        density: 2235.0,
-        materials: None,
-        pd: Some(PdModel {
-            material: Pmb::plane_stress(65e9, 204.0, 1e-3, 3.0 * dx).into(),
-            horizon: 3.0 * dx,
-            spacing: dx,
-            cuts: vec![Box::new(Segment {
-                p: [-dx, yc],
-                q: [0.4 * nx as f64 * dx, yc],
-            }) as Box<dyn CrackSurface<2>>],
-            no_fail: vec![false; n],
-            breaking: true,
-            bonds_past_horizon: true,
-            surface_correction: None,
-        }),
-        fpm: None,
-        fpm_nodes: vec![],
-        loads: vec![],
-        prescribed: vec![],
-        initial_displacement: None,
-        initial_velocity: Some(v),
-        dt: None,
-        safety_factor: 0.8,
-        damping: 0.0,
-        threads: 2,
-        energy_every: 25,
-        switching: None,
-    })
-    .unwrap()
+    common::breaking_plate([60, 30], true, 2, 25)
 }
 
 /// A PD box (16 x 24 x 4 nodes, dx = 0.5 mm, delta = 3 dx, y slowest) whose halves fly

@@ -11,12 +11,14 @@ use peripoint_core::runtime::placement::{current_cpu, move_off};
 use peripoint_core::runtime::team::{SpinBarrier, Team, TwoEndedCounter};
 
 use peripoint_core::fpm::{BoundaryMode, WeightParams};
-use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, Segment};
+use peripoint_core::geometry::{regular_grid_2d, Centring};
 use peripoint_core::material::{Elasticity, Plane, Pmb};
 use peripoint_core::switching::{Measure, SwitchingSetup};
 use peripoint_core::{BodySetup, FpmModel, PdModel, Simulation};
 
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+mod common;
 
 /// Wait for a condition another thread makes true (no sleeping, no clock).
 fn until(done: impl Fn() -> bool) {
@@ -357,58 +359,10 @@ mod linux {
     }
 }
 
-/// A notched PD plate (40 x 20 nodes, dx = 0.5 mm, delta = 3 dx) whose halves fly apart
-/// (v_y = +-8 m/s): bonds break at the notch tip within a hundred steps.
+/// A notched PD plate (40 x 20 nodes) whose halves fly apart: bonds break at the notch tip
+/// within a hundred steps (`common::breaking_plate`).
 fn breaking_plate(threads: usize) -> Simulation<2> {
-    let dx = 0.5e-3;
-    let (nx, ny) = (40, 20);
-    let (cloud, _) = regular_grid_2d(
-        [0.0, 0.0],
-        [nx as f64 * dx, ny as f64 * dx],
-        [nx, ny],
-        Centring::Cell,
-        1e-3,
-    );
-    let n = cloud.len();
-    let yc = 0.5 * ny as f64 * dx;
-    let v = [
-        vec![0.0; n],
-        cloud.coords[1]
-            .iter()
-            .map(|&y| 8.0 * (y - yc).signum())
-            .collect(),
-    ];
-    Simulation::new(BodySetup {
-        cloud,
-        density: 2235.0,
-        materials: None,
-        pd: Some(PdModel {
-            material: Pmb::plane_stress(65e9, 204.0, 1e-3, 3.0 * dx).into(),
-            horizon: 3.0 * dx,
-            spacing: dx,
-            cuts: vec![Box::new(Segment {
-                p: [-dx, yc],
-                q: [0.4 * nx as f64 * dx, yc],
-            }) as Box<dyn CrackSurface<2>>],
-            no_fail: vec![false; n],
-            breaking: true,
-            bonds_past_horizon: true,
-            surface_correction: None,
-        }),
-        fpm: None,
-        fpm_nodes: vec![],
-        loads: vec![],
-        prescribed: vec![],
-        initial_displacement: None,
-        initial_velocity: Some(v),
-        dt: None,
-        safety_factor: 0.8,
-        damping: 0.0,
-        threads,
-        energy_every: 7,
-        switching: None,
-    })
-    .unwrap()
+    common::breaking_plate([40, 20], false, threads, 7)
 }
 
 /// A coupled body with switching: PD block in the middle, FPM around (9-node clouds, no

@@ -1,4 +1,5 @@
-//! Helpers shared by the integration tests.
+//! Helpers shared by the integration tests; each test crate uses some of them.
+#![allow(dead_code)]
 
 /// A seeded stream of numbers uniform in [-1, 1): Knuth's MMIX linear congruential generator,
 /// its top 53 bits. Seeded, so every run perturbs the same clouds the same way.
@@ -23,4 +24,70 @@ pub fn x_then_y_then_z(coords: &[Vec<f64>; 3]) -> Vec<usize> {
             .expect("finite coordinates")
     });
     order
+}
+
+/// A notched PD plate of `counts` nodes (dx = 0.5 mm, delta = 3 dx, a notch from the left edge
+/// over 0.4 of the width) whose halves fly apart (v_y = +-8 m/s, with `shear`, v_x = 0.5 m/s
+/// sin(400 x / m)): bonds break from the notch tip within a hundred steps.
+pub fn breaking_plate(
+    counts: [usize; 2],
+    shear: bool,
+    threads: usize,
+    energy_every: u64,
+) -> peripoint_core::Simulation<2> {
+    use peripoint_core::geometry::{regular_grid_2d, Centring, CrackSurface, Segment};
+    use peripoint_core::material::Pmb;
+    use peripoint_core::{BodySetup, PdModel, Simulation};
+    let dx = 0.5e-3;
+    let [nx, ny] = counts;
+    let (cloud, _) = regular_grid_2d(
+        [0.0, 0.0],
+        [nx as f64 * dx, ny as f64 * dx],
+        [nx, ny],
+        Centring::Cell,
+        1e-3,
+    );
+    let n = cloud.len();
+    let yc = 0.5 * ny as f64 * dx;
+    let v = [
+        cloud.coords[0]
+            .iter()
+            .map(|&x| if shear { 0.5 * (x * 400.0).sin() } else { 0.0 })
+            .collect(),
+        cloud.coords[1]
+            .iter()
+            .map(|&y| 8.0 * (y - yc).signum())
+            .collect(),
+    ];
+    Simulation::new(BodySetup {
+        cloud,
+        density: 2235.0,
+        materials: None,
+        pd: Some(PdModel {
+            material: Pmb::plane_stress(65e9, 204.0, 1e-3, 3.0 * dx).into(),
+            horizon: 3.0 * dx,
+            spacing: dx,
+            cuts: vec![Box::new(Segment {
+                p: [-dx, yc],
+                q: [0.4 * nx as f64 * dx, yc],
+            }) as Box<dyn CrackSurface<2>>],
+            no_fail: vec![false; n],
+            breaking: true,
+            bonds_past_horizon: true,
+            surface_correction: None,
+        }),
+        fpm: None,
+        fpm_nodes: vec![],
+        loads: vec![],
+        prescribed: vec![],
+        initial_displacement: None,
+        initial_velocity: Some(v),
+        dt: None,
+        safety_factor: 0.8,
+        damping: 0.0,
+        threads,
+        energy_every,
+        switching: None,
+    })
+    .unwrap()
 }
