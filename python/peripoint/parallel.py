@@ -26,9 +26,9 @@ import numpy as np
 
 from .errors import CaseError, DivergenceError, PeripointError
 
-# The variables MPI launchers set to the number of ranks: MPICH's Hydra and Intel MPI, Open MPI,
-# PMIx launchers (Slurm's srun among them).
-_SIZE_VARIABLES = ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE", "SLURM_NTASKS")
+# The variables MPI launchers set to the number of ranks: MPICH's Hydra (and Intel MPI), Open
+# MPI's mpirun, Slurm's srun (a job step's; a batch script's SLURM_NTASKS is not a launch).
+_SIZE_VARIABLES = ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "SLURM_STEP_NUM_TASKS")
 
 
 def launched_ranks() -> int:
@@ -42,7 +42,7 @@ def launched_ranks() -> int:
 
 def launched_rank() -> int:
     """This process's rank as the launcher numbered it, from its environment (0 without one)."""
-    for name in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK", "SLURM_PROCID"):
+    for name in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "SLURM_PROCID"):
         value = os.environ.get(name, "")
         if value.isdigit():
             return int(value)

@@ -74,7 +74,9 @@ def run(
     [output], run.threads, time.end and time.steps may differ). `overwrite`: replace the results
     of a previous run in `out_dir` (refused otherwise; a restart may write into the folder of its
     checkpoint). Raises `RunInterrupted` after SIGINT/SIGTERM (checkpoint and outputs written),
-    `OutputError` when an output cannot be written (the last checkpoint is kept)."""
+    `OutputError` when an output cannot be written (the last checkpoint is kept). Started as one
+    of several MPI ranks, every rank runs the body's part it owns and rank 0 writes the outputs
+    (`peripoint.parallel`)."""
     wall0 = _time.perf_counter()
     out = Path(out_dir)
     comm = parallel.world()
@@ -85,7 +87,16 @@ def run(
         if comm.Get_rank() != 0:
             # Every rank runs the driver on the gathered fields; rank 0's outputs are kept.
             with tempfile.TemporaryDirectory(prefix="peripoint-rank") as scratch:
-                return _run_case(case, Path(scratch) / "out", False, True, None, False, wall0, comm)
+                return _run_case(
+                    case,
+                    Path(scratch) / "out",
+                    progress=False,
+                    quiet=True,
+                    restart=None,
+                    overwrite=False,
+                    wall0=wall0,
+                    comm=comm,
+                )
     return _run_case(case, out, progress, quiet, restart, overwrite, wall0, comm)
 
 
