@@ -133,7 +133,7 @@ def _run_case(case, out, progress, quiet, restart, overwrite, wall0, comm) -> di
         if case["run"]["kind"] == "static":
             summary = _run_static(case, out, engine, grid, derived, setup_time, wall0)
         else:
-            with _SignalFlag(catch=comm is None) as signals:
+            with _SignalFlag() if comm is None else _SignalFlag(catch=False) as signals:
                 dyn = _Dynamic(case, out, engine, grid, derived, setup_time, log, quiet)
                 summary = dyn.run(ck, signals, progress, wall0)
         log.line(
