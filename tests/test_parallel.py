@@ -88,8 +88,9 @@ def test_a_run_over_ranks_gives_the_single_process_runs_bits(single, tmp_path, c
 
 def test_what_a_run_over_ranks_cannot_do_yet_is_refused_in_one_line(tmp_path):
     r = _run("ha_bobaru_2010_model1.toml", tmp_path / "m1", 2)
-    assert r.returncode == 2
-    lines = {line for line in r.stderr.splitlines() if line.strip()}
-    assert lines == {next(iter(lines))} and "model.kind" in next(iter(lines)), r.stderr
+    assert r.returncode == 2, r.stderr
+    # Every rank says the same one line (the launcher may add its own report of the exit).
+    lines = {line for line in r.stderr.splitlines() if line.startswith("peripoint:")}
+    assert len(lines) == 1 and "model.kind" in lines.pop(), r.stderr
     r = _run("2d", tmp_path / "ck", 2, ["output.checkpoint_every=100"])
     assert r.returncode == 2 and "output.checkpoint_every" in r.stderr

@@ -4,7 +4,8 @@ Each rank builds the body and advances one part of it (`peripoint_core::step::pa
 pair bands of consecutive nodes, with about equal numbers of bond slices. A step is the first
 half of the velocity-Verlet step of the rank's part (kick, drift, prescribed motion), the halo
 exchange (every rank sends the new displacements of its nodes that another rank's bonds reach,
-and receives those of its halo), and the second half (forces, kick, bookkeeping). Every node
+and receives those of its halo; meanwhile it runs the forces of its bands that read no halo),
+and the second half (the other forces, kick, bookkeeping). Every node
 then has the bits of the single-process run: damage, displacement and velocity are the same.
 
 The outputs are the single-process run's: every rank runs the same driver on the gathered
@@ -130,11 +131,15 @@ class RankEngine:
                 t0 = clock()
                 e.begin_part_step()
                 t1 = clock()
-                self._exchange()
+                requests, buffers = self._post_halo()
                 t2 = clock()
-                e.finish_part_step()
-                self._seconds[0] += (t1 - t0) + (clock() - t2)
-                self._seconds[1] += t2 - t1
+                e.interior_part_forces()  # while the halo is on its way
+                t3 = clock()
+                self._receive_halo(requests, buffers)
+                t4 = clock()
+                e.finish_part_step(True)
+                self._seconds[0] += (t1 - t0) + (t3 - t2) + (clock() - t4)
+                self._seconds[1] += (t2 - t1) + (t4 - t3)
             self._steps += int(steps)
         except PeripointError as err:
             sys.stderr.write(f"peripoint: error on rank {self.rank} of {self.ranks}: {err}\n")
@@ -158,7 +163,8 @@ class RankEngine:
                     "check time.dt, the loads and the material constants"
                 )
 
-    def _exchange(self) -> None:
+    def _post_halo(self):
+        """Post the receives of this rank's halo and the sends of its nodes in the others'."""
         comm, e = self._comm, self._engine
         buffers, requests = [], []
         for q, a, b in self._receives:
@@ -166,10 +172,17 @@ class RankEngine:
             buffers.append((a, buf))
             requests.append(comm.Irecv(buf, source=q, tag=0))
         for q, a, b in self._sends:
-            requests.append(comm.Isend(np.ascontiguousarray(e.displacement_rows(a, b)), dest=q, tag=0))
+            rows = np.ascontiguousarray(e.displacement_rows(a, b))
+            buffers.append((None, rows))  # alive until the send is done
+            requests.append(comm.Isend(rows, dest=q, tag=0))
+        return requests, buffers
+
+    def _receive_halo(self, requests, buffers) -> None:
+        """Wait for the halo and copy it in."""
         _wait_all(requests)
         for a, buf in buffers:
-            e.set_displacement_rows(a, buf)
+            if a is not None:
+                self._engine.set_displacement_rows(a, buf)
 
     def mpi_summary(self) -> dict:
         """summary.json's "mpi": the parts, the halo traffic per step, and where the ranks'

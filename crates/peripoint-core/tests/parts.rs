@@ -97,16 +97,25 @@ fn exchange<const D: usize>(sims: &mut [Simulation<D>], parts: &[Part]) {
     }
 }
 
-/// One step of every part, with the halo exchange between its two halves or without it.
-fn step_parts<const D: usize>(sims: &mut [Simulation<D>], parts: &[Part], exchanging: bool) {
+/// One step of every part, with the halo exchange between its two halves or without it, and
+/// with the interior bands before the exchange or not.
+fn step_parts<const D: usize>(
+    sims: &mut [Simulation<D>],
+    parts: &[Part],
+    exchanging: bool,
+    interior_first: bool,
+) {
     for (sim, part) in sims.iter_mut().zip(parts) {
         sim.begin_step_part(part);
+        if interior_first {
+            sim.interior_forces_part(part);
+        }
     }
     if exchanging {
         exchange(sims, parts);
     }
     for (sim, part) in sims.iter_mut().zip(parts) {
-        sim.finish_step_part(part).unwrap();
+        sim.finish_step_part(part, interior_first).unwrap();
     }
 }
 
@@ -115,6 +124,7 @@ fn the_parts_give_the_whole_bodys_bits<const D: usize>(
     directed: bool,
     count: usize,
     steps: usize,
+    interior_first: bool,
 ) {
     let build = || {
         let mut sim = body();
@@ -137,7 +147,7 @@ fn the_parts_give_the_whole_bodys_bits<const D: usize>(
     let broken_before = whole.bonds().unwrap().broken_bonds();
     for _ in 0..steps {
         whole.step().unwrap();
-        step_parts(&mut sims, &parts, true);
+        step_parts(&mut sims, &parts, true, interior_first);
     }
     assert!(
         whole.bonds().unwrap().broken_bonds() > broken_before + 50,
@@ -179,7 +189,7 @@ fn the_parts_give_the_whole_bodys_bits<const D: usize>(
     // Without the exchange the parts drift apart: the test sees the halo.
     let mut alone: Vec<_> = (0..count).map(|_| build()).collect();
     for _ in 0..steps {
-        step_parts(&mut alone, &parts, false);
+        step_parts(&mut alone, &parts, false, interior_first);
     }
     assert!(bits(&alone[0], parts[0].nodes.clone()) != bits(&whole, parts[0].nodes.clone()));
 }
@@ -187,21 +197,23 @@ fn the_parts_give_the_whole_bodys_bits<const D: usize>(
 #[test]
 fn pairs_split_into_two_three_and_four_parts_give_the_whole_bodys_bits() {
     for count in [2, 3, 4] {
-        the_parts_give_the_whole_bodys_bits(breaking_plate, false, count, 150);
+        the_parts_give_the_whole_bodys_bits(breaking_plate, false, count, 150, true);
     }
+    // The interior bands in the second half with the others: the same bits.
+    the_parts_give_the_whole_bodys_bits(breaking_plate, false, 3, 150, false);
 }
 
 #[test]
 fn directed_bonds_split_into_two_and_three_parts_give_the_whole_bodys_bits() {
     for count in [2, 3] {
-        the_parts_give_the_whole_bodys_bits(breaking_plate, true, count, 150);
+        the_parts_give_the_whole_bodys_bits(breaking_plate, true, count, 150, true);
     }
 }
 
 #[test]
 fn a_3d_body_split_into_parts_gives_the_whole_bodys_bits() {
     for (directed, count) in [(false, 2), (false, 3), (true, 2)] {
-        the_parts_give_the_whole_bodys_bits(breaking_box, directed, count, 120);
+        the_parts_give_the_whole_bodys_bits(breaking_box, directed, count, 120, true);
     }
 }
 

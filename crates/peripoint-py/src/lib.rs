@@ -716,14 +716,26 @@ impl $name {
         let sim = &mut self.sim;
         py.allow_threads(|| guarded(|| Ok(sim.begin_step_part(&part))))
     }
-    /// The second half of the step of this engine's part: forces, kick, bookkeeping.
-    fn finish_part_step(&mut self, py: Python<'_>) -> PyResult<()> {
+    /// The even bands of this engine's part that read none of its halo, while the halo is on
+    /// its way; then `finish_part_step(interior_done=True)`.
+    fn interior_part_forces(&mut self, py: Python<'_>) -> PyResult<()> {
         let part = self
             .part
             .clone()
             .ok_or_else(|| PeripointError::new_err("parts: call split first"))?;
         let sim = &mut self.sim;
-        py.allow_threads(|| guarded(|| sim.finish_step_part(&part)))
+        py.allow_threads(|| guarded(|| Ok(sim.interior_forces_part(&part))))
+    }
+    /// The second half of the step of this engine's part: forces (but the interior bands
+    /// where `interior_done`), kick, bookkeeping.
+    #[pyo3(signature = (interior_done = false))]
+    fn finish_part_step(&mut self, py: Python<'_>, interior_done: bool) -> PyResult<()> {
+        let part = self
+            .part
+            .clone()
+            .ok_or_else(|| PeripointError::new_err("parts: call split first"))?;
+        let sim = &mut self.sim;
+        py.allow_threads(|| guarded(|| sim.finish_step_part(&part, interior_done)))
     }
     /// Displacement of the nodes start..end, (end - start, D) [m].
     fn displacement_rows<'py>(

@@ -2,8 +2,9 @@
 //! process. Every part runs the stages of `Simulation::step` over its own nodes only and reads
 //! the displacement of a halo of nodes that other parts advance: `begin_step_part` (kick,
 //! drift, prescribed motion), then the exchange (each part's halo displacements copied in from
-//! the parts that advance them), then `finish_step_part` (forces, kick, bookkeeping). Every
-//! part's nodes then get the same bits as in the step of the whole body.
+//! the parts that advance them; `interior_forces_part` may run meanwhile), then
+//! `finish_step_part` (forces, kick, bookkeeping). Every part's nodes then get the same bits
+//! as in the step of the whole body.
 //!
 //! Why the bits agree: each node's force is a sum in a fixed order that does not depend on
 //! which nodes a part holds.
@@ -41,6 +42,9 @@ pub struct Part {
     pub slices: Range<usize>,
     /// The pair bands the part evaluates (`crate::pairs`); empty for the directed loop.
     pub bands: Range<usize>,
+    /// Those of its bands whose pairs read none of its halo: their even ones may run while
+    /// the halo is on its way (`interior_forces_part`).
+    pub interior: Range<usize>,
     /// The nodes whose displacement the part reads: its own and its halo.
     pub reads: Range<usize>,
 }
@@ -104,10 +108,14 @@ impl<const D: usize> Simulation<D> {
                         let own = start(b0)..end(b1 - 1);
                         let first_read = start(b0.saturating_sub(1));
                         let last_read = end(b1.min(bands - 1));
+                        // Band b's pairs reach into band b + 1 only: all but the last band
+                        // read only the part's own nodes, and the last too at the body's end.
+                        let interior_end = if b1 < bands { b1 - 1 } else { b1 };
                         Part {
                             nodes: node(own.start)..node(own.end),
                             slices: own,
                             bands: b0.saturating_sub(1)..b1,
+                            interior: b0..interior_end,
                             reads: node(first_read)..node(last_read),
                         }
                     })
@@ -135,6 +143,7 @@ impl<const D: usize> Simulation<D> {
                             nodes,
                             slices: own,
                             bands: 0..0,
+                            interior: 0..0,
                             reads: lo..hi,
                         }
                     })
@@ -167,17 +176,39 @@ impl<const D: usize> Simulation<D> {
         unsafe { self.prescribe(&views) };
     }
 
-    /// The second half of the step of `part`: PD forces over its slices and pair bands, the
-    /// second half kick of its nodes, bookkeeping at the end.
-    pub fn finish_step_part(&mut self, part: &Part) -> Result<()> {
-        let mode = KernelMode {
-            break_bonds: true,
-            energy: self.ledger.energy_now,
-        };
+    /// The even bands of `part` that read none of its halo (`Part::interior`), between
+    /// `begin_step_part` and the halo's arrival: the work the exchange can hide. The step then
+    /// ends with `finish_step_part(part, true)`. Bands of one parity write apart, and a node
+    /// takes the shares of one even band, so the bits do not change.
+    pub fn interior_forces_part(&mut self, part: &Part) {
+        let mode = self.part_mode();
+        let interior: Vec<usize> = part.interior.clone().filter(|b| b % 2 == 0).collect();
+        if let Some(pairs) = self.pair_kernel() {
+            let (x, u) = (&self.body.x, &self.state.u);
+            self.exec.pool.install(|| {
+                interior
+                    .par_iter()
+                    .for_each(|&b| unsafe { pairs.band(x, u, b, mode) })
+            });
+        }
+    }
+
+    /// The second half of the step of `part`: PD forces over its slices and pair bands (but
+    /// the interior even ones where `interior_done`), the second half kick of its nodes,
+    /// bookkeeping at the end.
+    pub fn finish_step_part(&mut self, part: &Part, interior_done: bool) -> Result<()> {
+        let mode = self.part_mode();
         // SAFETY: `&mut self` holds the body exclusively.
-        unsafe { self.pd_forces_of(part, mode) };
+        unsafe { self.pd_forces_of(part, mode, interior_done) };
         let finite = self.second_half_kick_of(part);
         self.end_step(finite, 0.0)
+    }
+
+    fn part_mode(&self) -> KernelMode {
+        KernelMode {
+            break_bonds: true,
+            energy: self.ledger.energy_now,
+        }
     }
 
     /// Stage "PD forces" of a part: its pair bands on the engine's threads, then the
@@ -185,13 +216,18 @@ impl<const D: usize> Simulation<D> {
     ///
     /// # Safety
     /// The caller holds the body exclusively.
-    unsafe fn pd_forces_of(&mut self, part: &Part, mode: KernelMode) {
+    unsafe fn pd_forces_of(&mut self, part: &Part, mode: KernelMode, interior_done: bool) {
         if let Some(pairs) = self.pair_kernel() {
             // The even bands on the pool's threads, then the odd ones (`crate::pairs`: bands
             // of one parity write disjoint reactions), then the reactions, slice by slice.
             let (x, u, pool) = (&self.body.x, &self.state.u, &self.exec.pool);
+            let done = |b: &usize| interior_done && b % 2 == 0 && part.interior.contains(b);
             for parity in [0, 1] {
-                let bands: Vec<usize> = part.bands.clone().filter(|b| b % 2 == parity).collect();
+                let bands: Vec<usize> = part
+                    .bands
+                    .clone()
+                    .filter(|b| b % 2 == parity && !done(b))
+                    .collect();
                 pool.install(|| {
                     bands
                         .par_iter()
