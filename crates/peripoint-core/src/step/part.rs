@@ -221,7 +221,8 @@ impl<const D: usize> Simulation<D> {
             // The even bands on the pool's threads, then the odd ones (`crate::pairs`: bands
             // of one parity write disjoint reactions), then the reactions, slice by slice.
             let (x, u, pool) = (&self.body.x, &self.state.u, &self.exec.pool);
-            let done = |b: &usize| interior_done && b % 2 == 0 && part.interior.contains(b);
+            let done =
+                |b: &usize| interior_done && b.is_multiple_of(2) && part.interior.contains(b);
             for parity in [0, 1] {
                 let bands: Vec<usize> = part
                     .bands
