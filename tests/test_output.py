@@ -109,3 +109,33 @@ def test_pvd_lists_every_frame_with_its_time(series):
     sets = list(root.iter("DataSet"))
     assert [e.get("file") for e in sets] == ["run_0000.vtu", "run_0001.vtu", "run_0002.vtu"]
     assert [float(e.get("timestep")) for e in sets] == [0.0, 1e-6, 2e-6]
+
+
+def test_frames_in_pieces_read_back_as_the_whole_body(tmp_path):
+    """Over MPI ranks each rank writes its nodes' piece of a frame and rank 0 the .pvtu over
+    them (`output.Piece`): read back, by our reader and by VTK's, the pieces join into the
+    whole body's fields, whatever the ranks' shares."""
+    from peripoint.output import Piece, read_frame
+
+    rng = np.random.default_rng(3)
+    pos, u, v, damage = rng.random((50, 2)), rng.random((50, 2)), rng.random((50, 2)), rng.random(50)
+    spans = [(0, 16), (16, 40), (40, 50)]
+    for rank, span in enumerate(spans):
+        out = tmp_path if rank == 0 else tmp_path / f"scratch{rank}"  # the others' .pvtu go nowhere
+        out.mkdir(exist_ok=True)
+        s = VtuSeries(out, "run", pos, np.arange(50) % 2, piece=Piece(rank, 3, span, tmp_path))
+        s.write(1e-6, u, v, damage)
+    points, fields = read_frame(tmp_path / "run_0000.pvtu")
+    assert np.array_equal(points[:, :2], pos) and np.array_equal(fields["displacement"][:, :2], u)
+    assert np.array_equal(fields["damage"], damage.astype(np.float32))
+    assert np.array_equal(fields["node_kind"], np.arange(50) % 2)
+    vtk = pytest.importorskip("vtk")
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    r = vtk.vtkXMLPUnstructuredGridReader()
+    r.SetFileName(str(tmp_path / "run_0000.pvtu"))
+    r.Update()
+    g = r.GetOutput()
+    assert g.GetNumberOfPoints() == 50 and g.GetNumberOfCells() == 50
+    assert np.array_equal(vtk_to_numpy(g.GetPoints().GetData())[:, :2], pos)
+    assert np.array_equal(vtk_to_numpy(g.GetPointData().GetArray("velocity"))[:, :2], v.astype(np.float32))

@@ -27,6 +27,16 @@ be replaced in one rename. Members:
 
 The file is written to ``NAME.tmp`` in the same folder, flushed to disk (fsync) and renamed over
 ``NAME``: a crash or a full disk during the write leaves the previous checkpoint as it was.
+
+A run over MPI ranks (`peripoint.parallel`) writes in parallel (format version 2): every rank
+its piece, ``checkpoint.stepSSSSSSSSSS.rankRofN.npz``, with the rows of its own nodes of every
+per-node array, its bond entries that changed (or its share of the bond arrays), its partial
+sum of the external work and its reactions (with ``engine.reaction.owned.K``, which of them
+are its own nodes'); then, once every piece is on disk, rank 0 writes ``checkpoint.npz``
+(atomically, as above) with what all ranks share and the names of the pieces (``pieces``), and
+removes the pieces of earlier checkpoints. Until that rename the previous checkpoint and its
+pieces stay valid. `load` reads the pieces back into the members of a single file, so a
+restart runs on any number of ranks, one included.
 """
 
 from __future__ import annotations
@@ -36,6 +46,7 @@ import ctypes
 import json
 import os
 import platform
+import re
 import signal
 import sys
 import threading
@@ -53,7 +64,10 @@ from .errors import CaseError, PeripointError
 
 FORMAT = "peripoint-checkpoint"
 FORMAT_VERSION = 1
+PIECES_VERSION = 2  # a checkpoint in pieces, one per rank
 FILE_NAME = "checkpoint.npz"
+# A piece, or what a rank that died while writing one left of it.
+PIECE_PATTERN = re.compile(r"checkpoint\.step\d+\.rank\d+of\d+\.npz(\.tmp)?")
 BOND_ARRAYS = ("bond_weight", "bond_break_length2")
 SCALARS = ("step", "time", "external_work", "initial_energy")
 NODE_ARRAYS = (
@@ -213,34 +227,98 @@ def encode(
     case_text: str,
     positions: np.ndarray,
     meta: dict,
+    pieces: list[str] | None = None,
 ) -> dict[str, np.ndarray]:
-    """The members of a checkpoint file (see the module docstring)."""
+    """The members of a checkpoint file (see the module docstring); with `pieces`, those of
+    the file that names them: what the ranks share, the rest being in the pieces
+    (`encode_piece`)."""
     m: dict[str, np.ndarray] = {
         "format": np.array(FORMAT),
-        "format_version": np.array(FORMAT_VERSION),
+        "format_version": np.array(FORMAT_VERSION if pieces is None else PIECES_VERSION),
         "meta": np.array(json.dumps(meta)),
         "case": np.array(case_text),
         "positions": np.asarray(positions),
     }
     for k in SCALARS:
-        m[f"engine.{k}"] = np.array(engine_state[k])
-    for k in NODE_ARRAYS:
-        m[f"engine.{k}"] = np.asarray(engine_state[k])
-    for k in LISTS:
-        m[f"engine.{k}.count"] = np.array(len(engine_state[k]))
-        for j, a in enumerate(engine_state[k]):
-            m[f"engine.{k}.{j}"] = np.asarray(a)
-    changes = reference.changes() if reference is not None else {}
+        if pieces is None or k != "external_work":
+            m[f"engine.{k}"] = np.array(engine_state[k])
+    m["engine.switch_counts"] = np.asarray(engine_state["switch_counts"])
+    if pieces is not None:
+        m["pieces"] = np.array(pieces, dtype=str)
+    else:
+        for k in NODE_ARRAYS:
+            m[f"engine.{k}"] = np.asarray(engine_state[k])
+        for k in LISTS:
+            m[f"engine.{k}.count"] = np.array(len(engine_state[k]))
+            for j, a in enumerate(engine_state[k]):
+                m[f"engine.{k}.{j}"] = np.asarray(a)
+    changes = reference.changes() if reference is not None and pieces is None else {}
     for k in BOND_ARRAYS:
         if reference is None:
-            m[f"engine.{k}"] = np.asarray(engine_state[k])
-        else:
+            if pieces is None:
+                m[f"engine.{k}"] = np.asarray(engine_state[k])
+            continue
+        if pieces is None:
             m[f"engine.{k}.index"], m[f"engine.{k}.value"] = changes[k]
-            m[f"engine.{k}.size"] = np.array(reference.size[k])
-            m[f"engine.{k}.crc32"] = np.array(reference.crc[k], dtype=np.uint64)
+        m[f"engine.{k}.size"] = np.array(reference.size[k])
+        m[f"engine.{k}.crc32"] = np.array(reference.crc[k], dtype=np.uint64)
     for k, a in runner.items():
         m[f"runner.{k}"] = np.asarray(a)
     return m
+
+
+def piece_name(step: int, rank: int, ranks: int) -> str:
+    """The file name of rank `rank`'s piece of the checkpoint at `step`."""
+    return f"checkpoint.step{step:010d}.rank{rank}of{ranks}.npz"
+
+
+def encode_piece(
+    engine_state: dict,
+    reference: Reference | None,
+    rank: int,
+    ranks: int,
+    nodes: tuple[int, int],
+    entries: tuple[int, int],
+    prescribed_nodes: list[np.ndarray],
+) -> dict[str, np.ndarray]:
+    """The members of one rank's piece (module docstring): the rows `nodes` of the per-node
+    arrays of `engine_state` (a whole body's arrays, of which this rank keeps those rows up
+    to date), its bond entries `entries`, its external work, its reactions."""
+    lo, hi = nodes
+    e0, e1 = entries
+    info = {"rank": rank, "ranks": ranks, "step": int(engine_state["step"]), "nodes": [lo, hi]}
+    m: dict[str, np.ndarray] = {
+        "format": np.array(FORMAT),
+        "format_version": np.array(PIECES_VERSION),
+        "piece": np.array(json.dumps({**info, "entries": [e0, e1]})),
+        "engine.external_work": np.array(engine_state["external_work"]),
+    }
+    for k in NODE_ARRAYS:
+        if k != "switch_counts":
+            m[f"engine.{k}"] = np.asarray(engine_state[k])[lo:hi]
+    for k in LISTS:
+        m[f"engine.{k}.count"] = np.array(len(engine_state[k]))
+        for j, (a, at) in enumerate(zip(engine_state[k], prescribed_nodes)):
+            m[f"engine.{k}.{j}"] = np.asarray(a)
+            m[f"engine.{k}.owned.{j}"] = (lo <= at) & (at < hi)
+    changes = reference.changes() if reference is not None else {}
+    for k in BOND_ARRAYS:
+        if reference is None:
+            m[f"engine.{k}.share"] = np.asarray(engine_state[k])[e0:e1]
+            continue
+        idx, val = changes[k]
+        mine = (idx >= e0) & (idx < e1)
+        m[f"engine.{k}.index"], m[f"engine.{k}.value"] = idx[mine], val[mine]
+    return m
+
+
+def remove_stale_pieces(folder: Path, keep: set[str] = frozenset()) -> None:
+    """Remove the pieces of earlier checkpoints from `folder` (all but those in `keep`)."""
+    with contextlib.suppress(OSError):
+        for f in Path(folder).iterdir():
+            if PIECE_PATTERN.fullmatch(f.name) and f.name not in keep:
+                with contextlib.suppress(OSError):
+                    f.unlink()
 
 
 class BackgroundSave:
@@ -319,6 +397,11 @@ class Checkpoint:
         for k in SCALARS:
             v = self.get(f"engine.{k}")
             s[k] = int(v) if k == "step" else float(v)
+        if "engine.parts.nodes" in self.members:
+            # Written in pieces: each rank's sum of the external work over its own nodes, for
+            # a restart on the same parts (`parallel.RankEngine.set_state`).
+            s["parts.nodes"] = self.members["engine.parts.nodes"]
+            s["external_work.parts"] = self.members["engine.external_work.parts"]
         for k in NODE_ARRAYS:
             s[k] = self.get(f"engine.{k}")
         for k in LISTS:
@@ -349,10 +432,31 @@ def load(path: str | Path) -> Checkpoint:
     """Read and check a checkpoint; a missing, truncated, damaged or foreign file is a
     `CheckpointError` naming it."""
     path = Path(path)
-    bad = (
+    bad = _bad(path)
+    members = _read(path)
+    if "pieces" in members:
+        _assemble(path, members)
+    try:
+        meta = json.loads(str(members["meta"]))
+        ck = Checkpoint(path, members, meta)
+        ck.case()
+    except (KeyError, ValueError, tomllib.TOMLDecodeError, CaseError) as e:
+        raise CheckpointError(bad.format(f"meta or case unreadable: {e}")) from None
+    ck.get("engine.step")
+    ck.get("engine.time")
+    return ck
+
+
+def _bad(path: Path) -> str:
+    return (
         f"checkpoint {path}: not a readable Peripoint checkpoint (truncated or damaged: {{}}); "
         "restart from an earlier copy or run the case again from the start"
     )
+
+
+def _read(path: Path) -> dict[str, np.ndarray]:
+    """Every member of a checkpoint file or piece, its format mark and version checked."""
+    bad = _bad(path)
     try:
         # The file is opened here: np.load leaves its own handle open when the archive is bad.
         with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
@@ -369,22 +473,72 @@ def load(path: str | Path) -> Checkpoint:
     if "format" not in members or str(members["format"]) != FORMAT:
         raise CheckpointError(bad.format("no Peripoint checkpoint format mark"))
     version = int(members.get("format_version", -1))
-    if version > FORMAT_VERSION:
+    if version > PIECES_VERSION:
         raise CheckpointError(
             f"checkpoint {path}: written in format version {version} by a newer Peripoint; this one "
-            f"reads up to version {FORMAT_VERSION}"
+            f"reads up to version {PIECES_VERSION}"
         )
     if version < 1:
         raise CheckpointError(bad.format(f"format version {version}"))
+    return members
+
+
+def _assemble(path: Path, members: dict[str, np.ndarray]) -> None:
+    """Read the pieces `members` names (a run over ranks) into `members`, as if one process
+    had written them: the per-node arrays in node order, the bond entries of all pieces, the
+    external work summed (and each piece's kept with its nodes), each reaction from the piece
+    that owns its node."""
+    names = [str(x) for x in np.atleast_1d(members["pieces"])]
+    step = int(members.get("engine.step", -1))
+    pieces, spans = [], []
+    for rank, name in enumerate(names):
+        piece_path = path.parent / name
+        try:
+            p = _read(piece_path)
+        except CheckpointError as e:
+            raise CheckpointError(
+                f"{e}; it is piece {rank} of the {len(names)} of {path}, written by rank {rank}"
+            ) from None
+        try:
+            info = json.loads(str(p["piece"]))
+            ok = (info["rank"], info["ranks"], info["step"]) == (rank, len(names), step)
+        except (KeyError, ValueError, TypeError):
+            ok = False
+        if not ok:
+            raise CheckpointError(
+                f"checkpoint {piece_path}: is not piece {rank} of {len(names)} at step {step} of "
+                f"{path}; restart from a complete checkpoint"
+            )
+        pieces.append(p)
+        spans.append(tuple(info["nodes"]))
+    n = len(members["positions"])
+    if [a for a, _ in spans] != [0, *[b for _, b in spans[:-1]]] or spans[-1][1] != n:
+        raise CheckpointError(f"checkpoint {path}: its pieces do not hold the {n} nodes once each")
     try:
-        meta = json.loads(str(members["meta"]))
-        ck = Checkpoint(path, members, meta)
-        ck.case()
-    except (KeyError, ValueError, tomllib.TOMLDecodeError, CaseError) as e:
-        raise CheckpointError(bad.format(f"meta or case unreadable: {e}")) from None
-    ck.get("engine.step")
-    ck.get("engine.time")
-    return ck
+        for k in NODE_ARRAYS:
+            if k != "switch_counts":
+                members[f"engine.{k}"] = np.concatenate([p[f"engine.{k}"] for p in pieces])
+        work = np.array([float(p["engine.external_work"]) for p in pieces])
+        members["engine.external_work"] = np.array(float(sum(work)))
+        members["engine.external_work.parts"] = work
+        members["engine.parts.nodes"] = np.array(spans, dtype=np.int64)
+        for k in LISTS:
+            count = int(pieces[0][f"engine.{k}.count"])
+            members[f"engine.{k}.count"] = np.array(count)
+            for j in range(count):
+                value = np.array(pieces[0][f"engine.{k}.{j}"], dtype=float)
+                for p in pieces[1:]:
+                    own = p[f"engine.{k}.owned.{j}"]
+                    value[own] = p[f"engine.{k}.{j}"][own]
+                members[f"engine.{k}.{j}"] = value
+        for k in BOND_ARRAYS:
+            if f"engine.{k}.share" in pieces[0]:
+                members[f"engine.{k}"] = np.concatenate([p[f"engine.{k}.share"] for p in pieces])
+            else:
+                for part in ("index", "value"):
+                    members[f"engine.{k}.{part}"] = np.concatenate([p[f"engine.{k}.{part}"] for p in pieces])
+    except (KeyError, ValueError, IndexError) as e:
+        raise CheckpointError(_bad(path).format(f"its pieces do not fit together: {e}")) from None
 
 
 def check_case(ck: Checkpoint, case: Case):

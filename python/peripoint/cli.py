@@ -86,8 +86,9 @@ def _run(args) -> int:
             overwrite=args.overwrite,
         )
     except RunInterrupted as e:
-        print(f"peripoint: {e.args[0].split('; resume with')[0]}", file=sys.stderr)
-        print(f"resume with: {_resume_command(args, e)}", file=sys.stderr)
+        if parallel.launched_rank() == 0:  # every rank stopped at the same step: one says so
+            print(f"peripoint: {e.args[0].split('; resume with')[0]}", file=sys.stderr)
+            print(f"resume with: {_resume_command(args, e)}", file=sys.stderr)
         return e.exit_status
     except OutputError as e:
         print(f"peripoint: error: {e}", file=sys.stderr)
@@ -105,8 +106,10 @@ def _run(args) -> int:
 
 def _resume_command(args, e) -> str:
     """The command line that continues an interrupted run: the same case and overrides, the
-    checkpoint, and --out where the checkpoint's folder is not the output folder."""
-    cmd = ["peripoint", "run", str(args.case)]
+    checkpoint, and --out where the checkpoint's folder is not the output folder (over as
+    many MPI ranks as the run had; any number resumes it)."""
+    ranks = parallel.launched_ranks()
+    cmd = [*(["mpiexec", "-n", str(ranks)] if ranks > 1 else []), "peripoint", "run", str(args.case)]
     for item in args.set or []:
         cmd += ["--set", item]
     cmd += ["--restart", str(e.checkpoint)]

@@ -3,6 +3,7 @@ summary.json, and the output folder itself (a folder holding another run is not 
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -10,6 +11,7 @@ import math
 import os
 import re
 import time as _time
+from dataclasses import dataclass
 from html import escape
 from pathlib import Path
 
@@ -66,11 +68,21 @@ def clear_run_files(out: Path):
     out = Path(out)
     for name in RUN_FILES:
         (out / name).unlink(missing_ok=True)
+    for f in out.glob("checkpoint.step*.npz*"):  # the pieces of a checkpoint over MPI ranks
+        f.unlink()
     for pvd in out.glob("*.pvd"):
-        frame = re.compile(re.escape(pvd.stem) + r"_\d{4,}\.vtu")
+        frame = re.compile(re.escape(pvd.stem) + r"_\d{4,}\.p?vtu")
         for f in out.iterdir():
             if frame.fullmatch(f.name):
                 f.unlink()
+        pieces = out / f"{pvd.stem}_pieces"
+        if pieces.is_dir():
+            piece = re.compile(re.escape(pvd.stem) + r"_\d{4,}_\d+\.vtu")
+            for f in pieces.iterdir():
+                if piece.fullmatch(f.name):
+                    f.unlink()
+            with contextlib.suppress(OSError):
+                pieces.rmdir()
         pvd.unlink()
 
 
@@ -127,6 +139,21 @@ def _block(a: np.ndarray) -> tuple[bytes, memoryview]:
     return np.uint64(raw.nbytes).tobytes(), memoryview(raw).cast("B")
 
 
+@dataclass(frozen=True)
+class Piece:
+    """What one of several MPI ranks writes of each frame: its nodes `nodes` (first, end) as
+    ``<folder>/<name>_pieces/<name>_NNNN_<rank>.vtu``, beside the ``.pvtu`` of rank 0."""
+
+    rank: int
+    ranks: int
+    nodes: tuple[int, int]
+    folder: Path
+
+    def sources(self, name: str, stem: str) -> list[Path]:
+        """Every rank's piece file of the frame `stem`, relative to the folder."""
+        return [Path(f"{name}_pieces") / f"{stem}_{r}.vtu" for r in range(self.ranks)]
+
+
 class VtuSeries:
     """A ParaView series: frames ``<name>_NNNN.vtu`` (VTK XML UnstructuredGrid, one VTK_VERTEX
     cell per node, raw appended binary) and ``<name>.pvd``, rewritten after every frame so that
@@ -151,11 +178,18 @@ class VtuSeries:
         positions: np.ndarray,
         node_kind: np.ndarray,
         material: np.ndarray | None = None,
+        piece: Piece | None = None,
     ):
         """`material`: each node's [[material]] entry (0: the body's), a point field of every
-        frame of a body of several materials."""
+        frame of a body of several materials. `piece`: over MPI ranks, the part of the body
+        this rank writes (`Piece`); the frames are then ``<name>_NNNN.pvtu`` over a piece per
+        rank. The fields passed to `write` are always the whole body's."""
         self.dir = Path(out_dir)
         self.name = name
+        self.piece = piece
+        rows = slice(None) if piece is None else slice(*piece.nodes)
+        self.rows = rows
+        positions = np.asarray(positions)[rows]
         n = len(positions)
         self.n = n
         points = _three_vectors(positions, np.float64)
@@ -187,18 +221,30 @@ class VtuSeries:
             self.node_kind = np.asarray(node_kind, dtype=np.uint8)
 
         velocity = np.asarray(velocity, dtype=np.float64)
+        # Decided on the whole body: every piece of a frame has the same types.
+        velocity_type = np.float64 if _past_float32(velocity) else np.float32
+        r = self.rows
         fields = [
-            ("displacement", _three_vectors(displacement, np.float64)),
-            ("velocity", _three_vectors(velocity, np.float64 if _past_float32(velocity) else np.float32)),
-            ("damage", np.asarray(damage, dtype=np.float32)),
-            ("node_kind", self.node_kind),
+            ("displacement", _three_vectors(np.asarray(displacement)[r], np.float64)),
+            ("velocity", _three_vectors(velocity[r], velocity_type)),
+            ("damage", np.asarray(damage, dtype=np.float32)[r]),
+            ("node_kind", self.node_kind[r]),
         ]
         if self.material is not None:
-            fields.append(("material", self.material))
+            fields.append(("material", self.material[r]))
         for name, a in (extra or {}).items():
-            fields.append((name, np.ascontiguousarray(a, dtype=np.float64)))
-        fname = f"{self.name}_{len(self.frames):04d}.vtu"
-        self._write_file(self.dir / fname, time, fields)
+            fields.append((name, np.ascontiguousarray(np.asarray(a)[r], dtype=np.float64)))
+        stem = f"{self.name}_{len(self.frames):04d}"
+        if self.piece is None:
+            fname = f"{stem}.vtu"
+            self._write_file(self.dir / fname, time, fields)
+        else:
+            fname = f"{stem}.pvtu"
+            sources = self.piece.sources(self.name, stem)
+            folder = self.piece.folder / sources[self.piece.rank].parent
+            folder.mkdir(parents=True, exist_ok=True)
+            self._write_file(self.piece.folder / sources[self.piece.rank], time, fields)
+            self._write_pvtu(self.dir / fname, fields, sources)
         self.frames.append((time, fname))
         # The collection is rewritten at the first frame and then at most every PVD_EVERY_S
         # (each rewrite is an atomic rename, a millisecond or more on slow file systems, for
@@ -241,6 +287,28 @@ class VtuSeries:
             f.writelines(blocks)
             f.write(b"\n</AppendedData>\n</VTKFile>\n")
 
+    def _write_pvtu(self, path: Path, fields, sources: list[Path]):
+        """The frame over all ranks' pieces (VTK's parallel unstructured grid): the arrays'
+        names and types, and the piece files."""
+
+        def array(a, name):
+            comps = f' NumberOfComponents="{a.shape[1]}"' if a.ndim == 2 else ""
+            nm = f' Name="{name}"' if name else ""
+            return f'<PDataArray type="{_VTK_TYPES[a.dtype]}"{nm}{comps}/>'
+
+        st = [array(a, nm) for _, nm, a in self.static]
+        pd = [array(a, nm) for nm, a in fields]
+        text = (
+            '<?xml version="1.0"?>\n'
+            '<VTKFile type="PUnstructuredGrid" version="1.0" byte_order="LittleEndian" header_type="UInt64">\n'
+            '<PUnstructuredGrid GhostLevel="0">\n'
+            f"<PPoints>{st[0]}</PPoints>\n<PCells>{''.join(st[1:])}</PCells>\n"
+            f"<PPointData>{''.join(pd)}</PPointData>\n"
+            + "".join(f'<Piece Source="{escape(src.as_posix())}"/>\n' for src in sources)
+            + "</PUnstructuredGrid>\n</VTKFile>\n"
+        )
+        path.write_text(text, encoding="utf-8")
+
     def _write_pvd(self):
         rows = "\n".join(
             f'    <DataSet timestep="{t:.9e}" group="" part="0" file="{escape(f)}"/>' for t, f in self.frames
@@ -254,6 +322,23 @@ class VtuSeries:
         tmp.write_text(text, encoding="utf-8")
         tmp.replace(self.dir / f"{self.name}.pvd")
         self._pvd_at, self._pvd_frames = _time.monotonic(), len(self.frames)
+
+
+def read_frame(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The points (N, 3) and point fields of a frame: a .vtu, or a .pvtu whose pieces (in
+    node order) are joined."""
+    import meshio
+
+    path = Path(path)
+    if path.suffix != ".pvtu":
+        m = meshio.read(path)
+        return m.points, dict(m.point_data)
+    import xml.etree.ElementTree as ET
+
+    pieces = [meshio.read(path.parent / p.get("Source")) for p in ET.parse(path).getroot().iter("Piece")]
+    points = np.concatenate([m.points for m in pieces])
+    fields = {k: np.concatenate([m.point_data[k] for m in pieces]) for k in pieces[0].point_data}
+    return points, fields
 
 
 def _past_float32(a: np.ndarray) -> bool:

@@ -9,9 +9,12 @@ and the second half (the other forces, kick, bookkeeping). Every node
 then has the bits of the single-process run: damage, displacement and velocity are the same.
 
 The outputs are the single-process run's: every rank runs the same driver on the gathered
-fields (the crack analysis included), and rank 0 writes them. So far the ranks share the work
-and the exchange but each holds the whole body's arrays; only all-PD bodies can be cut; no
-checkpoints are written, and Ctrl-C or SIGTERM stop the ranks at once (the signals' default).
+fields (the crack analysis included); each rank writes its nodes' piece of every VTU frame and
+rank 0 the .pvtu over them and the other outputs. Checkpoints are written in parallel, a piece
+per rank (`peripoint.checkpoint`), and a restart reads them on any number of ranks. The ranks agree, between engine calls, on how many steps the next call runs and on
+whether a signal arrived on any of them: Ctrl-C or SIGTERM (mpiexec passes them on to every
+rank) stop all ranks after the same step with a checkpoint. So far the ranks share the work and
+the exchange but each holds the whole body's arrays, and only all-PD bodies can be cut.
 
 MPI comes from mpi4py with an MPI from the package index (`python -m pip install ".[mpi]"`
 installs mpi4py and MPICH); mpi4py is imported only when a launcher started this process as
@@ -19,12 +22,17 @@ one of several ranks, so a run without mpiexec never loads MPI."""
 
 from __future__ import annotations
 
+import errno
 import os
+import socket
 import sys
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
+from . import checkpoint, output
 from .errors import CaseError, DivergenceError, PeripointError
 
 # The variables MPI launchers set to the number of ranks: MPICH's Hydra (and Intel MPI), Open
@@ -74,11 +82,6 @@ def check_case(case) -> None:
         )
     if case["run"]["kind"] == "static":
         raise CaseError("run.kind: a static solve runs on one rank; run it without mpiexec")
-    if case["output"]["checkpoint_every"]:
-        raise CaseError(
-            "output.checkpoint_every: runs over MPI ranks write no checkpoints yet; leave it out or "
-            "run on one rank"
-        )
 
 
 class RankEngine:
@@ -110,12 +113,21 @@ class RankEngine:
                 a, b = max(a, qlo), min(b, qhi)
                 if a < b:
                     self._receives.append((q, a, b))
+        self._entries = engine.bond_entries_of(lo, hi)
         self._dim = engine.displacement_rows(0, 0).shape[1]
         self._first_history = True
         self._history: list[np.ndarray] = []
         self._budget: float | None = None
         # Seconds in this rank's part of the steps and in the exchange, and the steps run.
         self._seconds, self._steps = [0.0, 0.0], 0
+
+    def processes(self) -> str:
+        """Which process is which rank (every rank calls this together): the launcher names a
+        rank that dies by its process id and host."""
+        me = (os.getpid(), socket.gethostname())
+        return "; ".join(
+            f"rank {r}: pid {pid} on {host}" for r, (pid, host) in enumerate(self._comm.allgather(me))
+        )
 
     def __getattr__(self, name):
         return getattr(self._engine, name)
@@ -146,6 +158,16 @@ class RankEngine:
             sys.stderr.flush()
             self._comm.Abort(2)
         self._check_energies()
+
+    def agree(self, steps: int, signum: int | None) -> tuple[int, int | None]:
+        """The steps every rank's next engine call runs (the fewest any rank asks for: each
+        sizes its calls by its own clock) and the signal they stop for (any rank's)."""
+        from mpi4py import MPI
+
+        mine = np.array([steps, -(signum or 0)], dtype=np.int64)
+        both = np.empty_like(mine)
+        self._comm.Allreduce(mine, both, op=MPI.MIN)
+        return int(both[0]), (int(-both[1]) or None)
 
     def _check_energies(self) -> None:
         """The engine's runaway check (kinetic + elastic energy above ten times the energy at
@@ -202,6 +224,41 @@ class RankEngine:
             "steps": self._steps,
         }
 
+    def piece(self, folder: Path) -> output.Piece:
+        """The piece of every VTU frame this rank writes into `folder`: its own nodes."""
+        return output.Piece(self.rank, self.ranks, self._own, Path(folder))
+
+    # --- checkpoints --------------------------------------------------------------------------
+    def save_checkpoint(self, path: Path, state: dict, reference, main: Callable[[list[str]], dict]):
+        """Write this rank's piece of the checkpoint `path` (`checkpoint.encode_piece`) beside
+        the loop; the returned job's `result()` then commits it on every rank together."""
+        step = int(state["step"])
+        names = [checkpoint.piece_name(step, r, self.ranks) for r in range(self.ranks)]
+        piece = checkpoint.encode_piece(
+            state,
+            reference,
+            self.rank,
+            self.ranks,
+            self._own,
+            self._entries,
+            self._engine.prescribed_nodes(),
+        )
+        members = main(names) if self.rank == 0 else None
+        return _PieceSave(self._comm, Path(path), path.parent / names[self.rank], piece, members, names)
+
+    def set_state(self, state: dict) -> None:
+        """The whole body's state (a restart). The external work is kept per rank, as a sum
+        over its own nodes: restarted on the parts that wrote the checkpoint, each rank takes
+        its own; otherwise rank 0 takes the sum."""
+        state = dict(state)
+        parts, work = state.pop("parts.nodes", None), state.pop("external_work.parts", None)
+        mine = [(lo, hi) for lo, hi, _, _ in self._parts]
+        if parts is not None and [tuple(int(x) for x in p) for p in parts] == mine:
+            state["external_work"] = float(work[self.rank])
+        elif self.rank != 0:
+            state["external_work"] = 0.0
+        self._engine.set_state(state)
+
     # --- the whole body's state ---------------------------------------------------------------
     def _gather(self, values: np.ndarray) -> np.ndarray:
         lo, hi = self._own
@@ -239,6 +296,45 @@ class RankEngine:
         sums = np.empty_like(h[:, 2:])
         self._comm.Allreduce(np.ascontiguousarray(h[:, 2:]), sums, op=MPI.SUM)
         return np.column_stack([h[:, :2], sums])
+
+
+class _PieceSave:
+    """A rank's piece of a checkpoint, written by a thread (`checkpoint.BackgroundSave`), and
+    the commit every rank calls together (`result`): once all pieces are on disk, rank 0
+    writes the file that names them and removes the pieces of earlier checkpoints. A rank
+    whose write failed raises its error; the others raise one that names it."""
+
+    def __init__(self, comm, path: Path, piece_path: Path, piece: dict, main: dict | None, names):
+        self._comm, self._path, self._main, self._names = comm, path, main, names
+        piece_path.parent.mkdir(parents=True, exist_ok=True)
+        self._job = checkpoint.BackgroundSave(piece_path, piece)
+
+    @property
+    def seconds(self) -> float:
+        return self._job.seconds
+
+    def result(self) -> int:
+        size, error = 0, None
+        try:
+            size = self._job.result()
+        except OSError as e:
+            error = e
+        failed = [r for r, bad in enumerate(self._comm.allgather(error is not None)) if bad]
+        if error is not None:
+            raise error
+        if failed:
+            raise OSError(errno.EIO, f"rank {failed[0]} could not write its piece of the checkpoint")
+        if self._main is not None:
+            try:
+                size += checkpoint.save(self._path, self._main)
+                checkpoint.remove_stale_pieces(self._path.parent, keep=set(self._names))
+            except OSError as e:
+                error = e
+        if not self._comm.bcast(error is None, root=0):
+            if error is not None:
+                raise error
+            raise OSError(errno.EIO, f"rank 0 could not write {self._path}")
+        return self._comm.allreduce(size)
 
 
 def _wait_all(requests) -> None:

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import PeripointError
+from .output import read_frame
 
 # Speed limit used to link crack tips from one sample to the next when the material (and so the
 # dilatational speed) is unknown: above c_d of any brittle solid we model (glass ~5.7 km/s).
@@ -397,19 +398,16 @@ class Run:
         measured: one point per column of nodes, ``damage`` the largest through the thickness,
         ``damage_mid`` that of the layer nearest the mid-plane, at ``mid_z`` [m]."""
         if i not in self._frames:
-            import meshio
-
             f = self.frames[i]
-            m = meshio.read(f.file)
-            n = len(m.points)
-            pd = m.point_data
+            points, pd = read_frame(f.file)
+            n = len(points)
             frame = {
-                "points": np.asarray(m.points[:, :2], dtype=float),
+                "points": np.asarray(points[:, :2], dtype=float),
                 "damage": np.asarray(pd.get("damage", np.zeros(n)), dtype=float).reshape(-1),
                 "node_kind": np.asarray(pd.get("node_kind", np.zeros(n)), dtype=int).reshape(-1),
                 "time": np.asarray(f.time),
             }
-            z = np.asarray(m.points[:, 2], dtype=float)
+            z = np.asarray(points[:, 2], dtype=float)
             if n and np.ptp(z) > 0:
                 frame = _columns(frame, z)
             self._frames[i] = frame

@@ -82,25 +82,25 @@ def run(
     comm = parallel.world()
     if comm is not None:
         parallel.check_case(case)
-        if restart is not None:
-            raise CaseError("--restart: runs over MPI ranks write no checkpoints yet; restart on one rank")
         if comm.Get_rank() != 0:
             # Every rank runs the driver on the gathered fields; rank 0's outputs are kept.
+            # Each rank writes its piece of a checkpoint into the output folder.
             with tempfile.TemporaryDirectory(prefix="peripoint-rank") as scratch:
                 return _run_case(
                     case,
                     Path(scratch) / "out",
                     progress=False,
                     quiet=True,
-                    restart=None,
+                    restart=restart,
                     overwrite=False,
                     wall0=wall0,
                     comm=comm,
+                    shared_out=out,
                 )
     return _run_case(case, out, progress, quiet, restart, overwrite, wall0, comm)
 
 
-def _run_case(case, out, progress, quiet, restart, overwrite, wall0, comm) -> dict:
+def _run_case(case, out, progress, quiet, restart, overwrite, wall0, comm, shared_out=None) -> dict:
     ck = None
     if restart is not None:
         if case["run"]["kind"] == "static":
@@ -124,6 +124,8 @@ def _run_case(case, out, progress, quiet, restart, overwrite, wall0, comm) -> di
         raise OutputError(_io_message(e, out, None)) from None
     try:
         log.start(case, out, ck.path if ck else None)
+        if comm is not None:
+            log.line(f"{comm.Get_size()} MPI ranks: {engine.processes()}")
         replace_text(out / provenance.RESOLVED_NAME, provenance.resolved_case_text(case, derived))
         log.line(
             f"body: {engine.nodes} nodes ({derived['pd_nodes']} PD), {engine.bonds} bonds, dt = "
@@ -133,8 +135,8 @@ def _run_case(case, out, progress, quiet, restart, overwrite, wall0, comm) -> di
         if case["run"]["kind"] == "static":
             summary = _run_static(case, out, engine, grid, derived, setup_time, wall0)
         else:
-            with _SignalFlag() if comm is None else _SignalFlag(catch=False) as signals:
-                dyn = _Dynamic(case, out, engine, grid, derived, setup_time, log, quiet)
+            with _SignalFlag() as signals:
+                dyn = _Dynamic(case, out, engine, grid, derived, setup_time, log, quiet, shared_out)
                 summary = dyn.run(ck, signals, progress, wall0)
         log.line(
             f"finished {provenance.now()}: {summary.get('steps_done', summary.get('steps', 0))} steps, "
@@ -176,15 +178,12 @@ class _SignalFlag:
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self, catch: bool = True):
-        """`catch=False` leaves the signals their default action: a run over MPI ranks, whose
-        ranks would each see the flag at another step and cannot checkpoint yet."""
+    def __init__(self):
         self.signum: int | None = None
         self._old: dict = {}
-        self._catch = catch
 
     def __enter__(self):
-        if self._catch and threading.current_thread() is threading.main_thread():
+        if threading.current_thread() is threading.main_thread():
             self._old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
         return self
 
@@ -380,7 +379,11 @@ class _Dynamic:
     """One dynamic run, or its continuation from a checkpoint: the stops between engine calls
     (frames, crack-tip samples, checkpoints), what the outputs accumulate, and the files."""
 
-    def __init__(self, case, out, engine, grid, derived, setup_time, log, quiet):
+    def __init__(self, case, out, engine, grid, derived, setup_time, log, quiet, shared_out=None):
+        """`shared_out`: the run's output folder where it is not `out`: a rank but 0 of a run
+        over MPI ranks writes its outputs nowhere (`out` is a scratch folder) and its pieces of
+        the checkpoints and frames into `shared_out`."""
+        self.shared_out = Path(shared_out or out)
         o = case["output"]
         self.case, self.out, self.engine, self.grid, self.derived = case, out, engine, grid, derived
         self.log, self.quiet = log, quiet
@@ -429,7 +432,9 @@ class _Dynamic:
         self.series: VtuSeries | None = None
 
         self.case_text = provenance.case_toml(case)
-        self.checkpoint_path = out / checkpoint.FILE_NAME
+        self.checkpoint_path = self.shared_out / checkpoint.FILE_NAME
+        # Over MPI ranks: the steps of each engine call and a signal agreed between the ranks.
+        self.agree = getattr(engine, "agree", lambda steps, signum: (steps, signum))
         self.last_checkpoint: tuple[Path, int] | None = None
         self.pending = None  # (checkpoint.BackgroundSave, step, time) of the file being written
         self.reference = None
@@ -520,6 +525,8 @@ class _Dynamic:
                 self.grid.positions,
                 engine.node_kind(),
                 _materials_field(self.case, self.grid),
+                # Over MPI ranks each writes its piece of every frame.
+                engine.piece(self.shared_out) if hasattr(engine, "piece") else None,
             )
             self.series.frames = self.frames
         done = engine.step
@@ -551,9 +558,9 @@ class _Dynamic:
                 while done < self.steps:
                     stop = min(e.after(done) for e in events)
                     while done < stop:
-                        if signals.signum is not None:
-                            raise _Stop(signals.signum)
-                        n = min(stop - done, self.chunk)
+                        n, signum = self.agree(min(stop - done, self.chunk), signals.signum)
+                        if signum is not None:
+                            raise _Stop(signum)
                         t0 = _time.perf_counter()
                         engine.run(n)
                         took = _time.perf_counter() - t0
@@ -720,11 +727,19 @@ class _Dynamic:
         state = self.memory.state(e, bonds) if self.checkpoint_every else e.state(bonds)
         # Copies of the runner's arrays: the loop goes on changing them while the file is written.
         runner = {k: np.array(a, copy=True) for k, a in self.runner_arrays().items()}
-        members = checkpoint.encode(state, self.reference, runner, self.case_text, self.grid.positions, meta)
-        del state
+
+        def members(pieces=None):
+            positions = self.grid.positions
+            return checkpoint.encode(state, self.reference, runner, self.case_text, positions, meta, pieces)
+
         # The file is written and fsynced by a thread while the loop goes on (most of a
-        # checkpoint's time is the disk); `finish_checkpoint` collects it.
-        self.pending = (checkpoint.BackgroundSave(self.checkpoint_path, members), e.step, e.time)
+        # checkpoint's time is the disk); `finish_checkpoint` collects it. Over MPI ranks each
+        # writes its piece, and rank 0 the file that names them.
+        if hasattr(e, "save_checkpoint"):
+            job = e.save_checkpoint(self.checkpoint_path, state, self.reference, members)
+        else:
+            job = checkpoint.BackgroundSave(self.checkpoint_path, members())
+        self.pending = (job, e.step, e.time)
         self.checkpoint_time += _time.perf_counter() - t0
 
     def finish_checkpoint(self):
@@ -735,6 +750,10 @@ class _Dynamic:
         job, step, time = self.pending
         self.pending = None
         size = job.result()  # raises the OSError of a failed write
+        if isinstance(job, checkpoint.BackgroundSave):
+            # A run over ranks that wrote into this folder before left pieces, stale now (over
+            # ranks, rank 0 removes them when it commits).
+            checkpoint.remove_stale_pieces(self.checkpoint_path.parent)
         self.checkpoint_time += _time.perf_counter() - t0
         self.checkpoints += 1
         self.last_checkpoint = (self.checkpoint_path, step)

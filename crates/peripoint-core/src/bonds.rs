@@ -269,6 +269,18 @@ impl BondStore {
     }
 
     /// Build the store and the padded positions the kernel reads (dummy node(s) far away).
+    /// The bond entries (`entry_values`' order) of the slices that hold the nodes in `nodes`,
+    /// where slice s holds nodes s * LANES.. (an all-PD body: `Simulation::parts`): a part's
+    /// share of the bond arrays in a checkpoint.
+    pub fn entries_of(&self, nodes: std::ops::Range<usize>) -> std::ops::Range<usize> {
+        let end = nodes
+            .end
+            .max(nodes.start)
+            .div_ceil(LANES)
+            .min(self.slices());
+        self.slice_start[(nodes.start / LANES).min(end)]..self.slice_start[end]
+    }
+
     pub fn build<const D: usize>(
         cloud: &NodeCloud<D>,
         families: &Families,

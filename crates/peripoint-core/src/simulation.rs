@@ -504,6 +504,10 @@ impl<const D: usize> Simulation<D> {
     pub fn material(&self) -> Option<PdMaterial> {
         self.body.pd.as_ref().map(|(_, m)| *m)
     }
+    /// The nodes of each prescribed motion, in the order of its reactions (`EngineState`).
+    pub fn prescribed_nodes(&self) -> impl Iterator<Item = &[u32]> + '_ {
+        self.body.prescribed.iter().map(|p| &p.nodes[..])
+    }
     pub fn bonds(&self) -> Option<&BondStore> {
         self.body.pd.as_ref().map(|(b, _)| b)
     }

@@ -587,6 +587,16 @@ struct $name {
     part: Option<peripoint_core::step::Part>,
 }
 
+impl $name {
+    /// The engine and its part, borrowed apart (a step of the part).
+    fn sim_and_part(&mut self) -> PyResult<(&mut Simulation<$d>, &peripoint_core::step::Part)> {
+        match &self.part {
+            Some(part) => Ok((&mut self.sim, part)),
+            None => Err(PeripointError::new_err("parts: call split first")),
+        }
+    }
+}
+
 #[pymethods]
 impl $name {
     #[new]
@@ -709,33 +719,21 @@ impl $name {
     /// The first half of a step of this engine's part: kick, drift, prescribed motion. Its
     /// halo's displacements must be set (`set_displacement_rows`) before `finish_part_step`.
     fn begin_part_step(&mut self, py: Python<'_>) -> PyResult<()> {
-        let part = self
-            .part
-            .clone()
-            .ok_or_else(|| PeripointError::new_err("parts: call split first"))?;
-        let sim = &mut self.sim;
-        py.allow_threads(|| guarded(|| Ok(sim.begin_step_part(&part))))
+        let (sim, part) = self.sim_and_part()?;
+        py.allow_threads(|| guarded(|| Ok(sim.begin_step_part(part))))
     }
     /// The even bands of this engine's part that read none of its halo, while the halo is on
     /// its way; then `finish_part_step(interior_done=True)`.
     fn interior_part_forces(&mut self, py: Python<'_>) -> PyResult<()> {
-        let part = self
-            .part
-            .clone()
-            .ok_or_else(|| PeripointError::new_err("parts: call split first"))?;
-        let sim = &mut self.sim;
-        py.allow_threads(|| guarded(|| Ok(sim.interior_forces_part(&part))))
+        let (sim, part) = self.sim_and_part()?;
+        py.allow_threads(|| guarded(|| Ok(sim.interior_forces_part(part))))
     }
     /// The second half of the step of this engine's part: forces (but the interior bands
     /// where `interior_done`), kick, bookkeeping.
     #[pyo3(signature = (interior_done = false))]
     fn finish_part_step(&mut self, py: Python<'_>, interior_done: bool) -> PyResult<()> {
-        let part = self
-            .part
-            .clone()
-            .ok_or_else(|| PeripointError::new_err("parts: call split first"))?;
-        let sim = &mut self.sim;
-        py.allow_threads(|| guarded(|| sim.finish_step_part(&part, interior_done)))
+        let (sim, part) = self.sim_and_part()?;
+        py.allow_threads(|| guarded(|| sim.finish_step_part(part, interior_done)))
     }
     /// Displacement of the nodes start..end, (end - start, D) [m].
     fn displacement_rows<'py>(
@@ -764,6 +762,23 @@ impl $name {
         self.sim
             .bonds()
             .map_or(0, |b| b.broken_entries_of(start..end))
+    }
+    /// The bond entries (the state's bond arrays) of the slices holding nodes start..end,
+    /// start and end at slice boundaries (`split`'s parts).
+    fn bond_entries_of(&self, start: usize, end: usize) -> (usize, usize) {
+        self.sim
+            .bonds()
+            .map_or((0, 0), |b| {
+                let r = b.entries_of(start..end);
+                (r.start, r.end)
+            })
+    }
+    /// The nodes of each prescribed motion, in the order of the state's reactions.
+    fn prescribed_nodes<'py>(&self, py: Python<'py>) -> Vec<Bound<'py, PyArray1<u32>>> {
+        self.sim
+            .prescribed_nodes()
+            .map(|n| PyArray1::from_slice(py, n))
+            .collect()
     }
 
     /// Advance `steps` time steps with the reference executor: the stages of a step one after

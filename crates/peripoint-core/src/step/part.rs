@@ -263,9 +263,20 @@ impl<const D: usize> Simulation<D> {
         self.body.pd.as_ref().map_or(0, |(b, _)| b.slices())
     }
 
-    /// Stage "second half kick" of a part's nodes; false if a velocity is not finite.
+    /// Stage "second half kick" of a part's nodes (the live lanes of its slices, as
+    /// `kicked_nodes` finds them for the whole body); false if a velocity is not finite.
     fn second_half_kick_of(&mut self, part: &Part) -> bool {
-        let nodes = self.kicked_nodes();
+        let Some((store, _)) = self.body.pd.as_ref() else {
+            return true;
+        };
+        let n = self.body.n;
+        let nodes = part.slices.clone().flat_map(move |s| {
+            let live = store.lane_active[s];
+            (0..LANES)
+                .filter(move |&l| live & (1 << l) != 0)
+                .map(move |l| store.lane_node[s * LANES + l] as usize)
+                .filter(move |&i| i < n)
+        });
         let k = [self.body.damping, self.body.dt];
         super::verlet::second_half_kick(
             &mut self.state.a,
@@ -273,7 +284,7 @@ impl<const D: usize> Simulation<D> {
             &self.state.f,
             &self.body.inv_density,
             k,
-            nodes.into_iter().filter(|i| part.nodes.contains(i)),
+            nodes,
         )
     }
 
