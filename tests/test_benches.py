@@ -320,17 +320,35 @@ def _doc(bench: str, figures, size: str = "s", full: bool = True) -> dict:
 def test_mpi_bench(tmp_path):
     pytest.importorskip("mpi4py")
     out, doc = run_bench("bench_mpi", ["--small"], tmp_path)
-    runs = doc["figures"]["runs"]
-    assert [(r["ranks"], r["threads"]) for r in runs] == [(1, 2), (2, 1), (2, 2)]
-    for r in runs:
-        assert r["damage_as_one_process"] and r["nodes"] == 4000 and r["steps"] == 400
-        assert r["wall_s"] > r["setup_s"] + r["loop_s"] + r["output_s"] > 0
-    for r in runs[1:]:
-        # Two parts of whole bands exchange one halo each way: a band of the 100-node rows.
-        assert r["messages_per_step"] == 2 and len(r["halo_nodes"]) == 2
-        assert r["halo_bytes_per_step"] == 8 * 2 * sum(r["halo_nodes"])
-        assert len(r["compute_s"]) == len(r["exchange_s"]) == 2 and r["load_imbalance"] >= 1.0
-    assert "| 2 ranks x 1 thread |" in out
+    bodies = doc["figures"]["bodies"]
+    assert [b["case"] for b in bodies] == [
+        "examples/ha_bobaru_2010_coarse.toml",
+        "examples/ha_bobaru_2010_3d_coarse.toml",
+    ]
+    for body, nodes in zip(bodies, (4000, 12000)):
+        runs = body["runs"]
+        assert [(r["ranks"], r["threads"]) for r in runs] == [(1, 2), (2, 1), (2, 2), (1, 1)]
+        for r in runs[:3]:
+            assert r["damage_as_one_process"] and r["nodes"] == nodes
+        for r in runs:
+            assert r["wall_s"] > r["setup_s"] + r["loop_s"] + r["output_s"] > 0 and r["max_rss_mb"] > 10
+        # The weak-scaling run holds about half the nodes and runs the same steps.
+        assert abs(runs[3]["nodes"] / nodes - 0.5) < 0.05 and runs[3]["steps"] == runs[0]["steps"]
+        for r in runs[1:3]:
+            # Two parts of whole bands exchange one halo each way.
+            assert r["messages_per_step"] == 2 and len(r["halo_nodes"]) == 2
+            dim = 2 if nodes == 4000 else 3
+            assert r["halo_bytes_per_step"] == 8 * dim * sum(r["halo_nodes"])
+            assert len(r["compute_s"]) == len(r["exchange_s"]) == 2 and r["load_imbalance"] >= 1.0
+        pr = body["projection"]
+        # The engine's cut into bands: 2 parts, the halo of the run itself; not 512 (a band
+        # needs more nodes than a part of 512 would hold).
+        assert pr["bands"][0]["halo_nodes"] == max(runs[1]["halo_nodes"])
+        assert not pr["bands"][-1]["cut"] and "pair bands" in pr["bands"][-1]["why"]
+        # Boxes: the halo of a box shrinks slower than its nodes, so its share of a step grows.
+        shares = [r["exchange_share"] for r in pr["boxes"]]
+        assert shares == sorted(shares) and [r["ranks"] for r in pr["boxes"]] == [2, 64, 512]
+    assert "| 2 ranks x 1 thread |" in out and "| boxes (model) | 512 |" in out
 
 
 def test_whole_process_bench(tmp_path):

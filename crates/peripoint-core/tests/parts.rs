@@ -143,6 +143,26 @@ fn the_parts_give_the_whole_bodys_bits<const D: usize>(
         assert_eq!(w[0].nodes.end, w[1].nodes.start, "the parts tile the body");
         assert!(w[0].reads.end > w[0].nodes.end && w[1].reads.start < w[1].nodes.start);
     }
+    // The bonds are shared out evenly: every part's entries within one cut unit (a pair band,
+    // or a slice) of an equal share.
+    let store = whole.bonds().unwrap();
+    let share = store.entry_count() as f64 / count as f64;
+    let unit = parts
+        .iter()
+        .map(|p| {
+            let e = store.entries_of(p.nodes.clone());
+            let units = p.bands.len().max(if directed { p.slices.len() } else { 1 });
+            (e.end - e.start) as f64 / units as f64
+        })
+        .fold(0.0, f64::max);
+    for p in &parts {
+        let e = store.entries_of(p.nodes.clone());
+        let entries = (e.end - e.start) as f64;
+        assert!(
+            (entries - share).abs() <= 2.0 * unit,
+            "{entries} entries against a share of {share}"
+        );
+    }
     let mut sims: Vec<_> = (0..count).map(|_| build()).collect();
     let broken_before = whole.bonds().unwrap().broken_bonds();
     for _ in 0..steps {

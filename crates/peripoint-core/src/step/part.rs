@@ -61,8 +61,8 @@ impl Part {
 
 impl<const D: usize> Simulation<D> {
     /// The body cut into `count` parts of consecutive nodes with about equal numbers of bond
-    /// slices: whole pair bands where the body evaluates its bonds as pairs, whole slices
-    /// otherwise. Only all-PD bodies whose lanes hold the nodes in order (no FPM nodes, no
+    /// entries (the bonds of their nodes, the work of their steps): whole pair bands where the
+    /// body evaluates its bonds as pairs, whole slices otherwise. Only all-PD bodies whose lanes hold the nodes in order (no FPM nodes, no
     /// switching) can be cut so far.
     pub fn parts(&self, count: usize) -> Result<Vec<Part>> {
         let (store, _) = self
@@ -92,13 +92,13 @@ impl<const D: usize> Simulation<D> {
                 }
                 let start = |b: usize| pairs.band_slices(b.min(bands - 1)).start;
                 let end = |b: usize| pairs.band_slices(b).end;
-                // The band nearest to each equal share of the slices, at least one band a part.
+                // The band nearest to each equal share of the entries, at least one band a part.
                 let mut cut = vec![0usize; count + 1];
                 cut[count] = bands;
                 for k in 1..count {
-                    let target = k * slices / count;
+                    let target = k * store.entry_count() / count;
                     let nearest = (0..bands)
-                        .min_by_key(|&b| start(b).abs_diff(target))
+                        .min_by_key(|&b| store.slice_start[start(b)].abs_diff(target))
                         .unwrap_or(0);
                     cut[k] = nearest.clamp(cut[k - 1] + 1, bands - (count - k));
                 }
@@ -128,9 +128,18 @@ impl<const D: usize> Simulation<D> {
                         format!("between 1 and {slices} parts (the body's bond slices)"),
                     ));
                 }
+                // The slice where each equal share of the entries begins, at least one slice
+                // a part.
+                let mut cut = vec![0usize; count + 1];
+                cut[count] = slices;
+                for k in 1..count {
+                    let target = k * store.entry_count() / count;
+                    let at = store.slice_start[..slices].partition_point(|&e| e < target);
+                    cut[k] = at.clamp(cut[k - 1] + 1, slices - (count - k));
+                }
                 Ok((0..count)
                     .map(|k| {
-                        let own = k * slices / count..(k + 1) * slices / count;
+                        let own = cut[k]..cut[k + 1];
                         let nodes = node(own.start)..node(own.end);
                         let (lo, hi) = own
                             .clone()
