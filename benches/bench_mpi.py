@@ -21,13 +21,16 @@ Weak scaling: one rank of one thread on half the body (x from 0 to half the leng
 half as long) against two ranks of one thread on the whole: the same nodes per rank, so a loop
 time per step that stays the same is perfect weak scaling (efficiency 1).
 
-Projection (`project`): the body is cut into 64 and 512 parts by the engine's own partitioner
-(`split`, no run), which gives each part's nodes, the nodes it evaluates (its own and the band
-before) and its halo. The cost per step of the slowest part is modelled as the measured compute
-time per evaluated node of the 2-rank run times its evaluated nodes, plus its exchange, 2
-messages of latency ALPHA_S and its halo bytes over a link of BETA_BYTES_PER_S, not overlapped
-(an upper bound: the exchange runs beside the interior bands). Where the body has fewer pair
-bands than parts, it cannot be cut, and the bench says so.
+Projection (`project`): a step on a rank costs a fixed part (the driver's calls and requests)
+and a part per node it evaluates (its own and the band before), both fitted to the slowest
+rank's compute seconds per step of two runs over 2 ranks of one thread, on the whole body and
+on half of it, plus its exchange: a message of latency ALPHA_S per neighbour and its halo bytes
+over a link of BETA_BYTES_PER_S, not overlapped (an upper bound: the exchange runs beside the
+interior bands). Two cuts into 2, 64 and 512 parts: the engine's own into pair bands (`split`,
+no run: each part's evaluated nodes and halo), which cannot cut a body into more parts than it
+has bands, and a cut into boxes, the shape recursive coordinate bisection gives (the engine does
+not cut so yet), with the halo of an inner box (`reach` layers beyond each face it shares) and a
+message to each of its neighbours, diagonal ones included.
 
 Writes benches/results/bench_mpi.json (`_results`: at full size, or with --results).
 """
@@ -60,6 +63,7 @@ EX = ROOT / "examples"
 # (label, ranks, threads per rank)
 CONFIGURATIONS = [("1 rank x 2 threads", 1, 2), ("2 ranks x 1 thread", 2, 1), ("2 ranks x 2 threads", 2, 2)]
 WEAK = ("weak: 1 rank x 1 thread, half the body", 1, 1)
+HALF = ("2 ranks x 1 thread, half the body", 2, 1)
 
 # The network of the projection: a 100 Gb/s InfiniBand (HDR) or Omni-Path link, its latency for
 # a small message and its bandwidth for a large one, less the protocol's share.
@@ -161,23 +165,37 @@ def run_once(case: Path, sets: list[str], ranks: int, threads: int, out: Path) -
     }
 
 
-def project(case: Path, sets: list[str], two: dict, weak: dict) -> dict:
+def project(case: Path, sets: list[str], half: list[str], two: dict, two_half: dict) -> dict:
     """The cost per step at PROJECTED_RANKS (module docstring): for the engine's own cut of the
     body into pair bands where it can be cut that far, and for a cut into boxes (recursive
     coordinate bisection, which the engine does not do yet) from the box's halo."""
-    overrides = {k: parse_value(v) for k, _, v in (s.partition("=") for s in sets)}
-    c = load_case(case, **overrides)
-    engine, grid, _ = build_engine(c)
+
+    def body(extra):
+        c = load_case(case, **{k: parse_value(v) for k, _, v in (s.partition("=") for s in [*sets, *extra])})
+        engine, grid, _ = build_engine(c)
+        return c, engine, grid
+
+    def evaluated(engine, p):
+        return max(hi - rlo for lo, hi, rlo, _ in engine.split(p, 0))
+
+    # A step's cost on a rank: a fixed part (the driver's calls and requests) and a part per
+    # node it evaluates, from the compute seconds per step of the 2-rank runs on the whole
+    # body and on half of it.
+    _, engine_half, _ = body(half)
+    points = [(evaluated(engine_half, 2), two_half), (None, two)]
+    del engine_half
+    c, engine, grid = body([])
+    points[1] = (evaluated(engine, 2), two)
+    (n1, r1), (n2, r2) = points
+    t1, t2 = (max(r["compute_s"]) / r["steps"] for r in (r1, r2))
+    per_node = (t2 - t1) / (n2 - n1)
+    if per_node <= 0:  # a noisy reading of a small body: all of it per node
+        per_node = t2 / n2
+    fixed = max(0.0, t2 - per_node * n2)
     positions = np.asarray(grid.positions)
     dim = positions.shape[1]
     counts = [len(np.unique(np.round(positions[:, d], 12))) for d in range(dim)]
     reach = math.ceil(c["discretization"]["horizon"] / min(grid.spacing) - 1e-9)
-    # A step's cost: a fixed part (the driver's calls, the kick of the part) and a part per node
-    # evaluated, from a single process of one thread on half the body (no exchange) and the
-    # compute seconds of the 2-rank run.
-    per_node = weak["loop_s"] / weak["steps"] / weak["nodes"]
-    evaluated2 = max(hi - rlo for lo, hi, rlo, _ in engine.split(2, 0))
-    fixed = max(0.0, statistics.median(two["compute_s"]) / two["steps"] - per_node * evaluated2)
 
     def cost(evaluated: int, halo: int, messages: int) -> dict:
         compute = fixed + per_node * evaluated
@@ -266,11 +284,12 @@ def _factorisations(p: int, axes: int):
 def bench_body(key: str, body, rounds: int, tmp: Path) -> dict:
     label, name, sets, half = body
     case = EX / name
-    configurations = [*CONFIGURATIONS, WEAK]
+    configurations = [*CONFIGURATIONS, WEAK, HALF]
+    halves = (WEAK[0], HALF[0])
     readings: dict[str, list[dict]] = {c[0]: [] for c in configurations}
     for _ in range(rounds):
         for c, ranks, threads in configurations:
-            these = [*sets, *half] if c == WEAK[0] else sets
+            these = [*sets, *half] if c in halves else sets
             readings[c].append(run_once(case, these, ranks, threads, tmp / f"{key}r{ranks}t{threads}"))
     reference = readings[CONFIGURATIONS[0][0]][-1]
     table = []
@@ -280,7 +299,7 @@ def bench_body(key: str, body, rounds: int, tmp: Path) -> dict:
         for k in ("wall_s", "setup_s", "loop_s", "output_s", "max_rss_mb"):
             row[k] = statistics.median(r[k] for r in rs)
         row["nodes"], row["bonds"], row["steps"] = rs[-1]["nodes"], rs[-1]["bonds"], rs[-1]["steps"]
-        if c != WEAK[0]:
+        if c not in halves:
             row["damage_as_one_process"] = bool(np.array_equal(rs[-1]["damage"], reference["damage"]))
         m = rs[-1]["mpi"]
         if m is not None:
@@ -290,8 +309,7 @@ def bench_body(key: str, body, rounds: int, tmp: Path) -> dict:
             for k in ("compute_s", "exchange_s"):
                 row[k] = [statistics.median(r["mpi"][k][q] for r in rs) for q in range(ranks)]
         table.append(row)
-    two = next(r for r in table if (r["ranks"], r["threads"]) == (2, 1))
-    weak = table[-1]
+    two, weak, two_half = table[1], table[3], table[4]
     weak_efficiency = (weak["loop_s"] / weak["steps"]) / (two["loop_s"] / two["steps"])
     return {
         "body": label,
@@ -299,7 +317,7 @@ def bench_body(key: str, body, rounds: int, tmp: Path) -> dict:
         "settings": sets,
         "runs": table,
         "weak_scaling_efficiency": weak_efficiency,
-        "projection": project(case, sets, two, weak),
+        "projection": project(case, sets, half, two, two_half),
     }
 
 

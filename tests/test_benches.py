@@ -327,20 +327,22 @@ def test_mpi_bench(tmp_path):
     ]
     for body, nodes in zip(bodies, (4000, 12000)):
         runs = body["runs"]
-        assert [(r["ranks"], r["threads"]) for r in runs] == [(1, 2), (2, 1), (2, 2), (1, 1)]
+        assert [(r["ranks"], r["threads"]) for r in runs] == [(1, 2), (2, 1), (2, 2), (1, 1), (2, 1)]
         for r in runs[:3]:
             assert r["damage_as_one_process"] and r["nodes"] == nodes
         for r in runs:
             assert r["wall_s"] > r["setup_s"] + r["loop_s"] + r["output_s"] > 0 and r["max_rss_mb"] > 10
-        # The weak-scaling run holds about half the nodes and runs the same steps.
-        assert abs(runs[3]["nodes"] / nodes - 0.5) < 0.05 and runs[3]["steps"] == runs[0]["steps"]
-        for r in runs[1:3]:
+        # The runs on half the body hold about half the nodes and run the same steps.
+        for r in runs[3:]:
+            assert abs(r["nodes"] / nodes - 0.5) < 0.05 and r["steps"] == runs[0]["steps"]
+        for r in (*runs[1:3], runs[4]):
             # Two parts of whole bands exchange one halo each way.
             assert r["messages_per_step"] == 2 and len(r["halo_nodes"]) == 2
             dim = 2 if nodes == 4000 else 3
             assert r["halo_bytes_per_step"] == 8 * dim * sum(r["halo_nodes"])
             assert len(r["compute_s"]) == len(r["exchange_s"]) == 2 and r["load_imbalance"] >= 1.0
         pr = body["projection"]
+        assert pr["s_per_node_and_step"] > 0 and pr["fixed_s_per_step"] >= 0
         # The engine's cut into bands: 2 parts, the halo of the run itself; not 512 (a band
         # needs more nodes than a part of 512 would hold).
         assert pr["bands"][0]["halo_nodes"] == max(runs[1]["halo_nodes"])

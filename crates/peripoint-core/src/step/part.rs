@@ -228,27 +228,27 @@ impl<const D: usize> Simulation<D> {
     unsafe fn pd_forces_of(&mut self, part: &Part, mode: KernelMode, interior_done: bool) {
         if let Some(pairs) = self.pair_kernel() {
             // The even bands on the pool's threads, then the odd ones (`crate::pairs`: bands
-            // of one parity write disjoint reactions), then the reactions, slice by slice.
+            // of one parity write disjoint reactions), then the reactions, slice by slice; all
+            // in one visit to the pool (each visit hands the work to its threads and back).
             let (x, u, pool) = (&self.body.x, &self.state.u, &self.exec.pool);
             let done =
                 |b: &usize| interior_done && b.is_multiple_of(2) && part.interior.contains(b);
-            for parity in [0, 1] {
-                let bands: Vec<usize> = part
-                    .bands
+            let [even, odd]: [Vec<usize>; 2] = std::array::from_fn(|parity| {
+                part.bands
                     .clone()
                     .filter(|b| b % 2 == parity && !done(b))
-                    .collect();
-                pool.install(|| {
-                    bands
-                        .par_iter()
-                        .for_each(|&b| unsafe { pairs.band(x, u, b, mode) })
-                });
-            }
+                    .collect()
+            });
             // The halo's shares are cleared too (folded into nodes the part does not
             // advance): the parts that advance those nodes compute them themselves.
             let slices =
                 part.reads.start / LANES..part.reads.end.div_ceil(LANES).min(self.pd_slices());
             pool.install(|| {
+                for bands in [&even, &odd] {
+                    bands
+                        .par_iter()
+                        .for_each(|&b| unsafe { pairs.band(x, u, b, mode) });
+                }
                 slices
                     .into_par_iter()
                     .with_min_len(64)
