@@ -387,7 +387,7 @@ def main() -> int:
             report(results[-1], rounds)
     full = not a.small and rounds >= 3 and a.body == "all"
     size = (
-        f"{' and '.join(r['body'] for r in results)}; {len(CONFIGURATIONS) + 1} configurations each, "
+        f"{' and '.join(r['body'] for r in results)}; {len(CONFIGURATIONS) + 2} configurations each, "
         f"median of {rounds} interleaved rounds"
     )
     _results.write(a, _results.header("bench_mpi", None, size, full), {"bodies": results})
