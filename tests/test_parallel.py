@@ -138,7 +138,11 @@ def test_what_a_run_over_ranks_cannot_do_yet_is_refused_in_one_line(tmp_path):
 
 # The coarse plate with a fixed frame interval, so that a run stopped early and continued
 # writes the frames of the run that was never stopped.
-RESUMABLE = ["time.dt=5e-8", "output.every=100", "output.checkpoint_every=150"]
+# Per case: its settings, the end of its first leg and of the run, and the leg's last step.
+RESUMABLE = {
+    "2d": (["time.dt=5e-8", "output.every=100", "output.checkpoint_every=150"], 15e-6, 30e-6, 300),
+    "3d": (["output.every=40", "output.checkpoint_every=60"], 6e-6, 12e-6, 120),
+}
 
 
 def _same_run(one, other):
@@ -160,24 +164,29 @@ def _pieces(folder):
 
 @pytest.fixture(scope="module")
 def resumable_single(tmp_path_factory):
-    out = tmp_path_factory.mktemp("resumable_single")
-    r = _run("2d", out, 1, [*RESUMABLE, "time.end=30e-6"])
-    assert r.returncode == 0, r.stderr
-    return out
+    runs = {}
+    for case, (sets, _, end, _) in RESUMABLE.items():
+        runs[case] = tmp_path_factory.mktemp(f"resumable_single_{case}")
+        r = _run(case, runs[case], 1, [*sets, f"time.end={end}"])
+        assert r.returncode == 0, r.stderr
+    return runs
 
 
-@pytest.mark.parametrize(("first", "then"), [(2, 3), (1, 2), (3, 1)])
-def test_a_checkpoint_over_ranks_resumes_on_any_number_of_ranks(resumable_single, tmp_path, first, then):
+@pytest.mark.parametrize(("case", "first", "then"), [("2d", 2, 3), ("2d", 1, 2), ("2d", 3, 1), ("3d", 2, 3)])
+def test_a_checkpoint_over_ranks_resumes_on_any_number_of_ranks(
+    resumable_single, tmp_path, case, first, then
+):
+    sets, leg, end, last = RESUMABLE[case]
     out = tmp_path / "run"
-    r = _run("2d", out, first, [*RESUMABLE, "time.end=15e-6"])
+    r = _run(case, out, first, [*sets, f"time.end={leg}"])
     assert r.returncode == 0, r.stderr
-    # One piece per rank, of the last checkpoint only (step 300 of 300).
+    # One piece per rank, of the last checkpoint only.
     assert _pieces(out) == (
-        [f"checkpoint.step0000000300.rank{k}of{first}.npz" for k in range(first)] if first > 1 else []
+        [f"checkpoint.step{last:010d}.rank{k}of{first}.npz" for k in range(first)] if first > 1 else []
     )
-    r = _run("2d", out, then, [*RESUMABLE, "time.end=30e-6"], restart=out / "checkpoint.npz")
+    r = _run(case, out, then, [*sets, f"time.end={end}"], restart=out / "checkpoint.npz")
     assert r.returncode == 0, r.stderr
-    _same_run(resumable_single, out)
+    _same_run(resumable_single[case], out)
 
 
 def _wait_for(predicate, proc, what: str, limit: float = 120.0):
