@@ -139,3 +139,22 @@ def test_frames_in_pieces_read_back_as_the_whole_body(tmp_path):
     assert g.GetNumberOfPoints() == 50 and g.GetNumberOfCells() == 50
     assert np.array_equal(vtk_to_numpy(g.GetPoints().GetData())[:, :2], pos)
     assert np.array_equal(vtk_to_numpy(g.GetPointData().GetArray("velocity"))[:, :2], v.astype(np.float32))
+
+
+def test_the_pieces_of_a_frame_agree_on_the_velocitys_type(tmp_path):
+    """One rank's velocity beyond the Float32 range makes every piece of that frame Float64
+    (`Piece.any_rank`): the .pvtu declares one type for all."""
+    from peripoint.output import Piece, read_frame
+
+    v = np.zeros((30, 2))
+    v[25, 0] = 1e300  # in the last piece only
+    wide = any(np.abs(v[a:b]).max() > np.finfo(np.float32).max for a, b in [(0, 10), (10, 20), (20, 30)])
+    for rank, span in enumerate([(0, 10), (10, 20), (20, 30)]):
+        out = tmp_path if rank == 0 else tmp_path / f"scratch{rank}"
+        out.mkdir(exist_ok=True)
+        piece = Piece(rank, 3, span, tmp_path, any_rank=lambda _: wide)
+        VtuSeries(out, "run", np.zeros((30, 2)), np.zeros(30), piece=piece).write(0.0, v, v, np.zeros(30))
+    assert 'Name="velocity" NumberOfComponents="3"' in (tmp_path / "run_0000.pvtu").read_text()
+    assert '<PDataArray type="Float64" Name="velocity"' in (tmp_path / "run_0000.pvtu").read_text()
+    _, fields = read_frame(tmp_path / "run_0000.pvtu")
+    assert fields["velocity"].dtype == np.float64 and fields["velocity"][25, 0] == 1e300

@@ -11,6 +11,7 @@ import math
 import os
 import re
 import time as _time
+from collections.abc import Callable
 from dataclasses import dataclass
 from html import escape
 from pathlib import Path
@@ -148,6 +149,9 @@ class Piece:
     ranks: int
     nodes: tuple[int, int]
     folder: Path
+    # Whether a flag holds on any rank (every rank calls it together): the pieces of a frame
+    # agree on their arrays' types.
+    any_rank: Callable[[bool], bool] = bool
 
     def sources(self, name: str, stem: str) -> list[Path]:
         """Every rank's piece file of the frame `stem`, relative to the folder."""
@@ -221,9 +225,10 @@ class VtuSeries:
             self.node_kind = np.asarray(node_kind, dtype=np.uint8)
 
         velocity = np.asarray(velocity, dtype=np.float64)
-        # Decided on the whole body: every piece of a frame has the same types.
-        velocity_type = np.float64 if _past_float32(velocity) else np.float32
         r = self.rows
+        # Decided for the whole body: every piece of a frame has the same types.
+        wide = _past_float32(velocity[r])
+        velocity_type = np.float64 if (self.piece.any_rank(wide) if self.piece else wide) else np.float32
         fields = [
             ("displacement", _three_vectors(np.asarray(displacement)[r], np.float64)),
             ("velocity", _three_vectors(velocity[r], velocity_type)),

@@ -8,9 +8,10 @@ and receives those of its halo; meanwhile it runs the forces of its bands that r
 and the second half (the other forces, kick, bookkeeping). Every node
 then has the bits of the single-process run: damage, displacement and velocity are the same.
 
-The outputs are the single-process run's: every rank runs the same driver on the gathered
-fields (the crack analysis included); each rank writes its nodes' piece of every VTU frame and
-rank 0 the .pvtu over them and the other outputs. Checkpoints are written in parallel, a piece
+The outputs are the single-process run's: every rank runs the same driver, rank 0 on the
+fields gathered from all (the crack analysis included), the others on their own rows; each rank
+writes its nodes' piece of every VTU frame and rank 0 the .pvtu over them and the other
+outputs. Checkpoints are written in parallel, a piece
 per rank (`peripoint.checkpoint`), and a restart reads them on any number of ranks. The ranks agree, between engine calls, on how many steps the next call runs and on
 whether a signal arrived on any of them: Ctrl-C or SIGTERM (mpiexec passes them on to every
 rank) stop all ranks after the same step with a checkpoint. So far the ranks share the work and
@@ -86,8 +87,9 @@ def check_case(case) -> None:
 
 class RankEngine:
     """The engine of one rank: advances its part, exchanges the halo every step, and answers
-    for the whole body where the driver reads the state (fields gathered over the ranks,
-    counts and energies summed). Everything else is the local engine's."""
+    for the whole body where the driver reads the state (fields gathered to rank 0, counts and
+    energies summed on every rank, which all take the same decisions from them). Everything
+    else is the local engine's."""
 
     def __init__(self, engine, comm):
         self._engine, self._comm = engine, comm
@@ -226,7 +228,10 @@ class RankEngine:
 
     def piece(self, folder: Path) -> output.Piece:
         """The piece of every VTU frame this rank writes into `folder`: its own nodes."""
-        return output.Piece(self.rank, self.ranks, self._own, Path(folder))
+        return output.Piece(self.rank, self.ranks, self._own, Path(folder), self._any_rank)
+
+    def _any_rank(self, flag: bool) -> bool:
+        return bool(self._comm.allreduce(bool(flag), op=_mpi().LOR))
 
     # --- checkpoints --------------------------------------------------------------------------
     def save_checkpoint(self, path: Path, state: dict, reference, main: Callable[[list[str]], dict]):
@@ -261,8 +266,13 @@ class RankEngine:
 
     # --- the whole body's state ---------------------------------------------------------------
     def _gather(self, values: np.ndarray) -> np.ndarray:
+        """The whole body's field on rank 0, gathered from every rank's own rows; on the other
+        ranks their own arrays, in which only their own rows are current. Only rank 0 keeps
+        what needs the whole body (the frames' .pvtu, the crack analysis, the summary, the
+        checkpoint's shared file); every rank writes its own rows of a frame."""
         lo, hi = self._own
-        return np.concatenate(self._comm.allgather(np.ascontiguousarray(values[lo:hi])))
+        parts = self._comm.gather(np.ascontiguousarray(values[lo:hi]), root=0)
+        return np.concatenate(parts) if self.rank == 0 else values
 
     def displacement(self) -> np.ndarray:
         return self._gather(self._engine.displacement())
@@ -337,7 +347,11 @@ class _PieceSave:
         return self._comm.allreduce(size)
 
 
-def _wait_all(requests) -> None:
+def _mpi():
     from mpi4py import MPI
 
-    MPI.Request.Waitall(requests)
+    return MPI
+
+
+def _wait_all(requests) -> None:
+    _mpi().Request.Waitall(requests)
