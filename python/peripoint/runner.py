@@ -490,7 +490,9 @@ class _Dynamic:
             *m.get("restarts", []),
             {"step": ck.step, "time_s": ck.time, "checkpoint": str(ck.path)},
         ]
-        if folder == here:
+        # The checkpoint is this run's own where it lies in the folder this run checkpoints to
+        # (the output folder; over MPI ranks the same on every rank, which must all agree).
+        if folder == self.checkpoint_path.parent.resolve():
             self.last_checkpoint = (ck.path, ck.step)
         self.log.line(f"restarted at step {ck.step} (t = {ck.time:.6g} s) from {ck.path}")
 
