@@ -184,6 +184,16 @@ def test_a_checkpoint_over_ranks_resumes_on_any_number_of_ranks(
     assert _pieces(out) == (
         [f"checkpoint.step{last:010d}.rank{k}of{first}.npz" for k in range(first)] if first > 1 else []
     )
+    if first > 1 and case == "2d":
+        # Without one of its pieces the checkpoint is refused in one line naming the piece.
+        broken = tmp_path / "broken"
+        shutil.copytree(out, broken)
+        (broken / _pieces(out)[-1]).unlink()
+        r = _run(
+            case, tmp_path / "elsewhere", 1, [*sets, f"time.end={end}"], restart=broken / "checkpoint.npz"
+        )
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+        assert f"piece {first - 1} of the {first}" in r.stderr and f"written by rank {first - 1}" in r.stderr
     r = _run(case, out, then, [*sets, f"time.end={end}"], restart=out / "checkpoint.npz")
     assert r.returncode == 0, r.stderr
     _same_run(resumable_single[case], out)
