@@ -15,6 +15,11 @@ fn breaking_plate() -> Simulation<2> {
     common::breaking_plate([60, 30], true, 2, 25)
 }
 
+/// The same plate on one thread: its parts run their stages on the calling thread.
+fn breaking_plate_one_thread() -> Simulation<2> {
+    common::breaking_plate([60, 30], true, 1, 25)
+}
+
 /// A PD box (16 x 24 x 4 nodes, dx = 0.5 mm, delta = 3 dx, y slowest) whose halves fly
 /// apart along y (+-8 m/s, and a shear along x): the bonds across the middle break.
 fn breaking_box() -> Simulation<3> {
@@ -221,6 +226,8 @@ fn pairs_split_into_two_three_and_four_parts_give_the_whole_bodys_bits() {
     }
     // The interior bands in the second half with the others: the same bits.
     the_parts_give_the_whole_bodys_bits(breaking_plate, false, 3, 150, false);
+    // One thread a part: the stages on the calling thread, the same bits.
+    the_parts_give_the_whole_bodys_bits(breaking_plate_one_thread, false, 3, 150, true);
 }
 
 #[test]

@@ -33,6 +33,17 @@ use rayon::prelude::*;
 /// Nodes a thread kicks and drifts at a time.
 const CHUNK: usize = 4096;
 
+/// `f` for each of `items` on the pool's threads; where the pool has one thread, on the
+/// calling thread itself: a stage of a small part is shorter than handing it to a sleeping
+/// pool thread and back.
+fn on_threads<T: Sync, F: Fn(&T) + Sync + Send>(pool: &rayon::ThreadPool, items: &[T], f: F) {
+    if pool.current_num_threads() == 1 {
+        items.iter().for_each(f);
+    } else {
+        pool.install(|| items.par_iter().for_each(f));
+    }
+}
+
 /// One part of a body (`Simulation::parts`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Part {
@@ -177,10 +188,8 @@ impl<const D: usize> Simulation<D> {
             .step_by(CHUNK)
             .map(|a| a..(a + CHUNK).min(nodes.end))
             .collect();
-        self.exec.pool.install(|| {
-            chunks
-                .into_par_iter()
-                .for_each(|r| unsafe { views.kick_drift(dt, r) })
+        on_threads(&self.exec.pool, &chunks, |r| unsafe {
+            views.kick_drift(dt, r.clone())
         });
         unsafe { self.prescribe(&views) };
     }
@@ -194,10 +203,8 @@ impl<const D: usize> Simulation<D> {
         let interior: Vec<usize> = part.interior.clone().filter(|b| b % 2 == 0).collect();
         if let Some(pairs) = self.pair_kernel() {
             let (x, u) = (&self.body.x, &self.state.u);
-            self.exec.pool.install(|| {
-                interior
-                    .par_iter()
-                    .for_each(|&b| unsafe { pairs.band(x, u, b, mode) })
+            on_threads(&self.exec.pool, &interior, |&b| unsafe {
+                pairs.band(x, u, b, mode)
             });
         }
     }
@@ -243,17 +250,29 @@ impl<const D: usize> Simulation<D> {
             // advance): the parts that advance those nodes compute them themselves.
             let slices =
                 part.reads.start / LANES..part.reads.end.div_ceil(LANES).min(self.pd_slices());
-            pool.install(|| {
+            let stage = || {
                 for bands in [&even, &odd] {
                     bands
                         .par_iter()
                         .for_each(|&b| unsafe { pairs.band(x, u, b, mode) });
                 }
                 slices
+                    .clone()
                     .into_par_iter()
                     .with_min_len(64)
                     .for_each(|s| unsafe { pairs.fold(s, mode.energy) })
-            });
+            };
+            if pool.current_num_threads() == 1 {
+                // As `on_threads`: the calling thread itself.
+                for &b in even.iter().chain(&odd) {
+                    unsafe { pairs.band(x, u, b, mode) };
+                }
+                for s in slices {
+                    unsafe { pairs.fold(s, mode.energy) };
+                }
+            } else {
+                pool.install(stage);
+            }
             return;
         }
         let Some((store, _)) = self.body.pd.as_mut() else {
