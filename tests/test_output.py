@@ -158,3 +158,25 @@ def test_the_pieces_of_a_frame_agree_on_the_velocitys_type(tmp_path):
     assert '<PDataArray type="Float64" Name="velocity"' in (tmp_path / "run_0000.pvtu").read_text()
     _, fields = read_frame(tmp_path / "run_0000.pvtu")
     assert fields["velocity"].dtype == np.float64 and fields["velocity"][25, 0] == 1e300
+
+
+def test_overwriting_a_folder_removes_a_run_over_ranks_files_and_keeps_the_rest(tmp_path):
+    """`clear_run_files` (--overwrite) takes the frames over pieces and the checkpoint's
+    pieces (and what a rank that died left of one) with the run's other files."""
+    from peripoint.output import clear_run_files
+
+    names = [
+        "run.pvd",
+        "run_0000.pvtu",
+        "run_pieces/run_0000_0.vtu",
+        "run_pieces/run_0000_1.vtu",
+        "checkpoint.npz",
+        "checkpoint.step0000000100.rank0of2.npz",
+        "checkpoint.step0000000100.rank1of2.npz.tmp",
+        "summary.json",
+    ]
+    for name in [*names, "notes.txt", "run_pieces_of_mine.txt"]:
+        (tmp_path / name).parent.mkdir(exist_ok=True)
+        (tmp_path / name).write_text("x")
+    clear_run_files(tmp_path)
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["notes.txt", "run_pieces_of_mine.txt"]
