@@ -471,3 +471,50 @@ def test_the_engine_hands_over_exactly_the_bond_entries_that_changed():
         assert np.array_equal(idx.astype(np.int64), full) and np.array_equal(val, now[k][full]), k
     assert engine.switch_counts()[0] > 0 and engine.broken_bonds > 0
     assert engine.state(False)["bond_weight"].size == 0
+
+
+@pytest.mark.parametrize("keep_reference", [True, False])
+def test_a_checkpoint_in_pieces_reads_back_as_the_single_file(tmp_path, keep_reference):
+    """A checkpoint in a piece per rank (`checkpoint.encode_piece`, written by a run over MPI
+    ranks) reads back (`load`) into the engine state of the single file of the same state:
+    every node array, bond entry and scalar the same, whether the pieces carry the changed bond
+    entries (a run that checkpoints) or their shares of the bond arrays (an interrupted one)."""
+    from peripoint.model import build_engine
+
+    case = load_case(EXAMPLES / "ha_bobaru_2010_coarse.toml", **{"time.dt": 5e-8})
+    engine, grid, _ = build_engine(case)
+    fresh = engine.state()
+    reference = checkpoint.Reference(engine, fresh) if keep_reference else None
+    engine.run(400)
+    assert engine.broken_bonds > 100
+    state = engine.state(not keep_reference)
+    text, meta = provenance.case_toml(case), {"case_name": case.name}
+    one = tmp_path / "one" / checkpoint.FILE_NAME
+    one.parent.mkdir()
+    checkpoint.save(one, checkpoint.encode(state, reference, {}, text, grid.positions, meta))
+    parts = engine.split(3, 0)
+    names = [checkpoint.piece_name(400, r, 3) for r in range(3)]
+    folder = tmp_path / "pieces"
+    folder.mkdir()
+    for r, (lo, hi, _, _) in enumerate(parts):
+        # Each rank sums the external work over its own nodes: here rank 0 holds it all.
+        mine = {**state, "external_work": state["external_work"] if r == 0 else 0.0}
+        piece = checkpoint.encode_piece(
+            mine, reference, r, 3, (lo, hi), engine.bond_entries_of(lo, hi), engine.prescribed_nodes()
+        )
+        checkpoint.save(folder / names[r], piece)
+    main = checkpoint.encode(state, reference, {}, text, grid.positions, meta, names)
+    checkpoint.save(folder / checkpoint.FILE_NAME, main)
+    a = checkpoint.load(one).engine_state(fresh)
+    b = checkpoint.load(folder / checkpoint.FILE_NAME).engine_state(fresh)
+    assert set(b) == set(a) | {"parts.nodes", "external_work.parts"}
+    for k, v in a.items():
+        if isinstance(v, list):
+            assert len(v) == len(b[k]) and all(np.array_equal(x, y) for x, y in zip(v, b[k])), k
+        else:
+            assert np.array_equal(v, b[k]), k
+    assert [tuple(p) for p in b["parts.nodes"]] == [(lo, hi) for lo, hi, _, _ in parts]
+    # A damaged piece is refused, naming it and the rank that wrote it.
+    (folder / names[1]).write_bytes((folder / names[1]).read_bytes()[:-100])
+    with pytest.raises(CheckpointError, match=r"rank1of3.*piece 1 of the 3.*written by rank 1"):
+        checkpoint.load(folder / checkpoint.FILE_NAME)
