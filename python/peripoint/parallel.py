@@ -11,10 +11,11 @@ then has the bits of the single-process run: damage, displacement and velocity a
 The outputs are the single-process run's: every rank runs the same driver, rank 0 on the
 fields gathered from all (the crack analysis included), the others on their own rows; each rank
 writes its nodes' piece of every VTU frame and rank 0 the .pvtu over them and the other
-outputs. Checkpoints are written in parallel, a piece
-per rank (`peripoint.checkpoint`), and a restart reads them on any number of ranks. The ranks agree, between engine calls, on how many steps the next call runs and on
-whether a signal arrived on any of them: Ctrl-C or SIGTERM (mpiexec passes them on to every
-rank) stop all ranks after the same step with a checkpoint. So far the ranks share the work and
+outputs. Checkpoints are written in parallel, a piece per rank (`peripoint.checkpoint`), and
+a restart reads them on any number of ranks. The ranks agree, between engine calls, on how
+many steps the next call runs and on whether a signal arrived on any of them: Ctrl-C or
+SIGTERM (mpiexec passes them on to every rank) stop all ranks after the same step with a
+checkpoint. So far the ranks share the work and
 the exchange but each holds the whole body's arrays, and only all-PD bodies can be cut.
 
 MPI comes from mpi4py with an MPI from the package index (`python -m pip install ".[mpi]"`

@@ -83,8 +83,9 @@ def run(
     if comm is not None:
         parallel.check_case(case)
         if comm.Get_rank() != 0:
-            # Every rank runs the driver on the gathered fields; rank 0's outputs are kept.
-            # Each rank writes its piece of a checkpoint into the output folder.
+            # Every rank runs the driver (rank 0 on the fields gathered from all) and writes
+            # its pieces of the frames and checkpoints into the output folder; of the rest,
+            # rank 0's outputs are kept.
             with tempfile.TemporaryDirectory(prefix="peripoint-rank") as scratch:
                 return _run_case(
                     case,
