@@ -50,6 +50,7 @@ import time
 from pathlib import Path
 
 import _results
+import bench_performance
 import numpy as np
 
 from peripoint import load_case
@@ -129,17 +130,7 @@ def mpiexec() -> str:
 
 
 def run_once(case: Path, sets: list[str], ranks: int, threads: int, out: Path) -> dict:
-    cmd = [
-        sys.executable,
-        "-m",
-        "peripoint.cli",
-        "run",
-        str(case),
-        "--out",
-        str(out),
-        "--quiet",
-        "--overwrite",
-    ]
+    cmd = bench_performance.peripoint_command(case, out)
     for s in [*sets, f"run.threads={threads}"]:
         cmd += ["--set", s]
     if ranks > 1:
@@ -181,13 +172,10 @@ def project(case: Path, sets: list[str], half: list[str], two: dict, two_half: d
     # A step's cost on a rank: a fixed part (the driver's calls and requests) and a part per
     # node it evaluates, from the compute seconds per step of the 2-rank runs on the whole
     # body and on half of it.
-    _, engine_half, _ = body(half)
-    points = [(evaluated(engine_half, 2), two_half), (None, two)]
-    del engine_half
+    n1 = evaluated(body(half)[1], 2)
     c, engine, grid = body([])
-    points[1] = (evaluated(engine, 2), two)
-    (n1, r1), (n2, r2) = points
-    t1, t2 = (max(r["compute_s"]) / r["steps"] for r in (r1, r2))
+    n2 = evaluated(engine, 2)
+    t1, t2 = (max(r["compute_s"]) / r["steps"] for r in (two_half, two))
     per_node = (t2 - t1) / (n2 - n1)
     if per_node <= 0:  # a noisy reading of a small body: all of it per node
         per_node = t2 / n2
