@@ -248,3 +248,27 @@ def test_a_rank_that_dies_stops_the_run_and_a_signal_checkpoints_every_rank(tmp_
     assert r.returncode == 0, r.stderr
     _same_run(single, out)
     assert json.loads((out / "summary.json").read_text())["broken_bonds"] > 1000
+
+
+def test_a_rank_that_finishes_last_is_not_cut_short_by_one_that_left_before(tmp_path):
+    """On one process `peripoint` leaves by `os._exit` (`cli.entry`); a rank that left so,
+    without `MPI_Finalize` and the MPI library's exit handlers, would count as failed for the
+    launcher, which then kills the ranks still writing (silently, or with exit 9)."""
+    script = (
+        "import sys, time\n"
+        "from pathlib import Path\n"
+        "from mpi4py import MPI\n"
+        "import peripoint.cli as cli\n"
+        "def main():\n"
+        "    rank = MPI.COMM_WORLD.Get_rank()\n"
+        "    time.sleep(1.5 * rank)\n"
+        f"    Path({str(tmp_path)!r}, f'rank{{rank}}').write_text('done')\n"
+        "    return 0\n"
+        "cli.main = main\n"
+        "cli.entry()\n"
+    )
+    r = subprocess.run(
+        [MPIEXEC, "-n", "2", sys.executable, "-c", script], capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rank0", "rank1"]

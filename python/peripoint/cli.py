@@ -202,11 +202,18 @@ def _report(args) -> int:
 
 
 def entry() -> NoReturn:
-    """The `peripoint` command: `main`, then the process ends without the interpreter's
-    teardown. Every file of a run or report is written and closed when `main` returns; the
-    teardown would only free the engine's arrays and finalise the imported modules, a tenth of
-    a second of every command."""
+    """The `peripoint` command: `main`, then, on one process, the process ends without the
+    interpreter's teardown. Every file of a run or report is written and closed when `main`
+    returns; the teardown would only free the engine's arrays and finalise the imported
+    modules, a tenth of a second of every command."""
     code = main()
+    if parallel.launched_ranks() > 1 and (code == 0 or code >= 128):
+        # Ranks that finished, or stopped for a signal (every rank after the same step), leave
+        # through the interpreter's exit: mpi4py's MPI_Finalize, then the MPI library's own exit
+        # handlers. A rank that skips either counts as failed for the launcher (MPICH's Hydra),
+        # which kills the ranks still finishing. A rank that failed leaves at once, for the
+        # launcher to stop the others.
+        sys.exit(code)
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
