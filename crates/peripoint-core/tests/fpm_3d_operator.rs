@@ -708,8 +708,11 @@ fn the_engine_runs_a_3d_fpm_body_with_the_same_bits_in_both_executors() {
         .fold(0.0f64, |m, v| m.max(v.abs()));
     assert!(moved > 0.0 && moved.is_finite());
     // The same run by the operator alone (`Explicit`, the Verlet loop written out): the
-    // engine's stages compute the same motion, to the round-off of their different
-    // summation orders (1e-9 of the largest displacement).
+    // engine's stages compute the same motion, to the tolerance of their traction solves.
+    // Both stop at 1e-9 of the right-hand side (`fpm::block_solver`), from different guesses:
+    // their massless displacements may differ by 2 cond 1e-9, 4e-8 at the condition ~20 of
+    // these blocks, each step, which a stable scheme adds up at most linearly, 8e-6 over the
+    // 200 steps; a stage that left out or doubled a term would be off by a percent or more.
     let setup = engine_setup(1);
     let fpm = setup.fpm.as_ref().unwrap();
     let n = setup.cloud.len();
@@ -731,7 +734,7 @@ fn the_engine_runs_a_3d_fpm_body_with_the_same_bits_in_both_executors() {
         }
     }
     println!("engine against the operator alone: {worst:.3e} m of {moved:.3e} m");
-    assert!(worst <= 1e-9 * moved, "{worst:e} of {moved:e}");
+    assert!(worst <= 1e-5 * moved, "{worst:e} of {moved:e}");
     let want = fingerprint(&mut reference);
     for threads in [1, 2, 3] {
         let mut sim = engine_plate(threads);

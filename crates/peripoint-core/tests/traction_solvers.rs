@@ -4,16 +4,16 @@
 //! us here). Its block has a band of ~300 after RCM, so the iterative solver (ILUT + GMRES) is
 //! the default, and the banded LU is what it must agree with:
 //! - for the right-hand side of a step, and again after some massless nodes are released (as
-//!   adaptive switching does), both solutions agree to 1e-10 relative;
+//!   adaptive switching does), both solutions agree to 1e-7 relative;
 //! - a 300-step run of the engine gives the same displacements with either, and the
 //!   warm-started iterative solves take fewer iterations than one from zero;
 //! - the iterative solve, like the banded LU, gives every thread count the same bits (the
 //!   team executor against the reference executor is `tests/fpm_3d_operator.rs`).
 //!
-//! Tolerance: the iterative solve stops at ||D (b - B x)||_2 <= 1e-12 ||D b||_2 (D the row
-//! scaling), so ||x - x*||_2 <= cond_2(D B) 1e-12 ||x*||_2. The test measures cond_2 (dense
+//! Tolerance: the iterative solve stops at ||D (b - B x)||_2 <= 1e-9 ||D b||_2 (D the row
+//! scaling), so ||x - x*||_2 <= cond_2(D B) 1e-9 ||x*||_2. The test measures cond_2 (dense
 //! SVD; ~20 on this plate, as on the 80 x 40 x 4 plate's block) and requires it below 100,
-//! which makes that bound at most 1e-10; the banded LU's own error is ~cond eps sqrt(n), 1e-13.
+//! which makes that bound at most 1e-7; the banded LU's own error is ~cond eps sqrt(n), 1e-13.
 //! Run with `cargo test --release`.
 
 use peripoint_core::fpm::{
@@ -33,7 +33,7 @@ const LOAD: f64 = 12e6;
 const AMPLITUDE: Amplitude = Amplitude::Ramp { rise_time: 10e-6 };
 /// The tolerance of the iterative solve (`block_solver::GMRES`) and the condition the test
 /// allows (module doc).
-const SOLVE_TOL: f64 = 1e-12;
+const SOLVE_TOL: f64 = 1e-9;
 const MAX_CONDITION: f64 = 100.0;
 
 fn plate() -> NodeCloud<3> {
@@ -219,9 +219,9 @@ fn setup(dt: Option<f64>, threads: usize) -> BodySetup<3> {
 fn a_run_gives_the_same_motion_with_either_solver() {
     // 300 steps of the loaded plate (c_P 6 km/s across 8 mm, dt ~ 55 ns: the waves cross it
     // twice). Each step's massless displacements differ between the solvers by at most cond
-    // 1e-12 relative (<= 1e-10, module doc); the explicit scheme is stable, so the differences
-    // of the steps add up at most linearly: N 1e-10 = 3e-8 of the displacement after N = 300
-    // steps.
+    // SOLVE_TOL relative (<= 1e-7, module doc); the explicit scheme is stable, so the
+    // differences of the steps add up at most linearly: N 1e-7 = 3e-5 of the displacement
+    // after N = 300 steps.
     let steps = 300;
     let mut iterative = Simulation::new(setup(None, 2)).unwrap();
     assert_eq!(iterative.traction_solver(), Some(TractionSolver::Iterative));
@@ -249,7 +249,10 @@ fn a_run_gives_the_same_motion_with_either_solver() {
         counts.max
     );
     assert!(size > 1e-7, "the plate moved: {size:e}");
-    assert!(worst <= 3e-8 * size, "{worst:e} of {size:e}");
+    assert!(
+        worst <= 300.0 * MAX_CONDITION * SOLVE_TOL * size,
+        "{worst:e} of {size:e}"
+    );
     assert_eq!(counts.solves, steps);
     assert_eq!(banded.traction_solves().iterations, 0);
     // A step's solve from zero takes 6 or 7 iterations on this block (the ILUT-preconditioned

@@ -41,17 +41,20 @@ const ILUT: IlutParams = IlutParams {
 /// needs several times more costs more per step than a banded solve of a band of hundreds.
 const TRIAL_ITERATIONS: usize = 30;
 
-/// The stopping test of the iterative solve. The traction conditions hold to 1e-12 of the
-/// right-hand side's norm: the solution is then within cond_2(B) 1e-12 of the exact one, 2e-11
+/// The stopping test of the iterative solve. The traction conditions hold to 1e-9 of the
+/// right-hand side's norm: the solution is then within cond_2(B) 1e-9 of the exact one, 2e-8
 /// relative at the condition ~20 of the row-scaled blocks of the 3D plates (16 x 12 x 4 and
-/// 80 x 40 x 4 nodes; `tests/traction_solvers.rs`), far below the discretisation error. A step
-/// warm-started from the drift of the last solution takes at most 7 iterations there (6 or 7
-/// from zero); the cap is forty times that, so reaching it means the system changed or the
+/// 80 x 40 x 4 nodes; `tests/traction_solvers.rs`), five orders below the discretisation
+/// error of the quadratic fits (1e-3 and more at the faces). No tighter: on a 3D plate, whose
+/// faces are all massless nodes, the solve is most of an adaptive step, and each order of
+/// magnitude of tolerance costs another iteration of a product with B and an ILUT solve. A
+/// step warm-started from the drift of the last solution takes at most 5 iterations there;
+/// the cap is sixty times that, so reaching it means the system changed or the
 /// preconditioner broke down.
 const GMRES: GmresParams = GmresParams {
     restart: 30,
     max_iterations: 300,
-    tol: 1e-12,
+    tol: 1e-9,
 };
 
 /// The traction solves of a run and their iterations (0 each for the banded LU).
@@ -314,12 +317,12 @@ mod tests {
         BandedLu::factor(n, &entries)
             .unwrap()
             .solve(&mut y, &mut Vec::new());
-        // cond of the chain <= (4 + 3.7) / (4 - 3.7) ~ 26: 26 1e-12 at most, relative.
+        // cond of the chain <= (4 + 3.7) / (4 - 3.7) ~ 26: 26 GMRES.tol at most, relative.
         let scale = y.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         assert!(x
             .iter()
             .zip(&y)
-            .all(|(a, b)| (a - b).abs() <= 3e-11 * scale));
+            .all(|(a, b)| (a - b).abs() <= 30.0 * GMRES.tol * scale));
     }
 
     #[test]
@@ -372,7 +375,7 @@ mod tests {
         assert!(x
             .iter()
             .zip(&z)
-            .all(|(a, b)| (a - b).abs() <= 3e-11 * scale));
+            .all(|(a, b)| (a - b).abs() <= 30.0 * GMRES.tol * scale));
         assert!(
             embedded.iterations <= fresh.iterations + (n - m),
             "{embedded:?} against a fresh factor's {fresh:?}"
