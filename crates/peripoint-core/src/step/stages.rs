@@ -5,6 +5,7 @@
 
 use super::verlet::{self, RangeViews};
 use crate::error::{PeriError, Result};
+use crate::fpm::Face;
 use crate::loads::{BodyLoad, Motion};
 use crate::simulation::Simulation;
 
@@ -126,17 +127,22 @@ impl<const D: usize> Simulation<D> {
                 let i = i as usize;
                 self.body.massless[i] = false;
                 self.body.volume[i] = self.body.full_volume[i];
-                for f in op
-                    .faces
-                    .iter()
-                    .filter(|f| f.node as usize == i && f.traction != [0.0; D])
-                {
-                    self.body.loads.push(BodyLoad {
-                        nodes: vec![i as u32],
-                        value: std::array::from_fn(|d| f.traction[d] / f.spacing),
-                        amplitude: f.amplitude,
-                    });
-                }
+            }
+            // The loaded faces of the released nodes, node by node in the order of `released`
+            // and each node's in face order: one pass over the faces for all of them.
+            let order: std::collections::HashMap<u32, usize> =
+                released.iter().enumerate().map(|(k, &i)| (i, k)).collect();
+            let mut loaded: Vec<(usize, &Face<D>)> = (op.faces.iter())
+                .filter(|f| f.traction != [0.0; D])
+                .filter_map(|f| order.get(&f.node).map(|&k| (k, f)))
+                .collect();
+            loaded.sort_by_key(|&(k, _)| k);
+            for (_, f) in loaded {
+                self.body.loads.push(BodyLoad {
+                    nodes: vec![f.node],
+                    value: std::array::from_fn(|d| f.traction[d] / f.spacing),
+                    amplitude: f.amplitude,
+                });
             }
             self.body.loaded_faces = op.loaded_massless_faces();
             self.state.massless_old.resize(op.massless.len(), [0.0; D]);
