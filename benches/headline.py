@@ -92,7 +92,7 @@ def rows(docs: dict[str, dict]) -> list[list[str]]:
             r = by_label.get(label)
             if r is None:
                 continue
-            speed = "the reference" if label == "all-PD" else f"{r['speedup']:.2f}x faster than all-PD"
+            speed = "the reference" if label == "all-PD" else _against_all_pd(r["speedup"])
             out.append(
                 [
                     text,
@@ -187,6 +187,13 @@ def provenance_line(name: str, doc: dict) -> str:
         f"- `{name}.json`: {size}; {doc['cpu']}, {doc['threads']} threads{busy}, "
         f"commit {commit}, {doc['date'][:10]}."
     )
+
+
+def _against_all_pd(speedup: float) -> str:
+    """A loop's speed against all-PD's, in words that read right either side of 1."""
+    if speedup >= 1.0:
+        return f"{speedup:.2f}x faster than all-PD"
+    return f"{1.0 / speedup:.2f}x slower than all-PD"
 
 
 def render(results: Path = RESULTS) -> str:

@@ -496,3 +496,8 @@ def test_3d_bench(tmp_path):
     for label, r in (("3D Model I", model1), ("3D Model II", model2)):
         assert versus[label]["speed_up"] == pytest.approx(ref["wall_s"] / r["wall_s"])
         assert f"{label}: no branching in one of the two" in out
+
+
+def test_headline_says_slower_where_a_model_is_slower_than_all_pd():
+    assert headline._against_all_pd(2.5) == "2.50x faster than all-PD"
+    assert headline._against_all_pd(0.8) == "1.25x slower than all-PD"
