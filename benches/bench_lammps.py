@@ -461,7 +461,7 @@ def run_lammps(
         cmd += ["-sf", "omp", "-pk", "omp", str(omp_threads)]
         omp_env = {**omp_env, "OMP_NUM_THREADS": str(omp_threads)}
     elif ranks > 1:
-        cmd = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-np", str(ranks), *cmd]
+        cmd = [mpirun_of(lmp), "--allow-run-as-root", "--oversubscribe", "-np", str(ranks), *cmd]
     wall = timed(cmd, cwd=work, env=omp_env)
     final, dmg = read_lammps_dump(work / f"{name}_final.dump", plate)
     first = None if damage_every is None else first_damage_steps(work / f"{name}_damage.dump", len(dmg))
@@ -574,6 +574,14 @@ def thickness_mm(case: Path, dx_mm: float) -> float:
     return thick
 
 
+def mpirun_of(lmp: str) -> str | None:
+    """The launcher of the MPI that `lmp` was built with: the `mpirun` beside it (Debian's,
+    Open MPI's), not the first on PATH, which may be another MPI's (the `mpich` package's of
+    the `[mpi]` extra, whose Hydra takes none of Open MPI's options)."""
+    beside = Path(lmp).resolve().parent / "mpirun"
+    return str(beside) if beside.exists() else shutil.which("mpirun")
+
+
 def find_builds(a: argparse.Namespace) -> tuple[str | None, int, tuple[str, dict] | None]:
     """Debian's `lmp` (None without it), its rank count, and the pip build (None without it)."""
     lmp = find_lammps(not a.no_install)
@@ -581,7 +589,7 @@ def find_builds(a: argparse.Namespace) -> tuple[str | None, int, tuple[str, dict
         print(f"the LAMMPS deck is not in {a.deck} (gen_hb.py, in.hb): give --deck")
         lmp = None
     ranks = a.np
-    if lmp and a.np > 1 and not shutil.which("mpirun"):
+    if lmp and a.np > 1 and not mpirun_of(lmp):
         print("mpirun not found: LAMMPS runs on one rank")
         ranks = 1
     return lmp, ranks, find_pip_lammps(not a.no_install)
