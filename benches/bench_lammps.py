@@ -387,10 +387,13 @@ def crack_of(
     return figures
 
 
-def read_lammps_dump(path: Path, plate: Plate) -> tuple[np.ndarray, np.ndarray]:
+def read_lammps_dump(path: Path, plate: Plate, initial: Path) -> tuple[np.ndarray, np.ndarray]:
     """The final (x, y) and the damage of `write_dump ... id type x y z c_dmg`, in id order.
-    The particles' reference positions are the grid's, which they must stay near (a median
-    displacement over half a spacing: the ids are not this grid's)."""
+    The ids must be this grid's: the particles of the run's data file `initial` (`read_data`,
+    atom style peri: id type volume density x y z) lie at the grid's points, in id order, to
+    a thousandth of a spacing. The final positions are not checked against the grid: where
+    the loaded rows break off (LAMMPS has no no-fail rows), parts of the plate move by more
+    than a spacing."""
     lines = path.read_text().splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith("ITEM: ATOMS")) + 1
     data = np.loadtxt(lines[start:])
@@ -398,9 +401,27 @@ def read_lammps_dump(path: Path, plate: Plate) -> tuple[np.ndarray, np.ndarray]:
     nz = plate.counts[2]
     xc, yc = plate.columns_mm()
     ref = np.column_stack([np.repeat(xc, nz), np.repeat(yc, nz)]) * 1e-3
-    if len(data) != len(ref) or np.median(np.hypot(*(data[:, 2:4] - ref).T)) > 0.5e-3 * plate.dx_mm:
+    at = initial_positions(initial)
+    if len(data) != len(ref) or len(at) != len(ref) or np.abs(at - ref).max() > 1e-6 * plate.dx_mm:
         raise SystemExit(f"{path.name}: its particles are not the {plate.counts} grid of this bench")
     return data[:, 2:4], data[:, 5]
+
+
+def initial_positions(path: Path) -> np.ndarray:
+    """The (x, y) of a LAMMPS data file's Atoms section (atom style peri), in id order."""
+    lines = path.read_text().splitlines()
+    first = next(i for i, line in enumerate(lines) if line.startswith("Atoms")) + 1
+    rows = []
+    for line in lines[first:]:
+        if not line.strip():
+            if rows:
+                break
+            continue
+        if line[0].isalpha() or line[0] == "#":  # the next section, or a comment
+            break
+        rows.append(line.split()[:6])
+    atoms = np.array(rows, dtype=float)
+    return atoms[np.argsort(atoms[:, 0])][:, 4:6]
 
 
 def first_damage_steps(path: Path, particles: int) -> np.ndarray:
@@ -463,7 +484,7 @@ def run_lammps(
     elif ranks > 1:
         cmd = [mpirun_of(lmp), "--allow-run-as-root", "--oversubscribe", "-np", str(ranks), *cmd]
     wall = timed(cmd, cwd=work, env=omp_env)
-    final, dmg = read_lammps_dump(work / f"{name}_final.dump", plate)
+    final, dmg = read_lammps_dump(work / f"{name}_final.dump", plate, work / f"{name}.data")
     first = None if damage_every is None else first_damage_steps(work / f"{name}_damage.dump", len(dmg))
     # The 2D bench reads its crack at the final positions (its committed results are read so;
     # they differ from the reference positions by a few micrometres).
