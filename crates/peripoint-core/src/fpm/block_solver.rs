@@ -47,10 +47,10 @@ const TRIAL_ITERATIONS: usize = 30;
 /// 80 x 40 x 4 nodes; `tests/traction_solvers.rs`), five orders below the discretisation
 /// error of the quadratic fits (1e-3 and more at the faces). No tighter: on a 3D plate, whose
 /// faces are all massless nodes, the solve is most of an adaptive step, and each order of
-/// magnitude of tolerance costs another iteration of a product with B and an ILUT solve. A
-/// step warm-started from the drift of the last solution takes at most 5 iterations there;
-/// the cap is sixty times that, so reaching it means the system changed or the
-/// preconditioner broke down.
+/// magnitude of tolerance costs another iteration of a product with B and an ILUT solve. On
+/// the 3D Model II plate a step warm-started from the drift of the last solution takes about
+/// 3 iterations and at most 4 (`fpm_traction_solves` in summary.json); the cap is far above
+/// that, so reaching it means the system changed or the preconditioner broke down.
 const GMRES: GmresParams = GmresParams {
     restart: 30,
     max_iterations: 300,
